@@ -1,0 +1,174 @@
+"""Single-layer differential neural network identifier (book 6.2, 7.2, 10.14)."""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from torchdnn.identifiers.activations import Sigmoid, make_activation
+from torchdnn.sim.component import Component, Signals, StateDict
+
+
+def as_matrix(name: str, value, n: int) -> Tensor:
+    """A scalar ``a`` -> ``a I``, a vector -> ``diag``, an (n, n) matrix -> itself."""
+    v = torch.as_tensor(value, dtype=torch.float64)
+    if v.dim() == 0:
+        return v * torch.eye(n, dtype=torch.float64)
+    if v.shape == (n,):
+        return torch.diag(v)
+    if v.shape == (n, n):
+        return v.clone()
+    raise ValueError(f"{name}: expected a scalar, ({n},) or ({n}, {n}), got {tuple(v.shape)}")
+
+
+def check_hurwitz(name: str, A: Tensor) -> None:
+    eig = torch.linalg.eigvals(A)
+    if not bool((eig.real < 0).all()):
+        raise ValueError(f"{name}: must be Hurwitz (all eigenvalues with negative real part), "
+                         f"eigenvalues are {eig.tolist()}")
+
+
+def weight_shape_error(name: str, expected: tuple[int, ...], got) -> ValueError:
+    return ValueError(f"{name}: expected shape {expected}, got {tuple(got)}")
+
+
+class DNNIdentifier(Component):
+    """``x_hat' = A x_hat + W1 sigma(z) + W2 phi(z) u`` (book 6.2) or ``... + B u``.
+
+    ``z = x_hat`` (parallel, default) or the measured plant state ``x``
+    (``series_parallel=True``). Shapes: ``A`` (n, n) Hurwitz; ``W1`` (n, n): ``sigma`` acts
+    elementwise; input term, by ``input_mode``:
+
+    * ``"phi"``: ``W2 phi(z) u`` with ``phi(z) = diag(phi_j(z_j))`` (m = n, book 6.2 and
+      8.5.1), ``W2`` (n, n);
+    * ``"direct"``: ``B u`` with a known ``input_matrix`` B (n, m), default identity
+      (book ch. 7 identifier ``x_hat' = A x_hat + W1 sigma(x_hat) + u``; Ricalde eq. 34);
+    * ``"none"``: no input.
+
+    States: ``x_hat`` (n,). Inputs: ``x`` (series-parallel only), ``u`` (zero when
+    unwired), ``W1`` and ``W2`` (per-sample weights from a learning law; when unwired the
+    module's own parameters are used, so a trained identifier runs as is).
+    """
+
+    def __init__(self, n: int, m: int = 0, *, A=-1.0, sigma: nn.Module | str | dict | None = None,
+                 phi: nn.Module | str | dict | None = None, input_mode: str = "direct",
+                 input_matrix=None, series_parallel: bool = False, W1=None, W2=None,
+                 x_hat0=None):
+        super().__init__()
+        if n < 1:
+            raise ValueError(f"n: expected >= 1, got {n}")
+        if input_mode not in ("phi", "direct", "none"):
+            raise ValueError(f"input_mode: expected 'phi', 'direct' or 'none', got {input_mode!r}")
+        if input_mode == "none":
+            m = 0
+        if input_mode == "phi" and m != n:
+            raise ValueError(f"m: input_mode='phi' uses diag(phi(z)) u and needs m = n = {n}, "
+                             f"got m={m}")
+        if input_mode == "direct" and m < 1:
+            raise ValueError("m: input_mode='direct' needs m >= 1 inputs")
+        self.n, self.m, self.input_mode, self.series_parallel = n, m, input_mode, series_parallel
+        A_ = as_matrix("A", A, n)
+        check_hurwitz("A", A_)
+        self.register_buffer("A", A_)
+        self.sigma = make_activation(sigma if sigma is not None else Sigmoid())
+        self.phi = make_activation(phi if phi is not None else Sigmoid(0.2, 0.2, 0.05))
+        self.W1 = nn.Parameter(self._init_weight("W1", W1, (n, n)))
+        if input_mode == "phi":
+            self.W2 = nn.Parameter(self._init_weight("W2", W2, (n, n), eye=True))
+        else:
+            self.W2 = None
+        if input_mode == "direct":
+            B = torch.eye(n, m, dtype=torch.float64) if input_matrix is None else \
+                torch.as_tensor(input_matrix, dtype=torch.float64)
+            if B.shape != (n, m):
+                raise weight_shape_error("input_matrix", (n, m), B.shape)
+            self.register_buffer("B", B)
+        x_hat0 = torch.zeros(n) if x_hat0 is None else torch.as_tensor(x_hat0)
+        if x_hat0.shape[-1:] != (n,):
+            raise weight_shape_error("x_hat0", (n,), x_hat0.shape)
+        self.register_buffer("x_hat0", x_hat0.to(torch.float64))
+        self.state_shapes = {"x_hat": (n,)}
+        names = ["u"] if m else []
+        if series_parallel:
+            names.insert(0, "x")
+        names.append("W1")
+        if self.W2 is not None:
+            names.append("W2")
+        self.input_names = tuple(names)
+        self.feedthrough = ()
+
+    @staticmethod
+    def _init_weight(name: str, value, shape, eye: bool = False) -> Tensor:
+        if value is None:
+            return torch.eye(*shape, dtype=torch.float64) if eye else \
+                torch.zeros(shape, dtype=torch.float64)
+        v = torch.as_tensor(value, dtype=torch.float64)
+        if v.shape != shape:
+            raise weight_shape_error(name, shape, v.shape)
+        return v.clone()
+
+    # -- pieces the learning laws and controllers reuse ---------------------------------
+    def features(self, x_hat: Tensor, x: Tensor | None = None) -> Tensor:
+        """``sigma(z)`` (B, n) with ``z`` = x (series-parallel) or x_hat."""
+        return self.sigma(self._z(x_hat, x))
+
+    def input_features(self, x_hat: Tensor, u: Tensor, x: Tensor | None = None) -> Tensor:
+        """``phi(z) u`` (B, n) for ``input_mode='phi'``."""
+        return self.phi(self._z(x_hat, x)) * u
+
+    def _z(self, x_hat: Tensor, x: Tensor | None) -> Tensor:
+        if self.series_parallel:
+            if x is None:
+                raise ValueError("x: a series-parallel identifier needs the plant state")
+            return x
+        return x_hat
+
+    def vector_field(self, x_hat: Tensor, u: Tensor | None = None, x: Tensor | None = None,
+                     W1: Tensor | None = None, W2: Tensor | None = None) -> Tensor:
+        """``x_hat'`` for ``x_hat`` (B, n), ``u`` (B, m), weights (n, k) or (B, n, k)."""
+        W1 = self.W1 if W1 is None else W1
+        s = self.features(x_hat, x)
+        out = x_hat @ self.A.to(x_hat.dtype).T + _apply(W1, s)
+        if self.input_mode == "phi":
+            W2 = self.W2 if W2 is None else W2
+            out = out + _apply(W2, self.input_features(x_hat, u, x))
+        elif self.input_mode == "direct":
+            out = out + u @ self.B.to(u.dtype).T
+        return out
+
+    # -- Component ---------------------------------------------------------------------
+    def initial_state(self, batch, dtype, device) -> StateDict:
+        x0 = self.x_hat0.to(dtype=dtype, device=device)
+        return {"x_hat": x0.expand(batch, self.n).clone() if x0.dim() == 1 else x0.clone()}
+
+    def has_default_input(self, name: str) -> bool:
+        return name in ("u", "W1", "W2")
+
+    def default_input(self, name, batch, dtype, device) -> Tensor:
+        if name == "u":
+            return torch.zeros(batch, self.m, dtype=dtype, device=device)
+        return getattr(self, name).to(dtype=dtype, device=device)
+
+    def derivatives(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
+        return {"x_hat": self.vector_field(state["x_hat"], inputs.get("u"), inputs.get("x"),
+                                           inputs["W1"], inputs.get("W2"))}
+
+    @torch.no_grad()
+    def load_weights(self, weights: dict[str, Tensor], sample: int = 0) -> None:
+        """Copy learned weights (``(n, k)`` or batched ``(B, n, k)``, e.g. from
+        ``trajectory.final_state()["law"]``) into the module's parameters."""
+        for name, value in weights.items():
+            param = getattr(self, name, None)
+            if not isinstance(param, nn.Parameter):
+                raise ValueError(f"weights: {name!r} is not a weight of this identifier")
+            v = value[sample] if value.dim() == param.dim() + 1 else value
+            if v.shape != param.shape:
+                raise weight_shape_error(name, tuple(param.shape), v.shape)
+            param.copy_(v.to(param.dtype))
+
+
+def _apply(W: Tensor, s: Tensor) -> Tensor:
+    """``W s`` for shared (n, k) or per-sample (B, n, k) weights and s (B, k)."""
+    if W.dim() == 2:
+        return s @ W.T
+    return (W * s.unsqueeze(-2)).sum(-1)

@@ -1,0 +1,8 @@
+"""Components, closed loops and the batched simulator."""
+
+from torchdnn.sim.component import Component, Signals, StateDict
+from torchdnn.sim.loop import ClosedLoop, StateSlot
+from torchdnn.sim.simulate import SimulationDiverged, Trajectory, simulate
+
+__all__ = ["Component", "Signals", "StateDict", "ClosedLoop", "StateSlot", "simulate",
+           "SimulationDiverged", "Trajectory"]

@@ -1,0 +1,114 @@
+"""The one abstraction for dynamics: a :class:`Component` of a closed loop.
+
+Plants, identifiers, learning laws, observers, controllers and signal generators are all
+components. A component
+
+* owns named, batched **states** (tensors of shape ``(B, *state_shapes[name])``),
+* reads named **inputs** (signals of other components, wired by the loop),
+* exposes algebraic **outputs** (e.g. a control ``u`` or a measurement ``y``), and
+* returns the time **derivatives** of its states.
+
+Every state is also a signal of the loop, so a component that needs another one's state
+simply lists it as an input. ``feedthrough`` names the inputs that the *outputs* depend on
+(``None``: all of them); a plant whose output is ``y = h(x)`` has ``feedthrough = ()``,
+which lets the loop evaluate it before the controller that feeds it.
+
+Inputs arrive as a :class:`Signals` mapping, which also gives delayed values of state
+signals, ``inputs.delayed("x", tau)`` = ``x(t - tau)``, for inputs declared in ``delays``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from typing import ClassVar
+
+import torch
+from torch import Tensor, nn
+
+StateDict = dict[str, Tensor]
+
+
+class Signals(dict):
+    """Input signals of one component at one time, plus access to their past values.
+
+    Behaves as a ``dict`` from the component's local input names to tensors ``(B, ...)``.
+    ``delayed(name, tau)`` returns the value of input ``name`` at ``t - tau`` (linear
+    interpolation in the loop's history buffer; the initial history before ``t0``).
+    """
+
+    def __init__(self, values: Mapping[str, Tensor], history: Callable | None = None):
+        super().__init__(values)
+        self._history = history
+
+    def delayed(self, name: str, tau: float | Tensor) -> Tensor:
+        if self._history is None:
+            raise RuntimeError(
+                f"input {name!r} has no history: declare it in the component's `delays` "
+                "and simulate with a fixed-step method (euler or rk4)"
+            )
+        return self._history(name, tau)
+
+
+class Component(nn.Module):
+    """Base class of every block of a closed loop.
+
+    Subclasses set (as class or instance attributes):
+
+    ``state_shapes``  dict ``name -> per-sample shape`` of the states it owns.
+    ``input_names``   local names of the signals it reads.
+    ``output_names``  names of the algebraic signals it produces.
+    ``feedthrough``   inputs that the outputs depend on (``None``: all inputs).
+    ``delays``        ``input name -> largest delay (s)`` read through ``inputs.delayed``.
+
+    and implement :meth:`initial_state`, :meth:`derivatives` and (if it has outputs)
+    :meth:`outputs`. Time ``t`` is a 0-d tensor. All tensors carry a leading batch
+    dimension B.
+    """
+
+    state_shapes: ClassVar[dict[str, tuple[int, ...]]] = {}
+    input_names: ClassVar[tuple[str, ...]] = ()
+    output_names: ClassVar[tuple[str, ...]] = ()
+    feedthrough: ClassVar[tuple[str, ...] | None] = None
+    delays: ClassVar[dict[str, float]] = {}
+
+    def initial_state(self, batch: int, dtype: torch.dtype, device: torch.device) -> StateDict:
+        """States at ``t0``, each ``(batch, *state_shapes[name])``."""
+        return {
+            k: torch.zeros(batch, *s, dtype=dtype, device=device)
+            for k, s in self.state_shapes.items()
+        }
+
+    def outputs(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
+        """Algebraic output signals ``name -> (B, ...)``."""
+        return {}
+
+    def derivatives(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
+        """Time derivatives of the states, same shapes as ``state``."""
+        return {}
+
+    def has_default_input(self, name: str) -> bool:
+        """Whether input ``name`` may stay unwired (then :meth:`default_input` feeds it)."""
+        return False
+
+    def default_input(self, name: str, batch: int, dtype: torch.dtype,
+                      device: torch.device) -> Tensor:
+        raise KeyError(name)
+
+    def output_dependencies(self) -> tuple[str, ...]:
+        return tuple(self.input_names) if self.feedthrough is None else tuple(self.feedthrough)
+
+
+def expand_state(value: Tensor | float, batch: int, shape: tuple[int, ...], *, name: str,
+                 dtype: torch.dtype, device: torch.device) -> Tensor:
+    """Broadcast a per-sample (``shape``) or batched (``(batch, *shape)``) value to a state.
+
+    Raises a ``ValueError`` naming ``name`` when the shape fits neither.
+    """
+    v = torch.as_tensor(value, dtype=dtype, device=device)
+    if v.shape == shape or v.numel() == 1 and len(shape) == 0:
+        return v.reshape(shape).expand(batch, *shape).clone()
+    if v.shape == (batch, *shape):
+        return v.clone()
+    raise ValueError(
+        f"{name}: expected shape {tuple(shape)} or {(batch, *shape)}, got {tuple(v.shape)}"
+    )

@@ -1,0 +1,250 @@
+"""A closed loop: components composed by explicit signal wiring.
+
+>>> loop = ClosedLoop(
+...     {"plant": Lorenz(), "dnn": dnn, "law": law},
+...     wiring={"dnn.W1": "law.W1", "law.x_hat": "dnn.x_hat", "law.x": "plant.x"},
+... )
+
+Every state of every component is a signal ``"component.state"``, every output a signal
+``"component.output"``. ``wiring`` maps each input ``"component.input"`` to the signal
+that feeds it. An unwired input falls back to the component's ``default_input`` (plants:
+``u = 0``), else the loop refuses to build and lists what is available.
+
+All states are packed into one flat tensor ``x`` of shape ``(B, N)`` (so integrators do
+one tensor operation per stage, whatever the number of components); ``unpack`` gives
+per-component views. Outputs are evaluated in a topological order of their
+feedthrough dependencies, once per right-hand-side call; an algebraic loop is reported.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+from torchdnn.sim.component import Component, Signals, StateDict, expand_state
+
+
+@dataclass(frozen=True)
+class StateSlot:
+    """Where one state lives in the flat loop state ``x[:, start:stop]``."""
+
+    component: str
+    name: str
+    shape: tuple[int, ...]
+    start: int
+    stop: int
+
+    @property
+    def signal(self) -> str:
+        return f"{self.component}.{self.name}"
+
+
+class ClosedLoop(nn.Module):
+    """Composition of named :class:`Component` s with explicit signal wiring."""
+
+    def __init__(self, components: Mapping[str, Component], wiring: Mapping[str, str] | None = None):
+        super().__init__()
+        if not components:
+            raise ValueError("components: expected at least one component")
+        for name, comp in components.items():
+            if not isinstance(comp, Component):
+                raise TypeError(f"components[{name!r}]: expected a Component, got {type(comp)}")
+            if "." in name:
+                raise ValueError(f"components: name {name!r} must not contain '.'")
+        self.blocks = nn.ModuleDict(dict(components))
+        self.wiring = dict(wiring or {})
+        self.slots = self._layout()
+        self.state_dim = self.slots[-1].stop if self.slots else 0
+        self._state_signals = {s.signal: s for s in self.slots}
+        self._output_signals = {
+            f"{c}.{o}": c for c, comp in self.blocks.items() for o in comp.output_names
+        }
+        self._sources = self._resolve_wiring()
+        self.order = self._output_order()
+        self.history_slots, self.max_delay, self.min_delay = self._history_needs()
+
+    # ------------------------------------------------------------------ building
+    def _layout(self) -> list[StateSlot]:
+        slots, start = [], 0
+        for c, comp in self.blocks.items():
+            for k, shape in comp.state_shapes.items():
+                size = math.prod(shape)
+                slots.append(StateSlot(c, k, tuple(shape), start, start + size))
+                start += size
+        return slots
+
+    def signal_names(self) -> list[str]:
+        return [*self._state_signals, *self._output_signals]
+
+    def _resolve_wiring(self) -> dict[str, dict[str, str | None]]:
+        known = set(self.signal_names())
+        for dst in self.wiring:
+            c, _, i = dst.partition(".")
+            if c not in self.blocks or i not in self.blocks[c].input_names:
+                valid = [f"{n}.{i}" for n, b in self.blocks.items() for i in b.input_names]
+                raise ValueError(f"wiring: {dst!r} is not an input; inputs are {valid}")
+        sources: dict[str, dict[str, str | None]] = {}
+        for c, comp in self.blocks.items():
+            sources[c] = {}
+            for i in comp.input_names:
+                src = self.wiring.get(f"{c}.{i}")
+                if src is None:
+                    if not comp.has_default_input(i):
+                        raise ValueError(
+                            f"wiring: input '{c}.{i}' is not wired; available signals: "
+                            f"{sorted(known)}"
+                        )
+                elif src not in known:
+                    raise ValueError(
+                        f"wiring['{c}.{i}'] = {src!r} is not a signal; available: {sorted(known)}"
+                    )
+                sources[c][i] = src
+        return sources
+
+    def _output_order(self) -> list[str]:
+        """Topological order of components for output evaluation (Kahn's algorithm)."""
+        deps: dict[str, set[str]] = {}
+        for c, comp in self.blocks.items():
+            deps[c] = set()
+            for i in comp.output_dependencies():
+                src = self._sources[c].get(i)
+                if src in self._output_signals:
+                    deps[c].add(self._output_signals[src])
+        order: list[str] = []
+        ready = [c for c in self.blocks if not deps[c]]
+        while ready:
+            c = ready.pop(0)
+            order.append(c)
+            for d in self.blocks:
+                if c in deps[d]:
+                    deps[d].discard(c)
+                    if not deps[d] and d not in order and d not in ready:
+                        ready.append(d)
+        if len(order) != len(self.blocks):
+            cycle = sorted(set(self.blocks) - set(order))
+            raise ValueError(
+                f"wiring: algebraic loop between the outputs of {cycle}; break it with a "
+                "state (e.g. a filter) or remove the input from `feedthrough`"
+            )
+        return order
+
+    def _history_needs(self) -> tuple[list[StateSlot], float, float]:
+        need: dict[str, float] = {}
+        for c, comp in self.blocks.items():
+            for i, tau in comp.delays.items():
+                if i not in comp.input_names:
+                    raise ValueError(f"{c}.delays: {i!r} is not an input of {c}")
+                src = self._sources[c].get(i)
+                if src not in self._state_signals:
+                    raise ValueError(
+                        f"{c}.delays[{i!r}]: delayed inputs must be wired to a state signal, "
+                        f"got {src!r}"
+                    )
+                if not tau > 0:
+                    raise ValueError(f"{c}.delays[{i!r}] = {tau}: delays must be > 0")
+                need[src] = max(need.get(src, 0.0), float(tau))
+        slots = [self._state_signals[s] for s in need]
+        taus = [
+            float(tau) for comp in self.blocks.values() for tau in comp.delays.values()
+        ]
+        return slots, max(need.values(), default=0.0), min(taus, default=math.inf)
+
+    # ------------------------------------------------------------------ state
+    def initial_state(self, batch: int = 1, *, dtype: torch.dtype = torch.float64,
+                      device: torch.device | str = "cpu",
+                      overrides: Mapping[str, Tensor | float] | None = None) -> Tensor:
+        """Flat initial state ``(batch, N)``; ``overrides`` maps ``"comp.state"`` to values
+        of the per-sample shape or ``(batch, *shape)``."""
+        device = torch.device(device)
+        overrides = dict(overrides or {})
+        unknown = set(overrides) - set(self._state_signals)
+        if unknown:
+            raise ValueError(f"overrides: {sorted(unknown)} are not states; "
+                             f"states are {list(self._state_signals)}")
+        parts = []
+        for c, comp in self.blocks.items():
+            init = comp.initial_state(batch, dtype, device)
+            for k, shape in comp.state_shapes.items():
+                name = f"{c}.{k}"
+                value = overrides.get(name, init[k])
+                value = expand_state(value, batch, shape, name=name, dtype=dtype, device=device)
+                parts.append(value.reshape(batch, -1))
+        if not parts:
+            return torch.zeros(batch, 0, dtype=dtype, device=device)
+        return torch.cat(parts, dim=-1)
+
+    def unpack(self, x: Tensor) -> dict[str, StateDict]:
+        """Per-component views of the flat state ``(..., N)``."""
+        lead = x.shape[:-1]
+        out: dict[str, StateDict] = {c: {} for c in self.blocks}
+        for s in self.slots:
+            out[s.component][s.name] = x[..., s.start:s.stop].reshape(*lead, *s.shape)
+        return out
+
+    # ------------------------------------------------------------------ evaluation
+    def evaluate(self, t: Tensor, x: Tensor, history: Callable | None = None,
+                 *, need_derivative: bool = True) -> tuple[Tensor | None, StateDict]:
+        """One right-hand-side call: ``(dx (B, N), outputs {"comp.out": tensor})``."""
+        states = self.unpack(x)
+        batch = x.shape[0]
+        values: dict[str, Tensor] = {}
+        for s in self.slots:
+            values[s.signal] = states[s.component][s.name]
+        inputs: dict[str, Signals] = {}
+        outputs: StateDict = {}
+        for c in self.order:
+            comp = self.blocks[c]
+            inputs[c] = self._inputs(c, comp, values, history, batch, x)
+            out = comp.outputs(t, states[c], inputs[c])
+            for k, v in out.items():
+                values[f"{c}.{k}"] = v
+                outputs[f"{c}.{k}"] = v
+        if not need_derivative:
+            return None, outputs
+        derivs = []
+        for c, comp in self.blocks.items():
+            if not comp.state_shapes:
+                continue
+            sig = self._inputs(c, comp, values, history, batch, x, full=True)
+            d = comp.derivatives(t, states[c], sig)
+            for k in comp.state_shapes:
+                if k not in d:
+                    raise KeyError(f"{c}.derivatives() returned no derivative for state {k!r}")
+                derivs.append(d[k].reshape(batch, -1))
+        dx = torch.cat(derivs, dim=-1) if derivs else torch.zeros_like(x)
+        return dx, outputs
+
+    def _inputs(self, c: str, comp: Component, values: Mapping[str, Tensor],
+                history: Callable | None, batch: int, x: Tensor, full: bool = False) -> Signals:
+        names = comp.input_names if full else comp.output_dependencies()
+        got = {}
+        for i in names:
+            src = self._sources[c][i]
+            got[i] = (comp.default_input(i, batch, x.dtype, x.device) if src is None
+                      else values[src])
+        hist = None
+        if history is not None and comp.delays:
+            def hist(name: str, tau, _c=c):
+                return history(self._sources[_c][name], tau)
+        return Signals(got, hist)
+
+    def rhs(self, t: Tensor, x: Tensor) -> Tensor:
+        """``dx/dt`` of the flat state, for integrators (``torchdiffeq.odeint(loop.rhs, ...)``)."""
+        dx, _ = self.evaluate(t, x)
+        return dx
+
+    def forward(self, t: Tensor, x: Tensor) -> Tensor:
+        return self.rhs(t, x)
+
+    def locate(self, column: int) -> tuple[str, str, tuple[int, ...]]:
+        """Which ``(component, state, index)`` column ``column`` of the flat state is."""
+        for s in self.slots:
+            if s.start <= column < s.stop:
+                idx = tuple(int(i) for i in torch.unravel_index(
+                    torch.tensor(column - s.start), s.shape)) if s.shape else ()
+                return s.component, s.name, idx
+        raise IndexError(column)

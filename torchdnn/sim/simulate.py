@@ -1,0 +1,374 @@
+"""Batched simulation of a :class:`~torchdnn.sim.loop.ClosedLoop`.
+
+Fixed-step explicit Runge–Kutta (``euler``, ``heun``, ``rk4``) advances in *chunks* of
+``record_every`` steps: one chunk is a pure function of ``(t, x, history)`` which
+``compile=True`` hands to :func:`torch.compile` (the Python work of a chunk then runs
+once, at compile time). Between chunks the simulator records the signals, writes the
+history buffer of delayed signals, checks for divergence and updates the progress bar.
+
+Any other ``method`` (``"dopri5"``, ``"bosh3"``, ...) goes through
+:func:`torchdiffeq.odeint`, record interval by record interval, so that divergence and
+Ctrl-C still keep what was computed.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+
+import torch
+from torch import Tensor
+
+from torchdnn.sim.history import HistoryBuffer, InitialHistory
+from torchdnn.sim.loop import ClosedLoop
+
+#: Butcher tableaux (a, b, c) of the fixed-step methods.
+TABLEAUX: dict[str, tuple[list[list[float]], list[float], list[float]]] = {
+    "euler": ([[]], [1.0], [0.0]),
+    "heun": ([[], [1.0]], [0.5, 0.5], [0.0, 1.0]),
+    "rk4": ([[], [0.5], [0.0, 0.5], [0.0, 0.0, 1.0]], [1 / 6, 1 / 3, 1 / 3, 1 / 6],
+            [0.0, 0.5, 0.5, 1.0]),
+}
+
+
+class SimulationDiverged(RuntimeError):
+    """The state became non-finite or exceeded ``max_abs``.
+
+    ``time``, ``component``, ``variable``, ``index`` and ``sample`` locate the first bad
+    value; ``trajectory`` holds everything recorded up to the last good record.
+    """
+
+    def __init__(self, message: str, *, time: float, component: str, variable: str,
+                 index: tuple[int, ...], sample: int, value: float, trajectory: Trajectory):
+        super().__init__(message)
+        self.time, self.component, self.variable = time, component, variable
+        self.index, self.sample, self.value = index, sample, value
+        self.trajectory = trajectory
+
+
+@dataclass
+class Trajectory:
+    """Recorded signals of a run.
+
+    ``t``: ``(T,)``; ``signals[name]``: ``(T, B, *shape)`` for every state and output
+    signal ``"component.name"``; ``final``: flat loop state ``(B, N)`` at the last step
+    reached; ``status``: ``"ok"``, ``"diverged"`` or ``"interrupted"``.
+    """
+
+    t: Tensor
+    signals: dict[str, Tensor]
+    final: Tensor
+    loop: ClosedLoop
+    status: str = "ok"
+    message: str = ""
+    timings: dict[str, float] = field(default_factory=dict)
+
+    def __getitem__(self, name: str) -> Tensor:
+        try:
+            return self.signals[name]
+        except KeyError:
+            raise KeyError(f"no signal {name!r}; recorded: {sorted(self.signals)}") from None
+
+    def final_state(self) -> dict[str, dict[str, Tensor]]:
+        """States at the end of the run, per component (e.g. learned weights)."""
+        return self.loop.unpack(self.final)
+
+
+def _rk_step(loop: ClosedLoop, tableau, dt: float, t: Tensor, x: Tensor, read) -> Tensor:
+    a, b, c = tableau
+    ks: list[Tensor] = []
+    for i in range(len(b)):
+        xi = x
+        for j, aij in enumerate(a[i]):
+            if aij != 0.0:
+                xi = xi + (dt * aij) * ks[j]
+        ti = t + c[i] * dt
+        hist = None if read is None else (lambda name, tau, _t=ti: read(name, tau, _t))
+        ks.append(loop.evaluate(ti, xi, hist)[0])
+    out = x
+    for bi, k in zip(b, ks, strict=True):
+        out = out + (dt * bi) * k
+    return out
+
+
+def _make_chunk(loop: ClosedLoop, method: str, dt: float, steps: int, with_history: bool,
+                keep_all: bool):
+    tableau = TABLEAUX[method]
+
+    def chunk(t0: Tensor, x: Tensor, hdata: Tensor | None, reader_factory):
+        read = reader_factory(hdata) if with_history else None
+        xs = []
+        for k in range(steps):
+            x = _rk_step(loop, tableau, dt, t0 + k * dt, x, read)
+            if keep_all:
+                xs.append(x)
+        t_end = t0 + steps * dt
+        hist = None if read is None else (lambda name, tau: read(name, tau, t_end))
+        _, outs = loop.evaluate(t_end, x, hist, need_derivative=False)
+        return x, (torch.stack(xs) if keep_all else None), outs
+
+    return chunk
+
+
+class _Recorder:
+    def __init__(self, loop: ClosedLoop):
+        self.loop = loop
+        self.t: list[float] = []
+        self.x: list[Tensor] = []
+        self.outs: list[dict[str, Tensor]] = []
+
+    def add(self, t: float, x: Tensor, outs: Mapping[str, Tensor]) -> None:
+        self.t.append(t)
+        self.x.append(x.detach().clone())
+        self.outs.append({k: v.detach().clone() for k, v in outs.items()})
+
+    def result(self, final: Tensor, status: str, message: str, timings) -> Trajectory:
+        loop = self.loop
+        dtype = final.dtype
+        if self.x:
+            xs = torch.stack(self.x)
+            signals = {s.signal: v for s in loop.slots
+                       for v in [xs[..., s.start:s.stop].reshape(*xs.shape[:2], *s.shape)]}
+            for name in self.outs[0]:
+                signals[name] = torch.stack([o[name] for o in self.outs])
+        else:
+            signals = {}
+        t = torch.tensor(self.t, dtype=dtype)
+        return Trajectory(t, signals, final.detach(), loop, status, message, timings)
+
+
+def _first_bad(x: Tensor, max_abs: float) -> tuple[int, int] | None:
+    bad = ~torch.isfinite(x) | (x.abs() > max_abs)
+    if not bool(bad.any()):
+        return None
+    sample, col = (int(i) for i in torch.nonzero(bad)[0])
+    return sample, col
+
+
+def simulate(
+    loop: ClosedLoop,
+    t_span: tuple[float, float],
+    dt: float,
+    *,
+    method: str = "rk4",
+    batch: int = 1,
+    x0: Tensor | None = None,
+    overrides: Mapping[str, Tensor | float] | None = None,
+    record_every: int = 1,
+    compile: bool = False,
+    progress: bool | None = None,
+    max_abs: float = 1e8,
+    on_divergence: str = "raise",
+    initial_history: InitialHistory | None = None,
+    dtype: torch.dtype = torch.float64,
+    device: torch.device | str = "cpu",
+    rtol: float = 1e-7,
+    atol: float = 1e-9,
+) -> Trajectory:
+    """Integrate ``loop`` over ``t_span`` (s) and record every ``record_every`` steps.
+
+    ``dt`` is the step (fixed-step methods) or the record spacing divided by
+    ``record_every`` (adaptive methods). ``x0`` is a flat initial state ``(B, N)``,
+    otherwise it is built from the components and ``overrides``. ``initial_history``
+    gives delayed state signals before ``t0`` (default: constant). ``on_divergence``:
+    ``"raise"`` a :class:`SimulationDiverged` carrying the partial trajectory, or
+    ``"return"`` the partial trajectory with ``status="diverged"``. Ctrl-C returns the
+    partial trajectory with ``status="interrupted"``.
+    """
+    t0, t1 = (float(v) for v in t_span)
+    if not (math.isfinite(t0) and math.isfinite(t1) and t1 > t0):
+        raise ValueError(f"t_span: expected finite (t0, t1) with t1 > t0, got {t_span}")
+    if not dt > 0:
+        raise ValueError(f"dt: expected > 0, got {dt}")
+    if not (isinstance(record_every, int) and record_every >= 1):
+        raise ValueError(f"record_every: expected an int >= 1, got {record_every!r}")
+    if on_divergence not in ("raise", "return"):
+        raise ValueError(f"on_divergence: expected 'raise' or 'return', got {on_divergence!r}")
+    fixed = method in TABLEAUX
+    if not fixed and loop.history_slots:
+        raise ValueError(f"method={method!r}: loops with delayed signals need a fixed-step "
+                         f"method {sorted(TABLEAUX)}")
+    if x0 is None:
+        x = loop.initial_state(batch, dtype=dtype, device=device, overrides=overrides)
+    else:
+        x = torch.as_tensor(x0, dtype=dtype, device=device)
+        if x.dim() != 2 or x.shape[1] != loop.state_dim:
+            raise ValueError(f"x0: expected shape (B, {loop.state_dim}), got {tuple(x.shape)}")
+    n_steps = int(round((t1 - t0) / dt))
+    if abs(n_steps * dt - (t1 - t0)) > 1e-9 * max(1.0, abs(t1 - t0)):
+        raise ValueError(f"dt={dt}: the horizon {t1 - t0} s is not a whole number of steps")
+    if progress is None:
+        progress = sys.stderr.isatty()
+    if fixed:
+        return _simulate_fixed(loop, x, t0, dt, n_steps, method, record_every, compile,
+                               progress, max_abs, on_divergence, initial_history)
+    return _simulate_adaptive(loop, x, t0, dt, n_steps, method, record_every, progress,
+                              max_abs, on_divergence, rtol, atol)
+
+
+def _chunk_size(loop: ClosedLoop, dt: float, record_every: int) -> int:
+    if not loop.history_slots:
+        return record_every
+    limit = int(math.floor(loop.min_delay / dt + 1e-9))
+    if limit < 1:
+        raise ValueError(
+            f"dt={dt}: the smallest delay {loop.min_delay} s is shorter than one step; "
+            "decrease dt"
+        )
+    return max(k for k in range(1, min(limit, record_every) + 1) if record_every % k == 0)
+
+
+def _progress_bar(total: int, enabled: bool):
+    """tqdm bar shown after 1 s; off a terminal it prints at most every 30 s."""
+    tty = sys.stderr.isatty()
+    return tqdm(total=total, disable=not enabled, unit="step", delay=1.0, leave=False,
+                mininterval=0.1 if tty else 30.0)
+
+
+_COMPILED: dict[tuple, Callable] = {}
+
+
+def _simulate_fixed(loop, x, t0, dt, n_steps, method, record_every, compile, progress,
+                    max_abs, on_divergence, initial_history):
+    history = None
+    reader_factory = None
+    if loop.history_slots:
+        history = HistoryBuffer(loop.history_slots, x, t0, dt, loop.max_delay, initial_history)
+        reader_factory = history.reader
+    k_chunk = _chunk_size(loop, dt, record_every)
+    keep_all = history is not None
+    chunk = _make_chunk(loop, method, dt, k_chunk, history is not None, keep_all)
+    timings: dict[str, float] = {"compile_s": 0.0}
+    if compile:
+        key = (id(loop), method, dt, k_chunk, keep_all, x.shape, x.dtype, x.device)
+        if key not in _COMPILED:
+            _COMPILED[key] = torch.compile(chunk, dynamic=False)
+        run_chunk = _COMPILED[key]
+    else:
+        run_chunk = chunk
+    tt = lambda s: torch.tensor(t0 + s * dt, dtype=x.dtype, device=x.device)  # noqa: E731
+    rec = _Recorder(loop)
+    read0 = None if history is None else history.reader(history.data)
+    _, outs = loop.evaluate(tt(0), x,
+                            None if read0 is None else lambda n, tau: read0(n, tau, tt(0)),
+                            need_derivative=False)
+    rec.add(t0, x, outs)
+    status, message = "ok", ""
+    step = 0
+    bar = _progress_bar(n_steps, progress)
+    start = time.perf_counter()
+    try:
+        with torch.no_grad():
+            while step < n_steps:
+                n = min(k_chunk, n_steps - step)
+                t_start = time.perf_counter()
+                if n == k_chunk:
+                    hdata = None if history is None else history.data
+                    x_new, xs, outs = run_chunk(tt(step), x, hdata, reader_factory)
+                else:  # the last, partial chunk runs eagerly
+                    x_new, xs, outs = _make_chunk(loop, method, dt, n, history is not None,
+                                                  keep_all)(tt(step), x,
+                                                            None if history is None
+                                                            else history.data, reader_factory)
+                if compile and step == 0:
+                    timings["compile_s"] = time.perf_counter() - t_start
+                bad = _first_bad(x_new, max_abs)
+                if bad is not None:
+                    err = _locate_divergence(loop, method, dt, x, step, t0, n, history,
+                                             max_abs, rec, on_divergence)
+                    if on_divergence == "raise":
+                        raise err
+                    return err.trajectory
+                if history is not None:
+                    history.write(xs)
+                x = x_new
+                step += n
+                if step % record_every == 0 or step == n_steps:
+                    rec.add(t0 + step * dt, x, outs)
+                bar.update(n)
+    except KeyboardInterrupt:
+        status, message = "interrupted", f"interrupted at t = {t0 + step * dt:.6g} s"
+    finally:
+        bar.close()
+    timings["run_s"] = time.perf_counter() - start - timings["compile_s"]
+    return rec.result(x, status, message, timings)
+
+
+def _locate_divergence(loop, method, dt, x, step, t0, n, history, max_abs, rec,
+                       on_divergence) -> SimulationDiverged:
+    """Re-run the failing chunk step by step to find the first bad value."""
+    tableau = TABLEAUX[method]
+    read = None if history is None else history.reader(history.data)
+    xk, t_bad = x, t0 + (step + n) * dt
+    sample, col = 0, 0
+    with torch.no_grad():
+        for k in range(n):
+            tk = torch.tensor(t0 + (step + k) * dt, dtype=x.dtype, device=x.device)
+            xk_next = _rk_step(loop, tableau, dt, tk, xk, read)
+            bad = _first_bad(xk_next, max_abs)
+            if bad is not None:
+                sample, col = bad
+                t_bad = t0 + (step + k + 1) * dt
+                value = float(xk_next[sample, col])
+                break
+            xk = xk_next
+        else:  # not reproduced step-wise (should not happen): report the chunk end
+            value = float("nan")
+    comp, var, idx = loop.locate(col)
+    traj = rec.result(xk, "diverged", "", {})
+    msg = (f"simulation diverged at t = {t_bad:.6g} s: {comp}.{var}{list(idx) if idx else ''}"
+           f" = {value:.6g} in sample {sample} (|value| > max_abs={max_abs:g} or non-finite);"
+           f" the last good state is at t = {t_bad - dt:.6g} s")
+    traj.message = msg
+    return SimulationDiverged(msg, time=t_bad, component=comp, variable=var, index=idx,
+                              sample=sample, value=value, trajectory=traj)
+
+
+def _simulate_adaptive(loop, x, t0, dt, n_steps, method, record_every, progress, max_abs,
+                       on_divergence, rtol, atol):
+    import torchdiffeq
+    rec = _Recorder(loop)
+    t_of = lambda s: torch.tensor(t0 + s * dt, dtype=x.dtype, device=x.device)  # noqa: E731
+    _, outs = loop.evaluate(t_of(0), x, need_derivative=False)
+    rec.add(t0, x, outs)
+    status, message, step = "ok", "", 0
+    bar = _progress_bar(n_steps, progress)
+    start = time.perf_counter()
+    try:
+        with torch.no_grad():
+            while step < n_steps:
+                n = min(record_every, n_steps - step)
+                ts = torch.stack([t_of(step), t_of(step + n)])
+                try:
+                    x_new = torchdiffeq.odeint(loop.rhs, x, ts, method=method, rtol=rtol,
+                                               atol=atol)[-1]
+                except AssertionError as exc:  # torchdiffeq: "underflow in dt"
+                    x_new = torch.full_like(x, float("nan"))
+                    message = str(exc)
+                bad = _first_bad(x_new, max_abs)
+                if bad is not None:
+                    sample, col = bad
+                    comp, var, idx = loop.locate(col)
+                    msg = (f"simulation diverged between t = {t0 + step * dt:.6g} s and "
+                           f"{t0 + (step + n) * dt:.6g} s: {comp}.{var}"
+                           f"{list(idx) if idx else ''} in sample {sample} {message}").strip()
+                    traj = rec.result(x, "diverged", msg, {})
+                    err = SimulationDiverged(msg, time=t0 + (step + n) * dt, component=comp,
+                                             variable=var, index=idx, sample=sample,
+                                             value=float(x_new[sample, col]), trajectory=traj)
+                    if on_divergence == "raise":
+                        raise err
+                    return traj
+                x = x_new
+                step += n
+                _, outs = loop.evaluate(t_of(step), x, need_derivative=False)
+                rec.add(t0 + step * dt, x, outs)
+                bar.update(n)
+    except KeyboardInterrupt:
+        status, message = "interrupted", f"interrupted at t = {t0 + step * dt:.6g} s"
+    finally:
+        bar.close()
+    return rec.result(x, status, message, {"run_s": time.perf_counter() - start})
