@@ -25,7 +25,7 @@ def compare_states(t, curves: Mapping[str, object], *, names: Sequence[str] | No
     fig, axes = plt.subplots(n, 1, figsize=(8, 1.9 * n + 0.6), sharex=True, squeeze=False)
     for i in range(n):
         ax = axes[i, 0]
-        for (label, a), style in zip(arrays.items(), list(styles) * 4):
+        for (label, a), style in zip(arrays.items(), list(styles) * 4, strict=False):
             ax.plot(t, a[:, i], style, lw=1.0, label=label)
         ax.set_ylabel(names[i] if names else f"x{i + 1}")
         ax.grid(alpha=0.3)

@@ -46,7 +46,8 @@ class StateSlot:
 class ClosedLoop(nn.Module):
     """Composition of named :class:`Component` s with explicit signal wiring."""
 
-    def __init__(self, components: Mapping[str, Component], wiring: Mapping[str, str] | None = None):
+    def __init__(self, components: Mapping[str, Component],
+                 wiring: Mapping[str, str] | None = None):
         super().__init__()
         if not components:
             raise ValueError("components: expected at least one component")

@@ -223,6 +223,8 @@ def _chunk_size(loop: ClosedLoop, dt: float, record_every: int) -> int:
 
 def _progress_bar(total: int, enabled: bool):
     """tqdm bar shown after 1 s; off a terminal it prints at most every 30 s."""
+    from tqdm.auto import tqdm
+
     tty = sys.stderr.isatty()
     return tqdm(total=total, disable=not enabled, unit="step", delay=1.0, leave=False,
                 mininterval=0.1 if tty else 30.0)
