@@ -1,0 +1,93 @@
+"""Reference models ``x*' = phi(x*, t)`` (book 6.5) as loop components.
+
+Both components expose the reference as ``x`` and its derivative ``phi(x*, t)`` as ``dx``,
+so controllers read ``"ref.x"`` and ``"ref.dx"`` whatever the reference is.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import torch
+from torch import Tensor
+
+from torchdnn.sim.component import Component, Signals, StateDict
+
+
+class ReferenceModel(Component):
+    """Autonomous reference ``x*' = phi(x*, t)`` (book 6.5) with state ``x`` (n,).
+
+    ``phi(t, x) -> (B, n)``. Output ``dx`` = ``phi(t, x*)`` (the derivative the direct
+    linearisation 6.9 needs).
+    """
+
+    output_names = ("dx",)
+    feedthrough = ()
+
+    def __init__(self, phi: Callable[[Tensor, Tensor], Tensor], x0: Sequence[float]):
+        super().__init__()
+        self.phi = phi
+        x0_t = torch.as_tensor(x0, dtype=torch.float64)
+        self.register_buffer("x0", x0_t)
+        self.state_shapes = {"x": (x0_t.shape[-1],)}
+
+    def initial_state(self, batch, dtype, device) -> StateDict:
+        x0 = self.x0.to(dtype=dtype, device=device)
+        return {"x": x0.expand(batch, -1).clone() if x0.dim() == 1 else x0.clone()}
+
+    def outputs(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
+        return {"dx": self.phi(t, state["x"])}
+
+    def derivatives(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
+        return {"x": self.phi(t, state["x"])}
+
+
+def circle_reference(n: int = 3, x0=(1.0, 0.0), held: Sequence[float] = (50.0,)) -> ReferenceModel:
+    """Book 7.6 "circle" (reconstructed, control.md): ``x1*' = x2*``, ``x2*' = -sin(x1*)``;
+    states 3..n are held at ``held`` (x3* = 50 for Lorenz). x*(0) = (x0, held)."""
+    extra = tuple(held)[: n - 2]
+    if len(extra) != n - 2:
+        raise ValueError(f"held: expected {n - 2} values for n={n}, got {held}")
+
+    def phi(t: Tensor, x: Tensor) -> Tensor:
+        out = torch.zeros_like(x)
+        out[..., 0] = x[..., 1]
+        out[..., 1] = -torch.sin(x[..., 0])
+        return out
+
+    return ReferenceModel(phi, tuple(x0) + extra)
+
+
+class SetPointReference(Component):
+    """Set-point schedule with sigmoid-smoothed switches (book 6.5 regulation, 10.21).
+
+    ``x*(t) = v_0 + sum_k sigmoid((t - t_k) / smooth) (v_k - v_{k-1})`` for the switch times
+    ``times[1:]``; ``dx`` is its exact time derivative. ``smooth`` (s) > 0 keeps ``x*``
+    differentiable. ``values``: (K, n).
+    """
+
+    output_names = ("x", "dx")
+    feedthrough = ()
+
+    def __init__(self, times: Sequence[float], values, smooth: float = 0.05):
+        super().__init__()
+        times_t = torch.as_tensor(times, dtype=torch.float64)
+        vals = torch.as_tensor(values, dtype=torch.float64)
+        if vals.dim() != 2 or vals.shape[0] != times_t.shape[0]:
+            raise ValueError(f"values: expected ({len(times_t)}, n), got {tuple(vals.shape)}")
+        if (times_t.diff() <= 0).any():
+            raise ValueError(f"times: expected increasing, got {list(times)}")
+        if not smooth > 0:
+            raise ValueError(f"smooth: expected > 0 s, got {smooth}")
+        self.register_buffer("times", times_t)
+        self.register_buffer("vals", vals)
+        self.smooth = float(smooth)
+
+    def outputs(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
+        times, vals = self.times.to(t.dtype), self.vals.to(t.dtype)
+        jumps = vals[1:] - vals[:-1]
+        w = torch.sigmoid((t - times[1:]) / self.smooth)
+        dw = w * (1 - w) / self.smooth
+        x = vals[0] + (w.unsqueeze(-1) * jumps).sum(0)
+        dx = (dw.unsqueeze(-1) * jumps).sum(0)
+        return {"x": x.unsqueeze(0), "dx": dx.unsqueeze(0)}

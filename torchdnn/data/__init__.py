@@ -1,0 +1,1 @@
+"""Datasets from simulated plants: recipes, generation, trajectory windows."""

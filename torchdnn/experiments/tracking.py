@@ -1,0 +1,388 @@
+"""Neuro trajectory tracking of the chaotic plants (book ch. 6, ch. 7 Exp. 1.2, 1.3, 2.2, 3.2).
+
+Controller (book 6.8-6.9, ch. 7): identifier ``x_hat' = A x_hat + W1 sigma(x_hat) + B u``
+(A = -8 I, x_hat(0) = (1, -5, 0)), weights by the sliding-mode law (ch. 7, P = 20 I,
+tau = 0.01 s; default) or the Riccati gradient law; ``u = B^+ (v1 + u2)`` with
+``v1 = phi(x*, t) - A x* - W1 sigma(x_hat)`` and a compensator ``u2``. Baselines that do
+not use the identifier: PID (model-free) and LQR on the plant's linearisation with the
+model feedforward (model-based).
+"""
+
+from __future__ import annotations
+
+import torch
+
+from torchdnn.control.baselines import LQRController, PIDController
+from torchdnn.control.compensators import (
+    DerivativeEstimateCompensator,
+    ExactCompensator,
+    LocalOptimalCompensator,
+    PlantDrift,
+    SlidingModeCompensator,
+)
+from torchdnn.control.linearization import CompensatedInput, DirectLinearization, InputAverage
+from torchdnn.control.performance import PerformanceIndex
+from torchdnn.control.qp import box_constraints
+from torchdnn.control.reference import SetPointReference, circle_reference
+from torchdnn.experiments.base import ExperimentResult, RunContext, experiment
+from torchdnn.experiments.plotting import compare_states, phase_portrait, plot_signals
+from torchdnn.identifiers.dnn import DNNIdentifier
+from torchdnn.laws.riccati import RiccatiLaw
+from torchdnn.plants import Chua, Duffing, Lorenz
+from torchdnn.sim import ClosedLoop, simulate
+
+LAMBDA_CH7 = (0.84, 0.74, 0.84)  # book ch. 7 (as printed)
+
+
+def neuro_tracking_loop(plant, ref, *, A: float = -8.0, x_hat0=None, law: str = "sliding",
+                        law_P: float = 20.0, tau: float = 0.01, law_boundary: float = 0.0,
+                        K1: float = 5000.0, compensator: str = "local-optimal",
+                        R: float = 0.3, Lambda=LAMBDA_CH7, Q: float = 1.0, gain: float = 1.0,
+                        k_sliding: float = 10.0, boundary: float = 0.0,
+                        u_bounds: tuple[float, float] | None = None, Rc: float = 0.3
+                        ) -> ClosedLoop:
+    """Plant + reference (outputs/states ``x``, ``dx``) + identifier + law + controller.
+
+    ``compensator``: ``"none"``, ``"exact"``, ``"sliding"``, ``"derivative"``,
+    ``"local-optimal"``; ``u_bounds = (lo, hi)``: the local-optimal QP with the box
+    constraint ``lo <= u1 + u2 <= hi`` (A0 = [I; -I]).
+    """
+    n, m = plant.n, plant.m
+    B = torch.eye(n, m, dtype=torch.float64)
+    if m < n:  # single input on the last state (Duffing)
+        B = torch.zeros(n, m, dtype=torch.float64)
+        B[-1, 0] = 1.0
+    dnn = DNNIdentifier(n, m, A=A, x_hat0=x_hat0 if x_hat0 is not None else torch.zeros(n),
+                        input_matrix=B)
+    comps = {"plant": plant, "ref": ref, "dnn": dnn}
+    rx = "ref.x"
+    w = {"dnn.W1": "law.W1", "dnn.u": "ctl.u", "law.x_hat": "dnn.x_hat", "law.x": "plant.x",
+         "lin.x_hat": "dnn.x_hat", "lin.W1": "law.W1", "lin.x_ref": rx, "lin.dx_ref": "ref.dx",
+         "ctl.u1": "lin.u1", "ctl.G_pinv": "lin.G_pinv", "plant.u": "ctl.u",
+         "perf.x": "plant.x", "perf.x_ref": rx, "perf.u": "ctl.u"}
+    if law == "sliding":
+        from torchdnn.laws.sliding_mode import SlidingModeLaw
+
+        comps["law"] = SlidingModeLaw(dnn, P=law_P, tau=tau, boundary_layer=law_boundary)
+        comps["avg"] = InputAverage(m, tau)
+        w |= {"law.u": "avg.u_avg", "avg.u": "ctl.u", "avg.U": "avg.U"}
+    elif law == "riccati":
+        comps["law"] = RiccatiLaw(dnn, K1=K1, P=1.0)
+        w["law.u"] = "ctl.u"
+    else:
+        raise ValueError(f"law: expected 'sliding' or 'riccati', got {law!r}")
+    comps["lin"] = DirectLinearization(dnn)
+    Am = A * torch.eye(n, dtype=torch.float64)
+    if compensator == "exact":
+        comps["drift"] = PlantDrift(plant)
+        comps["comp"] = ExactCompensator(dnn)
+        w |= {"drift.x": "plant.x", "comp.x": "plant.x", "comp.x_hat": "dnn.x_hat",
+              "comp.dx": "drift.dx", "comp.W1": "law.W1"}
+    elif compensator == "sliding":
+        comps["comp"] = SlidingModeCompensator(Am, k_sliding, boundary=boundary)
+        w |= {"comp.x": "plant.x", "comp.x_ref": rx}
+    elif compensator == "derivative":
+        comps["comp"] = DerivativeEstimateCompensator(Am, tau)
+        w |= {"comp.x": "plant.x", "comp.x_hat": "dnn.x_hat"}
+    elif compensator == "local-optimal":
+        lam = torch.as_tensor(Lambda, dtype=torch.float64)[:n] if not isinstance(
+            Lambda, float) else Lambda
+        kw = {}
+        if u_bounds is not None:
+            kw["A0"], kw["B0"] = box_constraints(u_bounds[0], u_bounds[1], n)
+            w["comp.u1"] = "lin.v1"
+        comps["comp"] = LocalOptimalCompensator(R=R, A=Am, Lambda=lam, Q=Q, gain=gain, **kw)
+        w |= {"comp.x": "plant.x", "comp.x_ref": rx}
+    elif compensator != "none":
+        raise ValueError(f"compensator: unknown {compensator!r}")
+    if compensator != "none":
+        w["ctl.u2"] = "comp.u2"
+    comps["ctl"] = CompensatedInput()
+    comps["perf"] = PerformanceIndex(n, m, Qc=1.0, Rc=Rc)
+    return ClosedLoop(comps, w)
+
+
+def baseline_loop(plant, ref, kind: str, *, x_op=None, Kp: float = 20.0, Ki: float = 50.0,
+                  Kd: float = 0.0, Rc: float = 0.3, lqr_Q: float = 100.0, lqr_R: float = 1.0
+                  ) -> ClosedLoop:
+    """Plant + reference + a baseline (``"pid"`` or ``"lqr"``) + performance index."""
+    n, m = plant.n, plant.m
+    B = None
+    if m < n:
+        B = torch.zeros(n, m, dtype=torch.float64)
+        B[-1, 0] = 1.0
+    if kind == "pid":
+        ctl = PIDController(n, Kp=Kp, Ki=Ki, Kd=Kd, input_matrix=B)
+        w = {"ctl.x": "plant.x", "ctl.x_ref": "ref.x"}
+    elif kind == "lqr":
+        ctl = LQRController(plant, x_op, Q=lqr_Q, R=lqr_R)
+        w = {"ctl.x": "plant.x", "ctl.x_ref": "ref.x", "ctl.dx_ref": "ref.dx"}
+    else:
+        raise ValueError(f"baseline: expected 'pid' or 'lqr', got {kind!r}")
+    w |= {"plant.u": "ctl.u", "perf.x": "plant.x", "perf.x_ref": "ref.x", "perf.u": "ctl.u"}
+    return ClosedLoop({"plant": plant, "ref": ref, "ctl": ctl,
+                       "perf": PerformanceIndex(n, m, Qc=1.0, Rc=Rc)}, w)
+
+
+def _run(loop, cfg, ctx):
+    loop = loop.to(ctx.dtype)
+    return simulate(loop, (0.0, cfg["t_end"]), cfg["dt"], method=cfg["method"],
+                    record_every=cfg["record_every"], progress=ctx.progress, dtype=ctx.dtype,
+                    device=ctx.device, on_divergence="return")
+
+
+def _signals(tr):
+    x, u = tr["plant.x"][:, 0], tr["ctl.u"][:, 0]
+    xr = tr["ref.x"][:, 0].expand_as(x)
+    return x, xr, u
+
+
+def _window_error(t, x, xr, t0, t1):
+    sel = (t >= t0) & (t <= t1)
+    return float((x - xr)[sel].norm(dim=-1).max())
+
+
+def _rms(t, v, t0):
+    return float(v[t >= t0].pow(2).sum(-1).mean().sqrt())
+
+
+def _tv(u):
+    return float(u.diff(dim=0).abs().sum())
+
+
+def _controller_kwargs(cfg):
+    keys = ("A", "law", "law_P", "tau", "law_boundary", "K1", "R", "Q", "gain")
+    return {k: cfg[k] for k in keys if k in cfg}
+
+
+NEURO_DEFAULTS = {"dt": 2e-3, "method": "heun", "record_every": 5, "A": -8.0,
+                  "law": "sliding", "law_P": 20.0, "tau": 0.01, "law_boundary": 0.0,
+                  "K1": 5000.0, "R": 0.3, "Q": 1.0, "gain": 1.0, "baselines": True}
+
+
+# ---------------------------------------------------------------------------- Exp. 1.2
+@experiment("lorenz-regulation",
+            help="book Exp. 1.2: neuro local-optimal regulation of Lorenz to two set points",
+            defaults={"t_end": 10.0, "t_switch": 4.8, "set1": [11.0, 11.0, 45.0],
+                      "set2": [8.5, 8.5, 28.0], "x0": [10.0, 10.0, 10.0],
+                      "x_hat0": [1.0, -5.0, 0.0], "smooth": 0.05, "settle": 1.0,
+                      **NEURO_DEFAULTS})
+def lorenz_regulation(cfg: dict, ctx: RunContext) -> ExperimentResult:
+    def ref():
+        return SetPointReference([0.0, cfg["t_switch"]], [cfg["set1"], cfg["set2"]],
+                                 smooth=cfg["smooth"])
+
+    runs = {"neuro": neuro_tracking_loop(Lorenz(x0=cfg["x0"]), ref(), x_hat0=cfg["x_hat0"],
+                                         **_controller_kwargs(cfg))}
+    if cfg["baselines"]:
+        runs["pid"] = baseline_loop(Lorenz(x0=cfg["x0"]), ref(), "pid")
+        runs["lqr"] = baseline_loop(Lorenz(x0=cfg["x0"]), ref(), "lqr", x_op=cfg["set1"])
+    ts, t_end = cfg["t_switch"], cfg["t_end"]
+    metrics, curves, inputs, status, msg = {}, {}, {}, "ok", ""
+    trs = {}
+    for name, loop in runs.items():
+        tr = _run(loop, cfg, ctx)
+        trs[name] = tr
+        t = tr.t
+        x, xr, u = _signals(tr)
+        metrics[f"{name}_settling_error_set1"] = _window_error(t, x, xr, cfg["settle"],
+                                                               ts - 0.2)
+        metrics[f"{name}_settling_error_set2"] = _window_error(t, x, xr, ts + cfg["settle"],
+                                                               t_end)
+        metrics[f"{name}_peak_input"] = float(u.abs().max())
+        metrics[f"{name}_peak_input_after_1s"] = float(u[t >= 1.0].abs().max())
+        metrics[f"{name}_J_D"] = float(tr["perf.J_D"][-1, 0])
+        metrics[f"{name}_J_u"] = float(tr["perf.J_u"][-1, 0])
+        metrics[f"{name}_input_tv"] = _tv(u)
+        curves[name] = x
+        inputs[name] = u
+        if tr.status != "ok":
+            status, msg = tr.status, f"{name}: {tr.message}"
+    tr = trs["neuro"]
+    t = tr.t
+    x, xr, u = _signals(tr)
+    figures = {
+        "states": compare_states(t, {"reference": xr, **curves},
+                                 title="Lorenz regulation (book fig. 7.6-7.8)"),
+        "phase": phase_portrait({"neuro": x[:, [0, 2]]}, labels=("x1", "x3"),
+                                title="phase trajectory (book fig. 7.9)"),
+        "inputs": plot_signals(t, {"u": u}, ylabel="u", title="neuro control inputs"),
+        "error": plot_signals(t, {k: (c - xr).norm(dim=-1) for k, c in curves.items()},
+                              ylabel="|x - x*|", logy=True, title="regulation error"),
+    }
+    return ExperimentResult(
+        trajectory={"t": t, "x": x, "u": u, "x_ref": xr, "x_hat": tr["dnn.x_hat"][:, 0],
+                    "W1": tr["law.W1"][:, 0], "J_D": tr["perf.J_D"][:, 0]},
+        metrics=metrics, figures=figures, status=status, message=msg,
+        notes=_notes(cfg, "set points smoothed by sigmoids of time constant `smooth` s "
+                     "(book 10.21); settling error = max |x - x*| over [settle, t_switch - "
+                     "0.2] and [t_switch + settle, t_end]"),
+    )
+
+
+def _notes(cfg, extra=""):
+    return {
+        "identifier": "x_hat' = A x_hat + W1 sigma(x_hat) + B u (ch. 7), A = -8 I, "
+                      "sigma = 2/(1+exp(-2x)) - 0.5",
+        "law": "sliding-mode law (ch. 7, P = 20 I, tau = 0.01), fed the input moving "
+               "average (U_t - U_{t-tau})/tau to match its derivative estimate and break the "
+               "algebraic loop" if cfg.get("law") == "sliding" else
+               f"Riccati gradient law, K1 = {cfg.get('K1')}, P = I",
+        "u2": "local optimal -gain R^-1 P D*, P from A^T P + P A + P Lambda P + Q = 0 with "
+              "Lambda = diag(0.84, 0.74, 0.84), Q = I, R = 0.3 I; gain = 1 (true minimiser; "
+              "book prints 2)",
+        "baselines": "PID Kp = 20, Ki = 50 (model-free); LQR on the Jacobian at the first "
+                     "set point / reference start, Q = 100 I, R = I, plus model feedforward "
+                     "(model-based: knows f)",
+        "extra": extra,
+    }
+
+
+# ---------------------------------------------------------------------------- Exp. 1.3
+def _tracking_experiment(cfg, ctx, make_plant, ref_fn, title, names=None):
+    runs = {"neuro": neuro_tracking_loop(make_plant(), ref_fn(), x_hat0=cfg["x_hat0"],
+                                         **_controller_kwargs(cfg))}
+    if cfg["baselines"]:
+        runs["pid"] = baseline_loop(make_plant(), ref_fn(), "pid")
+        x_op = ref_fn().x0.tolist()
+        runs["lqr"] = baseline_loop(make_plant(), ref_fn(), "lqr", x_op=x_op)
+    metrics, curves, status, msg, trs = {}, {}, "ok", "", {}
+    for name, loop in runs.items():
+        tr = _run(loop, cfg, ctx)
+        trs[name] = tr
+        t = tr.t
+        x, xr, u = _signals(tr)
+        e = x - xr
+        metrics[f"{name}_rms_error_after_transient"] = _rms(t, e, cfg["transient"])
+        metrics[f"{name}_max_error_after_transient"] = float(
+            e[t >= cfg["transient"]].norm(dim=-1).max())
+        metrics[f"{name}_input_rms"] = _rms(t, u, cfg["transient"])
+        metrics[f"{name}_peak_input"] = float(u.abs().max())
+        metrics[f"{name}_input_tv"] = _tv(u)
+        metrics[f"{name}_J_D"] = float(tr["perf.J_D"][-1, 0])
+        curves[name] = x
+        if tr.status != "ok":
+            status, msg = tr.status, f"{name}: {tr.message}"
+    tr = trs["neuro"]
+    t = tr.t
+    x, xr, u = _signals(tr)
+    figures = {
+        "states": compare_states(t, {"reference": xr, **curves}, names=names, title=title),
+        "phase": phase_portrait({"reference": xr, "neuro": x}, title="phase portrait (x1, x2)"),
+        "inputs": plot_signals(t, {"u": u}, ylabel="u", title="neuro control inputs"),
+        "error": plot_signals(t, {k: (c - xr).norm(dim=-1) for k, c in curves.items()},
+                              ylabel="|x - x*|", logy=True, title="tracking error"),
+    }
+    return ExperimentResult(
+        trajectory={"t": t, "x": x, "u": u, "x_ref": xr, "x_hat": tr["dnn.x_hat"][:, 0],
+                    "W1": tr["law.W1"][:, 0], "J_D": tr["perf.J_D"][:, 0]},
+        metrics=metrics, figures=figures, status=status, message=msg,
+        notes=_notes(cfg, "reference 'circle' x1*' = x2*, x2*' = -sin(x1*), x*(0) = (1, 0) "
+                     "(reconstructed, control.md); errors after `transient` s"),
+    )
+
+
+TRACK_DEFAULTS = {"t_end": 10.0, "transient": 1.0, **NEURO_DEFAULTS}
+
+
+@experiment("lorenz-tracking",
+            help="book Exp. 1.3: neuro tracking of the circular reference by Lorenz, x3* = 50",
+            defaults={"x0": [10.0, 10.0, 10.0], "x_hat0": [1.0, -5.0, 0.0], "x3_ref": 50.0,
+                      **TRACK_DEFAULTS})
+def lorenz_tracking(cfg: dict, ctx: RunContext) -> ExperimentResult:
+    return _tracking_experiment(
+        cfg, ctx, lambda: Lorenz(x0=cfg["x0"]),
+        lambda: circle_reference(3, held=(cfg["x3_ref"],)),
+        "Lorenz tracking of the circle (book fig. 7.10-7.13)")
+
+
+@experiment("duffing-tracking",
+            help="book Exp. 2.2: neuro tracking of the circle by the Duffing oscillator",
+            defaults={"x0": [1.0, 1.0], "x_hat0": [1.0, -5.0], **TRACK_DEFAULTS})
+def duffing_tracking(cfg: dict, ctx: RunContext) -> ExperimentResult:
+    return _tracking_experiment(cfg, ctx, lambda: Duffing(x0=cfg["x0"]),
+                                lambda: circle_reference(2, held=()),
+                                "Duffing tracking (book fig. 7.17-7.18)")
+
+
+@experiment("chua-tracking",
+            help="book Exp. 3.2: neuro tracking of the circle by Chua's circuit, x3* = 0",
+            defaults={"x0": [0.1, 0.1, 0.1], "x_hat0": [1.0, -5.0, 0.0], "x3_ref": 0.0,
+                      **TRACK_DEFAULTS})
+def chua_tracking(cfg: dict, ctx: RunContext) -> ExperimentResult:
+    return _tracking_experiment(cfg, ctx, lambda: Chua(x0=cfg["x0"]),
+                                lambda: circle_reference(3, held=(cfg["x3_ref"],)),
+                                "Chua tracking (book fig. 7.22-7.23)")
+
+
+# ---------------------------------------------------------------------------- compensators
+@experiment("tracking-compensators",
+            help="book 6.1: the four compensators u2 (+ input-constrained local optimal) "
+                 "on Lorenz tracking the circle, same identifier",
+            defaults={"x0": [10.0, 10.0, 10.0], "x_hat0": [1.0, -5.0, 0.0], "x3_ref": 50.0,
+                      "k_sliding": 2.0, "boundary": 0.0, "u_max": 400.0,
+                      **{**TRACK_DEFAULTS, "t_end": 6.0}})
+def tracking_compensators(cfg: dict, ctx: RunContext) -> ExperimentResult:
+    variants = {"none": {"compensator": "none"}, "exact": {"compensator": "exact"},
+                "sliding": {"compensator": "sliding", "k_sliding": cfg["k_sliding"],
+                            "boundary": cfg["boundary"]},
+                "derivative": {"compensator": "derivative"},
+                "local-optimal": {"compensator": "local-optimal"},
+                "local-optimal-constrained": {"compensator": "local-optimal",
+                                              "u_bounds": (-cfg["u_max"], cfg["u_max"])}}
+    metrics, curves, inputs, errors, status, msg = {}, {}, {}, {}, "ok", ""
+    t = None
+    for name, kw in variants.items():
+        loop = neuro_tracking_loop(Lorenz(x0=cfg["x0"]),
+                                   circle_reference(3, held=(cfg["x3_ref"],)),
+                                   x_hat0=cfg["x_hat0"], **_controller_kwargs(cfg), **kw)
+        tr = _run(loop, cfg, ctx)
+        t = tr.t
+        x, xr, u = _signals(tr)
+        e = x - xr
+        metrics[f"{name}_rms_error_after_transient"] = _rms(t, e, cfg["transient"])
+        metrics[f"{name}_input_energy"] = float(tr["perf.int_u"][-1, 0] / 0.3)  # int |u|^2
+        metrics[f"{name}_chattering_tv"] = _tv(u[t >= cfg["transient"]])
+        metrics[f"{name}_peak_input"] = float(u.abs().max())
+        curves[name], inputs[name], errors[name] = x, u, e.norm(dim=-1)
+        if tr.status != "ok":
+            status, msg = tr.status, f"{name}: {tr.message}"
+    figures = {
+        "errors": plot_signals(t, errors, ylabel="|x - x*|", logy=True,
+                               title="tracking error per compensator"),
+        "inputs_u2": plot_signals(t, {k: v[:, 1] for k, v in inputs.items()}, ylabel="u_2",
+                                  title="second input per compensator"),
+        "states": compare_states(t, {"reference": xr, **{k: curves[k] for k in
+                                                         ("exact", "sliding", "local-optimal")}},
+                                 title="states (reference vs compensators)"),
+        "table": _bar_table(metrics, list(variants)),
+    }
+    return ExperimentResult(
+        trajectory={"t": t, "x": curves["local-optimal"], "u": inputs["local-optimal"],
+                    "x_ref": xr, **{f"u_{k}": v for k, v in inputs.items()}},
+        metrics=metrics, figures=figures, status=status, message=msg,
+        notes=_notes(cfg, "compensators: exact (6.11) with the drift f(x, 0) measured; "
+                     "sliding -k P^-1 sign(D*) (6.16), A^T P + P A = -I; derivative estimate "
+                     "(6.18) over tau = 0.01 s; local optimal (6.28); constrained: |u1 + u2|_i "
+                     "<= u_max by projected gradient; input energy = int |u|^2 dt; "
+                     "chattering = total variation of u after the transient"),
+    )
+
+
+def _bar_table(metrics, names):
+    import matplotlib.pyplot as plt
+
+    keys = ("rms_error_after_transient", "input_energy", "chattering_tv")
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.5))
+    for ax, k in zip(axes, keys, strict=True):
+        vals = [max(metrics[f"{n}_{k}"], 1e-12) for n in names]
+        ax.bar(range(len(names)), vals)
+        ax.set_xticks(range(len(names)), names, rotation=40, ha="right", fontsize=7)
+        ax.set_yscale("log")
+        ax.set_title(k, fontsize=9)
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+__all__ = ["neuro_tracking_loop", "baseline_loop"]

@@ -1,0 +1,171 @@
+"""Multilayer differential neural network (book 6.36 without observer terms; Yu & Poznyak).
+
+    x_hat' = A x_hat + W1 sigma(V1 z) + W2 phi(V2 z) u,
+
+``z = x_hat`` (parallel) or the measured ``x`` (series-parallel).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from torchdnn.identifiers.activations import Sigmoid, make_activation
+from torchdnn.identifiers.dnn import _apply, as_matrix, check_hurwitz, weight_shape_error
+from torchdnn.sim.component import Component, Signals, StateDict
+
+WEIGHTS = ("W1", "V1", "W2", "V2")
+
+
+class MultilayerDNN(Component):
+    """Two-layer DNN identifier, conventions as :class:`~torchdnn.identifiers.dnn.DNNIdentifier`.
+
+    Shapes: ``A`` (n, n) Hurwitz; hidden layer ``V1`` (k, n), output layer ``W1`` (n, k),
+    ``sigma`` elementwise on ``V1 z`` (k,). Input term by ``input_mode``:
+
+    * ``"phi"``: ``W2 (phi(V2 z) * u)``, i.e. ``phi(.) = diag(phi_j)`` as in book 6.2,
+      ``V2`` (m, n), ``W2`` (n, m);
+    * ``"direct"``: ``B u`` with known ``input_matrix`` (n, m), default identity;
+    * ``"none"``.
+
+    Defaults: ``V1 = I`` (k = n) so that ``V1 = I`` reduces to the single-layer DNN,
+    ``W1 = 0``, ``W2 = I``, ``V2 = I``. State ``x_hat`` (n,); inputs ``x``
+    (series-parallel), ``u``, and the weights ``W1, V1 (, W2, V2)`` as per-sample loop
+    signals (B, ...) from a learning law; unwired weights fall back to the parameters.
+    """
+
+    def __init__(self, n: int, m: int = 0, *, k: int | None = None, A=-1.0,
+                 sigma: nn.Module | str | dict | None = None,
+                 phi: nn.Module | str | dict | None = None, input_mode: str = "direct",
+                 input_matrix=None, series_parallel: bool = False, W1=None, V1=None,
+                 W2=None, V2=None, x_hat0=None):
+        super().__init__()
+        if n < 1:
+            raise ValueError(f"n: expected >= 1, got {n}")
+        k = n if k is None else int(k)
+        if k < 1:
+            raise ValueError(f"k: expected >= 1 hidden units, got {k}")
+        if input_mode not in ("phi", "direct", "none"):
+            raise ValueError(f"input_mode: expected 'phi', 'direct' or 'none', got {input_mode!r}")
+        if input_mode == "none":
+            m = 0
+        if input_mode != "none" and m < 1:
+            raise ValueError(f"m: input_mode={input_mode!r} needs m >= 1 inputs")
+        self.n, self.m, self.k = n, m, k
+        self.input_mode, self.series_parallel = input_mode, series_parallel
+        A_ = as_matrix("A", A, n)
+        check_hurwitz("A", A_)
+        self.register_buffer("A", A_)
+        self.sigma = make_activation(sigma if sigma is not None else Sigmoid())
+        self.phi = make_activation(phi if phi is not None else Sigmoid(0.2, 0.2, 0.05))
+        self.W1 = nn.Parameter(_weight("W1", W1, (n, k)))
+        self.V1 = nn.Parameter(_weight("V1", V1, (k, n), eye=True))
+        self.W2 = self.V2 = None
+        if input_mode == "phi":
+            self.W2 = nn.Parameter(_weight("W2", W2, (n, m), eye=True))
+            self.V2 = nn.Parameter(_weight("V2", V2, (m, n), eye=True))
+        if input_mode == "direct":
+            B = torch.eye(n, m, dtype=torch.float64) if input_matrix is None else \
+                torch.as_tensor(input_matrix, dtype=torch.float64)
+            if B.shape != (n, m):
+                raise weight_shape_error("input_matrix", (n, m), B.shape)
+            self.register_buffer("B", B)
+        x_hat0 = torch.zeros(n) if x_hat0 is None else torch.as_tensor(x_hat0)
+        if x_hat0.shape[-1:] != (n,):
+            raise weight_shape_error("x_hat0", (n,), x_hat0.shape)
+        self.register_buffer("x_hat0", x_hat0.to(torch.float64))
+        self.state_shapes = {"x_hat": (n,)}
+        names = (["x"] if series_parallel else []) + (["u"] if m else [])
+        self.input_names = tuple(names + list(self.weight_names))
+        self.feedthrough = ()
+
+    @property
+    def weight_names(self) -> tuple[str, ...]:
+        return WEIGHTS if self.input_mode == "phi" else WEIGHTS[:2]
+
+    def weight_shapes(self) -> dict[str, tuple[int, ...]]:
+        return {k: tuple(getattr(self, k).shape) for k in self.weight_names}
+
+    def _z(self, x_hat: Tensor, x: Tensor | None) -> Tensor:
+        if self.series_parallel:
+            if x is None:
+                raise ValueError("x: a series-parallel identifier needs the plant state")
+            return x
+        return x_hat
+
+    # -- pieces the learning laws reuse ------------------------------------------------
+    def hidden(self, x_hat: Tensor, x: Tensor | None = None, V1: Tensor | None = None) -> Tensor:
+        """``V1 z`` (B, k)."""
+        return _apply(self.V1 if V1 is None else V1, self._z(x_hat, x))
+
+    def features(self, x_hat: Tensor, x: Tensor | None = None,
+                 V1: Tensor | None = None) -> Tensor:
+        """``sigma(V1 z)`` (B, k)."""
+        return self.sigma(self.hidden(x_hat, x, V1))
+
+    def input_hidden(self, x_hat: Tensor, x: Tensor | None = None,
+                     V2: Tensor | None = None) -> Tensor:
+        """``V2 z`` (B, m)."""
+        return _apply(self.V2 if V2 is None else V2, self._z(x_hat, x))
+
+    def input_features(self, x_hat: Tensor, u: Tensor, x: Tensor | None = None,
+                       V2: Tensor | None = None) -> Tensor:
+        """``phi(V2 z) * u`` (B, m) for ``input_mode='phi'``."""
+        return self.phi(self.input_hidden(x_hat, x, V2)) * u
+
+    def vector_field(self, x_hat: Tensor, u: Tensor | None = None, x: Tensor | None = None,
+                     W1: Tensor | None = None, V1: Tensor | None = None,
+                     W2: Tensor | None = None, V2: Tensor | None = None) -> Tensor:
+        """``x_hat'`` (B, n); weights shared (2-d) or per sample (B, ., .)."""
+        W1 = self.W1 if W1 is None else W1
+        out = x_hat @ self.A.to(x_hat.dtype).T + _apply(W1, self.features(x_hat, x, V1))
+        if self.input_mode == "phi":
+            W2 = self.W2 if W2 is None else W2
+            out = out + _apply(W2, self.input_features(x_hat, u, x, V2))
+        elif self.input_mode == "direct":
+            out = out + u @ self.B.to(u.dtype).T
+        return out
+
+    def forward(self, x_hat: Tensor, u: Tensor | None = None, x: Tensor | None = None) -> Tensor:
+        return self.vector_field(x_hat, u, x)
+
+    # -- Component ---------------------------------------------------------------------
+    def initial_state(self, batch, dtype, device) -> StateDict:
+        x0 = self.x_hat0.to(dtype=dtype, device=device)
+        return {"x_hat": x0.expand(batch, self.n).clone() if x0.dim() == 1 else x0.clone()}
+
+    def has_default_input(self, name: str) -> bool:
+        return name == "u" or name in WEIGHTS
+
+    def default_input(self, name, batch, dtype, device) -> Tensor:
+        if name == "u":
+            return torch.zeros(batch, self.m, dtype=dtype, device=device)
+        return getattr(self, name).to(dtype=dtype, device=device)
+
+    def derivatives(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
+        return {"x_hat": self.vector_field(
+            state["x_hat"], inputs.get("u"), inputs.get("x"), inputs["W1"], inputs["V1"],
+            inputs.get("W2"), inputs.get("V2"))}
+
+    @torch.no_grad()
+    def load_weights(self, weights: dict[str, Tensor], sample: int = 0) -> None:
+        """Copy learned weights ((., .) or batched (B, ., .)) into the parameters."""
+        for name, value in weights.items():
+            param = getattr(self, name, None) if name in WEIGHTS else None
+            if not isinstance(param, nn.Parameter):
+                raise ValueError(f"weights: {name!r} is not a weight of this identifier")
+            value = torch.as_tensor(value)
+            v = value[sample] if value.dim() == param.dim() + 1 else value
+            if v.shape != param.shape:
+                raise weight_shape_error(name, tuple(param.shape), v.shape)
+            param.copy_(v.to(param.dtype))
+
+
+def _weight(name: str, value, shape: tuple[int, int], eye: bool = False) -> Tensor:
+    if value is None:
+        return torch.eye(*shape, dtype=torch.float64) if eye else \
+            torch.zeros(shape, dtype=torch.float64)
+    v = torch.as_tensor(value, dtype=torch.float64)
+    if v.shape != shape:
+        raise weight_shape_error(name, shape, v.shape)
+    return v.clone()

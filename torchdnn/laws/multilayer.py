@@ -1,0 +1,145 @@
+r"""Backpropagation-like learning law of the multilayer DNN (book 6.45 specialised to full
+state measurement; Yu & Poznyak).
+
+Identifier ``x_hat' = A x_hat + W1 s(V1 z) + W2 (p(V2 z) * u)``, exact plant
+``x' = A x + W1* s(V1* x) + W2* (p(V2* x) * u)``, ``D = x_hat - x``, tildes
+``W~ = W - W*``, ``V~ = V - V*``, ``z = x_hat`` (parallel) or ``x`` (series-parallel).
+
+Derivation. First-order expansion (Taylor in the hidden weights), with
+``Ds = diag(s'(V1 z))``: ``s(V1 z) = s(V1* z) + Ds V~1 z + nu1``. Then
+
+    W1 s(V1 z) - W1* s(V1* x)
+      = W~1 s(V1 z) + W1* Ds V~1 z + W1* [s(V1* z) - s(V1* x)] + W1* nu1
+      = W~1 s(V1 z) + W1 Ds V~1 z + W1* s~ + nu,
+
+where ``W1* Ds V~1 z = W1 Ds V~1 z - W~1 Ds V~1 z`` and the second-order terms are
+collected in ``nu``; ``s~ = s(V1* z) - s(V1* x)`` vanishes for series-parallel ``z = x``.
+The input channel gives the same with ``Dp = diag(p'(V2 z) * u)``. So
+
+    D' = A D + W~1 s + W1 Ds V~1 z + W~2 (p u) + W2 Dp V~2 z + W1* s~ + (..) + nu.
+
+For ``V = D^T P D + sum_i tr(W~_i^T W~_i)/K_i + sum_i tr(V~_i^T V~_i)/L_i``,
+
+    V' = D^T (A^T P + P A) D + 2 D^T P (W1* s~ + ... + nu)
+         + 2 tr(W~1^T [P D s^T + W1'/K1]) + 2 tr(V~1^T [Ds W1^T P D z^T + V1'/L1])
+         + (same for W2, V2),
+
+using ``D^T P M y = tr(M^T P D y^T)``. Cancelling the cross terms gives the law
+
+    W1' = -K1 P D s(V1 z)^T,              V1' = -L1 Ds W1^T P D z^T,
+    W2' = -K2 P D (p(V2 z) * u)^T,        V2' = -L2 Dp W2^T P D z^T,
+
+(the gradient of ``D^T P D`` back-propagated through the network) and
+``V' = D^T (A^T P + P A) D + 2 D^T P (W* s~ + nu) <= -D^T Q0 D + O(|V~|^2 |D|)`` when
+``P`` solves the Riccati equation ``A^T P + P A + P R P + Q = 0`` with ``R`` bounding the
+``W* s~`` term (book 6.25) -- or simply the Lyapunov equation for series-parallel
+identification. ``V`` is therefore non-increasing up to the second-order residual.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from torchdnn.identifiers.dnn import as_matrix
+from torchdnn.identifiers.multilayer import MultilayerDNN
+from torchdnn.laws.riccati import _positive
+from torchdnn.sim.component import Component, Signals, StateDict
+
+
+def _derivative(act, v: Tensor) -> Tensor:
+    if hasattr(act, "derivative"):
+        return act.derivative(v)
+    with torch.enable_grad():
+        vv = v.detach().requires_grad_(True)
+        (g,) = torch.autograd.grad(act(vv).sum(), vv)
+    return g
+
+
+class MultilayerLaw(Component):
+    """On-line law for a :class:`MultilayerDNN` (module docstring: derivation).
+
+    ``P`` given (n, n) SPD, or solved from ``R``, ``Q`` by ``solve_riccati``.
+    Gains ``K1, L1`` (and ``K2, L2`` for ``input_mode='phi'``) positive scalars.
+    States: the weights ``W1, V1 (, W2, V2)``, initialised from the identifier's
+    parameters. Inputs ``x_hat``, ``x``, ``u``. Outputs ``V_D = D^T P D`` and, given
+    ``W_star`` (dict of the true ``W1, V1, ...``), the Lyapunov function ``V``.
+    """
+
+    def __init__(self, identifier: MultilayerDNN, *, K1: float = 1.0, L1: float = 1.0,
+                 K2: float = 1.0, L2: float = 1.0, P=None, R=None, Q=None,
+                 W_star: dict[str, Tensor] | None = None):
+        super().__init__()
+        if not isinstance(identifier, MultilayerDNN):
+            raise TypeError(f"identifier: expected a MultilayerDNN, got {type(identifier)}")
+        self.identifier = identifier
+        n = identifier.n
+        self.gains = {"W1": _positive("K1", K1), "V1": _positive("L1", L1),
+                      "W2": _positive("K2", K2), "V2": _positive("L2", L2)}
+        if P is None:
+            from torchdnn.linalg import solve_riccati
+
+            P_ = solve_riccati(identifier.A, as_matrix("R", 1.0 if R is None else R, n),
+                               as_matrix("Q", 1.0 if Q is None else Q, n))
+        else:
+            P_ = as_matrix("P", P, n)
+            if not torch.allclose(P_, P_.T) or bool((torch.linalg.eigvalsh(P_) <= 0).any()):
+                raise ValueError("P: expected a symmetric positive definite matrix")
+        self.register_buffer("P", P_)
+        self.names = identifier.weight_names
+        self.state_shapes = identifier.weight_shapes()
+        self.input_names = ("x_hat", "x", "u") if identifier.m else ("x_hat", "x")
+        self.feedthrough = ("x_hat", "x")
+        self.W_star = {}
+        for k, v in (W_star or {}).items():
+            if k not in self.state_shapes:
+                raise ValueError(f"W_star: {k!r} is not a weight; weights are {self.names}")
+            v = torch.as_tensor(v, dtype=torch.float64)
+            if tuple(v.shape) != self.state_shapes[k]:
+                raise ValueError(f"W_star[{k!r}]: expected shape {self.state_shapes[k]}, "
+                                 f"got {tuple(v.shape)}")
+            self.W_star[k] = v
+        self.output_names = ("V_D",) + (("V",) if self.W_star else ())
+
+    def initial_state(self, batch, dtype, device) -> StateDict:
+        return {k: getattr(self.identifier, k).detach().to(dtype=dtype, device=device)
+                .expand(batch, *self.state_shapes[k]).clone() for k in self.names}
+
+    def has_default_input(self, name: str) -> bool:
+        return name == "u"
+
+    def default_input(self, name, batch, dtype, device):
+        return torch.zeros(batch, self.identifier.m, dtype=dtype, device=device)
+
+    def derivatives(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
+        ident = self.identifier
+        x_hat, x = inputs["x_hat"], inputs["x"]
+        z = ident._z(x_hat, x)
+        PD = (x_hat - x) @ self.P.to(x_hat.dtype)  # (B, n), P symmetric
+        W1, V1 = state["W1"], state["V1"]
+        h1 = ident.hidden(x_hat, x, V1)
+        s = ident.sigma(h1)
+        back1 = _derivative(ident.sigma, h1) * (W1.transpose(-1, -2) @ PD.unsqueeze(-1))[..., 0]
+        out = {"W1": -self.gains["W1"] * PD.unsqueeze(-1) * s.unsqueeze(-2),
+               "V1": -self.gains["V1"] * back1.unsqueeze(-1) * z.unsqueeze(-2)}
+        if "W2" in self.names:
+            u = inputs["u"]
+            W2, V2 = state["W2"], state["V2"]
+            h2 = ident.input_hidden(x_hat, x, V2)
+            pu = ident.phi(h2) * u
+            back2 = _derivative(ident.phi, h2) * u * \
+                (W2.transpose(-1, -2) @ PD.unsqueeze(-1))[..., 0]
+            out["W2"] = -self.gains["W2"] * PD.unsqueeze(-1) * pu.unsqueeze(-2)
+            out["V2"] = -self.gains["V2"] * back2.unsqueeze(-1) * z.unsqueeze(-2)
+        return out
+
+    def outputs(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
+        D = inputs["x_hat"] - inputs["x"]
+        VD = ((D @ self.P.to(D.dtype)) * D).sum(-1)
+        out = {"V_D": VD}
+        if self.W_star:
+            V = VD
+            for k, Ws in self.W_star.items():
+                V = V + ((state[k] - Ws.to(D.dtype)) ** 2).sum((-2, -1)) / self.gains[k]
+            out["V"] = V
+        return out

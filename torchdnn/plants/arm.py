@@ -1,0 +1,129 @@
+"""Two-link planar robot manipulator with uncertain, time-varying friction (book 8.1-8.5)."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+from torchdnn.plants.base import Plant, register_plant
+
+#: book 8.5: nominal friction coefficients kappa0 (2, 4) acting on v = (q1', sgn q1', q2', sgn q2')
+KAPPA0 = ((0.8, 0.8, 0.0, 0.0), (0.0, 0.0, 0.8, 0.8))
+#: book 8.5: dkappa(t) = KAPPA_SIN sin(w t) + KAPPA_COS cos(w t)
+KAPPA_SIN = ((0.5, 0.0, 0.0, 0.0), (0.0, 0.0, 0.2, 0.0))
+KAPPA_COS = ((0.0, 0.9, 0.0, 0.0), (0.0, 0.0, 0.0, 0.6))
+
+
+def _positive(name: str, value: float) -> float:
+    value = float(value)
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"{name}: expected a finite positive number, got {value}")
+    return value
+
+
+@register_plant("two-link-arm")
+class TwoLinkArm(Plant):
+    """Two-link manipulator ``M(q) q'' + W1(q, q') + W2(t, q') = tau`` (book 8.1).
+
+    State ``x = (q1, q2, q1', q2')`` (rad, rad/s), input ``u = tau`` (B, 2) in N m,
+    output ``y = x``. Point masses at the link tips (the M of book 8.1):
+    ``M11 = (m1+m2) a1^2 + m2 a2^2 + 2 m2 a1 a2 c2``, ``M12 = m2 a2^2 + m2 a1 a2 c2``,
+    ``M22 = m2 a2^2``; ``W1 = C(q, q') q' + g(q)`` with the Christoffel form
+    ``C = m2 a1 a2 s2 [[-q2', -(q1'+q2')], [q1', 0]]`` (so ``M' - 2C`` is skew, Property 2)
+    and ``g = ((m1+m2) g a1 c1 + m2 g a2 c12, m2 g a2 c12)`` (angles from the horizontal);
+    friction ``W2 = kappa(t) v``, ``v = (q1', sgn q1', q2', sgn q2')``,
+    ``kappa(t) = kappa0 + dkappa(t)`` (book 8.5, w = 2 rad/s).
+
+    ``friction``: ``"exact"`` (sign), ``"tanh"`` (``sgn s ~ tanh(s / eps)``) or ``"none"``.
+    Defaults m1 = m2 = 1.53 kg, l1 = l2 = 0.365 m, g = 9.81 m/s^2 (book 8.5; the book's
+    r = 0.1 and v = 0.4 do not enter the equations and are left out). x(0) = 0.
+    """
+
+    n, m = 4, 2
+    x0_default = (0.0, 0.0, 0.0, 0.0)
+
+    def __init__(self, m1: float = 1.53, m2: float = 1.53, l1: float = 0.365,
+                 l2: float = 0.365, g: float = 9.81, friction: str = "exact",
+                 eps: float = 0.01, w: float = 2.0, kappa0=KAPPA0, kappa_sin=KAPPA_SIN,
+                 kappa_cos=KAPPA_COS, x0=None):
+        super().__init__(x0)
+        self.m1, self.m2 = _positive("m1", m1), _positive("m2", m2)
+        self.a1, self.a2 = _positive("l1", l1), _positive("l2", l2)
+        self.g = float(g)
+        if friction not in ("exact", "tanh", "none"):
+            raise ValueError(f"friction: expected 'exact', 'tanh' or 'none', got {friction!r}")
+        self.friction_mode = friction
+        self.eps, self.w = _positive("eps", eps), float(w)
+        for name, k in (("kappa0", kappa0), ("kappa_sin", kappa_sin), ("kappa_cos", kappa_cos)):
+            k = torch.as_tensor(k, dtype=torch.float64)
+            if k.shape != (2, 4):
+                raise ValueError(f"{name}: expected shape (2, 4), got {tuple(k.shape)}")
+            self.register_buffer(name, k)
+
+    # ------------------------------------------------------------------ model terms
+    def inertia(self, q: Tensor) -> Tensor:
+        """Inertia matrix ``M(q)`` (book 8.1), ``q`` (B, 2) -> (B, 2, 2), kg m^2."""
+        c2 = torch.cos(q[..., 1])
+        m1, m2, a1, a2 = self.m1, self.m2, self.a1, self.a2
+        m11 = (m1 + m2) * a1**2 + m2 * a2**2 + 2 * m2 * a1 * a2 * c2
+        m12 = m2 * a2**2 + m2 * a1 * a2 * c2
+        m22 = torch.full_like(c2, m2 * a2**2)
+        return torch.stack([torch.stack([m11, m12], -1), torch.stack([m12, m22], -1)], -2)
+
+    def coriolis(self, q: Tensor, qd: Tensor) -> Tensor:
+        """Coriolis/centrifugal matrix ``C(q, q')`` (B, 2, 2) with ``C q'`` the velocity part
+        of ``W1`` (book 8.1) and ``M' - 2C`` skew-symmetric."""
+        h = self.m2 * self.a1 * self.a2 * torch.sin(q[..., 1])
+        d1, d2 = qd[..., 0], qd[..., 1]
+        row1 = torch.stack([-h * d2, -h * (d1 + d2)], -1)
+        row2 = torch.stack([h * d1, torch.zeros_like(h)], -1)
+        return torch.stack([row1, row2], -2)
+
+    def gravity(self, q: Tensor) -> Tensor:
+        """Gravity torques (the ``g`` part of ``W1``, book 8.1), (B, 2) N m."""
+        c1, c12 = torch.cos(q[..., 0]), torch.cos(q[..., 0] + q[..., 1])
+        g2 = self.m2 * self.g * self.a2 * c12
+        return torch.stack([(self.m1 + self.m2) * self.g * self.a1 * c1 + g2, g2], -1)
+
+    def potential(self, q: Tensor) -> Tensor:
+        """Potential energy with ``gravity = dP/dq``, (B,) J."""
+        s1, s12 = torch.sin(q[..., 0]), torch.sin(q[..., 0] + q[..., 1])
+        return self.g * ((self.m1 + self.m2) * self.a1 * s1 + self.m2 * self.a2 * s12)
+
+    def kappa(self, t: Tensor | float) -> Tensor:
+        """``kappa(t) = kappa0 + dkappa(t)`` (book 8.5), (2, 4)."""
+        t = torch.as_tensor(t, dtype=self.kappa0.dtype)
+        return (self.kappa0 + self.kappa_sin * torch.sin(self.w * t)
+                + self.kappa_cos * torch.cos(self.w * t))
+
+    def friction(self, t: Tensor | float, qd: Tensor) -> Tensor:
+        """Friction torques ``W2 = kappa(t) v`` (book 8.1, 8.5), ``qd`` (B, 2) -> (B, 2)."""
+        if self.friction_mode == "none":
+            return torch.zeros_like(qd)
+        sgn = torch.sign(qd) if self.friction_mode == "exact" else torch.tanh(qd / self.eps)
+        v = torch.stack([qd[..., 0], sgn[..., 0], qd[..., 1], sgn[..., 1]], -1)
+        k = self.kappa(torch.as_tensor(t, dtype=qd.dtype)).to(qd)
+        return v @ k.T
+
+    def energy(self, x: Tensor) -> Tensor:
+        """Total mechanical energy ``q'^T M q' / 2 + P(q)`` (B,) J, ``x`` (B, 4)."""
+        q, qd = x[..., :2], x[..., 2:]
+        kin = 0.5 * torch.einsum("...i,...ij,...j->...", qd, self.inertia(q), qd)
+        return kin + self.potential(q)
+
+    def equations(self, t: Tensor, x: Tensor, u: Tensor) -> Tensor:
+        """``q'' = M^{-1} (tau - C q' - g - W2)`` (book 8.1)."""
+        q, qd = x[..., :2], x[..., 2:]
+        M = self.inertia(q)
+        rhs = (u - (self.coriolis(q, qd) @ qd.unsqueeze(-1)).squeeze(-1) - self.gravity(q)
+               - self.friction(t, qd))
+        # closed-form 2x2 solve (faster than torch.linalg.solve for tiny batched systems)
+        det = M[..., 0, 0] * M[..., 1, 1] - M[..., 0, 1] ** 2
+        qdd1 = (M[..., 1, 1] * rhs[..., 0] - M[..., 0, 1] * rhs[..., 1]) / det
+        qdd2 = (M[..., 0, 0] * rhs[..., 1] - M[..., 0, 1] * rhs[..., 0]) / det
+        return torch.cat([qd, torch.stack([qdd1, qdd2], -1)], -1)
+
+    def extra_repr(self) -> str:
+        return f"n=4, m=2, friction={self.friction_mode!r}"

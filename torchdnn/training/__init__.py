@@ -1,0 +1,1 @@
+"""Gradient (off-line) training of identifiers: Lightning module, baselines, evaluation."""

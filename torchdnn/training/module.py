@@ -1,0 +1,185 @@
+"""Gradient (off-line) training of identifiers with torchdiffeq (spec "Gradient training").
+
+For every window (multiple-shooting segment) of ``L + 1`` samples, integrate
+``x_hat' = f_theta(x_hat, u(t)[, x(t)])`` from the measured ``x_hat(0) = y(0)`` over the
+window's sample times with :func:`torchdiffeq.odeint` (direct backprop) or
+:func:`torchdiffeq.odeint_adjoint`, ``u(t)`` (and, series-parallel, ``x(t)``) linearly
+interpolated between the samples, and minimise
+
+``loss = mean_{b, k>=1, j} rho((x_hat_j(t_k) - y_j(t_k)) / s_j)``
+
+with ``rho`` = square (``"mse"``), absolute value (``"l1"``) or Huber (``"huber"``) and
+``s_j`` the training-split standard deviation of output j (scale-free loss). Choices: the
+state is fully measured (``y = x``, p = n); the segment initial states are the measured
+samples (no free shooting variables, so no continuity penalty is needed).
+
+``f_theta`` is ``model.vector_field(x_hat, u, x)`` (the identifier protocol, e.g.
+:class:`~torchdnn.identifiers.dnn.DNNIdentifier`) or ``model(x_hat, u)``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import lightning as L
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+MODES = ("free-run", "series-parallel")
+LOSSES: dict[str, Callable[[Tensor], Tensor]] = {
+    "mse": lambda e: e.pow(2).mean(),
+    "l1": lambda e: e.abs().mean(),
+    "huber": lambda e: F.huber_loss(e, torch.zeros_like(e), delta=1.0),
+}
+
+
+def interp_linear(values: Tensor, period: float, s: Tensor) -> Tensor:
+    """Linear interpolation of samples ``values`` (B, K, c) taken every ``period`` s from
+    ``s = 0``, at relative time ``s`` (0-d); held constant outside ``[0, (K-1) period]``."""
+    K = values.shape[1]
+    if K == 1:
+        return values[:, 0]
+    pos = (s / period).clamp(0, K - 1)
+    i = torch.clamp(torch.floor(pos), max=K - 2).long()
+    w = (pos - i).to(values.dtype)
+    v0 = values.index_select(1, i.reshape(1)).squeeze(1)
+    v1 = values.index_select(1, (i + 1).reshape(1)).squeeze(1)
+    return v0 + w * (v1 - v0)
+
+
+def model_field(model: nn.Module, x_hat: Tensor, u: Tensor, x: Tensor | None) -> Tensor:
+    """``x_hat'`` of an identifier: ``vector_field(x_hat, u, x)`` or ``model(x_hat, u)``."""
+    if hasattr(model, "vector_field"):
+        return model.vector_field(x_hat, u, x) if x is not None else \
+            model.vector_field(x_hat, u)
+    return model(x_hat, u)
+
+
+class WindowODE(nn.Module):
+    """The ODE right-hand side over one batch of windows (``torchdiffeq`` ``func``)."""
+
+    def __init__(self, model: nn.Module, period: float, series_parallel: bool = False):
+        super().__init__()
+        self.model, self.period, self.series_parallel = model, float(period), series_parallel
+        self.u: Tensor | None = None
+        self.y: Tensor | None = None
+        self.nfe = 0
+
+    def set_window(self, u: Tensor, y: Tensor | None = None) -> None:
+        self.u, self.y = u, y
+
+    def forward(self, s: Tensor, x_hat: Tensor) -> Tensor:
+        self.nfe += 1
+        u = interp_linear(self.u, self.period, s)
+        x = interp_linear(self.y, self.period, s) if self.series_parallel else None
+        return model_field(self.model, x_hat, u, x)
+
+
+def integrate(model: nn.Module, y0: Tensor, u: Tensor, period: float, *,
+              y: Tensor | None = None, series_parallel: bool = False, method: str = "rk4",
+              substeps: int = 1, adjoint: bool = False, rtol: float = 1e-6,
+              atol: float = 1e-8) -> Tensor:
+    """Predicted states (B, K, n) at the K sample times of ``u`` (B, K, m) from ``y0``
+    (B, n); ``y`` (B, K, n) is the measured state series-parallel identifiers read."""
+    import torchdiffeq
+
+    func = WindowODE(model, period, series_parallel)
+    if series_parallel and y is None:
+        raise ValueError("y: series-parallel integration needs the measured states")
+    func.set_window(u, y)
+    K = u.shape[1]
+    s = torch.arange(K, dtype=y0.dtype, device=y0.device) * period
+    opts = {"step_size": period / substeps} if method in ("rk4", "euler", "midpoint",
+                                                          "explicit_adams", "implicit_adams") \
+        else None
+    solver = torchdiffeq.odeint_adjoint if adjoint else torchdiffeq.odeint
+    kw = {"adjoint_params": tuple(model.parameters())} if adjoint else {}
+    out = solver(func, y0, s, method=method, options=opts, rtol=rtol, atol=atol, **kw)
+    return out.transpose(0, 1)
+
+
+class IdentifierModule(L.LightningModule):
+    """LightningModule fitting ``model`` to trajectory windows (module docstring).
+
+    ``y_scale`` (n,): loss scale per output (training-split std); ``mode``: ``"free-run"``
+    or ``"series-parallel"`` (the model must then read the measured state, e.g.
+    ``DNNIdentifier(series_parallel=True)``); ``method``/``substeps``: torchdiffeq solver
+    and fixed steps per sampling interval; ``adjoint``: ``odeint_adjoint`` backprop;
+    ``scheduler``: ``"none"``, ``"cosine"`` (over ``max_epochs``) or ``"plateau"``.
+    """
+
+    def __init__(self, model: nn.Module, *, sample_period: float, y_scale: Tensor | None = None,
+                 mode: str = "free-run", method: str = "rk4", substeps: int = 1,
+                 adjoint: bool = False, loss: str = "mse", lr: float = 1e-2,
+                 weight_decay: float = 0.0, scheduler: str = "none", max_epochs: int = 10,
+                 figure_every: int = 5):
+        super().__init__()
+        if mode not in MODES:
+            raise ValueError(f"mode: expected one of {MODES}, got {mode!r}")
+        if loss not in LOSSES:
+            raise ValueError(f"loss: expected one of {sorted(LOSSES)}, got {loss!r}")
+        if scheduler not in ("none", "cosine", "plateau"):
+            raise ValueError(f"scheduler: expected none, cosine or plateau, got {scheduler!r}")
+        if mode == "series-parallel" and not getattr(model, "series_parallel", False):
+            raise ValueError("mode='series-parallel': the model must read the measured state "
+                             "(series_parallel=True)")
+        self.model = model
+        self.save_hyperparameters(ignore=["model", "y_scale"])
+        n = y_scale.shape[0] if y_scale is not None else None
+        self.register_buffer("y_scale", torch.ones(n or 1, dtype=torch.float64)
+                             if y_scale is None else torch.as_tensor(y_scale).clone())
+        self._fig_batch: dict[str, Tensor] | None = None
+
+    def forward(self, batch: dict[str, Tensor]) -> Tensor:
+        """Predicted states (B, L+1, n) over the windows of ``batch``."""
+        h = self.hparams
+        y = batch["y"]
+        return integrate(self.model, y[:, 0], batch["u"], h.sample_period, y=y,
+                         series_parallel=h.mode == "series-parallel", method=h.method,
+                         substeps=h.substeps, adjoint=h.adjoint)
+
+    def loss_of(self, y_hat: Tensor, y: Tensor) -> Tensor:
+        e = (y_hat[:, 1:] - y[:, 1:]) / self.y_scale.to(y.dtype)
+        return LOSSES[self.hparams.loss](e)
+
+    def training_step(self, batch: dict[str, Tensor], batch_idx: int) -> Tensor:
+        loss = self.loss_of(self(batch), batch["y"])
+        self.log("train/loss", loss, on_step=True, on_epoch=True, prog_bar=True,
+                 batch_size=batch["y"].shape[0])
+        return loss
+
+    def validation_step(self, batch: dict[str, Tensor], batch_idx: int) -> Tensor:
+        y_hat = self(batch)
+        loss = self.loss_of(y_hat, batch["y"])
+        self.log("val/loss", loss, on_epoch=True, prog_bar=True, batch_size=batch["y"].shape[0])
+        if batch_idx == 0:
+            self._fig_batch = {"t": batch["t"][0], "y": batch["y"][0], "y_hat": y_hat[0]}
+        return loss
+
+    def on_validation_epoch_end(self) -> None:
+        fe = self.hparams.figure_every
+        if (self._fig_batch is None or fe <= 0 or self.current_epoch % fe
+                or self.logger is None or not hasattr(self.logger, "experiment")
+                or not hasattr(self.logger.experiment, "add_figure")):
+            return
+        import matplotlib
+
+        matplotlib.use("Agg")
+        from torchdnn.experiments.plotting import compare_states
+
+        b = self._fig_batch
+        fig = compare_states(b["t"], {"measured": b["y"], "predicted": b["y_hat"]},
+                             title=f"validation window, epoch {self.current_epoch}")
+        self.logger.experiment.add_figure("val/prediction", fig, self.global_step, close=True)
+
+    def configure_optimizers(self):
+        h = self.hparams
+        opt = torch.optim.Adam(self.model.parameters(), lr=h.lr, weight_decay=h.weight_decay)
+        if h.scheduler == "cosine":
+            sch = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, h.max_epochs))
+            return {"optimizer": opt, "lr_scheduler": {"scheduler": sch, "interval": "epoch"}}
+        if h.scheduler == "plateau":
+            sch = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=2)
+            return {"optimizer": opt, "lr_scheduler": {"scheduler": sch, "monitor": "val/loss"}}
+        return opt
