@@ -61,6 +61,10 @@ class DelayDecay(Component):
         return {"x": -inputs.delayed("x_past", 1.0)}
 
 
+def delay_loop() -> ClosedLoop:
+    return ClosedLoop({"d": DelayDecay()}, wiring={"d.x_past": "d.x"})  # reads its own past
+
+
 def exact_delay(t: float) -> float:
     return 1 - t if t <= 1 else 1 - t + (t - 1) ** 2 / 2
 
@@ -194,7 +198,7 @@ def test_keyboard_interrupt_keeps_partial_result():
 
 @pytest.mark.parametrize("dt", [1e-2, 2e-3])
 def test_delay_buffer_matches_method_of_steps(dt):
-    tr = simulate(ClosedLoop({"d": DelayDecay()}, wiring={"d.x_past": "d.x"}), (0, 2), dt, record_every=10)
+    tr = simulate(delay_loop(), (0, 2), dt, record_every=10)
     exact = torch.tensor([exact_delay(float(t)) for t in tr.t], dtype=torch.float64)
     # piecewise polynomial of degree <= 2 with a kink only at grid points: linear history
     # interpolation + RK4 are exact up to round-off except for the quadratic piece's
@@ -204,12 +208,12 @@ def test_delay_buffer_matches_method_of_steps(dt):
 
 def test_delay_shorter_than_step_is_rejected():
     with pytest.raises(ValueError, match="shorter than one step"):
-        simulate(ClosedLoop({"d": DelayDecay()}, wiring={"d.x_past": "d.x"}), (0, 3), 1.5)
+        simulate(delay_loop(), (0, 3), 1.5)
 
 
 def test_delay_needs_fixed_step_method():
     with pytest.raises(ValueError, match="fixed-step"):
-        simulate(ClosedLoop({"d": DelayDecay()}, wiring={"d.x_past": "d.x"}), (0, 2), 1e-2, method="dopri5")
+        simulate(delay_loop(), (0, 2), 1e-2, method="dopri5")
 
 
 def test_bad_arguments():
@@ -244,3 +248,18 @@ def test_compiled_path_equals_eager():
     compiled = simulate(loop, (0, 1), 1e-2, record_every=4, batch=2, compile=True)
     torch.testing.assert_close(compiled["p.x"], eager["p.x"], rtol=1e-12, atol=1e-12)
     assert compiled.timings["compile_s"] > 0
+
+
+def test_initial_history_function():
+    # history x(s) = 1 + s on [-1, 0]: on [0, 1], x' = -(1 + t - 1) = -t, x = 1 - t^2 / 2
+    tr = simulate(delay_loop(), (0, 1), 1e-2,
+                  record_every=10, initial_history=lambda name, s, now: 1 + s + 0 * now)
+    exact = 1 - tr.t**2 / 2
+    torch.testing.assert_close(tr["d.x"][:, 0, 0], exact, atol=1e-12, rtol=0)
+
+
+def test_compiled_path_with_history_equals_eager():
+    loop = delay_loop()
+    eager = simulate(loop, (0, 2), 0.25, record_every=4)
+    compiled = simulate(loop, (0, 2), 0.25, record_every=4, compile=True)
+    torch.testing.assert_close(compiled["d.x"], eager["d.x"], rtol=1e-12, atol=1e-12)

@@ -66,6 +66,9 @@ class ClosedLoop(nn.Module):
         }
         self._sources = self._resolve_wiring()
         self.order = self._output_order()
+        consumed = {self._output_signals[src] for srcs in self._sources.values()
+                    for src in srcs.values() if src in self._output_signals}
+        self._rhs_order = [c for c in self.order if c in consumed]
         self.history_slots, self.max_delay, self.min_delay = self._history_needs()
 
     # ------------------------------------------------------------------ building
@@ -189,7 +192,10 @@ class ClosedLoop(nn.Module):
     # ------------------------------------------------------------------ evaluation
     def evaluate(self, t: Tensor, x: Tensor, history: Callable | None = None,
                  *, need_derivative: bool = True) -> tuple[Tensor | None, StateDict]:
-        """One right-hand-side call: ``(dx (B, N), outputs {"comp.out": tensor})``."""
+        """One right-hand-side call: ``(dx (B, N), outputs {"comp.out": tensor})``.
+
+        With ``need_derivative`` (integrator stages) only the outputs that feed some
+        input are evaluated; without it (recording) all outputs and no derivatives."""
         states = self.unpack(x)
         batch = x.shape[0]
         values: dict[str, Tensor] = {}
@@ -197,7 +203,7 @@ class ClosedLoop(nn.Module):
             values[s.signal] = states[s.component][s.name]
         inputs: dict[str, Signals] = {}
         outputs: StateDict = {}
-        for c in self.order:
+        for c in (self._rhs_order if need_derivative else self.order):
             comp = self.blocks[c]
             inputs[c] = self._inputs(c, comp, values, history, batch, x)
             out = comp.outputs(t, states[c], inputs[c])

@@ -176,7 +176,8 @@ def simulate(
     gives delayed state signals before ``t0`` (default: constant). ``on_divergence``:
     ``"raise"`` a :class:`SimulationDiverged` carrying the partial trajectory, or
     ``"return"`` the partial trajectory with ``status="diverged"``. Ctrl-C returns the
-    partial trajectory with ``status="interrupted"``.
+    partial trajectory with ``status="interrupted"``. The loop's parameters and buffers
+    are moved to ``dtype``/``device`` in place, as :meth:`torch.nn.Module.to` does.
     """
     t0, t1 = (float(v) for v in t_span)
     if not (math.isfinite(t0) and math.isfinite(t1) and t1 > t0):
@@ -188,6 +189,10 @@ def simulate(
     if on_divergence not in ("raise", "return"):
         raise ValueError(f"on_divergence: expected 'raise' or 'return', got {on_divergence!r}")
     fixed = method in TABLEAUX
+    if not fixed and method not in _torchdiffeq_methods():
+        raise ValueError(f"method: expected one of {sorted(TABLEAUX)} or a torchdiffeq method "
+                         f"{sorted(_torchdiffeq_methods())}, got {method!r}")
+    loop.to(device=device, dtype=dtype)
     if not fixed and loop.history_slots:
         raise ValueError(f"method={method!r}: loops with delayed signals need a fixed-step "
                          f"method {sorted(TABLEAUX)}")
@@ -207,6 +212,12 @@ def simulate(
                                progress, max_abs, on_divergence, initial_history)
     return _simulate_adaptive(loop, x, t0, dt, n_steps, method, record_every, progress,
                               max_abs, on_divergence, rtol, atol)
+
+
+def _torchdiffeq_methods() -> set[str]:
+    from torchdiffeq._impl.odeint import SOLVERS
+
+    return set(SOLVERS)
 
 
 def _chunk_size(loop: ClosedLoop, dt: float, record_every: int) -> int:
