@@ -18,7 +18,11 @@ from torch import Tensor
 
 from torchdnn.control.qp import project_polyhedron, solve_local_optimal_qp
 from torchdnn.identifiers.dnn import DNNIdentifier, as_matrix
-from torchdnn.linalg import riccati_rhs, solve_lyapunov, solve_riccati
+from torchdnn.linalg import (
+    DifferentialRiccati,  # noqa: F401  (re-exported)
+    solve_lyapunov,
+    solve_riccati,
+)
 from torchdnn.plants.base import Plant
 from torchdnn.sim.component import Component, Signals, StateDict
 
@@ -143,44 +147,6 @@ class DerivativeEstimateCompensator(Component):
         e_old = inputs.delayed("x", self.tau) - inputs.delayed("x_hat", self.tau)
         u2 = e @ self.A.to(e.dtype).T - (e - e_old) / self.tau
         return {"u2": u2, "d_hat": -u2}
-
-
-class DifferentialRiccati(Component):
-    """Differential Riccati equation ``-P' = A^T P + P A + P Lambda P + Q`` (book 6.75).
-
-    State ``P`` (n, n), started at the algebraic solution (6.25) unless ``P0`` is given.
-    Optional input ``A`` (n, n) for a time-varying ``A_t`` (constant buffer when unwired).
-    See :func:`torchdnn.linalg.riccati_rhs` for the (forward-repelling) stability caveat.
-    """
-
-    input_names = ("A",)
-
-    def __init__(self, A, Lambda, Q, *, P0=None, n: int | None = None):
-        super().__init__()
-        A_ = torch.as_tensor(A, dtype=torch.float64)
-        n = n if n is not None else (A_.shape[-1] if A_.dim() else 1)
-        A_ = as_matrix("A", A_, n)
-        L_, Q_ = as_matrix("Lambda", Lambda, n), as_matrix("Q", Q, n)
-        self.register_buffer("A_const", A_)
-        self.register_buffer("Lambda", L_)
-        self.register_buffer("Q", Q_)
-        P0_ = solve_riccati(A_, L_, Q_) if P0 is None else as_matrix("P0", P0, n)
-        self.register_buffer("P0", P0_)
-        self.state_shapes = {"P": (n, n)}
-
-    def initial_state(self, batch, dtype, device) -> StateDict:
-        return {"P": self.P0.to(dtype=dtype, device=device).expand(batch, -1, -1).clone()}
-
-    def has_default_input(self, name: str) -> bool:
-        return name == "A"
-
-    def default_input(self, name, batch, dtype, device) -> Tensor:
-        return self.A_const.to(dtype=dtype, device=device)
-
-    def derivatives(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
-        P = state["P"]
-        d = P.dtype
-        return {"P": riccati_rhs(P, inputs["A"].to(d), self.Lambda.to(d), self.Q.to(d))}
 
 
 class LocalOptimalCompensator(Component):

@@ -72,7 +72,7 @@ class SetPointReference(Component):
     def __init__(self, times: Sequence[float], values, smooth: float = 0.05):
         super().__init__()
         times_t = torch.as_tensor(times, dtype=torch.float64)
-        vals = torch.as_tensor(values, dtype=torch.float64)
+        vals = torch.stack([torch.as_tensor(v, dtype=torch.float64) for v in values])
         if vals.dim() != 2 or vals.shape[0] != times_t.shape[0]:
             raise ValueError(f"values: expected ({len(times_t)}, n), got {tuple(vals.shape)}")
         if (times_t.diff() <= 0).any():

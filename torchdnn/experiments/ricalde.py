@@ -118,6 +118,7 @@ def tracking_metrics(loop: ClosedLoop, tr, *, t_on: float, window: float, w_b,
         "J": J, "V_switch_on": V_on, "J_minus_V_switch_on": J - V_on,
         "J_term_Ae": term_A, "J_term_disturbance": term_w, "J_term_projection": term_s,
         "J_identity_residual": J - (V_on + term_A + term_w + term_s),
+        "J_full_drift": J - term_A,  # J with e^T A e counted in LfV (the paper's f_t)
         "max_w_per_after_on": w_per.norm(dim=-1)[on].max(0).values,
         "max_weight_row_norm": W.norm(dim=-1).amax((0, -1)),
     }
@@ -155,6 +156,11 @@ def ricalde_tracking(cfg: dict, ctx: RunContext) -> ExperimentResult:
     for sgn in (1, -1):
         fig_u.axes[0].axhline(sgn * cfg["umax"], color="k", ls=":", lw=0.8)
     cost = tr["ctrl.V"][:, 0] + tr["ctrl.J"][:, 0]
+    on = t >= cfg["t_on"] - 1e-9
+    eAe = (e @ loop.blocks["rhonn"].A.to(e.dtype).T * e).sum(-1)[on]
+    t_on_s = t[on]
+    cum_Ae = torch.cat([eAe.new_zeros(1), torch.cumsum(
+        0.5 * (eAe[1:] + eAe[:-1]) * (t_on_s[1:] - t_on_s[:-1]), 0)])
     figures = {
         "states": compare_states(t, {"reference": xr, "plant": xp, "RHONN": x_hat},
                                  title="reference and plant states (paper fig. 1)"),
@@ -168,9 +174,11 @@ def ricalde_tracking(cfg: dict, ctx: RunContext) -> ExperimentResult:
                                        title="tracking error"),
         "weights": plot_signals(t, {"W": W.reshape(len(t), -1)}, ylabel="W",
                                 title="RHONN weights, robust law (13)"),
-        "cost": plot_signals(t, {"V + int(l + u'Ru)": cost,
-                                 "V(t_on)": torch.full_like(cost, metrics["V_switch_on"])},
-                             ylabel="J", title="cost functional (28)"),
+        "cost": plot_signals(t_on_s, {"J(t) = V + int(l + u'Ru)": cost[on],
+                                      "J(t) with e'Ae counted in LfV": cost[on] - cum_Ae,
+                                      "V(t_on)": torch.full_like(t_on_s,
+                                                                 metrics["V_switch_on"])},
+                             ylabel="J", title="cost functional (28) from switch-on"),
     }
     notes = dict(NOTES)
     notes["beta_phi"] = float(ultimate_bound_beta(cfg["phi"], cfg["chi"], cfg["w_b"]))
@@ -225,12 +233,15 @@ def ricalde_sweep(cfg: dict, ctx: RunContext) -> ExperimentResult:
     for ax, key in zip(axes, ("phi", "chi", "umax"), strict=True):
         idx = [i for i, s in enumerate(scen) if s["name"].startswith(key + "_")]
         xs = [scen[i][key] for i in idx]
+        ax.set_xlabel(key)
+        if not idx:
+            ax.text(0.5, 0.5, f"{key} not swept", ha="center", transform=ax.transAxes)
+            continue
         ax.plot(xs, [float(m["max_tracking_error"][i]) for i in idx], "o-",
                 label=f"max |e| (last {cfg['window']:g} s)")
         ax.plot(xs, [float(m["rms_tracking_error"][i]) for i in idx], "s--", label="RMS e")
         ax.set_xscale("log")
         ax.set_yscale("log")
-        ax.set_xlabel(key)
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
     axes[0].set_ylabel("tracking error")

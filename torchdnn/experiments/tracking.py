@@ -320,7 +320,7 @@ def chua_tracking(cfg: dict, ctx: RunContext) -> ExperimentResult:
             help="book 6.1: the four compensators u2 (+ input-constrained local optimal) "
                  "on Lorenz tracking the circle, same identifier",
             defaults={"x0": [10.0, 10.0, 10.0], "x_hat0": [1.0, -5.0, 0.0], "x3_ref": 50.0,
-                      "k_sliding": 2.0, "boundary": 0.0, "u_max": 400.0,
+                      "k_sliding": 2.0, "boundary": 0.0, "u_max": 250.0,
                       **{**TRACK_DEFAULTS, "t_end": 6.0}})
 def tracking_compensators(cfg: dict, ctx: RunContext) -> ExperimentResult:
     variants = {"none": {"compensator": "none"}, "exact": {"compensator": "exact"},

@@ -161,6 +161,7 @@ class DNNIdentifier(Component):
             param = getattr(self, name, None)
             if not isinstance(param, nn.Parameter):
                 raise ValueError(f"weights: {name!r} is not a weight of this identifier")
+            value = torch.as_tensor(value)
             v = value[sample] if value.dim() == param.dim() + 1 else value
             if v.shape != param.shape:
                 raise weight_shape_error(name, tuple(param.shape), v.shape)

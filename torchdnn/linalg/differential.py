@@ -9,47 +9,51 @@ from torchdnn.linalg.riccati import riccati_rhs, solve_riccati
 from torchdnn.sim.component import Component, Signals, StateDict
 
 
-class DifferentialRiccati(Component):
-    """State ``P`` (n, n) with ``P' = -(A^T P + P A + P R P + Q)`` (book 6.75), integrated
-    forward alongside the loop from ``P(0)`` = the algebraic solution (default) or ``P0``.
+def _matrix(name: str, value, n: int) -> Tensor:
+    v = torch.as_tensor(value, dtype=torch.float64)
+    if v.dim() == 0:
+        return v * torch.eye(n, dtype=torch.float64)
+    if v.shape == (n,):
+        return torch.diag(v)
+    if v.shape == (n, n):
+        return v.clone()
+    raise ValueError(f"{name}: expected a scalar, ({n},) or ({n}, {n}), got {tuple(v.shape)}")
 
-    ``A``, ``R``, ``Q``: constant (n, n) matrices, or inputs of the same names when
-    ``inputs=("A", "R", "Q")`` lists them (time-varying ``R_t``, ``Q_t`` as in ch. 7/10).
-    The state is symmetrised at every evaluation. Note: forward in time the algebraic
-    solution is a repeller of this equation (see :func:`riccati_rhs`), so a P(0) off the
-    algebraic solution drifts; start it at the solution unless R, Q vary.
+
+class DifferentialRiccati(Component):
+    """State ``P`` (n, n) with ``-P' = A^T P + P R P + P A + Q`` (book 6.75), integrated
+    forward alongside the loop from ``P(0)`` = the algebraic solution (6.25) or ``P0``.
+
+    ``A`` (n, n), ``R`` (the book's Lambda in ch. 6/7) and ``Q``: matrices, vectors
+    (diagonal) or scalars (times I). Inputs ``A``, ``R``, ``Q`` are optional: wire them
+    for time-varying ``A_t``, ``R_t``, ``Q_t`` (ch. 7, 10); unwired they are the constants.
+    Output ``P``, symmetrised. Forward in time the algebraic solution is a repeller of this
+    equation (see :func:`~torchdnn.linalg.riccati_rhs`): start at it unless A, R, Q vary.
     """
 
+    input_names = ("A", "R", "Q")
     output_names = ("P",)
     feedthrough = ()
 
-    def __init__(self, A: Tensor, R: Tensor, Q: Tensor, *, P0: Tensor | None = None,
-                 inputs: tuple[str, ...] = ()):
+    def __init__(self, A, R, Q, *, P0=None, n: int | None = None):
         super().__init__()
-        A, R, Q = (torch.as_tensor(v, dtype=torch.float64) for v in (A, R, Q))
-        n = A.shape[-1]
-        for name, v in (("A", A), ("R", R), ("Q", Q)):
-            if v.shape != (n, n):
-                raise ValueError(f"{name}: expected shape ({n}, {n}), got {tuple(v.shape)}")
-        bad = set(inputs) - {"A", "R", "Q"}
-        if bad:
-            raise ValueError(f"inputs: expected a subset of ('A', 'R', 'Q'), got {sorted(bad)}")
-        self.register_buffer("A", A)
-        self.register_buffer("R", R)
-        self.register_buffer("Q", Q)
-        P0 = solve_riccati(A, R, Q) if P0 is None else torch.as_tensor(P0, dtype=torch.float64)
-        if P0.shape != (n, n):
-            raise ValueError(f"P0: expected shape ({n}, {n}), got {tuple(P0.shape)}")
-        self.register_buffer("P0", P0)
+        A_t = torch.as_tensor(A, dtype=torch.float64)
+        n = n if n is not None else (A_t.shape[-1] if A_t.dim() else 1)
+        for name, value in (("A", A), ("R", R), ("Q", Q)):
+            self.register_buffer(f"{name}_const", _matrix(name, value, n))
+        P0_ = solve_riccati(self.A_const, self.R_const, self.Q_const) if P0 is None \
+            else _matrix("P0", P0, n)
+        self.register_buffer("P0", P0_)
         self.state_shapes = {"P": (n, n)}
-        self.input_names = tuple(inputs)
 
     def initial_state(self, batch, dtype, device) -> StateDict:
         return {"P": self.P0.to(dtype=dtype, device=device).expand(batch, *self.P0.shape).clone()}
 
-    def _matrices(self, inputs: Signals, dtype) -> tuple[Tensor, Tensor, Tensor]:
-        return tuple(inputs[k] if k in inputs else getattr(self, k).to(dtype)
-                     for k in ("A", "R", "Q"))
+    def has_default_input(self, name: str) -> bool:
+        return True
+
+    def default_input(self, name, batch, dtype, device) -> Tensor:
+        return getattr(self, f"{name}_const").to(dtype=dtype, device=device)
 
     def outputs(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
         P = state["P"]
@@ -57,5 +61,5 @@ class DifferentialRiccati(Component):
 
     def derivatives(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
         P = state["P"]
-        A, R, Q = self._matrices(inputs, P.dtype)
-        return {"P": riccati_rhs(0.5 * (P + P.transpose(-1, -2)), A, R, Q)}
+        return {"P": riccati_rhs(0.5 * (P + P.transpose(-1, -2)), inputs["A"], inputs["R"],
+                                 inputs["Q"])}

@@ -196,3 +196,22 @@ class OzonationMeasurement(Component):
 
     def derivatives(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
         return {"I": self.r.Qmax / self.r.Q_scale - self._qbar(inputs)}
+
+
+class OzoneFeedIntegral(Component):
+    """Net ozone fed, ``F(t) = int_0^t w_gas (c_gas_in - c_gas) ds`` (mol, state ``F`` (B, 1)
+    in units of Q_scale): the left side of the integral balance (9.2), which equals
+    ``ozone_holdup(x(t)) - ozone_holdup(x(0))``. Input ``x``: the reactor state."""
+
+    input_names = ("x",)
+    feedthrough = ()
+
+    def __init__(self, reactor: OzonationReactor):
+        super().__init__()
+        self.r = reactor
+        self.state_shapes = {"F": (1,)}
+
+    def derivatives(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
+        r = self.r
+        cg = r.measure(inputs["x"]) * r.cgas_scale
+        return {"F": r.w_gas * (r.c_gas_in - cg) / r.Q_scale}

@@ -65,11 +65,17 @@ def load_config(path: str | Path) -> dict[str, Any]:
     if not path.exists():
         raise ValueError(f"config: no such file {path}")
     cfg = merge_config(yaml.safe_load(path.read_text()) or {})
-    base = path.parent
-    for key in ("recipe", "dir"):  # relative to the working dir, else to the config
-        v = cfg["dataset"][key]
-        if v is not None and not Path(v).exists() and (base / v).exists():
-            cfg["dataset"][key] = str(base / v)
+    ds = cfg["dataset"]
+    anchor = ds["recipe"] if isinstance(ds["recipe"], str) else ds["dir"]
+    if anchor is not None and not Path(anchor).exists():
+        # relative to the working dir, else to the config's folder or its parents
+        for base in (path.parent, path.parent.parent, path.parent.parent.parent):
+            if (base / anchor).exists():
+                for key in ("recipe", "dir"):
+                    v = ds[key]
+                    if isinstance(v, str) and not Path(v).is_absolute():
+                        ds[key] = str(base / v)
+                break
     return cfg
 
 
@@ -165,6 +171,8 @@ def train_from_config(cfg: Mapping[str, Any], *, out: str | Path | None = None,
     if resume == "last":
         resume = str(mdir / "checkpoints" / "last.ckpt")
     trainer.fit(module, datamodule=dm, ckpt_path=resume)
+    # last.ckpt at the true final step (max_steps can stop mid-epoch, after the last save)
+    trainer.save_checkpoint(mdir / "checkpoints" / "last.ckpt")
     best = ckpt.best_model_path
     if best:  # keep the best validation weights; Lightning's ckpt loads weights_only
         state = torch.load(best, map_location="cpu", weights_only=True)["state_dict"]
@@ -172,11 +180,12 @@ def train_from_config(cfg: Mapping[str, Any], *, out: str | Path | None = None,
     summary = {"global_step": int(trainer.global_step), "epochs": int(trainer.current_epoch),
                "best_val_loss": float(ckpt.best_model_score) if ckpt.best_model_score
                is not None else None, "best_checkpoint": best,
-               "last_checkpoint": ckpt.last_model_path}
+               "last_checkpoint": str(mdir / "checkpoints" / "last.ckpt"),
+               "steps_this_run": int(module.steps_this_run)}
     mdir.mkdir(parents=True, exist_ok=True)
-    from torchdnn.experiments.base import atomic_write_bytes
-
     import io
+
+    from torchdnn.experiments.base import atomic_write_bytes
 
     buf = io.BytesIO()
     torch.save(model.state_dict(), buf)

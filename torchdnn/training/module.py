@@ -130,6 +130,7 @@ class IdentifierModule(L.LightningModule):
         self.register_buffer("y_scale", torch.ones(n or 1, dtype=torch.float64)
                              if y_scale is None else torch.as_tensor(y_scale).clone())
         self._fig_batch: dict[str, Tensor] | None = None
+        self.steps_this_run = 0  # optimisation steps since construction (resume checks)
 
     def forward(self, batch: dict[str, Tensor]) -> Tensor:
         """Predicted states (B, L+1, n) over the windows of ``batch``."""
@@ -145,6 +146,7 @@ class IdentifierModule(L.LightningModule):
 
     def training_step(self, batch: dict[str, Tensor], batch_idx: int) -> Tensor:
         loss = self.loss_of(self(batch), batch["y"])
+        self.steps_this_run += 1
         self.log("train/loss", loss, on_step=True, on_epoch=True, prog_bar=True,
                  batch_size=batch["y"].shape[0])
         return loss

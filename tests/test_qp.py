@@ -1,0 +1,78 @@
+"""Projected-gradient QP of the constrained locally optimal control vs scipy."""
+
+import numpy as np
+import pytest
+import scipy.optimize
+import torch
+
+from torchdnn.control.qp import box_constraints, project_polyhedron, solve_local_optimal_qp
+
+
+def _exact_qp(q, R, A0, b):
+    """Reference: enumerate active sets, solve each KKT system (numpy), keep the feasible
+    one with non-negative multipliers and the lowest objective (small active-set method);
+    cross-checked with scipy SLSQP."""
+    m, k = len(q), len(b)
+    best, fbest = None, np.inf
+    for mask in range(2**k):
+        act = [i for i in range(k) if mask >> i & 1]
+        Aa = A0[act]
+        K = np.block([[2 * R, Aa.T], [Aa, np.zeros((len(act), len(act)))]])
+        rhs = np.concatenate([-2 * q, b[act]])
+        try:
+            sol = np.linalg.solve(K, rhs)
+        except np.linalg.LinAlgError:
+            continue
+        u, lam = sol[:m], sol[m:]
+        if (A0 @ u - b).max() <= 1e-9 and (lam >= -1e-9).all():
+            f = 2 * q @ u + u @ R @ u
+            if f < fbest:
+                best, fbest = u, f
+    cons = {"type": "ineq", "fun": lambda u: b - A0 @ u, "jac": lambda u: -A0}
+    res = scipy.optimize.minimize(lambda u: 2 * q @ u + u @ R @ u, best, method="SLSQP",
+                                  jac=lambda u: 2 * q + 2 * R @ u, constraints=[cons])
+    np.testing.assert_allclose(res.x, best, atol=1e-5)
+    return best
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_matches_scipy_on_random_instances(seed):
+    g = torch.Generator().manual_seed(seed)
+    B, m, k = 3, 3, 4
+    M = torch.randn(B, m, m, generator=g, dtype=torch.float64)
+    R = M @ M.transpose(-1, -2) / m + torch.eye(m, dtype=torch.float64)
+    q = 3 * torch.randn(B, m, generator=g, dtype=torch.float64)
+    A0 = torch.randn(B, k, m, generator=g, dtype=torch.float64)
+    u_feas = torch.randn(B, m, generator=g, dtype=torch.float64)
+    b = (A0 @ u_feas.unsqueeze(-1)).squeeze(-1) + 0.3 * torch.rand(B, k, generator=g,
+                                                                  dtype=torch.float64)
+    u, info = solve_local_optimal_qp(q, R, A0, b, max_iter=2000, tol=1e-12, step_decay=0.0)
+    assert float(info["violation"].max()) < 1e-8
+    for i in range(B):
+        ref = _exact_qp(q[i].numpy(), R[i].numpy(), A0[i].numpy(), b[i].numpy())
+        f = lambda v, i=i: float(2 * q[i] @ v + v @ R[i] @ v)  # noqa: E731
+        # objective agrees to 1e-6 relative; solution to 1e-4 (strongly convex problem)
+        assert f(u[i]) == pytest.approx(f(torch.as_tensor(ref)), rel=1e-6, abs=1e-8)
+        np.testing.assert_allclose(u[i].numpy(), ref, atol=1e-4)
+
+
+def test_decaying_steps_converge_and_warm_start_is_faster():
+    R = 0.3 * torch.eye(3, dtype=torch.float64)
+    q = torch.tensor([[5.0, -8.0, 1.0]], dtype=torch.float64)
+    A0, B0 = box_constraints(-1.0, 2.0, 3)
+    u, info = solve_local_optimal_qp(q, R, A0, B0, step_decay=0.5)
+    # box + diagonal R: the solution is the clipped unconstrained minimiser -R^-1 q
+    expected = (-q / 0.3).clamp(-1.0, 2.0)
+    torch.testing.assert_close(u, expected, atol=1e-8, rtol=0)
+    _, info_warm = solve_local_optimal_qp(q, R, A0, B0, u0=u, step_decay=0.5)
+    assert int(info_warm["iterations"]) < int(info["iterations"])
+
+
+def test_projection_is_feasible_and_idempotent():
+    g = torch.Generator().manual_seed(1)
+    A0 = torch.randn(6, 3, generator=g, dtype=torch.float64)
+    b = torch.rand(6, generator=g, dtype=torch.float64)  # 0 is feasible
+    v = 5 * torch.randn(10, 3, generator=g, dtype=torch.float64)
+    p = project_polyhedron(v, A0, b)
+    assert float((p @ A0.T - b).max()) < 1e-9
+    torch.testing.assert_close(project_polyhedron(p, A0, b), p, atol=1e-9, rtol=0)
