@@ -109,11 +109,11 @@ def test_energy_conserved_scipy_tight():
 def test_energy_conserved_library_rk4_batched():
     arm = TwoLinkArm(friction="none")
     x0 = torch.tensor([X0, (-1.0, 1.0, 0.5, -0.5)], dtype=DT)
-    tr = simulate(ClosedLoop({"plant": arm}), (0.0, 10.0), 2e-3, batch=2,
-                  overrides={"plant.x": x0}, record_every=50, progress=False)
+    tr = simulate(ClosedLoop({"plant": arm}), (0.0, 10.0), 1e-3, batch=2,
+                  overrides={"plant.x": x0}, record_every=100, progress=False)
     E = arm.energy(tr["plant.x"])  # (T, B)
     drift = ((E - E[0]).abs().max(0).values / E[0].abs()).max()
-    assert float(drift) < 1e-6
+    assert float(drift) < 1e-6  # measured 3.4e-8 (dt = 2e-3 gives 9.6e-7: too close)
 
 
 def test_rk4_matches_scipy_reference_with_friction_and_torque():

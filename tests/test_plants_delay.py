@@ -40,13 +40,14 @@ def test_matches_method_of_steps_to_1e_6(ge_reference):
     assert np.abs(R).max() > 2.0  # x1 grows to about 2.4: a non-trivial solution
 
 
-def test_observed_convergence_order_is_two(ge_reference):
-    # linear interpolation in the history buffer limits rk4 to second order
+def test_observed_convergence_order_is_three(ge_reference):
+    # rk4 + cubic history interpolation, linear in the two cells after the kink at t0:
+    # measured errors 1.05e-6, 1.32e-7, 1.66e-8 at dt = 0.05, 0.025, 0.0125 (order 2.99)
     _, R = ge_reference
     errs = [np.abs(_run(GeExamplePlant(), 3.0, dt)["plant.x"][:, 0].numpy() - R).max()
-            for dt in (0.02, 0.01)]
+            for dt in (0.05, 0.025)]
     order = math.log2(errs[0] / errs[1])
-    assert 1.9 < order < 2.1, (errs, order)
+    assert 2.8 < order < 3.2, (errs, order)
 
 
 def test_general_third_order_plant_with_three_delays():

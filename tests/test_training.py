@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from torchdnn.data.generate import generate_dataset, load_dataset
-from torchdnn.training.baselines import LinearStateSpace, MLPODE
+from torchdnn.training.baselines import MLPODE, LinearStateSpace
 from torchdnn.training.config import evaluate_from_config, load_trained, train_from_config
 from torchdnn.training.evaluate import fit_metrics
 from torchdnn.training.module import IdentifierModule, integrate, interp_linear

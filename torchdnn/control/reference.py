@@ -91,3 +91,39 @@ class SetPointReference(Component):
         x = vals[0] + (w.unsqueeze(-1) * jumps).sum(0)
         dx = (dw.unsqueeze(-1) * jumps).sum(0)
         return {"x": x.unsqueeze(0), "dx": dx.unsqueeze(0)}
+
+
+class FilteredErrorReference(Component):
+    """Reference for an under-actuated chain ``x_i' = x_j`` (input on ``x_j`` only).
+
+    Direct linearisation steers only the actuated states; for the pair ``(i, j)`` with
+    ``x_i' = x_j`` (Duffing, book Exp. 2.2: ``x1' = x2``, input on ``x2``) the reference of
+    the actuated state is replaced by ``x_j^r = x_j* - c (x_i - x_i*)`` (a backstepping /
+    sliding-variable choice, ours: the book gives no formula). The actuated error is then
+    ``s = D_j + c D_i`` and, since ``x_i*' = x_j*`` too, ``D_i' = D_j = s - c D_i``: driving
+    ``s -> 0`` (what the neuro-controller does in channel ``j``) gives ``D_i -> 0`` at rate
+    ``c``. ``dx_j^r = x_j*' - c (x_j - x_j*)`` exactly.
+
+    Inputs ``x`` (plant state), ``x_ref``, ``dx_ref`` (the original reference); outputs
+    ``x``, ``dx`` (modified; other components unchanged). ``pairs``: ``[(i, j), ...]``.
+    """
+
+    input_names = ("x", "x_ref", "dx_ref")
+    output_names = ("x", "dx")
+
+    def __init__(self, pairs: Sequence[tuple[int, int]], c: float = 2.0):
+        super().__init__()
+        if not c > 0:
+            raise ValueError(f"c: expected > 0 (1/s), got {c}")
+        self.pairs = [(int(i), int(j)) for i, j in pairs]
+        self.c = float(c)
+
+    def outputs(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
+        x = inputs["x"]
+        xr = inputs["x_ref"].expand_as(x).clone()
+        dxr = inputs["dx_ref"].expand_as(x).clone()
+        x_orig, dx_orig = xr.clone(), dxr.clone()
+        for i, j in self.pairs:
+            xr[:, j] = x_orig[:, j] - self.c * (x[:, i] - x_orig[:, i])
+            dxr[:, j] = dx_orig[:, j] - self.c * (x[:, j] - x_orig[:, j])
+        return {"x": xr, "dx": dxr}

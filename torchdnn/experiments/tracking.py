@@ -23,7 +23,12 @@ from torchdnn.control.compensators import (
 from torchdnn.control.linearization import CompensatedInput, DirectLinearization, InputAverage
 from torchdnn.control.performance import PerformanceIndex
 from torchdnn.control.qp import box_constraints
-from torchdnn.control.reference import SetPointReference, circle_reference
+from torchdnn.control.reference import (
+    FilteredErrorReference,
+    SetPointReference,
+    circle_reference,
+)
+from torchdnn.control.saturation import Saturation
 from torchdnn.experiments.base import ExperimentResult, RunContext, experiment
 from torchdnn.experiments.plotting import compare_states, phase_portrait, plot_signals
 from torchdnn.identifiers.dnn import DNNIdentifier
@@ -34,41 +39,64 @@ from torchdnn.sim import ClosedLoop, simulate
 LAMBDA_CH7 = (0.84, 0.74, 0.84)  # book ch. 7 (as printed)
 
 
+def plant_input_matrix(plant) -> torch.Tensor:
+    """``B = df/du`` (n, m) of a plant ``x' = f(t, x) + B u`` at its initial state (the
+    identifier of ch. 7, ``... + u``, shares the plant's known input channel: I for Lorenz,
+    ``e_2`` for Duffing, ``diag(1/C1, 1/C2, 1/L)`` for Chua)."""
+    x0 = plant.x0.to(torch.float64).reshape(1, plant.n)
+    u0 = torch.zeros(1, plant.m, dtype=torch.float64)
+    t0 = torch.tensor(0.0, dtype=torch.float64)
+    J = torch.autograd.functional.jacobian(lambda u: plant.equations(t0, x0, u), u0)
+    return J.reshape(plant.n, plant.m).detach()
+
+
 def neuro_tracking_loop(plant, ref, *, A: float = -8.0, x_hat0=None, law: str = "sliding",
                         law_P: float = 20.0, tau: float = 0.01, law_boundary: float = 0.0,
                         K1: float = 5000.0, compensator: str = "local-optimal",
                         R: float = 0.3, Lambda=LAMBDA_CH7, Q: float = 1.0, gain: float = 1.0,
-                        k_sliding: float = 10.0, boundary: float = 0.0,
-                        u_bounds: tuple[float, float] | None = None, Rc: float = 0.3
-                        ) -> ClosedLoop:
+                        k_sliding: float = 10.0, boundary: float = 0.0, comp_tau=None,
+                        u_bounds: tuple[float, float] | None = None, Rc: float = 0.3,
+                        chain: tuple | None = None) -> ClosedLoop:
     """Plant + reference (outputs/states ``x``, ``dx``) + identifier + law + controller.
 
     ``compensator``: ``"none"``, ``"exact"``, ``"sliding"``, ``"derivative"``,
     ``"local-optimal"``; ``u_bounds = (lo, hi)``: the local-optimal QP with the box
-    constraint ``lo <= u1 + u2 <= hi`` (A0 = [I; -I]).
+    constraint ``lo <= u1 + u2 <= hi`` (A0 = [I; -I]), and the plant input is also
+    saturated to the box (a :class:`Saturation` block; inactive when the QP holds).
+    ``chain = (pairs, c)``: under-actuated plants track through a
+    :class:`FilteredErrorReference` (Duffing: ``([(0, 1)], c)``). ``comp_tau``: the
+    derivative-estimate window (default ``tau``). The identifier's input matrix is the
+    plant's (:func:`plant_input_matrix`).
     """
     n, m = plant.n, plant.m
-    B = torch.eye(n, m, dtype=torch.float64)
-    if m < n:  # single input on the last state (Duffing)
-        B = torch.zeros(n, m, dtype=torch.float64)
-        B[-1, 0] = 1.0
+    B = plant_input_matrix(plant)
     dnn = DNNIdentifier(n, m, A=A, x_hat0=x_hat0 if x_hat0 is not None else torch.zeros(n),
                         input_matrix=B)
     comps = {"plant": plant, "ref": ref, "dnn": dnn}
-    rx = "ref.x"
-    w = {"dnn.W1": "law.W1", "dnn.u": "ctl.u", "law.x_hat": "dnn.x_hat", "law.x": "plant.x",
-         "lin.x_hat": "dnn.x_hat", "lin.W1": "law.W1", "lin.x_ref": rx, "lin.dx_ref": "ref.dx",
-         "ctl.u1": "lin.u1", "ctl.G_pinv": "lin.G_pinv", "plant.u": "ctl.u",
-         "perf.x": "plant.x", "perf.x_ref": rx, "perf.u": "ctl.u"}
+    rx, rdx = "ref.x", "ref.dx"
+    w = {}
+    if chain is not None:
+        comps["chain"] = FilteredErrorReference(chain[0], chain[1])
+        w |= {"chain.x": "plant.x", "chain.x_ref": "ref.x", "chain.dx_ref": "ref.dx"}
+        rx, rdx = "chain.x", "chain.dx"
+    u_src = "ctl.u"
+    if u_bounds is not None:
+        comps["sat"] = Saturation(u_bounds[0], u_bounds[1])
+        w["sat.u"] = "ctl.u"
+        u_src = "sat.u"
+    w |= {"dnn.W1": "law.W1", "dnn.u": u_src, "law.x_hat": "dnn.x_hat", "law.x": "plant.x",
+          "lin.x_hat": "dnn.x_hat", "lin.W1": "law.W1", "lin.x_ref": rx, "lin.dx_ref": rdx,
+          "ctl.u1": "lin.u1", "ctl.G_pinv": "lin.G_pinv", "plant.u": u_src,
+          "perf.x": "plant.x", "perf.x_ref": "ref.x", "perf.u": u_src}
     if law == "sliding":
         from torchdnn.laws.sliding_mode import SlidingModeLaw
 
         comps["law"] = SlidingModeLaw(dnn, P=law_P, tau=tau, boundary_layer=law_boundary)
         comps["avg"] = InputAverage(m, tau)
-        w |= {"law.u": "avg.u_avg", "avg.u": "ctl.u", "avg.U": "avg.U"}
+        w |= {"law.u": "avg.u_avg", "avg.u": u_src, "avg.U": "avg.U"}
     elif law == "riccati":
         comps["law"] = RiccatiLaw(dnn, K1=K1, P=1.0)
-        w["law.u"] = "ctl.u"
+        w["law.u"] = u_src
     else:
         raise ValueError(f"law: expected 'sliding' or 'riccati', got {law!r}")
     comps["lin"] = DirectLinearization(dnn)
@@ -82,14 +110,16 @@ def neuro_tracking_loop(plant, ref, *, A: float = -8.0, x_hat0=None, law: str = 
         comps["comp"] = SlidingModeCompensator(Am, k_sliding, boundary=boundary)
         w |= {"comp.x": "plant.x", "comp.x_ref": rx}
     elif compensator == "derivative":
-        comps["comp"] = DerivativeEstimateCompensator(Am, tau)
+        comps["comp"] = DerivativeEstimateCompensator(Am, tau if comp_tau is None else comp_tau)
         w |= {"comp.x": "plant.x", "comp.x_hat": "dnn.x_hat"}
     elif compensator == "local-optimal":
         lam = torch.as_tensor(Lambda, dtype=torch.float64)[:n] if not isinstance(
             Lambda, float) else Lambda
         kw = {}
         if u_bounds is not None:
-            kw["A0"], kw["B0"] = box_constraints(u_bounds[0], u_bounds[1], n)
+            # box on the plant input u = B^+ (u1 + u2): A0 = [B^+; -B^+] (= [I; -I] for Lorenz)
+            A0, B0 = box_constraints(u_bounds[0], u_bounds[1], m)
+            kw["A0"], kw["B0"] = A0 @ torch.linalg.pinv(B), B0
             w["comp.u1"] = "lin.v1"
         comps["comp"] = LocalOptimalCompensator(R=R, A=Am, Lambda=lam, Q=Q, gain=gain, **kw)
         w |= {"comp.x": "plant.x", "comp.x_ref": rx}
@@ -103,16 +133,23 @@ def neuro_tracking_loop(plant, ref, *, A: float = -8.0, x_hat0=None, law: str = 
 
 
 def baseline_loop(plant, ref, kind: str, *, x_op=None, Kp: float = 20.0, Ki: float = 50.0,
-                  Kd: float = 0.0, Rc: float = 0.3, lqr_Q: float = 100.0, lqr_R: float = 1.0
-                  ) -> ClosedLoop:
-    """Plant + reference + a baseline (``"pid"`` or ``"lqr"``) + performance index."""
+                  Kd: float = 0.0, Rc: float = 0.3, lqr_Q: float = 100.0, lqr_R: float = 1.0,
+                  chain_c: float = 2.0) -> ClosedLoop:
+    """Plant + reference + a baseline (``"pid"`` or ``"lqr"``) + performance index.
+
+    PID: ``u = B^+ (-Kp e - Ki int e)``; for a single input on ``x2`` (Duffing) the PID acts
+    on the same filtered error ``s = e2 + chain_c e1`` as the neuro-controller
+    (:class:`FilteredErrorReference`), i.e. ``Kp``, ``Ki`` rows ``(chain_c, 1)``.
+    """
     n, m = plant.n, plant.m
-    B = None
+    B = plant_input_matrix(plant)
+    Kp_m, Ki_m = Kp, Ki
     if m < n:
-        B = torch.zeros(n, m, dtype=torch.float64)
-        B[-1, 0] = 1.0
+        row = torch.zeros(n, n, dtype=torch.float64)
+        row[-1, -2], row[-1, -1] = chain_c, 1.0
+        Kp_m, Ki_m = Kp * row, Ki * row
     if kind == "pid":
-        ctl = PIDController(n, Kp=Kp, Ki=Ki, Kd=Kd, input_matrix=B)
+        ctl = PIDController(n, Kp=Kp_m, Ki=Ki_m, Kd=Kd, input_matrix=B)
         w = {"ctl.x": "plant.x", "ctl.x_ref": "ref.x"}
     elif kind == "lqr":
         ctl = LQRController(plant, x_op, Q=lqr_Q, R=lqr_R)
@@ -132,7 +169,12 @@ def _run(loop, cfg, ctx):
 
 
 def _signals(tr):
-    x, u = tr["plant.x"][:, 0], tr["ctl.u"][:, 0]
+    """Plant state, reference and the *applied* input (after saturation when present)."""
+    x = tr["plant.x"][:, 0]
+    try:
+        u = tr["sat.u"][:, 0]
+    except KeyError:
+        u = tr["ctl.u"][:, 0]
     xr = tr["ref.x"][:, 0].expand_as(x)
     return x, xr, u
 
@@ -155,8 +197,8 @@ def _controller_kwargs(cfg):
     return {k: cfg[k] for k in keys if k in cfg}
 
 
-NEURO_DEFAULTS = {"dt": 2e-3, "method": "heun", "record_every": 5, "A": -8.0,
-                  "law": "sliding", "law_P": 20.0, "tau": 0.01, "law_boundary": 0.0,
+NEURO_DEFAULTS = {"dt": 2.5e-3, "method": "heun", "record_every": 4, "A": -8.0,
+                  "law": "sliding", "law_P": 20.0, "tau": 0.01, "law_boundary": 0.05,
                   "K1": 5000.0, "R": 0.3, "Q": 1.0, "gain": 1.0, "baselines": True}
 
 
@@ -224,10 +266,13 @@ def _notes(cfg, extra=""):
     return {
         "identifier": "x_hat' = A x_hat + W1 sigma(x_hat) + B u (ch. 7), A = -8 I, "
                       "sigma = 2/(1+exp(-2x)) - 0.5",
-        "law": "sliding-mode law (ch. 7, P = 20 I, tau = 0.01), fed the input moving "
-               "average (U_t - U_{t-tau})/tau to match its derivative estimate and break the "
-               "algebraic loop" if cfg.get("law") == "sliding" else
-               f"Riccati gradient law, K1 = {cfg.get('K1')}, P = I",
+        "law": (f"sliding-mode law (ch. 7, P = 20 I, tau = 0.01) with boundary layer "
+                f"sat(D / {cfg.get('law_boundary')}) (book: sgn, law_boundary = 0; the sgn "
+                "switching of amplitude P enters u through W1 sigma and is the dominant "
+                "tracking disturbance), fed the input moving average (U_t - U_{t-tau})/tau "
+                "to match its derivative estimate and break the algebraic loop")
+        if cfg.get("law") == "sliding" else f"Riccati gradient law, K1 = {cfg.get('K1')}, P = I",
+        "input_matrix": "identifier input matrix = the plant's known B = df/du",
         "u2": "local optimal -gain R^-1 P D*, P from A^T P + P A + P Lambda P + Q = 0 with "
               "Lambda = diag(0.84, 0.74, 0.84), Q = I, R = 0.3 I; gain = 1 (true minimiser; "
               "book prints 2)",
@@ -239,11 +284,12 @@ def _notes(cfg, extra=""):
 
 
 # ---------------------------------------------------------------------------- Exp. 1.3
-def _tracking_experiment(cfg, ctx, make_plant, ref_fn, title, names=None):
+def _tracking_experiment(cfg, ctx, make_plant, ref_fn, title, names=None, neuro_kw=None,
+                         pid_kw=None, extra_note=""):
     runs = {"neuro": neuro_tracking_loop(make_plant(), ref_fn(), x_hat0=cfg["x_hat0"],
-                                         **_controller_kwargs(cfg))}
+                                         **_controller_kwargs(cfg), **(neuro_kw or {}))}
     if cfg["baselines"]:
-        runs["pid"] = baseline_loop(make_plant(), ref_fn(), "pid")
+        runs["pid"] = baseline_loop(make_plant(), ref_fn(), "pid", **(pid_kw or {}))
         x_op = ref_fn().x0.tolist()
         runs["lqr"] = baseline_loop(make_plant(), ref_fn(), "lqr", x_op=x_op)
     metrics, curves, status, msg, trs = {}, {}, "ok", "", {}
@@ -278,7 +324,7 @@ def _tracking_experiment(cfg, ctx, make_plant, ref_fn, title, names=None):
                     "W1": tr["law.W1"][:, 0], "J_D": tr["perf.J_D"][:, 0]},
         metrics=metrics, figures=figures, status=status, message=msg,
         notes=_notes(cfg, "reference 'circle' x1*' = x2*, x2*' = -sin(x1*), x*(0) = (1, 0) "
-                     "(reconstructed, control.md); errors after `transient` s"),
+                     "(reconstructed, control.md); errors after `transient` s. " + extra_note),
     )
 
 
@@ -298,11 +344,17 @@ def lorenz_tracking(cfg: dict, ctx: RunContext) -> ExperimentResult:
 
 @experiment("duffing-tracking",
             help="book Exp. 2.2: neuro tracking of the circle by the Duffing oscillator",
-            defaults={"x0": [1.0, 1.0], "x_hat0": [1.0, -5.0], **TRACK_DEFAULTS})
+            defaults={"x0": [1.0, 1.0], "x_hat0": [1.0, -5.0], "chain_c": 2.0,
+                      **TRACK_DEFAULTS})
 def duffing_tracking(cfg: dict, ctx: RunContext) -> ExperimentResult:
-    return _tracking_experiment(cfg, ctx, lambda: Duffing(x0=cfg["x0"]),
-                                lambda: circle_reference(2, held=()),
-                                "Duffing tracking (book fig. 7.17-7.18)")
+    c = cfg["chain_c"]
+    return _tracking_experiment(
+        cfg, ctx, lambda: Duffing(x0=cfg["x0"]), lambda: circle_reference(2, held=()),
+        "Duffing tracking (book fig. 7.17-7.18)", names=("x1", "x2"),
+        neuro_kw={"chain": ([(0, 1)], c)}, pid_kw={"chain_c": c},
+        extra_note=f"one input on x2: the x2 channel tracks x2* - c (x1 - x1*), c = {c} 1/s "
+                   "(FilteredErrorReference; s = D2 + c D1 -> 0 gives D1' = -c D1); the PID "
+                   "baseline acts on the same s")
 
 
 @experiment("chua-tracking",
@@ -320,22 +372,28 @@ def chua_tracking(cfg: dict, ctx: RunContext) -> ExperimentResult:
             help="book 6.1: the four compensators u2 (+ input-constrained local optimal) "
                  "on Lorenz tracking the circle, same identifier",
             defaults={"x0": [10.0, 10.0, 10.0], "x_hat0": [1.0, -5.0, 0.0], "x3_ref": 50.0,
-                      "k_sliding": 2.0, "boundary": 0.0, "u_max": 250.0,
-                      **{**TRACK_DEFAULTS, "t_end": 6.0}})
+                      "k_sliding": 2.0, "boundary": 0.05, "u_max": 250.0,
+                      **{**TRACK_DEFAULTS, "t_end": 4.0}})
 def tracking_compensators(cfg: dict, ctx: RunContext) -> ExperimentResult:
     variants = {"none": {"compensator": "none"}, "exact": {"compensator": "exact"},
-                "sliding": {"compensator": "sliding", "k_sliding": cfg["k_sliding"],
-                            "boundary": cfg["boundary"]},
+                "sliding": {"compensator": "sliding", "k_sliding": cfg["k_sliding"]},
+                "sliding-bl": {"compensator": "sliding", "k_sliding": cfg["k_sliding"],
+                               "boundary": cfg["boundary"]},
                 "derivative": {"compensator": "derivative"},
                 "local-optimal": {"compensator": "local-optimal"},
                 "local-optimal-constrained": {"compensator": "local-optimal",
                                               "u_bounds": (-cfg["u_max"], cfg["u_max"])}}
     metrics, curves, inputs, errors, status, msg = {}, {}, {}, {}, "ok", ""
     t = None
-    for name, kw in variants.items():
-        loop = neuro_tracking_loop(Lorenz(x0=cfg["x0"]),
-                                   circle_reference(3, held=(cfg["x3_ref"],)),
-                                   x_hat0=cfg["x_hat0"], **_controller_kwargs(cfg), **kw)
+    names = list(variants) + (["pid", "lqr"] if cfg["baselines"] else [])
+    for name in names:
+        kw = variants.get(name, {})
+        ref = circle_reference(3, held=(cfg["x3_ref"],))
+        if name in ("pid", "lqr"):
+            loop = baseline_loop(Lorenz(x0=cfg["x0"]), ref, name, x_op=ref.x0.tolist())
+        else:
+            loop = neuro_tracking_loop(Lorenz(x0=cfg["x0"]), ref, x_hat0=cfg["x_hat0"],
+                                       **_controller_kwargs(cfg), **kw)
         tr = _run(loop, cfg, ctx)
         t = tr.t
         x, xr, u = _signals(tr)
@@ -345,26 +403,42 @@ def tracking_compensators(cfg: dict, ctx: RunContext) -> ExperimentResult:
         metrics[f"{name}_chattering_tv"] = _tv(u[t >= cfg["transient"]])
         metrics[f"{name}_peak_input"] = float(u.abs().max())
         curves[name], inputs[name], errors[name] = x, u, e.norm(dim=-1)
+        if "u_bounds" in kw:
+            u_req = tr["ctl.u"][:, 0]  # controller output before the saturation block
+            metrics[f"{name}_bound_active_fraction"] = float(
+                (u_req.abs().amax(-1) >= cfg["u_max"] * (1 - 1e-9)).double().mean())
+            metrics[f"{name}_qp_max_violation"] = float(tr["comp.violation"].max())
+            metrics[f"{name}_requested_peak_input"] = float(u_req.abs().max())
         if tr.status != "ok":
             status, msg = tr.status, f"{name}: {tr.message}"
     figures = {
         "errors": plot_signals(t, errors, ylabel="|x - x*|", logy=True,
                                title="tracking error per compensator"),
-        "inputs_u2": plot_signals(t, {k: v[:, 1] for k, v in inputs.items()}, ylabel="u_2",
+        "inputs_u2": plot_signals(t, {k: inputs[k][:, 1] for k in variants}, ylabel="u_2",
                                   title="second input per compensator"),
         "states": compare_states(t, {"reference": xr, **{k: curves[k] for k in
                                                          ("exact", "sliding", "local-optimal")}},
                                  title="states (reference vs compensators)"),
-        "table": _bar_table(metrics, list(variants)),
+        "table": _bar_table(metrics, names),
     }
+    fig = plot_signals(t, {"unconstrained": inputs["local-optimal"],
+                           "constrained": inputs["local-optimal-constrained"]}, ylabel="u",
+                       title=f"local optimal: inputs without / with |u_i| <= {cfg['u_max']:g}")
+    for sgn in (-1, 1):
+        fig.axes[0].axhline(sgn * cfg["u_max"], color="k", ls=":", lw=0.8)
+    fig.axes[0].set_xlim(0.0, min(1.0, float(t[-1])))
+    figures["constrained_inputs"] = fig
     return ExperimentResult(
         trajectory={"t": t, "x": curves["local-optimal"], "u": inputs["local-optimal"],
                     "x_ref": xr, **{f"u_{k}": v for k, v in inputs.items()}},
         metrics=metrics, figures=figures, status=status, message=msg,
         notes=_notes(cfg, "compensators: exact (6.11) with the drift f(x, 0) measured; "
                      "sliding -k P^-1 sign(D*) (6.16), A^T P + P A = -I; derivative estimate "
-                     "(6.18) over tau = 0.01 s; local optimal (6.28); constrained: |u1 + u2|_i "
-                     "<= u_max by projected gradient; input energy = int |u|^2 dt; "
+                     "(6.18) over tau = 0.01 s, x_hat differenced like x; local optimal (6.28), "
+                     "gain R^-1 P = 0.21 I (P = 0.0627 I: small next to A = -8 I, so its "
+                     "effect on the error is small); sliding-bl: boundary layer `boundary`; "
+                     "constrained: |u_i| <= u_max by the projected-gradient QP plus a "
+                     "saturation block; input energy = int |u|^2 dt; "
                      "chattering = total variation of u after the transient"),
     )
 

@@ -6,19 +6,8 @@ import torch
 from torch import Tensor, nn
 
 from torchdnn.identifiers.activations import Sigmoid, make_activation
+from torchdnn.linalg.matrices import as_matrix
 from torchdnn.sim.component import Component, Signals, StateDict
-
-
-def as_matrix(name: str, value, n: int) -> Tensor:
-    """A scalar ``a`` -> ``a I``, a vector -> ``diag``, an (n, n) matrix -> itself."""
-    v = torch.as_tensor(value, dtype=torch.float64)
-    if v.dim() == 0:
-        return v * torch.eye(n, dtype=torch.float64)
-    if v.shape == (n,):
-        return torch.diag(v)
-    if v.shape == (n, n):
-        return v.clone()
-    raise ValueError(f"{name}: expected a scalar, ({n},) or ({n}, {n}), got {tuple(v.shape)}")
 
 
 def check_hurwitz(name: str, A: Tensor) -> None:

@@ -5,19 +5,9 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from torchdnn.linalg.matrices import as_matrix
 from torchdnn.linalg.riccati import riccati_rhs, solve_riccati
 from torchdnn.sim.component import Component, Signals, StateDict
-
-
-def _matrix(name: str, value, n: int) -> Tensor:
-    v = torch.as_tensor(value, dtype=torch.float64)
-    if v.dim() == 0:
-        return v * torch.eye(n, dtype=torch.float64)
-    if v.shape == (n,):
-        return torch.diag(v)
-    if v.shape == (n, n):
-        return v.clone()
-    raise ValueError(f"{name}: expected a scalar, ({n},) or ({n}, {n}), got {tuple(v.shape)}")
 
 
 class DifferentialRiccati(Component):
@@ -40,9 +30,9 @@ class DifferentialRiccati(Component):
         A_t = torch.as_tensor(A, dtype=torch.float64)
         n = n if n is not None else (A_t.shape[-1] if A_t.dim() else 1)
         for name, value in (("A", A), ("R", R), ("Q", Q)):
-            self.register_buffer(f"{name}_const", _matrix(name, value, n))
+            self.register_buffer(f"{name}_const", as_matrix(name, value, n))
         P0_ = solve_riccati(self.A_const, self.R_const, self.Q_const) if P0 is None \
-            else _matrix("P0", P0, n)
+            else as_matrix("P0", P0, n)
         self.register_buffer("P0", P0_)
         self.state_shapes = {"P": (n, n)}
 

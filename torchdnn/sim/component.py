@@ -58,7 +58,8 @@ class Component(nn.Module):
     ``input_names``   local names of the signals it reads.
     ``output_names``  names of the algebraic signals it produces.
     ``feedthrough``   inputs that the outputs depend on (``None``: all inputs).
-    ``delays``        ``input name -> largest delay (s)`` read through ``inputs.delayed``.
+    ``delays``        ``input name -> tau`` (the delay read through ``inputs.delayed``, s) or
+                      ``-> (tau_min, tau_max)`` when several delays of one input are read.
 
     and implement :meth:`initial_state`, :meth:`derivatives` and (if it has outputs)
     :meth:`outputs`. Time ``t`` is a 0-d tensor. All tensors carry a leading batch
@@ -69,7 +70,7 @@ class Component(nn.Module):
     input_names: ClassVar[tuple[str, ...]] = ()
     output_names: ClassVar[tuple[str, ...]] = ()
     feedthrough: ClassVar[tuple[str, ...] | None] = None
-    delays: ClassVar[dict[str, float]] = {}
+    delays: ClassVar[dict[str, float | tuple[float, float]]] = {}
 
     def initial_state(self, batch: int, dtype: torch.dtype, device: torch.device) -> StateDict:
         """States at ``t0``, each ``(batch, *state_shapes[name])``."""

@@ -2,9 +2,13 @@
 
 The buffer is a ring of the last ``L`` grid values ``x(t0 + k dt)`` of the delayed state
 signals, pre-filled with the initial history on ``[t0 - (L-1) dt, t0]``. A query at any
-time ``s = t - tau`` interpolates linearly between the two neighbouring grid values
-(second-order accurate in dt; the buffer never needs values newer than the last written
-one because the simulator advances in chunks of at most ``tau_min / dt`` steps).
+time ``s = t - tau`` in the grid cell ``[k, k+1]`` interpolates with the cubic Lagrange
+polynomial through the grid values ``k-2 .. k+1`` (``interpolation="cubic"``, error
+O(dt^4), so RK4 keeps its fourth order on smooth delay equations) or linearly between
+``k`` and ``k+1`` (``"linear"``, O(dt^2)). The nodes lean backwards so that a query never
+needs a value newer than the last written one: the simulator advances in chunks of at
+most ``tau_min / dt`` steps. Outside compiled code every read checks that it falls
+inside the written part of the ring and raises otherwise.
 """
 
 from __future__ import annotations
@@ -29,10 +33,14 @@ class HistoryBuffer:
     """
 
     def __init__(self, slots: Sequence[StateSlot], x0: Tensor, t0: float, dt: float,
-                 max_delay: float, initial_history: InitialHistory | None = None):
+                 max_delay: float, initial_history: InitialHistory | None = None,
+                 interpolation: str = "cubic"):
+        if interpolation not in ("cubic", "linear"):
+            raise ValueError(f"interpolation: expected 'cubic' or 'linear', got {interpolation!r}")
         self.slots = list(slots)
         self.t0, self.dt = float(t0), float(dt)
-        self.size = int(math.ceil(max_delay / dt)) + 3
+        self.cubic = interpolation == "cubic"
+        self.size = int(math.ceil(max_delay / dt)) + 5
         self.columns = torch.cat([torch.arange(s.start, s.stop) for s in self.slots])
         offsets, start = {}, 0
         for s in self.slots:
@@ -65,24 +73,44 @@ class HistoryBuffer:
 
     def reader(self, data: Tensor) -> Callable[[str, Tensor, Tensor], Tensor]:
         """A pure function ``read(signal, tau, t)`` over a snapshot ``data`` of the ring."""
-        t0, dt, size, offsets = self.t0, self.dt, self.size, self.offsets
+        t0, dt, size, offsets, cubic = self.t0, self.dt, self.size, self.offsets, self.cubic
 
         def read(signal: str, tau: Tensor | float, t: Tensor) -> Tensor:
             a, b, shape = offsets[signal]
-            pos = (t - tau - t0) / dt
+            pos = ((t - tau - t0) / dt).reshape(-1)
+            if not torch.compiler.is_compiling():
+                newest = self.count  # grid index of the last written row
+                hi, lo = float(pos.max()), float(pos.min())
+                tol = 1e-6 + 8 * torch.finfo(pos.dtype).eps * max(abs(hi), 1.0)  # rounding
+                if hi > newest + tol or lo < newest - size + 4 - tol:
+                    raise ValueError(
+                        f"history of {signal!r}: read at t - tau = {t0 + hi * dt:.6g} s is "
+                        f"outside the buffered [{t0 + (newest - size + 4) * dt:.6g}, "
+                        f"{t0 + newest * dt:.6g}] s; declare the delay range in `delays`")
             i0 = torch.floor(pos + 1e-9)
             w = (pos - i0).clamp(0.0, 1.0)
             i0 = i0.to(torch.long)
-            lo = torch.remainder(i0, size).reshape(-1)
-            hi = torch.remainder(i0 + 1, size).reshape(-1)
-            if lo.shape[0] == 1:  # one delay for the whole batch
-                v0, v1 = data[lo[0], :, a:b], data[hi[0], :, a:b]
-                w_ = w.reshape(())
-            else:  # a per-sample delay, shape (B,) or (B, 1): each sample its own row
-                idx = torch.arange(lo.shape[0], device=data.device)
-                v0, v1 = data[lo, idx, a:b], data[hi, idx, a:b]
-                w_ = w.reshape(-1, 1)
-            value = v0 + w_ * (v1 - v0)
+            if cubic:  # Lagrange basis on the nodes -2, -1, 0, 1 relative to i0
+                offs = (-2, -1, 0, 1)
+                weights = (-(w + 1) * w * (w - 1) / 6, (w + 2) * w * (w - 1) / 2,
+                           -(w + 2) * (w + 1) * (w - 1) / 2, (w + 2) * (w + 1) * w / 6)
+                # the solution joins the history at t0 with a kink: in the two cells after
+                # t0 the stencil would straddle it, so interpolate linearly there
+                near = (i0 >= 0) & (i0 < 2)
+                zero = torch.zeros_like(w)
+                weights = tuple(torch.where(near, lin, cub) for lin, cub in
+                                zip((zero, zero, 1 - w, w), weights, strict=True))
+            else:
+                offs, weights = (0, 1), (1 - w, w)
+            value = 0
+            for o, wt in zip(offs, weights, strict=True):
+                rows = torch.remainder(i0 + o, size)
+                if rows.shape[0] == 1:  # one delay for the whole batch
+                    v, wt_ = data[rows[0], :, a:b], wt.reshape(())
+                else:  # a per-sample delay, shape (B,) or (B, 1): each sample its own row
+                    v = data[rows, torch.arange(rows.shape[0], device=data.device), a:b]
+                    wt_ = wt.reshape(-1, 1)
+                value = value + wt_ * v
             return value.reshape(value.shape[0], *shape)
 
         return read

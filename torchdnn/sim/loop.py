@@ -43,6 +43,15 @@ class StateSlot:
         return f"{self.component}.{self.name}"
 
 
+def delay_range(name: str, spec) -> tuple[float, float]:
+    """``delays`` entries: ``tau`` (the one delay read) or ``(tau_min, tau_max)``."""
+    lo, hi = (spec, spec) if isinstance(spec, (int, float)) else spec
+    lo, hi = float(lo), float(hi)
+    if not (math.isfinite(hi) and 0 < lo <= hi):
+        raise ValueError(f"{name} = {spec}: expected delays 0 < tau_min <= tau_max (s)")
+    return lo, hi
+
+
 class ClosedLoop(nn.Module):
     """Composition of named :class:`Component` s with explicit signal wiring."""
 
@@ -138,8 +147,9 @@ class ClosedLoop(nn.Module):
 
     def _history_needs(self) -> tuple[list[StateSlot], float, float]:
         need: dict[str, float] = {}
+        smallest = math.inf
         for c, comp in self.blocks.items():
-            for i, tau in comp.delays.items():
+            for i, spec in comp.delays.items():
                 if i not in comp.input_names:
                     raise ValueError(f"{c}.delays: {i!r} is not an input of {c}")
                 src = self._sources[c].get(i)
@@ -148,14 +158,11 @@ class ClosedLoop(nn.Module):
                         f"{c}.delays[{i!r}]: delayed inputs must be wired to a state signal, "
                         f"got {src!r}"
                     )
-                if not tau > 0:
-                    raise ValueError(f"{c}.delays[{i!r}] = {tau}: delays must be > 0")
-                need[src] = max(need.get(src, 0.0), float(tau))
+                lo, hi = delay_range(f"{c}.delays[{i!r}]", spec)
+                need[src] = max(need.get(src, 0.0), hi)
+                smallest = min(smallest, lo)
         slots = [self._state_signals[s] for s in need]
-        taus = [
-            float(tau) for comp in self.blocks.values() for tau in comp.delays.values()
-        ]
-        return slots, max(need.values(), default=0.0), min(taus, default=math.inf)
+        return slots, max(need.values(), default=0.0), smallest
 
     # ------------------------------------------------------------------ state
     def initial_state(self, batch: int = 1, *, dtype: torch.dtype = torch.float64,
@@ -235,7 +242,15 @@ class ClosedLoop(nn.Module):
                       else values[src])
         hist = None
         if history is not None and comp.delays:
-            def hist(name: str, tau, _c=c):
+            def hist(name: str, tau, _c=c, _comp=comp):
+                if name not in _comp.delays:
+                    raise ValueError(f"{_c}: input {name!r} is not declared in `delays`")
+                if isinstance(tau, (int, float)):
+                    lo, hi = delay_range(f"{_c}.delays[{name!r}]", _comp.delays[name])
+                    if not lo - 1e-12 <= tau <= hi + 1e-12:
+                        raise ValueError(
+                            f"{_c}: read {name!r} at delay {tau} s outside the declared "
+                            f"range [{lo}, {hi}] s of `delays`; declare (tau_min, tau_max)")
                 return history(self._sources[_c][name], tau)
         return Signals(got, hist)
 

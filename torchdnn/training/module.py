@@ -40,12 +40,10 @@ def interp_linear(values: Tensor, period: float, s: Tensor) -> Tensor:
     K = values.shape[1]
     if K == 1:
         return values[:, 0]
-    pos = (s / period).clamp(0, K - 1)
-    i = torch.clamp(torch.floor(pos), max=K - 2).long()
-    w = (pos - i).to(values.dtype)
-    v0 = values.index_select(1, i.reshape(1)).squeeze(1)
-    v1 = values.index_select(1, (i + 1).reshape(1)).squeeze(1)
-    return v0 + w * (v1 - v0)
+    pos = min(max(float(s.detach()) / period, 0.0), K - 1.0)  # time is not differentiated
+    i = min(int(pos), K - 2)
+    v0 = values[:, i]
+    return v0 + (pos - i) * (values[:, i + 1] - v0)
 
 
 def model_field(model: nn.Module, x_hat: Tensor, u: Tensor, x: Tensor | None) -> Tensor:

@@ -1,0 +1,97 @@
+"""Training step time: library IdentifierModule vs a bare torchdiffeq loop (same model,
+batch, solver), and direct vs adjoint backprop time and peak memory (tracemalloc).
+
+Run: ``python benchmarks/training_speed.py [--steps 30]``; prints the ratios.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+import tracemalloc
+
+import torch
+import torchdiffeq
+
+from torchdnn.identifiers.dnn import DNNIdentifier
+from torchdnn.training.module import IdentifierModule
+
+
+def make_batch(B=32, L=20, n=2, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return {"y": torch.randn(B, L + 1, n, generator=g, dtype=torch.float64),
+            "u": torch.randn(B, L + 1, n, generator=g, dtype=torch.float64)}
+
+
+def make_model():
+    return DNNIdentifier(2, 2, A=-2.0, W1=0.3 * torch.ones(2, 2, dtype=torch.float64))
+
+
+def bare_step(model, opt, batch, period):
+    """Hand-written: odeint over the window with linear interpolation of u."""
+    y, u = batch["y"], batch["u"]
+    K = u.shape[1]
+
+    def f(s, x):
+        pos = (s / period).clamp(0, K - 1)
+        i = int(min(int(pos), K - 2))
+        w = pos - i
+        return model.vector_field(x, u[:, i] + w * (u[:, i + 1] - u[:, i]))
+
+    ts = torch.arange(K, dtype=torch.float64) * period
+    out = torchdiffeq.odeint(f, y[:, 0], ts, method="rk4", options={"step_size": period})
+    loss = (out.transpose(0, 1)[:, 1:] - y[:, 1:]).pow(2).mean()
+    opt.zero_grad()
+    loss.backward()
+    opt.step()
+
+
+def lib_step(module, opt, batch):
+    loss = module.loss_of(module(batch), batch["y"])
+    opt.zero_grad()
+    loss.backward()
+    opt.step()
+
+
+def timeit(fn, steps):
+    for _ in range(3):
+        fn()
+    t = time.perf_counter()
+    for _ in range(steps):
+        fn()
+    return (time.perf_counter() - t) / steps
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--steps", type=int, default=30)
+    args = ap.parse_args(argv)
+    batch, period = make_batch(), 0.05
+    m1 = make_model()
+    o1 = torch.optim.Adam(m1.parameters(), 1e-3)
+    t_bare = timeit(lambda: bare_step(m1, o1, batch, period), args.steps)
+    m2 = make_model()
+    mod = IdentifierModule(m2, sample_period=period)
+    o2 = torch.optim.Adam(m2.parameters(), 1e-3)
+    t_lib = timeit(lambda: lib_step(mod, o2, batch), args.steps)
+    print(f"step time: bare torchdiffeq {t_bare * 1e3:.2f} ms, library module "
+          f"{t_lib * 1e3:.2f} ms, overhead ratio {t_lib / t_bare:.3f}")
+    res = {}
+    for adjoint in (False, True):
+        m = make_model()
+        mod = IdentifierModule(m, sample_period=period, adjoint=adjoint)
+        o = torch.optim.Adam(m.parameters(), 1e-3)
+        t = timeit(lambda mod=mod, o=o: lib_step(mod, o, batch), args.steps)
+        tracemalloc.start()
+        lib_step(mod, o, batch)
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        res[adjoint] = (t, peak)
+        print(f"{'adjoint' if adjoint else 'direct '}: {t * 1e3:.2f} ms/step, peak traced "
+              f"memory {peak / 1024:.0f} KiB")
+    print(f"adjoint/direct: time {res[True][0] / res[False][0]:.2f}x, memory "
+          f"{res[True][1] / res[False][1]:.2f}x")
+
+
+if __name__ == "__main__":
+    main()
