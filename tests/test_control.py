@@ -178,3 +178,26 @@ def test_differential_riccati_stays_at_algebraic_solution_and_J_indices():
     assert float(tr["perf.J_D"][-1, 0]) == pytest.approx(4.0, rel=1e-9)
     assert float(tr["perf.J_u"][-1, 0]) == pytest.approx(1.0, rel=1e-9)
     assert math.isfinite(float(tr["perf.J_D"][0, 0]))
+
+
+def test_filtered_error_reference_chain():
+    # x1' = x2 with input on x2: x2^r = x2* - c (x1 - x1*), dx2^r = x2*' - c (x2 - x2*)
+    from torchdnn.control.reference import FilteredErrorReference
+
+    ch = FilteredErrorReference([(0, 1)], c=3.0)
+    x = torch.tensor([[1.5, 0.2]], dtype=D64)
+    xr = torch.tensor([[1.0, -0.5]], dtype=D64)
+    dxr = torch.tensor([[-0.5, 0.7]], dtype=D64)
+    out = ch.outputs(torch.tensor(0.0), {}, Signals({"x": x, "x_ref": xr, "dx_ref": dxr}))
+    torch.testing.assert_close(out["x"], torch.tensor([[1.0, -0.5 - 3.0 * 0.5]], dtype=D64))
+    torch.testing.assert_close(out["dx"], torch.tensor([[-0.5, 0.7 - 3.0 * 0.7]], dtype=D64))
+
+
+def test_plant_input_matrix():
+    from torchdnn.experiments.tracking import plant_input_matrix
+    from torchdnn.plants import Chua, Duffing
+
+    torch.testing.assert_close(plant_input_matrix(Chua()), torch.diag(torch.tensor(
+        [9.0, 1.0, 7.0], dtype=D64)))
+    torch.testing.assert_close(plant_input_matrix(Duffing()), torch.tensor([[0.0], [1.0]],
+                                                                           dtype=D64))

@@ -27,7 +27,7 @@ from torchdnn.sim import ClosedLoop, simulate
 LAWS = ("riccati", "dead_zone", "sliding_mode")
 
 
-def lorenz_identification_loop(*, A: float = -8.0, K1: float = 5000.0, R: float = 1.0,
+def lorenz_identification_loop(*, A: float = -8.0, K1: float = 20000.0, R: float = 1.0,
                                Q: float = 1.0, x_hat0=(1.0, -5.0, 0.0),
                                series_parallel: bool = False) -> ClosedLoop:
     """Lorenz plant + single-layer DNN ``x_hat' = A x_hat + W1 sigma(x_hat)`` + Riccati law
@@ -86,7 +86,7 @@ def _defaults(x_hat0: list[float]) -> dict:
     return {"t_end": 10.0, "dt": 2e-3, "method": "heun", "record_every": 5,
             "law": "sliding_mode", "A": -8.0, "x_hat0": x_hat0, "series_parallel": False,
             "P": 20.0, "tau": 0.01, "boundary_layer": 0.0,
-            "K1": 5000.0, "R": 1.0, "Q": 1.0, "mu": 0.0, "d0": 0.1,
+            "K1": 20000.0, "R": 1.0, "Q": 1.0, "mu": 0.0, "d0": 0.1,
             "transient": 1.0, "compile": False}
 
 
@@ -104,6 +104,9 @@ _NOTES = {
 
 def _run(plant: Plant, name: str, cfg: dict, ctx: RunContext, figs: dict[str, str]
          ) -> ExperimentResult:
+    if not 0 <= cfg["transient"] < cfg["t_end"]:
+        raise ValueError(f"transient: expected 0 <= transient < t_end={cfg['t_end']} s, got "
+                         f"{cfg['transient']}")
     loop = identification_loop(plant, cfg).to(ctx.dtype)
     tr = simulate(loop, (0.0, cfg["t_end"]), cfg["dt"], method=cfg["method"],
                   record_every=cfg["record_every"], compile=cfg["compile"],

@@ -1,8 +1,11 @@
 """Neuro trajectory tracking of the chaotic plants (book ch. 6, ch. 7 Exp. 1.2, 1.3, 2.2, 3.2).
 
 Controller (book 6.8-6.9, ch. 7): identifier ``x_hat' = A x_hat + W1 sigma(x_hat) + B u``
-(A = -8 I, x_hat(0) = (1, -5, 0)), weights by the sliding-mode law (ch. 7, P = 20 I,
-tau = 0.01 s; default) or the Riccati gradient law; ``u = B^+ (v1 + u2)`` with
+(A = -8 I, x_hat(0) = (1, -5, 0), B = the plant's input matrix), weights by the sliding-mode
+law (ch. 7, P = 20 I, tau = 0.01 s; default, with a boundary layer ``law_boundary = 0.05``
+instead of the book's sgn: with sgn the switching term P sgn(D) enters u through
+W1 sigma and dominates the tracking error, e.g. Lorenz tracking RMS 0.035 vs 0.0014)
+or the Riccati gradient law; ``u = B^+ (v1 + u2)`` with
 ``v1 = phi(x*, t) - A x* - W1 sigma(x_hat)`` and a compensator ``u2``. Baselines that do
 not use the identifier: PID (model-free) and LQR on the plant's linearisation with the
 model feedforward (model-based).
@@ -373,7 +376,7 @@ def chua_tracking(cfg: dict, ctx: RunContext) -> ExperimentResult:
                  "on Lorenz tracking the circle, same identifier",
             defaults={"x0": [10.0, 10.0, 10.0], "x_hat0": [1.0, -5.0, 0.0], "x3_ref": 50.0,
                       "k_sliding": 2.0, "boundary": 0.05, "u_max": 250.0,
-                      **{**TRACK_DEFAULTS, "t_end": 4.0}})
+                      **{**TRACK_DEFAULTS, "t_end": 3.0, "record_every": 1}})
 def tracking_compensators(cfg: dict, ctx: RunContext) -> ExperimentResult:
     variants = {"none": {"compensator": "none"}, "exact": {"compensator": "exact"},
                 "sliding": {"compensator": "sliding", "k_sliding": cfg["k_sliding"]},
@@ -406,7 +409,7 @@ def tracking_compensators(cfg: dict, ctx: RunContext) -> ExperimentResult:
         if "u_bounds" in kw:
             u_req = tr["ctl.u"][:, 0]  # controller output before the saturation block
             metrics[f"{name}_bound_active_fraction"] = float(
-                (u_req.abs().amax(-1) >= cfg["u_max"] * (1 - 1e-9)).double().mean())
+                (u_req.abs().amax(-1) >= cfg["u_max"] * (1 - 1e-6)).double().mean())
             metrics[f"{name}_qp_max_violation"] = float(tr["comp.violation"].max())
             metrics[f"{name}_requested_peak_input"] = float(u_req.abs().max())
         if tr.status != "ok":

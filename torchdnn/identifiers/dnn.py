@@ -21,6 +21,23 @@ def weight_shape_error(name: str, expected: tuple[int, ...], got) -> ValueError:
     return ValueError(f"{name}: expected shape {expected}, got {tuple(got)}")
 
 
+def input_matrix_of(value, n: int, m: int) -> Tensor:
+    """The known input matrix ``B`` (n, m) of a ``+ B u`` identifier (default: identity)."""
+    B = torch.eye(n, m, dtype=torch.float64) if value is None else \
+        torch.as_tensor(value, dtype=torch.float64)
+    if B.shape != (n, m):
+        raise weight_shape_error("input_matrix", (n, m), B.shape)
+    return B
+
+
+def initial_vector(name: str, value, n: int) -> Tensor:
+    """An initial state ``(n,)`` or ``(B, n)`` (default zeros) as float64."""
+    v = torch.zeros(n) if value is None else torch.as_tensor(value)
+    if v.shape[-1:] != (n,):
+        raise weight_shape_error(name, (n,), v.shape)
+    return v.to(torch.float64)
+
+
 class DNNIdentifier(Component):
     """``x_hat' = A x_hat + W1 sigma(z) + W2 phi(z) u`` (book 6.2) or ``... + B u``.
 
@@ -67,15 +84,8 @@ class DNNIdentifier(Component):
         else:
             self.W2 = None
         if input_mode == "direct":
-            B = torch.eye(n, m, dtype=torch.float64) if input_matrix is None else \
-                torch.as_tensor(input_matrix, dtype=torch.float64)
-            if B.shape != (n, m):
-                raise weight_shape_error("input_matrix", (n, m), B.shape)
-            self.register_buffer("B", B)
-        x_hat0 = torch.zeros(n) if x_hat0 is None else torch.as_tensor(x_hat0)
-        if x_hat0.shape[-1:] != (n,):
-            raise weight_shape_error("x_hat0", (n,), x_hat0.shape)
-        self.register_buffer("x_hat0", x_hat0.to(torch.float64))
+            self.register_buffer("B", input_matrix_of(input_matrix, n, m))
+        self.register_buffer("x_hat0", initial_vector("x_hat0", x_hat0, n))
         self.state_shapes = {"x_hat": (n,)}
         names = ["u"] if m else []
         if series_parallel:

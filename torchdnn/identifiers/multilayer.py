@@ -11,7 +11,14 @@ import torch
 from torch import Tensor, nn
 
 from torchdnn.identifiers.activations import Sigmoid, make_activation
-from torchdnn.identifiers.dnn import _apply, as_matrix, check_hurwitz, weight_shape_error
+from torchdnn.identifiers.dnn import (
+    _apply,
+    as_matrix,
+    check_hurwitz,
+    initial_vector,
+    input_matrix_of,
+    weight_shape_error,
+)
 from torchdnn.sim.component import Component, Signals, StateDict
 
 WEIGHTS = ("W1", "V1", "W2", "V2")
@@ -65,15 +72,8 @@ class MultilayerDNN(Component):
             self.W2 = nn.Parameter(_weight("W2", W2, (n, m), eye=True))
             self.V2 = nn.Parameter(_weight("V2", V2, (m, n), eye=True))
         if input_mode == "direct":
-            B = torch.eye(n, m, dtype=torch.float64) if input_matrix is None else \
-                torch.as_tensor(input_matrix, dtype=torch.float64)
-            if B.shape != (n, m):
-                raise weight_shape_error("input_matrix", (n, m), B.shape)
-            self.register_buffer("B", B)
-        x_hat0 = torch.zeros(n) if x_hat0 is None else torch.as_tensor(x_hat0)
-        if x_hat0.shape[-1:] != (n,):
-            raise weight_shape_error("x_hat0", (n,), x_hat0.shape)
-        self.register_buffer("x_hat0", x_hat0.to(torch.float64))
+            self.register_buffer("B", input_matrix_of(input_matrix, n, m))
+        self.register_buffer("x_hat0", initial_vector("x_hat0", x_hat0, n))
         self.state_shapes = {"x_hat": (n,)}
         names = (["x"] if series_parallel else []) + (["u"] if m else [])
         self.input_names = tuple(names + list(self.weight_names))

@@ -43,8 +43,8 @@ from torch import Tensor
 
 from torchdnn.identifiers.dnn import as_matrix
 from torchdnn.identifiers.multilayer import MultilayerDNN
-from torchdnn.laws.riccati import _positive
 from torchdnn.sim.component import Component, Signals, StateDict
+from torchdnn.validation import positive
 
 
 def _derivative(act, v: Tensor) -> Tensor:
@@ -74,8 +74,8 @@ class MultilayerLaw(Component):
             raise TypeError(f"identifier: expected a MultilayerDNN, got {type(identifier)}")
         self.identifier = identifier
         n = identifier.n
-        self.gains = {"W1": _positive("K1", K1), "V1": _positive("L1", L1),
-                      "W2": _positive("K2", K2), "V2": _positive("L2", L2)}
+        self.gains = {"W1": positive("K1", K1), "V1": positive("L1", L1),
+                      "W2": positive("K2", K2), "V2": positive("L2", L2)}
         if P is None:
             from torchdnn.linalg import solve_riccati
 

@@ -12,13 +12,7 @@ from torch import Tensor
 
 from torchdnn.identifiers.dnn import DNNIdentifier, as_matrix
 from torchdnn.sim.component import Component, Signals, StateDict
-
-
-def _positive(name: str, value: float) -> float:
-    value = float(value)
-    if not value > 0:
-        raise ValueError(f"{name}: expected a positive gain, got {value}")
-    return value
+from torchdnn.validation import positive
 
 
 class RiccatiLaw(Component):
@@ -38,7 +32,7 @@ class RiccatiLaw(Component):
         super().__init__()
         self.identifier = identifier
         n = identifier.n
-        self.K1, self.K2 = _positive("K1", K1), _positive("K2", K2)
+        self.K1, self.K2 = positive("K1", K1), positive("K2", K2)
         if P is None:
             from torchdnn.linalg import solve_riccati
 

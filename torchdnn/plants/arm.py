@@ -2,25 +2,17 @@
 
 from __future__ import annotations
 
-import math
-
 import torch
 from torch import Tensor
 
 from torchdnn.plants.base import Plant, register_plant
+from torchdnn.validation import positive
 
 #: book 8.5: nominal friction coefficients kappa0 (2, 4) acting on v = (q1', sgn q1', q2', sgn q2')
 KAPPA0 = ((0.8, 0.8, 0.0, 0.0), (0.0, 0.0, 0.8, 0.8))
 #: book 8.5: dkappa(t) = KAPPA_SIN sin(w t) + KAPPA_COS cos(w t)
 KAPPA_SIN = ((0.5, 0.0, 0.0, 0.0), (0.0, 0.0, 0.2, 0.0))
 KAPPA_COS = ((0.0, 0.9, 0.0, 0.0), (0.0, 0.0, 0.0, 0.6))
-
-
-def _positive(name: str, value: float) -> float:
-    value = float(value)
-    if not (math.isfinite(value) and value > 0):
-        raise ValueError(f"{name}: expected a finite positive number, got {value}")
-    return value
 
 
 @register_plant("two-link-arm")
@@ -49,13 +41,13 @@ class TwoLinkArm(Plant):
                  eps: float = 0.01, w: float = 2.0, kappa0=KAPPA0, kappa_sin=KAPPA_SIN,
                  kappa_cos=KAPPA_COS, x0=None):
         super().__init__(x0)
-        self.m1, self.m2 = _positive("m1", m1), _positive("m2", m2)
-        self.a1, self.a2 = _positive("l1", l1), _positive("l2", l2)
+        self.m1, self.m2 = positive("m1", m1), positive("m2", m2)
+        self.a1, self.a2 = positive("l1", l1), positive("l2", l2)
         self.g = float(g)
         if friction not in ("exact", "tanh", "none"):
             raise ValueError(f"friction: expected 'exact', 'tanh' or 'none', got {friction!r}")
         self.friction_mode = friction
-        self.eps, self.w = _positive("eps", eps), float(w)
+        self.eps, self.w = positive("eps", eps), float(w)
         for name, k in (("kappa0", kappa0), ("kappa_sin", kappa_sin), ("kappa_cos", kappa_cos)):
             k = torch.as_tensor(k, dtype=torch.float64)
             if k.shape != (2, 4):

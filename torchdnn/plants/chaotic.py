@@ -8,14 +8,7 @@ import torch
 from torch import Tensor
 
 from torchdnn.plants.base import Plant, register_plant
-
-
-def _param(name: str, value: float, *, positive: bool = False) -> float:
-    value = float(value)
-    if not math.isfinite(value) or (positive and value <= 0):
-        raise ValueError(f"{name}: expected a finite{' positive' if positive else ''} number, "
-                         f"got {value}")
-    return value
+from torchdnn.validation import finite, positive
 
 
 @register_plant("lorenz")
@@ -31,7 +24,7 @@ class Lorenz(Plant):
 
     def __init__(self, s: float = 10.0, r: float = 28.0, b: float = 8.0 / 3.0, x0=None):
         super().__init__(x0)
-        self.s, self.r, self.b = _param("s", s), _param("r", r), _param("b", b, positive=True)
+        self.s, self.r, self.b = finite("s", s), finite("r", r), positive("b", b)
 
     def equations(self, t: Tensor, x: Tensor, u: Tensor) -> Tensor:
         x1, x2, x3 = x.unbind(-1)
@@ -68,8 +61,8 @@ class Duffing(Plant):
         super().__init__(x0)
         if sign_linear not in (1.0, -1.0, 1, -1):
             raise ValueError(f"sign_linear: expected +1 (double well) or -1, got {sign_linear}")
-        self.p1, self.p2, self.p = _param("p1", p1), _param("p2", p2), _param("p", p)
-        self.q, self.w, self.sign_linear = _param("q", q), _param("w", w), float(sign_linear)
+        self.p1, self.p2, self.p = finite("p1", p1), finite("p2", p2), finite("p", p)
+        self.q, self.w, self.sign_linear = finite("q", q), finite("w", w), float(sign_linear)
 
     def equations(self, t: Tensor, x: Tensor, u: Tensor) -> Tensor:
         x1, x2 = x.unbind(-1)
@@ -95,11 +88,11 @@ class Chua(Plant):
                  G: float = 0.7, m0: float = -0.5, m1: float = -0.8, Bp: float = 1.0,
                  x0=None):
         super().__init__(x0)
-        self.inv_c1 = _param("inv_c1", inv_c1, positive=True)
-        self.inv_c2 = _param("inv_c2", inv_c2, positive=True)
-        self.inv_l = _param("inv_l", inv_l, positive=True)
-        self.G, self.m0, self.m1 = _param("G", G), _param("m0", m0), _param("m1", m1)
-        self.Bp = _param("Bp", Bp, positive=True)
+        self.inv_c1 = positive("inv_c1", inv_c1)
+        self.inv_c2 = positive("inv_c2", inv_c2)
+        self.inv_l = positive("inv_l", inv_l)
+        self.G, self.m0, self.m1 = finite("G", G), finite("m0", m0), finite("m1", m1)
+        self.Bp = positive("Bp", Bp)
 
     def g(self, x: Tensor) -> Tensor:
         """Piecewise-linear Chua diode characteristic."""
@@ -129,8 +122,8 @@ class ModifiedVanDerPol(Plant):
     def __init__(self, mu: float = 0.5, a: float = 0.5, w: float = 1.1, umax: float = 5.0,
                  x0=None):
         super().__init__(x0)
-        self.mu, self.a, self.w = _param("mu", mu), _param("a", a), _param("w", w)
-        self.umax = _param("umax", umax, positive=True)
+        self.mu, self.a, self.w = finite("mu", mu), finite("a", a), finite("w", w)
+        self.umax = positive("umax", umax)
 
     def equations(self, t: Tensor, x: Tensor, u: Tensor) -> Tensor:
         x1, x2 = x.unbind(-1)
@@ -155,7 +148,7 @@ class DuffingReference(Plant):
 
     def __init__(self, damping: float = 0.15, q: float = 0.3, w: float = 1.0, x0=None):
         super().__init__(x0)
-        self.damping, self.q, self.w = _param("damping", damping), _param("q", q), _param("w", w)
+        self.damping, self.q, self.w = finite("damping", damping), finite("q", q), finite("w", w)
 
     def equations(self, t: Tensor, x: Tensor, u: Tensor) -> Tensor:
         x1, x2 = x.unbind(-1)

@@ -21,7 +21,6 @@ c_gas(0) is not printed: we take c_gas(0) = c_gas_in (gas phase filled with inle
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import torch
@@ -29,6 +28,7 @@ from torch import Tensor
 
 from torchdnn.plants.base import Plant, register_plant
 from torchdnn.sim.component import Component, Signals, StateDict
+from torchdnn.validation import positive
 
 _BASE = {"c0": (1e-5, 1e-5), "k": (1e5, 1e4), "Q0": 1e-8, "Qmax": 1.68e-8, "Ksat": 0.2,
          "c_gas_in": 1e-6, "v_liq": 8e-3, "v_gas": 6e-3}
@@ -39,13 +39,6 @@ PRESETS: dict[str, dict] = {
     "9.7.1-literal": {**_BASE, "w_gas": 1.84e-3},
     "9.7.2": {**_BASE, "k": (1e6, 1e5), "w_gas": 3.7e-3},
 }
-
-
-def _pos(name: str, v: float) -> float:
-    v = float(v)
-    if not (math.isfinite(v) and v > 0):
-        raise ValueError(f"{name}: expected a finite positive number, got {v}")
-    return v
 
 
 @register_plant("ozonation")
@@ -78,12 +71,12 @@ class OzonationReactor(Plant):
             raise ValueError("c0: expected >= 0 and k: expected > 0")
         self.N = int(c0.numel())
         self.n = self.N + 2
-        self.c_scale, self.Q_scale = _pos("c_scale", c_scale), _pos("Q_scale", Q_scale)
-        self.cgas_scale = _pos("cgas_scale", cgas_scale)
-        self.Qmax, self.Ksat = _pos("Qmax", Qmax), _pos("Ksat", Ksat)
-        self.c_gas_in = _pos("c_gas_in", c_gas_in)
-        self.v_liq, self.v_gas, self.w_gas = (_pos("v_liq", v_liq), _pos("v_gas", v_gas),
-                                              _pos("w_gas", w_gas))
+        self.c_scale, self.Q_scale = positive("c_scale", c_scale), positive("Q_scale", Q_scale)
+        self.cgas_scale = positive("cgas_scale", cgas_scale)
+        self.Qmax, self.Ksat = positive("Qmax", Qmax), positive("Ksat", Ksat)
+        self.c_gas_in = positive("c_gas_in", c_gas_in)
+        self.v_liq, self.v_gas, self.w_gas = (positive("v_liq", v_liq), positive("v_gas", v_gas),
+                                              positive("w_gas", w_gas))
         self.Q0 = float(Q0)
         if self.Q0 < 0:
             raise ValueError(f"Q0: expected >= 0, got {Q0}")
@@ -173,7 +166,7 @@ class OzonationMeasurement(Component):
     def __init__(self, reactor: OzonationReactor, h: float = 1.0):
         super().__init__()
         self.r = reactor
-        self.h = _pos("h", h)
+        self.h = positive("h", h)
         self.state_shapes = {"I": (1,)}
         self.delays = {"x": self.h}
 
