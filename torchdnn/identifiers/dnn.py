@@ -6,7 +6,7 @@ import torch
 from torch import Tensor, nn
 
 from torchdnn.identifiers.activations import Sigmoid, make_activation
-from torchdnn.linalg.matrices import as_matrix
+from torchdnn.linalg.matrices import as_matrix, matvec
 from torchdnn.sim.component import Component, Signals, StateDict
 
 
@@ -127,12 +127,12 @@ class DNNIdentifier(Component):
         """``x_hat'`` for ``x_hat`` (B, n), ``u`` (B, m), weights (n, k) or (B, n, k)."""
         W1 = self.W1 if W1 is None else W1
         s = self.features(x_hat, x)
-        out = x_hat @ self.A.to(x_hat.dtype).T + _apply(W1, s)
+        out = matvec(self.A.to(x_hat.dtype), x_hat) + _apply(W1, s)
         if self.input_mode == "phi":
             W2 = self.W2 if W2 is None else W2
             out = out + _apply(W2, self.input_features(x_hat, u, x))
         elif self.input_mode == "direct":
-            out = out + u @ self.B.to(u.dtype).T
+            out = out + matvec(self.B.to(u.dtype), u)
         return out
 
     # -- Component ---------------------------------------------------------------------
@@ -169,6 +169,4 @@ class DNNIdentifier(Component):
 
 def _apply(W: Tensor, s: Tensor) -> Tensor:
     """``W s`` for shared (n, k) or per-sample (B, n, k) weights and s (B, k)."""
-    if W.dim() == 2:
-        return s @ W.T
-    return (W * s.unsqueeze(-2)).sum(-1)
+    return matvec(W, s)

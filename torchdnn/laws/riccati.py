@@ -11,6 +11,7 @@ import torch
 from torch import Tensor
 
 from torchdnn.identifiers.dnn import DNNIdentifier, as_matrix
+from torchdnn.linalg.matrices import matvec
 from torchdnn.sim.component import Component, Signals, StateDict
 from torchdnn.validation import positive
 
@@ -73,7 +74,7 @@ class RiccatiLaw(Component):
     def derivatives(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
         x_hat, x = inputs["x_hat"], inputs["x"]
         D = x_hat - x
-        PD = D @ self.P.to(D.dtype)  # P symmetric: (P D)^T = D^T P
+        PD = matvec(self.P.to(D.dtype), D)
         s = self.gain(D)
         ident = self.identifier
         out = {"W1": -self.K1 * s * PD.unsqueeze(-1) * ident.features(x_hat, x).unsqueeze(-2)}
@@ -84,7 +85,7 @@ class RiccatiLaw(Component):
 
     def outputs(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
         D = inputs["x_hat"] - inputs["x"]
-        VD = ((D @ self.P.to(D.dtype)) * D).sum(-1)
+        VD = (matvec(self.P.to(D.dtype), D) * D).sum(-1)
         out = {"V_D": VD}
         if self.W_star:
             V = VD

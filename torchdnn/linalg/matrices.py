@@ -18,3 +18,12 @@ def as_matrix(name: str, value, n: int) -> Tensor:
     if v.shape == (n, n):
         return v.clone()
     raise ValueError(f"{name}: expected a scalar, ({n},) or ({n}, {n}), got {tuple(v.shape)}")
+
+
+def matvec(M: Tensor, x: Tensor) -> Tensor:
+    """``M x`` for a small matrix ``M`` (n, k) or (B, n, k) and vectors ``x`` (B, k).
+
+    Written as a broadcast product and a sum rather than a matmul: for the small n of
+    identifiers this is as fast in eager mode, and :func:`torch.compile` fuses it with
+    the surrounding pointwise work instead of calling an external GEMM per stage."""
+    return (M * x.unsqueeze(-2)).sum(-1)
