@@ -2,43 +2,22 @@
 
 from __future__ import annotations
 
-import torch
 from torch import Tensor, nn
 
 from torchdnn.identifiers.activations import Sigmoid, make_activation
+from torchdnn.identifiers.base import (  # noqa: F401  (re-exported for the laws)
+    Identifier,
+    check_hurwitz,
+    init_weight,
+    initial_vector,
+    input_matrix_of,
+    weight_shape_error,
+)
 from torchdnn.linalg.matrices import as_matrix, matvec
-from torchdnn.sim.component import Component, Signals, StateDict
+from torchdnn.sim.component import Signals, StateDict
 
 
-def check_hurwitz(name: str, A: Tensor) -> None:
-    eig = torch.linalg.eigvals(A)
-    if not bool((eig.real < 0).all()):
-        raise ValueError(f"{name}: must be Hurwitz (all eigenvalues with negative real part), "
-                         f"eigenvalues are {eig.tolist()}")
-
-
-def weight_shape_error(name: str, expected: tuple[int, ...], got) -> ValueError:
-    return ValueError(f"{name}: expected shape {expected}, got {tuple(got)}")
-
-
-def input_matrix_of(value, n: int, m: int) -> Tensor:
-    """The known input matrix ``B`` (n, m) of a ``+ B u`` identifier (default: identity)."""
-    B = torch.eye(n, m, dtype=torch.float64) if value is None else \
-        torch.as_tensor(value, dtype=torch.float64)
-    if B.shape != (n, m):
-        raise weight_shape_error("input_matrix", (n, m), B.shape)
-    return B
-
-
-def initial_vector(name: str, value, n: int) -> Tensor:
-    """An initial state ``(n,)`` or ``(B, n)`` (default zeros) as float64."""
-    v = torch.zeros(n) if value is None else torch.as_tensor(value)
-    if v.shape[-1:] != (n,):
-        raise weight_shape_error(name, (n,), v.shape)
-    return v.to(torch.float64)
-
-
-class DNNIdentifier(Component):
+class DNNIdentifier(Identifier):
     """``x_hat' = A x_hat + W1 sigma(z) + W2 phi(z) u`` (book 6.2) or ``... + B u``.
 
     ``z = x_hat`` (parallel, default) or the measured plant state ``x``
@@ -78,9 +57,9 @@ class DNNIdentifier(Component):
         self.register_buffer("A", A_)
         self.sigma = make_activation(sigma if sigma is not None else Sigmoid())
         self.phi = make_activation(phi if phi is not None else Sigmoid(0.2, 0.2, 0.05))
-        self.W1 = nn.Parameter(self._init_weight("W1", W1, (n, n)))
+        self.W1 = nn.Parameter(init_weight("W1", W1, (n, n)))
         if input_mode == "phi":
-            self.W2 = nn.Parameter(self._init_weight("W2", W2, (n, n), eye=True))
+            self.W2 = nn.Parameter(init_weight("W2", W2, (n, n), eye=True))
         else:
             self.W2 = None
         if input_mode == "direct":
@@ -94,17 +73,8 @@ class DNNIdentifier(Component):
         if self.W2 is not None:
             names.append("W2")
         self.input_names = tuple(names)
+        self.weight_names = ("W1", "W2") if self.W2 is not None else ("W1",)
         self.feedthrough = ()
-
-    @staticmethod
-    def _init_weight(name: str, value, shape, eye: bool = False) -> Tensor:
-        if value is None:
-            return torch.eye(*shape, dtype=torch.float64) if eye else \
-                torch.zeros(shape, dtype=torch.float64)
-        v = torch.as_tensor(value, dtype=torch.float64)
-        if v.shape != shape:
-            raise weight_shape_error(name, shape, v.shape)
-        return v.clone()
 
     # -- pieces the learning laws and controllers reuse ---------------------------------
     def features(self, x_hat: Tensor, x: Tensor | None = None) -> Tensor:
@@ -114,13 +84,6 @@ class DNNIdentifier(Component):
     def input_features(self, x_hat: Tensor, u: Tensor, x: Tensor | None = None) -> Tensor:
         """``phi(z) u`` (B, n) for ``input_mode='phi'``."""
         return self.phi(self._z(x_hat, x)) * u
-
-    def _z(self, x_hat: Tensor, x: Tensor | None) -> Tensor:
-        if self.series_parallel:
-            if x is None:
-                raise ValueError("x: a series-parallel identifier needs the plant state")
-            return x
-        return x_hat
 
     def vector_field(self, x_hat: Tensor, u: Tensor | None = None, x: Tensor | None = None,
                      W1: Tensor | None = None, W2: Tensor | None = None) -> Tensor:
@@ -136,36 +99,9 @@ class DNNIdentifier(Component):
         return out
 
     # -- Component ---------------------------------------------------------------------
-    def initial_state(self, batch, dtype, device) -> StateDict:
-        x0 = self.x_hat0.to(dtype=dtype, device=device)
-        return {"x_hat": x0.expand(batch, self.n).clone() if x0.dim() == 1 else x0.clone()}
-
-    def has_default_input(self, name: str) -> bool:
-        return name in ("u", "W1", "W2")
-
-    def default_input(self, name, batch, dtype, device) -> Tensor:
-        if name == "u":
-            return torch.zeros(batch, self.m, dtype=dtype, device=device)
-        return getattr(self, name).to(dtype=dtype, device=device)
-
     def derivatives(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
         return {"x_hat": self.vector_field(state["x_hat"], inputs.get("u"), inputs.get("x"),
                                            inputs["W1"], inputs.get("W2"))}
-
-    @torch.no_grad()
-    def load_weights(self, weights: dict[str, Tensor], sample: int = 0) -> None:
-        """Copy learned weights (``(n, k)`` or batched ``(B, n, k)``, e.g. from
-        ``trajectory.final_state()["law"]``) into the module's parameters."""
-        for name, value in weights.items():
-            param = getattr(self, name, None)
-            if not isinstance(param, nn.Parameter):
-                raise ValueError(f"weights: {name!r} is not a weight of this identifier")
-            value = torch.as_tensor(value)
-            v = value[sample] if value.dim() == param.dim() + 1 else value
-            if v.shape != param.shape:
-                raise weight_shape_error(name, tuple(param.shape), v.shape)
-            param.copy_(v.to(param.dtype))
-
 
 def _apply(W: Tensor, s: Tensor) -> Tensor:
     """``W s`` for shared (n, k) or per-sample (B, n, k) weights and s (B, k)."""

@@ -7,24 +7,23 @@
 
 from __future__ import annotations
 
-import torch
 from torch import Tensor, nn
 
 from torchdnn.identifiers.activations import Sigmoid, make_activation
+from torchdnn.identifiers.base import Identifier, init_weight
 from torchdnn.identifiers.dnn import (
     _apply,
     as_matrix,
     check_hurwitz,
     initial_vector,
     input_matrix_of,
-    weight_shape_error,
 )
-from torchdnn.sim.component import Component, Signals, StateDict
+from torchdnn.sim.component import Signals, StateDict
 
 WEIGHTS = ("W1", "V1", "W2", "V2")
 
 
-class MultilayerDNN(Component):
+class MultilayerDNN(Identifier):
     """Two-layer DNN identifier, conventions as :class:`~torchdnn.identifiers.dnn.DNNIdentifier`.
 
     Shapes: ``A`` (n, n) Hurwitz; hidden layer ``V1`` (k, n), output layer ``W1`` (n, k),
@@ -65,12 +64,12 @@ class MultilayerDNN(Component):
         self.register_buffer("A", A_)
         self.sigma = make_activation(sigma if sigma is not None else Sigmoid())
         self.phi = make_activation(phi if phi is not None else Sigmoid(0.2, 0.2, 0.05))
-        self.W1 = nn.Parameter(_weight("W1", W1, (n, k)))
-        self.V1 = nn.Parameter(_weight("V1", V1, (k, n), eye=True))
+        self.W1 = nn.Parameter(init_weight("W1", W1, (n, k)))
+        self.V1 = nn.Parameter(init_weight("V1", V1, (k, n), eye=True))
         self.W2 = self.V2 = None
         if input_mode == "phi":
-            self.W2 = nn.Parameter(_weight("W2", W2, (n, m), eye=True))
-            self.V2 = nn.Parameter(_weight("V2", V2, (m, n), eye=True))
+            self.W2 = nn.Parameter(init_weight("W2", W2, (n, m), eye=True))
+            self.V2 = nn.Parameter(init_weight("V2", V2, (m, n), eye=True))
         if input_mode == "direct":
             self.register_buffer("B", input_matrix_of(input_matrix, n, m))
         self.register_buffer("x_hat0", initial_vector("x_hat0", x_hat0, n))
@@ -85,13 +84,6 @@ class MultilayerDNN(Component):
 
     def weight_shapes(self) -> dict[str, tuple[int, ...]]:
         return {k: tuple(getattr(self, k).shape) for k in self.weight_names}
-
-    def _z(self, x_hat: Tensor, x: Tensor | None) -> Tensor:
-        if self.series_parallel:
-            if x is None:
-                raise ValueError("x: a series-parallel identifier needs the plant state")
-            return x
-        return x_hat
 
     # -- pieces the learning laws reuse ------------------------------------------------
     def hidden(self, x_hat: Tensor, x: Tensor | None = None, V1: Tensor | None = None) -> Tensor:
@@ -130,42 +122,7 @@ class MultilayerDNN(Component):
         return self.vector_field(x_hat, u, x)
 
     # -- Component ---------------------------------------------------------------------
-    def initial_state(self, batch, dtype, device) -> StateDict:
-        x0 = self.x_hat0.to(dtype=dtype, device=device)
-        return {"x_hat": x0.expand(batch, self.n).clone() if x0.dim() == 1 else x0.clone()}
-
-    def has_default_input(self, name: str) -> bool:
-        return name == "u" or name in WEIGHTS
-
-    def default_input(self, name, batch, dtype, device) -> Tensor:
-        if name == "u":
-            return torch.zeros(batch, self.m, dtype=dtype, device=device)
-        return getattr(self, name).to(dtype=dtype, device=device)
-
     def derivatives(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
         return {"x_hat": self.vector_field(
             state["x_hat"], inputs.get("u"), inputs.get("x"), inputs["W1"], inputs["V1"],
             inputs.get("W2"), inputs.get("V2"))}
-
-    @torch.no_grad()
-    def load_weights(self, weights: dict[str, Tensor], sample: int = 0) -> None:
-        """Copy learned weights ((., .) or batched (B, ., .)) into the parameters."""
-        for name, value in weights.items():
-            param = getattr(self, name, None) if name in WEIGHTS else None
-            if not isinstance(param, nn.Parameter):
-                raise ValueError(f"weights: {name!r} is not a weight of this identifier")
-            value = torch.as_tensor(value)
-            v = value[sample] if value.dim() == param.dim() + 1 else value
-            if v.shape != param.shape:
-                raise weight_shape_error(name, tuple(param.shape), v.shape)
-            param.copy_(v.to(param.dtype))
-
-
-def _weight(name: str, value, shape: tuple[int, int], eye: bool = False) -> Tensor:
-    if value is None:
-        return torch.eye(*shape, dtype=torch.float64) if eye else \
-            torch.zeros(shape, dtype=torch.float64)
-    v = torch.as_tensor(value, dtype=torch.float64)
-    if v.shape != shape:
-        raise weight_shape_error(name, shape, v.shape)
-    return v.clone()

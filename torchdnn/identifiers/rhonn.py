@@ -15,8 +15,9 @@ import torch
 from torch import Tensor, nn
 
 from torchdnn.identifiers.activations import make_activation
-from torchdnn.identifiers.dnn import _apply, as_matrix, check_hurwitz, weight_shape_error
-from torchdnn.sim.component import Component, Signals, StateDict
+from torchdnn.identifiers.base import Identifier, check_hurwitz, init_weight, initial_vector
+from torchdnn.identifiers.dnn import _apply, as_matrix
+from torchdnn.sim.component import Signals, StateDict
 
 Term = Mapping[int, int] | Sequence[tuple[int, int]]
 
@@ -98,7 +99,7 @@ class _Tanh(nn.Module):
         return torch.tanh(x)
 
 
-class RHONN(Component):
+class RHONN(Identifier):
     """RHONN identifier ``x_hat' = A x_hat + W z(x) + u`` (Ricalde eq. 34).
 
     ``n`` states = inputs; ``terms``: a :class:`HighOrderTerms` or its index sets
@@ -129,17 +130,9 @@ class RHONN(Component):
         A_ = as_matrix("A", A, n)
         check_hurwitz("A", A_)
         self.register_buffer("A", A_)
-        if W is None:
-            W_ = torch.zeros(n, self.L, dtype=torch.float64)
-        else:
-            W_ = torch.as_tensor(W, dtype=torch.float64)
-            if W_.shape != (n, self.L):
-                raise weight_shape_error("W", (n, self.L), W_.shape)
-        self.W = nn.Parameter(W_.clone())
-        x0 = torch.zeros(n) if x_hat0 is None else torch.as_tensor(x_hat0)
-        if x0.shape[-1:] != (n,):
-            raise weight_shape_error("x_hat0", (n,), x0.shape)
-        self.register_buffer("x_hat0", x0.to(torch.float64))
+        self.W = nn.Parameter(init_weight("W", W, (n, self.L)))
+        self.weight_names = ("W",)
+        self.register_buffer("x_hat0", initial_vector("x_hat0", x_hat0, n))
         self.state_shapes = {"x_hat": (n,)}
         self.input_names = ("x", "u", "W") if self.series_parallel else ("u", "W")
         self.feedthrough = ()
@@ -147,11 +140,7 @@ class RHONN(Component):
     # -- pieces reused by the learning laws and controllers ----------------------------
     def features(self, x_hat: Tensor, x: Tensor | None = None) -> Tensor:
         """``z`` (B, L) at the plant state ``x`` (series-parallel) or at ``x_hat``."""
-        if self.series_parallel:
-            if x is None:
-                raise ValueError("x: a series-parallel RHONN needs the plant state")
-            return self.terms(x)
-        return self.terms(x_hat)
+        return self.terms(self._z(x_hat, x))
 
     def vector_field(self, x_hat: Tensor, u: Tensor | None = None, x: Tensor | None = None,
                      W: Tensor | None = None) -> Tensor:
@@ -161,35 +150,9 @@ class RHONN(Component):
         return out if u is None else out + u
 
     # -- Component ---------------------------------------------------------------------
-    def initial_state(self, batch, dtype, device) -> StateDict:
-        x0 = self.x_hat0.to(dtype=dtype, device=device)
-        return {"x_hat": x0.expand(batch, self.n).clone() if x0.dim() == 1 else x0.clone()}
-
-    def has_default_input(self, name: str) -> bool:
-        return name in ("u", "W")
-
-    def default_input(self, name, batch, dtype, device) -> Tensor:
-        if name == "u":
-            return torch.zeros(batch, self.n, dtype=dtype, device=device)
-        return self.W.to(dtype=dtype, device=device)
-
     def derivatives(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
         return {"x_hat": self.vector_field(state["x_hat"], inputs["u"], inputs.get("x"),
                                            inputs["W"])}
-
-    @torch.no_grad()
-    def load_weights(self, weights: dict[str, Tensor] | Tensor, sample: int = 0) -> None:
-        """Copy learned weights ``{"W": (n, L) or (B, n, L)}`` (e.g.
-        ``trajectory.final_state()["law"]``) or a bare tensor into the parameter ``W``."""
-        if isinstance(weights, Tensor):
-            weights = {"W": weights}
-        for name, value in weights.items():
-            if name != "W":
-                raise ValueError(f"weights: {name!r} is not a weight of this RHONN (only 'W')")
-            v = value[sample] if value.dim() == 3 else value
-            if v.shape != self.W.shape:
-                raise weight_shape_error("W", tuple(self.W.shape), v.shape)
-            self.W.copy_(v.to(self.W.dtype))
 
     def extra_repr(self) -> str:
         return f"n={self.n}, L={self.L}, series_parallel={self.series_parallel}"
