@@ -349,3 +349,28 @@ def test_book_ch7_ch10_values() -> None:
         a = -(0.84**2 + q) / 1.68
         eye = torch.eye(2, dtype=D)
         torch.testing.assert_close(solve_riccati(a * eye, eye, q * eye), 0.84 * eye)
+
+
+def test_differential_riccati_component_matches_scipy():
+    """The loop component integrates -P' = A^T P + P A + P R P + Q like solve_ivp does."""
+    from scipy.integrate import solve_ivp
+
+    from torchdnn.linalg import DifferentialRiccati
+    from torchdnn.sim import ClosedLoop, simulate
+
+    A = torch.tensor([[-2.0, 0.5], [0.0, -3.0]], dtype=torch.float64)
+    R, Q = 0.2 * torch.eye(2, dtype=torch.float64), torch.eye(2, dtype=torch.float64)
+    P_star = solve_riccati(A, R, Q)
+    loop = ClosedLoop({"dre": DifferentialRiccati(A, R, Q, P0=P_star + 0.05 * torch.eye(2))})
+    tr = simulate(loop, (0.0, 0.5), 1e-3, record_every=100)
+
+    def rhs(t, p):
+        P = p.reshape(2, 2)
+        return (-(A.T.numpy() @ P + P @ A.numpy() + P @ R.numpy() @ P + Q.numpy())).ravel()
+
+    ref = solve_ivp(rhs, (0.0, 0.5), (P_star + 0.05 * torch.eye(2)).numpy().ravel(),
+                    rtol=1e-12, atol=1e-12, t_eval=tr.t.numpy())
+    np.testing.assert_allclose(tr["dre.P"][:, 0].reshape(-1, 4).numpy(), ref.y.T, atol=1e-9)
+    # started at the algebraic solution it stays there (P' = 0)
+    still = simulate(ClosedLoop({"dre": DifferentialRiccati(A, R, Q)}), (0.0, 1.0), 1e-2)
+    torch.testing.assert_close(still["dre.P"][-1, 0], P_star, atol=1e-10, rtol=0)

@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 import sys
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import torch
@@ -241,9 +241,6 @@ def _progress_bar(total: int, enabled: bool):
                 mininterval=0.1 if tty else 30.0)
 
 
-_COMPILED: dict[tuple, Callable] = {}
-
-
 def _simulate_fixed(loop, x, t0, dt, n_steps, method, record_every, compile, progress,
                     max_abs, on_divergence, initial_history):
     history = None
@@ -255,11 +252,12 @@ def _simulate_fixed(loop, x, t0, dt, n_steps, method, record_every, compile, pro
     keep_all = history is not None
     chunk = _make_chunk(loop, method, dt, k_chunk, history is not None, keep_all)
     timings: dict[str, float] = {"compile_s": 0.0}
-    if compile:
-        key = (id(loop), method, dt, k_chunk, keep_all, x.shape, x.dtype, x.device)
-        if key not in _COMPILED:
-            _COMPILED[key] = torch.compile(chunk, dynamic=False)
-        run_chunk = _COMPILED[key]
+    if compile:  # cached on the loop: a later run with the same settings reuses the code
+        cache = loop.__dict__.setdefault("_compiled_chunks", {})
+        key = (method, dt, k_chunk, keep_all, x.shape, x.dtype, x.device)
+        if key not in cache:
+            cache[key] = torch.compile(chunk, dynamic=False)
+        run_chunk = cache[key]
     else:
         run_chunk = chunk
     tt = lambda s: torch.tensor(t0 + s * dt, dtype=x.dtype, device=x.device)  # noqa: E731
@@ -291,7 +289,7 @@ def _simulate_fixed(loop, x, t0, dt, n_steps, method, record_every, compile, pro
                 bad = _first_bad(x_new, max_abs)
                 if bad is not None:
                     err = _locate_divergence(loop, method, dt, x, step, t0, n, history,
-                                             max_abs, rec, on_divergence)
+                                             max_abs, rec)
                     if on_divergence == "raise":
                         raise err
                     return err.trajectory
@@ -310,8 +308,8 @@ def _simulate_fixed(loop, x, t0, dt, n_steps, method, record_every, compile, pro
     return rec.result(x, status, message, timings)
 
 
-def _locate_divergence(loop, method, dt, x, step, t0, n, history, max_abs, rec,
-                       on_divergence) -> SimulationDiverged:
+def _locate_divergence(loop, method, dt, x, step, t0, n, history, max_abs,
+                       rec) -> SimulationDiverged:
     """Re-run the failing chunk step by step to find the first bad value."""
     tableau = TABLEAUX[method]
     read = None if history is None else history.reader(history.data)
