@@ -24,6 +24,7 @@ import torch
 from torch import Tensor
 
 from torchdnn.identifiers.dnn import DNNIdentifier, as_matrix
+from torchdnn.linalg.matrices import matvec
 from torchdnn.sim.component import Component, Signals, StateDict
 
 
@@ -87,13 +88,13 @@ class SlidingModeLaw(Component):
         ident = self.identifier
         x_hat, x = inputs["x_hat"], inputs["x"]
         D = x_hat - x
-        target = self.derivative_estimate(inputs) - x_hat @ ident.A.to(D.dtype).T \
-            - self.switching(D) @ self.P.to(D.dtype).T
+        target = self.derivative_estimate(inputs) - matvec(ident.A.to(D.dtype), x_hat) \
+            - matvec(self.P.to(D.dtype), self.switching(D))
         u = inputs.get("u")
         if ident.input_mode == "direct":
-            target = target - u @ ident.B.to(D.dtype).T
+            target = target - matvec(ident.B.to(D.dtype), u)
         elif ident.input_mode == "phi":
-            target = target - ident.input_features(x_hat, u, x) @ ident.W2.to(D.dtype).T
+            target = target - matvec(ident.W2.to(D.dtype), ident.input_features(x_hat, u, x))
         s = ident.features(x_hat, x)
         return target.unsqueeze(-1) * s.unsqueeze(-2) / (
             (s * s).sum(-1)[:, None, None] + self.eps)
