@@ -1,13 +1,15 @@
 """The flagship `pipeline` experiment end to end with a tiny budget."""
 
 import json
+import math
 
+import numpy as np
 import pytest
 
 from torchdnn.experiments import run_experiment
 
 TINY = {"n_trajectories": 16, "horizon": 5.0, "max_epochs": 4, "mlp_epochs": 1, "batch_size": 8,
-        "adapt_t_end": 30.0, "record_every": 10}
+        "adapt_t_end": 30.0, "record_every": 10, "track_t_end": 12.0}
 
 
 def test_pipeline_tiny(tmp_path):
@@ -27,12 +29,65 @@ def test_pipeline_tiny(tmp_path):
     rep = json.loads((out / "eval_report.json").read_text())
     assert rep["models"]["dnn"]["fit_x1"] == m["dnn_fit_x1"]
     assert json.loads((out / "config.json").read_text())["notes"]["tensorboard"]
+    check_tracking(m, out)
+
+
+def check_tracking(m, out):
+    """Tracking stage at the tiny budget (measured, seeds 0-2: trained+adapt RMS 0.070,
+    trained frozen 0.10-0.11, untrained frozen 1.43, whole-run trained 0.162 vs untrained
+    0.217, PID 0.0075, neuro peak input 2.33-2.37 <= umax = 5)."""
+    track = {k: v for k, v in m.items() if k.startswith("track_")}
+    assert len(track) > 30 and all(math.isfinite(v) for v in track.values()), track
+    umax = m["track_umax"]
+    assert umax == 5.0
+    for name in ("trained", "untrained", "trained_frozen", "untrained_frozen"):
+        # the neuro tracker never asks for more than the bound (the saturation never acts)
+        assert m[f"track_peak_requested_input_{name}"] <= umax
+        assert m[f"track_saturated_fraction_{name}"] == 0
+    assert m["track_peak_input_pid"] <= umax + 1e-12  # PID requests 20, clamped to 5
+    # radius-1 reference: a failed tracker is at RMS ~1 (untrained frozen: 1.43); 0.2 is
+    # ~3x the measured 0.070 after the 5 s transient
+    assert m["track_rms_error_trained"] < 0.2
+    assert m["track_weight_change_trained"] > 0
+    # what pre-training buys: without the law, the trained model tracks, the zero one not
+    assert m["track_rms_error_trained_frozen"] < 0.3 * m["track_rms_error_untrained_frozen"]
+    # with the law the untrained one catches up after the transient (0.074 vs 0.070, not
+    # asserted); over the whole run, transient included, the trained one is better
+    assert m["track_rms_error_all_trained"] < m["track_rms_error_all_untrained"]
+    # honest: the model-free PID (Kp = 20 vs the neuro error rate 2.9) tracks ~10x better
+    # after the transient; nothing here claims the contrary
+    assert m["track_error_feedback_rate"] == pytest.approx(2.893, abs=0.01)
+    z = np.load(out / "trajectory.npz")
+    T = z["t_track"].shape[0]
+    for k in ("x_track", "u_track", "x_ref_track", "x_hat_track", "x_track_pid",
+              "u_track_pid", "x_track_untrained"):
+        assert z[k].shape == (T, 2), k
+    assert z["W1_track"].shape == (T, 2, 2)
+    assert np.abs(z["u_track"]).max() <= umax
+    assert z["t"].shape[0] == z["x"].shape[0] == z["u"].shape[0] == z["x_hat"].shape[0]
+    for f in ("tracking.png", "tracking_inputs.png", "tracking_error.png"):
+        assert (out / f).exists(), f
+
+
+def test_gradient_identification_without_tracking(tmp_path):
+    """The small-budget alias runs, and ``tracking: false`` skips the stage."""
+    over = {"n_trajectories": 8, "horizon": 3.0, "max_epochs": 1, "mlp_epochs": 1,
+            "batch_size": 8, "adapt_t_end": 5.0, "record_every": 10, "tracking": False,
+            "baselines": ["linear"]}
+    result, out = run_experiment("gradient-identification", out=tmp_path, overrides=over,
+                                 progress=False)
+    assert not any(k.startswith("track_") for k in result.metrics)
+    assert "x_track" not in np.load(out / "trajectory.npz")
+    assert math.isfinite(result.metrics["adapt_rms_error_adapted"])
 
 
 @pytest.mark.slow
 def test_pipeline_defaults_adaptation(tmp_path):
-    """Default budget (~1 min): measured adapted/frozen RMS error ratio 0.76."""
+    """Default budget (~25 s): measured adapted/frozen RMS error ratio 0.76; tracking
+    RMS trained 0.070, untrained 0.072, PID 0.0078."""
     result, _ = run_experiment("pipeline", out=tmp_path, progress=False)
     m = result.metrics
     assert m["dnn_fit_mean"] > m["linear_fit_mean"]
     assert m["adapt_rms_error_adapted"] < m["adapt_rms_error_frozen"]
+    assert m["track_rms_error_trained"] < 0.2
+    assert m["track_rms_error_all_trained"] < m["track_rms_error_all_untrained"]
