@@ -223,7 +223,7 @@ def lorenz_regulation(cfg: dict, ctx: RunContext) -> ExperimentResult:
         runs["pid"] = baseline_loop(Lorenz(x0=cfg["x0"]), ref(), "pid")
         runs["lqr"] = baseline_loop(Lorenz(x0=cfg["x0"]), ref(), "lqr", x_op=cfg["set1"])
     ts, t_end = cfg["t_switch"], cfg["t_end"]
-    metrics, curves, inputs, status, msg = {}, {}, {}, "ok", ""
+    metrics, curves, status, msg = {}, {}, "ok", ""
     trs = {}
     for name, loop in runs.items():
         tr = _run(loop, cfg, ctx)
@@ -240,29 +240,37 @@ def lorenz_regulation(cfg: dict, ctx: RunContext) -> ExperimentResult:
         metrics[f"{name}_J_u"] = float(tr["perf.J_u"][-1, 0])
         metrics[f"{name}_input_tv"] = _tv(u)
         curves[name] = x
-        inputs[name] = u
         if tr.status != "ok":
             status, msg = tr.status, f"{name}: {tr.message}"
+    return _neuro_result(
+        trs, curves, metrics, status, msg,
+        states_title="Lorenz regulation (book fig. 7.6-7.8)",
+        phase=lambda x, xr: phase_portrait({"neuro": x[:, [0, 2]]}, labels=("x1", "x3"),
+                                           title="phase trajectory (book fig. 7.9)"),
+        error_title="regulation error",
+        notes=_notes(cfg, "set points smoothed by sigmoids of time constant `smooth` s "
+                     "(book 10.21); settling error = max |x - x*| over [settle, t_switch - "
+                     "0.2] and [t_switch + settle, t_end]"))
+
+
+def _neuro_result(trs, curves, metrics, status, msg, *, states_title, phase, error_title,
+                  notes, names=None) -> ExperimentResult:
+    """Figures and run-contract arrays of the neuro run, with every run's states."""
     tr = trs["neuro"]
     t = tr.t
     x, xr, u = _signals(tr)
     figures = {
-        "states": compare_states(t, {"reference": xr, **curves},
-                                 title="Lorenz regulation (book fig. 7.6-7.8)"),
-        "phase": phase_portrait({"neuro": x[:, [0, 2]]}, labels=("x1", "x3"),
-                                title="phase trajectory (book fig. 7.9)"),
+        "states": compare_states(t, {"reference": xr, **curves}, names=names,
+                                 title=states_title),
+        "phase": phase(x, xr),
         "inputs": plot_signals(t, {"u": u}, ylabel="u", title="neuro control inputs"),
         "error": plot_signals(t, {k: (c - xr).norm(dim=-1) for k, c in curves.items()},
-                              ylabel="|x - x*|", logy=True, title="regulation error"),
+                              ylabel="|x - x*|", logy=True, title=error_title),
     }
     return ExperimentResult(
         trajectory={"t": t, "x": x, "u": u, "x_ref": xr, "x_hat": tr["dnn.x_hat"][:, 0],
                     "W1": tr["law.W1"][:, 0], "J_D": tr["perf.J_D"][:, 0]},
-        metrics=metrics, figures=figures, status=status, message=msg,
-        notes=_notes(cfg, "set points smoothed by sigmoids of time constant `smooth` s "
-                     "(book 10.21); settling error = max |x - x*| over [settle, t_switch - "
-                     "0.2] and [t_switch + settle, t_end]"),
-    )
+        metrics=metrics, figures=figures, status=status, message=msg, notes=notes)
 
 
 def _notes(cfg, extra=""):
@@ -312,23 +320,13 @@ def _tracking_experiment(cfg, ctx, make_plant, ref_fn, title, names=None, neuro_
         curves[name] = x
         if tr.status != "ok":
             status, msg = tr.status, f"{name}: {tr.message}"
-    tr = trs["neuro"]
-    t = tr.t
-    x, xr, u = _signals(tr)
-    figures = {
-        "states": compare_states(t, {"reference": xr, **curves}, names=names, title=title),
-        "phase": phase_portrait({"reference": xr, "neuro": x}, title="phase portrait (x1, x2)"),
-        "inputs": plot_signals(t, {"u": u}, ylabel="u", title="neuro control inputs"),
-        "error": plot_signals(t, {k: (c - xr).norm(dim=-1) for k, c in curves.items()},
-                              ylabel="|x - x*|", logy=True, title="tracking error"),
-    }
-    return ExperimentResult(
-        trajectory={"t": t, "x": x, "u": u, "x_ref": xr, "x_hat": tr["dnn.x_hat"][:, 0],
-                    "W1": tr["law.W1"][:, 0], "J_D": tr["perf.J_D"][:, 0]},
-        metrics=metrics, figures=figures, status=status, message=msg,
+    return _neuro_result(
+        trs, curves, metrics, status, msg, states_title=title, names=names,
+        phase=lambda x, xr: phase_portrait({"reference": xr, "neuro": x},
+                                           title="phase portrait (x1, x2)"),
+        error_title="tracking error",
         notes=_notes(cfg, "reference 'circle' x1*' = x2*, x2*' = -sin(x1*), x*(0) = (1, 0) "
-                     "(reconstructed, control.md); errors after `transient` s. " + extra_note),
-    )
+                     "(reconstructed, control.md); errors after `transient` s. " + extra_note))
 
 
 TRACK_DEFAULTS = {"t_end": 10.0, "transient": 1.0, **NEURO_DEFAULTS}
