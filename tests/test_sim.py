@@ -263,3 +263,32 @@ def test_compiled_path_with_history_equals_eager():
     eager = simulate(loop, (0, 2), 0.25, record_every=4)
     compiled = simulate(loop, (0, 2), 0.25, record_every=4, compile=True)
     torch.testing.assert_close(compiled["d.x"], eager["d.x"], rtol=1e-12, atol=1e-12)
+
+
+class PerSampleLinear(Linear):
+    """x' = a_b x with one rate per sample."""
+
+    def __init__(self, a):
+        super().__init__()
+        self.register_buffer("rates", torch.as_tensor(a, dtype=torch.float64).reshape(-1, 1))
+
+    def derivatives(self, t, state, inputs):
+        return {"x": self.rates.to(state["x"].dtype) * state["x"]}
+
+
+def test_freeze_keeps_the_good_samples_of_a_batch():
+    loop = ClosedLoop({"p": PerSampleLinear([-1.0, 5.0, 5.0])})
+    x0 = torch.tensor([[1.0], [1.0], [10.0]])
+    tr = simulate(loop, (0, 4), 1e-3, batch=3, overrides={"p.x": x0}, record_every=50,
+                  max_abs=1e6, on_divergence="freeze")
+    assert tr.status == "diverged" and "2 of 3 samples" in tr.message
+    # e^{5t} x0 crosses 1e6 at ln(1e6 / x0) / 5: 2.763 s and 2.303 s
+    assert math.isnan(float(tr.diverged_at[0]))
+    assert float(tr.diverged_at[1]) == pytest.approx(math.log(1e6) / 5, abs=2e-3)
+    assert float(tr.diverged_at[2]) == pytest.approx(math.log(1e5) / 5, abs=2e-3)
+    x = tr["p.x"][:, :, 0]
+    torch.testing.assert_close(x[:, 0], torch.exp(-tr.t), atol=1e-10, rtol=0)  # untouched
+    assert torch.isnan(x[tr.t > 2.8, 1]).all() and torch.isfinite(x[tr.t < 2.7, 1]).all()
+    assert float(tr.t[-1]) == pytest.approx(4.0)
+    with pytest.raises(ValueError, match="fixed-step"):
+        simulate(loop, (0, 1), 1e-2, method="dopri5", on_divergence="freeze")

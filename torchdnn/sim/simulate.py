@@ -55,7 +55,9 @@ class Trajectory:
 
     ``t``: ``(T,)``; ``signals[name]``: ``(T, B, *shape)`` for every state and output
     signal ``"component.name"``; ``final``: flat loop state ``(B, N)`` at the last step
-    reached; ``status``: ``"ok"``, ``"diverged"`` or ``"interrupted"``.
+    reached; ``status``: ``"ok"``, ``"diverged"`` or ``"interrupted"``. With
+    ``on_divergence="freeze"``, ``diverged_at`` (B,) holds each sample's divergence time
+    (NaN for samples that did not diverge) and their signals are NaN from then on.
     """
 
     t: Tensor
@@ -65,6 +67,7 @@ class Trajectory:
     status: str = "ok"
     message: str = ""
     timings: dict[str, float] = field(default_factory=dict)
+    diverged_at: Tensor | None = None
 
     def __getitem__(self, name: str) -> Tensor:
         try:
@@ -120,8 +123,14 @@ class _Recorder:
         self.x: list[Tensor] = []
         self.outs: list[dict[str, Tensor]] = []
 
-    def add(self, t: float, x: Tensor, outs: Mapping[str, Tensor]) -> None:
+    def add(self, t: float, x: Tensor, outs: Mapping[str, Tensor],
+            alive: Tensor | None = None) -> None:
+        """Record; samples not ``alive`` (frozen after divergence) are recorded as NaN."""
         self.t.append(t)
+        if alive is not None and not bool(alive.all()):
+            x = _mask(x, alive)
+            outs = {k: _mask(v, alive) if v.dim() and v.shape[0] == alive.shape[0] else v
+                    for k, v in outs.items()}
         self.x.append(x.detach().clone())
         self.outs.append({k: v.detach().clone() for k, v in outs.items()})
 
@@ -138,6 +147,16 @@ class _Recorder:
             signals = {}
         t = torch.tensor(self.t, dtype=dtype)
         return Trajectory(t, signals, final.detach(), loop, status, message, timings)
+
+
+def _mask(v: Tensor, alive: Tensor) -> Tensor:
+    keep = alive.reshape(-1, *([1] * (v.dim() - 1)))
+    return torch.where(keep, v, torch.full_like(v, float("nan")))
+
+
+def _bad_rows(x: Tensor, max_abs: float) -> Tensor:
+    """(B,) whether a sample's state is non-finite or exceeds ``max_abs``."""
+    return (~torch.isfinite(x) | (x.abs() > max_abs)).any(-1)
 
 
 def _first_bad(x: Tensor, max_abs: float) -> tuple[int, int] | None:
@@ -175,7 +194,9 @@ def simulate(
     otherwise it is built from the components and ``overrides``. ``initial_history``
     gives delayed state signals before ``t0`` (default: constant). ``on_divergence``:
     ``"raise"`` a :class:`SimulationDiverged` carrying the partial trajectory, or
-    ``"return"`` the partial trajectory with ``status="diverged"``. Ctrl-C returns the
+    ``"return"`` the partial trajectory with ``status="diverged"``, or ``"freeze"`` (fixed
+    steps only) the diverging samples and go on with the others (a batched sweep keeps
+    its good scenarios; see ``Trajectory.diverged_at``). Ctrl-C returns the
     partial trajectory with ``status="interrupted"``. The loop's parameters and buffers
     are moved to ``dtype``/``device`` in place, as :meth:`torch.nn.Module.to` does.
     """
@@ -186,13 +207,17 @@ def simulate(
         raise ValueError(f"dt: expected > 0, got {dt}")
     if not (isinstance(record_every, int) and record_every >= 1):
         raise ValueError(f"record_every: expected an int >= 1, got {record_every!r}")
-    if on_divergence not in ("raise", "return"):
-        raise ValueError(f"on_divergence: expected 'raise' or 'return', got {on_divergence!r}")
+    if on_divergence not in ("raise", "return", "freeze"):
+        raise ValueError("on_divergence: expected 'raise', 'return' or 'freeze', got "
+                         f"{on_divergence!r}")
     fixed = method in TABLEAUX
     if not fixed and method not in _torchdiffeq_methods():
         raise ValueError(f"method: expected one of {sorted(TABLEAUX)} or a torchdiffeq method "
                          f"{sorted(_torchdiffeq_methods())}, got {method!r}")
     loop.to(device=device, dtype=dtype)
+    if not fixed and on_divergence == "freeze":
+        raise ValueError("on_divergence='freeze' needs a fixed-step method: an adaptive step "
+                         "is shared by the whole batch")
     if not fixed and loop.history_slots:
         raise ValueError(f"method={method!r}: loops with delayed signals need a fixed-step "
                          f"method {sorted(TABLEAUX)}")
@@ -269,11 +294,13 @@ def _simulate_fixed(loop, x, t0, dt, n_steps, method, record_every, compile, pro
     rec.add(t0, x, outs)
     status, message = "ok", ""
     step = 0
+    alive = torch.ones(x.shape[0], dtype=torch.bool, device=x.device)
+    diverged_at = torch.full((x.shape[0],), float("nan"), dtype=x.dtype)
     bar = _progress_bar(n_steps, progress)
     start = time.perf_counter()
     try:
         with torch.no_grad():
-            while step < n_steps:
+            while step < n_steps and bool(alive.any()):
                 n = min(k_chunk, n_steps - step)
                 t_start = time.perf_counter()
                 if n == k_chunk:
@@ -286,26 +313,59 @@ def _simulate_fixed(loop, x, t0, dt, n_steps, method, record_every, compile, pro
                                                             else history.data, reader_factory)
                 if compile and step == 0:
                     timings["compile_s"] = time.perf_counter() - t_start
-                bad = _first_bad(x_new, max_abs)
-                if bad is not None:
-                    err = _locate_divergence(loop, method, dt, x, step, t0, n, history,
-                                             max_abs, rec)
-                    if on_divergence == "raise":
-                        raise err
-                    return err.trajectory
+                newly = _bad_rows(x_new, max_abs) & alive
+                if bool(newly.any()):
+                    if on_divergence != "freeze":
+                        err = _locate_divergence(loop, method, dt, x, step, t0, n, history,
+                                                 max_abs, rec)
+                        if on_divergence == "raise":
+                            raise err
+                        return err.trajectory
+                    times = _divergence_times(loop, method, dt, x, step, t0, n, history,
+                                              max_abs)
+                    diverged_at[newly.cpu()] = times[newly].cpu()
+                    alive = alive & ~newly
+                if not bool(alive.all()):  # frozen samples keep their last good state
+                    x_new = torch.where(alive[:, None], x_new, x)
+                    if xs is not None:
+                        xs = torch.where(alive[None, :, None], xs, x.unsqueeze(0))
                 if history is not None:
                     history.write(xs)
                 x = x_new
                 step += n
                 if step % record_every == 0 or step == n_steps:
-                    rec.add(t0 + step * dt, x, outs)
+                    rec.add(t0 + step * dt, x, outs, alive)
                 bar.update(n)
     except KeyboardInterrupt:
         status, message = "interrupted", f"interrupted at t = {t0 + step * dt:.6g} s"
     finally:
         bar.close()
     timings["run_s"] = time.perf_counter() - start - timings["compile_s"]
-    return rec.result(x, status, message, timings)
+    if on_divergence == "freeze" and not bool(alive.all()) and status == "ok":
+        dead = torch.nonzero(~alive.cpu()).flatten().tolist()
+        status = "diverged"
+        message = (f"{len(dead)} of {x.shape[0]} samples diverged (first at t = "
+                   f"{float(diverged_at[dead].min()):.6g} s): samples {dead[:20]}; the others "
+                   "ran to the end")
+    traj = rec.result(x, status, message, timings)
+    traj.diverged_at = diverged_at if on_divergence == "freeze" else None
+    return traj
+
+
+def _divergence_times(loop, method, dt, x, step, t0, n, history, max_abs) -> Tensor:
+    """Per sample, the time of the first bad step of the chunk (re-run eagerly); NaN for
+    samples that stay good."""
+    tableau = TABLEAUX[method]
+    read = None if history is None else history.reader(history.data)
+    times = torch.full((x.shape[0],), float("nan"), dtype=x.dtype, device=x.device)
+    xk = x
+    with torch.no_grad():
+        for k in range(n):
+            tk = torch.tensor(t0 + (step + k) * dt, dtype=x.dtype, device=x.device)
+            xk = _rk_step(loop, tableau, dt, tk, xk, read)
+            first = _bad_rows(xk, max_abs) & torch.isnan(times)
+            times[first] = t0 + (step + k + 1) * dt
+    return times
 
 
 def _locate_divergence(loop, method, dt, x, step, t0, n, history, max_abs,
