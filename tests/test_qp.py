@@ -76,3 +76,26 @@ def test_projection_is_feasible_and_idempotent():
     p = project_polyhedron(v, A0, b)
     assert float((p @ A0.T - b).max()) < 1e-9
     torch.testing.assert_close(project_polyhedron(p, A0, b), p, atol=1e-9, rtol=0)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_compensator_default_converges_on_interior_and_active_mix(seed):
+    """The compensator's defaults (constant step, 200 iterations) solve a box-constrained
+    problem with a general SPD R where some coordinates end inside the box."""
+    from torchdnn.control.compensators import LocalOptimalCompensator
+    from torchdnn.sim.component import Signals
+
+    g = torch.Generator().manual_seed(seed)
+    m = 3
+    M = torch.randn(m, m, generator=g, dtype=torch.float64)
+    R = M @ M.T / m + 0.5 * torch.eye(m, dtype=torch.float64)
+    A0, B0 = box_constraints(-torch.ones(m), torch.ones(m), m)
+    comp = LocalOptimalCompensator(R=R, P=torch.eye(m), A0=A0, B0=B0.to(torch.float64))
+    D = 1.5 * torch.randn(1, m, generator=g, dtype=torch.float64)
+    out = comp.outputs(torch.tensor(0.0), {}, Signals({
+        "x": D, "x_ref": torch.zeros(1, m, dtype=torch.float64), "P": comp.P,
+        "u1": torch.zeros(1, m, dtype=torch.float64)}))
+    assert float(out["qp_converged"][0]) == 1.0
+    ref = _exact_qp(D[0].numpy(), R.numpy(), A0.numpy(), B0.numpy())
+    np.testing.assert_allclose(out["u2"][0].numpy(), ref, atol=1e-7)
+    assert float(out["violation"][0]) <= 1e-12

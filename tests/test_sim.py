@@ -145,7 +145,8 @@ def test_algebraic_loop_is_reported():
 def test_signal_wiring_and_outputs():
     # x' = -x + 1 (a constant input): x = 1 + (x0 - 1) e^{-t}; output y = 2 x.
     loop = ClosedLoop({"p": Linear(-1.0, 3.0), "c": Constant([1.0])}, wiring={"p.u": "c.value"})
-    tr = simulate(loop, (0, 2), 1e-3, record_every=100)
+    tr = simulate(loop, (0, 2), 1e-3, record_every=100, batch=2)
+    assert tr["c.value"].shape == (21, 2, 1)  # a shared signal is recorded per sample
     exact = 1 + 2 * torch.exp(-tr.t)
     torch.testing.assert_close(tr["p.x"][:, 0, 0], exact, atol=1e-10, rtol=0)
     torch.testing.assert_close(tr["p.y"][:, 0, 0], 2 * exact, atol=1e-10, rtol=0)
@@ -197,13 +198,16 @@ def test_keyboard_interrupt_keeps_partial_result():
 
 
 @pytest.mark.parametrize("dt", [1e-2, 2e-3])
-def test_delay_buffer_matches_method_of_steps(dt):
-    tr = simulate(delay_loop(), (0, 2), dt, record_every=10)
+@pytest.mark.parametrize(("interpolation", "bound"), [("linear", 0.2), ("cubic", 1e-9)])
+def test_delay_buffer_matches_method_of_steps(dt, interpolation, bound):
+    tr = simulate(delay_loop(), (0, 2), dt, record_every=10, interpolation=interpolation)
     exact = torch.tensor([exact_delay(float(t)) for t in tr.t], dtype=torch.float64)
-    # piecewise polynomial of degree <= 2 with a kink only at grid points: linear history
-    # interpolation + RK4 are exact up to round-off except for the quadratic piece's
-    # interpolation error, O(dt^2).
-    assert (tr["d.x"][:, 0, 0] - exact).abs().max() < 0.2 * dt**2
+    # the solution is piecewise polynomial of degree <= 2 with kinks at grid points only:
+    # linear interpolation of the history errs by O(dt^2) on the quadratic piece (bound
+    # 0.2 dt^2); the cubic one is exact for it away from the t0 kink, where it falls back
+    # to linear on a linear piece (exact too): round-off only (bound 1e-9 dt^2).
+    err = (tr["d.x"][:, 0, 0] - exact).abs().max()
+    assert err < bound * dt**2, err
 
 
 def test_delay_shorter_than_step_is_rejected():
@@ -218,6 +222,8 @@ def test_delay_needs_fixed_step_method():
 
 def test_bad_arguments():
     loop = ClosedLoop({"p": Linear()})
+    with pytest.raises(ValueError, match="not both"):
+        simulate(loop, (0, 1), 0.1, x0=torch.ones(1, 1), overrides={"p.x": 2.0})
     for kwargs, match in [({"dt": -1.0}, "dt"), ({"dt": 0.3}, "whole number"),
                           ({"dt": 0.1, "record_every": 0}, "record_every"),
                           ({"dt": 0.1, "on_divergence": "x"}, "on_divergence")]:
@@ -237,6 +243,10 @@ def test_signal_generators():
     r1, r2 = RandomSteps(2, 0.5, 10.0, seed=3, batch=4), RandomSteps(2, 0.5, 10.0, seed=3, batch=4)
     assert torch.equal(r1(1.2), r2(1.2)) and r1(1.2).shape == (4, 2)
     assert torch.equal(r1(1.0), r1(1.49)) and not torch.equal(r1(1.0), r1(1.5))
+    per_channel = SumOfSines([1.0, 2.0], [0.5, 0.5], phase=[0.0, math.pi / 2])
+    assert per_channel(0.0).tolist() == pytest.approx([0.0, 2.0])  # phase per channel
+    with pytest.raises(ValueError, match="phase"):
+        SumOfSines([1.0], [1.0], phase=[float("nan")])
     prbs = RandomSteps(1, 0.1, 5.0, low=-2, high=2, binary=True, batch=2)
     assert set(prbs.levels.unique().tolist()) <= {-2.0, 2.0}
 

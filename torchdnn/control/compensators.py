@@ -163,14 +163,19 @@ class LocalOptimalCompensator(Component):
     state-space linearisation ``v1`` wired to input ``u1``, are solved by the warm-started
     projected-gradient QP of :func:`torchdnn.control.qp.solve_local_optimal_qp`; the warm
     start (last solution, kept outside the loop state) changes only the iteration count.
-    Outputs ``u2`` (n,) and ``violation`` (max of ``A0 (u1 + u2) - B0``, 0 unconstrained).
+    Outputs ``u2`` (n,), ``violation`` (max of ``A0 (u1 + u2) - B0``, 0 unconstrained) and
+    ``qp_converged`` (1 when the QP met ``qp_tol`` within ``qp_iters``, else 0: the
+    returned ``u2`` is then feasible but not optimal). ``step_decay`` defaults to 0, a
+    constant step ``1 / (2 lambda_max(R))``: for this strongly convex QP projected gradient
+    converges linearly with it, while the book's diminishing steps (6.79, e.g.
+    ``step_decay=0.5``) need thousands of iterations for a general ``R``.
     """
 
-    output_names = ("u2", "violation")
+    output_names = ("u2", "violation", "qp_converged")
 
     def __init__(self, *, R, P=None, A=None, Lambda=None, Q=None, gain: float = 1.0,
                  A0=None, B0=None, n: int | None = None, qp_iters: int = 200,
-                 qp_tol: float = 1e-10, step_decay: float = 0.5):
+                 qp_tol: float = 1e-10, step_decay: float = 0.0):
         super().__init__()
         if P is None and A is None:
             raise ValueError("P or (A, Lambda, Q) must be given; or wire the input P")
@@ -217,8 +222,8 @@ class LocalOptimalCompensator(Component):
         q = self.gain * PD  # Psi(u) = 2 q^T u + u^T R u
         u_free = -q @ self.R_inv.to(D.dtype).T
         if not self.constrained:
-            return {"u2": u_free, "violation": torch.zeros(D.shape[0], dtype=D.dtype,
-                                                           device=D.device)}
+            zeros = torch.zeros(D.shape[0], dtype=D.dtype, device=D.device)
+            return {"u2": u_free, "violation": zeros, "qp_converged": zeros + 1}
         A0, B0 = self.A0.to(D.dtype), self.B0.to(D.dtype)
         u1 = inputs["u1"]
         b = B0 - u1 @ A0.T  # A0 u2 <= B0 - A0 u1
@@ -229,4 +234,5 @@ class LocalOptimalCompensator(Component):
                                           max_iter=self.qp_iters, tol=self.qp_tol,
                                           step_decay=self.step_decay)
         self._warm = u2.detach()
-        return {"u2": u2, "violation": info["violation"]}
+        converged = info["converged"].to(D).expand(D.shape[0])
+        return {"u2": u2, "violation": info["violation"], "qp_converged": converged}

@@ -100,6 +100,7 @@ def tracking_metrics(loop: ClosedLoop, tr, *, t_on: float, window: float, w_b,
     above = (en > settle_tol) & on.unsqueeze(-1)
     idx = torch.arange(len(t)).unsqueeze(-1).expand_as(above)
     last_above = torch.where(above, idx, torch.full_like(idx, -1)).max(0).values
+    last_above = last_above.clamp(min=i_on - 1)  # never left the band: settled at t_on
     settle = torch.where(last_above + 1 < len(t), t[(last_above + 1).clamp(max=len(t) - 1)],
                          torch.full_like(t[:1], float("inf")).expand_as(last_above))
     after = on & (t <= t_on + 1.0)

@@ -84,6 +84,6 @@ class LeastSquaresLaw(Component):
     def outputs(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
         out = {"theta_plus": state["theta"].clamp_min(0.0) if self.project else state["theta"]}
         if self.theta_star is not None:
-            e = state["theta"] - self.theta_star.to(state["theta"].dtype)
+            e = state["theta"] - self.theta_star.to(state["theta"])
             out["V"] = (e * torch.linalg.solve(state["Gamma"], e.unsqueeze(-1))[..., 0]).sum(-1)
         return out

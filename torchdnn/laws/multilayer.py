@@ -140,6 +140,6 @@ class MultilayerLaw(Component):
         if self.W_star:
             V = VD
             for k, Ws in self.W_star.items():
-                V = V + ((state[k] - Ws.to(D.dtype)) ** 2).sum((-2, -1)) / self.gains[k]
+                V = V + ((state[k] - Ws.to(D)) ** 2).sum((-2, -1)) / self.gains[k]
             out["V"] = V
         return out

@@ -45,7 +45,8 @@ def sigma_modification(W: Tensor, G: Tensor, *, gamma: float, w_max: float, sigm
     """Row-wise robust modification of the gradient ``G = -gamma e z^T`` (B, n, L) for
     weights ``W`` (B, n, L); returns ``W'`` (Ricalde eq. 13 and variants, module doc)."""
     norm2 = (W * W).sum(-1, keepdim=True)  # (B, n, 1)
-    norm = norm2.sqrt()
+    # sqrt has an infinite derivative at 0 (W(0) = 0 in Ricalde): take it where it is > 0
+    norm = torch.where(norm2 > 0, norm2, torch.ones_like(norm2)).sqrt() * (norm2 > 0)
     if mode == "switching":
         return torch.where(norm >= w_max, G - sigma * gamma * W, G)
     if mode == "continuous":
@@ -117,6 +118,6 @@ class SigmaModificationLaw(Component):
         Ve = 0.5 * (e * e).sum(-1)
         out = {"V_e": Ve}
         if self.W_star is not None:
-            Wt = state[self.weight] - self.W_star.to(e.dtype)
+            Wt = state[self.weight] - self.W_star.to(e)
             out["V"] = Ve + (Wt**2).sum((-2, -1)) / (2 * self.gamma)
         return out

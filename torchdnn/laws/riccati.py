@@ -91,7 +91,7 @@ class RiccatiLaw(Component):
             V = VD
             for k, gain in (("W1", self.K1), ("W2", self.K2)):
                 if k in state and k in self.W_star:
-                    Wt = state[k] - self.W_star[k].to(D.dtype)
+                    Wt = state[k] - self.W_star[k].to(D)
                     V = V + (Wt**2).sum((-2, -1)) / gain
             out["V"] = V
         return out

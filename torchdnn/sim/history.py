@@ -61,7 +61,8 @@ class HistoryBuffer:
         for slot in self.slots:
             now = x0[:, slot.start:slot.stop].reshape(batch, *slot.shape)
             value = now if fn is None else fn(slot.signal, s, now)
-            cols.append(torch.as_tensor(value, dtype=x0.dtype).expand_as(now).reshape(batch, -1))
+            cols.append(torch.as_tensor(value, dtype=x0.dtype, device=x0.device)
+                        .expand_as(now).reshape(batch, -1))
         return torch.cat(cols, dim=-1)
 
     def write(self, xs: Tensor) -> None:

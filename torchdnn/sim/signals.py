@@ -1,8 +1,8 @@
 """Input signals and reference schedules as output-only components (output ``value``).
 
-Every generator produces ``value`` of shape ``(B, m)``. Parameters given per sample
-(``(m,)`` or ``(m, K)``) are shared by the batch; given with a leading batch dimension
-they differ per scenario.
+Every generator produces ``value``: ``(1, m)`` (broadcast over the batch; the recorder
+expands it to ``(B, m)``) when its parameters are per sample (``(m,)`` or ``(m, K)``), or
+``(B, m)`` when they carry a leading batch dimension (one signal per scenario).
 """
 
 from __future__ import annotations
@@ -61,9 +61,9 @@ class SumOfSines(SignalGenerator):
         super().__init__()
         a = _as_tensor("amplitude", amplitude, 2)
         f = _as_tensor("frequency", frequency, 2)
-        ph = torch.as_tensor(phase, dtype=torch.float64).expand_as(a).clone()
         if f.shape != a.shape:
             f = f.expand_as(a).clone()
+        ph = _as_tensor("phase", phase, 2).expand_as(a).clone()
         if (f < 0).any():
             raise ValueError("frequency: expected >= 0 (Hz)")
         self.register_buffer("a", a)

@@ -127,6 +127,9 @@ class _Recorder:
             alive: Tensor | None = None) -> None:
         """Record; samples not ``alive`` (frozen after divergence) are recorded as NaN."""
         self.t.append(t)
+        batch = x.shape[0]
+        outs = {k: v.expand(batch, *v.shape[1:]) if v.dim() and v.shape[0] == 1 else v
+                for k, v in outs.items()}  # shared signals (1, m) -> (B, m)
         if alive is not None and not bool(alive.all()):
             x = _mask(x, alive)
             outs = {k: _mask(v, alive) if v.dim() and v.shape[0] == alive.shape[0] else v
@@ -182,6 +185,7 @@ def simulate(
     max_abs: float = 1e8,
     on_divergence: str = "raise",
     initial_history: InitialHistory | None = None,
+    interpolation: str = "cubic",
     dtype: torch.dtype = torch.float64,
     device: torch.device | str = "cpu",
     rtol: float = 1e-7,
@@ -192,7 +196,9 @@ def simulate(
     ``dt`` is the step (fixed-step methods) or the record spacing divided by
     ``record_every`` (adaptive methods). ``x0`` is a flat initial state ``(B, N)``,
     otherwise it is built from the components and ``overrides``. ``initial_history``
-    gives delayed state signals before ``t0`` (default: constant). ``on_divergence``:
+    gives delayed state signals before ``t0`` (default: constant); ``interpolation``
+    (``"cubic"`` or ``"linear"``) is how the history buffer interpolates between steps.
+    ``on_divergence``:
     ``"raise"`` a :class:`SimulationDiverged` carrying the partial trajectory, or
     ``"return"`` the partial trajectory with ``status="diverged"``, or ``"freeze"`` (fixed
     steps only) the diverging samples and go on with the others (a batched sweep keeps
@@ -221,6 +227,8 @@ def simulate(
     if not fixed and loop.history_slots:
         raise ValueError(f"method={method!r}: loops with delayed signals need a fixed-step "
                          f"method {sorted(TABLEAUX)}")
+    if x0 is not None and overrides:
+        raise ValueError("x0, overrides: give a full flat x0 or per-state overrides, not both")
     if x0 is None:
         x = loop.initial_state(batch, dtype=dtype, device=device, overrides=overrides)
     else:
@@ -234,7 +242,8 @@ def simulate(
         progress = sys.stderr.isatty()
     if fixed:
         return _simulate_fixed(loop, x, t0, dt, n_steps, method, record_every, compile,
-                               progress, max_abs, on_divergence, initial_history)
+                               progress, max_abs, on_divergence, initial_history,
+                               interpolation)
     return _simulate_adaptive(loop, x, t0, dt, n_steps, method, record_every, progress,
                               max_abs, on_divergence, rtol, atol)
 
@@ -267,11 +276,12 @@ def _progress_bar(total: int, enabled: bool):
 
 
 def _simulate_fixed(loop, x, t0, dt, n_steps, method, record_every, compile, progress,
-                    max_abs, on_divergence, initial_history):
+                    max_abs, on_divergence, initial_history, interpolation):
     history = None
     reader_factory = None
     if loop.history_slots:
-        history = HistoryBuffer(loop.history_slots, x, t0, dt, loop.max_delay, initial_history)
+        history = HistoryBuffer(loop.history_slots, x, t0, dt, loop.max_delay, initial_history,
+                                interpolation)
         reader_factory = history.reader
     k_chunk = _chunk_size(loop, dt, record_every)
     keep_all = history is not None
