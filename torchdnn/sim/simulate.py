@@ -365,39 +365,36 @@ def _simulate_fixed(loop, x, t0, dt, n_steps, method, record_every, compile, pro
 def _divergence_times(loop, method, dt, x, step, t0, n, history, max_abs) -> Tensor:
     """Per sample, the time of the first bad step of the chunk (re-run eagerly); NaN for
     samples that stay good."""
+    times = torch.full((x.shape[0],), float("nan"), dtype=x.dtype, device=x.device)
+    for t_after, _, x_after in _replay(loop, method, dt, x, step, t0, n, history):
+        times[_bad_rows(x_after, max_abs) & torch.isnan(times)] = t_after
+    return times
+
+
+def _replay(loop, method, dt, x, step, t0, n, history):
+    """Re-run a chunk eagerly, step by step: yields ``(t_after, x_before, x_after)``."""
     tableau = TABLEAUX[method]
     read = None if history is None else history.reader(history.data)
-    times = torch.full((x.shape[0],), float("nan"), dtype=x.dtype, device=x.device)
-    xk = x
     with torch.no_grad():
         for k in range(n):
             tk = torch.tensor(t0 + (step + k) * dt, dtype=x.dtype, device=x.device)
-            xk = _rk_step(loop, tableau, dt, tk, xk, read)
-            first = _bad_rows(xk, max_abs) & torch.isnan(times)
-            times[first] = t0 + (step + k + 1) * dt
-    return times
+            x_next = _rk_step(loop, tableau, dt, tk, x, read)
+            yield t0 + (step + k + 1) * dt, x, x_next
+            x = x_next
 
 
 def _locate_divergence(loop, method, dt, x, step, t0, n, history, max_abs,
                        rec) -> SimulationDiverged:
     """Re-run the failing chunk step by step to find the first bad value."""
-    tableau = TABLEAUX[method]
-    read = None if history is None else history.reader(history.data)
     xk, t_bad = x, t0 + (step + n) * dt
-    sample, col = 0, 0
-    with torch.no_grad():
-        for k in range(n):
-            tk = torch.tensor(t0 + (step + k) * dt, dtype=x.dtype, device=x.device)
-            xk_next = _rk_step(loop, tableau, dt, tk, xk, read)
-            bad = _first_bad(xk_next, max_abs)
-            if bad is not None:
-                sample, col = bad
-                t_bad = t0 + (step + k + 1) * dt
-                value = float(xk_next[sample, col])
-                break
-            xk = xk_next
-        else:  # not reproduced step-wise (should not happen): report the chunk end
-            value = float("nan")
+    sample, col, value = 0, 0, float("nan")  # defaults if not reproduced step-wise
+    for t_after, x_before, x_after in _replay(loop, method, dt, x, step, t0, n, history):
+        bad = _first_bad(x_after, max_abs)
+        if bad is not None:
+            sample, col = bad
+            t_bad, value, xk = t_after, float(x_after[sample, col]), x_before
+            break
+        xk = x_after
     comp, var, idx = loop.locate(col)
     traj = rec.result(xk, "diverged", "", {})
     msg = (f"simulation diverged at t = {t_bad:.6g} s: {comp}.{var}{list(idx) if idx else ''}"
