@@ -13,7 +13,7 @@ import scipy.linalg
 import torch
 from torch import Tensor
 
-from torchdnn.identifiers.dnn import as_matrix
+from torchdnn.linalg.matrices import as_matrix
 from torchdnn.plants.base import Plant
 from torchdnn.sim.component import Component, Signals, StateDict
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from torchdnn.identifiers.dnn import as_matrix
+from torchdnn.linalg.matrices import as_matrix
 from torchdnn.sim.component import Component, Signals, StateDict
 
 

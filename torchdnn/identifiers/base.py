@@ -6,6 +6,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
+from torchdnn.linalg.matrices import as_matrix
 from torchdnn.sim.component import Component, StateDict
 
 
@@ -14,6 +15,13 @@ def check_hurwitz(name: str, A: Tensor) -> None:
     if not bool((eig.real < 0).all()):
         raise ValueError(f"{name}: must be Hurwitz (all eigenvalues with negative real part), "
                          f"eigenvalues are {eig.tolist()}")
+
+
+def hurwitz_matrix(A, n: int) -> Tensor:
+    """The identifier's ``A`` (n, n) from a scalar, vector or matrix; must be Hurwitz."""
+    A_ = as_matrix("A", A, n)
+    check_hurwitz("A", A_)
+    return A_
 
 
 def weight_shape_error(name: str, expected: tuple[int, ...], got) -> ValueError:

@@ -8,12 +8,13 @@ from torchdnn.identifiers.activations import Sigmoid, make_activation
 from torchdnn.identifiers.base import (  # noqa: F401  (re-exported for the laws)
     Identifier,
     check_hurwitz,
+    hurwitz_matrix,
     init_weight,
     initial_vector,
     input_matrix_of,
     weight_shape_error,
 )
-from torchdnn.linalg.matrices import as_matrix, matvec
+from torchdnn.linalg.matrices import matvec
 from torchdnn.sim.component import Signals, StateDict
 
 
@@ -52,9 +53,7 @@ class DNNIdentifier(Identifier):
         if input_mode == "direct" and m < 1:
             raise ValueError("m: input_mode='direct' needs m >= 1 inputs")
         self.n, self.m, self.input_mode, self.series_parallel = n, m, input_mode, series_parallel
-        A_ = as_matrix("A", A, n)
-        check_hurwitz("A", A_)
-        self.register_buffer("A", A_)
+        self.register_buffer("A", hurwitz_matrix(A, n))
         self.sigma = make_activation(sigma if sigma is not None else Sigmoid())
         self.phi = make_activation(phi if phi is not None else Sigmoid(0.2, 0.2, 0.05))
         self.W1 = nn.Parameter(init_weight("W1", W1, (n, n)))

@@ -10,11 +10,9 @@ from __future__ import annotations
 from torch import Tensor, nn
 
 from torchdnn.identifiers.activations import Sigmoid, make_activation
-from torchdnn.identifiers.base import Identifier, init_weight
+from torchdnn.identifiers.base import Identifier, hurwitz_matrix, init_weight
 from torchdnn.identifiers.dnn import (
     _apply,
-    as_matrix,
-    check_hurwitz,
     initial_vector,
     input_matrix_of,
 )
@@ -59,9 +57,7 @@ class MultilayerDNN(Identifier):
             raise ValueError(f"m: input_mode={input_mode!r} needs m >= 1 inputs")
         self.n, self.m, self.k = n, m, k
         self.input_mode, self.series_parallel = input_mode, series_parallel
-        A_ = as_matrix("A", A, n)
-        check_hurwitz("A", A_)
-        self.register_buffer("A", A_)
+        self.register_buffer("A", hurwitz_matrix(A, n))
         self.sigma = make_activation(sigma if sigma is not None else Sigmoid())
         self.phi = make_activation(phi if phi is not None else Sigmoid(0.2, 0.2, 0.05))
         self.W1 = nn.Parameter(init_weight("W1", W1, (n, k)))

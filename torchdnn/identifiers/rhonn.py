@@ -15,8 +15,8 @@ import torch
 from torch import Tensor, nn
 
 from torchdnn.identifiers.activations import make_activation
-from torchdnn.identifiers.base import Identifier, check_hurwitz, init_weight, initial_vector
-from torchdnn.identifiers.dnn import _apply, as_matrix
+from torchdnn.identifiers.base import Identifier, hurwitz_matrix, init_weight, initial_vector
+from torchdnn.identifiers.dnn import _apply
 from torchdnn.sim.component import Signals, StateDict
 
 Term = Mapping[int, int] | Sequence[tuple[int, int]]
@@ -127,9 +127,7 @@ class RHONN(Identifier):
             raise ValueError(f"terms: built for n={self.terms.n}, identifier has n={n}")
         self.n, self.m, self.L = n, n, self.terms.L
         self.series_parallel = bool(series_parallel)
-        A_ = as_matrix("A", A, n)
-        check_hurwitz("A", A_)
-        self.register_buffer("A", A_)
+        self.register_buffer("A", hurwitz_matrix(A, n))
         self.W = nn.Parameter(init_weight("W", W, (n, self.L)))
         self.weight_names = ("W",)
         self.register_buffer("x_hat0", initial_vector("x_hat0", x_hat0, n))

@@ -18,8 +18,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from torchdnn.identifiers.dnn import as_matrix
 from torchdnn.laws.riccati import RiccatiLaw
+from torchdnn.linalg.matrices import as_matrix
 
 
 def _sqrtm_spd(P: Tensor, inverse: bool = False) -> Tensor:

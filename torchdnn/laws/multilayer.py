@@ -41,8 +41,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from torchdnn.identifiers.dnn import as_matrix
 from torchdnn.identifiers.multilayer import MultilayerDNN
+from torchdnn.linalg.matrices import as_matrix
 from torchdnn.sim.component import Component, Signals, StateDict
 from torchdnn.validation import positive
 

@@ -10,8 +10,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from torchdnn.identifiers.dnn import DNNIdentifier, as_matrix
-from torchdnn.linalg.matrices import matvec
+from torchdnn.identifiers.dnn import DNNIdentifier
+from torchdnn.linalg.matrices import as_matrix, matvec
 from torchdnn.sim.component import Component, Signals, StateDict
 from torchdnn.validation import positive
 
