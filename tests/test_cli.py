@@ -9,7 +9,7 @@ import pytest
 
 from torchdnn.cli import main
 from torchdnn.experiments import load_all
-from torchdnn.experiments.base import atomic_write_json
+from torchdnn.io import atomic_write_json
 
 
 def test_list_prints_every_experiment(capsys):

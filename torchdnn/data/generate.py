@@ -31,7 +31,7 @@ import torch
 from torch import Tensor
 
 from torchdnn.data.recipe import Recipe, as_recipe
-from torchdnn.experiments.base import atomic_write_bytes, atomic_write_json
+from torchdnn.io import atomic_write_bytes, atomic_write_json
 from torchdnn.sim.signals import Chirp, RandomSteps, SignalGenerator, SumOfSines
 
 SPLITS = ("train", "val", "test")

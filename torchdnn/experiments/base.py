@@ -21,8 +21,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -32,6 +30,8 @@ from typing import Any
 import numpy as np
 import torch
 import yaml
+
+from torchdnn.io import atomic_save_figure, atomic_save_npz, atomic_write_json, to_numpy
 
 EXPERIMENTS: dict[str, Experiment] = {}
 
@@ -129,73 +129,17 @@ def _coerce(key: str, value: Any, default: Any, valid: str) -> Any:
     return value
 
 
-# ---------------------------------------------------------------------------- writing
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temporary file in the same folder and a rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def atomic_write_json(path: Path, obj: Any) -> None:
-    atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=True, default=_jsonable)
-                              + "\n").encode())
-
-
-def atomic_save_npz(path: Path, arrays: Mapping[str, Any]) -> None:
-    import io
-
-    buf = io.BytesIO()
-    np.savez_compressed(buf, **{k: _numpy(v) for k, v in arrays.items()})
-    atomic_write_bytes(path, buf.getvalue())
-
-
-def atomic_save_figure(path: Path, fig) -> None:
-    import io
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
-    atomic_write_bytes(path, buf.getvalue())
-
-
-def _numpy(v: Any) -> np.ndarray:
-    if isinstance(v, torch.Tensor):
-        return v.detach().cpu().numpy()
-    return np.asarray(v)
-
-
-def _jsonable(v: Any) -> Any:
-    if isinstance(v, torch.Tensor):
-        return v.tolist()
-    if isinstance(v, np.ndarray):
-        return v.tolist()
-    if isinstance(v, (np.floating, np.integer)):
-        return v.item()
-    if isinstance(v, (torch.dtype, torch.device, Path)):
-        return str(v)
-    return repr(v)
-
-
 def _write_tensorboard(logdir: Path, traj: Mapping[str, Any], metrics: Mapping[str, float],
                        figures: Mapping[str, Any], max_points: int = 500) -> None:
     from torch.utils.tensorboard import SummaryWriter
 
     writer = SummaryWriter(log_dir=str(logdir))
     try:
-        t = _numpy(traj["t"]) if "t" in traj else None
+        t = to_numpy(traj["t"]) if "t" in traj else None
         if t is not None and t.size:
             stride = max(1, t.shape[0] // max_points)
             for name, arr in traj.items():
-                a = _numpy(arr)
+                a = to_numpy(arr)
                 if name == "t" or a.ndim < 1 or a.shape[0] != t.shape[0]:
                     continue
                 a = a.reshape(a.shape[0], -1)

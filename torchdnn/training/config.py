@@ -129,7 +129,7 @@ def train_from_config(cfg: Mapping[str, Any], *, out: str | Path | None = None,
     from lightning.pytorch.callbacks import EarlyStopping, LearningRateMonitor, ModelCheckpoint
     from lightning.pytorch.loggers import TensorBoardLogger
 
-    from torchdnn.experiments.base import atomic_write_json
+    from torchdnn.io import atomic_write_json
     from torchdnn.training.module import IdentifierModule
 
     _quiet_lightning()
@@ -185,7 +185,7 @@ def train_from_config(cfg: Mapping[str, Any], *, out: str | Path | None = None,
     mdir.mkdir(parents=True, exist_ok=True)
     import io
 
-    from torchdnn.experiments.base import atomic_write_bytes
+    from torchdnn.io import atomic_write_bytes
 
     buf = io.BytesIO()
     torch.save(model.state_dict(), buf)

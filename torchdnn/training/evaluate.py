@@ -97,7 +97,7 @@ def prediction_figure(t, y: Tensor, preds: Mapping[str, Tensor], sample: int = 0
 def write_report(out: str | Path, report: Mapping[str, Any], figures: Mapping[str, Any],
                  tb_dir: str | Path | None = None, step: int = 0) -> Path:
     """``out/eval_report.json``, ``out/<figure>.png`` and TensorBoard ``eval/<model>/<k>``."""
-    from torchdnn.experiments.base import atomic_save_figure, atomic_write_json
+    from torchdnn.io import atomic_save_figure, atomic_write_json
 
     out = Path(out)
     atomic_write_json(out / "eval_report.json", report)
