@@ -72,12 +72,14 @@ def test_mdot_minus_2c_skew_symmetric():
 def test_friction_exact_and_smooth():
     arm = TwoLinkArm()
     qd = torch.tensor([[1.0, -1.0]], dtype=DT)
-    # kappa(0) = kappa0 + cos-part: v = (1, 1, -1, -1)
-    torch.testing.assert_close(arm.friction(0.0, qd), torch.tensor([[0.8 + 1.7, -0.8 - 1.4]],
+    # book 8.5 (default): dkappa carries the factor w = 2; kappa(0) = kappa0 + 2 * cos-part,
+    # v = (1, 1, -1, -1): 0.8 + (0.8 + 1.8) and -0.8 - (0.8 + 1.2)
+    torch.testing.assert_close(arm.friction(0.0, qd), torch.tensor([[0.8 + 2.6, -0.8 - 2.0]],
                                                                    dtype=DT))
     t = 0.7
-    k = torch.tensor([[0.8 + 0.5 * math.sin(2 * t), 0.8 + 0.9 * math.cos(2 * t), 0, 0],
-                      [0, 0, 0.8 + 0.2 * math.sin(2 * t), 0.8 + 0.6 * math.cos(2 * t)]],
+    w = 2.0
+    k = torch.tensor([[0.8 + 0.5 * w * math.sin(w * t), 0.8 + 0.9 * w * math.cos(w * t), 0, 0],
+                      [0, 0, 0.8 + 0.2 * w * math.sin(w * t), 0.8 + 0.6 * w * math.cos(w * t)]],
                      dtype=DT)
     qd = torch.tensor([[0.3, -2.0], [-0.1, 0.0]], dtype=DT)
     v = torch.stack([qd[:, 0], torch.sign(qd[:, 0]), qd[:, 1], torch.sign(qd[:, 1])], -1)
@@ -88,8 +90,38 @@ def test_friction_exact_and_smooth():
     assert float(smooth.friction(t, torch.zeros(1, 2, dtype=DT)).abs().max()) == 0.0
     with pytest.raises(ValueError, match="friction"):
         TwoLinkArm(friction="coulomb")
+    with pytest.raises(ValueError, match="variation"):
+        TwoLinkArm(variation="half")
     with pytest.raises(ValueError, match="m1"):
         TwoLinkArm(m1=-1.0)
+
+
+def test_friction_preset_without_w_factor():
+    # the earlier form (kept as a preset): dkappa without the factor w
+    arm = TwoLinkArm.without_w_factor()
+    qd = torch.tensor([[1.0, -1.0]], dtype=DT)
+    torch.testing.assert_close(arm.friction(0.0, qd), torch.tensor([[0.8 + 1.7, -0.8 - 1.4]],
+                                                                   dtype=DT))
+    t = 0.7
+    k = torch.tensor([[0.8 + 0.5 * math.sin(2 * t), 0.8 + 0.9 * math.cos(2 * t), 0, 0],
+                      [0, 0, 0.8 + 0.2 * math.sin(2 * t), 0.8 + 0.6 * math.cos(2 * t)]],
+                     dtype=DT)
+    torch.testing.assert_close(arm.kappa(t), k)
+    # the book's variation is exactly w = 2 times the preset's
+    book = TwoLinkArm()
+    torch.testing.assert_close(book.kappa(t) - book.kappa0, 2.0 * (arm.kappa(t) - arm.kappa0))
+
+
+def test_book_friction_coefficients_turn_negative():
+    # with the factor w the Coulomb coefficient of joint 1, 0.8 + 1.8 cos 2t, is negative
+    # whenever cos 2t < -4/9, i.e. on the fraction 1 - acos(-4/9) / pi = 0.353 of a period
+    arm = TwoLinkArm()
+    t = torch.linspace(0.0, math.pi, 20001, dtype=DT)
+    k1c = torch.stack([arm.kappa(ti)[0, 1] for ti in t[::10]])
+    frac = float((k1c < 0).double().mean())
+    assert abs(frac - (1 - math.acos(-4 / 9) / math.pi)) < 2e-3  # grid of 2001 points
+    assert float(k1c.min()) == pytest.approx(0.8 - 1.8, abs=1e-6)
+    assert float(TwoLinkArm.without_w_factor().kappa(math.pi / 2)[0, 1]) == pytest.approx(-0.1)
 
 
 X0 = (0.5, 0.3, 0.0, 0.0)

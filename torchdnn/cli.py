@@ -1,9 +1,15 @@
-"""Command line: ``torchdnn list`` and ``torchdnn run NAME [--out DIR] [--set k=v ...]``."""
+"""Command line of torchdnn: differential neural networks for identification, observation
+and control of nonlinear plants.
+
+Exit status of every command: 0 done (a run whose documented divergence happened is a
+result: status "diverged" is printed, exit 0 unless --fail-on-divergence); 1 a failure
+while computing or writing; 2 a bad argument or a refused output folder; 130 interrupted
+(Ctrl-C).
+"""
 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
 
@@ -19,42 +25,96 @@ def _cmd_list(args: argparse.Namespace) -> int:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from torchdnn.experiments import run_experiment
-    from torchdnn.experiments.base import get_experiment
+    from torchdnn.experiments.base import RunWriteError, format_config, get_experiment
+    from torchdnn.io import OutputExistsError
+
+    def error(msg: object, code: int) -> int:
+        print(f"torchdnn run: error: {msg}", file=sys.stderr)
+        return code
 
     try:
         exp = get_experiment(args.name)
         if args.show_config:
-            print(json.dumps(exp.defaults, indent=2))
+            print(format_config(exp))
             return 0
         result, out = run_experiment(args.name, out=args.out, overrides=args.set,
                                      dtype=args.dtype, device=args.device, seed=args.seed,
-                                     progress=not args.quiet)
-    except ValueError as exc:
-        print(f"torchdnn run: error: {exc}", file=sys.stderr)
-        return 2
+                                     progress=not args.quiet, force=args.force)
+    except KeyboardInterrupt:
+        print("torchdnn run: interrupted before the run's files were written", file=sys.stderr)
+        return 130
+    except (ValueError, OutputExistsError, NotADirectoryError) as exc:
+        return error(exc, 2)
+    except RunWriteError as exc:
+        return error(exc, 1)
+    except OSError as exc:  # e.g. --out that cannot be created: nothing was computed
+        return error(exc, 2 if exc.filename is None else 1)
     print(f"wrote {out}")
     for k, v in result.metrics.items():
         print(f"  {k} = {v:.6g}")
     if result.status != "ok":
         print(f"status: {result.status}: {result.message}", file=sys.stderr)
-        return 130 if result.status == "interrupted" else 1
+        if result.status == "interrupted":
+            return 130
+        return 1 if result.status != "diverged" or args.fail_on_divergence else 0
     return 0
 
 
+def _experiments_epilog() -> str:
+    from torchdnn.experiments import load_all
+
+    registry = load_all()
+    width = max(len(n) for n in registry)
+    return "experiments:\n" + "\n".join(f"  {n:<{width}}  {registry[n].help}"
+                                         for n in sorted(registry))
+
+
+def _lazy_epilog(parser: argparse.ArgumentParser, make) -> None:
+    """Fill ``parser``'s epilog only when its help is printed (importing every experiment
+    module for each command line would slow down every command)."""
+    format_help = parser.format_help
+
+    def fmt() -> str:
+        parser.epilog = make()
+        return format_help()
+
+    parser.format_help = fmt
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="torchdnn", description=__doc__)
-    sub = p.add_subparsers(dest="command", required=True)
-    sub.add_parser("list", help="list the experiments").set_defaults(func=_cmd_list)
-    r = sub.add_parser("run", help="run an experiment and write the run contract files")
-    r.add_argument("name")
-    r.add_argument("--out", default=None, help="output directory (default runs/NAME-TIME)")
+    from torchdnn import __version__
+
+    p = argparse.ArgumentParser(
+        prog="torchdnn", description=__doc__.split("\n\n")[0],
+        epilog=__doc__.split("\n\n", 1)[1].strip()
+        + "\n\nRun `torchdnn COMMAND --help` for the options of a command.",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--version", action="version", version=f"torchdnn {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND",
+                           title="commands")
+    sub.add_parser("list", help="list the experiments", description="List the experiments "
+                   "with one line each.").set_defaults(func=_cmd_list)
+    r = sub.add_parser("run", help="run an experiment and write the run contract files",
+                       description="Run experiment NAME and write trajectory.npz, "
+                       "metrics.json, config.json,\nfigures and TensorBoard logs into --out.",
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    _lazy_epilog(r, _experiments_epilog)
+    r.add_argument("name", metavar="NAME", help="experiment name (listed below)")
+    r.add_argument("--out", default=None, help="output directory (default runs/NAME-TIME); "
+                   "must be empty unless --force")
+    r.add_argument("--force", action="store_true",
+                   help="write into a non-empty --out (files of the same names are replaced)")
+    r.add_argument("--fail-on-divergence", action="store_true",
+                   help="exit 1 when the run diverged (default: a divergence is a result, "
+                   "reported with status 'diverged' and exit 0)")
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config key (repeatable); see --show-config")
     r.add_argument("--dtype", default="float64", choices=["float32", "float64"])
     r.add_argument("--device", default="cpu", help="cpu or cuda")
     r.add_argument("--seed", type=int, default=None)
     r.add_argument("--quiet", action="store_true", help="no progress bar")
-    r.add_argument("--show-config", action="store_true", help="print the defaults and exit")
+    r.add_argument("--show-config", action="store_true",
+                   help="print every config key with its default, meaning and unit, and exit")
     r.set_defaults(func=_cmd_run)
     for register in _extra_commands():
         register(sub)
@@ -79,6 +139,9 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
+    except KeyboardInterrupt:  # commands that do not handle Ctrl-C themselves
+        print(f"torchdnn {args.command}: interrupted", file=sys.stderr)
+        return 130
     except BrokenPipeError:  # output piped into e.g. `head`: not an error of the run
         import os
 

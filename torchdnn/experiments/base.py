@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -31,7 +32,14 @@ import numpy as np
 import torch
 import yaml
 
-from torchdnn.io import atomic_save_figure, atomic_save_npz, atomic_write_json, to_numpy
+from torchdnn.io import (
+    atomic_save_figure,
+    atomic_save_npz,
+    atomic_write_json,
+    prepare_output_dir,
+    to_numpy,
+    umask,
+)
 
 EXPERIMENTS: dict[str, Experiment] = {}
 
@@ -71,15 +79,43 @@ class Experiment:
     fn: Callable[[dict, RunContext], ExperimentResult]
     help: str
     defaults: dict[str, Any]
+    key_help: dict[str, str] = field(default_factory=dict)
+
+    def describe(self, key: str) -> str:
+        """One line on config key ``key`` with its unit: the experiment's own ``key_help``,
+        else the shared :data:`COMMON_KEY_HELP`, else a placeholder (never an error)."""
+        return self.key_help.get(key) or COMMON_KEY_HELP.get(key) or "(no description)"
 
 
-def experiment(name: str, *, help: str, defaults: Mapping[str, Any]):
-    """Register ``fn(cfg, ctx) -> ExperimentResult`` as experiment ``name``."""
+# Keys that mean the same in every experiment that has them; an experiment's own
+# ``key_help`` takes precedence.
+COMMON_KEY_HELP: dict[str, str] = {
+    "t_end": "simulated horizon (s)",
+    "dt": "integration step (s)",
+    "method": "integration method: euler, heun, rk4 or a torchdiffeq method (-)",
+    "record_every": "record one sample every this many steps (steps)",
+    "transient": "initial interval left out of the error metrics (s)",
+    "compile": "run the loop through torch.compile (bool)",
+    "seed": "random seed (-)",
+    "x0": "initial plant state (plant state units)",
+    "x_hat0": "initial identifier state x_hat(0) (plant state units)",
+    "baselines": "also run the comparison controllers/models (bool)",
+    "progress_bar": "show a progress bar (bool)",
+}
+
+
+def experiment(name: str, *, help: str, defaults: Mapping[str, Any],
+               key_help: Mapping[str, str] | None = None):
+    """Register ``fn(cfg, ctx) -> ExperimentResult`` as experiment ``name``.
+
+    ``key_help`` (optional): ``{key: "one line (unit)"}`` shown by ``--show-config``;
+    keys without one fall back to :data:`COMMON_KEY_HELP` (``tests/test_cli_polish.py``
+    checks that every key has a description and no entry names a missing key)."""
 
     def deco(fn):
         if name in EXPERIMENTS:
             raise ValueError(f"experiment {name!r} registered twice")
-        EXPERIMENTS[name] = Experiment(name, fn, help, dict(defaults))
+        EXPERIMENTS[name] = Experiment(name, fn, help, dict(defaults), dict(key_help or {}))
         return fn
 
     return deco
@@ -90,9 +126,23 @@ def get_experiment(name: str) -> Experiment:
 
     load_all()
     if name not in EXPERIMENTS:
-        raise ValueError(f"unknown experiment {name!r}; known: {sorted(EXPERIMENTS)} "
+        import difflib
+
+        close = difflib.get_close_matches(name, list(EXPERIMENTS), n=3, cutoff=0.5)
+        hint = f"did you mean {' or '.join(repr(c) for c in close)}? " if close else ""
+        raise ValueError(f"unknown experiment {name!r}; {hint}known: {sorted(EXPERIMENTS)} "
                          "(see `torchdnn list`)")
     return EXPERIMENTS[name]
+
+
+def format_config(exp: Experiment) -> str:
+    """``--show-config``: one line per key, ``key = default  # what it is (unit)``."""
+    rows = [(k, json.dumps(v, default=str)) for k, v in exp.defaults.items()]
+    width = max((len(k) + len(v) for k, v in rows), default=0) + 3
+    lines = [f"{exp.name}: {exp.help}", "(change a key with --set KEY=VALUE)"]
+    for k, v in rows:
+        lines.append(f"{f'{k} = {v}':<{width}}  # {exp.describe(k)}")
+    return "\n".join(lines)
 
 
 def parse_overrides(exp: Experiment, items: list[str] | None) -> dict[str, Any]:
@@ -129,48 +179,140 @@ def _coerce(key: str, value: Any, default: Any, valid: str) -> Any:
     return value
 
 
+def _png_size(png: bytes) -> tuple[int, int]:
+    """(height, width) from a PNG's IHDR chunk."""
+    return int.from_bytes(png[20:24], "big"), int.from_bytes(png[16:20], "big")
+
+
 def _write_tensorboard(logdir: Path, traj: Mapping[str, Any], metrics: Mapping[str, float],
-                       figures: Mapping[str, Any], max_points: int = 500) -> None:
+                       figures: Mapping[str, Any], max_points: int = 500,
+                       pngs: Mapping[str, Path] | None = None) -> None:
+    """Scalars of the recorded signals (at most ``max_points`` times), the metrics and
+    the figures. One event per recorded time carries all signals' values (not one event
+    per value), and a figure already saved as a PNG (``pngs``) is logged from that file
+    instead of being drawn a second time."""
+    from tensorboard.compat.proto.summary_pb2 import Summary
     from torch.utils.tensorboard import SummaryWriter
 
     writer = SummaryWriter(log_dir=str(logdir))
     try:
+        fw = writer._get_file_writer()
         t = to_numpy(traj["t"]) if "t" in traj else None
         if t is not None and t.size:
             stride = max(1, t.shape[0] // max_points)
+            columns: list[tuple[str, np.ndarray]] = []
             for name, arr in traj.items():
                 a = to_numpy(arr)
                 if name == "t" or a.ndim < 1 or a.shape[0] != t.shape[0]:
                     continue
-                a = a.reshape(a.shape[0], -1)
+                a = a[::stride].reshape(-(-a.shape[0] // stride), -1).astype(np.float64)
                 if a.shape[1] > 12:  # large weight matrices: their norm only
-                    a = np.linalg.norm(a, axis=1, keepdims=True)
-                    labels = [f"{name}/norm"]
+                    columns.append((f"{name}/norm", np.linalg.norm(a, axis=1)))
                 else:
-                    labels = [f"{name}/{j}" for j in range(a.shape[1])]
-                for j, label in enumerate(labels):
-                    for i in range(0, a.shape[0], stride):
-                        if np.isfinite(a[i, j]):
-                            writer.add_scalar(label, float(a[i, j]), global_step=i,
-                                              walltime=None)
-        for k, v in metrics.items():
-            if isinstance(v, (int, float)) and math.isfinite(v):
-                writer.add_scalar(f"metrics/{k}", float(v), 0)
+                    columns += [(f"{name}/{j}", a[:, j]) for j in range(a.shape[1])]
+            if columns:
+                table = np.stack([c for _, c in columns], axis=1)
+                finite = np.isfinite(table)
+                for row, i in enumerate(range(0, t.shape[0], stride)):
+                    values = [Summary.Value(tag=label, simple_value=float(table[row, j]))
+                              for j, (label, _) in enumerate(columns) if finite[row, j]]
+                    if values:
+                        fw.add_summary(Summary(value=values), global_step=i)
+        values = [Summary.Value(tag=f"metrics/{k}", simple_value=float(v))
+                  for k, v in metrics.items()
+                  if isinstance(v, (int, float)) and math.isfinite(v)]
+        if values:
+            fw.add_summary(Summary(value=values), global_step=0)
         for k, fig in figures.items():
-            writer.add_figure(k, fig, close=False)
+            png = pngs.get(k) if pngs else None
+            if png is not None and Path(png).is_file():
+                data = Path(png).read_bytes()
+                h, w = _png_size(data)
+                image = Summary.Image(height=h, width=w, colorspace=4,
+                                      encoded_image_string=data)
+                fw.add_summary(Summary(value=[Summary.Value(tag=k, image=image)]),
+                               global_step=0)
+            else:
+                writer.add_figure(k, fig, close=False)
     finally:
         writer.close()
 
 
 def default_out_dir(name: str) -> Path:
-    return Path("runs") / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    """``runs/NAME-YYYYmmdd-HHMMSS``, with ``-2``, ``-3``... when that one already exists."""
+    base = Path("runs") / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    out, k = base, 1
+    while out.exists():
+        k += 1
+        out = base.with_name(f"{base.name}-{k}")
+    return out
+
+
+CONTRACT_FILES = ("trajectory.npz", "metrics.json", "config.json")
+
+
+class RunWriteError(OSError):
+    """Writing the run's files failed after computing; ``saved_to`` holds the result
+    (the contract files written elsewhere) or is None when that failed too."""
+
+    def __init__(self, message: str, saved_to: Path | None):
+        super().__init__(message)
+        self.saved_to = saved_to
+
+
+def _check_destination(out: Path, force: bool) -> None:
+    """Before computing: ``out`` is (or can become) a writable folder, empty unless
+    ``force``, and none of the contract file names is taken by a folder."""
+    prepare_output_dir(out, force=force, what="--out")
+    for fname in CONTRACT_FILES:
+        p = out / fname
+        if p.exists() and not p.is_file():
+            raise NotADirectoryError(f"--out {str(out)!r}: {fname} exists and is not a file; "
+                                     "remove it or choose another folder")
+    if (out / "tb").exists() and not (out / "tb").is_dir():
+        raise NotADirectoryError(f"--out {str(out)!r}: tb exists and is not a folder")
+
+
+def _write_contract(out_dir: Path, result: ExperimentResult, metrics: Mapping[str, float],
+                    config: Mapping[str, Any], tensorboard: bool = True) -> None:
+    atomic_save_npz(out_dir / "trajectory.npz", result.trajectory)
+    atomic_write_json(out_dir / "metrics.json", metrics)
+    atomic_write_json(out_dir / "config.json", config)
+    for fname, fig in result.figures.items():
+        atomic_save_figure(out_dir / f"{fname}.png", fig)
+    if tensorboard:
+        # --force over an earlier run: its event files would mix with these in TensorBoard
+        for old in (out_dir / "tb").glob("events.out.tfevents*"):
+            old.unlink()
+        _write_tensorboard(out_dir / "tb", result.trajectory, metrics, result.figures,
+                           pngs={k: out_dir / f"{k}.png" for k in result.figures})
+
+
+def _save_elsewhere(name: str, result: ExperimentResult, metrics, config) -> Path | None:
+    """Write the contract files (no TensorBoard) into a fresh folder of the system's
+    temporary directory; None when that fails too."""
+    import tempfile
+
+    try:
+        tmp = Path(tempfile.mkdtemp(prefix=f"torchdnn-{name}-"))
+        os.chmod(tmp, 0o777 & ~umask())
+        _write_contract(tmp, result, metrics, config, tensorboard=False)
+        return tmp
+    except Exception:  # noqa: BLE001 - best effort; the caller reports the first failure
+        return None
 
 
 def run_experiment(name: str, *, out: str | Path | None = None,
                    overrides: list[str] | Mapping[str, Any] | None = None,
                    dtype: str = "float64", device: str = "cpu", seed: int | None = None,
-                   progress: bool = True) -> tuple[ExperimentResult, Path]:
-    """Run experiment ``name`` and write the contract files into ``out``."""
+                   progress: bool = True, force: bool = False) -> tuple[ExperimentResult, Path]:
+    """Run experiment ``name`` and write the contract files into ``out``.
+
+    The destination is checked before computing: ``out`` must be (or become) a writable
+    folder, empty unless ``force`` (then files of the same names are replaced), with no
+    contract file name taken by a folder. When writing fails after computing, the
+    result is written into a temporary folder and a :class:`RunWriteError` says where.
+    A diverged run is a result (``status="diverged"``), not an exception."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -188,12 +330,18 @@ def run_experiment(name: str, *, out: str | Path | None = None,
         raise ValueError("--device cuda: CUDA is not available on this machine")
     seed = int(cfg.get("seed", 0) if seed is None else seed)
     out_dir = Path(out) if out is not None else default_out_dir(name)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    created = not out_dir.exists()
+    _check_destination(out_dir, force)
     ctx = RunContext(out_dir, getattr(torch, dtype), dev, seed, progress)
     torch.manual_seed(seed)
     np.random.seed(seed % 2**32)
     start = time.perf_counter()
-    result = exp.fn(cfg, ctx)
+    try:
+        result = exp.fn(cfg, ctx)
+    except BaseException:
+        if created and out_dir.is_dir() and not any(out_dir.iterdir()):
+            out_dir.rmdir()  # nothing was written: leave no empty folder behind
+        raise
     wall = time.perf_counter() - start
     from torchdnn import __version__
 
@@ -201,13 +349,16 @@ def run_experiment(name: str, *, out: str | Path | None = None,
               "device": str(dev), "torchdnn_version": __version__,
               "torch_version": torch.__version__, "notes": result.notes,
               "status": result.status, "message": result.message, "wall_time_s": wall}
-    atomic_save_npz(out_dir / "trajectory.npz", result.trajectory)
     metrics = {k: float(v) for k, v in result.metrics.items()}
-    atomic_write_json(out_dir / "metrics.json", metrics)
-    atomic_write_json(out_dir / "config.json", config)
-    for fname, fig in result.figures.items():
-        atomic_save_figure(out_dir / f"{fname}.png", fig)
-    _write_tensorboard(out_dir / "tb", result.trajectory, metrics, result.figures)
-    for fig in result.figures.values():
-        plt.close(fig)
+    try:
+        _write_contract(out_dir, result, metrics, config)
+    except OSError as exc:
+        saved = _save_elsewhere(name, result, metrics, config)
+        where = (f"the computed result was saved to {saved}" if saved is not None else
+                 "saving it to a temporary folder failed too; the result is lost")
+        raise RunWriteError(f"--out {str(out_dir)!r}: writing the run's files failed "
+                            f"({exc.strerror or exc}); {where}", saved) from exc
+    finally:
+        for fig in result.figures.values():
+            plt.close(fig)
     return result, out_dir

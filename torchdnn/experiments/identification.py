@@ -27,6 +27,22 @@ from torchdnn.sim import ClosedLoop, simulate
 LAWS = ("riccati", "dead_zone", "sliding_mode")
 
 
+# --show-config: one line per key, with its unit (see ``experiment(key_help=...)``)
+IDENT_HELP = {
+    "law": "learning law: sliding_mode, riccati or dead_zone (-)",
+    "A": "Hurwitz matrix A of the identifier (scalar a -> a I) (1/s)",
+    "series_parallel": "the network reads the plant state x instead of x_hat (bool)",
+    "P": "sliding-mode gain P (scalar -> P I) (state units/s)",
+    "tau": "sliding-mode backward-difference delay of the derivative estimate (s)",
+    "boundary_layer": "sliding mode: sat(D/phi) instead of sgn(D) when > 0 (state units)",
+    "K1": "learning gain of the riccati / dead_zone laws (-)",
+    "R": "Riccati weight R (scalar -> R I) of A^T P + P A + P R P + Q = 0 (-)",
+    "Q": "Riccati weight Q (scalar -> Q I) (-)",
+    "mu": "dead_zone: ball radius in the P-norm, used when > 0 (state units)",
+    "d0": "dead_zone: switch threshold on |D| when mu = 0 (state units)",
+}
+
+
 def lorenz_identification_loop(*, A: float = -8.0, K1: float = 20000.0, R: float = 1.0,
                                Q: float = 1.0, x_hat0=(1.0, -5.0, 0.0),
                                series_parallel: bool = False) -> ClosedLoop:
@@ -141,20 +157,20 @@ def _run(plant: Plant, name: str, cfg: dict, ctx: RunContext, figs: dict[str, st
 
 @experiment("lorenz-identification",
             help="book Exp. 1.1: on-line DNN identification of the free Lorenz chaos",
-            defaults=_defaults([1.0, -5.0, 0.0]))
+            defaults=_defaults([1.0, -5.0, 0.0]), key_help=IDENT_HELP)
 def lorenz_identification(cfg: dict, ctx: RunContext) -> ExperimentResult:
     return _run(Lorenz(), "Lorenz", cfg, ctx, {"states": "figs. 7.2-7.4", "weights": "fig. 7.5"})
 
 
 @experiment("duffing-identification",
             help="book Exp. 2.1: on-line DNN identification of the forced Duffing chaos",
-            defaults=_defaults([1.0, -5.0]))
+            defaults=_defaults([1.0, -5.0]), key_help=IDENT_HELP)
 def duffing_identification(cfg: dict, ctx: RunContext) -> ExperimentResult:
     return _run(Duffing(), "Duffing", cfg, ctx, {"states": "figs. 7.15", "weights": "fig. 7.16"})
 
 
 @experiment("chua-identification",
             help="book Exp. 3.1: on-line DNN identification of Chua's double scroll",
-            defaults=_defaults([1.0, -5.0, 0.0]))
+            defaults=_defaults([1.0, -5.0, 0.0]), key_help=IDENT_HELP)
 def chua_identification(cfg: dict, ctx: RunContext) -> ExperimentResult:
     return _run(Chua(), "Chua", cfg, ctx, {"states": "fig. 7.20", "weights": "fig. 7.21"})

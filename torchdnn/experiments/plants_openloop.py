@@ -27,7 +27,14 @@ from torchdnn.sim.signals import SumOfSines
             help="two-link arm with time-varying friction excited by sums of sines (book 8.5)",
             defaults={"t_end": 10.0, "dt": 2e-3, "record_every": 10, "friction": "exact",
                       "eps": 0.01, "amplitude": [4.0, 1.5], "frequency": [0.3, 0.7],
-                      "offset": [0.0, 0.0], "x0": [0.0, 0.0, 0.0, 0.0]})
+                      "offset": [0.0, 0.0], "x0": [0.0, 0.0, 0.0, 0.0]},
+            key_help={
+                "friction": "friction model: exact (sign), tanh or none (-)",
+                "eps": "tanh friction: sgn(s) ~ tanh(s / eps) (rad/s)",
+                "amplitude": "torque amplitude a_j per joint (N m)",
+                "frequency": "base frequency f_j per joint, second tone at 2.3 f_j (Hz)",
+                "offset": "constant torque per joint (N m)",
+                "x0": "initial (q1, q2, q1', q2') (rad, rad/s)"})
 def arm_openloop(cfg: dict, ctx: RunContext) -> ExperimentResult:
     """Torques ``tau_j = offset_j + a_j (sin(2 pi f_j t) + 0.5 sin(2 pi 2.3 f_j t))``
     (N m, two tones per joint), arm starting horizontal at rest."""
@@ -76,7 +83,12 @@ def arm_openloop(cfg: dict, ctx: RunContext) -> ExperimentResult:
 @experiment("ozonation-openloop",
             help="ozonation reactor of book 9.7.1 and the reconstruction of Q and y (9.5-9.11)",
             defaults={"t_end": 300.0, "dt": 0.05, "record_every": 20, "preset": "9.7.1",
-                      "w_gas": None, "h": 1.0, "transient": 5.0})
+                      "w_gas": None, "h": 1.0, "transient": 5.0},
+            key_help={
+                "preset": "parameter set of book 9.7: 9.7.1, 9.7.1-literal or 9.7.2 (-)",
+                "w_gas": "gas flow, null = the preset's (l/s)",
+                "h": "difference step of the Q reconstruction from c_gas (s)",
+                "transient": "initial interval left out of the reconstruction errors (s)"})
 def ozonation_openloop(cfg: dict, ctx: RunContext) -> ExperimentResult:
     if cfg["preset"] not in PRESETS:
         raise ValueError(f"preset: expected one of {sorted(PRESETS)}, got {cfg['preset']!r}")
@@ -141,7 +153,13 @@ def ozonation_openloop(cfg: dict, ctx: RunContext) -> ExperimentResult:
 @experiment("delay-openloop",
             help="strict-feedback example with delays tau1=1, tau2=2 and u = 0 (Ge eq. 1)",
             defaults={"t_end": 3.0, "dt": 5e-3, "record_every": 10, "history": 0.1,
-                      "tau1": 1.0, "tau2": 2.0, "tau_max": 3.0, "reference": True})
+                      "tau1": 1.0, "tau2": 2.0, "tau_max": 3.0, "reference": True},
+            key_help={
+                "history": "constant initial history phi(s) on [-tau_max, 0] (state units)",
+                "tau1": "delay of x1 in the first equation (s)",
+                "tau2": "delay of x2 in the second equation (s)",
+                "tau_max": "declared delay bound: length of the history buffer (s)",
+                "reference": "also solve by the method of steps (scipy) and compare (bool)"})
 def delay_openloop(cfg: dict, ctx: RunContext) -> ExperimentResult:
     """Constant initial history on [-tau_max, 0]; the free plant escapes in finite time a
     little after 4 s, reported as ``status = "diverged"`` with the time."""

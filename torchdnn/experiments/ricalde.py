@@ -14,7 +14,12 @@ from torch import Tensor
 
 from torchdnn.control.inverse_optimal import BoundedInverseOptimalControl, ultimate_bound_beta
 from torchdnn.experiments.base import ExperimentResult, RunContext, experiment
-from torchdnn.experiments.plotting import compare_states, phase_portrait, plot_signals
+from torchdnn.experiments.plotting import (
+    compare_states,
+    legend_outside,
+    phase_portrait,
+    plot_signals,
+)
 from torchdnn.identifiers.rhonn import RHONN
 from torchdnn.laws.projection import SigmaModificationLaw
 from torchdnn.plants.chaotic import DuffingReference, ModifiedVanDerPol
@@ -130,10 +135,29 @@ DEFAULTS = {"t_end": 20.0, "dt": 1e-3, "method": "euler", "record_every": 10, "t
             "lam": 5.0, "chi": 2.1, "phi": 0.1, "w_b": 0.5, "eps": 0.0, "window": 10.0,
             "compile": False}
 
+# --show-config: one line per key, with its unit (see ``experiment(key_help=...)``)
+RICALDE_HELP = {
+    "t_on": "time the controller is switched on; identification alone before (s)",
+    "umax": "controller bound |u| <= umax (Euclidean) (plant input units)",
+    "gamma": "learning rate of the sigma-modification law (-)",
+    "w_max": "weight norm bound of the sigma-modification law (-)",
+    "sigma": "sigma-modification leakage rate (1/s)",
+    "law_mode": "sigma modification: switching, continuous or projection (-)",
+    "lam": "RHONN A = -lam I (1/s)",
+    "chi": "chi > 1 of the inverse-optimal gain, eq. 22 (-)",
+    "phi": "phi > 0 of the inverse-optimal gain; ultimate bound shrinks with it (state units)",
+    "w_b": "assumed bound w_b of the unmodelled term, e^T w_per <= w_b |e| (state units/s)",
+    "eps": "smoothing of |e| in the gain, sqrt(|e|^2 + eps^2); 0 = switching (state units)",
+    "window": "final interval over which the tracking error metrics are taken (s)",
+    "phis": "swept values of phi (state units)",
+    "chis": "swept values of chi (-)",
+    "umaxs": "swept values of umax (plant input units)",
+}
+
 
 @experiment("ricalde-tracking",
             help="Ricalde & Sanchez 2003: RHONN + bounded inverse-optimal tracking (figs. 1-4)",
-            defaults=DEFAULTS)
+            defaults=DEFAULTS, key_help=RICALDE_HELP)
 def ricalde_tracking(cfg: dict, ctx: RunContext) -> ExperimentResult:
     loop = ricalde_loop(gamma=cfg["gamma"], w_max=cfg["w_max"], sigma=cfg["sigma"],
                         law_mode=cfg["law_mode"], lam=cfg["lam"], chi=cfg["chi"],
@@ -208,7 +232,7 @@ def sweep_scenarios(cfg: dict) -> list[dict[str, float]]:
 
 @experiment("ricalde-sweep",
             help="Ricalde & Sanchez 2003: batched sweep over phi, chi, umax (ultimate bound)",
-            defaults=SWEEP_DEFAULTS)
+            defaults=SWEEP_DEFAULTS, key_help=RICALDE_HELP)
 def ricalde_sweep(cfg: dict, ctx: RunContext) -> ExperimentResult:
     scen = sweep_scenarios(cfg)
     par = {k: torch.tensor([s[k] for s in scen], dtype=torch.float64)
@@ -244,8 +268,10 @@ def ricalde_sweep(cfg: dict, ctx: RunContext) -> ExperimentResult:
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8)
-    axes[0].set_ylabel("tracking error")
+    lines = next((list(ax.get_lines()) for ax in axes if ax.get_lines()), [])
+    if lines:
+        legend_outside(axes[-1], handles=lines)
+    axes[0].set_ylabel("tracking error [state units]")
     fig.suptitle("ultimate bound vs phi, chi, umax (batched sweep)")
     fig.tight_layout()
     t = tr.t

@@ -33,7 +33,12 @@ from torchdnn.control.reference import (
 )
 from torchdnn.control.saturation import Saturation
 from torchdnn.experiments.base import ExperimentResult, RunContext, experiment
-from torchdnn.experiments.plotting import compare_states, phase_portrait, plot_signals
+from torchdnn.experiments.plotting import (
+    compare_states,
+    metric_bars,
+    phase_portrait,
+    plot_signals,
+)
 from torchdnn.identifiers.dnn import DNNIdentifier
 from torchdnn.laws.riccati import RiccatiLaw
 from torchdnn.plants import Chua, Duffing, Lorenz
@@ -204,6 +209,29 @@ NEURO_DEFAULTS = {"dt": 2.5e-3, "method": "heun", "record_every": 4, "A": -8.0,
                   "law": "sliding", "law_P": 20.0, "tau": 0.01, "law_boundary": 0.05,
                   "K1": 5000.0, "R": 0.3, "Q": 1.0, "gain": 1.0, "baselines": True}
 
+# --show-config: one line per key, with its unit (see ``experiment(key_help=...)``)
+NEURO_HELP = {
+    "A": "Hurwitz matrix A of the identifier (scalar a -> a I) (1/s)",
+    "law": "identifier learning law: sliding or riccati (-)",
+    "law_P": "sliding-mode learning gain P (scalar -> P I) (state units/s)",
+    "tau": "delay of the backward-difference derivative estimates (s)",
+    "law_boundary": "sliding-mode learning: sat(D/phi) boundary layer when > 0 (state units)",
+    "K1": "learning gain of the riccati law (-)",
+    "R": "input weight R of the local-optimal control Psi(u) = 2 g D*^T P u + u^T R u (-)",
+    "Q": "Riccati weight Q of the controller's P (scalar -> Q I) (-)",
+    "gain": "g in Psi(u); 1 = true minimiser, 2 = the book's printed law 6.28 (-)",
+    "set1": "first set point x* (plant state units)",
+    "set2": "second set point x*, from t_switch on (plant state units)",
+    "t_switch": "time of the switch from set1 to set2 (s)",
+    "smooth": "smoothing time of the set-point step (s)",
+    "settle": "settling time left out of the set-point errors (s)",
+    "x3_ref": "constant reference of x3 while (x1, x2) follow the circle (plant state units)",
+    "chain_c": "c of the filtered error s = e2 + c e1 for the single input (1/s)",
+    "k_sliding": "gain of the sliding-mode compensator (plant input units)",
+    "boundary": "boundary layer of the sliding-bl compensator (state units)",
+    "u_max": "input bound |u_i| <= u_max of the constrained QP variant (plant input units)",
+}
+
 
 # ---------------------------------------------------------------------------- Exp. 1.2
 @experiment("lorenz-regulation",
@@ -211,7 +239,7 @@ NEURO_DEFAULTS = {"dt": 2.5e-3, "method": "heun", "record_every": 4, "A": -8.0,
             defaults={"t_end": 10.0, "t_switch": 4.8, "set1": [11.0, 11.0, 45.0],
                       "set2": [8.5, 8.5, 28.0], "x0": [10.0, 10.0, 10.0],
                       "x_hat0": [1.0, -5.0, 0.0], "smooth": 0.05, "settle": 1.0,
-                      **NEURO_DEFAULTS})
+                      **NEURO_DEFAULTS}, key_help=NEURO_HELP)
 def lorenz_regulation(cfg: dict, ctx: RunContext) -> ExperimentResult:
     def ref():
         return SetPointReference([0.0, cfg["t_switch"]], [cfg["set1"], cfg["set2"]],
@@ -335,7 +363,7 @@ TRACK_DEFAULTS = {"t_end": 10.0, "transient": 1.0, **NEURO_DEFAULTS}
 @experiment("lorenz-tracking",
             help="book Exp. 1.3: neuro tracking of the circular reference by Lorenz, x3* = 50",
             defaults={"x0": [10.0, 10.0, 10.0], "x_hat0": [1.0, -5.0, 0.0], "x3_ref": 50.0,
-                      **TRACK_DEFAULTS})
+                      **TRACK_DEFAULTS}, key_help=NEURO_HELP)
 def lorenz_tracking(cfg: dict, ctx: RunContext) -> ExperimentResult:
     return _tracking_experiment(
         cfg, ctx, lambda: Lorenz(x0=cfg["x0"]),
@@ -346,7 +374,7 @@ def lorenz_tracking(cfg: dict, ctx: RunContext) -> ExperimentResult:
 @experiment("duffing-tracking",
             help="book Exp. 2.2: neuro tracking of the circle by the Duffing oscillator",
             defaults={"x0": [1.0, 1.0], "x_hat0": [1.0, -5.0], "chain_c": 2.0,
-                      **TRACK_DEFAULTS})
+                      **TRACK_DEFAULTS}, key_help=NEURO_HELP)
 def duffing_tracking(cfg: dict, ctx: RunContext) -> ExperimentResult:
     c = cfg["chain_c"]
     return _tracking_experiment(
@@ -361,7 +389,7 @@ def duffing_tracking(cfg: dict, ctx: RunContext) -> ExperimentResult:
 @experiment("chua-tracking",
             help="book Exp. 3.2: neuro tracking of the circle by Chua's circuit, x3* = 0",
             defaults={"x0": [0.1, 0.1, 0.1], "x_hat0": [1.0, -5.0, 0.0], "x3_ref": 0.0,
-                      **TRACK_DEFAULTS})
+                      **TRACK_DEFAULTS}, key_help=NEURO_HELP)
 def chua_tracking(cfg: dict, ctx: RunContext) -> ExperimentResult:
     return _tracking_experiment(cfg, ctx, lambda: Chua(x0=cfg["x0"]),
                                 lambda: circle_reference(3, held=(cfg["x3_ref"],)),
@@ -374,7 +402,8 @@ def chua_tracking(cfg: dict, ctx: RunContext) -> ExperimentResult:
                  "on Lorenz tracking the circle, same identifier",
             defaults={"x0": [10.0, 10.0, 10.0], "x_hat0": [1.0, -5.0, 0.0], "x3_ref": 50.0,
                       "k_sliding": 2.0, "boundary": 0.05, "u_max": 250.0,
-                      **{**TRACK_DEFAULTS, "t_end": 3.0, "record_every": 1}})
+                      **{**TRACK_DEFAULTS, "t_end": 3.0, "record_every": 1}},
+            key_help=NEURO_HELP)
 def tracking_compensators(cfg: dict, ctx: RunContext) -> ExperimentResult:
     variants = {"none": {"compensator": "none"}, "exact": {"compensator": "exact"},
                 "sliding": {"compensator": "sliding", "k_sliding": cfg["k_sliding"]},
@@ -445,17 +474,17 @@ def tracking_compensators(cfg: dict, ctx: RunContext) -> ExperimentResult:
 
 
 def _bar_table(metrics, names):
+    """One bar chart per metric (linear from zero unless the spread needs a log axis)."""
     import matplotlib.pyplot as plt
 
-    keys = ("rms_error_after_transient", "input_energy", "chattering_tv")
-    fig, axes = plt.subplots(1, 3, figsize=(12, 3.5))
-    for ax, k in zip(axes, keys, strict=True):
-        vals = [max(metrics[f"{n}_{k}"], 1e-12) for n in names]
-        ax.bar(range(len(names)), vals)
-        ax.set_xticks(range(len(names)), names, rotation=40, ha="right", fontsize=7)
-        ax.set_yscale("log")
-        ax.set_title(k, fontsize=9)
-        ax.grid(alpha=0.3)
+    panels = (("rms_error_after_transient", "RMS |x - x*| after the transient",
+               "state units"),
+              ("input_energy", "input energy int |u|^2 dt", "input units^2 s"),
+              ("chattering_tv", "chattering: total variation of u", "input units"))
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.8))
+    for ax, (k, title, unit) in zip(axes, panels, strict=True):
+        metric_bars({n: metrics[f"{n}_{k}"] for n in names}, ylabel=f"{k} [{unit}]",
+                    title=title, ax=ax)
     fig.tight_layout()
     return fig
 

@@ -8,9 +8,13 @@ from torch import Tensor, nn
 
 from torchdnn.linalg.matrices import as_matrix
 from torchdnn.sim.component import Component, StateDict
+from torchdnn.validation import finite_tensor
 
 
 def check_hurwitz(name: str, A: Tensor) -> None:
+    """``ValueError`` naming ``name`` unless ``A`` is finite and Hurwitz (finiteness first:
+    ``eigvals`` of a non-finite matrix hangs or crashes inside LAPACK)."""
+    finite_tensor(name, A)
     eig = torch.linalg.eigvals(A)
     if not bool((eig.real < 0).all()):
         raise ValueError(f"{name}: must be Hurwitz (all eigenvalues with negative real part), "
@@ -33,7 +37,7 @@ def init_weight(name: str, value, shape: tuple[int, ...], eye: bool = False) -> 
     if value is None:
         return torch.eye(*shape, dtype=torch.float64) if eye else \
             torch.zeros(shape, dtype=torch.float64)
-    v = torch.as_tensor(value, dtype=torch.float64)
+    v = finite_tensor(name, torch.as_tensor(value, dtype=torch.float64))
     if v.shape != shape:
         raise weight_shape_error(name, shape, v.shape)
     return v.clone()
@@ -45,7 +49,7 @@ def input_matrix_of(value, n: int, m: int) -> Tensor:
         torch.as_tensor(value, dtype=torch.float64)
     if B.shape != (n, m):
         raise weight_shape_error("input_matrix", (n, m), B.shape)
-    return B
+    return finite_tensor("input_matrix", B)
 
 
 def initial_vector(name: str, value, n: int) -> Tensor:
@@ -53,7 +57,7 @@ def initial_vector(name: str, value, n: int) -> Tensor:
     v = torch.zeros(n) if value is None else torch.as_tensor(value)
     if v.shape[-1:] != (n,):
         raise weight_shape_error(name, (n,), v.shape)
-    return v.to(torch.float64)
+    return finite_tensor(name, v.to(torch.float64))
 
 
 class Identifier(Component):

@@ -72,6 +72,7 @@ class DNNIdentifier(Identifier):
         if self.W2 is not None:
             names.append("W2")
         self.input_names = tuple(names)
+        self.input_shapes = {"x": (n,), "u": (m,), "W1": (n, n), "W2": (n, n)}
         self.weight_names = ("W1", "W2") if self.W2 is not None else ("W1",)
         self.feedthrough = ()
 

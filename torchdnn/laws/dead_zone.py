@@ -20,6 +20,7 @@ from torch import Tensor
 
 from torchdnn.laws.riccati import RiccatiLaw
 from torchdnn.linalg.matrices import as_matrix
+from torchdnn.validation import finite_tensor
 
 
 def _sqrtm_spd(P: Tensor, inverse: bool = False) -> Tensor:
@@ -36,7 +37,7 @@ def dead_zone_radius(P, Q0, eta_bar: float) -> float:
     ``P`` (n, n) SPD, ``Q0`` (n, n) SPD (scalar/vector accepted), ``eta_bar >= 0`` the
     bound of the unmodelled-dynamics term in ``V'``.
     """
-    P_ = torch.as_tensor(P, dtype=torch.float64)
+    P_ = finite_tensor("P", torch.as_tensor(P, dtype=torch.float64))
     n = P_.shape[-1]
     Q_ = as_matrix("Q0", Q0, n)
     if bool((torch.linalg.eigvalsh(Q_) <= 0).any()):
@@ -53,7 +54,9 @@ class DeadZoneRiccatiLaw(RiccatiLaw):
 
     Give exactly one of ``mu`` (ball radius in the ``P``-norm, ``mu >= 0``) or ``d0``
     (switch threshold on the Euclidean ``|D|``, ``d0 >= 0``). Other arguments as for
-    :class:`RiccatiLaw`. Extra output ``s`` (B,): the dead-zone factor.
+    :class:`RiccatiLaw`. Extra output ``s`` (B,): the dead-zone factor. With ``W_star``
+    the output ``V`` is the dead-zone proof's ``[|P^{1/2} D| - mu]_+^2 + sum tr(W~^T W~)/K``
+    (non-increasing for an exactly matched plant), not the Riccati ``D^T P D + ...``.
     """
 
     def __init__(self, identifier, *, mu: float | None = None, d0: float | None = None,
@@ -79,7 +82,22 @@ class DeadZoneRiccatiLaw(RiccatiLaw):
             s = (D.norm(dim=-1) > self.d0).to(D.dtype)
         return s[:, None, None]
 
+    def zone_energy(self, D: Tensor) -> Tensor:
+        """State part of the dead-zone Lyapunov function (B,): ``[|P^{1/2} D| - mu]_+^2``
+        (ball), ``[|D| - d0]_+^2`` (switch, its Euclidean analogue)."""
+        if self.mu is not None:
+            norm = (D @ self.P_half.to(D.dtype)).norm(dim=-1)
+            return (norm - self.mu).clamp_min(0.0) ** 2
+        return (D.norm(dim=-1) - self.d0).clamp_min(0.0) ** 2
+
     def outputs(self, t, state, inputs):
         out = super().outputs(t, state, inputs)
-        out["s"] = self.gain(inputs["x_hat"] - inputs["x"])[:, 0, 0]
+        D = inputs["x_hat"] - inputs["x"]
+        out["s"] = self.gain(D)[:, 0, 0]
+        if "V" in out:
+            # the Lyapunov function of the dead-zone proof, not the inherited Riccati one:
+            # V = [|P^1/2 D| - mu]_+^2 + sum tr(W~^T W~) / K_i. Since
+            # d/dt [|P^1/2 D| - mu]_+^2 = 2 s_t D^T P D' (s_t the dead-zone factor), the law
+            # s_t K P D sigma^T cancels the weight terms exactly as in the plain law.
+            out["V"] = out["V"] - out["V_D"] + self.zone_energy(D)
         return out

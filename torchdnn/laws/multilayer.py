@@ -1,5 +1,10 @@
-r"""Backpropagation-like learning law of the multilayer DNN (book 6.45 specialised to full
-state measurement; Yu & Poznyak).
+r"""Learning laws of the multilayer DNN with full state measurement (Yu & Poznyak).
+
+``form="gradient"`` (default) is a plain gradient (backpropagation) law: the gradient of
+``D^T P D`` back-propagated through the network, derived below. It is *not* book 6.45
+specialised to ``C = I``: 6.45 adds robustness terms (with ``W - W(0)``) and uses the
+nominal weights in the hidden-layer backpropagation. That law is ``form="robust"``
+(see the end of this docstring and :mod:`torchdnn.observers.law` for the general ``C``).
 
 Identifier ``x_hat' = A x_hat + W1 s(V1 z) + W2 (p(V2 z) * u)``, exact plant
 ``x' = A x + W1* s(V1* x) + W2* (p(V2* x) * u)``, ``D = x_hat - x``, tildes
@@ -34,6 +39,20 @@ using ``D^T P M y = tr(M^T P D y^T)``. Cancelling the cross terms gives the law
 ``P`` solves the Riccati equation ``A^T P + P A + P R P + Q = 0`` with ``R`` bounding the
 ``W* s~`` term (book 6.25) -- or simply the Lyapunov equation for series-parallel
 identification. ``V`` is therefore non-increasing up to the second-order residual.
+
+Robust form (book 6.45 with ``C = I``, no output noise, no ``P2`` state term): with
+``C+ = N_delta = I / (1 + delta)`` the output error is ``e = D`` and ``C+ e = D / (1 + delta)``;
+nominal weights ``W* = W(0)``, ``V* = V(0)``; ``M = (delta Lam3 + Lam_xi^-1) / (1 + delta)^2``
+(``M`` given directly, default ``(delta + 1) / (1 + delta)^2 I``):
+
+    W1' = -K1 [P C+ e s^T + 1/2 P M P W~1 s s^T],
+    V1' = -L1 [Ds W1*^T P C+ e z^T + 1/2 Ds W1*^T P M P W1* Ds V~1 z z^T + l1/2 V~1 z z^T],
+
+and the same for ``W2, V2`` with ``pu = p(V2 z) * u``, ``Dp = diag(p'(V2 z) * u)``. The extra
+terms are the "robustness" terms of Remark 6.6 (a leakage towards ``W(0)`` weighted by the
+excitation), so the weights stay bounded under bounded unmodelled dynamics; with
+``W_star = W(0)`` (exact nominal weights) the Lyapunov function ``V`` decreases like the
+gradient law's.
 """
 
 from __future__ import annotations
@@ -68,8 +87,17 @@ class MultilayerLaw(Component):
 
     def __init__(self, identifier: MultilayerDNN, *, K1: float = 1.0, L1: float = 1.0,
                  K2: float = 1.0, L2: float = 1.0, P=None, R=None, Q=None,
-                 W_star: dict[str, Tensor] | None = None):
+                 W_star: dict[str, Tensor] | None = None, form: str = "gradient",
+                 delta: float = 0.01, M=None, l1: float = 0.0, l2: float = 0.0):
         super().__init__()
+        if form not in ("gradient", "robust"):
+            raise ValueError(f"form: expected 'gradient' or 'robust' (book 6.45, C = I), "
+                             f"got {form!r}")
+        self.form = form
+        self.delta = positive("delta", delta)
+        if l1 < 0 or l2 < 0:
+            raise ValueError(f"l1, l2: expected >= 0, got {l1}, {l2}")
+        self.l1, self.l2 = float(l1), float(l2)
         if not isinstance(identifier, MultilayerDNN):
             raise TypeError(f"identifier: expected a MultilayerDNN, got {type(identifier)}")
         self.identifier = identifier
@@ -86,7 +114,11 @@ class MultilayerLaw(Component):
             if not torch.allclose(P_, P_.T) or bool((torch.linalg.eigvalsh(P_) <= 0).any()):
                 raise ValueError("P: expected a symmetric positive definite matrix")
         self.register_buffer("P", P_)
+        M_ = as_matrix("M", (1.0 + self.delta) / (1.0 + self.delta) ** 2 if M is None else M, n)
+        self.register_buffer("M", M_)
         self.names = identifier.weight_names
+        for k in self.names:  # nominal weights W(0) of the robust form
+            self.register_buffer(f"{k}_0", getattr(identifier, k).detach().clone())
         self.state_shapes = identifier.weight_shapes()
         self.input_names = ("x_hat", "x", "u") if identifier.m else ("x_hat", "x")
         self.feedthrough = ("x_hat", "x")
@@ -112,6 +144,8 @@ class MultilayerLaw(Component):
         return torch.zeros(batch, self.identifier.m, dtype=dtype, device=device)
 
     def derivatives(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
+        if self.form == "robust":
+            return self._robust(state, inputs)
         ident = self.identifier
         x_hat, x = inputs["x_hat"], inputs["x"]
         z = ident._z(x_hat, x)
@@ -131,6 +165,37 @@ class MultilayerLaw(Component):
                 (W2.transpose(-1, -2) @ PD.unsqueeze(-1))[..., 0]
             out["W2"] = -self.gains["W2"] * PD.unsqueeze(-1) * pu.unsqueeze(-2)
             out["V2"] = -self.gains["V2"] * back2.unsqueeze(-1) * z.unsqueeze(-2)
+        return out
+
+    def _robust(self, state: StateDict, inputs: Signals) -> StateDict:
+        """Book 6.45 with ``C = I`` (module docstring, robust form)."""
+        ident = self.identifier
+        x_hat, x = inputs["x_hat"], inputs["x"]
+        dt = x_hat.dtype
+        z = ident._z(x_hat, x)
+        P = self.P.to(dt)
+        PCe = (x_hat - x) @ P / (1.0 + self.delta)  # P C+ e (B, n), P symmetric
+        PMP = P @ self.M.to(dt) @ P
+        zz = z.unsqueeze(-1) * z.unsqueeze(-2)
+        out: StateDict = {}
+        layers = [("W1", "V1", ident.hidden, ident.sigma, None, self.l1)]
+        if "W2" in self.names:
+            layers.append(("W2", "V2", ident.input_hidden, ident.phi, inputs["u"], self.l2))
+        for wn, vn, hidden, act, u, lip in layers:
+            h = hidden(x_hat, x, state[vn])
+            f = act(h) if u is None else act(h) * u
+            Wt = state[wn] - getattr(self, f"{wn}_0").to(dt)
+            gW = PCe.unsqueeze(-1) * f.unsqueeze(-2) + 0.5 * PMP @ (
+                (Wt @ f.unsqueeze(-1)) * f.unsqueeze(-2))
+            out[wn] = -self.gains[wn] * gW
+            D = _derivative(act, h) if u is None else _derivative(act, h) * u
+            W0 = getattr(self, f"{wn}_0").to(dt)
+            Vt = state[vn] - getattr(self, f"{vn}_0").to(dt)
+            back = D * (PCe @ W0)  # Ds W*^T P C+ e (B, k)
+            WD = W0 * D.unsqueeze(-2)  # W* Ds (B, n, k)
+            gV = back.unsqueeze(-1) * z.unsqueeze(-2) + 0.5 * (
+                WD.transpose(-1, -2) @ PMP @ WD @ Vt @ zz) + 0.5 * lip * Vt @ zz
+            out[vn] = -self.gains[vn] * gV
         return out
 
     def outputs(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:

@@ -46,8 +46,11 @@ class RiccatiLaw(Component):
                 raise ValueError("P: expected a symmetric positive definite matrix")
         self.register_buffer("P", P_)
         self.has_W2 = identifier.W2 is not None
-        self.state_shapes = {"W1": (n, n)} | ({"W2": (n, n)} if self.has_W2 else {})
+        # W1 (n, k): k = n for DNNIdentifier; a MultilayerDNN's hidden width k (V1 fixed)
+        self.state_shapes = {"W1": tuple(identifier.W1.shape)} | (
+            {"W2": tuple(identifier.W2.shape)} if self.has_W2 else {})
         self.input_names = ("x_hat", "x", "u") if identifier.m else ("x_hat", "x")
+        self.input_shapes = {"x_hat": (n,), "x": (n,), "u": (identifier.m,)}
         self.output_names = ("V_D",) + (("V",) if W_star is not None else ())
         self.feedthrough = ("x_hat", "x")
         self.W_star = {k: torch.as_tensor(v, dtype=torch.float64) for k, v in

@@ -65,6 +65,8 @@ class SlidingModeLaw(Component):
             raise ValueError(f"eps: expected > 0, got {eps}")
         self.tau, self.boundary_layer, self.eps = tau, float(boundary_layer), float(eps)
         self.input_names = ("x_hat", "x", "u") if identifier.m else ("x_hat", "x")
+        self.input_shapes = {"x_hat": (n,), "x": (n,), "u": (identifier.m,)}
+        self.output_shapes = {"W1": (n, n), "V": ()}
         self.feedthrough = None
         self.delays = {"x": tau}
 

@@ -17,6 +17,17 @@ def _check_square(name: str, M: Tensor) -> None:
         raise ValueError(f"{name} must be a floating tensor, got dtype {M.dtype}")
 
 
+def _check_finite_nonempty(name: str, M: Tensor) -> None:
+    """``ValueError`` naming ``name`` for a 0x0 matrix or a NaN/inf entry (checked before
+    any eigenvalue routine: LAPACK's ``geev`` on non-finite input hangs or crashes)."""
+    if M.shape[-1] == 0:
+        raise ValueError(f"{name} must be (..., n, n) with n >= 1, got {tuple(M.shape)}")
+    if M.numel() and not bool(torch.isfinite(M.detach()).all()):
+        bad = torch.nonzero(~torch.isfinite(M.detach()))[0].tolist()
+        raise ValueError(f"{name} must have finite entries; {name}{bad} = "
+                         f"{M.detach()[tuple(bad)].item()}")
+
+
 def _kron_operator(A: Tensor) -> Tensor:
     """Matrix of ``X -> A^T X + X A`` acting on row-major ``vec X``: ``A^T (x) I + I (x) A^T``."""
     n = A.shape[-1]
@@ -33,8 +44,9 @@ def solve_lyapunov(A: Tensor, Q: Tensor, *, check: bool = True) -> Tensor:
         A: ``(..., n, n)`` real matrix. For ``Q > 0`` the solution is positive definite
             iff ``A`` is Hurwitz.
         Q: ``(..., n, n)``, broadcastable against ``A``.
-        check: raise ``ValueError`` when the equation is (numerically) singular, i.e. ``A``
-            has eigenvalues with ``lambda_i + lambda_j = 0``.
+        check: raise ``ValueError`` when ``A`` or ``Q`` is 0x0 or has a NaN/inf entry
+            (naming it), or when the equation is (numerically) singular, i.e. ``A`` has
+            eigenvalues with ``lambda_i + lambda_j = 0``.
 
     Returns:
         ``P`` of the broadcast batch shape, symmetrised when ``Q`` is symmetric (the result is
@@ -46,6 +58,9 @@ def solve_lyapunov(A: Tensor, Q: Tensor, *, check: bool = True) -> Tensor:
     """
     _check_square("A", A)
     _check_square("Q", Q)
+    if check:
+        _check_finite_nonempty("A", A)
+        _check_finite_nonempty("Q", Q)
     if A.shape[-1] != Q.shape[-1]:
         raise ValueError(
             f"Q must have the same size n as A: A is {tuple(A.shape)}, Q is {tuple(Q.shape)}"

@@ -5,12 +5,20 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from torchdnn.validation import finite_tensor
+
 
 def as_matrix(name: str, value, n: int) -> Tensor:
     """A scalar ``a`` -> ``a I``, a vector -> ``diag``, an (n, n) matrix -> itself (float64).
 
-    Raises a ``ValueError`` naming ``name`` for any other shape."""
-    v = torch.as_tensor(value, dtype=torch.float64)
+    Raises a ``ValueError`` naming ``name`` for any other shape or a non-finite entry
+    (checked here, before any caller takes eigenvalues of the result)."""
+    try:
+        v = torch.as_tensor(value, dtype=torch.float64)
+    except (TypeError, ValueError, RuntimeError) as exc:
+        raise ValueError(f"{name}: expected a number, vector or matrix, got {value!r} "
+                         f"({exc})") from None
+    finite_tensor(name, v)
     if v.dim() == 0:
         return v * torch.eye(n, dtype=torch.float64)
     if v.shape == (n,):
@@ -23,7 +31,13 @@ def as_matrix(name: str, value, n: int) -> Tensor:
 def matvec(M: Tensor, x: Tensor) -> Tensor:
     """``M x`` for a small matrix ``M`` (n, k) or (B, n, k) and vectors ``x`` (B, k).
 
-    Written as a broadcast product and a sum rather than a matmul: for the small n of
-    identifiers this is as fast in eager mode, and :func:`torch.compile` fuses it with
-    the surrounding pointwise work instead of calling an external GEMM per stage."""
-    return (M * x.unsqueeze(-2)).sum(-1)
+    Eagerly one ``matmul`` (a single dispatch; at B = 1024 the broadcast product and
+    sum over a length-3 axis is ~50x slower than the GEMM); inside :func:`torch.compile`
+    a broadcast product and a sum, which inductor fuses with the surrounding pointwise
+    work instead of calling an external GEMM per stage (issue 16 benchmark). Mixed or
+    non-floating dtypes take the broadcast form too (it promotes)."""
+    if torch.compiler.is_compiling() or M.dtype != x.dtype or not x.dtype.is_floating_point:
+        return (M * x.unsqueeze(-2)).sum(-1)
+    if M.dim() == 2:
+        return x @ M.mT
+    return (M @ x.unsqueeze(-1)).squeeze(-1)

@@ -50,7 +50,7 @@ from typing import Literal
 import torch
 from torch import Tensor
 
-from .lyapunov import _check_square, solve_lyapunov
+from .lyapunov import _check_finite_nonempty, _check_square, solve_lyapunov
 
 __all__ = [
     "RiccatiError",
@@ -174,6 +174,9 @@ def check_riccati_conditions(A: Tensor, R: Tensor, Q: Tensor) -> dict[str, Tenso
     * ``solvable`` (bool): all of Hurwitz, ``R > 0``, ``Q > 0`` and the Hamiltonian condition,
       i.e. a positive definite stabilising solution exists. Lemma 12.3 is only sufficient.
     """
+    for name, M in (("A", A), ("R", R), ("Q", Q)):
+        _check_square(name, M)
+        _check_finite_nonempty(name, M)
     (A, R, Q), _ = _prepare(A=A, R=R, Q=Q)
     A, R, Q = (m.detach().to(torch.float64) for m in (A, R, Q))
     n = A.shape[-1]
@@ -314,10 +317,14 @@ def solve_riccati(
             ``R_positive_definite``, ``Q_...``, ``hamiltonian_no_imaginary_eigenvalues`` =
             frequency condition of Theorem 12.1, ``X1_invertible``, ``newton_converged``,
             ``P_positive_definite``, ``residual``) and, for batched input, the batch indices.
-        ValueError: bad shapes or dtypes.
+        ValueError: bad shapes or dtypes, a 0x0 matrix, or a NaN/inf entry (naming the
+            argument; checked before any eigenvalue routine).
     """
     if method not in ("hamiltonian", "newton"):
         raise ValueError(f"method must be 'hamiltonian' or 'newton', got {method!r}")
+    for name, M in (("A", A), ("R", R), ("Q", Q)):
+        _check_square(name, M)
+        _check_finite_nonempty(name, M)
     (A, R, Q), batch = _prepare(A=A, R=R, Q=Q)
     dtype = A.dtype
     if not dtype.is_floating_point:

@@ -10,9 +10,13 @@ from torchdnn.validation import positive
 
 #: book 8.5: nominal friction coefficients kappa0 (2, 4) acting on v = (q1', sgn q1', q2', sgn q2')
 KAPPA0 = ((0.8, 0.8, 0.0, 0.0), (0.0, 0.0, 0.8, 0.8))
-#: book 8.5: dkappa(t) = KAPPA_SIN sin(w t) + KAPPA_COS cos(w t)
+#: book 8.5: dkappa(t) = w (KAPPA_SIN sin(w t) + KAPPA_COS cos(w t)); the book prints every
+#: entry with the factor w ("0.5 w sin wt, 0.9 w cos wt, 0.2 w sin wt, 0.6 w cos wt")
 KAPPA_SIN = ((0.5, 0.0, 0.0, 0.0), (0.0, 0.0, 0.2, 0.0))
 KAPPA_COS = ((0.0, 0.9, 0.0, 0.0), (0.0, 0.0, 0.0, 0.6))
+#: ``variation`` presets: ``"book"`` multiplies dkappa by w (book 8.5, default); ``"no-w"``
+#: is the earlier form of this library/spec without it (half the variation for w = 2)
+VARIATIONS = ("book", "no-w")
 
 
 @register_plant("two-link-arm")
@@ -26,7 +30,15 @@ class TwoLinkArm(Plant):
     ``C = m2 a1 a2 s2 [[-q2', -(q1'+q2')], [q1', 0]]`` (so ``M' - 2C`` is skew, Property 2)
     and ``g = ((m1+m2) g a1 c1 + m2 g a2 c12, m2 g a2 c12)`` (angles from the horizontal);
     friction ``W2 = kappa(t) v``, ``v = (q1', sgn q1', q2', sgn q2')``,
-    ``kappa(t) = kappa0 + dkappa(t)`` (book 8.5, w = 2 rad/s).
+    ``kappa(t) = kappa0 + dkappa(t)``,
+    ``dkappa = w [[0.5 sin wt, 0.9 cos wt, 0, 0], [0, 0, 0.2 sin wt, 0.6 cos wt]]``
+    (book 8.5, w = 2 rad/s; ``variation="book"``, the default). With the factor w the
+    coefficients change sign part of the time: the Coulomb coefficient of joint 1,
+    ``0.8 + 1.8 cos 2t``, is negative whenever ``cos 2t < -4/9`` (35 % of the time), that
+    of joint 2, ``0.8 + 1.2 cos 2t``, when ``cos 2t < -2/3`` (27 %), and the viscous one of
+    joint 1, ``0.8 + sin 2t``, when ``sin 2t < -0.8`` (20 %): the "friction" then feeds
+    energy in. ``variation="no-w"`` is the earlier form without the factor w (the preset
+    :meth:`without_w_factor`).
 
     ``friction``: ``"exact"`` (sign), ``"tanh"`` (``sgn s ~ tanh(s / eps)``) or ``"none"``.
     Defaults m1 = m2 = 1.53 kg, l1 = l2 = 0.365 m, g = 9.81 m/s^2 (book 8.5; the book's
@@ -39,7 +51,7 @@ class TwoLinkArm(Plant):
     def __init__(self, m1: float = 1.53, m2: float = 1.53, l1: float = 0.365,
                  l2: float = 0.365, g: float = 9.81, friction: str = "exact",
                  eps: float = 0.01, w: float = 2.0, kappa0=KAPPA0, kappa_sin=KAPPA_SIN,
-                 kappa_cos=KAPPA_COS, x0=None):
+                 kappa_cos=KAPPA_COS, variation: str = "book", x0=None):
         super().__init__(x0)
         self.m1, self.m2 = positive("m1", m1), positive("m2", m2)
         self.a1, self.a2 = positive("l1", l1), positive("l2", l2)
@@ -48,11 +60,20 @@ class TwoLinkArm(Plant):
             raise ValueError(f"friction: expected 'exact', 'tanh' or 'none', got {friction!r}")
         self.friction_mode = friction
         self.eps, self.w = positive("eps", eps), float(w)
+        if variation not in VARIATIONS:
+            raise ValueError(f"variation: expected one of {VARIATIONS}, got {variation!r}")
+        self.variation = variation
         for name, k in (("kappa0", kappa0), ("kappa_sin", kappa_sin), ("kappa_cos", kappa_cos)):
             k = torch.as_tensor(k, dtype=torch.float64)
             if k.shape != (2, 4):
                 raise ValueError(f"{name}: expected shape (2, 4), got {tuple(k.shape)}")
             self.register_buffer(name, k)
+
+    @classmethod
+    def without_w_factor(cls, **kwargs) -> TwoLinkArm:
+        """Preset: the earlier friction variation ``dkappa = KAPPA_SIN sin wt + KAPPA_COS
+        cos wt`` without the book's factor w (``variation="no-w"``)."""
+        return cls(variation="no-w", **kwargs)
 
     # ------------------------------------------------------------------ model terms
     def inertia(self, q: Tensor) -> Tensor:
@@ -85,10 +106,12 @@ class TwoLinkArm(Plant):
         return self.g * ((self.m1 + self.m2) * self.a1 * s1 + self.m2 * self.a2 * s12)
 
     def kappa(self, t: Tensor | float) -> Tensor:
-        """``kappa(t) = kappa0 + dkappa(t)`` (book 8.5), (2, 4)."""
+        """``kappa(t) = kappa0 + dkappa(t)`` (book 8.5), (2, 4); ``dkappa`` carries the
+        factor ``w`` unless ``variation="no-w"``."""
         t = torch.as_tensor(t, dtype=self.kappa0.dtype)
-        return (self.kappa0 + self.kappa_sin * torch.sin(self.w * t)
-                + self.kappa_cos * torch.cos(self.w * t))
+        amp = self.w if self.variation == "book" else 1.0
+        return self.kappa0 + amp * (self.kappa_sin * torch.sin(self.w * t)
+                                    + self.kappa_cos * torch.cos(self.w * t))
 
     def friction(self, t: Tensor | float, qd: Tensor) -> Tensor:
         """Friction torques ``W2 = kappa(t) v`` (book 8.1, 8.5), ``qd`` (B, 2) -> (B, 2)."""
@@ -118,4 +141,4 @@ class TwoLinkArm(Plant):
         return torch.cat([qd, torch.stack([qdd1, qdd2], -1)], -1)
 
     def extra_repr(self) -> str:
-        return f"n=4, m=2, friction={self.friction_mode!r}"
+        return f"n=4, m=2, friction={self.friction_mode!r}, variation={self.variation!r}"

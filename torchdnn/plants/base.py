@@ -56,6 +56,11 @@ class Plant(Component):
         self.register_buffer("x0", x0)
         self.state_shapes = {"x": (self.n,)}
 
+    @property
+    def input_shapes(self) -> dict[str, tuple[int, ...]]:
+        """``u`` is (m,) per sample: the loop refuses another wire shape at build time."""
+        return {"u": (self.m,)}
+
     def equations(self, t: Tensor, x: Tensor, u: Tensor) -> Tensor:
         """``x' = f(t, x, u)``: ``x`` (B, n), ``u`` (B, m) -> (B, n)."""
         raise NotImplementedError

@@ -199,6 +199,45 @@ class GeExamplePlant(StrictFeedbackDelayPlant):
         raise ValueError(f"i: expected 1 or 2, got {i}")
 
 
+@register_plant("ge-delay-third-order")
+class GeThirdOrderPlant(StrictFeedbackDelayPlant):
+    """Third-order example (ours, for the order-n backstepping of issue 14; A2.2-A2.5 hold
+    with the bounds below, one control coefficient negative):
+
+    ``x1' = (1.5 + sin x1) x2 + 0.5 x1 + 0.1 x1(t - tau1) sin(x1(t - tau1))``,
+    ``x2' = -(2 + cos(x1 x2)) x3 + x1 x2 + 0.1 x2(t - tau2) cos(x1(t - tau2))``,
+    ``x3' = (2 + sin(x2 x3)) u + x1 x2 - x3 + 0.1 x1(t - tau3)
+    + 0.1 x3(t - tau3) sin(x2(t - tau3))``,
+    tau = (0.5, 1, 1.5) s, tau_max = 2 s. Bounds (attribute ``bounds``): signs (+, -, +),
+    ``g0 = (0.5, 1, 1)``, ``gbar = (2.5, 3, 3)`` (constants), ``rho = ((0.1,), (0, 0.1),
+    (0.1, 0, 0.1))``. Default history: constant (0.1, 0, 0). With u = 0 the open loop is
+    unstable (``x1' ~ 0.5 x1`` near 0).
+    """
+
+    def __init__(self, tau: Sequence[float] = (0.5, 1.0, 1.5), tau_max: float = 2.0,
+                 history: History = (0.1, 0.0, 0.0), x0=None):
+        super().__init__(
+            g=[lambda xb: 1.5 + torch.sin(xb[..., 0]),
+               lambda xb: -(2.0 + torch.cos(xb[..., 0] * xb[..., 1])),
+               lambda xb: 2.0 + torch.sin(xb[..., 1] * xb[..., 2])],
+            f=[lambda xb: 0.5 * xb[..., 0],
+               lambda xb: xb[..., 0] * xb[..., 1],
+               lambda xb: xb[..., 0] * xb[..., 1] - xb[..., 2]],
+            h=[lambda xd: 0.1 * xd[..., 0] * torch.sin(xd[..., 0]),
+               lambda xd: 0.1 * xd[..., 1] * torch.cos(xd[..., 0]),
+               lambda xd: 0.1 * xd[..., 0] + 0.1 * xd[..., 2] * torch.sin(xd[..., 1])],
+            tau=tau, tau_max=tau_max, history=history, x0=x0)
+        self.bounds = {"g0": (0.5, 1.0, 1.0), "sign": (1, -1, 1),
+                       "rho": ((0.1,), (0.0, 0.1), (0.1, 0.0, 0.1))}
+
+    @staticmethod
+    def gbar(i: int, xbar: Tensor) -> Tensor:
+        """Upper bound ``gbar_i`` of ``|g_i|`` (i = 1, 2, 3): 2.5, 3, 3, shape (...)."""
+        if i not in (1, 2, 3):
+            raise ValueError(f"i: expected 1, 2 or 3, got {i}")
+        return torch.full_like(xbar[..., 0], (2.5, 3.0, 3.0)[i - 1])
+
+
 def delay_loop(plant: StrictFeedbackDelayPlant, name: str = "plant",
                others: Mapping[str, Component] | None = None,
                wiring: Mapping[str, str] | None = None) -> ClosedLoop:

@@ -28,6 +28,7 @@ from torch import Tensor
 
 from torchdnn.plants.base import Plant, register_plant
 from torchdnn.sim.component import Component, Signals, StateDict
+from torchdnn.sim.signals import SignalGenerator
 from torchdnn.validation import positive
 
 _BASE = {"c0": (1e-5, 1e-5), "k": (1e5, 1e4), "Q0": 1e-8, "Qmax": 1.68e-8, "Ksat": 0.2,
@@ -157,38 +158,51 @@ class OzonationMeasurement(Component):
     State ``I`` (B, 1) = ``int_0^t (Qmax - Qbar) ds`` (mol s, in units of Q_scale s).
     Outputs (scaled as the reactor): ``Qbar`` (B, 1) [Q_scale mol], ``y`` (B, 1)
     [c_scale mol/l]. Uses the reactor's parameters (the book assumes them known).
+
+    ``noise``: optional measurement noise on c_gas, a :class:`SignalGenerator` (e.g.
+    ``RandomSteps``) in c_gas scaled units (cgas_scale mol/l), evaluated at ``t`` and
+    ``t - h``, so the backward difference sees it amplified by ``v_gas / (Ksat h)`` in Qbar.
     """
 
     input_names = ("x",)
     output_names = ("Qbar", "y")
     feedthrough = ("x",)
 
-    def __init__(self, reactor: OzonationReactor, h: float = 1.0):
+    def __init__(self, reactor: OzonationReactor, h: float = 1.0,
+                 noise: SignalGenerator | None = None):
         super().__init__()
         self.r = reactor
         self.h = positive("h", h)
+        if noise is not None and not isinstance(noise, SignalGenerator):
+            raise TypeError(f"noise: expected a SignalGenerator or None, got {type(noise)}")
+        self.noise = noise
+        self.y0 = float(reactor.c0.sum())
         self.state_shapes = {"I": (1,)}
         self.delays = {"x": self.h}
 
-    def _qbar(self, inputs: Signals) -> Tensor:
+    def _qbar(self, t: Tensor, inputs: Signals) -> Tensor:
         r = self.r
         j = r.N + 1
         cg = inputs["x"][..., j:j + 1] * r.cgas_scale
         cg_past = inputs.delayed("x", self.h)[..., j:j + 1] * r.cgas_scale
+        if self.noise is not None:
+            cg = cg + self.noise.value(t).to(cg).reshape(-1, 1) * r.cgas_scale
+            cg_past = cg_past + self.noise.value(t - self.h).to(cg).reshape(-1, 1) \
+                * r.cgas_scale
         dcg = (cg - cg_past) / self.h
         qbar = r.Qmax + (r.v_gas * dcg - r.w_gas * (r.c_gas_in - cg)) / r.Ksat
         return qbar / r.Q_scale
 
     def outputs(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
         r = self.r
-        qbar = self._qbar(inputs)
-        y0 = float(r.c0.sum())
+        qbar = self._qbar(t, inputs)
+        y0 = self.y0
         y = (y0 + (qbar * r.Q_scale - r.Q0) / r.v_liq
              - r.Ksat / r.v_liq * state["I"] * r.Q_scale)
         return {"Qbar": qbar, "y": y / r.c_scale}
 
     def derivatives(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
-        return {"I": self.r.Qmax / self.r.Q_scale - self._qbar(inputs)}
+        return {"I": self.r.Qmax / self.r.Q_scale - self._qbar(t, inputs)}
 
 
 class OzoneFeedIntegral(Component):

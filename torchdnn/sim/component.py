@@ -60,6 +60,11 @@ class Component(nn.Module):
     ``feedthrough``   inputs that the outputs depend on (``None``: all inputs).
     ``delays``        ``input name -> tau`` (the delay read through ``inputs.delayed``, s) or
                       ``-> (tau_min, tau_max)`` when several delays of one input are read.
+    ``input_shapes``  optional ``input name -> per-sample shape``; the loop refuses, at
+                      build time, a wire from a signal of another shape (undeclared: not
+                      checked).
+    ``output_shapes`` optional ``output name -> per-sample shape`` (lets the loop check
+                      wires from outputs; states are always known by ``state_shapes``).
 
     and implement :meth:`initial_state`, :meth:`derivatives` and (if it has outputs)
     :meth:`outputs`. Time ``t`` is a 0-d tensor. All tensors carry a leading batch
@@ -71,6 +76,8 @@ class Component(nn.Module):
     output_names: ClassVar[tuple[str, ...]] = ()
     feedthrough: ClassVar[tuple[str, ...] | None] = None
     delays: ClassVar[dict[str, float | tuple[float, float]]] = {}
+    input_shapes: ClassVar[dict[str, tuple[int, ...]]] = {}
+    output_shapes: ClassVar[dict[str, tuple[int, ...]]] = {}
 
     def initial_state(self, batch: int, dtype: torch.dtype, device: torch.device) -> StateDict:
         """States at ``t0``, each ``(batch, *state_shapes[name])``."""

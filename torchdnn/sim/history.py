@@ -73,10 +73,52 @@ class HistoryBuffer:
         self.count += k
 
     def reader(self, data: Tensor) -> Callable[[str, Tensor, Tensor], Tensor]:
-        """A pure function ``read(signal, tau, t)`` over a snapshot ``data`` of the ring."""
-        t0, dt, size, offsets, cubic = self.t0, self.dt, self.size, self.offsets, self.cubic
+        """A pure function ``read(signal, tau, t)`` over a snapshot ``data`` of the ring.
 
-        def read(signal: str, tau: Tensor | float, t: Tensor) -> Tensor:
+        With ``t`` a Python float and ``tau`` a number (eager stepping) the read is O(1)
+        index arithmetic; with tensors (compiled chunks, per-sample delays) it is the
+        same interpolation written in tensor operations."""
+        t0, dt, size, offsets, cubic = self.t0, self.dt, self.size, self.offsets, self.cubic
+        eps = torch.finfo(data.dtype).eps
+
+        def read_grid(signal: str, tau: float, t: float) -> Tensor:
+            """Eager fast path: ``t`` and ``tau`` are Python floats, so the grid cell and
+            the interpolation weights are index arithmetic, and the value is a weighted
+            sum of at most four rows (rows with weight 0, e.g. ``tau`` a multiple of
+            ``dt`` read at a grid time, are skipped)."""
+            a, b, shape = offsets[signal]
+            pos = (t - tau - t0) / dt
+            newest = self.count
+            tol = 1e-6 + 8 * eps * max(abs(pos), 1.0)  # rounding
+            if pos > newest + tol or pos < newest - size + 4 - tol:
+                raise ValueError(
+                    f"history of {signal!r}: read at t - tau = {t - tau:.6g} s is "
+                    f"outside the buffered [{t0 + (newest - size + 4) * dt:.6g}, "
+                    f"{t0 + newest * dt:.6g}] s; declare the delay range in `delays`")
+            i0 = math.floor(pos + 1e-9)
+            w = min(max(pos - i0, 0.0), 1.0)
+            if cubic and not 0 <= i0 < 2:
+                terms = ((i0 - 2, -(w + 1) * w * (w - 1) / 6),
+                         (i0 - 1, (w + 2) * w * (w - 1) / 2),
+                         (i0, -(w + 2) * (w + 1) * (w - 1) / 2),
+                         (i0 + 1, (w + 2) * (w + 1) * w / 6))
+            else:  # linear (also the cubic one's fallback in the two cells after t0)
+                terms = ((i0, 1 - w), (i0 + 1, w))
+            value = None
+            for row, wt in terms:
+                if wt == 0.0:
+                    continue
+                v = data[row % size, :, a:b]
+                value = v * wt if value is None else torch.add(value, v, alpha=wt)
+            if value is None:
+                value = torch.zeros_like(data[0, :, a:b])
+            return value.reshape(value.shape[0], *shape)
+
+        def read(signal: str, tau: Tensor | float, t: Tensor | float) -> Tensor:
+            if isinstance(t, float) and isinstance(tau, (int, float)):
+                return read_grid(signal, float(tau), t)
+            if not isinstance(t, Tensor):
+                t = torch.tensor(t, dtype=data.dtype, device=data.device)
             a, b, shape = offsets[signal]
             pos = ((t - tau - t0) / dt).reshape(-1)
             if not torch.compiler.is_compiling():

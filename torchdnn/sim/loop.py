@@ -79,6 +79,10 @@ class ClosedLoop(nn.Module):
                     for src in srcs.values() if src in self._output_signals}
         self._rhs_order = [c for c in self.order if c in consumed]
         self.history_slots, self.max_delay, self.min_delay = self._history_needs()
+        self._check_shapes()
+        self._has_defaults = any(src is None for srcs in self._sources.values()
+                                 for src in srcs.values())
+        self._build_plan()
 
     # ------------------------------------------------------------------ building
     def _layout(self) -> list[StateSlot]:
@@ -164,6 +168,30 @@ class ClosedLoop(nn.Module):
         slots = [self._state_signals[s] for s in need]
         return slots, max(need.values(), default=0.0), smallest
 
+    def signal_shape(self, signal: str) -> tuple[int, ...] | None:
+        """Per-sample shape of a signal: a state's ``state_shapes`` entry, an output's
+        ``output_shapes`` entry where the component declares it, else ``None`` (unknown)."""
+        if signal in self._state_signals:
+            return self._state_signals[signal].shape
+        c, _, o = signal.partition(".")
+        shape = getattr(self.blocks[c], "output_shapes", {}).get(o) if c in self.blocks else None
+        return None if shape is None else tuple(shape)
+
+    def _check_shapes(self) -> None:
+        """Refuse a wire whose source shape differs from the input shape the component
+        declares in ``input_shapes`` (undeclared or unknown shapes are not checked)."""
+        for c, comp in self.blocks.items():
+            declared = getattr(comp, "input_shapes", {}) or {}
+            for i, src in self._sources[c].items():
+                want = declared.get(i)
+                if src is None or want is None:
+                    continue
+                have = self.signal_shape(src)
+                if have is not None and tuple(have) != tuple(want):
+                    raise ValueError(
+                        f"wiring['{c}.{i}'] = {src!r}: {src!r} has per-sample shape "
+                        f"{tuple(have)} but input '{c}.{i}' expects {tuple(want)}")
+
     # ------------------------------------------------------------------ state
     def initial_state(self, batch: int = 1, *, dtype: torch.dtype = torch.float64,
                       device: torch.device | str = "cpu",
@@ -197,61 +225,97 @@ class ClosedLoop(nn.Module):
         return out
 
     # ------------------------------------------------------------------ evaluation
+    def _build_plan(self) -> None:
+        """The wiring plan, built once: per component the (local input, source) pairs of
+        its output and derivative evaluations, and the default inputs it needs. Evaluation
+        then walks these lists instead of resolving names on every call."""
+        self._slot_views = [(s.component, s.name, s.signal,
+                             s.shape if len(s.shape) != 1 else None) for s in self.slots]
+        self._slot_sizes = [s.stop - s.start for s in self.slots]
+
+        def pairs(c: str, names) -> tuple[tuple[str, str | None], ...]:
+            return tuple((i, self._sources[c][i]) for i in names)
+
+        self._plan_outputs = {
+            c: (self.blocks[c], pairs(c, self.blocks[c].output_dependencies()))
+            for c in self.order}
+        self._plan_derivs = [
+            (c, comp, pairs(c, comp.input_names), tuple(comp.state_shapes))
+            for c, comp in self.blocks.items() if comp.state_shapes]
+        self._delay_ranges = {
+            c: {i: delay_range(f"{c}.delays[{i!r}]", spec) for i, spec in comp.delays.items()}
+            for c, comp in self.blocks.items() if comp.delays}
+        self._defaults_cache: dict[tuple, dict[tuple[str, str], Tensor]] = {}
+
+    def _default_inputs(self, batch: int, x: Tensor) -> dict[tuple[str, str], Tensor]:
+        """Default (unwired) inputs, made once per batch/dtype/device and reused."""
+        key = (batch, x.dtype, x.device)
+        got = self._defaults_cache.get(key)
+        if got is None:
+            got = {(c, i): self.blocks[c].default_input(i, batch, x.dtype, x.device)
+                   for c, srcs in self._sources.items() for i, src in srcs.items()
+                   if src is None}
+            self._defaults_cache[key] = got
+        return got
+
     def evaluate(self, t: Tensor, x: Tensor, history: Callable | None = None,
                  *, need_derivative: bool = True) -> tuple[Tensor | None, StateDict]:
         """One right-hand-side call: ``(dx (B, N), outputs {"comp.out": tensor})``.
 
         With ``need_derivative`` (integrator stages) only the outputs that feed some
-        input are evaluated; without it (recording) all outputs and no derivatives."""
-        states = self.unpack(x)
+        input are evaluated; without it (recording) all outputs and no derivatives.
+        ``history(signal, tau)`` gives delayed state signals (see :class:`Signals`)."""
         batch = x.shape[0]
         values: dict[str, Tensor] = {}
-        for s in self.slots:
-            values[s.signal] = states[s.component][s.name]
-        inputs: dict[str, Signals] = {}
+        states: dict[str, StateDict] = {c: {} for c in self.blocks}
+        if self._slot_views:
+            parts = x.split_with_sizes(self._slot_sizes, 1) if len(self._slot_views) > 1 else (x,)
+            for (c, name, signal, shape), v in zip(self._slot_views, parts, strict=True):
+                if shape is not None:
+                    v = v.reshape(batch, *shape)
+                states[c][name] = v
+                values[signal] = v
+        defaults = self._default_inputs(batch, x) if self._has_defaults else None
         outputs: StateDict = {}
+        plan = self._plan_outputs
         for c in (self._rhs_order if need_derivative else self.order):
-            comp = self.blocks[c]
-            inputs[c] = self._inputs(c, comp, values, history, batch, x)
-            out = comp.outputs(t, states[c], inputs[c])
-            for k, v in out.items():
-                values[f"{c}.{k}"] = v
-                outputs[f"{c}.{k}"] = v
+            comp, srcs = plan[c]
+            sig = self._signals(c, srcs, values, defaults, history)
+            for k, v in comp.outputs(t, states[c], sig).items():
+                name = f"{c}.{k}"
+                values[name] = v
+                outputs[name] = v
         if not need_derivative:
             return None, outputs
         derivs = []
-        for c, comp in self.blocks.items():
-            if not comp.state_shapes:
-                continue
-            sig = self._inputs(c, comp, values, history, batch, x, full=True)
-            d = comp.derivatives(t, states[c], sig)
-            for k in comp.state_shapes:
+        for c, comp, srcs, names in self._plan_derivs:
+            d = comp.derivatives(t, states[c], self._signals(c, srcs, values, defaults, history))
+            for k in names:
                 if k not in d:
                     raise KeyError(f"{c}.derivatives() returned no derivative for state {k!r}")
-                derivs.append(d[k].reshape(batch, -1))
+                v = d[k]
+                derivs.append(v if v.dim() == 2 else v.reshape(batch, -1))
         dx = torch.cat(derivs, dim=-1) if derivs else torch.zeros_like(x)
         return dx, outputs
 
-    def _inputs(self, c: str, comp: Component, values: Mapping[str, Tensor],
-                history: Callable | None, batch: int, x: Tensor, full: bool = False) -> Signals:
-        names = comp.input_names if full else comp.output_dependencies()
-        got = {}
-        for i in names:
-            src = self._sources[c][i]
-            got[i] = (comp.default_input(i, batch, x.dtype, x.device) if src is None
-                      else values[src])
-        hist = None
-        if history is not None and comp.delays:
-            def hist(name: str, tau, _c=c, _comp=comp):
-                if name not in _comp.delays:
-                    raise ValueError(f"{_c}: input {name!r} is not declared in `delays`")
-                if isinstance(tau, (int, float)):
-                    lo, hi = delay_range(f"{_c}.delays[{name!r}]", _comp.delays[name])
-                    if not lo - 1e-12 <= tau <= hi + 1e-12:
-                        raise ValueError(
-                            f"{_c}: read {name!r} at delay {tau} s outside the declared "
-                            f"range [{lo}, {hi}] s of `delays`; declare (tau_min, tau_max)")
-                return history(self._sources[_c][name], tau)
+    def _signals(self, c: str, srcs, values: Mapping[str, Tensor], defaults,
+                 history: Callable | None) -> Signals:
+        got = {i: (defaults[(c, i)] if src is None else values[src]) for i, src in srcs}
+        ranges = self._delay_ranges.get(c)
+        if history is None or ranges is None:
+            return Signals(got)
+        sources = self._sources[c]
+
+        def hist(name: str, tau):
+            span = ranges.get(name)
+            if span is None:
+                raise ValueError(f"{c}: input {name!r} is not declared in `delays`")
+            if isinstance(tau, (int, float)) and not span[0] - 1e-12 <= tau <= span[1] + 1e-12:
+                raise ValueError(
+                    f"{c}: read {name!r} at delay {tau} s outside the declared "
+                    f"range [{span[0]}, {span[1]}] s of `delays`; declare (tau_min, tau_max)")
+            return history(sources[name], tau)
+
         return Signals(got, hist)
 
     def rhs(self, t: Tensor, x: Tensor) -> Tensor:

@@ -1,6 +1,7 @@
 """Input signals and reference schedules as output-only components (output ``value``).
 
-Every generator produces ``value``: ``(1, m)`` (broadcast over the batch; the recorder
+Every generator declares ``output_shapes = {"value": (m,)}`` (the loop checks wires from
+it at build time) and produces ``value``: ``(1, m)`` (broadcast over the batch; the recorder
 expands it to ``(B, m)``) when its parameters are per sample (``(m,)`` or ``(m, K)``), or
 ``(B, m)`` when they carry a leading batch dimension (one signal per scenario).
 """
@@ -49,6 +50,7 @@ class Constant(SignalGenerator):
     def __init__(self, value: Sequence[float] | Tensor | float):
         super().__init__()
         self.register_buffer("c", _as_tensor("value", value, 1))
+        self.output_shapes = {"value": tuple(self.c.shape[-1:])}
 
     def value(self, t: Tensor) -> Tensor:
         return self.c.to(t.dtype) + 0 * t
@@ -67,6 +69,7 @@ class SumOfSines(SignalGenerator):
         if (f < 0).any():
             raise ValueError("frequency: expected >= 0 (Hz)")
         self.register_buffer("a", a)
+        self.output_shapes = {"value": tuple(a.shape[-2:-1])}
         self.register_buffer("f", f)
         self.register_buffer("ph", ph)
         self.register_buffer("offset", torch.as_tensor(offset, dtype=torch.float64)
@@ -86,6 +89,7 @@ class Chirp(SignalGenerator):
         if duration <= 0:
             raise ValueError(f"duration: expected > 0 s, got {duration}")
         self.register_buffer("a", _as_tensor("amplitude", amplitude, 1))
+        self.output_shapes = {"value": tuple(self.a.shape[-1:])}
         self.f0, self.f1, self.T = float(f0), float(f1), float(duration)
 
     def value(self, t: Tensor) -> Tensor:
@@ -116,6 +120,7 @@ class RandomSteps(SignalGenerator):
         if binary:
             r = (r > 0.5).to(torch.float64)
         self.register_buffer("levels", low + (high - low) * r)
+        self.output_shapes = {"value": (m,)}
         self.hold = float(hold)
 
     def value(self, t: Tensor) -> Tensor:
@@ -144,6 +149,7 @@ class Piecewise(SignalGenerator):
             raise ValueError(f"smooth: expected >= 0 s, got {smooth}")
         self.register_buffer("times", times_t)
         self.register_buffer("vals", vals)
+        self.output_shapes = {"value": tuple(vals.shape[-1:])}
         self.smooth = float(smooth)
 
     def value(self, t: Tensor) -> Tensor:

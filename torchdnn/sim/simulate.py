@@ -1,22 +1,30 @@
 """Batched simulation of a :class:`~torchdnn.sim.loop.ClosedLoop`.
 
 Fixed-step explicit Runge–Kutta (``euler``, ``heun``, ``rk4``) advances in *chunks* of
-``record_every`` steps: one chunk is a pure function of ``(t, x, history)`` which
-``compile=True`` hands to :func:`torch.compile` (the Python work of a chunk then runs
-once, at compile time). Between chunks the simulator records the signals, writes the
-history buffer of delayed signals, checks for divergence and updates the progress bar.
+``record_every`` steps (fewer when a delay is shorter). Eagerly, a chunk is a Python loop
+over steps with float times, so delayed reads are O(1) index arithmetic in the history
+buffer; ``compile=True`` hands a tensor-time version of the chunk, a pure function of
+``(t, x, history)``, to :func:`torch.compile` (the Python work then runs once, at compile
+time); ``compile="auto"`` starts eagerly and compiles only when the measured eager speed
+says the rest of the horizon would take longer than a compilation.
 
-Any other ``method`` (``"dopri5"``, ``"bosh3"``, ...) goes through
-:func:`torchdiffeq.odeint`, record interval by record interval, so that divergence and
-Ctrl-C still keep what was computed.
+Any other ``method`` (``"dopri5"``, ``"bosh3"``, ...) is one :mod:`torchdiffeq` solve over
+the whole record grid: the solver is advanced from record time to record time (its step
+size carries over), so it costs the same right-hand-side calls as one
+``torchdiffeq.odeint`` call on that grid.
+
+Both drivers share one :class:`_Run`: recording, the progress bar, Ctrl-C (the partial
+trajectory comes back with ``status="interrupted"``) and divergence reports.
 """
 
 from __future__ import annotations
 
 import math
+import numbers
 import sys
 import time
-from collections.abc import Mapping
+import warnings
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import torch
@@ -32,6 +40,13 @@ TABLEAUX: dict[str, tuple[list[list[float]], list[float], list[float]]] = {
     "rk4": ([[], [0.5], [0.0, 0.5], [0.0, 0.0, 1.0]], [1 / 6, 1 / 3, 1 / 3, 1 / 6],
             [0.0, 0.5, 0.5, 1.0]),
 }
+
+#: ``compile="auto"`` compiles when the projected eager time of the rest of the run
+#: exceeds this (s): a cold compilation of a loop of the book's size takes 20-130 s on
+#: a 2-core machine, a warm one (inductor's on-disk cache) a few seconds.
+AUTO_COMPILE_BREAK_EVEN_S = 60.0
+#: ``compile="auto"`` measures the eager speed over at least this long (s) first.
+AUTO_COMPILE_PROBE_S = 0.5
 
 
 class SimulationDiverged(RuntimeError):
@@ -58,6 +73,9 @@ class Trajectory:
     reached; ``status``: ``"ok"``, ``"diverged"`` or ``"interrupted"``. With
     ``on_divergence="freeze"``, ``diverged_at`` (B,) holds each sample's divergence time
     (NaN for samples that did not diverge) and their signals are NaN from then on.
+    ``timings``: ``compile_s`` (time spent compiling, s), ``run_s`` (the rest of the
+    integration, s), ``compiled`` (1.0 when compiled chunks ran, else 0.0) and, for the
+    adaptive methods, ``rhs_calls``.
     """
 
     t: Tensor
@@ -80,28 +98,47 @@ class Trajectory:
         return self.loop.unpack(self.final)
 
 
-def _rk_step(loop: ClosedLoop, tableau, dt: float, t: Tensor, x: Tensor, read) -> Tensor:
+# ---------------------------------------------------------------------- stepping
+def _rk_step(loop: ClosedLoop, tableau, dt: float, t: float | Tensor, x: Tensor,
+             read) -> Tensor:
+    """One explicit Runge–Kutta step. ``t`` is a Python float (eager: the history reads
+    are index arithmetic) or a 0-d tensor (compiled chunks). Stage sums use
+    ``torch.add(..., alpha=)``: one operation per term."""
     a, b, c = tableau
+    eager = not isinstance(t, Tensor)
+    times: dict[float, Tensor] = {}
     ks: list[Tensor] = []
     for i in range(len(b)):
         xi = x
         for j, aij in enumerate(a[i]):
             if aij != 0.0:
-                xi = xi + (dt * aij) * ks[j]
+                xi = torch.add(xi, ks[j], alpha=dt * aij)
         ti = t + c[i] * dt
+        if eager:  # components get 0-d tensor times; stages at one time share it
+            tt = times.get(c[i])
+            if tt is None:
+                tt = times[c[i]] = torch.tensor(ti, dtype=x.dtype, device=x.device)
+        else:
+            tt = ti
         hist = None if read is None else (lambda name, tau, _t=ti: read(name, tau, _t))
-        ks.append(loop.evaluate(ti, xi, hist)[0])
+        ks.append(loop.evaluate(tt, xi, hist)[0])
     out = x
     for bi, k in zip(b, ks, strict=True):
-        out = out + (dt * bi) * k
+        out = torch.add(out, k, alpha=dt * bi)
     return out
+
+
+def _time_tensor(t: float | Tensor, x: Tensor) -> Tensor:
+    return t if isinstance(t, Tensor) else torch.tensor(t, dtype=x.dtype, device=x.device)
 
 
 def _make_chunk(loop: ClosedLoop, method: str, dt: float, steps: int, with_history: bool,
                 keep_all: bool):
+    """``chunk(t0, x, hdata, reader_factory) -> (x_end, xs (steps, B, N) | None, outputs)``
+    advancing ``steps`` steps from ``t0`` (float: eager; 0-d tensor: compiled)."""
     tableau = TABLEAUX[method]
 
-    def chunk(t0: Tensor, x: Tensor, hdata: Tensor | None, reader_factory):
+    def chunk(t0, x: Tensor, hdata: Tensor | None, reader_factory):
         read = reader_factory(hdata) if with_history else None
         xs = []
         for k in range(steps):
@@ -110,12 +147,13 @@ def _make_chunk(loop: ClosedLoop, method: str, dt: float, steps: int, with_histo
                 xs.append(x)
         t_end = t0 + steps * dt
         hist = None if read is None else (lambda name, tau: read(name, tau, t_end))
-        _, outs = loop.evaluate(t_end, x, hist, need_derivative=False)
+        _, outs = loop.evaluate(_time_tensor(t_end, x), x, hist, need_derivative=False)
         return x, (torch.stack(xs) if keep_all else None), outs
 
     return chunk
 
 
+# ---------------------------------------------------------------------- the shared run
 class _Recorder:
     def __init__(self, loop: ClosedLoop):
         self.loop = loop
@@ -138,6 +176,10 @@ class _Recorder:
         self.outs.append({k: v.detach().clone() for k, v in outs.items()})
 
     def result(self, final: Tensor, status: str, message: str, timings) -> Trajectory:
+        with torch.inference_mode(False):  # ordinary tensors, even when called inside
+            return self._result(final, status, message, timings)
+
+    def _result(self, final: Tensor, status: str, message: str, timings) -> Trajectory:
         loop = self.loop
         dtype = final.dtype
         if self.x:
@@ -149,7 +191,53 @@ class _Recorder:
         else:
             signals = {}
         t = torch.tensor(self.t, dtype=dtype)
-        return Trajectory(t, signals, final.detach(), loop, status, message, timings)
+        return Trajectory(t, signals, final.detach().clone(), loop, status, message,
+                          dict(timings))
+
+
+class _Run:
+    """What the fixed-step and the adaptive drivers share: the recorder, the progress
+    bar, the timings, Ctrl-C handling and the divergence report."""
+
+    def __init__(self, loop: ClosedLoop, t0: float, dt: float, n_steps: int,
+                 progress: bool, max_abs: float):
+        self.loop, self.t0, self.dt, self.n_steps = loop, t0, dt, n_steps
+        self.max_abs = max_abs
+        self.rec = _Recorder(loop)
+        self.timings: dict[str, float] = {"compile_s": 0.0, "compiled": 0.0}
+        self.progress = progress
+        self.step = 0
+
+    def time_of(self, step: int) -> float:
+        return self.t0 + step * self.dt
+
+    def drive(self, body: Callable[[_Run, object], Tensor], x: Tensor) -> Trajectory:
+        """Run ``body(run, bar) -> final x``; ``body`` records as it goes and raises
+        :class:`SimulationDiverged` (already carrying the partial trajectory)."""
+        bar = _progress_bar(self.n_steps, self.progress)
+        start = time.perf_counter()
+        status, message = "ok", ""
+        self.x = x
+        try:
+            # inference mode: the cheapest dispatch for tensors nobody differentiates
+            # (results are made outside it, by _Recorder.result, so they are ordinary)
+            with torch.inference_mode():
+                self.x = body(self, bar)
+        except KeyboardInterrupt:
+            status = "interrupted"
+            message = f"interrupted at t = {self.time_of(self.step):.6g} s"
+        finally:
+            bar.close()
+        self.timings["run_s"] = (time.perf_counter() - start - self.timings["compile_s"])
+        return self.rec.result(self.x, status, message, self.timings)
+
+    def diverged(self, msg: str, *, time: float, col: int, sample: int, value: float,
+                 x_last: Tensor) -> SimulationDiverged:
+        comp, var, idx = self.loop.locate(col)
+        msg = msg.replace("{where}", f"{comp}.{var}{list(idx) if idx else ''}")
+        traj = self.rec.result(x_last, "diverged", msg, self.timings)
+        return SimulationDiverged(msg, time=time, component=comp, variable=var, index=idx,
+                                  sample=sample, value=value, trajectory=traj)
 
 
 def _mask(v: Tensor, alive: Tensor) -> Tensor:
@@ -162,25 +250,103 @@ def _bad_rows(x: Tensor, max_abs: float) -> Tensor:
     return (~torch.isfinite(x) | (x.abs() > max_abs)).any(-1)
 
 
+def _all_good(x: Tensor, max_abs: float) -> bool:
+    """One reduction: ``max |x|`` is NaN (propagated) or above the bound for a bad state."""
+    return x.numel() == 0 or bool(x.abs().max() <= max_abs)
+
+
 def _first_bad(x: Tensor, max_abs: float) -> tuple[int, int] | None:
-    bad = ~torch.isfinite(x) | (x.abs() > max_abs)
-    if not bool(bad.any()):
+    if _all_good(x, max_abs):
         return None
+    bad = ~torch.isfinite(x) | (x.abs() > max_abs)
     sample, col = (int(i) for i in torch.nonzero(bad)[0])
     return sample, col
 
 
+# ---------------------------------------------------------------------- validation
+def _real(name: str, value, *, positive: bool = False, allow_zero: bool = False) -> float:
+    """A finite real number (not a bool or a string), named in the error otherwise."""
+    if isinstance(value, Tensor) and value.numel() == 1 and not value.dtype.is_complex \
+            and value.dtype != torch.bool:
+        value = value.item()
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ValueError(f"{name}: expected a finite real number, got {value!r} "
+                         f"({type(value).__name__})")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ValueError(f"{name}: expected a finite number, got {v}")
+    if positive and not (v > 0 or allow_zero and v == 0):
+        raise ValueError(f"{name}: expected {'>= 0' if allow_zero else '> 0'}, got {v}")
+    return v
+
+
+def _check_t_span(t_span) -> tuple[float, float]:
+    try:
+        items = list(t_span)
+    except TypeError:
+        raise ValueError(f"t_span: expected (t0, t1) in s, got {t_span!r}") from None
+    if len(items) != 2:
+        raise ValueError(f"t_span: expected two times (t0, t1) in s, got {len(items)}: "
+                         f"{t_span!r}")
+    t0, t1 = (_real(f"t_span[{i}]", v) for i, v in enumerate(items))
+    if not t1 > t0:
+        raise ValueError(f"t_span: expected finite (t0, t1) with t1 > t0, got {t_span}")
+    return t0, t1
+
+
+def _check_device(device) -> torch.device:
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError, ValueError) as exc:
+        raise ValueError(f"device: {device!r} is not a torch device ({exc})") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device: {device!r} requested but CUDA is not available in this "
+                         "torch build/machine; use device='cpu'")
+    if dev.type == "cuda" and dev.index is not None and dev.index >= torch.cuda.device_count():
+        raise ValueError(f"device: {device!r} does not exist; {torch.cuda.device_count()} "
+                         "CUDA device(s) visible")
+    if dev.type == "mps" and not torch.backends.mps.is_available():
+        raise ValueError(f"device: {device!r} requested but MPS is not available")
+    if dev.type not in ("cpu", "cuda", "mps"):
+        raise ValueError(f"device: expected 'cpu', 'cuda[:i]' or 'mps', got {device!r}")
+    return dev
+
+
+def _check_overrides(overrides) -> dict:
+    if overrides is None:
+        return {}
+    if not isinstance(overrides, Mapping):
+        raise ValueError(f"overrides: expected a mapping 'comp.state' -> value, got "
+                         f"{type(overrides).__name__}")
+    out = {}
+    for k, v in overrides.items():
+        try:
+            t = torch.as_tensor(v)
+        except (TypeError, ValueError, RuntimeError):
+            raise ValueError(f"overrides[{k!r}]: expected a number or an array of numbers, "
+                             f"got {v!r}") from None
+        if not (t.dtype.is_floating_point or t.dtype in (torch.int64, torch.int32,
+                                                         torch.int16, torch.int8,
+                                                         torch.uint8)):
+            raise ValueError(f"overrides[{k!r}]: expected real numbers, got dtype {t.dtype}")
+        if t.dtype.is_floating_point and not bool(torch.isfinite(t).all()):
+            raise ValueError(f"overrides[{k!r}]: expected finite values")
+        out[k] = v
+    return out
+
+
+# ---------------------------------------------------------------------- entry point
 def simulate(
     loop: ClosedLoop,
     t_span: tuple[float, float],
     dt: float,
     *,
     method: str = "rk4",
-    batch: int = 1,
+    batch: int | None = None,
     x0: Tensor | None = None,
     overrides: Mapping[str, Tensor | float] | None = None,
     record_every: int = 1,
-    compile: bool = False,
+    compile: bool | str = False,
     progress: bool | None = None,
     max_abs: float = 1e8,
     on_divergence: str = "raise",
@@ -194,33 +360,60 @@ def simulate(
     """Integrate ``loop`` over ``t_span`` (s) and record every ``record_every`` steps.
 
     ``dt`` is the step (fixed-step methods) or the record spacing divided by
-    ``record_every`` (adaptive methods). ``x0`` is a flat initial state ``(B, N)``,
-    otherwise it is built from the components and ``overrides``. ``initial_history``
-    gives delayed state signals before ``t0`` (default: constant); ``interpolation``
-    (``"cubic"`` or ``"linear"``) is how the history buffer interpolates between steps.
+    ``record_every`` (adaptive methods), s. ``batch`` (default 1, or ``x0``'s batch) is
+    the number of scenarios B. ``x0`` is a flat initial state ``(B, N)``, otherwise it is
+    built from the components and ``overrides``. ``initial_history`` gives delayed state
+    signals before ``t0`` (default: constant); ``interpolation`` (``"cubic"`` or
+    ``"linear"``) is how the history buffer interpolates between steps.
+    ``compile``: ``False`` (eager), ``True`` (:func:`torch.compile` the chunks; the
+    compiled code is cached on the loop for later runs, and inductor keeps its
+    kernels in its on-disk cache across processes) or ``"auto"`` (compile only when the
+    measured eager speed projects more than ``AUTO_COMPILE_BREAK_EVEN_S`` for the rest
+    of the run; a compilation failure then falls back to eager with a warning).
     ``on_divergence``:
     ``"raise"`` a :class:`SimulationDiverged` carrying the partial trajectory, or
     ``"return"`` the partial trajectory with ``status="diverged"``, or ``"freeze"`` (fixed
     steps only) the diverging samples and go on with the others (a batched sweep keeps
-    its good scenarios; see ``Trajectory.diverged_at``). Ctrl-C returns the
-    partial trajectory with ``status="interrupted"``. The loop's parameters and buffers
-    are moved to ``dtype``/``device`` in place, as :meth:`torch.nn.Module.to` does.
+    its good scenarios; see ``Trajectory.diverged_at``). ``max_abs``: a finite bound on
+    ``|x|`` beyond which the run counts as diverged (non-finite values always do).
+    Ctrl-C returns the partial trajectory with ``status="interrupted"``. The loop's
+    parameters and buffers are moved to ``dtype``/``device`` in place, as
+    :meth:`torch.nn.Module.to` does. Every argument is checked first; a bad one raises
+    a ``ValueError`` naming it.
     """
-    t0, t1 = (float(v) for v in t_span)
-    if not (math.isfinite(t0) and math.isfinite(t1) and t1 > t0):
-        raise ValueError(f"t_span: expected finite (t0, t1) with t1 > t0, got {t_span}")
-    if not dt > 0:
-        raise ValueError(f"dt: expected > 0, got {dt}")
-    if not (isinstance(record_every, int) and record_every >= 1):
+    if not isinstance(loop, ClosedLoop):
+        raise TypeError(f"loop: expected a ClosedLoop, got {type(loop).__name__}")
+    t0, t1 = _check_t_span(t_span)
+    dt = _real("dt", dt, positive=True)
+    if isinstance(record_every, bool) or not isinstance(record_every, numbers.Integral) \
+            or record_every < 1:
         raise ValueError(f"record_every: expected an int >= 1, got {record_every!r}")
+    record_every = int(record_every)
+    if batch is not None and (isinstance(batch, bool) or not isinstance(batch, numbers.Integral)
+                              or batch < 1):
+        raise ValueError(f"batch: expected an int >= 1 (number of scenarios), got {batch!r}")
     if on_divergence not in ("raise", "return", "freeze"):
         raise ValueError("on_divergence: expected 'raise', 'return' or 'freeze', got "
                          f"{on_divergence!r}")
+    if compile not in (True, False, "auto"):
+        raise ValueError(f"compile: expected True, False or 'auto', got {compile!r}")
+    if interpolation not in ("cubic", "linear"):
+        raise ValueError(f"interpolation: expected 'cubic' or 'linear', got {interpolation!r}")
+    max_abs = _real("max_abs", max_abs, positive=True)
+    rtol = _real("rtol", rtol, positive=True, allow_zero=True)
+    atol = _real("atol", atol, positive=True, allow_zero=True)
+    if rtol == 0 and atol == 0:
+        raise ValueError("rtol, atol: expected at least one of them > 0")
+    if not isinstance(dtype, torch.dtype) or not dtype.is_floating_point:
+        raise ValueError(f"dtype: expected a floating torch dtype (torch.float64 or "
+                         f"torch.float32), got {dtype!r}")
+    device = _check_device(device)
+    if not isinstance(method, str):
+        raise ValueError(f"method: expected a string, got {method!r}")
     fixed = method in TABLEAUX
     if not fixed and method not in _torchdiffeq_methods():
         raise ValueError(f"method: expected one of {sorted(TABLEAUX)} or a torchdiffeq method "
                          f"{sorted(_torchdiffeq_methods())}, got {method!r}")
-    loop.to(device=device, dtype=dtype)
     if not fixed and on_divergence == "freeze":
         raise ValueError("on_divergence='freeze' needs a fixed-step method: an adaptive step "
                          "is shared by the whole batch")
@@ -229,23 +422,33 @@ def simulate(
                          f"method {sorted(TABLEAUX)}")
     if x0 is not None and overrides:
         raise ValueError("x0, overrides: give a full flat x0 or per-state overrides, not both")
+    overrides = _check_overrides(overrides)
+    n_steps = int(round((t1 - t0) / dt))
+    if n_steps < 1 or abs(n_steps * dt - (t1 - t0)) > 1e-9 * max(1.0, abs(t1 - t0)):
+        raise ValueError(f"dt={dt}: the horizon {t1 - t0} s is not a whole number of steps")
+    loop.to(device=device, dtype=dtype)
     if x0 is None:
-        x = loop.initial_state(batch, dtype=dtype, device=device, overrides=overrides)
+        x = loop.initial_state(1 if batch is None else int(batch), dtype=dtype, device=device,
+                               overrides=overrides)
     else:
-        x = torch.as_tensor(x0, dtype=dtype, device=device)
+        try:
+            x = torch.as_tensor(x0, dtype=dtype, device=device)
+        except (TypeError, ValueError, RuntimeError):
+            raise ValueError(f"x0: expected an array of numbers of shape (B, "
+                             f"{loop.state_dim}), got {type(x0).__name__}") from None
         if x.dim() != 2 or x.shape[1] != loop.state_dim:
             raise ValueError(f"x0: expected shape (B, {loop.state_dim}), got {tuple(x.shape)}")
-    n_steps = int(round((t1 - t0) / dt))
-    if abs(n_steps * dt - (t1 - t0)) > 1e-9 * max(1.0, abs(t1 - t0)):
-        raise ValueError(f"dt={dt}: the horizon {t1 - t0} s is not a whole number of steps")
+        if batch is not None and x.shape[0] != batch:
+            raise ValueError(f"x0, batch: x0 holds {x.shape[0]} scenarios but batch={batch}")
+        if not bool(torch.isfinite(x).all()):
+            raise ValueError("x0: expected finite values")
     if progress is None:
         progress = sys.stderr.isatty()
+    run = _Run(loop, t0, dt, n_steps, bool(progress), max_abs)
     if fixed:
-        return _simulate_fixed(loop, x, t0, dt, n_steps, method, record_every, compile,
-                               progress, max_abs, on_divergence, initial_history,
-                               interpolation)
-    return _simulate_adaptive(loop, x, t0, dt, n_steps, method, record_every, progress,
-                              max_abs, on_divergence, rtol, atol)
+        return _simulate_fixed(run, x, method, record_every, compile, on_divergence,
+                               initial_history, interpolation)
+    return _simulate_adaptive(run, x, method, record_every, on_divergence, rtol, atol)
 
 
 def _torchdiffeq_methods() -> set[str]:
@@ -275,8 +478,18 @@ def _progress_bar(total: int, enabled: bool):
                 mininterval=0.1 if tty else 30.0)
 
 
-def _simulate_fixed(loop, x, t0, dt, n_steps, method, record_every, compile, progress,
-                    max_abs, on_divergence, initial_history, interpolation):
+# ---------------------------------------------------------------------- fixed step
+def _compiled_chunk(loop: ClosedLoop, key: tuple, chunk):
+    """The loop's cache of compiled chunks: one per (method, dt, chunk, shape, ...)."""
+    cache = loop.__dict__.setdefault("_compiled_chunks", {})
+    if key not in cache:
+        cache[key] = torch.compile(chunk, dynamic=False)
+    return cache[key]
+
+
+def _simulate_fixed(run: _Run, x, method, record_every, compile, on_divergence,
+                    initial_history, interpolation):
+    loop, t0, dt, n_steps = run.loop, run.t0, run.dt, run.n_steps
     history = None
     reader_factory = None
     if loop.history_slots:
@@ -285,168 +498,234 @@ def _simulate_fixed(loop, x, t0, dt, n_steps, method, record_every, compile, pro
         reader_factory = history.reader
     k_chunk = _chunk_size(loop, dt, record_every)
     keep_all = history is not None
-    chunk = _make_chunk(loop, method, dt, k_chunk, history is not None, keep_all)
-    timings: dict[str, float] = {"compile_s": 0.0}
-    if compile:  # cached on the loop: a later run with the same settings reuses the code
-        cache = loop.__dict__.setdefault("_compiled_chunks", {})
-        key = (method, dt, k_chunk, keep_all, x.shape, x.dtype, x.device)
-        if key not in cache:
-            cache[key] = torch.compile(chunk, dynamic=False)
-        run_chunk = cache[key]
-    else:
-        run_chunk = chunk
-    tt = lambda s: torch.tensor(t0 + s * dt, dtype=x.dtype, device=x.device)  # noqa: E731
-    rec = _Recorder(loop)
-    read0 = None if history is None else history.reader(history.data)
-    _, outs = loop.evaluate(tt(0), x,
-                            None if read0 is None else lambda n, tau: read0(n, tau, tt(0)),
-                            need_derivative=False)
-    rec.add(t0, x, outs)
-    status, message = "ok", ""
-    step = 0
-    alive = torch.ones(x.shape[0], dtype=torch.bool, device=x.device)
-    diverged_at = torch.full((x.shape[0],), float("nan"), dtype=x.dtype)
-    bar = _progress_bar(n_steps, progress)
-    start = time.perf_counter()
-    try:
-        with torch.no_grad():
-            while step < n_steps and bool(alive.any()):
-                n = min(k_chunk, n_steps - step)
-                t_start = time.perf_counter()
-                if n == k_chunk:
-                    hdata = None if history is None else history.data
-                    x_new, xs, outs = run_chunk(tt(step), x, hdata, reader_factory)
-                else:  # the last, partial chunk runs eagerly
-                    x_new, xs, outs = _make_chunk(loop, method, dt, n, history is not None,
-                                                  keep_all)(tt(step), x,
-                                                            None if history is None
-                                                            else history.data, reader_factory)
-                if compile and step == 0:
-                    timings["compile_s"] = time.perf_counter() - t_start
+    with_history = history is not None
+    eager_chunk = _make_chunk(loop, method, dt, k_chunk, with_history, keep_all)
+    loop._default_inputs(x.shape[0], x)  # made eagerly, outside any compiled code
+    key = (method, dt, k_chunk, keep_all, x.shape, x.dtype, x.device)
+    cache = loop.__dict__.get("_compiled_chunks", {})
+    # "auto": compiled code already made for these settings costs nothing: use it
+    state = {"compiled": compile is True or (compile == "auto" and key in cache)}
+    max_abs = run.max_abs
+
+    def body(run: _Run, bar) -> Tensor:
+        x = run.x
+        read0 = None if history is None else history.reader(history.data)
+        _, outs = loop.evaluate(torch.tensor(t0, dtype=x.dtype, device=x.device), x,
+                                None if read0 is None else lambda n, tau: read0(n, tau, t0),
+                                need_derivative=False)
+        run.rec.add(t0, x, outs)
+        alive = torch.ones(x.shape[0], dtype=torch.bool, device=x.device)
+        run.alive = alive
+        eager_s, eager_steps = 0.0, 0
+        while run.step < n_steps and bool(alive.any()):
+            step = run.step
+            n = min(k_chunk, n_steps - step)
+            hdata = None if history is None else history.data
+            t_start = time.perf_counter()
+            if n == k_chunk and state["compiled"]:
+                fn = _compiled_chunk(loop, key, eager_chunk)
+                first = not state.get("warm")
+                try:
+                    x_new, xs, outs = fn(torch.tensor(run.time_of(step), dtype=x.dtype,
+                                                      device=x.device), x, hdata,
+                                         reader_factory)
+                except Exception as exc:  # noqa: BLE001 - only "auto" falls back
+                    if compile is True:
+                        raise
+                    warnings.warn(f"simulate(compile='auto'): compilation failed ({exc!r}); "
+                                  "continuing eagerly", stacklevel=3)
+                    state["compiled"] = False
+                    continue
+                if first:
+                    run.timings["compile_s"] += time.perf_counter() - t_start
+                    state["warm"] = True
+                    run.timings["compiled"] = 1.0
+            else:
+                fn = eager_chunk if n == k_chunk else \
+                    _make_chunk(loop, method, dt, n, with_history, keep_all)
+                x_new, xs, outs = fn(run.time_of(step), x, hdata, reader_factory)
+                eager_s += time.perf_counter() - t_start
+                eager_steps += n
+                if compile == "auto" and not state["compiled"] and eager_s >= \
+                        AUTO_COMPILE_PROBE_S:
+                    left = (n_steps - step - n) * eager_s / eager_steps
+                    state["compiled"] = left > AUTO_COMPILE_BREAK_EVEN_S
+            if alive.all() and _all_good(x_new, max_abs):
+                newly = None
+            else:
                 newly = _bad_rows(x_new, max_abs) & alive
-                if bool(newly.any()):
-                    if on_divergence != "freeze":
-                        err = _locate_divergence(loop, method, dt, x, step, t0, n, history,
-                                                 max_abs, rec)
-                        if on_divergence == "raise":
-                            raise err
-                        return err.trajectory
-                    times = _divergence_times(loop, method, dt, x, step, t0, n, history,
-                                              max_abs)
-                    diverged_at[newly.cpu()] = times[newly].cpu()
-                    alive = alive & ~newly
-                if not bool(alive.all()):  # frozen samples keep their last good state
-                    x_new = torch.where(alive[:, None], x_new, x)
-                    if xs is not None:
-                        xs = torch.where(alive[None, :, None], xs, x.unsqueeze(0))
-                if history is not None:
-                    history.write(xs)
-                x = x_new
-                step += n
-                if step % record_every == 0 or step == n_steps:
-                    rec.add(t0 + step * dt, x, outs, alive)
-                bar.update(n)
-    except KeyboardInterrupt:
-        status, message = "interrupted", f"interrupted at t = {t0 + step * dt:.6g} s"
-    finally:
-        bar.close()
-    timings["run_s"] = time.perf_counter() - start - timings["compile_s"]
-    if on_divergence == "freeze" and not bool(alive.all()) and status == "ok":
+                if not bool(newly.any()):
+                    newly = None
+            if newly is not None:
+                if on_divergence != "freeze":
+                    raise _locate_divergence(run, method, x, step, n, history)
+                times = _divergence_times(loop, method, dt, x, run.time_of(step), n, history,
+                                          max_abs)
+                run.diverged_at[newly.cpu()] = times[newly].cpu()
+                alive = alive & ~newly
+                run.alive = alive
+            if not bool(alive.all()):  # frozen samples keep their last good state
+                x_new = torch.where(alive[:, None], x_new, x)
+                if xs is not None:
+                    xs = torch.where(alive[None, :, None], xs, x.unsqueeze(0))
+            if history is not None:
+                history.write(xs)
+            x = x_new
+            run.x = x
+            run.step = step + n
+            if run.step % record_every == 0 or run.step == n_steps:
+                run.rec.add(run.time_of(run.step), x, outs, alive)
+            bar.update(n)
+        return x
+
+    run.diverged_at = torch.full((x.shape[0],), float("nan"), dtype=x.dtype)
+    try:
+        traj = run.drive(body, x)
+    except SimulationDiverged as err:
+        if on_divergence == "raise":
+            raise
+        return err.trajectory
+    alive = getattr(run, "alive", None)
+    if on_divergence == "freeze" and alive is not None and not bool(alive.all()) \
+            and traj.status == "ok":
         dead = torch.nonzero(~alive.cpu()).flatten().tolist()
-        status = "diverged"
-        message = (f"{len(dead)} of {x.shape[0]} samples diverged (first at t = "
-                   f"{float(diverged_at[dead].min()):.6g} s): samples {dead[:20]}; the others "
-                   "ran to the end")
-    traj = rec.result(x, status, message, timings)
-    traj.diverged_at = diverged_at if on_divergence == "freeze" else None
+        traj.status = "diverged"
+        traj.message = (f"{len(dead)} of {x.shape[0]} samples diverged (first at t = "
+                        f"{float(run.diverged_at[dead].min()):.6g} s): samples {dead[:20]}; "
+                        "the others ran to the end")
+    traj.diverged_at = run.diverged_at if on_divergence == "freeze" else None
     return traj
 
 
-def _divergence_times(loop, method, dt, x, step, t0, n, history, max_abs) -> Tensor:
-    """Per sample, the time of the first bad step of the chunk (re-run eagerly); NaN for
-    samples that stay good."""
-    times = torch.full((x.shape[0],), float("nan"), dtype=x.dtype, device=x.device)
-    for t_after, _, x_after in _replay(loop, method, dt, x, step, t0, n, history):
-        times[_bad_rows(x_after, max_abs) & torch.isnan(times)] = t_after
-    return times
-
-
-def _replay(loop, method, dt, x, step, t0, n, history):
+def _replay(loop, method, dt, x, t_start: float, n, history):
     """Re-run a chunk eagerly, step by step: yields ``(t_after, x_before, x_after)``."""
     tableau = TABLEAUX[method]
     read = None if history is None else history.reader(history.data)
     with torch.no_grad():
         for k in range(n):
-            tk = torch.tensor(t0 + (step + k) * dt, dtype=x.dtype, device=x.device)
-            x_next = _rk_step(loop, tableau, dt, tk, x, read)
-            yield t0 + (step + k + 1) * dt, x, x_next
+            x_next = _rk_step(loop, tableau, dt, t_start + k * dt, x, read)
+            yield t_start + (k + 1) * dt, x, x_next
             x = x_next
 
 
-def _locate_divergence(loop, method, dt, x, step, t0, n, history, max_abs,
-                       rec) -> SimulationDiverged:
+def _divergence_times(loop, method, dt, x, t_start, n, history, max_abs) -> Tensor:
+    """Per sample, the time of the first bad step of the chunk (re-run eagerly); NaN for
+    samples that stay good."""
+    times = torch.full((x.shape[0],), float("nan"), dtype=x.dtype, device=x.device)
+    for t_after, _, x_after in _replay(loop, method, dt, x, t_start, n, history):
+        times[_bad_rows(x_after, max_abs) & torch.isnan(times)] = t_after
+    return times
+
+
+def _locate_divergence(run: _Run, method, x, step, n, history) -> SimulationDiverged:
     """Re-run the failing chunk step by step to find the first bad value."""
-    xk, t_bad = x, t0 + (step + n) * dt
+    dt, max_abs = run.dt, run.max_abs
+    xk, t_bad = x, run.time_of(step + n)
     sample, col, value = 0, 0, float("nan")  # defaults if not reproduced step-wise
-    for t_after, x_before, x_after in _replay(loop, method, dt, x, step, t0, n, history):
+    for t_after, x_before, x_after in _replay(run.loop, method, dt, x, run.time_of(step), n,
+                                              history):
         bad = _first_bad(x_after, max_abs)
         if bad is not None:
             sample, col = bad
             t_bad, value, xk = t_after, float(x_after[sample, col]), x_before
             break
         xk = x_after
-    comp, var, idx = loop.locate(col)
-    traj = rec.result(xk, "diverged", "", {})
-    msg = (f"simulation diverged at t = {t_bad:.6g} s: {comp}.{var}{list(idx) if idx else ''}"
-           f" = {value:.6g} in sample {sample} (|value| > max_abs={max_abs:g} or non-finite);"
-           f" the last good state is at t = {t_bad - dt:.6g} s")
-    traj.message = msg
-    return SimulationDiverged(msg, time=t_bad, component=comp, variable=var, index=idx,
-                              sample=sample, value=value, trajectory=traj)
+    msg = (f"simulation diverged at t = {t_bad:.6g} s: {{where}} = {value:.6g} in sample "
+           f"{sample} (|value| > max_abs={max_abs:g} or non-finite); the last good state "
+           f"is at t = {t_bad - dt:.6g} s")
+    return run.diverged(msg, time=t_bad, col=col, sample=sample, value=value, x_last=xk)
 
 
-def _simulate_adaptive(loop, x, t0, dt, n_steps, method, record_every, progress, max_abs,
-                       on_divergence, rtol, atol):
-    import torchdiffeq
-    rec = _Recorder(loop)
-    t_of = lambda s: torch.tensor(t0 + s * dt, dtype=x.dtype, device=x.device)  # noqa: E731
-    _, outs = loop.evaluate(t_of(0), x, need_derivative=False)
-    rec.add(t0, x, outs)
-    status, message, step = "ok", "", 0
-    bar = _progress_bar(n_steps, progress)
-    start = time.perf_counter()
+# ---------------------------------------------------------------------- adaptive
+class _CountingRHS:
+    def __init__(self, loop: ClosedLoop):
+        self.loop, self.calls = loop, 0
+
+    def __call__(self, t: Tensor, x: Tensor) -> Tensor:
+        self.calls += 1
+        return self.loop.rhs(t, x)
+
+
+def _adaptive_solver(method: str, func, x: Tensor, grid: Tensor, rtol: float, atol: float):
+    """A torchdiffeq solver set up as ``odeint`` does (its input checks and wrappers)."""
+    from torchdiffeq._impl.misc import _check_inputs
+    from torchdiffeq._impl.odeint import SOLVERS
+
+    shapes, func, y0, grid, rtol, atol, method, options, _, reversed_ = _check_inputs(
+        func, x, grid, rtol, atol, method, None, None, SOLVERS)
+    return SOLVERS[method](func=func, y0=y0, rtol=rtol, atol=atol, **options), grid
+
+
+def _simulate_adaptive(run: _Run, x, method, record_every, on_divergence, rtol, atol):
+    """One solve over the record grid: the solver advances from record time to record
+    time (``_advance``), so its step size and error control carry over; solvers without
+    that entry point (fixed-grid torchdiffeq methods, scipy) integrate the grid in one
+    ``integrate`` call."""
+    loop, n_steps = run.loop, run.n_steps
+    rec_steps = list(range(0, n_steps, record_every)) + [n_steps]
+    grid = torch.tensor([run.time_of(s) for s in rec_steps], dtype=x.dtype, device=x.device)
+    func = _CountingRHS(loop)
+    run.timings.pop("compiled", None)
+
+    def body(run: _Run, bar) -> Tensor:
+        x = run.x
+        _, outs = loop.evaluate(grid[0], x, need_derivative=False)
+        run.rec.add(run.t0, x, outs)
+        solver, g = _adaptive_solver(method, func, x, grid, rtol, atol)
+        stepwise = hasattr(solver, "_advance") and hasattr(solver, "_before_integrate")
+        if stepwise:
+            advance = _guarded(solver._advance)
+            _guarded(solver._before_integrate)(g)
+        else:
+            sol = _guarded(solver.integrate)(g)
+            advance = iter(sol[1:]).__next__ if sol is not None else None
+        for k in range(1, len(rec_steps)):
+            x_new = advance(g[k]) if stepwise else (advance() if advance else None)
+            message = ""
+            if x_new is None:  # the solver gave up (underflow in dt, too many steps)
+                x_new, message = torch.full_like(x, float("nan")), _guarded.last
+            bad = _first_bad(x_new, run.max_abs)
+            if bad is not None:
+                sample, col = bad
+                a, b = run.time_of(rec_steps[k - 1]), run.time_of(rec_steps[k])
+                raise run.diverged(
+                    f"simulation diverged between t = {a:.6g} s and {b:.6g} s: {{where}} in "
+                    f"sample {sample} {message}".strip(), time=b, col=col, sample=sample,
+                    value=float(x_new[sample, col]), x_last=x)
+            x = x_new
+            run.x = x
+            run.step = rec_steps[k]
+            _, outs = loop.evaluate(grid[k], x, need_derivative=False)
+            run.rec.add(run.time_of(run.step), x, outs)
+            bar.update(rec_steps[k] - rec_steps[k - 1])
+            run.timings["rhs_calls"] = float(func.calls)
+        return x
+
     try:
-        with torch.no_grad():
-            while step < n_steps:
-                n = min(record_every, n_steps - step)
-                ts = torch.stack([t_of(step), t_of(step + n)])
-                try:
-                    x_new = torchdiffeq.odeint(loop.rhs, x, ts, method=method, rtol=rtol,
-                                               atol=atol)[-1]
-                except AssertionError as exc:  # torchdiffeq: "underflow in dt"
-                    x_new = torch.full_like(x, float("nan"))
-                    message = str(exc)
-                bad = _first_bad(x_new, max_abs)
-                if bad is not None:
-                    sample, col = bad
-                    comp, var, idx = loop.locate(col)
-                    msg = (f"simulation diverged between t = {t0 + step * dt:.6g} s and "
-                           f"{t0 + (step + n) * dt:.6g} s: {comp}.{var}"
-                           f"{list(idx) if idx else ''} in sample {sample} {message}").strip()
-                    traj = rec.result(x, "diverged", msg, {})
-                    err = SimulationDiverged(msg, time=t0 + (step + n) * dt, component=comp,
-                                             variable=var, index=idx, sample=sample,
-                                             value=float(x_new[sample, col]), trajectory=traj)
-                    if on_divergence == "raise":
-                        raise err
-                    return traj
-                x = x_new
-                step += n
-                _, outs = loop.evaluate(t_of(step), x, need_derivative=False)
-                rec.add(t0 + step * dt, x, outs)
-                bar.update(n)
-    except KeyboardInterrupt:
-        status, message = "interrupted", f"interrupted at t = {t0 + step * dt:.6g} s"
-    finally:
-        bar.close()
-    return rec.result(x, status, message, {"run_s": time.perf_counter() - start})
+        traj = run.drive(body, x)
+    except SimulationDiverged as err:
+        if on_divergence == "raise":
+            raise
+        return err.trajectory
+    traj.timings["rhs_calls"] = float(func.calls)
+    return traj
+
+
+class _Guard:
+    """Calls a solver entry point; torchdiffeq reports "underflow in dt" and
+    "max_num_steps exceeded" by ``AssertionError``: returned as ``None`` (a divergence),
+    with the message kept in ``last``."""
+
+    last = ""
+
+    def __call__(self, fn):
+        def wrapped(*args):
+            try:
+                return fn(*args)
+            except AssertionError as exc:
+                _Guard.last = str(exc)
+                return None
+        return wrapped
+
+
+_guarded = _Guard()

@@ -1,4 +1,8 @@
-"""``torchdnn train CONFIG`` and ``torchdnn eval CONFIG|MODEL_DIR|CKPT``."""
+"""``torchdnn train CONFIG`` and ``torchdnn eval CONFIG|MODEL_DIR|CKPT``.
+
+Exit codes: 0 done, 2 bad input (a one-line error naming the key or file), 130 Ctrl-C
+(``model.json`` then says ``"status": "interrupted"``).
+"""
 
 from __future__ import annotations
 
@@ -9,22 +13,36 @@ from pathlib import Path
 
 
 def _overrides(cfg: dict, items: list[str]) -> dict:
-    """``section.key=value`` (YAML value) into the nested config."""
+    """``section.key=value`` (YAML value) into the nested config (``eval.mlp.lr=...``)."""
     import yaml
 
     for item in items:
         key, sep, raw = item.partition("=")
         if not sep or "." not in key:
             raise ValueError(f"--set {item!r}: expected section.key=value")
-        sec, k = key.split(".", 1)
-        if sec not in cfg or not isinstance(cfg[sec], dict) or k not in cfg[sec]:
-            raise ValueError(f"--set {key}: unknown config key")
-        cfg[sec][k] = yaml.safe_load(raw)
+        *path, k = key.split(".")
+        node = cfg
+        for part in path:
+            if not isinstance(node, dict) or part not in node or not isinstance(node[part], dict):
+                raise ValueError(f"--set {key}: unknown config key")
+            node = node[part]
+        if k not in node:
+            raise ValueError(f"--set {key}: unknown config key; valid: {sorted(node)}")
+        try:
+            node[k] = yaml.safe_load(raw)
+        except yaml.YAMLError:
+            raise ValueError(f"--set {key}: cannot parse value {raw!r}") from None
     return cfg
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    from torchdnn.training.config import evaluate_from_config, load_config, train_from_config
+    from torchdnn.training.config import (
+        TrainingInterrupted,
+        evaluate_from_config,
+        load_config,
+        train_from_config,
+        validate_config,
+    )
 
     try:
         cfg = _overrides(load_config(args.config), args.set)
@@ -32,47 +50,91 @@ def _cmd_train(args: argparse.Namespace) -> int:
             cfg["out"] = args.out
         if args.resume:
             cfg["train"]["resume"] = args.resume
-        res = train_from_config(cfg, progress=not args.quiet)
+        validate_config(cfg)
+        res = train_from_config(cfg, progress=not args.quiet, force=args.force)
         print(f"wrote {res['dir']}: {json.dumps(res['summary'])}")
         if args.eval:
-            rep = evaluate_from_config(cfg, progress=not args.quiet)["report"]
-            _print_report(rep)
+            ev = evaluate_from_config(cfg, progress=not args.quiet)
+            _print_report(ev["report"], ev["report_dir"])
+    except TrainingInterrupted as exc:
+        print(f"torchdnn train: interrupted: {exc.message}", file=sys.stderr)
+        return 130
+    except KeyboardInterrupt:
+        print("torchdnn train: interrupted (Ctrl-C) before training started; nothing written",
+              file=sys.stderr)
+        return 130
     except ValueError as exc:
         print(f"torchdnn train: error: {exc}", file=sys.stderr)
         return 2
     return 0
 
 
-def _print_report(rep: dict) -> None:
+def _print_report(rep: dict, where) -> None:
+    print(f"scored: {rep.get('weights', '?')}")
     print(f"test split of {rep['dataset']} ({rep['n_trajectories']} trajectories, free run):")
     for name, m in rep["models"].items():
         fits = ", ".join(f"{k}={v:.1f}%" for k, v in m.items() if k.startswith("fit_"))
-        print(f"  {name:<8} {fits}  diverged={m['diverged']}")
+        print(f"  {name:<8} {fits}  parameters={m.get('parameters', '?')}  "
+              f"diverged={m['diverged']}")
+    print(f"report: {Path(where) / 'eval_report.json'}")
+
+
+def _fresh(base: Path) -> Path:
+    """``base`` if absent or empty, else ``base-2``, ``base-3``, ... (never overwrite)."""
+    cand, i = base, 1
+    while cand.exists() and (not cand.is_dir() or any(cand.iterdir())):
+        i += 1
+        cand = base.with_name(f"{base.name}-{i}")
+    return cand
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
-    from torchdnn.training.config import evaluate_from_config, load_config, load_trained
+    from torchdnn.io import prepare_output_dir
+    from torchdnn.training.config import (
+        describe_weights,
+        evaluate_from_config,
+        load_config,
+        load_trained,
+        merge_config,
+    )
 
     try:
         path = Path(args.target)
         if path.suffix in (".yaml", ".yml"):
             cfg = _overrides(load_config(path), args.set)
-            if args.out:
-                cfg["out"] = args.out
-        else:  # a model folder, model.pt or checkpoint: rebuild the config from model.json
-            model, meta = load_trained(path)
+            mdir = Path(cfg["out"]) / cfg["name"]
+            target = mdir
+        else:
+            target = path
             mdir = path if path.is_dir() else (path.parent.parent if path.suffix == ".ckpt"
                                                else path.parent)
-            cfg = {"dataset": {"recipe": None, "dir": meta["dataset"]["path"]},
-                   "model": meta["model"], "windows": meta["windows"], "train": meta["train"],
-                   "name": meta["name"], "out": args.out or str(mdir.parent)}
-            cfg["eval"] = {"baselines": ["linear"]}
-            rep = evaluate_from_config(cfg, progress=not args.quiet,
-                                       models={meta["name"]: model})["report"]
-            _print_report(rep)
-            return 0
-        _print_report(evaluate_from_config(cfg, progress=not args.quiet)["report"])
-    except ValueError as exc:
+            cfg = None
+        if not target.exists():
+            raise ValueError(f"{target}: no such model folder or file")
+        model, meta = load_trained(target)
+        which = describe_weights(meta)
+        tag = Path(meta["weights_file"]).stem if Path(meta["weights_file"]).suffix == ".ckpt" \
+            else "best"
+        if cfg is None:  # a model folder, model.pt or checkpoint: config from model.json
+            cfg = merge_config({"dataset": {"recipe": None, "dir": meta["dataset"]["path"]},
+                                "model": meta["model"], "windows": meta["windows"],
+                                "train": meta["train"] | {"resume": None},
+                                "observe": meta.get("observe", {"C": None, "samples": 5}),
+                                "eval": {"baselines": ["linear"]}, "name": meta["name"],
+                                "out": str(mdir.parent)})
+            cfg = _overrides(cfg, args.set)
+        if args.out:
+            rdir = prepare_output_dir(args.out, force=args.force)
+        else:  # next to the training outputs, never over what `train --eval` wrote
+            rdir = prepare_output_dir(_fresh(mdir.parent / f"eval-{meta['name']}-{tag}"))
+        print(f"scoring {which}")
+        ev = evaluate_from_config(cfg, out=mdir.parent, progress=not args.quiet,
+                                  models={meta["name"]: model}, report_dir=rdir, weights=which)
+        _print_report(ev["report"], rdir)
+    except KeyboardInterrupt:
+        print("torchdnn eval: interrupted (Ctrl-C); no report written", file=sys.stderr)
+        return 130
+    except (ValueError, OSError) as exc:
         print(f"torchdnn eval: error: {exc}", file=sys.stderr)
         return 2
     return 0
@@ -85,11 +147,17 @@ def register(subparsers) -> None:
     t.add_argument("--resume", default=None, help="checkpoint to resume from, or 'last'")
     t.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     t.add_argument("--eval", action="store_true", help="evaluate on the test split afterwards")
+    t.add_argument("--force", action="store_true",
+                   help="train into a non-empty model folder (its old checkpoints/logs go)")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.set_defaults(func=_cmd_train)
-    e = subparsers.add_parser("eval", help="free-run test-split report vs baselines")
+    e = subparsers.add_parser(
+        "eval", help="free-run test-split report vs baselines (default: the best checkpoint, "
+                     "as `train --eval`; name a .ckpt for another)")
     e.add_argument("target", help="config YAML, or a trained model folder / model.pt / .ckpt")
-    e.add_argument("--out", default=None)
+    e.add_argument("--out", default=None,
+                   help="report folder (default: a fresh OUT/eval-<name>-<weights>)")
+    e.add_argument("--force", action="store_true", help="write into a non-empty --out")
     e.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     e.add_argument("--quiet", action="store_true")
     e.set_defaults(func=_cmd_eval)

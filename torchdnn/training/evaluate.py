@@ -24,7 +24,7 @@ import torch
 from torch import Tensor, nn
 
 from torchdnn.training.baselines import LinearStateSpace
-from torchdnn.training.module import integrate
+from torchdnn.training.module import ObservedIdentifier, integrate, predict_outputs
 
 
 def fit_metrics(y: Tensor, y_hat: Tensor, names: list[str] | None = None) -> dict[str, float]:
@@ -56,11 +56,18 @@ def fit_metrics(y: Tensor, y_hat: Tensor, names: list[str] | None = None) -> dic
 @torch.no_grad()
 def free_run(model: nn.Module, split: Mapping[str, Any], period: float, *,
              method: str = "rk4", substeps: int = 1) -> Tensor:
-    """Free-run prediction (N, T, n) of ``model`` on a split (``y``, ``u`` arrays)."""
+    """Free-run prediction (N, T, p) of ``model`` on a split (``y``, ``u`` arrays): from
+    ``y(0)``, or for a partially observed model (:class:`ObservedIdentifier`) from its
+    encoder's estimate of ``x(0)``, read through ``C``."""
     y = torch.as_tensor(split["y"], dtype=torch.float64)
     u = torch.as_tensor(split["u"], dtype=torch.float64)
     if isinstance(model, LinearStateSpace):
         return model.simulate(y[:, 0], u)
+    if isinstance(model, ObservedIdentifier):
+        try:
+            return predict_outputs(model, y, u, period, method=method, substeps=substeps)
+        except AssertionError:
+            return torch.full_like(y, math.nan)
     if getattr(model, "series_parallel", False):
         raise ValueError("free_run: a series-parallel model reads the measured state; "
                          "evaluate its parallel twin (same weights, series_parallel=False)")
@@ -71,27 +78,37 @@ def free_run(model: nn.Module, split: Mapping[str, Any], period: float, *,
 
 
 def evaluate_models(models: Mapping[str, nn.Module], split: Mapping[str, Any], period: float, *,
-                    method: str = "rk4", substeps: int = 1) -> tuple[dict, dict[str, Tensor]]:
-    """Report ``{model: {fit_x1, nrmse_x1, ..., diverged}}`` and the predictions."""
+                    method: str = "rk4", substeps: int = 1, start: int = 1
+                    ) -> tuple[dict, dict[str, Tensor]]:
+    """Report ``{model: {fit_y1, nrmse_y1, ..., diverged}}`` and the predictions, scored on
+    samples ``k >= start`` (1; the encoder's ``h`` samples for partial observation)."""
     y = torch.as_tensor(split["y"], dtype=torch.float64)
     report: dict[str, Any] = {}
     preds: dict[str, Tensor] = {}
     for name, model in models.items():
         y_hat = free_run(model, split, period, method=method, substeps=substeps)
         preds[name] = y_hat
-        m = fit_metrics(y[:, 1:], y_hat[:, 1:])
+        m = fit_metrics(y[:, start:], y_hat[:, start:])
         m["diverged"] = int((~torch.isfinite(y_hat).all(-1).all(-1)).sum())
         report[name] = m
     return report, preds
 
 
 def prediction_figure(t, y: Tensor, preds: Mapping[str, Tensor], sample: int = 0,
-                      title: str = "free run on a test trajectory"):
-    """Measured vs each model's free run for one test trajectory."""
+                      title: str = "free run on test trajectory {sample}",
+                      report: Mapping[str, Mapping[str, float]] | None = None):
+    """Measured vs each model's free run for one test trajectory; with ``report`` each
+    model's label carries its test-split fit (mean over outputs, %)."""
     from torchdnn.experiments.plotting import compare_states
 
-    curves = {"measured": y[sample]} | {k: v[sample] for k, v in preds.items()}
-    return compare_states(t, curves, title=title)
+    def label(k: str) -> str:
+        if report is None or k not in report:
+            return k
+        fit = report[k].get("fit_mean", math.nan)
+        return f"{k} (test fit {fit:.1f} %)" if math.isfinite(fit) else f"{k} (diverged)"
+
+    curves = {"measured": y[sample]} | {label(k): v[sample] for k, v in preds.items()}
+    return compare_states(t, curves, title=title.format(sample=sample))
 
 
 def write_report(out: str | Path, report: Mapping[str, Any], figures: Mapping[str, Any],

@@ -9,9 +9,12 @@ interpolated between the samples, and minimise
 ``loss = mean_{b, k>=1, j} rho((x_hat_j(t_k) - y_j(t_k)) / s_j)``
 
 with ``rho`` = square (``"mse"``), absolute value (``"l1"``) or Huber (``"huber"``) and
-``s_j`` the training-split standard deviation of output j (scale-free loss). Choices: the
-state is fully measured (``y = x``, p = n); the segment initial states are the measured
-samples (no free shooting variables, so no continuity penalty is needed).
+``s_j`` the training-split standard deviation of output j (scale-free loss). Choices: with
+the full state measured (``y = x``, p = n) the segment initial states are the measured
+samples (no free shooting variables, so no continuity penalty is needed). With a partial
+measurement ``y = C x`` (p < n) the model is wrapped in :class:`ObservedIdentifier`: a
+linear encoder estimates each window's initial state from its first ``h`` samples of
+``y`` and ``u`` and the loss compares ``C x_hat`` with ``y``.
 
 ``f_theta`` is ``model.vector_field(x_hat, u, x)`` (the identifier protocol, e.g.
 :class:`~torchdnn.identifiers.dnn.DNNIdentifier`) or ``model(x_hat, u)``.
@@ -97,6 +100,110 @@ def integrate(model: nn.Module, y0: Tensor, u: Tensor, period: float, *,
     return out.transpose(0, 1)
 
 
+class ObservedIdentifier(nn.Module):
+    """A state model seen through ``y = C x`` (p < n): initial state from an encoder.
+
+    ``x_hat(0) = E [(y_0..y_{h-1} - mu_y) / s_y, (u_0..u_{h-1} - mu_u) / s_u] + e``, a
+    linear map (``encoder``, trained with the model) of the first ``h = samples``
+    normalised samples of the window; ``x_hat' = f(x_hat, u)`` (the wrapped ``model``);
+    output ``y_hat = C x_hat`` with the known ``C`` (p, n). The encoder starts at
+    ``x_hat(0) = C^+ y_0`` (unmeasured directions zero). Choice (spec "partial
+    observation", not in the book's gradient setting): a linear encoder over a short
+    window is the discrete analogue of an observer's finite-time state reconstruction
+    (for ``y = x1`` of a second-order plant it can learn ``x2 ~ (y_1 - y_0) / T``).
+    """
+
+    def __init__(self, model: nn.Module, C, samples: int = 5, norm=None):
+        super().__init__()
+        C = torch.as_tensor(C, dtype=torch.float64)
+        n = int(getattr(model, "n", C.shape[-1]))
+        if C.dim() != 2 or C.shape[1] != n or C.shape[0] < 1:
+            raise ValueError(f"observe.C: expected shape (p, {n}), got {tuple(C.shape)}")
+        if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
+            raise ValueError(f"observe.samples: expected an int >= 1, got {samples!r}")
+        p, m = C.shape[0], int(getattr(model, "m", 0))
+        self.model, self.samples, self.n, self.m, self.p = model, samples, n, m, p
+        self.series_parallel = False
+        self.register_buffer("C", C)
+        f64 = torch.float64
+        for k, size, fill in (("y_mean", p, 0.0), ("y_std", p, 1.0), ("u_mean", m, 0.0),
+                              ("u_std", m, 1.0)):
+            v = getattr(norm, k, None) if norm is not None else None
+            self.register_buffer(k, torch.full((size,), fill, dtype=f64) if v is None
+                                 else torch.as_tensor(v, dtype=f64).clone())
+        self.encoder = nn.Linear(samples * (p + m), n, dtype=f64)
+        with torch.no_grad():
+            pinv = torch.linalg.pinv(C)  # (n, p)
+            self.encoder.weight.zero_()
+            self.encoder.weight[:, :p] = pinv * self.y_std
+            self.encoder.bias.copy_(pinv @ self.y_mean)
+
+    def encode(self, y: Tensor, u: Tensor) -> Tensor:
+        """Initial state (B, n) from ``y`` (B, K, p) and ``u`` (B, K, m), K >= samples."""
+        h = self.samples
+        if y.shape[1] < h:
+            raise ValueError(f"observe.samples: the encoder reads {h} samples, the window "
+                             f"has {y.shape[1]}")
+        dt = y.dtype
+        parts = [((y[:, :h] - self.y_mean.to(dt)) / self.y_std.to(dt)).flatten(1)]
+        if self.m:
+            parts.append(((u[:, :h] - self.u_mean.to(dt)) / self.u_std.to(dt)).flatten(1))
+        return self.encoder(torch.cat(parts, -1))
+
+    def observe(self, x_hat: Tensor) -> Tensor:
+        """``y_hat = C x_hat`` (..., p)."""
+        return x_hat @ self.C.to(x_hat.dtype).T
+
+    def vector_field(self, x_hat: Tensor, u: Tensor | None = None,
+                     x: Tensor | None = None) -> Tensor:
+        return model_field(self.model, x_hat, u, None)
+
+    def forward(self, x_hat: Tensor, u: Tensor) -> Tensor:
+        return self.vector_field(x_hat, u)
+
+
+def predict_outputs(model: nn.Module, y: Tensor, u: Tensor, period: float, *,
+                    series_parallel: bool = False, **kw) -> Tensor:
+    """Free-run (or series-parallel, ``kw``) prediction of the measured outputs over
+    windows ``y`` (B, K, p), ``u`` (B, K, m): from ``y(0)`` (full state) or the encoder's
+    estimate (:class:`ObservedIdentifier`), read through ``C``."""
+    if isinstance(model, ObservedIdentifier):
+        return model.observe(integrate(model, model.encode(y, u), u, period, **kw))
+    return integrate(model, y[:, 0], u, period, y=y, series_parallel=series_parallel, **kw)
+
+
+class InterruptFlag(L.Callback):
+    """Records a Ctrl-C inside ``Trainer.fit`` (which Lightning turns into
+    ``sys.exit(1)`` after ignoring SIGINT), so the caller can report it as such, and saves
+    the training state to ``checkpoint`` (resumable). Not Lightning's
+    ``OnExceptionCheckpoint``: with it, ``fit`` silently resumes from any old "last"
+    checkpoint found in the folder."""
+
+    def __init__(self, checkpoint: str | None = None):
+        self.interrupted, self.checkpoint = False, checkpoint
+
+    def on_exception(self, trainer, pl_module, exception: BaseException) -> None:
+        if isinstance(exception, KeyboardInterrupt):
+            self.interrupted = True
+            if self.checkpoint is not None:
+                trainer.save_checkpoint(self.checkpoint)
+
+
+class FinalCheckpoint(L.Callback):
+    """``checkpoint`` ("last.ckpt") written at every epoch end and at the end of ``fit``,
+    at the true final step (``max_steps`` can stop mid-epoch); runs inside DDP workers too.
+    (Not ``ModelCheckpoint(save_last=True)``: it versions a last.ckpt it did not write.)"""
+
+    def __init__(self, checkpoint: str):
+        self.checkpoint = checkpoint
+
+    def on_train_epoch_end(self, trainer, pl_module) -> None:
+        trainer.save_checkpoint(self.checkpoint)
+
+    def on_train_end(self, trainer, pl_module) -> None:
+        trainer.save_checkpoint(self.checkpoint)
+
+
 class IdentifierModule(L.LightningModule):
     """LightningModule fitting ``model`` to trajectory windows (module docstring).
 
@@ -134,32 +241,40 @@ class IdentifierModule(L.LightningModule):
         """Predicted states (B, L+1, n) over the windows of ``batch``."""
         h = self.hparams
         y = batch["y"]
-        return integrate(self.model, y[:, 0], batch["u"], h.sample_period, y=y,
-                         series_parallel=h.mode == "series-parallel", method=h.method,
-                         substeps=h.substeps, adjoint=h.adjoint)
+        return predict_outputs(self.model, y, batch["u"], h.sample_period,
+                               series_parallel=h.mode == "series-parallel", method=h.method,
+                               substeps=h.substeps, adjoint=h.adjoint)
 
     def loss_of(self, y_hat: Tensor, y: Tensor) -> Tensor:
-        e = (y_hat[:, 1:] - y[:, 1:]) / self.y_scale.to(y.dtype)
+        e = (y_hat[:, 1:] - y[:, 1:].to(y_hat.dtype)) / self.y_scale.to(y_hat.dtype)
         return LOSSES[self.hparams.loss](e)
 
     def training_step(self, batch: dict[str, Tensor], batch_idx: int) -> Tensor:
         loss = self.loss_of(self(batch), batch["y"])
         self.steps_this_run += 1
         self.log("train/loss", loss, on_step=True, on_epoch=True, prog_bar=True,
-                 batch_size=batch["y"].shape[0])
+                 batch_size=batch["y"].shape[0], sync_dist=self._distributed())
         return loss
 
     def validation_step(self, batch: dict[str, Tensor], batch_idx: int) -> Tensor:
         y_hat = self(batch)
         loss = self.loss_of(y_hat, batch["y"])
-        self.log("val/loss", loss, on_epoch=True, prog_bar=True, batch_size=batch["y"].shape[0])
+        # sync_dist: under DDP every rank sees the same (averaged) val/loss, so that
+        # checkpointing and early stopping agree across processes
+        self.log("val/loss", loss, on_epoch=True, prog_bar=True, batch_size=batch["y"].shape[0],
+                 sync_dist=self._distributed())
         if batch_idx == 0:
             self._fig_batch = {"t": batch["t"][0], "y": batch["y"][0], "y_hat": y_hat[0]}
         return loss
 
+    def _distributed(self) -> bool:
+        trainer = self._trainer
+        return trainer is not None and trainer.world_size > 1
+
     def on_validation_epoch_end(self) -> None:
         fe = self.hparams.figure_every
         if (self._fig_batch is None or fe <= 0 or self.current_epoch % fe
+                or self.global_rank != 0
                 or self.logger is None or not hasattr(self.logger, "experiment")
                 or not hasattr(self.logger.experiment, "add_figure")):
             return

@@ -1,0 +1,280 @@
+"""Hardening (issue 17): non-finite matrix parameters fail fast and name the parameter;
+the linear-algebra solvers name a non-finite or empty argument; the run contract checks
+its destination before computing, keeps a result it could not write, treats a documented
+divergence as a result; every file written follows the umask."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+import torch
+
+from torchdnn.cli import main
+from torchdnn.experiments import base as exp_base
+from torchdnn.experiments.base import (
+    EXPERIMENTS,
+    ExperimentResult,
+    default_out_dir,
+    experiment,
+    run_experiment,
+)
+from torchdnn.io import atomic_save_npz, atomic_write_json
+from torchdnn.linalg import check_riccati_conditions, solve_lyapunov, solve_riccati
+from torchdnn.linalg.matrices import as_matrix
+
+# ---------------------------------------------------------------- non-finite parameters
+
+# Before the fix these hung (or crashed the process) inside LAPACK's geev, so they run
+# in a child process with a deadline: a hang or a crash fails the test instead of the run.
+NONFINITE_PROBES = textwrap.dedent("""
+    import json, math, sys, torch
+    from torchdnn.identifiers import DNNIdentifier
+    from torchdnn.laws import SlidingModeLaw, RiccatiLaw
+    from torchdnn.identifiers.multilayer import MultilayerDNN
+    from torchdnn.linalg import solve_riccati, check_riccati_conditions
+    inf, nan = float("inf"), float("nan")
+    I = torch.eye(2, dtype=torch.float64)
+    probes = {
+        "dnn_A_inf": lambda: DNNIdentifier(3, 3, A=inf),
+        "dnn_A_nan_matrix": lambda: DNNIdentifier(2, 2, A=[[-1.0, nan], [0.0, -1.0]]),
+        "multilayer_A_inf": lambda: MultilayerDNN(2, 1, A=-inf),
+        "sliding_P_inf": lambda: SlidingModeLaw(DNNIdentifier(3, 3), P=inf),
+        "riccati_law_Q_inf": lambda: RiccatiLaw(DNNIdentifier(2, 2), Q=inf),
+        "riccati_A_inf": lambda: solve_riccati(-inf * I, I, I),
+        "conditions_A_inf": lambda: check_riccati_conditions(inf * I, I, I),
+    }
+    out = {}
+    for name, f in probes.items():
+        try:
+            f()
+            out[name] = "no error"
+        except Exception as exc:
+            out[name] = f"{type(exc).__name__}: {exc}"
+    from torchdnn.cli import main
+    out["cli_rc"] = main(["run", "lorenz-tracking", "--set", "A=.inf", "--quiet",
+                          "--out", sys.argv[1]])
+    print(json.dumps(out))
+""")
+
+
+def test_nonfinite_matrix_parameters_fail_fast_naming_the_parameter(tmp_path, capfd):
+    proc = subprocess.run([sys.executable, "-c", NONFINITE_PROBES, str(tmp_path / "run")],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    res = json.loads(proc.stdout.strip().splitlines()[-1])
+    expect = {"dnn_A_inf": "A:", "dnn_A_nan_matrix": "A:", "multilayer_A_inf": "A:",
+              "sliding_P_inf": "P:", "riccati_law_Q_inf": "Q:", "riccati_A_inf": "A must",
+              "conditions_A_inf": "A must"}
+    for name, prefix in expect.items():
+        assert res[name].startswith("ValueError: " + prefix), (name, res[name])
+        assert "finite" in res[name], (name, res[name])
+    assert res["cli_rc"] == 2
+    assert "A: expected finite entries, got inf" in proc.stderr
+    assert not (tmp_path / "run").exists()  # nothing computed, no empty folder left
+
+
+@pytest.mark.parametrize("value", [float("nan"), [1.0, float("inf")],
+                                   [[1.0, 0.0], [float("-inf"), 1.0]]])
+def test_as_matrix_rejects_nonfinite(value):
+    with pytest.raises(ValueError, match=r"^K: expected finite entries"):
+        as_matrix("K", value, 2)
+
+
+def test_as_matrix_rejects_non_numbers():
+    with pytest.raises(ValueError, match=r"^K: expected a number, vector or matrix"):
+        as_matrix("K", "abc", 2)
+
+
+# ------------------------------------------------------------------ Riccati / Lyapunov
+
+I2 = torch.eye(2, dtype=torch.float64)
+
+
+def _with(M, i, j, v):
+    M = M.clone()
+    M[i, j] = v
+    return M
+
+
+@pytest.mark.parametrize(("arg", "bad"), [("A", float("nan")), ("R", float("inf")),
+                                          ("Q", float("nan"))])
+def test_solve_riccati_names_the_nonfinite_argument(arg, bad):
+    mats = {"A": -I2, "R": 0.5 * I2, "Q": I2}
+    mats[arg] = _with(mats[arg], 0, 1, bad)
+    # before: NaN in A was reported as "A_hurwitz failed"
+    with pytest.raises(ValueError, match=rf"^{arg} must have finite entries; {arg}\[0, 1\]"):
+        solve_riccati(mats["A"], mats["R"], mats["Q"])
+    with pytest.raises(ValueError, match=rf"^{arg} must have finite entries"):
+        check_riccati_conditions(mats["A"], mats["R"], mats["Q"])
+
+
+@pytest.mark.parametrize("arg", ["A", "Q"])
+def test_solve_lyapunov_names_the_nonfinite_argument(arg):
+    mats = {"A": -I2, "Q": I2}
+    mats[arg] = _with(mats[arg], 1, 1, float("nan"))
+    # before: NaN in Q came back as an all-NaN P
+    with pytest.raises(ValueError, match=rf"^{arg} must have finite entries; {arg}\[1, 1\]"):
+        solve_lyapunov(mats["A"], mats["Q"])
+
+
+def test_empty_matrices_are_named():
+    z = torch.zeros(0, 0, dtype=torch.float64)
+    with pytest.raises(ValueError, match=r"^A must be \(\.\.\., n, n\) with n >= 1"):
+        solve_lyapunov(z, z)
+    with pytest.raises(ValueError, match=r"^A must be \(\.\.\., n, n\) with n >= 1"):
+        solve_riccati(z, z, z)
+    with pytest.raises(ValueError, match=r"^R must be \(\.\.\., n, n\) with n >= 1"):
+        solve_riccati(-I2, z, I2)
+
+
+def test_finite_inputs_still_solve():
+    # analytic: A = -I, R = r I, Q = I: r p^2 - 2 p + 1 = 0, stabilising p = (1 - sqrt(1-r))/r
+    r = 0.5
+    P = solve_riccati(-I2, r * I2, I2)
+    torch.testing.assert_close(P, (1 - (1 - r) ** 0.5) / r * I2, rtol=1e-10, atol=0)
+    torch.testing.assert_close(solve_lyapunov(-I2, I2), 0.5 * I2, rtol=1e-12, atol=0)
+
+
+# ------------------------------------------------------------------------ run contract
+
+CALLS: list[dict] = []
+
+
+@pytest.fixture
+def toy():
+    """A tiny registered experiment (removed afterwards): counts its calls, can diverge,
+    be interrupted, and draws one figure."""
+
+    @experiment("_toy-hardening", help="toy", defaults={"t_end": 1.0, "mode": "ok"},
+                key_help={"mode": "ok, diverge or interrupt (-)"})
+    def _toy(cfg, ctx):
+        import matplotlib.pyplot as plt
+
+        CALLS.append(cfg)
+        if cfg["mode"] == "interrupt":
+            raise KeyboardInterrupt
+        t = np.linspace(0, cfg["t_end"], 11)
+        fig, ax = plt.subplots()
+        ax.plot(t, t)
+        status = "diverged" if cfg["mode"] == "diverge" else "ok"
+        return ExperimentResult({"t": t, "x": t[:, None]}, {"x_end": float(t[-1])},
+                                {"line": fig}, {}, status,
+                                "diverged at t = 1 s (documented)" if status != "ok" else "")
+
+    CALLS.clear()
+    yield "_toy-hardening"
+    EXPERIMENTS.pop("_toy-hardening", None)
+
+
+def _run(name, out, *extra):
+    return main(["run", name, "--out", str(out), "--quiet", *extra])
+
+
+def test_out_is_checked_before_computing(toy, tmp_path, capsys):
+    a_file = tmp_path / "file"
+    a_file.write_text("keep")
+    assert _run(toy, a_file) == 2
+    assert "not a folder" in capsys.readouterr().err
+    assert _run(toy, "/proc/nope") == 2
+    assert "cannot write there" in capsys.readouterr().err
+    traj_dir = tmp_path / "t"
+    (traj_dir / "trajectory.npz").mkdir(parents=True)
+    assert _run(toy, traj_dir, "--force") == 2
+    assert "trajectory.npz exists and is not a file" in capsys.readouterr().err
+    assert CALLS == []  # nothing was computed
+    assert a_file.read_text() == "keep"
+
+
+def test_non_empty_out_refused_unless_force(toy, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert _run(toy, out) == 0
+    old_events = sorted((out / "tb").glob("events.out.tfevents*"))
+    (out / "mine.txt").write_text("keep")
+    assert _run(toy, out, "--set", "t_end=2") == 2
+    assert "not empty" in capsys.readouterr().err and len(CALLS) == 1
+    assert json.loads((out / "metrics.json").read_text()) == {"x_end": 1.0}
+    assert _run(toy, out, "--set", "t_end=2", "--force") == 0
+    assert json.loads((out / "metrics.json").read_text()) == {"x_end": 2.0}
+    assert (out / "mine.txt").read_text() == "keep"
+    new_events = sorted((out / "tb").glob("events.out.tfevents*"))
+    assert len(new_events) == 1 and not set(new_events) & set(old_events)  # no mixed logs
+
+
+def test_write_failure_keeps_the_result_and_says_where(toy, tmp_path, monkeypatch, capsys):
+    out = tmp_path / "run"
+    real = exp_base.atomic_write_json
+
+    def full_disk(path, obj):
+        if str(path).startswith(str(out)):
+            raise OSError(28, "No space left on device")
+        return real(path, obj)
+
+    monkeypatch.setattr(exp_base, "atomic_write_json", full_disk)
+    from torchdnn.experiments.base import RunWriteError
+
+    with pytest.raises(RunWriteError, match="No space left on device") as info:
+        run_experiment(toy, out=out, progress=False)
+    saved = info.value.saved_to
+    assert saved is not None and str(saved) in str(info.value)
+    assert json.loads((saved / "metrics.json").read_text()) == {"x_end": 1.0}
+    assert np.load(saved / "trajectory.npz")["x"].shape == (11, 1)
+    assert (saved / "line.png").is_file()
+    assert _run(toy, tmp_path / "run2") == 1
+    err = capsys.readouterr().err
+    assert "the computed result was saved to" in err
+
+
+def test_documented_divergence_is_a_result(toy, tmp_path, capsys):
+    assert _run(toy, tmp_path / "a", "--set", "mode=diverge") == 0
+    assert "status: diverged" in capsys.readouterr().err
+    assert json.loads((tmp_path / "a" / "config.json").read_text())["status"] == "diverged"
+    assert _run(toy, tmp_path / "b", "--set", "mode=diverge", "--fail-on-divergence") == 1
+
+
+def test_delay_openloop_longer_horizon_exits_0_diverged(tmp_path, capsys):
+    """The issue's probe: `run delay-openloop --set t_end=5` (documented divergence)."""
+    assert _run("delay-openloop", tmp_path / "d", "--set", "t_end=5") == 0
+    assert "status: diverged" in capsys.readouterr().err
+    assert json.loads((tmp_path / "d" / "config.json").read_text())["status"] == "diverged"
+
+
+def test_ctrl_c_in_experiment_exits_130_without_empty_folder(toy, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert _run(toy, out, "--set", "mode=interrupt") == 130
+    assert "interrupted" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_default_out_dir_is_fresh(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    first = default_out_dir("x")
+    first.mkdir(parents=True)
+    second = default_out_dir("x")
+    assert second != first and not second.exists()
+
+
+# ------------------------------------------------------------------------------ umask
+
+def test_every_written_file_follows_the_umask(toy, tmp_path):
+    old = os.umask(0o027)
+    try:
+        atomic_write_json(tmp_path / "a.json", {"x": 1})
+        atomic_save_npz(tmp_path / "b.npz", {"x": np.zeros(2)})
+        _, out = run_experiment(toy, out=tmp_path / "run", progress=False)
+    finally:
+        os.umask(old)
+    # before: the atomic writer's mkstemp file kept its -rw------- mode
+    assert (tmp_path / "a.json").stat().st_mode & 0o777 == 0o640
+    assert (tmp_path / "b.npz").stat().st_mode & 0o777 == 0o640
+    files = [p for p in out.rglob("*") if p.is_file()]
+    assert len(files) >= 5
+    for p in files:
+        assert p.stat().st_mode & 0o777 == 0o640, p
+    for d in [out, *(p for p in out.rglob("*") if p.is_dir())]:
+        assert d.stat().st_mode & 0o777 == 0o750, d

@@ -1,0 +1,107 @@
+"""Bad inputs to ``simulate`` and to the loop wiring: a ``ValueError`` naming the parameter
+(issue 17: no silent wrong result, e.g. ``dt = inf`` used to return status ok)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from torchdnn.identifiers.dnn import DNNIdentifier
+from torchdnn.laws.riccati import RiccatiLaw
+from torchdnn.plants import Duffing, Lorenz
+from torchdnn.sim import ClosedLoop, Component, simulate
+from torchdnn.sim.signals import Constant
+
+INF, NAN = float("inf"), float("nan")
+
+
+def lorenz_loop() -> ClosedLoop:
+    return ClosedLoop({"plant": Lorenz()})
+
+
+@pytest.mark.parametrize(("kwargs", "match"), [
+    ({"dt": INF}, "dt"), ({"dt": NAN}, "dt"), ({"dt": -INF}, "dt"), ({"dt": "0.01"}, "dt"),
+    ({"dt": True}, "dt"), ({"dt": 0.0}, "dt"),
+    ({"t_span": (0, INF)}, r"t_span\[1\]"), ({"t_span": (NAN, 1)}, r"t_span\[0\]"),
+    ({"t_span": (0, 0.1, 0.2)}, "t_span"), ({"t_span": 1.0}, "t_span"),
+    ({"t_span": ("0", "1")}, r"t_span\[0\]"), ({"t_span": (1, 0)}, "t_span"),
+    ({"max_abs": NAN}, "max_abs"), ({"max_abs": INF}, "max_abs"), ({"max_abs": -1}, "max_abs"),
+    ({"rtol": NAN, "method": "dopri5"}, "rtol"), ({"atol": INF}, "atol"),
+    ({"rtol": -1e-6}, "rtol"), ({"rtol": 0.0, "atol": 0.0}, "rtol, atol"),
+    ({"batch": 0}, "batch"), ({"batch": -2}, "batch"), ({"batch": 1.5}, "batch"),
+    ({"batch": 2.0}, "batch"), ({"batch": True}, "batch"),
+    ({"dtype": torch.int64}, "dtype"), ({"dtype": "float64"}, "dtype"),
+    ({"device": "nope"}, "device"), ({"device": "cpu:x"}, "device"),
+    ({"record_every": 1.0}, "record_every"), ({"compile": "yes"}, "compile"),
+    ({"interpolation": "spline"}, "interpolation"), ({"method": 4}, "method"),
+    ({"overrides": {"plant.x": "abc"}}, "overrides"),
+    ({"overrides": {"plant.x": [1.0, NAN, 0.0]}}, "overrides"),
+    ({"x0": torch.ones(2, 3), "batch": 3}, "x0, batch"),
+    ({"x0": torch.full((1, 3), NAN)}, "x0"), ({"x0": "abc"}, "x0"),
+])
+def test_bad_argument_is_named(kwargs, match):
+    args = {"t_span": (0, 0.1), "dt": 0.01} | kwargs
+    with pytest.raises(ValueError, match=match):
+        simulate(lorenz_loop(), args.pop("t_span"), args.pop("dt"), **args)
+
+
+def test_infinite_step_is_not_a_result():
+    with pytest.raises(ValueError, match="dt"):
+        simulate(lorenz_loop(), (0, 0.1), float("inf"))
+
+
+def test_cuda_on_a_machine_without_it_is_named():
+    if torch.cuda.is_available():
+        pytest.skip("this machine has CUDA")
+    with pytest.raises(ValueError, match="device.*CUDA"):
+        simulate(lorenz_loop(), (0, 0.1), 0.01, device="cuda")
+
+
+def test_x0_sets_the_batch_and_matching_batch_is_accepted():
+    x0 = torch.tensor([[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]])
+    tr = simulate(lorenz_loop(), (0, 0.1), 0.01, x0=x0)
+    assert tr["plant.x"].shape == (11, 2, 3)
+    tr2 = simulate(lorenz_loop(), (0, 0.1), 0.01, x0=x0, batch=2)
+    assert torch.equal(tr2["plant.x"], tr["plant.x"])
+
+
+def test_numpy_and_tensor_numbers_are_accepted():
+    import numpy as np
+
+    tr = simulate(lorenz_loop(), (np.float64(0), torch.tensor(0.1, dtype=torch.float64)),
+                  np.float64(0.01),
+                  batch=np.int64(2))
+    assert tr["plant.x"].shape[1] == 2 and tr.status == "ok"
+
+
+def test_shape_mismatch_in_wiring_is_reported_at_build_time():
+    dnn = DNNIdentifier(3, 3, A=-8.0)
+    law = RiccatiLaw(dnn)
+    # a 2-vector (the Duffing state) wired to the law's 3-input x
+    with pytest.raises(ValueError, match=r"'law\.x'.*'duffing\.x'.*\(2,\).*\(3,\)|"
+                                         r"'duffing\.x'.*\(2,\).*'law\.x'.*\(3,\)"):
+        ClosedLoop({"duffing": Duffing(), "dnn": dnn, "law": law},
+                   {"dnn.W1": "law.W1", "law.x_hat": "dnn.x_hat", "law.x": "duffing.x"})
+
+
+def test_shape_mismatch_from_an_output_is_reported():
+    # a 2-channel constant into Lorenz's 3-input u
+    with pytest.raises(ValueError, match=r"c\.value.*\(2,\).*plant\.u.*\(3,\)"):
+        ClosedLoop({"plant": Lorenz(), "c": Constant([1.0, 2.0])}, {"plant.u": "c.value"})
+    ok = ClosedLoop({"plant": Lorenz(), "c": Constant([1.0, 2.0, 3.0])}, {"plant.u": "c.value"})
+    assert ok.signal_shape("c.value") == (3,)
+
+
+def test_undeclared_shapes_are_not_checked():
+    class Free(Component):
+        input_names = ("a",)
+
+        def __init__(self):
+            super().__init__()
+            self.state_shapes = {"z": (1,)}
+
+        def derivatives(self, t, state, inputs):
+            return {"z": inputs["a"][:, :1]}
+
+    loop = ClosedLoop({"plant": Lorenz(), "f": Free()}, {"f.a": "plant.x"})
+    assert simulate(loop, (0, 0.1), 0.01).status == "ok"

@@ -1,0 +1,525 @@
+"""Adaptive NN backstepping for strict-feedback systems with unknown delays (Ge, Hong & Lee
+2003, eqs. 4-41; ``backstepping.md``).
+
+Plant (Ge eq. 1, :class:`~torchdnn.plants.delay.StrictFeedbackDelayPlant`)
+``x_i' = g_i(xbar_i) x_{i+1} + f_i(xbar_i) + h_i(xbar_i(t - tau_i))``, ``x_n' = g_n u + ...``;
+``y = x1`` tracks ``y_d``. The controller knows only the bounds of A2.2-A2.5
+(:class:`DelayBounds`): the sign of ``g_i``, ``0 < g_i0 <= |g_i| <= gbar_i(xbar_i)``,
+``|h_i(xbar_i)| <= sum_j |x_j| rho_ij(xbar_i)`` and ``tau_i <= tau_max``.
+
+Step i (1-based, ``alpha_0 = y_d``, ``omega_0 = y_d'``, ``s_i = sign g_i``):
+
+* ``z_i = x_i - alpha_{i-1}``, practical switch ``p(z) = 1 if |z| >= c_z else 0`` (eq. 4);
+* NN input (eqs. 21, 33, 39; ``Z_i`` in R^{3i}):
+  ``Z_i = (xbar_i, xbar_{i-1}', alpha_{i-1}, d alpha_{i-1}/d x_1..x_{i-1}, omega_{i-1})``,
+  ``Z_1 = (x1, y_d, y_d')``;
+* ``U_i(x) = 1/2 sum_{j<=i} x_j^2 rho_ij^2(xbar_i)`` (eq. 9);
+* ``alpha_i = s_i p(z_i) / gbar_i(xbar_i) [-s_{i-1} gbar_{i-1} z_{i-1} - k_i z_i
+  - W_i^T S(Z_i) - U_i(x) / z_i]`` (eqs. 21, 33, 39; the coupling term is absent for
+  i = 1; ``alpha_n = u``);
+* weights (eqs. 29, 34, 40): ``W_i' = p(z_i) Gamma_i [S(Z_i) z_i - sigma_i (W_i - W_i0)]``;
+* gains (eqs. 26, 35, 41, derived below):
+  ``k_i = (1/eps_i0) [1 + int_0^1 gbar_i(xbar_{i-1}, th z_i + alpha_{i-1}) dth]
+  + c_Ui I_i(t) / z_i^2``, ``I_i(t) = int_{t - tau_max}^t U_i(x(s)) ds``,
+  ``c_Ui = 1/eps_i0`` (default, the paper's proof) or a given constant (1: the form
+  printed in ``backstepping.md``; both agree at eps_i0 = 1).
+
+**Derivation of the gain from eqs. 12-16 (the printed 26/35/41 are garbled).** With the
+weighting ``alpha_i = gbar_i`` the integral Lyapunov function (eqs. 7-8)
+``V_zi = int_0^{z_i} s gbar_i/|g_i|(xbar_{i-1}, s + alpha_{i-1}) ds`` satisfies
+``z_i^2/2 <= V_zi <= z_i^2/g_i0 int_0^1 th gbar_i(.., th z_i + alpha_{i-1}) dth``. By A2.4
+and Young's inequality its derivative carries the delayed term
+``|z_i| gbar_i/g_i0 sum_j |x_j(t - tau_i)| rho_ij <= z_i^2 (..)/2 + U_i(x(t - tau_i))``
+(eq. 14). The Lyapunov-Krasovskii functional ``V_Ui = int_{t-tau_i}^t U_i(x(s)) ds``
+(eq. 9) has ``V_Ui' = U_i(x(t)) - U_i(x(t - tau_i))`` (eq. 15): its second term cancels
+the unknown delayed term exactly, its first is the known ``U_i(x(t))``, cancelled by the
+``- U_i / z_i`` term of ``alpha_i`` (eq. 16; this is why the 1/z singularity and the
+practical switch appear). The closed loop then gives ``V_i' <= -k_i z_i^2 + ...`` and the
+exponential bound ``V_n' <= -C1 V_n + C2`` (eq. 42, 47) needs ``-c V_Ui`` on the right:
+since ``tau_i <= tau_max`` and ``U_i >= 0``,
+``V_Ui <= I_i(t) = int_{t - tau_max}^t U_i ds``, so the gain term ``c_Ui I_i / z_i^2``
+contributes ``-c_Ui I_i <= -c_Ui V_Ui`` (delay independent: only tau_max is used). The
+proof's line after eq. 26 (``- 1/eps_10 int ... ``) and ``C1 = min{g_i0/eps_i0, 1/eps_i0,
+...}`` fix ``c_Ui = 1/eps_i0``; the ``(1/eps_i0) int gbar_i`` term gives
+``-(g_i0/eps_i0) V_zi`` and ``1/eps_i0`` absorbs the ``z_i^2/2`` of Young's inequality
+(eq. 6; ``eps_i0 <= 2``, Remark 3.1).
+
+**The delay-window integral** is carried as one extra controller state per step,
+``I_i' = U_i(x(t)) - U_i(x(t - tau_max))`` with one history read of the plant state at the
+declared delay ``tau_max`` (input ``x_lag``) and ``I_i(0) = int_{-tau_max}^0 U_i(phi(s)) ds``
+from the plant's initial history (composite Simpson, 600 panels). A quadrature over point
+reads would need reads at every ``s in (0, tau_max]``: a declared delay range starting near
+0, which shrinks the simulator's chunks to ``tau_min / dt`` steps and costs many reads per
+stage; the state costs one read, and its RK4 error does not accumulate faster than the
+plant's. ``I_i`` is clamped at 0 in ``k_i`` (it is >= 0 exactly).
+
+**Partial derivatives by autograd.** ``alpha_i`` is built as a torch graph of the leaf
+tensors ``x`` (B, n), ``x_d = (y_d, ..., y_d^(n))`` (B, n+1), ``W_1..W_n`` and
+``I`` (B, n); ``torch.autograd.grad`` of ``alpha_i.sum()`` (samples are independent) gives
+the per-sample partials, with ``create_graph`` while a later ``alpha`` must be
+differentiated through them (steps i <= n-2). ``omega_i = sum_j d alpha_i/d x_dj x_dj'
++ sum_j d alpha_i/d W_j W_j' + sum_j d alpha_i/d I_j I_j'``. Choices beyond the paper:
+the last sum (``k_i(t)`` varies through ``I_i``, a known derivative the paper's omega
+leaves out); ``alpha_i`` also depends on the measured ``xbar_{i-1}'`` through ``Z_i``
+(i >= 2) and the term ``d alpha_i/d x' x''`` is left out, as in the paper (``x''`` is not
+available). ``xbar_{n-1}'`` is measured (A2.1): :class:`StateDerivativeSensor` stands for
+that sensor. The quadrature over ``th`` is Gauss-Legendre with ``quadrature`` nodes (8:
+exact for polynomial ``gbar`` of degree <= 15).
+
+Variants per sample (for comparisons in one batch): ``compensate`` (the delay-window
+term of ``k_i``; off = ``nocomp``) and ``use_nn`` (off: no ``W^T S`` and frozen weights).
+Design parameters (``gamma``, ``sigma``, ``eps0``, ``c_z``) are scalars, one value per
+step (n,), or per sample and step (B, n) for batched sweeps (Remark 3.2).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from torchdnn.identifiers.rbf import RBFNetwork, grid_centres
+from torchdnn.plants.delay import StrictFeedbackDelayPlant
+from torchdnn.sim.component import Component, Signals, StateDict
+from torchdnn.sim.loop import ClosedLoop
+from torchdnn.sim.signals import SignalGenerator
+
+#: ``fn(xbar_i (..., i)) -> (...)``
+Fn = Callable[[Tensor], Tensor]
+ParamLike = float | Sequence[float] | Tensor
+
+
+def _const_fn(value: float) -> Fn:
+    return lambda xb: torch.full_like(xb[..., 0], value)
+
+
+@dataclass
+class DelayBounds:
+    """What the controller knows about the plant (Ge A2.2, A2.4): per step i (0-based here)
+    ``sign[i]`` of ``g_i`` (+1 or -1), ``g0[i] > 0`` with ``g0 <= |g_i|``, the known bound
+    ``gbar[i](xbar_i (..., i+1)) -> (...)`` of ``|g_i|`` and ``rho[i][j]`` (j <= i) with
+    ``|h_i(xbar_i)| <= sum_j |x_j| rho_ij(xbar_i)`` (callables of ``xbar_i`` or constants).
+    """
+
+    gbar: Sequence[Fn | float]
+    g0: Sequence[float]
+    rho: Sequence[Sequence[Fn | float]]
+    sign: Sequence[int] | None = None
+
+    @classmethod
+    def from_plant(cls, plant: StrictFeedbackDelayPlant) -> DelayBounds:
+        """From a plant exposing ``bounds = {"g0", "rho"[, "sign"]}`` and ``gbar(i, xbar)``
+        (1-based i), as :class:`~torchdnn.plants.delay.GeExamplePlant` does."""
+        b = getattr(plant, "bounds", None)
+        if not isinstance(b, dict) or not hasattr(plant, "gbar"):
+            raise ValueError(f"plant {type(plant).__name__}: no `bounds`/`gbar` to read; "
+                             "give DelayBounds(gbar=, g0=, rho=, sign=) explicitly")
+        n = plant.n
+        gbar = [(lambda xb, _i=i + 1: plant.gbar(_i, xb)) for i in range(n)]
+        rho = [list(row)[:i + 1] for i, row in enumerate(b["rho"])]
+        return cls(gbar=gbar, g0=list(b["g0"]), rho=rho, sign=b.get("sign"))
+
+
+class SineReference(SignalGenerator):
+    """``y_d = sum_k a_k sin(w_k t + phi_k)`` and its derivatives up to ``order`` (A2.3):
+    ``value = (y_d, y_d', ..., y_d^(order))`` (1, order+1), exact
+    (``d^m/dt^m sin(w t + phi) = w^m sin(w t + phi + m pi/2)``). ``a``, ``w`` (rad/s),
+    ``phase`` (rad): K values each."""
+
+    def __init__(self, amplitude: Sequence[float], omega: Sequence[float],
+                 phase: Sequence[float] | float = 0.0, *, order: int):
+        super().__init__()
+        a = torch.as_tensor(amplitude, dtype=torch.float64).reshape(-1)
+        w = torch.as_tensor(omega, dtype=torch.float64).reshape(-1)
+        ph = torch.as_tensor(phase, dtype=torch.float64).reshape(-1).expand_as(a).clone()
+        if a.shape != w.shape:
+            raise ValueError(f"amplitude, omega: expected the same number of tones, got "
+                             f"{a.numel()} and {w.numel()}")
+        if not (isinstance(order, int) and order >= 0):
+            raise ValueError(f"order: expected an int >= 0, got {order!r}")
+        self.order = order
+        self.register_buffer("a", a)
+        self.register_buffer("w", w)
+        self.register_buffer("ph", ph)
+
+    def value(self, t: Tensor) -> Tensor:
+        m = torch.arange(self.order + 1, dtype=t.dtype, device=t.device)[:, None]
+        a, w, ph = self.a.to(t.dtype), self.w.to(t.dtype), self.ph.to(t.dtype)
+        return (a * w ** m * torch.sin(w * t + ph + m * (math.pi / 2))).sum(-1)
+
+
+class StateDerivativeSensor(Component):
+    """The measured ``xbar_{n-1}'`` of A2.1 (output ``dx`` (B, n-1)): the plant's own
+    vector field at the current and delayed states. It stands in for a physical sensor;
+    the controller never sees ``f``, ``g`` or ``h``. Rows < n do not depend on ``u``
+    (strict feedback), so it has no algebraic loop with the controller."""
+
+    output_names = ("dx",)
+
+    def __init__(self, plant: StrictFeedbackDelayPlant):
+        super().__init__()
+        if plant.n < 2:
+            raise ValueError("plant: a derivative sensor needs n >= 2 (n = 1 needs none)")
+        self.plant = plant
+        self.input_names = ("x", *plant.delay_inputs)
+        self.delays = dict(plant.delays)
+
+    def outputs(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
+        p = self.plant
+        x = inputs["x"]
+        x_tau = [inputs.delayed(i, tau) for i, tau in zip(p.delay_inputs, p.tau, strict=True)]
+        u = torch.zeros(x.shape[0], 1, dtype=x.dtype, device=x.device)
+        return {"dx": p.vector_field(t, x, u, x_tau)[:, :p.n - 1]}
+
+
+def _per_step(name: str, value: ParamLike, n: int, *, positive: bool = True,
+              upper: float | None = None) -> Tensor:
+    """A design parameter as a (Bp, n) float64 tensor (Bp = 1 or the batch)."""
+    v = torch.as_tensor(value, dtype=torch.float64)
+    if v.dim() == 0:
+        v = v.expand(1, n)
+    elif v.dim() == 1:
+        if v.shape[0] != n:
+            raise ValueError(f"{name}: expected a scalar, {n} values (one per step) or "
+                             f"(B, {n}), got shape {tuple(v.shape)}")
+        v = v[None]
+    elif v.dim() == 2 and v.shape[1] in (1, n):
+        v = v.expand(v.shape[0], n)
+    else:
+        raise ValueError(f"{name}: expected a scalar, ({n},) or (B, {n}), got shape "
+                         f"{tuple(v.shape)}")
+    if not bool(torch.isfinite(v).all()):
+        raise ValueError(f"{name}: expected finite values")
+    if positive and bool((v <= 0).any()):
+        raise ValueError(f"{name}: expected all > 0, got {v.flatten().tolist()[:8]}")
+    if upper is not None and bool((v > upper).any()):
+        raise ValueError(f"{name}: expected all <= {upper}, got {v.flatten().tolist()[:8]}")
+    return v.clone()
+
+
+def _mask(name: str, value: bool | Sequence[bool] | Tensor) -> Tensor:
+    v = torch.as_tensor(value)
+    if v.dim() > 1:
+        raise ValueError(f"{name}: expected a bool or one bool per sample (B,), got shape "
+                         f"{tuple(v.shape)}")
+    return v.reshape(-1).to(torch.float64)
+
+
+class AdaptiveBackstepping(Component):
+    """Ge, Hong & Lee adaptive NN backstepping controller of order n (module docstring).
+
+    ``plant``: the :class:`StrictFeedbackDelayPlant` (its order, declared history and, for
+    the construction checks only, its ``g``/``h``); ``bounds``: :class:`DelayBounds`
+    (default ``DelayBounds.from_plant(plant)``). ``tau_max`` (s): the known delay bound
+    (default ``plant.tau_max``; an error if below a plant delay, A2.5).
+    ``gamma`` (Gamma_i = gamma_i I), ``sigma`` > 0, ``eps0`` in (0, 2], ``c_z`` > 0: scalar,
+    (n,) or (B, n). ``W0``: scalar or (n,) (W_i0 = W0_i * ones). ``integral_gain``: c_Ui
+    (None: 1/eps_i0). ``compensate``, ``use_nn``: bool or (B,). Networks: ``per_dim``
+    centres per input (int or n ints) on ``[-box, box]`` (scalar or n), ``width`` (eta).
+    ``check_box``, ``check_points``: the assumptions A2.2/A2.4 are checked at
+    construction on that many random points of ``[-check_box, check_box]^n`` (a sampled
+    check, not a proof).
+
+    Inputs: ``x`` (plant state, (B, n)), ``xd`` (``y_d..y_d^(n)``, (B or 1, >= n+1)),
+    ``dx`` (measured ``xbar_{n-1}'``, (B, n-1), for n >= 2), ``x_lag`` (the plant state,
+    read at ``t - tau_max``). States ``W1..Wn`` (l_i,) and ``I`` (n,). Outputs ``u`` (B, 1),
+    ``z`` (B, n), ``alpha`` (B, n) (alpha_1..alpha_{n-1}, u), ``k`` (B, n), ``p`` (B, n).
+    """
+
+    output_names = ("u", "z", "alpha", "k", "p")
+
+    def __init__(self, plant: StrictFeedbackDelayPlant, bounds: DelayBounds | None = None, *,
+                 tau_max: float | None = None, gamma: ParamLike = 2.0,
+                 sigma: ParamLike = 0.2, eps0: ParamLike = 1.0, c_z: ParamLike = 0.02,
+                 W0: ParamLike = 0.0, integral_gain: ParamLike | None = None,
+                 compensate: bool | Sequence[bool] | Tensor = True,
+                 use_nn: bool | Sequence[bool] | Tensor = True,
+                 per_dim: int | Sequence[int] = 3, box: float | Sequence[float] = 1.0,
+                 width: float = 2.0, quadrature: int = 8, check_box: float = 2.0,
+                 check_points: int = 4096):
+        super().__init__()
+        if not isinstance(plant, StrictFeedbackDelayPlant):
+            raise TypeError(f"plant: expected a StrictFeedbackDelayPlant, got {type(plant)}")
+        n = plant.n
+        self.n = n
+        bounds = DelayBounds.from_plant(plant) if bounds is None else bounds
+        self.sign, self.g0, self.gbar, self.rho = self._check_bounds(plant, bounds, check_box,
+                                                                     check_points)
+        const = [[float(v) for v in row] for row in bounds.rho] \
+            if all(not callable(v) for row in bounds.rho for v in row) else None
+        self.rho2 = None if const is None else torch.tensor(
+            [row + [0.0] * (n - len(row)) for row in const], dtype=torch.float64) ** 2
+        tau_max = plant.tau_max if tau_max is None else float(tau_max)
+        if not (math.isfinite(tau_max) and tau_max > 0):
+            raise ValueError(f"tau_max = {tau_max}: expected a finite delay bound > 0 s")
+        if tau_max < max(plant.tau) * (1 - 1e-12):
+            raise ValueError(f"tau_max = {tau_max} s is below the plant delay "
+                             f"max(tau) = {max(plant.tau)} s (A2.5 needs tau_i <= tau_max)")
+        self.tau_max = tau_max
+        self.register_buffer("gamma", _per_step("gamma", gamma, n))
+        self.register_buffer("sigma", _per_step("sigma", sigma, n))
+        self.register_buffer("eps0", _per_step("eps0", eps0, n, upper=2.0))
+        self.register_buffer("c_z", _per_step("c_z", c_z, n))
+        self.register_buffer("W0", _per_step("W0", W0, n, positive=False))
+        cu = 1.0 / self.eps0 if integral_gain is None else \
+            _per_step("integral_gain", integral_gain, n)
+        self.register_buffer("c_u", cu.clone())
+        self.register_buffer("compensate", _mask("compensate", compensate))
+        self.register_buffer("use_nn", _mask("use_nn", use_nn))
+        per = [int(per_dim)] * n if isinstance(per_dim, int) else [int(v) for v in per_dim]
+        boxes = [float(box)] * n if isinstance(box, (int, float)) else [float(v) for v in box]
+        if len(per) != n or len(boxes) != n:
+            raise ValueError(f"per_dim, box: expected an int/float or {n} values each")
+        if not width > 0:
+            raise ValueError(f"width: expected > 0, got {width}")
+        self.nets = torch.nn.ModuleList([
+            RBFNetwork(grid_centres(-boxes[i], boxes[i], per[i], dim=3 * (i + 1)), width)
+            for i in range(n)])
+        if not (isinstance(quadrature, int) and quadrature >= 1):
+            raise ValueError(f"quadrature: expected an int >= 1, got {quadrature!r}")
+        nodes, weights = np.polynomial.legendre.leggauss(quadrature)
+        self.register_buffer("theta", torch.as_tensor((nodes + 1) / 2, dtype=torch.float64))
+        self.register_buffer("theta_w", torch.as_tensor(weights / 2, dtype=torch.float64))
+        self.state_shapes = {**{f"W{i + 1}": (self.nets[i].N,) for i in range(n)},
+                             "I": (n,)}
+        self.input_names = ("x", "xd", "dx", "x_lag") if n >= 2 else ("x", "xd", "x_lag")
+        self.feedthrough = tuple(self.input_names)
+        self.delays = {"x_lag": tau_max}
+        self._history = plant.initial_history
+        self.register_buffer("plant_x0", plant.x0.detach().clone())
+        self._cache: tuple | None = None
+
+    # ------------------------------------------------------------------ assumptions
+    @staticmethod
+    def _check_bounds(plant: StrictFeedbackDelayPlant, b: DelayBounds, box: float = 2.0,
+                      points: int = 4096):
+        n = plant.n
+        sign = [1] * n if b.sign is None else [int(s) for s in b.sign]
+        if len(sign) != n or any(s not in (1, -1) for s in sign):
+            raise ValueError(f"bounds.sign: expected {n} values, each +1 or -1, got {b.sign}")
+        g0 = [float(v) for v in b.g0]
+        if len(g0) != n or not all(math.isfinite(v) and v > 0 for v in g0):
+            raise ValueError(f"bounds.g0: expected {n} finite values > 0 (A2.2), got {b.g0}")
+        if len(b.gbar) != n:
+            raise ValueError(f"bounds.gbar: expected {n} functions, got {len(b.gbar)}")
+        gbar = [fn if callable(fn) else _const_fn(float(fn)) for fn in b.gbar]
+        if len(b.rho) != n:
+            raise ValueError(f"bounds.rho: expected {n} rows, got {len(b.rho)}")
+        rho = []
+        for i, row in enumerate(b.rho):
+            row = list(row)
+            if len(row) != i + 1:
+                raise ValueError(f"bounds.rho[{i}]: expected {i + 1} entries rho_i1..rho_ii, "
+                                 f"got {len(row)}")
+            rho.append([fn if callable(fn) else _const_fn(float(fn)) for fn in row])
+        gen = torch.Generator().manual_seed(0)
+        xs = (2 * torch.rand(points, n, generator=gen, dtype=torch.float64) - 1) * box
+        for i in range(n):
+            xb = xs[:, :i + 1]
+            g = plant.g_fns[i](xb) * torch.ones(points, dtype=torch.float64)
+            gb = gbar[i](xb)
+            sg = sign[i] * g
+            if bool((sg <= 0).any()):
+                k = int(torch.nonzero(sg <= 0)[0])
+                raise ValueError(
+                    f"bounds.sign[{i}] = {sign[i]:+d} is wrong: g_{i + 1}(x) = {float(g[k]):.4g}"
+                    f" at x = {xb[k].tolist()} (A2.2 needs a known, constant sign of g_i)")
+            if bool((sg < g0[i] * (1 - 1e-9)).any()):
+                raise ValueError(f"bounds.g0[{i}] = {g0[i]}: |g_{i + 1}| goes down to "
+                                 f"{float(sg.min()):.4g} < g0 on [-{box}, {box}]^{n} (A2.2)")
+            if bool((sg > gb * (1 + 1e-9)).any()):
+                k = int(torch.argmax(sg - gb))
+                raise ValueError(f"bounds.gbar[{i}]: |g_{i + 1}| = {float(sg[k]):.4g} > "
+                                 f"gbar = {float(gb[k]):.4g} at x = {xb[k].tolist()} (A2.2)")
+            h = plant.h_fns[i](xb).abs()
+            hb = sum(xb[:, j].abs() * rho[i][j](xb) for j in range(i + 1))
+            if bool((h > hb * (1 + 1e-9) + 1e-12).any()):
+                k = int(torch.argmax(h - hb))
+                raise ValueError(f"bounds.rho[{i}]: |h_{i + 1}| = {float(h[k]):.4g} > "
+                                 f"sum_j |x_j| rho_ij = {float(hb[k]):.4g} at x = "
+                                 f"{xb[k].tolist()} (A2.4)")
+        return sign, g0, gbar, rho
+
+    # ------------------------------------------------------------------ helpers
+    def U(self, x: Tensor) -> Tensor:
+        """``U_i(x) = 1/2 sum_{j<=i} x_j^2 rho_ij^2(xbar_i)`` (eq. 9), (..., n)."""
+        if self.rho2 is not None:  # constant rho: one product with the (n, n) matrix
+            return (0.5 * x ** 2) @ self.rho2.to(x.dtype).T
+        cols = []
+        for i in range(self.n):
+            xb = x[..., :i + 1]
+            cols.append(0.5 * sum(xb[..., j] ** 2 * self.rho[i][j](xb) ** 2
+                                  for j in range(i + 1)))
+        return torch.stack(cols, -1)
+
+    def initial_state(self, batch: int, dtype: torch.dtype, device: torch.device) -> StateDict:
+        st = {f"W{i + 1}": (self.W0[:, i:i + 1] * torch.ones(self.nets[i].N, dtype=dtype))
+              .to(dtype=dtype, device=device).expand(batch, -1).clone()
+              for i in range(self.n)}
+        st["I"] = self.initial_integral(batch, dtype, device)
+        return st
+
+    def initial_integral(self, batch: int, dtype: torch.dtype,
+                         device: torch.device) -> Tensor:
+        """``I_i(0) = int_{-tau_max}^0 U_i(phi(s)) ds`` (B, n), composite Simpson over the
+        plant's declared initial history (constant ``x0`` when it has none)."""
+        x0 = self.plant_x0.to(dtype=dtype, device=device)
+        if self._history is None or self._history(torch.zeros((), dtype=dtype)) is None:
+            phi = x0.reshape(-1, self.n).expand(batch, -1)
+            return (self.tau_max * self.U(phi)).clone()
+        panels = 600
+        s = torch.linspace(-self.tau_max, 0.0, 2 * panels + 1, dtype=dtype)
+        vals = torch.stack([torch.as_tensor(self._history(si), dtype=dtype, device=device)
+                            .reshape(-1, self.n).expand(batch, -1) for si in s])
+        w = torch.ones(2 * panels + 1, dtype=dtype, device=device)
+        w[1:-1:2], w[2:-1:2] = 4.0, 2.0
+        w = w * (self.tau_max / (6 * panels))
+        return (w[:, None, None] * self.U(vals)).sum(0)
+
+    # ------------------------------------------------------------------ the design
+    def design(self, x: Tensor, xd: Tensor, dx: Tensor | None, Ws: Sequence[Tensor],
+               I: Tensor, dI: Tensor) -> dict[str, Tensor | list[Tensor]]:
+        """All steps 1..n from the signals ``x`` (B, n), ``xd`` (B or 1, >= n+1), ``dx``
+        (B, n-1) or None (n = 1), the weights ``Ws`` [(B, l_i)], ``I`` and ``dI = I'``
+        (B, n). Returns ``z``, ``p``, ``k``, ``alpha`` (B, n), the weight derivatives
+        ``dW`` [(B, l_i)], the autograd partials ``dalpha_dx[i] = d alpha_{i+1} / d xbar_{i+1}``
+        [(B, i+1)] and ``omega`` (B, n-1) (module docstring), all detached."""
+        n, B = self.n, x.shape[0]
+        if xd.shape[-1] < n + 1:
+            raise ValueError(f"xd: expected y_d and its derivatives up to order n = {n} "
+                             f"({n + 1} columns, A2.3), got {xd.shape[-1]}")
+        for name in ("gamma", "sigma", "eps0", "c_z", "compensate", "use_nn"):
+            bp = getattr(self, name).shape[0]
+            if bp not in (1, B):
+                raise ValueError(f"{name}: given for {bp} samples, the batch has {B}")
+        dtype = x.dtype
+        if dx is None:
+            dx = torch.zeros(B, 0, dtype=dtype, device=x.device)
+        gamma, sigma = self.gamma.to(dtype), self.sigma.to(dtype)
+        eps0, c_z, W0, c_u = (self.eps0.to(dtype), self.c_z.to(dtype), self.W0.to(dtype),
+                              self.c_u.to(dtype))
+        comp, use_nn = self.compensate.to(dtype), self.use_nn.to(dtype)
+        th, thw = self.theta.to(dtype), self.theta_w.to(dtype)
+        grad_on = n >= 2
+        # the simulator may run under torch.inference_mode: step out of it (and of
+        # no_grad) and clone every input into an ordinary tensor the graph can save
+        with torch.inference_mode(False), torch.enable_grad():
+            dx = dx.clone()
+            x = x.detach().clone().requires_grad_(grad_on)
+            xd = xd.detach()[:, :n + 1].expand(B, -1).clone().requires_grad_(grad_on)
+            Ws = [w.detach().clone().requires_grad_(grad_on) for w in Ws]
+            I = I.detach().clone().requires_grad_(grad_on)
+            dI = dI.detach().clone()
+            xd_dot = xd[:, 1:]  # (B, n): the rates of y_d .. y_d^(n-1)
+            alpha_prev, omega_prev = xd[:, 0], xd[:, 1]
+            partials = x[:, :0]
+            coupling = torch.zeros_like(alpha_prev)
+            Uall = self.U(x)
+            Iplus = I.clamp_min(0) * (comp[:, None] * c_u)
+            zs, ps, ks, alphas, dWs, dadx, omegas = [], [], [], [], [], [], []
+            for i in range(n):
+                last = i == n - 1  # alpha_n = u is never differentiated: no graph
+                with torch.set_grad_enabled(not last):
+                    z = x[:, i] - alpha_prev
+                    p = (z.abs() >= c_z[:, i]).to(dtype)
+                    z_safe = torch.where(p > 0, z, torch.ones_like(z))
+                    Z = torch.cat([x[:, :i + 1], dx[:, :i], alpha_prev[:, None], partials,
+                                   omega_prev[:, None]], -1)
+                    S = self.nets[i].basis(Z)
+                    arg = torch.cat([x[:, None, :i].expand(B, th.shape[0], i),
+                                     (th * z[:, None] + alpha_prev[:, None])[..., None]], -1)
+                    gint = self.gbar[i](arg) @ thw
+                    k = (1 + gint) / eps0[:, i] + Iplus[:, i] / z_safe ** 2
+                    bracket = -coupling - k * z - Uall[:, i] / z_safe
+                    pn = p * use_nn
+                    if bool(use_nn.any()):
+                        bracket = bracket - (Ws[i] * S).sum(-1) * use_nn
+                    gbar_i = self.gbar[i](x[:, :i + 1])
+                    alpha = (self.sign[i] * p) * bracket / gbar_i
+                    dW = (pn[:, None] * gamma[:, i:i + 1]) * (
+                        S * z[:, None] - sigma[:, i:i + 1] * (Ws[i] - W0[:, i:i + 1]))
+                zs.append(z)
+                ps.append(p)
+                ks.append(k)
+                alphas.append(alpha)
+                dWs.append(dW)
+                if not last:
+                    create = i < n - 2
+                    leaves = [x, xd, *Ws[:i + 1], I]
+                    gs = torch.autograd.grad(alpha.sum(), leaves, create_graph=create,
+                                             allow_unused=True)
+                    gs = [torch.zeros_like(v) if g is None else g
+                          for g, v in zip(gs, leaves, strict=True)]
+                    gx, gxd, gW, gI = gs[0], gs[1], gs[2:-1], gs[-1]
+                    omega = (gxd[:, :n] * xd_dot).sum(-1) + (gI * dI).sum(-1)
+                    for gj, dWj in zip(gW, dWs, strict=False):
+                        omega = omega + (gj * dWj).sum(-1)
+                    partials = gx[:, :i + 1]
+                    dadx.append(partials.detach())
+                    omegas.append(omega.detach())
+                    if not create:  # the next step is the last one: values only
+                        partials, omega = partials.detach(), omega.detach()
+                    alpha_prev, omega_prev = alpha, omega
+                    coupling = self.sign[i] * gbar_i * z
+                    if not create:
+                        alpha_prev, coupling = alpha_prev.detach(), coupling.detach()
+        det = lambda v: torch.stack(v, -1).detach()  # noqa: E731
+        return {"z": det(zs), "p": det(ps), "k": det(ks), "alpha": det(alphas),
+                "dW": [d.detach() for d in dWs], "dalpha_dx": dadx,
+                "omega": torch.stack(omegas, -1) if omegas else x.new_zeros(B, 0).detach()}
+
+    def _evaluate(self, t: Tensor, state: StateDict, inputs: Signals):
+        """One design per right-hand-side call: ``outputs`` and ``derivatives`` of the same
+        call share it (the loop hands both the same ``t``, state dict and input tensors;
+        a new call has new ones, so identity is the key)."""
+        x = inputs["x"]
+        key = (t, state, x, state["I"])
+        c = self._cache
+        if c is not None and all(a is b for a, b in zip(c[0], key, strict=True)):
+            return c[1]
+        dI = self.U(x) - self.U(inputs.delayed("x_lag", self.tau_max))
+        out = self.design(x, inputs["xd"], inputs.get("dx"),
+                          [state[f"W{i + 1}"] for i in range(self.n)], state["I"], dI)
+        out["dI"] = dI
+        self._cache = (key, out)
+        return out
+
+    def outputs(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
+        d = self._evaluate(t, state, inputs)
+        return {"u": d["alpha"][:, -1:], "z": d["z"], "alpha": d["alpha"], "k": d["k"],
+                "p": d["p"]}
+
+    def derivatives(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
+        d = self._evaluate(t, state, inputs)
+        return {**{f"W{i + 1}": d["dW"][i] for i in range(self.n)}, "I": d["dI"]}
+
+    def extra_repr(self) -> str:
+        return (f"n={self.n}, tau_max={self.tau_max}, nodes={[net.N for net in self.nets]}, "
+                f"sign={self.sign}")
+
+
+def backstepping_loop(plant: StrictFeedbackDelayPlant, controller: AdaptiveBackstepping,
+                      reference: Component) -> ClosedLoop:
+    """Plant + reference (output ``value`` = y_d..y_d^(>=n)) + derivative sensor (n >= 2) +
+    controller, named ``plant``, ``ref``, ``sensor``, ``ctrl``. Simulate with
+    ``initial_history=plant.history_function("plant")``."""
+    n = plant.n
+    if controller.n != n:
+        raise ValueError(f"controller: built for order {controller.n}, the plant has n = {n}")
+    order = getattr(reference, "order", None)
+    if order is not None and order < n:
+        raise ValueError(f"reference: gives y_d derivatives up to order {order}, the "
+                         f"controller needs order n = {n} (A2.3)")
+    comps: dict[str, Component] = {"plant": plant, "ref": reference, "ctrl": controller}
+    wiring = {**plant.self_wiring("plant"), "plant.u": "ctrl.u", "ctrl.x": "plant.x",
+              "ctrl.xd": "ref.value", "ctrl.x_lag": "plant.x"}
+    if n >= 2:
+        sensor = StateDerivativeSensor(plant)
+        comps["sensor"] = sensor
+        wiring.update({"sensor.x": "plant.x", "ctrl.dx": "sensor.dx",
+                       **{f"sensor.{i}": "plant.x" for i in plant.delay_inputs}})
+    return ClosedLoop(comps, wiring)

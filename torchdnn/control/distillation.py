@@ -1,0 +1,155 @@
+"""Neuro identification and control of the distillation column (book 10.13-10.25), and
+the decentralised PI baseline it is compared with.
+
+Outputs ``y = (x_{15,5}, x_{1,1})``, inputs ``u = (R_L, R_V)`` (book 10.13).
+
+* Identifier (10.14): ``y_hat' = A y_hat + W1 sigma(y_hat) + W2 phi(y_hat) u`` -- the
+  library's :class:`~torchdnn.identifiers.DNNIdentifier` with ``input_mode="phi"``,
+  ``sigma = phi = 2 / (1 + exp(-2 y)) - 0.5`` (10.15 with the ch. 10 constants),
+  ``W2(0) = I``.
+* Learning law (10.20 context): ``W1' = -B D sigma(y_hat)^T``, ``W2' = -B D u^T``,
+  ``D = y_hat - y``, ``B = diag(b)`` -- :class:`ColumnLearningLaw`, the library's
+  :class:`~torchdnn.laws.RiccatiLaw` with ``P = B``, ``K1 = K2 = 1`` and the book's
+  regressor ``u`` (instead of ``phi(y_hat) u``) for ``W2``.
+* ``A``: the book gives only ``P = 0.84 I`` as the solution of (10.19) with
+  ``R = H_Lambda^{-1} = I`` and ``Q = e H + Q0 = 3 I + I``; for ``A = -a I`` that Riccati
+  equation reads ``p^2 - 2 a p + 4 = 0``, and ``a = 2.8`` gives ``p = 0.8404``. We take
+  ``A = -2.8 I`` (reconstructed; configurable).
+* Controller (10.25 + 6.9): ``u = u1 + u*``, ``u1 = [W2 phi(y_hat)]^+ (y*' - A y* -
+  W1 sigma(y_hat))`` (:class:`~torchdnn.control.DirectLinearization`) and
+  ``u* = -Rc^{-1} phi(y_hat)^T W2^T P_c D*``, ``D* = y - y*`` (:class:`ColumnLocalOptimal`),
+  ``Rc = 0.05 I``, ``P_c = 0.84 I``.
+* Baseline: :class:`DecentralisedPI`, the "LV" pairing (R_L -> top x_{1,1}, R_V -> bottom
+  x_{15,5}) with anti-windup-free PI (the inputs stay far from their limits in the
+  scenarios; a limit violation stops the plant with an error instead).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from torchdnn.identifiers.activations import Sigmoid
+from torchdnn.identifiers.dnn import DNNIdentifier
+from torchdnn.laws.riccati import RiccatiLaw
+from torchdnn.linalg.matrices import as_matrix
+from torchdnn.sim.component import Component, Signals, StateDict
+
+#: Book 10.15 with the ch. 10 constants: sigma(x) = 2 / (1 + e^{-2x}) - 0.5.
+BOOK_SIGMOID = {"a": 2.0, "b": 2.0, "c": 0.5}
+
+
+def column_identifier(y0, *, A: float = -2.8, W1=None, W2=None) -> DNNIdentifier:
+    """The DNN identifier 10.14 on the two column outputs (n = m = 2), ``W2(0) = I``.
+
+    ``y0`` (2,): initial ``y_hat`` (the measured outputs at t = 0)."""
+    return DNNIdentifier(2, 2, A=A, sigma=Sigmoid(**BOOK_SIGMOID), phi=Sigmoid(**BOOK_SIGMOID),
+                         input_mode="phi", W1=W1, W2=W2 if W2 is not None else torch.eye(2),
+                         x_hat0=y0)
+
+
+class ColumnLearningLaw(RiccatiLaw):
+    """Book ch. 10 law ``W1' = -B D sigma(y_hat)^T``, ``W2' = -B D u^T`` (``D = y_hat - y``).
+
+    ``gain``: ``B = diag(b)`` (2,) or scalar (1/s per unit error). ``regressor``:
+    ``"u"`` (the book's ``u^T``) or ``"phi_u"`` (the gradient form ``(phi(y_hat) u)^T`` of
+    :class:`RiccatiLaw`). Inputs ``x_hat`` (y_hat), ``x`` (the plant outputs y), ``u``.
+    """
+
+    def __init__(self, identifier: DNNIdentifier, *, gain=1.0, regressor: str = "u"):
+        if regressor not in ("u", "phi_u"):
+            raise ValueError(f"regressor: expected 'u' or 'phi_u', got {regressor!r}")
+        Bm = as_matrix("gain", gain, identifier.n)
+        if not bool((torch.diag(Bm) > 0).all()) or bool((Bm - torch.diag(torch.diag(Bm))).any()):
+            raise ValueError(f"gain: expected a positive scalar or diagonal, got {gain}")
+        super().__init__(identifier, K1=1.0, K2=1.0, P=Bm)
+        self.regressor = regressor
+
+    def derivatives(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
+        out = super().derivatives(t, state, inputs)
+        if self.regressor == "u":
+            D = inputs["x_hat"] - inputs["x"]
+            BD = D @ self.P.to(D.dtype).T
+            u = inputs["u"].expand(D.shape[0], -1)
+            out["W2"] = -BD.unsqueeze(-1) * u.unsqueeze(-2)
+        return out
+
+
+class ColumnLocalOptimal(Component):
+    """Local optimal part of the column controller (book 10.25):
+    ``u* = -Rc^{-1} phi(y_hat)^T W2^T P_c D*``, ``D* = y - y*``.
+
+    ``phi(y_hat) = diag(phi_j(y_hat_j))``, so ``phi^T W2^T = (W2 phi)^T = G^T``: the
+    tracking error is fed back through the transpose of the identified input gain.
+    Inputs ``x_hat`` (y_hat), ``W2``, ``y``, ``y_ref``; output ``u_star`` (2,).
+    """
+
+    input_names = ("x_hat", "W2", "y", "y_ref")
+    output_names = ("u_star",)
+
+    def __init__(self, identifier: DNNIdentifier, *, Rc=0.05, P_c=0.84):
+        super().__init__()
+        self.identifier = identifier
+        Rc_ = as_matrix("Rc", Rc, identifier.m)
+        if bool((torch.linalg.eigvalsh(0.5 * (Rc_ + Rc_.T)) <= 0).any()):
+            raise ValueError("Rc: expected symmetric positive definite")
+        self.register_buffer("Rc_inv", torch.linalg.inv(Rc_))
+        self.register_buffer("P_c", as_matrix("P_c", P_c, identifier.n))
+
+    def outputs(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
+        y_hat = inputs["x_hat"]
+        D = inputs["y"] - inputs["y_ref"]
+        W2 = inputs["W2"]
+        G = W2 * self.identifier.phi(y_hat).unsqueeze(-2)  # (B, 2, 2) = W2 diag(phi)
+        PD = D @ self.P_c.to(D.dtype).T
+        v = (G.transpose(-1, -2) @ PD.unsqueeze(-1)).squeeze(-1)
+        return {"u_star": -(v @ self.Rc_inv.to(D.dtype).T)}
+
+
+class InputSum(Component):
+    """``u = u1 + u_star`` (the column controller's two parts, book 6.8 / 10.25)."""
+
+    input_names = ("u1", "u_star")
+    output_names = ("u",)
+
+    def outputs(self, t, state, inputs):
+        return {"u": inputs["u1"] + inputs["u_star"]}
+
+
+class DecentralisedPI(Component):
+    """Two SISO PI loops (LV configuration): ``R_L`` on the top ``x_{1,1}``, ``R_V`` on the
+    bottom ``x_{15,5}``.
+
+    ``u = u0 + Kp e + Ki int e`` per loop, ``e = y* - y`` with the pairing
+    ``e_top = x11* - x11 -> R_L`` (more reflux purifies the top) and
+    ``e_bot = x155* - x155 -> R_V`` (more boil-up purifies the bottom). ``y`` is the column
+    output ``(x_{15,5}, x_{1,1})``, ``y_ref`` in the same order. ``u0`` (2,) the operating
+    point (R_L, R_V); ``Kp``, ``Ki`` (2,) ordered (R_L loop, R_V loop), mol/s per mole
+    fraction and per (mole fraction s). State ``integral`` (2,); output ``u``.
+    """
+
+    input_names = ("y", "y_ref")
+    output_names = ("u",)
+    state_shapes = {"integral": (2,)}
+    feedthrough = ("y", "y_ref")
+
+    def __init__(self, *, u0=(4.0, 3.5), Kp=(20.0, 20.0), Ki=(0.02, 0.02)):
+        super().__init__()
+        for name, v in (("Kp", Kp), ("Ki", Ki)):
+            t = torch.as_tensor(v, dtype=torch.float64)
+            if t.shape != (2,) or (t < 0).any():
+                raise ValueError(f"{name}: expected 2 non-negative gains, got {v}")
+            self.register_buffer(name, t)
+        self.register_buffer("u0", torch.as_tensor(u0, dtype=torch.float64).reshape(2))
+
+    def error(self, inputs: Signals) -> Tensor:
+        e = inputs["y_ref"] - inputs["y"]     # (x155, x11) order
+        return torch.stack([e[..., 1], e[..., 0]], -1)  # (top -> R_L, bottom -> R_V)
+
+    def outputs(self, t, state, inputs):
+        e = self.error(inputs)
+        d = e.dtype
+        return {"u": self.u0.to(d) + self.Kp.to(d) * e + self.Ki.to(d) * state["integral"]}
+
+    def derivatives(self, t, state, inputs):
+        return {"integral": self.error(inputs).expand_as(state["integral"])}

@@ -1,0 +1,307 @@
+"""Two-link robot manipulator (book ch. 8): PD + high-gain observer + RBF compensation
+(8.5.3), the high-gain observer's eps scaling (8.12, Theorem 8.1), DNN identification
+(8.5.1) and neuro control (8.5.2).
+
+Numerical choices shared by the arm experiments (all fixed-step RK4):
+
+* The book's PD gains Kd = diag(60, 80) N m s/rad make the arm's velocity loop fast: the
+  eigenvalues of ``M(q)^-1 Kd`` reach about 2300 1/s (``M22 = m2 a2^2 = 0.204 kg m^2``),
+  so RK4 needs ``dt < 2.785 / 2300 = 1.2e-3 s`` even without an observer. dt = 1e-3 s.
+* The book gives no observer gains K1, K2. With ``K1 = 2, K2 = 1`` (error poles
+  ``-1 / eps = -333 1/s`` at eps = 0.003) the PD loop closed through ``x2_hat`` is
+  unstable (bursts to 40 rad/s at t ~ 0.45 s in our runs): the observer is slower than
+  the velocity loop it feeds. ``K1 = 10, K2 = 25`` (a double pole at ``-5 / eps =
+  -1667 1/s``) is stable. The linearised closed loop (Jacobian of the whole loop at the
+  start) has poles down to about -3100 1/s: RK4 is unstable there at dt = 1e-3 s
+  (|R| = 1.55) and stable at dt = 5e-4 s, the default of ``robot-pd-observer-rbf``. Both
+  checks run before simulating: the observer's own modes by
+  :meth:`HighGainObserver.check_step` (raises :class:`StiffStepError`) and the loop's by
+  :func:`loop_step_factor` (raises as well when ``|R(dt lambda)| > 1``).
+* The reference starts at rest at the initial state, ``q_d = a (1 - cos w t)``: a jump of
+  the reference makes the high-gain loop kick (the peaking of high-gain observers).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from torchdnn.control.robot import (
+    KD_BOOK,
+    KP_BOOK,
+    ComputedTorque,
+    JointReference,
+    PDController,
+    RBFCompensator,
+    SampleSelect,
+    observer_eps_bound,
+)
+from torchdnn.experiments.base import ExperimentResult, RunContext, experiment
+from torchdnn.experiments.plotting import plot_signals
+from torchdnn.observers.high_gain import HighGainObserver
+from torchdnn.plants.arm import TwoLinkArm
+from torchdnn.sim import ClosedLoop, simulate
+
+PD_VARIANTS = ("pd", "pd_rbf", "pd_rbf_hgo", "computed_torque")
+
+
+def arm_reference(amplitude, frequency) -> JointReference:
+    """``q_d = a (1 - cos w t)`` per joint (rad): starts at rest at q = 0."""
+    return JointReference(amplitude, frequency, offset=amplitude, phase=-math.pi / 2)
+
+
+def pd_observer_rbf_loop(variants=PD_VARIANTS, *, eps: float = 0.003, K1=10.0, K2=25.0,
+                         Kp=KP_BOOK, Kd=KD_BOOK, Kw: float = 200.0, Kv: float = 5.0,
+                         width: float = 1.5, dead_zone: float = 0.01, d: float = 0.5,
+                         rbf_input: str = "state", ct_Kp: float = 100.0, ct_Kd: float = 20.0,
+                         ref_amplitude=(0.5, 0.4), ref_frequency=(1.0, 1.3),
+                         plant: TwoLinkArm | None = None) -> ClosedLoop:
+    """The four controllers of 8.5.3 as one batch (sample b runs ``variants[b]``):
+
+    * ``pd``: ``u = -Kp (q - q_d) - Kd (q' - q'_d)`` (measured velocity);
+    * ``pd_rbf``: + ``W Phi(V z)`` learned by 8.30 (measured velocity);
+    * ``pd_rbf_hgo``: velocity from the high-gain observer, 8.42 with the law 8.50;
+    * ``computed_torque``: the exact-model baseline.
+
+    Every sample carries the same blocks; :class:`SampleSelect` picks per sample the
+    velocity (``plant.x`` or ``hgo.x_hat``), whether ``tau_c`` is applied and which
+    controller drives the plant, so the variants share each simulator step.
+    """
+    variants = tuple(variants)
+    bad = set(variants) - set(PD_VARIANTS)
+    if bad:
+        raise ValueError(f"variants: unknown {sorted(bad)}; expected from {PD_VARIANTS}")
+    arm = plant if plant is not None else TwoLinkArm()
+    hgo_mask = [v == "pd_rbf_hgo" for v in variants]
+    comps = {
+        "plant": arm,
+        "ref": arm_reference(ref_amplitude, ref_frequency),
+        "hgo": HighGainObserver(2, K1=K1, K2=K2, eps=eps, y_index=(0, 1)),
+        "vel": SampleSelect(hgo_mask),
+        "eobs": SampleSelect(hgo_mask),
+        "rbf": RBFCompensator(2, N=10, Kw=Kw, Kv=Kv, width=width, dead_zone=dead_zone,
+                              rbf_input=rbf_input, velocity_free=True, inertia=arm.inertia,
+                              eps=eps, K1=K1, K2=K2, d=d),
+        "comp": SampleSelect([v in ("pd_rbf", "pd_rbf_hgo") for v in variants]),
+        "pd": PDController(2, Kp=Kp, Kd=Kd),
+        "ct": ComputedTorque(arm, Kp=ct_Kp, Kd=ct_Kd),
+        "ctl": SampleSelect([v == "computed_torque" for v in variants]),
+    }
+    wiring = {
+        "hgo.y": "plant.x", "vel.a": "hgo.x_hat", "vel.b": "plant.x", "eobs.a": "hgo.e",
+        "rbf.x": "plant.x", "rbf.v": "vel.value", "rbf.x_ref": "ref.x",
+        "rbf.e_obs": "eobs.value", "comp.a": "rbf.tau_c",
+        "pd.x": "plant.x", "pd.v": "vel.value", "pd.x_ref": "ref.x", "pd.tau_c": "comp.value",
+        "ct.x": "plant.x", "ct.v": "plant.x", "ct.x_ref": "ref.x", "ct.ddx_ref": "ref.ddx",
+        "ctl.a": "ct.u", "ctl.b": "pd.u", "plant.u": "ctl.value",
+    }
+    return ClosedLoop(comps, wiring)
+
+
+def _rms(v, sel) -> torch.Tensor:
+    """RMS over the selected times of (T, B, k) -> (B, k)."""
+    return v[sel].pow(2).mean(0).sqrt()
+
+
+def loop_step_factor(loop: ClosedLoop, dt: float, method: str, *, batch: int = 1,
+                     velocity: float = 0.01) -> tuple[float, float]:
+    """Linearised step check of a whole loop: eigenvalues ``lambda`` of the Jacobian of its
+    right-hand side at the initial state (joint velocities set to ``velocity`` rad/s so
+    that the sign friction is differentiable there), returns ``(max |R(dt lambda)|,
+    min Re lambda)``. Raises :class:`StiffStepError` when the factor exceeds 1 for a
+    stable linearisation (an unstable step, not an unstable loop)."""
+    from torchdnn.observers.high_gain import STABILITY_POLYNOMIALS, StiffStepError, \
+        stability_factor
+
+    if method not in STABILITY_POLYNOMIALS:
+        return 0.0, float("nan")
+    x0 = loop.initial_state(batch)
+    sl = next(s for s in loop.slots if s.signal == "plant.x")
+    x0[:, sl.start + 2:sl.start + 4] = velocity
+    t = torch.tensor(dt, dtype=torch.float64)
+    N = x0.shape[1]
+    J = torch.autograd.functional.jacobian(lambda x: loop.evaluate(t, x)[0], x0)
+    J = J.reshape(batch * N, batch * N)
+    ev = torch.linalg.eigvals(J)
+    factor = float(stability_factor(dt * ev, method).max())
+    if factor > 1 + 1e-9 and bool((ev.real < 0).all()):
+        raise StiffStepError(
+            f"dt = {dt:g} s with method {method!r}: the linearised loop has eigenvalues down "
+            f"to {float(ev.real.min()):.4g} 1/s and |R(dt lambda)| = {factor:.3g} > 1; "
+            "reduce dt (or the observer/PD gains)")
+    return factor, float(ev.real.min())
+
+
+def _check_fixed_step(observers, dt: float, method: str) -> dict[str, float]:
+    return {name: o.check_step(dt, method) for name, o in observers.items()}
+
+
+@experiment("robot-pd-observer-rbf",
+            help="book 8.5.3: PD vs PD + RBF compensation (measured velocity) vs PD + RBF + "
+                 "high-gain observer (eps = 0.003) vs computed torque, two-link arm",
+            defaults={"t_end": 6.0, "dt": 5e-4, "method": "rk4", "record_every": 20,
+                      "transient": 3.0, "eps": 0.003, "K1": 10.0, "K2": 25.0,
+                      "Kw": 200.0, "Kv": 5.0, "width": 1.5, "dead_zone": 0.01, "d": 0.5,
+                      "rbf_input": "state", "ref_amplitude": [0.5, 0.4],
+                      "ref_frequency": [1.0, 1.3]})
+def robot_pd_observer_rbf(cfg: dict, ctx: RunContext) -> ExperimentResult:
+    loop = pd_observer_rbf_loop(
+        PD_VARIANTS, eps=cfg["eps"], K1=cfg["K1"], K2=cfg["K2"], Kw=cfg["Kw"], Kv=cfg["Kv"],
+        width=cfg["width"], dead_zone=cfg["dead_zone"], d=cfg["d"], rbf_input=cfg["rbf_input"],
+        ref_amplitude=cfg["ref_amplitude"], ref_frequency=cfg["ref_frequency"])
+    factor = _check_fixed_step({"hgo": loop.blocks["hgo"]}, cfg["dt"], cfg["method"])["hgo"]
+    loop_factor, fastest = loop_step_factor(loop, cfg["dt"], cfg["method"],
+                                            batch=len(PD_VARIANTS))
+    tr = simulate(loop, (0.0, cfg["t_end"]), cfg["dt"], method=cfg["method"],
+                  batch=len(PD_VARIANTS), record_every=cfg["record_every"],
+                  progress=ctx.progress, dtype=ctx.dtype, device=ctx.device,
+                  on_divergence="return")
+    t = tr.t
+    x, xr = tr["plant.x"], tr["ref.x"].expand_as(tr["plant.x"])
+    u, x_hat = tr["ctl.value"], tr["hgo.x_hat"]
+    e = (x - xr)[..., :2]
+    sel = t >= cfg["transient"]
+    rms = _rms(e, sel)  # (B, 2)
+    metrics: dict[str, float] = {}
+    for b, name in enumerate(PD_VARIANTS):
+        metrics[f"{name}_rms_error_q1"] = float(rms[b, 0])
+        metrics[f"{name}_rms_error_q2"] = float(rms[b, 1])
+        metrics[f"{name}_rms_error"] = float(e[sel][:, b].pow(2).sum(-1).mean().sqrt())
+        metrics[f"{name}_max_error"] = float(e[sel][:, b].norm(dim=-1).max())
+        metrics[f"{name}_input_rms"] = float(u[sel][:, b].pow(2).sum(-1).mean().sqrt())
+        metrics[f"{name}_input_tv"] = float(u[:, b].diff(dim=0).abs().sum())
+    b_hgo = PD_VARIANTS.index("pd_rbf_hgo")
+    ve = (x_hat[..., 2:] - x[..., 2:])[sel][:, b_hgo]
+    metrics["pd_rbf_hgo_velocity_estimation_rms"] = float(ve.pow(2).sum(-1).mean().sqrt())
+    metrics["pd_rbf_hgo_dead_zone_active_fraction"] = float(tr["rbf.d"][sel][:, b_hgo].mean())
+    metrics["rbf_error_reduction"] = 1.0 - metrics["pd_rbf_rms_error"] / metrics["pd_rms_error"]
+    metrics["hgo_to_measured_error_ratio"] = (metrics["pd_rbf_hgo_rms_error"]
+                                              / metrics["pd_rbf_rms_error"])
+    metrics["hgo_step_stability_factor"] = factor
+    metrics["loop_step_stability_factor"] = loop_factor
+    metrics["loop_fastest_eigenvalue"] = fastest
+    metrics["eps_bound_book_865"] = observer_eps_bound(cfg["d"])
+    figures = {}
+    for j in range(2):
+        figures[f"positions_link{j + 1}"] = plot_signals(
+            t, {"reference": xr[:, 0, j], **{n: x[:, b, j] for b, n in enumerate(PD_VARIANTS)}},
+            ylabel=f"q{j + 1} [rad]", title=f"positions of link {j + 1} (book fig. 8.23-8.24)")
+        figures[f"errors_link{j + 1}"] = plot_signals(
+            t, {n: e[:, b, j] for b, n in enumerate(PD_VARIANTS)}, ylabel=f"q{j + 1} - q{j + 1}d "
+            "[rad]", title=f"tracking errors of link {j + 1} (book fig. 8.25-8.26)")
+    figures["observer"] = plot_signals(
+        t, {"q'": x[:, b_hgo, 2:], "q'_hat": x_hat[:, b_hgo, 2:]}, ylabel="[rad/s]",
+        title=f"high-gain observer, eps = {cfg['eps']:g} (book fig. 8.22)")
+    figures["rbf_weights"] = plot_signals(
+        t, {"W (pd_rbf_hgo)": tr["rbf.W"][:, b_hgo].reshape(len(t), -1)}, ylabel="W [N m]",
+        title="RBF output weights")
+    figures["inputs"] = plot_signals(t, {n: u[:, b] for b, n in enumerate(PD_VARIANTS)},
+                                     ylabel="tau [N m]", title="joint torques")
+    status = tr.status
+    return ExperimentResult(
+        trajectory={"t": t, "x": x, "u": u, "x_hat": x_hat, "x_ref": xr[:, 0],
+                    "q": x[..., :2], "qd": x[..., 2:], "qd_hat": x_hat[..., 2:],
+                    "q_ref": xr[:, 0, :2], "tau": u, "W": tr["rbf.W"], "V": tr["rbf.V"],
+                    "dead_zone": tr["rbf.d"]},
+        metrics=metrics, figures=figures, status=status, message=tr.message,
+        notes={
+            "batch": f"batch axis = variants {list(PD_VARIANTS)}",
+            "reference": "q_d = a (1 - cos w t), a = ref_amplitude rad, w = ref_frequency "
+                         "rad/s (book: unspecified smooth reference)",
+            "observer": f"x1_hat' = x2_hat + K1 e / eps, x2_hat' = K2 e / eps^2, eps = "
+                        f"{cfg['eps']}, K1 = {cfg['K1']} I, K2 = {cfg['K2']} I (book: no K "
+                        "values; K1 = 2, K2 = 1 is unstable in the loop, see module doc)",
+            "rbf": "N = 10 Gaussian nodes, Sobol centres in [-1.5, 1.5]^4, sigma = width, "
+                   "input z = (q, velocity) (book 8.5.3 W Phi(V x)), W(0) = 0.7, V(0) = 0.7 I; "
+                   "law W' = -d_t Kw xi Phi^T, V' = -d_t Kv D^T W^T xi z^T with xi = q'~ "
+                   "(8.30) or psi (8.50, known M); dead zone d_t = [|s| > dead_zone]",
+            "computed_torque": "exact model, Kp = 100, Kd = 20 (1/s^2, 1/s)",
+            "integration": f"RK4, dt = {cfg['dt']} s (the linearised loop's fastest pole "
+                           "~ -3100 1/s needs dt < ~9e-4 s; checked before the run)",
+        })
+
+
+@experiment("highgain-observer",
+            help="book 8.12 / Theorem 8.1: high-gain observers with eps = 0.012, 0.006, 0.003 "
+                 "on the two-link arm under PD control; steady estimation error per eps",
+            defaults={"t_end": 4.0, "dt": 1e-3, "method": "rk4", "record_every": 5,
+                      "transient": 1.0, "eps": [0.012, 0.006, 0.003], "K1": 2.0, "K2": 1.0,
+                      "feedback": "measured", "ref_amplitude": [0.5, 0.4],
+                      "ref_frequency": [1.0, 1.3]})
+def highgain_observer(cfg: dict, ctx: RunContext) -> ExperimentResult:
+    eps_list = [float(e) for e in cfg["eps"]]
+    if not eps_list:
+        raise ValueError("eps: expected at least one value")
+    if cfg["feedback"] not in ("measured", "observer"):
+        raise ValueError(f"feedback: expected 'measured' or 'observer', got {cfg['feedback']!r}")
+    arm = TwoLinkArm()
+    obs = {f"hgo{i}": HighGainObserver(2, K1=cfg["K1"], K2=cfg["K2"], eps=e, y_index=(0, 1))
+           for i, e in enumerate(eps_list)}
+    factors = _check_fixed_step(obs, cfg["dt"], cfg["method"])
+    comps = {"plant": arm, "ref": arm_reference(cfg["ref_amplitude"], cfg["ref_frequency"]),
+             "pd": PDController(2), **obs}
+    fb = "plant.x" if cfg["feedback"] == "measured" else \
+        f"hgo{min(range(len(eps_list)), key=lambda i: eps_list[i])}.x_hat"
+    wiring = {"pd.x": "plant.x", "pd.v": fb, "pd.x_ref": "ref.x", "plant.u": "pd.u",
+              **{f"{k}.y": "plant.x" for k in obs}}
+    tr = simulate(ClosedLoop(comps, wiring), (0.0, cfg["t_end"]), cfg["dt"],
+                  method=cfg["method"], record_every=cfg["record_every"],
+                  progress=ctx.progress, dtype=ctx.dtype, device=ctx.device,
+                  on_divergence="return")
+    t, x = tr.t, tr["plant.x"][:, 0]
+    sel = t >= cfg["transient"]
+    metrics: dict[str, float] = {}
+    vel_err, pos_err = {}, {}
+    for (k, o), e in zip(obs.items(), eps_list, strict=True):
+        xh = tr[f"{k}.x_hat"][:, 0]
+        ev, ep = xh[:, 2:] - x[:, 2:], xh[:, :2] - x[:, :2]
+        vel_err[e] = float(ev[sel].pow(2).sum(-1).mean().sqrt())
+        pos_err[e] = float(ep[sel].pow(2).sum(-1).mean().sqrt())
+        metrics[f"velocity_error_rms_eps{e:g}"] = vel_err[e]
+        metrics[f"position_error_rms_eps{e:g}"] = pos_err[e]
+        metrics[f"step_stability_factor_eps{e:g}"] = factors[k]
+        metrics[f"max_stable_dt_eps{e:g}"] = o.max_stable_step(cfg["method"])
+    order = sorted(eps_list, reverse=True)
+    for a, b in zip(order[:-1], order[1:], strict=True):
+        metrics[f"velocity_error_ratio_{a:g}_to_{b:g}"] = vel_err[a] / vel_err[b]
+        metrics[f"position_error_ratio_{a:g}_to_{b:g}"] = pos_err[a] / pos_err[b]
+    figures = {
+        "velocity_error": plot_signals(
+            t, {f"eps = {e:g}": (tr[f"{k}.x_hat"][:, 0, 2:] - x[:, 2:]).norm(dim=-1)
+                for k, e in zip(obs, eps_list, strict=True)},
+            ylabel="|q'_hat - q'| [rad/s]", logy=True,
+            title="velocity estimation error per eps (O(eps))"),
+        "position_error": plot_signals(
+            t, {f"eps = {e:g}": (tr[f"{k}.x_hat"][:, 0, :2] - x[:, :2]).norm(dim=-1)
+                for k, e in zip(obs, eps_list, strict=True)},
+            ylabel="|q_hat - q| [rad]", logy=True,
+            title="position estimation error per eps (O(eps^2))"),
+        "velocities": plot_signals(
+            t, {"q'": x[:, 2:], f"q'_hat eps={eps_list[-1]:g}": tr[f"hgo{len(obs) - 1}.x_hat"]
+                [:, 0, 2:]}, ylabel="[rad/s]", title="joint velocities and estimate"),
+    }
+    return ExperimentResult(
+        trajectory={"t": t, "x": x, "u": tr["pd.u"][:, 0], "x_ref": tr["ref.x"][:, 0],
+                    **{f"x_hat_eps{e:g}": tr[f"{k}.x_hat"][:, 0]
+                       for k, e in zip(obs, eps_list, strict=True)},
+                    "x_hat": tr[f"hgo{len(obs) - 1}.x_hat"][:, 0],
+                    **{f"V_eps{e:g}": tr[f"{k}.V"][:, 0]
+                       for k, e in zip(obs, eps_list, strict=True)}},
+        metrics=metrics, figures=figures, status=tr.status, message=tr.message,
+        notes={
+            "scaling": "quasi-steady error z = -eps^2 A^-1 B H: x1 - x1_hat = eps^2 K2^-1 H "
+                       "(O(eps^2), Theorem 8.1 bounds z) but x2 - x2_hat = eps K1 K2^-1 H "
+                       "(O(eps)): halving eps divides the velocity error by ~2 and the "
+                       "position error by ~4 (the issue's expected 3-5 holds for the "
+                       "position estimate only)",
+            "loop": f"PD (book Kp, Kd) with {cfg['feedback']} velocity; the observers run in "
+                    "parallel on the same trajectory (feedback=observer closes the loop "
+                    "through the smallest eps)",
+            "stiffness": "fixed-step RK4; each observer's step is checked against its error "
+                         "eigenvalues lambda(A)/eps (StiffStepError for a too-large dt)",
+            "K": f"K1 = {cfg['K1']} I, K2 = {cfg['K2']} I (double pole at -1/eps)",
+        })
+
+
+__all__ = ["pd_observer_rbf_loop", "arm_reference", "PD_VARIANTS"]

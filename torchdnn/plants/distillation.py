@@ -1,0 +1,485 @@
+"""Multicomponent nonideal distillation column (book ch. 10, eqs. 10.1-10.12, Table 1).
+
+``n = 15`` stages (1 = total condenser, ``n`` = reboiler), ``m = 5`` components, feed on
+stage ``f = 8``. The state is the liquid mole fractions ``x_ij`` (75 ODEs, book 10.1/10.8);
+everything else is algebraic and solved inside the right-hand side:
+
+* stage temperatures ``T_i`` from the bubble-point equation ``sum_j x_ij p_j(T_i) = P_i``
+  (10.6) by batched Newton, warm-started from the last solve (book: "the previous
+  temperature as the initial temperature"), to a relative residual below ``newton_tol``
+  (default 1e-10), else :class:`BubblePointError` naming stage, time and sample;
+* vapour fractions from Raoult's law (10.7), ``y_ij = x_ij p_j(T_i) / P_i``, evaluated as
+  ``x_ij p_j / sum_k x_ik p_k`` (equal at the bubble point; exact normalisation keeps
+  ``sum_j x_ij = 1`` invariant to rounding instead of to the Newton residual);
+* tray holdups ``M_i = CS g(x_i)`` (A9.2), ``g = sum_j x_ij rho_j / sum_j x_ij MW_j`` the
+  liquid molar density, ``CS`` the liquid volume on a tray;
+* internal flows ``Phi = (V_2, L_2, ..., V_{n-1}, L_{n-1})`` from the energy (10.9) and
+  holdup (10.10) balances, the pentadiagonal linear system ``A Phi = B`` (10.11-10.12),
+  solved per sample by batched LU (``torch.linalg.solve``).
+
+Condenser and reboiler holdups ``M_D``, ``M_B`` are constant, so ``D = V_2 - R_L`` and
+``B = L_{n-1} - R_V`` close their total balances. Inputs ``u = (R_L, R_V)`` (mol/s);
+disturbances ``feed = (L_f, V_f)`` (mol/s) and the feed composition ``z_feed`` (5,) as wired
+signals. Output ``y = (x_{15,5}, x_{1,1})``. A negative ``D``, ``B`` or internal flow stops the
+run with :class:`InfeasibleOperation` naming the balance and the time: nothing is clipped.
+
+Choices the book leaves open (documented in :meth:`DistillationColumn.notes`):
+
+* units: T in degrees Rankine (Table 1 T1 is the normal boiling point: VP1 = 14.7 psia),
+  P in psia, enthalpies in Btu/mol (``C*j = HCAP*_j MW_j``), flows in mol/s, holdups mol;
+* pressure linear from ``P_top`` on stage 1 to ``P_bottom`` on stage n;
+* liquid densities (not in Table 1) ``rho = (0.55, 0.62, 0.70, 0.75, 0.85)`` g/cm^3,
+  light to heavy hydrocarbon-like; ``CS`` = tray area (72 in diameter) x weir height
+  (0.75 in) = 50.0 l (the Francis crest over the weir neglected, as the book's
+  ``M_i = CS_i g(x_i)`` has no flow dependence);
+* ``M_D = M_B = 500`` mol;
+* feed: liquid ``L_f`` of composition ``z`` at its bubble point at ``P_f``, and vapour
+  ``V_f`` in equilibrium with it (``y_F = z p(T_F) / P_f``): a flashed two-phase feed;
+  default ``z = (0.25, 0.15, 0.15, 0.15, 0.30)`` (chosen so the book's set points of
+  section 10.4 satisfy the sharp-split mass balance ``z1/x11* + z5/x155* >= 1``);
+* energy balance 10.9 with the book's ``dh_i/dx_ij = T_i C3_j`` (T frozen over the step,
+  ``enthalpy="book"``) or the total derivative including ``dT_i/dx_ij`` of the bubble
+  point (``enthalpy="exact"``).
+
+Stiffness: a component that is dilute on a hot stage has a large K value (K_1 ~ 10^3 at
+the bottom), which gives modes ``-V K / M`` of order 1-10 1/s, while the compositions
+settle in thousands of seconds: the column is stiff (ratio ~10^5). Simulate it with
+``method="scipy_solver"`` (torchdiffeq's wrapper of scipy's LSODA, which switches to BDF
+on stiff stretches).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+from torchdnn.plants.base import Plant, register_plant
+from torchdnn.sim.component import Component, Signals, StateDict
+
+#: Table 1 of book ch. 10 (per component j = 1..5).
+MW = (30.0, 50.0, 90.0, 130.0, 300.0)
+HVAP = (100.0, 90.0, 70.0, 80.0, 80.0)          # Btu/lb at the normal boiling point
+HCAPV = (0.2, 0.4, 0.3, 0.3, 0.3)               # Btu/(lb R)
+HCAPL = (0.6, 0.6, 0.5, 0.4, 0.4)               # Btu/(lb R)
+VP1 = (14.7, 14.7, 14.7, 14.7, 14.7)            # psia at T1
+VP2 = (50.0, 500.0, 150.0, 150.0, 150.0)        # psia at T2
+T1 = (470.0, 550.0, 610.0, 670.0, 820.0)        # R (normal boiling points)
+T2 = (500.0, 660.0, 660.0, 760.0, 880.0)        # R
+#: Our choice (not in Table 1): liquid mass densities, g/cm^3.
+RHO = (0.55, 0.62, 0.70, 0.75, 0.85)
+IN_TO_DM = 0.254  # 1 inch in dm (1 dm^3 = 1 l)
+
+
+class BubblePointError(RuntimeError):
+    """Newton did not solve the bubble-point equation (10.6) to ``newton_tol``."""
+
+    def __init__(self, message: str, *, stage: int, time: float, sample: int):
+        super().__init__(message)
+        self.stage, self.time, self.sample = stage, time, sample
+
+
+class InfeasibleOperation(RuntimeError):
+    """A product or internal flow is not positive: the operating point has no solution
+    with the given reflux/boil-up (``balance`` names the equation, ``time`` in s)."""
+
+    def __init__(self, message: str, *, balance: str, time: float, sample: int, value: float):
+        super().__init__(message)
+        self.balance, self.time, self.sample, self.value = balance, time, sample, value
+
+
+def _t(values, dtype=torch.float64) -> Tensor:
+    return torch.as_tensor(values, dtype=dtype)
+
+
+@register_plant("distillation")
+class DistillationColumn(Plant):
+    """Multicomponent nonideal distillation column (book 10.1-10.12); see the module doc.
+
+    State ``x`` (75,) = ``x_ij`` stage-major (``x.view(B, 15, 5)``, stage 1 = condenser).
+    Inputs ``u`` (2,) = (R_L, R_V) mol/s, ``feed`` (2,) = (L_f, V_f) mol/s, ``z_feed`` (5,);
+    unwired inputs take the nominal values ``u_nominal``, ``feed_nominal``, ``z_nominal``.
+    Output ``y`` (2,) = (x_{15,5}, x_{1,1}).
+
+    ``enthalpy``: ``"book"`` (10.9 as printed, ``dh/dx_j = T C3_j``) or ``"exact"``.
+    ``x0``: (75,), (B, 75) or None (uniform start: every stage at ``z_nominal``).
+    """
+
+    m = 2
+    input_names = ("u", "feed", "z_feed")
+    output_names = ("y",)
+    feedthrough = ()
+
+    def __init__(self, x0=None, *, stages: int = 15, feed_stage: int = 8,
+                 P_top: float = 19.7, P_bottom: float = 21.2, weir_height: float = 0.75,
+                 column_diameter: float = 72.0, rho=RHO, M_D: float = 500.0,
+                 M_B: float = 500.0, u_nominal=(4.0, 3.5), feed_nominal=(2.0, 2.0),
+                 z_nominal=(0.25, 0.15, 0.15, 0.15, 0.30), enthalpy: str = "book",
+                 newton_tol: float = 1e-10, newton_max_iter: int = 50):
+        if stages < 4:
+            raise ValueError(f"stages: expected >= 4 (condenser, reboiler and 2 trays), got {stages}")
+        if not 2 <= feed_stage <= stages - 1:
+            raise ValueError(f"feed_stage: expected an internal stage in [2, {stages - 1}], "
+                             f"got {feed_stage}")
+        for name, v in (("P_top", P_top), ("P_bottom", P_bottom), ("weir_height", weir_height),
+                        ("column_diameter", column_diameter), ("M_D", M_D), ("M_B", M_B),
+                        ("newton_tol", newton_tol)):
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name}: expected a finite positive number, got {v}")
+        if enthalpy not in ("book", "exact"):
+            raise ValueError(f"enthalpy: expected 'book' or 'exact', got {enthalpy!r}")
+        self.stages, self.nc, self.feed_stage = int(stages), 5, int(feed_stage)
+        self.n = self.stages * self.nc
+        z = _t(z_nominal)
+        if z.shape != (5,) or (z < 0).any() or abs(float(z.sum()) - 1) > 1e-12:
+            raise ValueError(f"z_nominal: expected 5 fractions >= 0 summing to 1, got {z_nominal}")
+        if x0 is None:
+            x0 = z.repeat(self.stages)
+        super().__init__(x0)
+        self.enthalpy, self.newton_tol, self.newton_max_iter = enthalpy, newton_tol, newton_max_iter
+        self.M_D, self.M_B = float(M_D), float(M_B)
+        self.P_top, self.P_bottom = float(P_top), float(P_bottom)
+        self.weir_height, self.column_diameter = float(weir_height), float(column_diameter)
+        mw, t1, t2 = _t(MW), _t(T1), _t(T2)
+        Bc = torch.log(_t(VP2) / _t(VP1)) / (1 / t2 - 1 / t1)  # ln VP = A + B / T
+        Ac = torch.log(_t(VP1)) - Bc / t1
+        C2, C3 = _t(HCAPV) * mw, _t(HCAPL) * mw
+        C1 = (C3 - C2) * t1 + _t(HVAP) * mw
+        rho_t = _t(rho)
+        if rho_t.shape != (5,) or (rho_t <= 0).any():
+            raise ValueError(f"rho: expected 5 positive densities (g/cm^3), got {rho}")
+        P = P_top + (P_bottom - P_top) * torch.arange(self.stages, dtype=torch.float64) \
+            / (self.stages - 1)
+        for name, val in (("A_vp", Ac), ("B_vp", Bc), ("C1", C1), ("C2", C2), ("C3", C3),
+                          ("MW", mw), ("rho_molar", rho_t * 1000.0), ("P", P),
+                          ("u_nominal", _t(u_nominal)), ("feed_nominal", _t(feed_nominal)),
+                          ("z_nominal", z)):
+            self.register_buffer(name, val)
+        # tray liquid volume (l): area x weir height, inches -> dm
+        self.CS = math.pi * (column_diameter * IN_TO_DM / 2) ** 2 * weir_height * IN_TO_DM
+        self._index = self._band_index()
+        self._s_warm: Tensor | None = None
+        self._t_fail = math.nan
+
+    # ------------------------------------------------------------------ layout
+    def _band_index(self) -> tuple[Tensor, Tensor]:
+        """(row, col) of the nonzeros of A (10.12), in the order ``_band_values`` fills."""
+        ni = self.stages - 2
+        rows, cols = [], []
+        for r in range(ni):  # internal stage r + 2; unknowns V at 2r, L at 2r + 1
+            E, H = 2 * r, 2 * r + 1
+            if r > 0:
+                rows += [E, H]
+                cols += [2 * r - 1, 2 * r - 1]        # a_i, d_i on L_{i-1}
+            rows += [E, H, H]
+            cols += [2 * r, 2 * r, 2 * r + 1]         # -c_i, -f_i on V_i; 1 on L_i
+            if r < ni - 1:
+                rows += [E, H]
+                cols += [2 * r + 2, 2 * r + 2]        # b_i, e_i on V_{i+1}
+        return torch.tensor(rows), torch.tensor(cols)
+
+    # ------------------------------------------------------------------ Plant API
+    def has_default_input(self, name: str) -> bool:
+        return name in ("u", "feed", "z_feed")
+
+    def default_input(self, name, batch, dtype, device) -> Tensor:
+        v = {"u": self.u_nominal, "feed": self.feed_nominal, "z_feed": self.z_nominal}[name]
+        return v.to(dtype=dtype, device=device).expand(batch, -1)
+
+    def measure(self, x: Tensor) -> Tensor:
+        """``y = (x_{n,5}, x_{1,1})`` (B, 2): heavy key at the bottom, light key at the top."""
+        return torch.stack([x[..., self.n - 1], x[..., 0]], -1)
+
+    def derivatives(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
+        x = state["x"]
+        u, feed, z = (_batch(inputs[k], x.shape[0], k, s)
+                      for k, s in (("u", 2), ("feed", 2), ("z_feed", 5)))
+        return {"x": self.solve(t, x, u, feed, z)["dx"]}
+
+    def equations(self, t: Tensor, x: Tensor, u: Tensor) -> Tensor:
+        b = x.shape[0]
+        feed = self.feed_nominal.to(x).expand(b, -1)
+        z = self.z_nominal.to(x).expand(b, -1)
+        return self.solve(t, x, u, feed, z)["dx"]
+
+    # ------------------------------------------------------------------ algebra
+    def bubble_point(self, X: Tensor, P: Tensor, t: Tensor | float = math.nan,
+                     s0: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor]:
+        """Batched Newton on ``G(s) = ln sum_j x_j exp(A_j + B_j s) - ln P = 0``, ``s = 1/T``
+        (book 10.6). ``G`` is a log-sum-exp of lines in ``s``: convex and decreasing, so
+        Newton converges from any start. ``X`` (B, K, 5), ``P`` (K,) psia; ``s0`` (B, K)
+        warm start (default: the composition-weighted mean of the pure boiling points).
+
+        Returns ``T`` (B, K) R, ``w = x_j p_j(T)`` (B, K, 5) psia and the relative
+        residual ``sum_j x_j p_j / P - 1`` (B, K). Raises :class:`BubblePointError`."""
+        A, B = self.A_vp.to(X), self.B_vp.to(X)
+        lnP = torch.log(P.to(X))
+        if s0 is None:
+            Tb = B / (lnP.unsqueeze(-1) - A)  # pure-component boiling points at P
+            s = 1.0 / (X.clamp_min(0) * Tb).sum(-1)
+        else:
+            s = s0
+        for it in range(self.newton_max_iter + 1):
+            w = X * torch.exp(A + B * s.unsqueeze(-1))
+            S = w.sum(-1)
+            if not bool((S > 0).all()):
+                self._bubble_error(S <= 0, t, "sum_j x_ij p_j <= 0 (negative fractions)")
+            G = torch.log(S) - lnP
+            if float(G.abs().max()) <= 0.1 * self.newton_tol:
+                break
+            if it == self.newton_max_iter:
+                self._bubble_error(G.abs() > 0.1 * self.newton_tol, t,
+                                   f"no convergence in {it} Newton steps, |ln residual| = "
+                                   f"{float(G.abs().max()):.3g}")
+            s = s - G * S / (w * B).sum(-1)
+        resid = torch.expm1(G)
+        if not float(resid.abs().max()) < self.newton_tol:
+            self._bubble_error(resid.abs() >= self.newton_tol, t, "residual above newton_tol")
+        return 1.0 / s, w, resid
+
+    def _bubble_error(self, bad: Tensor, t, why: str):
+        sample, k = (int(v) for v in torch.nonzero(bad)[0])
+        stage = "feed" if k >= self.stages else k + 1
+        raise BubblePointError(
+            f"bubble point (book 10.6) failed on stage {stage} of sample {sample} at "
+            f"t = {float(t):.6g} s: {why}", stage=k + 1, time=float(t), sample=sample)
+
+    def solve(self, t: Tensor | float, x: Tensor, u: Tensor, feed: Tensor, z: Tensor,
+              check: bool = True) -> dict[str, Tensor]:
+        """All algebraic quantities and ``dx`` at state ``x`` (B, 75).
+
+        Returns ``dx`` (B, 75), ``T`` (B, n) R, ``y_vap`` (B, n, 5), ``L``, ``V``, ``M``
+        (B, n) (``L_1 = R_L``, ``L_n = B``; ``V_1 = 0``, ``V_n = R_V``; ``M_1 = M_D``,
+        ``M_n = M_B``), ``D``, ``B`` (B,), ``y_feed`` (B, 5), ``T_feed`` (B,),
+        ``bubble_residual`` (B, n + 1) (the last column is the feed)."""
+        n, f = self.stages, self.feed_stage - 1
+        b = x.shape[0]
+        X = x.reshape(b, n, 5)
+        RL, RV = u[:, 0], u[:, 1]
+        FL, FV = feed[:, 0], feed[:, 1]
+        if check:
+            self._check_inputs(t, RL, RV, FL, FV)
+        Xall = torch.cat([X, z.unsqueeze(1)], 1)
+        Pall = torch.cat([self.P, self.P[f:f + 1]]).to(x)
+        s0 = self._s_warm if (self._s_warm is not None and self._s_warm.shape == (b, n + 1)
+                              and self._s_warm.dtype == x.dtype) else None
+        Tall, W, resid = self.bubble_point(Xall, Pall, t, s0)
+        self._s_warm = (1.0 / Tall).detach()
+        Yall = W / W.sum(-1, keepdim=True)  # Raoult 10.7, normalised (= x p / P at the bubble point)
+        T, Y, TF, YF = Tall[:, :n], Yall[:, :n], Tall[:, n], Yall[:, n]
+        C1, C2, C3 = self.C1.to(x), self.C2.to(x), self.C3.to(x)
+        cL = (X * C3).sum(-1)
+        h = T * cL                                      # 10.4
+        H = (Y * (C1 + C2 * T.unsqueeze(-1))).sum(-1)
+        hF = TF * (z * C3).sum(-1)
+        HF = (YF * (C1 + C2 * TF.unsqueeze(-1))).sum(-1)
+        gE = T.unsqueeze(-1) * C3                       # dh_i/dx_ij (book: T frozen)
+        if self.enthalpy == "exact":
+            Bv = self.B_vp.to(x)
+            pp = torch.exp(self.A_vp.to(x) + Bv / T.unsqueeze(-1))  # p_j(T_i)
+            dT = pp * (T**2).unsqueeze(-1) / (W[:, :n] * Bv).sum(-1, keepdim=True)
+            gE = gE + cL.unsqueeze(-1) * dT
+        rho, mw = self.rho_molar.to(x), self.MW.to(x)
+        num, den = (X * rho).sum(-1), (X * mw).sum(-1)
+        gdens = num / den                               # molar density (mol/l), A9.2
+        gM = (rho * den.unsqueeze(-1) - mw * num.unsqueeze(-1)) / (den**2).unsqueeze(-1)
+        gM = gM / gdens.unsqueeze(-1)                   # (dg/dx_j) / g = CS (dg/dx_j) / M
+
+        k = slice(1, n - 1)                             # internal stages 2..n-1
+        Xk, Xu, Yk, Yd = X[:, k], X[:, 0:n - 2], Y[:, k], Y[:, 2:n]
+        hk, hu, Hk, Hd = h[:, k], h[:, 0:n - 2], H[:, k], H[:, 2:n]
+        gEk, gMk = gE[:, k], gM[:, k]
+        a = (gEk * (Xu - Xk)).sum(-1) - (hu - hk)       # 10.9 / 10.11
+        bb = (gEk * (Yd - Xk)).sum(-1) - (Hd - hk)
+        c = (gEk * (Yk - Xk)).sum(-1) - (Hk - hk)
+        d = (gMk * (Xu - Xk)).sum(-1) - 1.0             # 10.10 / 10.11
+        e = (gMk * (Yd - Xk)).sum(-1) - 1.0
+        ff = (gMk * (Yk - Xk)).sum(-1) - 1.0
+        ni = n - 2
+        vals = [a[:, 1:], d[:, 1:], -c, -ff, torch.ones_like(c), bb[:, :-1], e[:, :-1]]
+        Amat = self._assemble(vals, b, ni, x)
+        rhs = torch.zeros(b, ni, 2, dtype=x.dtype, device=x.device)
+        rhs[:, 0, 0] -= a[:, 0] * RL
+        rhs[:, 0, 1] -= d[:, 0] * RL
+        rhs[:, -1, 0] -= bb[:, -1] * RV
+        rhs[:, -1, 1] -= e[:, -1] * RV
+        xf, gEf, gMf, hf = X[:, f], gE[:, f], gM[:, f], h[:, f]
+        eL = (gEf * (z - xf)).sum(-1) - (hF - hf)
+        eV = (gEf * (YF - xf)).sum(-1) - (HF - hf)
+        mL = (gMf * (z - xf)).sum(-1) - 1.0
+        mV = (gMf * (YF - xf)).sum(-1) - 1.0
+        rhs[:, f - 1, 0] -= FL * eL + FV * eV
+        rhs[:, f - 1, 1] -= FL * mL + FV * mV
+        phi, info = torch.linalg.solve_ex(Amat, rhs.reshape(b, 2 * ni))
+        if check and bool((info != 0).any()):
+            sample = int(torch.nonzero(info)[0])
+            raise InfeasibleOperation(
+                f"flow system A Phi = B (book 10.12) is singular at t = {float(t):.6g} s in "
+                f"sample {sample}", balance="10.12", time=float(t), sample=sample,
+                value=math.nan)
+        Vi, Li = phi[:, 0::2], phi[:, 1::2]
+        D = Vi[:, 0] - RL
+        Bf = Li[:, -1] - RV
+        if check:
+            self._check_flows(t, Vi, Li, D, Bf)
+        zero = torch.zeros_like(RL)
+        L = torch.cat([RL[:, None], Li, Bf[:, None]], 1)
+        V = torch.cat([zero[:, None], Vi, RV[:, None]], 1)
+        Mk = self.CS * gdens[:, k]
+        M = torch.cat([torch.full_like(RL, self.M_D)[:, None], Mk,
+                       torch.full_like(RL, self.M_B)[:, None]], 1)
+        dX = torch.empty_like(X)
+        dX[:, 0] = Vi[:, :1] * (Y[:, 1] - X[:, 0]) / self.M_D
+        Lup = L[:, 0:n - 2].unsqueeze(-1)
+        Vdn = V[:, 2:n].unsqueeze(-1)
+        Vk = Vi.unsqueeze(-1)
+        inner = Lup * (Xu - Xk) + Vdn * (Yd - Xk) - Vk * (Yk - Xk)
+        inner[:, f - 1] += FL[:, None] * (z - xf) + FV[:, None] * (YF - xf)
+        dX[:, k] = inner / Mk.unsqueeze(-1)
+        dX[:, n - 1] = (Li[:, -1:] * (X[:, n - 2] - X[:, n - 1])
+                        - RV[:, None] * (Y[:, n - 1] - X[:, n - 1])) / self.M_B
+        return {"dx": dX.reshape(b, self.n), "T": T, "y_vap": Y, "L": L, "V": V, "M": M,
+                "D": D, "B": Bf, "y_feed": YF, "T_feed": TF, "bubble_residual": resid}
+
+    def _assemble(self, vals: list[Tensor], b: int, ni: int, x: Tensor) -> Tensor:
+        """Pentadiagonal ``A`` (B, 2 ni, 2 ni) of 10.12 from the coefficient rows
+        ``[a_{3..}, d_{3..}, -c, -f, 1, b_{..n-2}, e_{..n-2}]`` (one gather, one scatter)."""
+        rows, cols = self._index
+        flat = torch.cat(vals, -1)
+        gather = self._gather_index(ni).to(x.device)
+        A = torch.zeros(b, 2 * ni, 2 * ni, dtype=x.dtype, device=x.device)
+        A[:, rows.to(x.device), cols.to(x.device)] = flat[:, gather]
+        return A
+
+    def _gather_index(self, ni: int) -> Tensor:
+        """Positions in ``cat(vals)`` of the nonzeros in the order of :meth:`_band_index`."""
+        if getattr(self, "_gather", None) is None:
+            off = {"a": 0, "d": ni - 1, "c": 2 * (ni - 1), "f": 3 * ni - 2, "1": 4 * ni - 2,
+                   "b": 5 * ni - 2, "e": 6 * ni - 3}
+            idx = []
+            for r in range(ni):
+                if r > 0:
+                    idx += [off["a"] + r - 1, off["d"] + r - 1]
+                idx += [off["c"] + r, off["f"] + r, off["1"] + r]
+                if r < ni - 1:
+                    idx += [off["b"] + r, off["e"] + r]
+            self._gather = torch.tensor(idx)
+        return self._gather
+
+    def _check_inputs(self, t, RL, RV, FL, FV) -> None:
+        for name, v, strict in (("R_L (reflux, u[0])", RL, True), ("R_V (boil-up, u[1])", RV, True),
+                                ("L_f (liquid feed)", FL, False), ("V_f (vapour feed)", FV, False)):
+            bad = ~(v > 0) if strict else ~(v >= 0)
+            if bool(bad.any()):
+                sample = int(torch.nonzero(bad)[0])
+                raise InfeasibleOperation(
+                    f"{name} = {float(v[sample]):.6g} mol/s is not "
+                    f"{'positive' if strict else 'non-negative'} at t = {float(t):.6g} s in "
+                    f"sample {sample}", balance=name.split()[0], time=float(t), sample=sample,
+                    value=float(v[sample]))
+
+    def _check_flows(self, t, Vi, Li, D, Bf) -> None:
+        checks = [(D, "distillate D = V_2 - R_L (total balance of the condenser)", "D"),
+                  (Bf, "bottoms B = L_{n-1} - R_V (total balance of the reboiler)", "B")]
+        for v, what, short in checks:
+            bad = ~(v > 0)
+            if bool(bad.any()):
+                s = int(torch.nonzero(bad)[0])
+                raise InfeasibleOperation(
+                    f"infeasible operation at t = {float(t):.6g} s, sample {s}: {what} = "
+                    f"{float(v[s]):.6g} mol/s <= 0 (in the ideal case D, B > 0 needs "
+                    "R_L + L_f > R_V > R_L - V_f)", balance=short, time=float(t), sample=s,
+                    value=float(v[s]))
+        for v, what in ((Vi, "V"), (Li, "L")):
+            bad = ~(v > 0)
+            if bool(bad.any()):
+                s, r = (int(i) for i in torch.nonzero(bad)[0])
+                eq = "energy balance 10.9" if what == "V" else "holdup balance 10.10"
+                raise InfeasibleOperation(
+                    f"infeasible operation at t = {float(t):.6g} s, sample {s}: {what}_{r + 2} "
+                    f"= {float(v[s, r]):.6g} mol/s <= 0 (flows from the {eq} of stage "
+                    f"{r + 2}, system 10.12)", balance=f"{what}_{r + 2}", time=float(t),
+                    sample=s, value=float(v[s, r]))
+
+    def inventory(self, x: Tensor, M: Tensor) -> Tensor:
+        """Component holdups ``sum_i M_i x_ij`` (B, 5) mol."""
+        return (M.unsqueeze(-1) * x.reshape(*x.shape[:-1], self.stages, 5)).sum(-2)
+
+    def notes(self) -> dict[str, str]:
+        return {
+            "units": "T in R, P in psia, h/H in Btu/mol (C*j = HCAP*_j MW_j), flows mol/s, "
+                     "holdups mol",
+            "pressure": f"linear from {self.P_top} psia (stage 1) to {self.P_bottom} psia "
+                        f"(stage {self.stages})",
+            "holdup": f"M_i = CS g(x_i), g = sum x rho / sum x MW, CS = tray area x weir "
+                      f"height = {self.CS:.2f} l, rho = {tuple(self.rho_molar.tolist())} g/l "
+                      f"(chosen; not in Table 1); M_D = {self.M_D}, M_B = {self.M_B} mol",
+            "feed": "liquid L_f of composition z at its bubble point at P_f plus vapour V_f "
+                    "in equilibrium with it (y_F = z p(T_F) / P_f)",
+            "enthalpy": f"energy balance 10.9 with dh/dx_j = "
+                        f"{'T C3_j (book, T frozen)' if self.enthalpy == 'book' else 'T C3_j + cL dT/dx_j (exact)'}",
+            "raoult": "y = x p / sum x p (= x p / P at the bubble point): sum y = 1 exactly",
+            "flows": "pentadiagonal A Phi = B (10.12), batched LU (torch.linalg.solve_ex)",
+        }
+
+
+def _batch(v: Tensor, b: int, name: str, width: int) -> Tensor:
+    if v.dim() == 1:
+        v = v.unsqueeze(0)
+    if v.shape[-1] != width:
+        raise ValueError(f"DistillationColumn: input {name} has {v.shape[-1]} columns, "
+                         f"expected {width}")
+    return v.expand(b, width)
+
+
+class ColumnMonitor(Component):
+    """Output-only companion of a :class:`DistillationColumn`: the algebraic quantities
+    (temperatures, flows, holdups, products, feed vapour) for recording.
+
+    Wire ``x``, ``u``, ``feed``, ``z_feed`` like the column's. Not consumed by other
+    components, so the loop evaluates it only when it records. Outputs ``T`` (15,), ``L``,
+    ``V``, ``M`` (15,), ``D``, ``B`` (1,), ``y_feed`` (5,), ``T_feed`` (1,),
+    ``bubble_residual`` (16,) and ``inventory`` (5,) = ``sum_i M_i x_ij``.
+    """
+
+    input_names = ("x", "u", "feed", "z_feed")
+    output_names = ("T", "L", "V", "M", "D", "B", "y_feed", "T_feed", "bubble_residual",
+                    "inventory", "product_flow")
+
+    def __init__(self, column: DistillationColumn):
+        super().__init__()
+        self.column = column
+
+    def has_default_input(self, name: str) -> bool:
+        return name in ("u", "feed", "z_feed")
+
+    def default_input(self, name, batch, dtype, device) -> Tensor:
+        return self.column.default_input(name, batch, dtype, device)
+
+    def outputs(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
+        col = self.column
+        x = inputs["x"]
+        b = x.shape[0]
+        u, feed, z = (_batch(inputs[k], b, k, s) for k, s in (("u", 2), ("feed", 2),
+                                                              ("z_feed", 5)))
+        r = col.solve(t, x, u, feed, z, check=False)
+        X = x.reshape(b, col.stages, 5)
+        flow = (feed[:, :1] * z + feed[:, 1:] * r["y_feed"] - r["D"][:, None] * X[:, 0]
+                - r["B"][:, None] * X[:, -1])
+        return {"T": r["T"], "L": r["L"], "V": r["V"], "M": r["M"], "D": r["D"][:, None],
+                "B": r["B"][:, None], "y_feed": r["y_feed"], "T_feed": r["T_feed"][:, None],
+                "bubble_residual": r["bubble_residual"],
+                "inventory": col.inventory(x, r["M"]), "product_flow": flow}
+
+
+class ComponentBalance(Component):
+    """Integral of the component flows into the column, ``int (L_f z + V_f y_F - D x_D -
+    B x_B) dt`` (5,) mol, as a state: the check of ``d/dt sum_i M_i x_ij`` to ODE accuracy.
+    Input ``flow`` (wire ``monitor.product_flow``)."""
+
+    input_names = ("flow",)
+    state_shapes = {"N": (5,)}
+
+    def derivatives(self, t, state, inputs):
+        return {"N": inputs["flow"].expand_as(state["N"])}
