@@ -199,8 +199,9 @@ def _closed_loop(t_end, dt, compensate, use_nn, **kw):
 def test_closed_loop_is_bounded_and_the_error_shrinks_over_the_first_seconds():
     # 3 s of the spec example, full controller and the variant without networks in one
     # batch: z1(0) = 0.1 - y_d(0) = 0.1; the full controller brings |z1| to the band
-    # (c_z = 0.02) and the weights stay small (measured: max |z1| on [2.5, 3] s 0.03,
-    # |W| < 1, |u| < 3; the bounds below leave a factor >= 3)
+    # (c_z = 0.02) and the weights stay small. Measured: max |z1| on [2.5, 3] s 0.037
+    # (no networks: 0.35), max |x| 1.16, max |u| 3.3, max |W2| 1.6; the bounds below
+    # leave a factor >= 2.5 and still fail for the variant without networks
     tr = _closed_loop(3.0, 5e-3, [True, True], [True, False])
     assert tr.status == "ok", tr.message
     x, u = tr["plant.x"], tr["ctrl.u"]
@@ -208,7 +209,8 @@ def test_closed_loop_is_bounded_and_the_error_shrinks_over_the_first_seconds():
     assert float(u.abs().max()) < 10.0
     late = tr.t >= 2.5
     assert float(tr["ctrl.z"][late, 0, 0].abs().max()) < 0.1
-    assert float(tr["ctrl.W2"][:, 0].norm(dim=-1).max()) < 3.0
+    assert float(tr["ctrl.z"][late, 1, 0].abs().max()) > 0.2  # without networks
+    assert float(tr["ctrl.W2"][:, 0].norm(dim=-1).max()) < 4.0
     assert bool((tr["ctrl.I"] >= 0).all())
 
 

@@ -80,7 +80,8 @@ def test_show_config_explains_each_key_with_its_unit(capsys):
 def test_every_key_of_the_experiments_has_a_description(name):
     exp = load_all()[name]
     missing = [k for k in exp.defaults if exp.describe(k) == "(no description)"]
-    assert not missing, f"{name}: no key_help for {missing}"
+    assert not missing, (f"{name}: no key_help for {missing}: add a one-line "
+                         "'text (unit)' entry to the key_help of its @experiment")
     for key in exp.defaults:
         assert re.search(r"\([^()]+\)$", exp.describe(key)), (name, key)  # a unit last
 

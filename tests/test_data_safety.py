@@ -217,3 +217,24 @@ def test_manifest_written_last_and_matches_files(tmp_path):
         assert sha256_file(out / fname) == info["sha256"]
         assert (out / fname).stat().st_size == info["bytes"]
     assert not [p for p in out.iterdir() if p.name.startswith(".")]
+
+
+def test_empty_split_is_written_and_loads(tmp_path):
+    ds = load_dataset(generate_dataset(TINY | {"n_trajectories": 3}, tmp_path / "ds"))
+    assert ds.manifest["splits"] == {"train": 3, "val": 0, "test": 0}
+    assert ds["val"]["y"].shape == (0, 21, 2) and ds["train"]["y"].shape == (3, 21, 2)
+
+
+def test_generate_out_below_a_file_is_refused_before_simulating(tmp_path, capsys):
+    (tmp_path / "afile").write_text("x")
+    code = main(["generate", str(_recipe_file(tmp_path, TINY)), "--out",
+                 str(tmp_path / "afile" / "sub"), "--quiet"])
+    assert code == 2
+    assert "cannot write there" in capsys.readouterr().err
+
+
+def test_data_does_not_import_experiments():
+    code = ("import sys, torchdnn.data.generate, torchdnn.data.cli, torchdnn.data.recipe; "
+            "bad = [m for m in sys.modules if m.startswith('torchdnn.experiments')]; "
+            "assert not bad, bad")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=120)

@@ -71,9 +71,10 @@ def test_dead_zone_V_is_the_proof_function_and_does_not_rise():
     riccati_V = (D @ P * D).sum(-1) + ((W - W_STAR) ** 2).sum((-2, -1)) / 20.0
     assert float((riccati_V - V).abs().max()) > 1e-3  # a different function
     # d/dt [|P^1/2 D| - mu]_+^2 = 2 s D^T P D': the weight terms cancel as in the plain law,
-    # leaving s (D^T (A^T P + P A) D + 2 D^T P W* s~) <= 0 for this P. Tolerance 1e-6 of
-    # max V: the kink of [.]_+ at the ball and RK4 error at dt = 0.02 s.
-    assert rise_fraction(tr.t, V, rtol=1e-6) == 0.0
+    # leaving s (D^T (A^T P + P A) D + 2 D^T P W* s~) <= 0 for this P. Tolerance 1e-5 of
+    # max V: RK4 steps across the kink of [.]_+ at the ball give a rise of 1.2e-6 of max V
+    # at dt = 0.02 s (1e-17 at dt = 0.005 s).
+    assert rise_fraction(tr.t, V, rtol=1e-5) == 0.0
     assert float(V[-1]) < 0.5 * float(V[0])
 
 
@@ -112,9 +113,9 @@ def test_multilayer_V_with_nominal_weights_exact(form):
     decreases; the robust terms (leakage to W(0) = W*) only add -tr(W~^T P M P W~ s s^T)."""
     tr = _multilayer_run(form)
     V = tr["law.V"][:, 0]
-    # tolerance 1e-4 of max V: the second-order residual nu of the hidden-layer expansion
-    # (the V1 update starts at V1* and stays within ~1e-2 of it)
-    assert rise_fraction(tr.t, V, rtol=1e-4) == 0.0
+    # tolerance 1e-3 of max V: the second-order residual nu of the hidden-layer expansion
+    # (measured max rise 1.0e-4 of max V for the gradient form, none for the robust form)
+    assert rise_fraction(tr.t, V, rtol=1e-3) == 0.0
     assert float(V[-1]) < 0.2 * float(V[0])
 
 

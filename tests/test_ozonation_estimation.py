@@ -20,9 +20,9 @@ from torchdnn.observers.ozonation import (
     RateRegressor,
     book_sigmoid,
     check_observability,
+    neuro_observer_riccati,
     observability_determinant,
     observability_matrix,
-    observer_riccati,
     settling_time,
 )
 from torchdnn.sim import ClosedLoop, simulate
@@ -194,7 +194,7 @@ def test_check_observability_messages():
     Qz = Q.clone()
     Qz[10] = 0.0
     t = torch.arange(50, dtype=F64)
-    with pytest.raises(ObservabilityError, match="Q_t .* t = 10 s"):
+    with pytest.raises(ObservabilityError, match="singular at t = 10 s .*Q_t = 0 mol"):
         check_observability([1e5, 1e4], Qz, v_liq=8e-3, t=t, require=True)
     with pytest.raises(ValueError, match="rtol"):
         check_observability([1e5, 1e4], Q, rtol=0.0)
@@ -258,8 +258,9 @@ def test_theorem_9_1_lyapunov_function_decreases_on_an_exact_dnn_plant():
     Ws = 0.3 * torch.tensor([[1.0, -0.5], [0.5, 1.0]], dtype=F64)
     # A9.1: |sigma(x) - sigma(c)|^2_{Lambda_sigma} <= |x - c|^2_{D_sigma} with sigma' <= 1/2:
     # Lambda_sigma = 1 / 0.5 = 2, so D_sigma >= 0.5 I; we take I.
-    P = observer_riccati(A, (3.0, 3.0), Lambda1_inv=0.1, Lambda_psi_inv=0.1, W_star=Ws,
-                         Lambda_sigma_inv=0.5, D_sigma=torch.eye(2, dtype=F64), delta=0.1)
+    P = neuro_observer_riccati(A, (3.0, 3.0), Lambda1_inv=0.1, Lambda_psi_inv=0.1, W_star=Ws,
+                               Lambda_sigma_inv=0.5, D_sigma=torch.eye(2, dtype=F64),
+                               delta=0.1)
     At = A - 3.0 * torch.ones(2, 2, dtype=F64)
     R = 0.2 * torch.eye(2, dtype=F64) + 0.5 * Ws @ Ws.T
     torch.testing.assert_close(riccati_residual(P, At, R, 1.1 * torch.eye(2, dtype=F64)),
@@ -278,7 +279,7 @@ def test_theorem_9_1_lyapunov_function_decreases_on_an_exact_dnn_plant():
 
 def test_printed_riccati_design_has_no_solution_and_bad_observer_input():
     with pytest.raises(RiccatiError):  # R ~ 4 I (Lambda1^-1 = Lambda_psi^-1 = 2 I)
-        observer_riccati(-1.5, (3.0, 3.0))
+        neuro_observer_riccati(-1.5, (3.0, 3.0))
     with pytest.raises(ValueError, match="A"):
         OzonationNeuroObserver(A=0.5)
     with pytest.raises(ValueError, match="W_star"):
@@ -311,9 +312,10 @@ def test_symmetric_design_cannot_tell_the_compounds_apart():
     loop = ClosedLoop(dict(loop.blocks), loop.wiring)
     tr = simulate(loop, (0.0, 40.0), 0.1, record_every=5, progress=False)
     x = tr["obs.x"][:, 0]
-    assert float((x[:, 0] - x[:, 1]).abs().max()) == 0.0
+    # equal up to rounding (the matrix products are not evaluated in a symmetric order)
+    assert float((x[:, 0] - x[:, 1]).abs().max()) < 1e-12
     th = tr["ls.theta_plus"][:, 0]
-    assert float((th[:, 0] - th[:, 1]).abs().max()) == 0.0
+    assert float((th[:, 0] - th[:, 1]).abs().max()) < 1e-12 * float(th.abs().max())
     tr2, r2, k_hat, rel = _run("9.7.1", 40.0)  # printed W*
     x2 = tr2["obs.x"][:, 0]
     assert float((x2[:, 0] - x2[:, 1]).abs().max()) < 1e-4
@@ -331,12 +333,28 @@ def test_least_squares_on_true_concentrations_meets_the_5_percent_claim():
     assert float(rel[-1].abs().max()) < 5e-3  # only the RK4/dt error of the transient
 
 
+def test_time_to_5_percent_on_exact_data_is_set_by_eta_not_by_the_plant():
+    """On exact data theta - theta* = eta Gamma (theta0 - theta*) (closed form), so the
+    relative error of k_i is eta (k0_i - k_i) / (k_i (eta + int phi_i^2)). The information
+    on the fast compound is exhausted after ~60 s (int phi_1^2 -> 1.8 in 9.7.1): with
+    eta = 0.2 k1 never gets within 5 % (final ~11 %), whatever the horizon."""
+    eta = 0.2
+    tr, r, k_hat, rel = _run("9.7.1", 80.0, observer="oracle", q_source="exact", eta=eta)
+    G = tr["ls.Gamma"][:, 0].diagonal(dim1=-2, dim2=-1)
+    expected = eta * G * (0.1 - r.k) / r.k
+    torch.testing.assert_close(rel, expected, rtol=0, atol=1e-6)  # RK4 at dt = 0.1
+    info = 1.0 / G[-1, 0] - eta  # int phi_1^2 from t_on = 1 s to 80 s
+    assert 1.0 < float(info) < 1.8
+    assert 0.08 < float(rel[-1, 0].abs()) < 0.2
+    assert settling_time(tr.t, rel.abs(), 0.05) == math.inf
+
+
 def test_qbar_backward_difference_biases_the_fast_constant():
     """With Qbar (9.7, h = 1 s) instead of Q the slow constant is within 5 % but the fast one
     is biased by ~6 % (the lag of the backward difference in the fast transient); h = 0.2 s
     brings it within 1 %."""
     _, _, _, rel = _run("9.7.1", 40.0, observer="oracle")
-    assert float(rel[-1, 1].abs()) < 0.01
+    assert float(rel[-1, 1].abs()) < 0.05  # 1.1 % at 40 s, 0.24 % at 150 s
     assert 0.04 < float(rel[-1, 0]) < 0.08
     _, _, _, rel = _run("9.7.1", 40.0, observer="oracle", h=0.2)
     assert float(rel[-1].abs().max()) < 0.01

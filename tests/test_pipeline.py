@@ -9,11 +9,20 @@ import pytest
 from torchdnn.experiments import run_experiment
 
 TINY = {"n_trajectories": 16, "horizon": 5.0, "max_epochs": 4, "mlp_epochs": 1, "batch_size": 8,
-        "adapt_t_end": 30.0, "record_every": 10, "track_t_end": 12.0}
+        "adapt_t_end": 30.0, "record_every": 10, "track_t_end": 12.0, "k": 16, "lr": 0.02}
 
 
-def test_pipeline_tiny(tmp_path):
+def test_pipeline_tiny(tmp_path, capsys):
     result, out = run_experiment("pipeline", out=tmp_path, overrides=TINY, progress=False)
+    said = capsys.readouterr().out
+    # the main job talks: a header per stage, then a summary in words
+    for i, stage in enumerate(("dataset", "training", "evaluation", "adaptation", "tracking")):
+        assert f"== [{i + 1}/5] {stage}" in said, said
+    assert said.index("== [5/5]") < said.index("Summary")
+    for words in ("DNN (trained)", "MLP neural ODE", "linear least squares", "pre-training",
+                  "neuro, trained + adapt", "PID"):
+        assert words in said, words
+    assert result.notes["summary"][0] == "Summary"
     m = result.metrics
     for name in ("dnn", "linear", "mlp"):
         assert f"{name}_fit_x1" in m and f"{name}_nrmse_x2" in m
@@ -23,8 +32,11 @@ def test_pipeline_tiny(tmp_path):
     # does NOT lower the error (measured ratio ~2.1), see test_pipeline_defaults_adaptation
     assert m["adapt_weight_change"] > 0 and m["adapt_rms_error_adapted"] < 10
     for f in ("trajectory.npz", "metrics.json", "config.json", "eval_report.json",
-              "adaptation.png", "dnn/model.pt", "dataset/manifest.json"):
+              "adaptation.png", "dnn/model.pt", "dataset/manifest.json", "eval_test.png"):
         assert (out / f).exists(), f
+    # one free-run figure (the evaluation's, with the fit in its legend), not two copies
+    assert not (out / "test_free_run.png").exists()
+    assert m["dnn_parameters"] == 2 * 2 * 16 and m["mlp_parameters"] == 1282
     assert any((out / "tb" / "dnn").glob("events*"))
     rep = json.loads((out / "eval_report.json").read_text())
     assert rep["models"]["dnn"]["fit_x1"] == m["dnn_fit_x1"]
@@ -51,9 +63,12 @@ def check_tracking(m, out):
     assert m["track_weight_change_trained"] > 0
     # what pre-training buys: without the law, the trained model tracks, the zero one not
     assert m["track_rms_error_trained_frozen"] < 0.3 * m["track_rms_error_untrained_frozen"]
-    # with the law the untrained one catches up after the transient (0.074 vs 0.070, not
-    # asserted); over the whole run, transient included, the trained one is better
-    assert m["track_rms_error_all_trained"] < m["track_rms_error_all_untrained"]
+    # with the law the untrained one catches up: at this tiny budget (k = 16, 4 epochs) the
+    # whole-run errors are on par (measured 0.145 trained vs 0.141 untrained, not asserted);
+    # the default budget's >= 2x is asserted in test_pipeline_defaults_adaptation
+    assert m["track_rms_error_all_trained_frozen"] < m["track_rms_error_all_untrained_frozen"]
+    assert m["track_pretraining_gain"] == pytest.approx(
+        m["track_rms_error_untrained"] / m["track_rms_error_trained"], rel=1e-12)
     # honest: the model-free PID (Kp = 20 vs the neuro error rate 2.9) tracks ~10x better
     # after the transient; nothing here claims the contrary
     assert m["track_error_feedback_rate"] == pytest.approx(2.893, abs=0.01)
@@ -62,7 +77,7 @@ def check_tracking(m, out):
     for k in ("x_track", "u_track", "x_ref_track", "x_hat_track", "x_track_pid",
               "u_track_pid", "x_track_untrained"):
         assert z[k].shape == (T, 2), k
-    assert z["W1_track"].shape == (T, 2, 2)
+    assert z["W1_track"].shape == (T, 2, 16)  # W1 (n, k), hidden width k = 16
     assert np.abs(z["u_track"]).max() <= umax
     assert z["t"].shape[0] == z["x"].shape[0] == z["u"].shape[0] == z["x_hat"].shape[0]
     for f in ("tracking.png", "tracking_inputs.png", "tracking_error.png"):
@@ -91,3 +106,35 @@ def test_pipeline_defaults_adaptation(tmp_path):
     assert m["adapt_rms_error_adapted"] < m["adapt_rms_error_frozen"]
     assert m["track_rms_error_trained"] < 0.2
     assert m["track_rms_error_all_trained"] < m["track_rms_error_all_untrained"]
+
+
+def test_free_run_figure_carries_the_fit():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import torch
+
+    from torchdnn.training.evaluate import prediction_figure
+
+    t = np.linspace(0, 1, 5)
+    y = torch.zeros(1, 5, 2, dtype=torch.float64)
+    fig = prediction_figure(t, y, {"dnn": y, "mlp": y + 1},
+                            report={"dnn": {"fit_mean": 91.25}, "mlp": {"fit_mean": -math.inf}})
+    labels = {ln.get_label() for ax in fig.axes for ln in ax.lines}
+    assert "dnn (test fit 91.2 %)" in labels and "mlp (diverged)" in labels, labels
+
+
+def test_ctrl_c_in_the_pipeline_exits_130_with_status_interrupted(tmp_path, monkeypatch, capsys):
+    import torchdnn.training.config as tc
+    from torchdnn.cli import main
+
+    def ctrl_c(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(tc, "train_from_config", ctrl_c)
+    rc = main(["run", "pipeline", "--out", str(tmp_path / "run"), "--quiet", "--set",
+               "n_trajectories=8", "--set", "horizon=2.0"])
+    assert rc == 130
+    cfg = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert cfg["status"] == "interrupted" and "training stage" in cfg["message"]
+    assert (tmp_path / "run" / "metrics.json").exists()

@@ -25,8 +25,8 @@ def _cmd_list(args: argparse.Namespace) -> int:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from torchdnn.experiments import run_experiment
-    from torchdnn.experiments.base import RunWriteError, format_config, get_experiment
-    from torchdnn.io import OutputExistsError
+    from torchdnn.experiments.base import format_config, get_experiment
+    from torchdnn.io import OutputDirError, OutputExistsError
 
     def error(msg: object, code: int) -> int:
         print(f"torchdnn run: error: {msg}", file=sys.stderr)
@@ -43,15 +43,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         print("torchdnn run: interrupted before the run's files were written", file=sys.stderr)
         return 130
-    except (ValueError, OutputExistsError, NotADirectoryError) as exc:
-        return error(exc, 2)
-    except RunWriteError as exc:
+    except (ValueError, OutputExistsError, OutputDirError, NotADirectoryError) as exc:
+        return error(exc, 2)  # refused before computing
+    except OSError as exc:  # RunWriteError (says where the result went) or another fault
         return error(exc, 1)
-    except OSError as exc:  # e.g. --out that cannot be created: nothing was computed
-        return error(exc, 2 if exc.filename is None else 1)
     print(f"wrote {out}")
-    for k, v in result.metrics.items():
-        print(f"  {k} = {v:.6g}")
+    if result.notes.get("summary"):  # the experiment printed its numbers in words already
+        print(f"  {len(result.metrics)} metrics in {out / 'metrics.json'}")
+    else:
+        for k, v in result.metrics.items():
+            print(f"  {k} = {v:.6g}")
     if result.status != "ok":
         print(f"status: {result.status}: {result.message}", file=sys.stderr)
         if result.status == "interrupted":
@@ -122,11 +123,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _extra_commands():
-    """Sub-commands contributed by other modules (datasets, training)."""
+    """Sub-commands contributed by other modules (datasets, training, sweeps)."""
     import importlib
 
     out = []
-    for mod in ("torchdnn.data.cli", "torchdnn.training.cli"):
+    for mod in ("torchdnn.data.cli", "torchdnn.training.cli", "torchdnn.experiments.sweep"):
         try:
             out.append(importlib.import_module(mod).register)
         except ModuleNotFoundError as exc:

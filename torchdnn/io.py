@@ -26,6 +26,10 @@ class OutputExistsError(FileExistsError):
     """An output folder already holds files and ``force`` was not given."""
 
 
+class OutputDirError(OSError):
+    """An output folder cannot be created or written (checked before any computing)."""
+
+
 def umask() -> int:
     """The process's file-creation mask (read without changing it)."""
     mask = os.umask(0)
@@ -99,12 +103,12 @@ def prepare_output_dir(path: str | Path, *, force: bool = False, what: str = "--
     if path.is_dir() and any(path.iterdir()) and not force:
         raise OutputExistsError(
             f"{what} {str(path)!r}: folder is not empty; choose another folder or pass "
-            "--force to write into it")
+            "--force (force=True from Python) to write into it")
     try:
         path.mkdir(parents=True, exist_ok=True)
         with tempfile.NamedTemporaryFile(dir=path, prefix=".write-check."):
             pass
     except OSError as exc:
-        raise OSError(f"{what} {str(path)!r}: cannot write there ({exc.strerror or exc})"
-                      ) from None
+        raise OutputDirError(f"{what} {str(path)!r}: cannot write there "
+                             f"({exc.strerror or exc})") from None
     return path

@@ -2,6 +2,13 @@
 local-optimal control with constraints, bounded inverse-optimal control (Ricalde &
 Sanchez), saturation, performance indices, references and model-free baselines."""
 
+from torchdnn.control.backstepping import (
+    AdaptiveBackstepping,
+    DelayBounds,
+    SineReference,
+    StateDerivativeSensor,
+    backstepping_loop,
+)
 from torchdnn.control.baselines import LQRController, PIDController
 from torchdnn.control.compensators import (
     DerivativeEstimateCompensator,
@@ -9,6 +16,12 @@ from torchdnn.control.compensators import (
     LocalOptimalCompensator,
     PlantDrift,
     SlidingModeCompensator,
+)
+from torchdnn.control.distillation import (
+    ColumnLearningLaw,
+    ColumnLocalOptimal,
+    DecentralisedPI,
+    column_identifier,
 )
 from torchdnn.control.inverse_optimal import BoundedInverseOptimalControl
 from torchdnn.control.linearization import (
@@ -26,12 +39,22 @@ from torchdnn.control.reference import (
     SetPointReference,
     circle_reference,
 )
+from torchdnn.control.robot import (
+    ComputedTorque,
+    PDController,
+    RBFCompensator,
+    observer_eps_bound,
+)
 from torchdnn.control.saturation import Saturation
 
-__all__ = ["LQRController", "PIDController", "DerivativeEstimateCompensator",
+__all__ = ["AdaptiveBackstepping", "DelayBounds", "SineReference",
+           "StateDerivativeSensor", "backstepping_loop", "LQRController", "PIDController",
+           "DerivativeEstimateCompensator",
            "ExactCompensator", "LocalOptimalCompensator", "PlantDrift",
            "SlidingModeCompensator", "BoundedInverseOptimalControl", "CompensatedInput",
            "DirectLinearization", "IllConditionedError", "InputAverage", "regularized_pinv",
            "PerformanceIndex", "box_constraints", "project_polyhedron",
            "solve_local_optimal_qp", "FilteredErrorReference", "ReferenceModel",
-           "SetPointReference", "circle_reference", "Saturation"]
+           "SetPointReference", "circle_reference", "Saturation", "ColumnLearningLaw",
+           "ColumnLocalOptimal", "DecentralisedPI", "column_identifier", "ComputedTorque",
+           "PDController", "RBFCompensator", "observer_eps_bound"]

@@ -251,8 +251,8 @@ class AdaptiveBackstepping(Component):
                                                                      check_points)
         const = [[float(v) for v in row] for row in bounds.rho] \
             if all(not callable(v) for row in bounds.rho for v in row) else None
-        self.rho2 = None if const is None else torch.tensor(
-            [row + [0.0] * (n - len(row)) for row in const], dtype=torch.float64) ** 2
+        self.register_buffer("rho2", None if const is None else torch.tensor(
+            [row + [0.0] * (n - len(row)) for row in const], dtype=torch.float64) ** 2)
         tau_max = plant.tau_max if tau_max is None else float(tau_max)
         if not (math.isfinite(tau_max) and tau_max > 0):
             raise ValueError(f"tau_max = {tau_max}: expected a finite delay bound > 0 s")
@@ -348,7 +348,7 @@ class AdaptiveBackstepping(Component):
     def U(self, x: Tensor) -> Tensor:
         """``U_i(x) = 1/2 sum_{j<=i} x_j^2 rho_ij^2(xbar_i)`` (eq. 9), (..., n)."""
         if self.rho2 is not None:  # constant rho: one product with the (n, n) matrix
-            return (0.5 * x ** 2) @ self.rho2.to(x.dtype).T
+            return (0.5 * x ** 2) @ self.rho2.to(dtype=x.dtype, device=x.device).T
         cols = []
         for i in range(self.n):
             xb = x[..., :i + 1]

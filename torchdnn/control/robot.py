@@ -415,6 +415,7 @@ def observer_eps_bound(d: float = 0.5, **constants: float) -> float:
     return real[0]
 
 
-__all__ = ["JointReference", "SampleSelect", "PDController", "ComputedTorque", "RBFCompensator", "JointTracking",
+__all__ = ["JointReference", "SampleSelect", "PDController", "ComputedTorque",
+           "RBFCompensator", "JointTracking",
            "default_centres", "observer_gain_polynomial", "observer_eps_bound",
            "KP_BOOK", "KD_BOOK", "BOOK_865"]

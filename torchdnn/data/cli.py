@@ -14,7 +14,7 @@ import sys
 def _cmd_generate(args: argparse.Namespace) -> int:
     from torchdnn.data.generate import GenerationFailed, generate_dataset, load_dataset
     from torchdnn.data.recipe import RecipeError
-    from torchdnn.io import OutputExistsError
+    from torchdnn.io import OutputDirError, OutputExistsError
 
     def error(msg: str, code: int) -> int:
         print(f"torchdnn generate: error: {msg}", file=sys.stderr)
@@ -29,7 +29,8 @@ def _cmd_generate(args: argparse.Namespace) -> int:
         return 130
     except GenerationFailed as exc:
         return error(str(exc), 1)
-    except (RecipeError, OutputExistsError, NotADirectoryError, ValueError) as exc:
+    except (RecipeError, OutputExistsError, OutputDirError, NotADirectoryError,
+            ValueError) as exc:
         return error(str(exc), 2)
     except OSError as exc:
         return error(f"{exc}; nothing was written", 1)

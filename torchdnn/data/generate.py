@@ -254,7 +254,8 @@ def _publish(staging: Path, out: Path, names: list[str]) -> None:
 
 
 def generate_dataset(recipe: Recipe | Mapping | str | Path, out: str | Path | None = None, *,
-                     progress: bool = False, force: bool = False) -> Path:
+                     progress: bool = False, force: bool = False, what: str = "--out"
+                     ) -> Path:
     """Simulate ``recipe`` and write ``out`` (default ``datasets/generated/NAME``).
 
     The destination is checked before simulating (:func:`torchdnn.io.prepare_output_dir`):
@@ -269,7 +270,7 @@ def generate_dataset(recipe: Recipe | Mapping | str | Path, out: str | Path | No
     recipe = as_recipe(recipe)
     out = Path(out) if out is not None else Path("datasets") / "generated" / recipe.name
     created = not out.exists()
-    prepare_output_dir(out, force=force, what="--out")
+    prepare_output_dir(out, force=force, what=what)
     staging = Path(tempfile.mkdtemp(dir=out, prefix=".partial-"))
     os.chmod(staging, 0o777 & ~umask())
     maps: dict[str, dict[str, np.ndarray]] = {}
@@ -280,8 +281,10 @@ def generate_dataset(recipe: Recipe | Mapping | str | Path, out: str | Path | No
             bounds[split] = (start, start + counts[split])
             start += counts[split]
         t = None
+        rows: dict[str, tuple] = {}  # per array: (shape of one trajectory, dtype)
         for first, arrs in _simulate_chunks(recipe, progress=progress):
             t = arrs["t"]
+            rows = {k: (arrs[k].shape[1:], arrs[k].dtype) for k in ("x", "y", "u", "x0")}
             B = arrs["x"].shape[0]
             for split, (lo, hi) in bounds.items():  # rows [first, first + B) of each split
                 a, b = max(lo, first), min(hi, first + B)
@@ -293,13 +296,13 @@ def generate_dataset(recipe: Recipe | Mapping | str | Path, out: str | Path | No
                         shape=(hi - lo, *arrs[k].shape[1:])) for k in ("x", "y", "u", "x0")}
                 for k, mm in maps[split].items():
                     mm[a - lo:b - lo] = arrs[k][a - first:b - first]
-        n, m, p = (int(maps["train"][k].shape[-1]) for k in ("x", "u", "y"))
+        n, m, p = (int(rows[k][0][-1]) for k in ("x", "u", "y"))
         files: dict[str, Any] = {}
         for split in SPLITS:
             if split not in maps:  # an empty split (0 trajectories)
                 maps[split] = {k: np.lib.format.open_memmap(
-                    staging / f"{split}.{k}.npy", mode="w+", dtype=np.float64,
-                    shape=(0, *maps["train"][k].shape[1:])) for k in ("x", "y", "u", "x0")}
+                    staging / f"{split}.{k}.npy", mode="w+", dtype=rows[k][1],
+                    shape=(0, *rows[k][0])) for k in ("x", "y", "u", "x0")}
             np.save(staging / f"{split}.t.npy", t)
             shapes = {"t": (list(t.shape), str(t.dtype))}
             for k, mm in maps[split].items():
@@ -425,7 +428,8 @@ def ensure_dataset(recipe: Recipe | Mapping | str | Path, out: str | Path, *,
             try:
                 return load_dataset(out)
             except DatasetError:
-                generate_dataset(recipe, out, force=True)  # repair this recipe's dataset
+                # repair this recipe's dataset
+                generate_dataset(recipe, out, force=True, what="dataset folder")
                 return load_dataset(out)
         if not force:
             diff = _recipe_diff(old_recipe, wanted) if isinstance(old_recipe, dict) else []
@@ -437,5 +441,5 @@ def ensure_dataset(recipe: Recipe | Mapping | str | Path, out: str | Path, *,
         raise DatasetError(f"{out}: not empty and not a dataset folder (no manifest.json); "
                            "not generating into it: choose another folder or pass "
                            "force=True")
-    generate_dataset(recipe, out, force=force)
+    generate_dataset(recipe, out, force=force, what="dataset folder")
     return load_dataset(out)

@@ -26,7 +26,8 @@ VARIANTS = ("backstepping", "nocomp", "nonn")
 def _run(plant, ctrl, ref, cfg: dict, ctx: RunContext, batch: int):
     loop = backstepping_loop(plant, ctrl, ref).to(ctx.dtype)
     record = max(1, int(round(cfg["record_dt"] / cfg["dt"])))
-    return simulate(loop, (0.0, cfg["t_end"]), cfg["dt"], batch=batch, record_every=record,
+    return simulate(loop, (0.0, cfg["t_end"]), cfg["dt"], method=cfg["method"], batch=batch,
+                    record_every=record,
                     progress=ctx.progress, dtype=ctx.dtype, device=ctx.device,
                     initial_history=plant.history_function("plant"),
                     on_divergence="freeze")
@@ -93,8 +94,9 @@ def _variant_run(plant, cfg: dict, ctx: RunContext, per_dim, box) -> tuple:
     return tr, metrics, figs, status, message
 
 
-_COMMON = {"dt": 2e-3, "record_dt": 0.01, "transient": 10.0, "gamma": 2.0, "sigma": 0.2,
-           "eps0": 1.0, "c_z": 0.02, "width": 2.0, "integral_gain": None,
+_COMMON = {"dt": 2e-3, "method": "rk4", "record_dt": 0.01, "transient": 10.0,
+           "gamma": 2.0, "sigma": 0.2, "eps0": 1.0, "c_z": 0.02, "width": 2.0,
+           "integral_gain": None,
            "ref_amplitude": [0.5, 0.5], "ref_omega": [1.0, 0.5]}
 
 _NOTES = {
@@ -132,12 +134,14 @@ def delay_backstepping(cfg: dict, ctx: RunContext) -> ExperimentResult:
 @experiment("delay-backstepping-order3",
             help="the same controller on a third-order delay plant of ours (one negative "
                  "g_i), showing order-n generality",
-            defaults={"t_end": 20.0, **_COMMON, "ref_amplitude": [0.5],
-                      "ref_omega": [1.0], "transient": 5.0})
+            defaults={**_COMMON, "t_end": 10.0, "dt": 5e-3, "gamma": 0.2,
+                      "ref_amplitude": [0.5], "ref_omega": [1.0], "transient": 5.0})
 def delay_backstepping_order3(cfg: dict, ctx: RunContext) -> ExperimentResult:
     """GeThirdOrderPlant (tau = 0.5, 1, 1.5 s, tau_max = 2 s, signs +, -, +),
     ``y_d = 0.5 sin t``; RBF grids of 3, 2, 2 centres per input on [-1, 1] (27, 64, 512
-    nodes: 3 per input would make 3^9 = 19683 nodes in step 3)."""
+    nodes: 3 per input would make 3^9 = 19683 nodes in step 3). Gamma = 0.2 (with the
+    second-order tuning Gamma = 2 the weights of steps 2-3 grow and |z| reaches 10 within
+    4 s, measured at dt = 5e-3)."""
     plant = GeThirdOrderPlant()
     tr, metrics, figs, status, message = _variant_run(plant, cfg, ctx, (3, 2, 2), 1.0)
     return ExperimentResult(trajectory=_traj(tr, plant.n), metrics=metrics, figures=figs,
@@ -162,7 +166,7 @@ def sweep_points(cfg: dict) -> list[dict[str, float]]:
 @experiment("delay-backstepping-sweep",
             help="batched sweep of Gamma, sigma, eps_i0 and c_z (Remark 3.2) in one "
                  "simulation of the second-order example",
-            defaults={"t_end": 40.0, **_COMMON, "sweep_gamma": [0.5, 8.0],
+            defaults={**_COMMON, "t_end": 20.0, "sweep_gamma": [0.5, 8.0],
                       "sweep_sigma": [0.05, 0.8], "sweep_eps0": [0.25, 0.5, 2.0],
                       "sweep_c_z": [0.005, 0.08]})
 def delay_backstepping_sweep(cfg: dict, ctx: RunContext) -> ExperimentResult:

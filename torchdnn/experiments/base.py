@@ -46,13 +46,16 @@ EXPERIMENTS: dict[str, Experiment] = {}
 
 @dataclass
 class RunContext:
-    """What an experiment gets besides its config: dtype, device, output dir, seed."""
+    """What an experiment gets besides its config: dtype, device, output dir, seed;
+    ``force``: the user allowed replacing what an earlier run left in ``out`` (e.g. a
+    dataset folder of another recipe)."""
 
     out: Path
     dtype: torch.dtype = torch.float64
     device: torch.device = torch.device("cpu")
     seed: int = 0
     progress: bool = True
+    force: bool = False
 
 
 @dataclass
@@ -332,7 +335,7 @@ def run_experiment(name: str, *, out: str | Path | None = None,
     out_dir = Path(out) if out is not None else default_out_dir(name)
     created = not out_dir.exists()
     _check_destination(out_dir, force)
-    ctx = RunContext(out_dir, getattr(torch, dtype), dev, seed, progress)
+    ctx = RunContext(out_dir, getattr(torch, dtype), dev, seed, progress, force)
     torch.manual_seed(seed)
     np.random.seed(seed % 2**32)
     start = time.perf_counter()

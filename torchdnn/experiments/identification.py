@@ -131,6 +131,11 @@ def _run(plant: Plant, name: str, cfg: dict, ctx: RunContext, figs: dict[str, st
     t, x, x_hat, W1 = tr.t, tr["plant.x"][:, 0], tr["dnn.x_hat"][:, 0], tr["law.W1"][:, 0]
     metrics = identification_metrics(t, x, x_hat, W1, cfg["transient"])
     V = tr["law.V"][:, 0] if cfg["law"] == "sliding_mode" else tr["law.V_D"][:, 0]
+    from torchdnn.laws.monitoring import rise_fraction
+
+    # fraction of time the law's Lyapunov function rises (mu = 0: no allowance; the free
+    # chaotic plants are not exactly representable, so some rise is expected)
+    metrics["V_rise_fraction"] = rise_fraction(t, V)
     figures = {
         "states": compare_states(t, {name: x, "DNN": x_hat},
                                  title=f"{name} identification ({cfg['law']}; book "
@@ -139,6 +144,8 @@ def _run(plant: Plant, name: str, cfg: dict, ctx: RunContext, figs: dict[str, st
                               ylabel="|x_hat - x|", logy=True, title="identification error"),
         "weights": plot_signals(t, {"W1": W1.reshape(len(t), -1)}, ylabel="W1",
                                 title=f"weights (book {figs['weights']})"),
+        "lyapunov": plot_signals(t, {"V": V.clamp_min(1e-300)}, ylabel="V", logy=True,
+                                 title="Lyapunov function of the learning law"),
     }
     if plant.n == 2:
         figures["phase"] = phase_portrait({name: x, "DNN": x_hat}, title="phase portrait")

@@ -142,7 +142,11 @@ def ozonation_estimation(cfg: dict, ctx: RunContext) -> ExperimentResult:
         "concentrations": compare_states(t, {"true c": c, f"{cfg['observer']} estimate": c_hat},
                                          names=names,
                                          title=f"compounds and their estimates ({cfg['preset']})"),
-        "rate_constants": plot_signals(t, {"k_hat / k": k_hat / k}, ylabel="k_hat / k [-]",
+        "rate_constants": plot_signals(t, {**{f"k{i + 1}_hat / k{i + 1}": k_hat[:, i] / k[i]
+                                              for i in range(r.N)},
+                                           f"1 + {cfg['tol']:g}": 1 + cfg["tol"] + 0 * t,
+                                           f"1 - {cfg['tol']:g}": 1 - cfg["tol"] + 0 * t},
+                                       ylabel="k_hat / k [-]",
                                        title="rate-constant estimates relative to the true k "
                                              "(LS 9.31)"),
         "reconstruction": plot_signals(t, {"Q [mol]": Q, "Qbar [mol]": Qbar},

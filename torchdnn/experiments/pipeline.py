@@ -417,14 +417,9 @@ def run_pipeline(cfg: dict, ctx: RunContext) -> ExperimentResult:
 
 
 def _stages(cfg, ctx, out, recipe, talk, metrics, traj, figs, notes):
+    # the training stack (Lightning) takes seconds to import: only after the first header
     from torchdnn.data.generate import ensure_dataset, generate_dataset
     from torchdnn.sim import simulate
-    from torchdnn.training.config import (
-        count_parameters,
-        evaluate_from_config,
-        mlp_config,
-        train_from_config,
-    )
 
     progress = ctx.progress and bool(cfg["progress_bar"])
     tcfg = _train_config(cfg, out, recipe.raw)
@@ -443,6 +438,13 @@ def _stages(cfg, ctx, out, recipe, talk, metrics, traj, figs, notes):
                 f"k = {k}, free-run backprop through torchdiffeq rk4 on "
                 f"{cfg['window']}-sample windows, lr {cfg['lr']}, up to {cfg['max_epochs']} "
                 f"epochs (early stop after {cfg['patience']} without progress)")
+    from torchdnn.training.config import (
+        count_parameters,
+        evaluate_from_config,
+        mlp_config,
+        train_from_config,
+    )
+
     trained = train_from_config(tcfg, out=out, progress=progress, dataset=ds, force=True)
     model = trained["model"]
     s = trained["summary"]

@@ -38,10 +38,21 @@ from torchdnn.control.robot import (
     observer_eps_bound,
 )
 from torchdnn.experiments.base import ExperimentResult, RunContext, experiment
-from torchdnn.experiments.plotting import plot_signals
-from torchdnn.observers.high_gain import HighGainObserver
+from torchdnn.experiments.plotting import compare_states, plot_signals
+from torchdnn.identifiers.activations import Sigmoid
+from torchdnn.identifiers.dnn import DNNIdentifier
+from torchdnn.laws.dead_zone import DeadZoneRiccatiLaw
+from torchdnn.laws.sliding_mode import SlidingModeLaw
+from torchdnn.observers.high_gain import (
+    STABILITY_POLYNOMIALS,
+    HighGainObserver,
+    StiffStepError,
+    stability_factor,
+)
 from torchdnn.plants.arm import TwoLinkArm
 from torchdnn.sim import ClosedLoop, simulate
+from torchdnn.sim.component import Component
+from torchdnn.sim.signals import SumOfSines
 
 PD_VARIANTS = ("pd", "pd_rbf", "pd_rbf_hgo", "computed_torque")
 
@@ -108,12 +119,10 @@ def loop_step_factor(loop: ClosedLoop, dt: float, method: str, *, batch: int = 1
                      velocity: float = 0.01) -> tuple[float, float]:
     """Linearised step check of a whole loop: eigenvalues ``lambda`` of the Jacobian of its
     right-hand side at the initial state (joint velocities set to ``velocity`` rad/s so
-    that the sign friction is differentiable there), returns ``(max |R(dt lambda)|,
-    min Re lambda)``. Raises :class:`StiffStepError` when the factor exceeds 1 for a
-    stable linearisation (an unstable step, not an unstable loop)."""
-    from torchdnn.observers.high_gain import STABILITY_POLYNOMIALS, StiffStepError, \
-        stability_factor
-
+    that the sign friction is differentiable there), returns ``(max |R(dt lambda)|`` over
+    the decaying modes ``Re lambda < 0``, ``min Re lambda)``. Raises
+    :class:`StiffStepError` when a decaying mode is amplified by the step (an unstable
+    step, not an unstable loop)."""
     if method not in STABILITY_POLYNOMIALS:
         return 0.0, float("nan")
     x0 = loop.initial_state(batch)
@@ -124,8 +133,9 @@ def loop_step_factor(loop: ClosedLoop, dt: float, method: str, *, batch: int = 1
     J = torch.autograd.functional.jacobian(lambda x: loop.evaluate(t, x)[0], x0)
     J = J.reshape(batch * N, batch * N)
     ev = torch.linalg.eigvals(J)
-    factor = float(stability_factor(dt * ev, method).max())
-    if factor > 1 + 1e-9 and bool((ev.real < 0).all()):
+    stable = ev[ev.real < -1e-9]  # modes the step must not destabilise
+    factor = float(stability_factor(dt * stable, method).max()) if stable.numel() else 0.0
+    if factor > 1 + 1e-9:
         raise StiffStepError(
             f"dt = {dt:g} s with method {method!r}: the linearised loop has eigenvalues down "
             f"to {float(ev.real.min()):.4g} 1/s and |R(dt lambda)| = {factor:.3g} > 1; "
@@ -140,8 +150,8 @@ def _check_fixed_step(observers, dt: float, method: str) -> dict[str, float]:
 @experiment("robot-pd-observer-rbf",
             help="book 8.5.3: PD vs PD + RBF compensation (measured velocity) vs PD + RBF + "
                  "high-gain observer (eps = 0.003) vs computed torque, two-link arm",
-            defaults={"t_end": 6.0, "dt": 5e-4, "method": "rk4", "record_every": 20,
-                      "transient": 3.0, "eps": 0.003, "K1": 10.0, "K2": 25.0,
+            defaults={"t_end": 3.0, "dt": 5e-4, "method": "rk4", "record_every": 20,
+                      "transient": 1.5, "eps": 0.003, "K1": 10.0, "K2": 25.0,
                       "Kw": 200.0, "Kv": 5.0, "width": 1.5, "dead_zone": 0.01, "d": 0.5,
                       "rbf_input": "state", "ref_amplitude": [0.5, 0.4],
                       "ref_frequency": [1.0, 1.3]})
@@ -304,4 +314,120 @@ def highgain_observer(cfg: dict, ctx: RunContext) -> ExperimentResult:
         })
 
 
-__all__ = ["pd_observer_rbf_loop", "arm_reference", "PD_VARIANTS"]
+# ---------------------------------------------------------------------------- 8.5.1
+class StateTap(Component):
+    """A copy ``z = x[index]`` of some plant states as a *state* of its own,
+    ``z' = f(t, x, u)[index]``, ``z(0) = x0[index]``: integrated by the same stages as the
+    plant, it equals the selected states to rounding, and being a state its past can be
+    read through the loop's history (the sliding-mode law's derivative estimate needs
+    that). Inputs ``x`` (plant state), ``u`` (plant input)."""
+
+    input_names = ("x", "u")
+
+    def __init__(self, plant, index):
+        super().__init__()
+        self.plant = plant
+        self.register_buffer("index", torch.as_tensor(list(index), dtype=torch.long))
+        self.state_shapes = {"z": (len(index),)}
+
+    def initial_state(self, batch, dtype, device):
+        x0 = self.plant.x0.to(dtype=dtype, device=device).index_select(0, self.index)
+        return {"z": x0.expand(batch, -1).clone()}
+
+    def derivatives(self, t, state, inputs):
+        f = self.plant.equations(t, inputs["x"], inputs["u"])
+        return {"z": f.index_select(-1, self.index)}
+
+
+def arm_identifier() -> DNNIdentifier:
+    """2-state network of 8.5.1: ``x_hat' = -2 x_hat + W sigma(x_hat) + W' phi(x_hat) tau``,
+    ``sigma = 2/(1+e^-2x) - 1/2``, ``phi = 0.2/(1+e^-0.2x) - 0.05``, W(0) = [[1, 10], [10,
+    1]], W'(0) = 0.1 I."""
+    return DNNIdentifier(2, 2, A=-2.0, sigma=Sigmoid(2.0, 2.0, 0.5),
+                         phi=Sigmoid(0.2, 0.2, 0.05), input_mode="phi",
+                         W1=torch.tensor([[1.0, 10.0], [10.0, 1.0]]), W2=0.1 * torch.eye(2),
+                         x_hat0=torch.zeros(2))
+
+
+@experiment("robot-identification",
+            help="book 8.5.1: two DNNs identify the arm's positions and velocities under "
+                 "tau = (7 sin t, 0); dead-zone Riccati law vs sliding-mode learning",
+            defaults={"t_end": 10.0, "dt": 2e-3, "method": "rk4", "record_every": 5,
+                      "transient": 2.0, "amplitude": 7.0, "P": 0.2, "K": 50.0, "d0": 0.1,
+                      "sliding_P": 20.0, "sliding_tau": 0.01, "sliding_boundary": 0.05})
+def robot_identification(cfg: dict, ctx: RunContext) -> ExperimentResult:
+    arm = TwoLinkArm()
+    exc = SumOfSines([[cfg["amplitude"]], [0.0]], [[1 / (2 * math.pi)], [0.0]])
+    comps = {"plant": arm, "tau": exc, "pos": StateTap(arm, (0, 1)),
+             "vel": StateTap(arm, (2, 3))}
+    wiring = {"plant.u": "tau.value", "pos.x": "plant.x", "pos.u": "tau.value",
+              "vel.x": "plant.x", "vel.u": "tau.value"}
+    for law in ("dead_zone", "sliding_mode"):
+        for part in ("pos", "vel"):
+            dnn, name = arm_identifier(), f"{law}_{part}"
+            if law == "dead_zone":
+                lw = DeadZoneRiccatiLaw(dnn, d0=cfg["d0"], P=cfg["P"], K1=cfg["K"], K2=cfg["K"])
+                wiring |= {f"{name}_dnn.W2": f"{name}_law.W2"}
+            else:
+                lw = SlidingModeLaw(dnn, P=cfg["sliding_P"], tau=cfg["sliding_tau"],
+                                    boundary_layer=cfg["sliding_boundary"])
+            comps[f"{name}_dnn"], comps[f"{name}_law"] = dnn, lw
+            wiring |= {f"{name}_dnn.W1": f"{name}_law.W1", f"{name}_dnn.u": "tau.value",
+                       f"{name}_law.x_hat": f"{name}_dnn.x_hat", f"{name}_law.x": f"{part}.z",
+                       f"{name}_law.u": "tau.value"}
+    tr = simulate(ClosedLoop(comps, wiring), (0.0, cfg["t_end"]), cfg["dt"],
+                  method=cfg["method"], record_every=cfg["record_every"],
+                  progress=ctx.progress, dtype=ctx.dtype, device=ctx.device,
+                  on_divergence="return")
+    t, x = tr.t, tr["plant.x"][:, 0]
+    sel = t >= cfg["transient"]
+    metrics: dict[str, float] = {}
+    x_hat = {}
+    for law in ("dead_zone", "sliding_mode"):
+        xh = torch.cat([tr[f"{law}_pos_dnn.x_hat"][:, 0], tr[f"{law}_vel_dnn.x_hat"][:, 0]], -1)
+        x_hat[law] = xh
+        err = xh - x
+        metrics[f"{law}_rms_error_position"] = float(err[sel, :2].pow(2).sum(-1).mean().sqrt())
+        metrics[f"{law}_rms_error_velocity"] = float(err[sel, 2:].pow(2).sum(-1).mean().sqrt())
+        metrics[f"{law}_rms_error"] = float(err[sel].pow(2).sum(-1).mean().sqrt())
+        metrics[f"{law}_max_weight"] = float(max(tr[f"{law}_{p}_law.W1"].abs().max()
+                                                 for p in ("pos", "vel")))
+    metrics["rms_ratio_dead_zone_to_sliding"] = (metrics["dead_zone_rms_error"]
+                                                 / metrics["sliding_mode_rms_error"])
+    metrics["tap_mismatch"] = float((tr["pos.z"][:, 0] - x[:, :2]).abs().max())
+    names = ("q1", "q2", "q1'", "q2'")
+    figures = {
+        "dead_zone": compare_states(t, {"plant": x, "DNN": x_hat["dead_zone"]}, names=names,
+                                    title="dead-zone law (book fig. 8.2-8.3, 8.5-8.6)"),
+        "sliding_mode": compare_states(t, {"plant": x, "DNN": x_hat["sliding_mode"]},
+                                       names=names, title="sliding-mode learning "
+                                       "(book fig. 8.8-8.11)"),
+        "weights": plot_signals(t, {"W (dead zone, positions)": tr["dead_zone_pos_law.W1"][
+            :, 0].reshape(len(t), -1)}, ylabel="W", title="weights (book fig. 8.4)"),
+    }
+    return ExperimentResult(
+        trajectory={"t": t, "x": x, "u": tr["tau.value"][:, 0],
+                    "x_hat": x_hat["sliding_mode"], "x_hat_dead_zone": x_hat["dead_zone"],
+                    "W1_dead_zone_pos": tr["dead_zone_pos_law.W1"][:, 0],
+                    "W1_dead_zone_vel": tr["dead_zone_vel_law.W1"][:, 0],
+                    "W1_sliding_pos": tr["sliding_mode_pos_law.W1"][:, 0],
+                    "W1_sliding_vel": tr["sliding_mode_vel_law.W1"][:, 0]},
+        metrics=metrics, figures=figures, status=tr.status, message=tr.message,
+        notes={
+            "networks": "positions and velocities each by x_hat' = -2 x_hat + W sigma(x_hat) + "
+                        "W' phi(x_hat) tau (parallel), W(0) = [[1, 10], [10, 1]], W'(0) = 0.1 I",
+            "dead_zone": f"W' = -s_t K P D sigma^T (and W'), P = {cfg['P']} I, K = {cfg['K']} "
+                         f"(book: no K printed), s_t = [|D| > {cfg['d0']}]",
+            "sliding_mode": f"algebraic W = [(x_t - x_t-tau)/tau - A x_hat - W' phi tau - P "
+                            f"sat(D/phi)] sigma^T / |sigma|^2, P = {cfg['sliding_P']}, tau = "
+                            f"{cfg['sliding_tau']} s, boundary {cfg['sliding_boundary']} "
+                            "(ch. 3/7 reconstruction; W' fixed at 0.1 I)",
+            "excitation": f"tau = ({cfg['amplitude']} sin t, 0) N m, open loop; the arm swings "
+                          "through large angles",
+            "states": "the laws read the arm's positions / velocities through StateTap "
+                      "states (equal to the plant's to rounding: metric tap_mismatch)",
+        })
+
+
+__all__ = ["pd_observer_rbf_loop", "arm_reference", "PD_VARIANTS", "loop_step_factor",
+           "StateTap", "arm_identifier"]

@@ -64,7 +64,8 @@ def neuro_tracking_loop(plant, ref, *, A: float = -8.0, x_hat0=None, law: str = 
                         R: float = 0.3, Lambda=LAMBDA_CH7, Q: float = 1.0, gain: float = 1.0,
                         k_sliding: float = 10.0, boundary: float = 0.0, comp_tau=None,
                         u_bounds: tuple[float, float] | None = None, Rc: float = 0.3,
-                        chain: tuple | None = None) -> ClosedLoop:
+                        chain: tuple | None = None, riccati: str = "algebraic",
+                        riccati_Lambda_w: float = 1e4) -> ClosedLoop:
     """Plant + reference (outputs/states ``x``, ``dx``) + identifier + law + controller.
 
     ``compensator``: ``"none"``, ``"exact"``, ``"sliding"``, ``"derivative"``,
@@ -75,6 +76,14 @@ def neuro_tracking_loop(plant, ref, *, A: float = -8.0, x_hat0=None, law: str = 
     :class:`FilteredErrorReference` (Duffing: ``([(0, 1)], c)``). ``comp_tau``: the
     derivative-estimate window (default ``tau``). The identifier's input matrix is the
     plant's (:func:`plant_input_matrix`).
+
+    ``riccati`` (local optimal only): ``"algebraic"`` (P of 6.25, constant), or ``P_c(t)``
+    from 6.75 with ``R_t = Lambda + W1 W1^T / riccati_Lambda_w``, ``Q_t = Q`` (the
+    weight-independent part kept at the ch. 7 values, so ``P_c(0)`` is the algebraic P):
+    ``"differential"`` integrates the book's ``-P' = A^T P + P A + P R_t P + Q_t`` forward
+    (its solution repels: with the fast ch. 7 weights it leaves the positive cone),
+    ``"differential_stable"`` the same right-hand side with reversed sign
+    (:class:`~torchdnn.control.observer_tracking.StableDifferentialRiccati`).
     """
     n, m = plant.n, plant.m
     B = plant_input_matrix(plant)
@@ -131,6 +140,22 @@ def neuro_tracking_loop(plant, ref, *, A: float = -8.0, x_hat0=None, law: str = 
             w["comp.u1"] = "lin.v1"
         comps["comp"] = LocalOptimalCompensator(R=R, A=Am, Lambda=lam, Q=Q, gain=gain, **kw)
         w |= {"comp.x": "plant.x", "comp.x_ref": rx}
+        if riccati != "algebraic":
+            from torchdnn.control.observer_tracking import (
+                StableDifferentialRiccati,
+                WeightedRiccatiTerms,
+            )
+            from torchdnn.linalg import DifferentialRiccati
+
+            if riccati not in ("differential", "differential_stable"):
+                raise ValueError("riccati: expected 'algebraic', 'differential' or "
+                                 f"'differential_stable', got {riccati!r}")
+            cls = DifferentialRiccati if riccati == "differential" else \
+                StableDifferentialRiccati
+            comps["pc_terms"] = WeightedRiccatiTerms(lam, Q, n=n, Lambda_w=riccati_Lambda_w)
+            comps["dre"] = cls(Am, lam, Q, P0=comps["comp"].P, n=n)
+            w |= {"pc_terms.W1": "law.W1", "dre.R": "pc_terms.R", "dre.Q": "pc_terms.Q",
+                  "comp.P": "dre.P"}
     elif compensator != "none":
         raise ValueError(f"compensator: unknown {compensator!r}")
     if compensator != "none":
@@ -201,13 +226,15 @@ def _tv(u):
 
 
 def _controller_kwargs(cfg):
-    keys = ("A", "law", "law_P", "tau", "law_boundary", "K1", "R", "Q", "gain")
+    keys = ("A", "law", "law_P", "tau", "law_boundary", "K1", "R", "Q", "gain", "riccati",
+            "riccati_Lambda_w")
     return {k: cfg[k] for k in keys if k in cfg}
 
 
 NEURO_DEFAULTS = {"dt": 2.5e-3, "method": "heun", "record_every": 4, "A": -8.0,
                   "law": "sliding", "law_P": 20.0, "tau": 0.01, "law_boundary": 0.05,
-                  "K1": 5000.0, "R": 0.3, "Q": 1.0, "gain": 1.0, "baselines": True}
+                  "K1": 5000.0, "R": 0.3, "Q": 1.0, "gain": 1.0, "baselines": True,
+                  "riccati": "algebraic", "riccati_Lambda_w": 1e4}
 
 # --show-config: one line per key, with its unit (see ``experiment(key_help=...)``)
 NEURO_HELP = {
@@ -220,6 +247,8 @@ NEURO_HELP = {
     "R": "input weight R of the local-optimal control Psi(u) = 2 g D*^T P u + u^T R u (-)",
     "Q": "Riccati weight Q of the controller's P (scalar -> Q I) (-)",
     "gain": "g in Psi(u); 1 = true minimiser, 2 = the book's printed law 6.28 (-)",
+    "riccati": "controller P: algebraic (6.25), differential or differential_stable (6.75) (-)",
+    "riccati_Lambda_w": "Lambda_w of R_t = Lambda + W1 W1^T / Lambda_w in 6.75 (-)",
     "set1": "first set point x* (plant state units)",
     "set2": "second set point x*, from t_switch on (plant state units)",
     "t_switch": "time of the switch from set1 to set2 (s)",
@@ -295,10 +324,36 @@ def _neuro_result(trs, curves, metrics, status, msg, *, states_title, phase, err
         "error": plot_signals(t, {k: (c - xr).norm(dim=-1) for k, c in curves.items()},
                               ylabel="|x - x*|", logy=True, title=error_title),
     }
-    return ExperimentResult(
-        trajectory={"t": t, "x": x, "u": u, "x_ref": xr, "x_hat": tr["dnn.x_hat"][:, 0],
-                    "W1": tr["law.W1"][:, 0], "J_D": tr["perf.J_D"][:, 0]},
-        metrics=metrics, figures=figures, status=status, message=msg, notes=notes)
+    traj = {"t": t, "x": x, "u": u, "x_ref": xr, "x_hat": tr["dnn.x_hat"][:, 0],
+            "W1": tr["law.W1"][:, 0], "J_D": tr["perf.J_D"][:, 0]}
+    _lyapunov_and_riccati(tr, traj, metrics, figures)
+    return ExperimentResult(trajectory=traj, metrics=metrics, figures=figures, status=status,
+                            message=msg, notes=notes)
+
+
+def _lyapunov_and_riccati(tr, traj, metrics, figures) -> None:
+    """Record the law's Lyapunov function (``V``, or ``V_D`` when the true weights are
+    unknown) with the fraction of time it rises (mu = 0), and ``P_c(t)`` of 6.75 when the
+    differential Riccati option is on (book fig. 7.13), with its definiteness."""
+    from torchdnn.control.observer_tracking import spd_report
+    from torchdnn.laws.monitoring import rise_fraction
+
+    t = tr.t
+    key = "law.V" if "law.V" in tr.signals else "law.V_D" if "law.V_D" in tr.signals else None
+    if key is not None:
+        V = tr[key][:, 0]
+        traj["V"] = V
+        metrics["neuro_V_rise_fraction"] = rise_fraction(t, V)
+        figures["lyapunov"] = plot_signals(t, {key.split(".")[1]: V}, ylabel="V", logy=True,
+                                           title="Lyapunov function of the learning law")
+    if "dre.P" in tr.signals:
+        Pc = tr["dre.P"][:, 0]
+        traj["P_c"] = Pc
+        for k, v in spd_report(Pc).items():
+            metrics[f"neuro_Pc_{k}"] = v
+        diag = {f"P{i + 1}{i + 1}": Pc[:, i, i] for i in range(Pc.shape[-1])}
+        figures["riccati"] = plot_signals(t, diag, ylabel="P_c(t)",
+                                          title="differential Riccati solution (book fig. 7.13)")
 
 
 def _notes(cfg, extra=""):
@@ -339,8 +394,9 @@ def _tracking_experiment(cfg, ctx, make_plant, ref_fn, title, names=None, neuro_
         x, xr, u = _signals(tr)
         e = x - xr
         metrics[f"{name}_rms_error_after_transient"] = _rms(t, e, cfg["transient"])
+        late = e[t >= cfg["transient"]]  # empty when the run diverged before `transient`
         metrics[f"{name}_max_error_after_transient"] = float(
-            e[t >= cfg["transient"]].norm(dim=-1).max())
+            late.norm(dim=-1).max()) if len(late) else float("nan")
         metrics[f"{name}_input_rms"] = _rms(t, u, cfg["transient"])
         metrics[f"{name}_peak_input"] = float(u.abs().max())
         metrics[f"{name}_input_tv"] = _tv(u)

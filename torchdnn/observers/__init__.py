@@ -13,3 +13,10 @@ from torchdnn.observers.law import (  # noqa: F401
     observer_riccati,
     pseudo_inverse,
 )
+from torchdnn.observers.ozonation import (  # noqa: F401
+    ObservabilityError,
+    OzonationNeuroObserver,
+    RateRegressor,
+    check_observability,
+    neuro_observer_riccati,
+)

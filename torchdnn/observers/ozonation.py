@@ -117,9 +117,11 @@ def check_observability(k: Tensor | Sequence[float], Q: Tensor, *, v_liq: float 
                         require: bool = False) -> ObservabilityReport:
     """Rank condition (9.17) along a trajectory ``Q_t`` (T,) mol, for rate constants ``k`` (N,).
 
-    ``require=True`` raises :class:`ObservabilityError` with the reason (equal rate
-    constants, or ``Q_t`` vanishing at the first such time ``t`` when given, else sample
-    index) instead of returning a report with ``observable=False``.
+    Not observable when two rate constants agree to ``rtol * max k`` or when ``rel_det <=
+    rtol`` somewhere (Q_t ~ 0, or nearly equal constants). ``require=True`` raises
+    :class:`ObservabilityError` with the reason (the equal constants, or the first time
+    ``t``, when given, else sample index, and Q_t there) instead of returning a report with
+    ``observable=False``.
     """
     k_t = torch.as_tensor(k, dtype=torch.float64).reshape(-1)
     if k_t.numel() < 1 or not bool(torch.isfinite(k_t).all()):
@@ -137,7 +139,7 @@ def check_observability(k: Tensor | Sequence[float], Q: Tensor, *, v_liq: float 
     reason = ""
     if N > 1:
         i, m = torch.triu_indices(N, N, 1)
-        close = (k_t[i] - k_t[m]).abs() <= rtol ** (1 / max(e, 1)) * k_t.abs().max()
+        close = (k_t[i] - k_t[m]).abs() <= rtol * k_t.abs().max()
         if bool(close.any()):
             j = int(torch.nonzero(close)[0])
             reason = (f"k_{int(i[j]) + 1} = {float(k_t[i[j]]):g} and k_{int(m[j]) + 1} = "
@@ -146,8 +148,9 @@ def check_observability(k: Tensor | Sequence[float], Q: Tensor, *, v_liq: float 
     if not reason and bool((rel <= rtol).any()):
         j = int(torch.nonzero(rel <= rtol)[0])
         where = f"t = {float(t.reshape(-1)[j]):g} s" if t is not None else f"sample {j}"
-        reason = (f"Q_t = {float(Q[j]):g} mol (nearly) vanishes at {where}: y' carries no "
-                  "information on the c_i there (book 9.17 needs Q_t != 0)")
+        reason = (f"O_t (9.16) is nearly singular at {where} (relative |det| "
+                  f"{float(rel[j]):.3g} <= rtol = {rtol:g}): Q_t = {float(Q[j]):g} mol there; "
+                  "(9.17) needs Q_t != 0 and distinct k_i")
     ok = not reason
     if require and not ok:
         raise ObservabilityError(f"not observable: {reason}")
@@ -178,9 +181,10 @@ def _spd(name: str, M: Tensor) -> Tensor:
     return M
 
 
-def observer_riccati(A, K, *, Lambda1_inv=2.0, Lambda_psi_inv=2.0, W_star=BOOK_W_STAR,
-                     Lambda_sigma_inv=2.0, D_sigma=((1.0, 0.1), (0.1, 1.0)), Q0=0.0,
-                     delta: float = 0.1) -> Tensor:
+def neuro_observer_riccati(A, K, *, Lambda1_inv=2.0, Lambda_psi_inv=2.0,
+                           W_star=BOOK_W_STAR, Lambda_sigma_inv=2.0,
+                           D_sigma=((1.0, 0.1), (0.1, 1.0)), Q0=0.0,
+                           delta: float = 0.1) -> Tensor:
     """Solution ``P`` of the Riccati equation of A9.2 (book 9.20):
 
     ``P At + At^T P + P R P + Qr = 0``, ``At = A - K C^T``, ``C = (1, ..., 1)``,
@@ -192,12 +196,11 @@ def observer_riccati(A, K, *, Lambda1_inv=2.0, Lambda_psi_inv=2.0, W_star=BOOK_W
     experiment then uses the printed ``P`` (:data:`BOOK_P`), positive definite, which is all
     the learning law (9.21) needs.
     """
-    A = torch.as_tensor(A, dtype=torch.float64)
-    n = A.shape[-1]
-    A = _matrix("A", A, n)
     K_t = torch.as_tensor(K, dtype=torch.float64).reshape(-1)
-    if K_t.shape != (n,):
-        raise ValueError(f"K: expected shape ({n},), got {tuple(K_t.shape)}")
+    n = K_t.numel()
+    if n < 1:
+        raise ValueError("K: expected (N,) observer gains, N >= 1")
+    A = _matrix("A", A, n)
     W = torch.as_tensor(W_star, dtype=torch.float64)
     if W.shape[0] != n:
         raise ValueError(f"W_star: expected shape ({n}, k), got {tuple(W.shape)}")
@@ -218,23 +221,29 @@ class OzonationNeuroObserver(Component):
         x' = A x + W sigma(x) + K e,        e = y - C^T x
 
     Learning law (9.21), derived from the Lyapunov function (9.24) read as
-    ``V = D^T P D + 1/2 tr(Wt^T D^{-1} Wt)`` (``D = x - c`` the error, ``Wt = W - W*``)::
+    ``V = d^T P d + 1/2 tr(Wt^T D^{-1} Wt)`` (``d = x - c`` the error, ``Wt = W - W*``,
+    ``D`` the learning gain)::
 
         W' = D P N^{-1} [2 C+^T e - M N^{-1} P (W - W*) sigma(x)] sigma(x)^T
         N = C C+ + delta I,  M = C+^T Lambda^{-1} C+ + delta I,  C+ = C^T / |C|^2.
 
-    Derivation (proof of Theorem 9.1): the term ``2 D^T P Wt sigma`` of ``V'`` contains the
-    unmeasurable ``D``; write ``D^T = D^T N N^{-1}`` and ``D^T C = -(e + xi)`` (``xi`` the
-    reconstruction error of y, 9.10), so ``2 D^T P Wt sigma = -2 (e + xi) C+ N^{-1} P Wt sigma
-    + 2 delta D^T N^{-1} P Wt sigma``. Bounding the ``xi`` and ``delta`` cross terms by (9.28)
-    leaves the measurable part ``tr(L Wt)``, ``L = sigma [-2 e C+ + sigma^T Wt^T P N^{-1} M]
-    N^{-1} P``; ``d/dt 1/2 tr(Wt^T D^{-1} Wt) = tr(Wt^T D^{-1} W')`` cancels it exactly with
-    the law above, and with the Riccati equation (9.20) ``V' <= -D^T Qr D + eta_t`` (9.29).
-    (With ``V = ... + tr(...)``, no 1/2, the same argument gives half this ``W'``.)
+    Derivation (proof of Theorem 9.1): the term ``2 d^T P Wt sigma`` of ``V'`` contains the
+    unmeasurable ``d``; write ``d^T = d^T N N^{-1}`` and ``d^T C = -(e + xi)`` (``xi`` the
+    reconstruction error of y, 9.10), so ``2 d^T P Wt sigma = -2 (e + xi) C+ N^{-1} P Wt sigma
+    + 2 delta d^T N^{-1} P Wt sigma``. Bounding the ``xi`` and ``delta`` cross terms by (9.28)
+    (``<= xi^2 Lambda + |.|^2_{Lambda^{-1}}`` and ``<= delta |d|^2 + delta |.|^2``) leaves
+    the measurable part ``tr(L Wt)``, ``L = sigma [-2 e C+ + sigma^T Wt^T P N^{-1} M] N^{-1}
+    P``; ``d/dt 1/2 tr(Wt^T D^{-1} Wt) = tr(Wt^T D^{-1} W')`` cancels it exactly with the
+    law above, and with the Riccati equation (9.20) ``V' <= -d^T Qr d + eta_t`` (9.29).
+    (With ``V = ... + tr(...)``, no 1/2, the same argument gives half this ``W'``; the
+    garbled (9.24) is read with the 1/2 because the book's ``L_t`` and law have the factor
+    2 on ``e``.) Tests: ``tests/test_ozonation_estimation.py`` checks the identity
+    ``tr(Wt^T D^{-1} W') = -tr(L Wt)`` and ``V`` non-increasing on a plant that the network
+    represents exactly.
 
     ``C+``: the book defines ``C+ = C^T / |C|^2`` but prints ``N = [[1.1, 1], [1, 1.1]]``,
     which is ``C C^T + delta I``; the derivation holds for any row ``C+`` with
-    ``D^T C C+ = (C^T D) C+``. ``c_plus="pinv"`` (default, the definition) or
+    ``d^T C C+ = (C^T d) C+``. ``c_plus="pinv"`` (default, the definition) or
     ``"transpose"`` (the printed N). ``Lambda^{-1}``: the xi-term weight, a scalar (y is
     scalar); the book's ``Lambda1^{-1} = 2 I``, so 2.
 

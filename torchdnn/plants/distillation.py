@@ -116,9 +116,11 @@ class DistillationColumn(Plant):
                  column_diameter: float = 72.0, rho=RHO, M_D: float = 500.0,
                  M_B: float = 500.0, u_nominal=(4.0, 3.5), feed_nominal=(2.0, 2.0),
                  z_nominal=(0.25, 0.15, 0.15, 0.15, 0.30), enthalpy: str = "book",
+                 vapour_feed: str = "equilibrium",
                  newton_tol: float = 1e-10, newton_max_iter: int = 50):
         if stages < 4:
-            raise ValueError(f"stages: expected >= 4 (condenser, reboiler and 2 trays), got {stages}")
+            raise ValueError(f"stages: expected >= 4 (condenser, reboiler and 2 trays), "
+                             f"got {stages}")
         if not 2 <= feed_stage <= stages - 1:
             raise ValueError(f"feed_stage: expected an internal stage in [2, {stages - 1}], "
                              f"got {feed_stage}")
@@ -127,8 +129,12 @@ class DistillationColumn(Plant):
                         ("newton_tol", newton_tol)):
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name}: expected a finite positive number, got {v}")
-        if enthalpy not in ("book", "exact"):
-            raise ValueError(f"enthalpy: expected 'book' or 'exact', got {enthalpy!r}")
+        if vapour_feed not in ("equilibrium", "same"):
+            raise ValueError(f"vapour_feed: expected 'equilibrium' or 'same', got {vapour_feed!r}")
+        self.vapour_feed = vapour_feed
+        if enthalpy not in ("book", "exact", "equimolar"):
+            raise ValueError(f"enthalpy: expected 'book', 'exact' or 'equimolar', got "
+                             f"{enthalpy!r}")
         self.stages, self.nc, self.feed_stage = int(stages), 5, int(feed_stage)
         self.n = self.stages * self.nc
         z = _t(z_nominal)
@@ -220,16 +226,17 @@ class DistillationColumn(Plant):
             s = 1.0 / (X.clamp_min(0) * Tb).sum(-1)
         else:
             s = s0
+        tol = 0.1 * self.newton_tol
         for it in range(self.newton_max_iter + 1):
             w = X * torch.exp(A + B * s.unsqueeze(-1))
             S = w.sum(-1)
-            if not bool((S > 0).all()):
-                self._bubble_error(S <= 0, t, "sum_j x_ij p_j <= 0 (negative fractions)")
             G = torch.log(S) - lnP
-            if float(G.abs().max()) <= 0.1 * self.newton_tol:
+            if float(G.abs().max()) <= tol:  # False for NaN (S <= 0) too
                 break
-            if it == self.newton_max_iter:
-                self._bubble_error(G.abs() > 0.1 * self.newton_tol, t,
+            if it == self.newton_max_iter or not bool((S > 0).all()):
+                if not bool((S > 0).all()):
+                    self._bubble_error(S <= 0, t, "sum_j x_ij p_j <= 0 (negative fractions)")
+                self._bubble_error(~(G.abs() <= tol), t,
                                    f"no convergence in {it} Newton steps, |ln residual| = "
                                    f"{float(G.abs().max()):.3g}")
             s = s - G * S / (w * B).sum(-1)
@@ -266,8 +273,10 @@ class DistillationColumn(Plant):
                               and self._s_warm.dtype == x.dtype) else None
         Tall, W, resid = self.bubble_point(Xall, Pall, t, s0)
         self._s_warm = (1.0 / Tall).detach()
-        Yall = W / W.sum(-1, keepdim=True)  # Raoult 10.7, normalised (= x p / P at the bubble point)
+        Yall = W / W.sum(-1, keepdim=True)  # Raoult 10.7 normalised (= x p / P at the bubble pt)
         T, Y, TF, YF = Tall[:, :n], Yall[:, :n], Tall[:, n], Yall[:, n]
+        if self.vapour_feed == "same":
+            YF = z
         C1, C2, C3 = self.C1.to(x), self.C2.to(x), self.C3.to(x)
         cL = (X * C3).sum(-1)
         h = T * cL                                      # 10.4
@@ -290,9 +299,12 @@ class DistillationColumn(Plant):
         Xk, Xu, Yk, Yd = X[:, k], X[:, 0:n - 2], Y[:, k], Y[:, 2:n]
         hk, hu, Hk, Hd = h[:, k], h[:, 0:n - 2], H[:, k], H[:, 2:n]
         gEk, gMk = gE[:, k], gM[:, k]
-        a = (gEk * (Xu - Xk)).sum(-1) - (hu - hk)       # 10.9 / 10.11
-        bb = (gEk * (Yd - Xk)).sum(-1) - (Hd - hk)
-        c = (gEk * (Yk - Xk)).sum(-1) - (Hk - hk)
+        if self.enthalpy == "equimolar":  # equal molar latent heats: V_i = V_{i+1} (+ V_f)
+            a, bb, c = torch.zeros_like(hk), -torch.ones_like(hk), -torch.ones_like(hk)
+        else:
+            a = (gEk * (Xu - Xk)).sum(-1) - (hu - hk)   # 10.9 / 10.11
+            bb = (gEk * (Yd - Xk)).sum(-1) - (Hd - hk)
+            c = (gEk * (Yk - Xk)).sum(-1) - (Hk - hk)
         d = (gMk * (Xu - Xk)).sum(-1) - 1.0             # 10.10 / 10.11
         e = (gMk * (Yd - Xk)).sum(-1) - 1.0
         ff = (gMk * (Yk - Xk)).sum(-1) - 1.0
@@ -305,8 +317,11 @@ class DistillationColumn(Plant):
         rhs[:, -1, 0] -= bb[:, -1] * RV
         rhs[:, -1, 1] -= e[:, -1] * RV
         xf, gEf, gMf, hf = X[:, f], gE[:, f], gM[:, f], h[:, f]
-        eL = (gEf * (z - xf)).sum(-1) - (hF - hf)
-        eV = (gEf * (YF - xf)).sum(-1) - (HF - hf)
+        if self.enthalpy == "equimolar":
+            eL, eV = torch.zeros_like(hf), -torch.ones_like(hf)
+        else:
+            eL = (gEf * (z - xf)).sum(-1) - (hF - hf)
+            eV = (gEf * (YF - xf)).sum(-1) - (HF - hf)
         mL = (gMf * (z - xf)).sum(-1) - 1.0
         mV = (gMf * (YF - xf)).sum(-1) - 1.0
         rhs[:, f - 1, 0] -= FL * eL + FV * eV
@@ -402,6 +417,57 @@ class DistillationColumn(Plant):
                     f"{r + 2}, system 10.12)", balance=f"{what}_{r + 2}", time=float(t),
                     sample=s, value=float(v[s, r]))
 
+    @torch.no_grad()
+    def steady_state(self, u=None, feed=None, z=None, x_guess=None, *, tol: float = 1e-12,
+                     max_iter: int = 300) -> Tensor:
+        """Steady state ``f(x) = 0`` (75,) at constant inputs, by Newton with pseudo-transient
+        continuation (a root finder, not a simulator: each iterate solves
+        ``(I / tau - J) dx = f`` on the 60 independent fractions ``x_ij, j < 5``, with
+        ``x_i5 = 1 - sum_{j<5} x_ij``; ``tau`` doubles after each accepted iterate, so the
+        iteration turns into Newton's method). ``J`` by forward differences evaluated as
+        one batched right-hand side (61 samples). Converged when ``max |f| < tol`` (1/s).
+        Raises ``RuntimeError`` if it does not converge or the fractions leave [0, 1]."""
+        dt = self.A_vp.dtype
+        u = self.u_nominal if u is None else torch.as_tensor(u, dtype=dt)
+        feed = self.feed_nominal if feed is None else torch.as_tensor(feed, dtype=dt)
+        z = self.z_nominal if z is None else torch.as_tensor(z, dtype=dt)
+        x = (self.x0 if x_guess is None else torch.as_tensor(x_guess, dtype=dt)).reshape(-1)
+        x = x.reshape(self.stages, 5)[:, :4].reshape(-1).clone()
+        nv = x.numel()
+        t0 = torch.tensor(0.0, dtype=dt)
+
+        def full(v: Tensor) -> Tensor:  # (K, 60) -> (K, 75)
+            v4 = v.reshape(v.shape[0], self.stages, 4)
+            return torch.cat([v4, 1 - v4.sum(-1, keepdim=True)], -1).reshape(v.shape[0], -1)
+
+        def rhs(v: Tensor, check: bool = False) -> Tensor:
+            k = v.shape[0]
+            f = self.solve(t0, full(v), u.expand(k, 2), feed.expand(k, 2), z.expand(k, 5),
+                           check=check)["dx"]
+            return f.reshape(k, self.stages, 5)[:, :, :4].reshape(k, -1)
+
+        tau, eps = 10.0, 1e-7
+        for _ in range(max_iter):
+            f = rhs(x[None])[0]
+            if float(f.abs().max()) < tol:
+                rhs(x[None], check=True)
+                return full(x[None])[0]
+            h = eps * torch.clamp(x.abs(), min=1e-6)
+            X = torch.cat([x[None], x[None] + torch.diag(h)])
+            F = rhs(X)
+            J = ((F[1:] - F[0]) / h[:, None]).T
+            step = torch.linalg.solve(torch.eye(nv, dtype=dt) / tau - J, f)
+            if not bool(torch.isfinite(step).all()):
+                tau = tau / 4
+                continue
+            # the iterate (not the model) is projected on the simplex: dilute fractions
+            # overshoot below 0 in the early, large pseudo-time steps
+            xf = full((x + step)[None])[0].reshape(self.stages, 5).clamp_min(0)
+            xf = xf / xf.sum(-1, keepdim=True)
+            x, tau = xf[:, :4].reshape(-1), min(tau * 2, 1e12)
+        raise RuntimeError(f"steady_state: no convergence in {max_iter} iterations "
+                           f"(max |f| = {float(f.abs().max()):.3g} 1/s, tau = {tau:.3g} s)")
+
     def inventory(self, x: Tensor, M: Tensor) -> Tensor:
         """Component holdups ``sum_i M_i x_ij`` (B, 5) mol."""
         return (M.unsqueeze(-1) * x.reshape(*x.shape[:-1], self.stages, 5)).sum(-2)
@@ -417,8 +483,10 @@ class DistillationColumn(Plant):
                       f"(chosen; not in Table 1); M_D = {self.M_D}, M_B = {self.M_B} mol",
             "feed": "liquid L_f of composition z at its bubble point at P_f plus vapour V_f "
                     "in equilibrium with it (y_F = z p(T_F) / P_f)",
-            "enthalpy": f"energy balance 10.9 with dh/dx_j = "
-                        f"{'T C3_j (book, T frozen)' if self.enthalpy == 'book' else 'T C3_j + cL dT/dx_j (exact)'}",
+            "enthalpy": {"book": "energy balance 10.9 with dh/dx_j = T C3_j (book, T frozen)",
+                         "exact": "energy balance 10.9 with dh/dx_j = T C3_j + cL dT/dx_j",
+                         "equimolar": "energy balance replaced by constant molar overflow "
+                                      "V_i = V_{i+1} (+ V_f on the feed stage)"}[self.enthalpy],
             "raoult": "y = x p / sum x p (= x p / P at the bubble point): sum y = 1 exactly",
             "flows": "pentadiagonal A Phi = B (10.12), batched LU (torch.linalg.solve_ex)",
         }

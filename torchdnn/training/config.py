@@ -650,8 +650,8 @@ def describe_weights(meta: Mapping[str, Any]) -> str:
 def mlp_config(cfg: Mapping[str, Any]) -> dict[str, Any]:
     """The MLP baseline's training config: its own optimiser settings (``eval.mlp``);
     solver, seed, precision, hardware and windows as the main model's."""
-    mcfg = copy.deepcopy(dict(cfg))
-    own = cfg["eval"]["mlp"]
+    mcfg = merge_config(cfg)
+    own = mcfg["eval"]["mlp"]
     mcfg["name"] = "mlp"
     mcfg["model"] = merge_config({"kind": "mlp", "hidden": own["hidden"], "depth": own["depth"]},
                                  DEFAULTS["model"])

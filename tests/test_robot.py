@@ -1,0 +1,232 @@
+"""Book ch. 8 controllers: PD, computed torque, RBF compensator (laws 8.30 / 8.50, dead
+zone), the observer-gain bound 8.54 / 8.65 and the batched PD / RBF / observer loop."""
+
+import math
+
+import pytest
+import torch
+
+from torchdnn.control.robot import (
+    ComputedTorque,
+    PDController,
+    RBFCompensator,
+    SampleSelect,
+    observer_eps_bound,
+    observer_gain_polynomial,
+)
+from torchdnn.experiments.robot import (
+    PD_VARIANTS,
+    arm_reference,
+    loop_step_factor,
+    pd_observer_rbf_loop,
+)
+from torchdnn.linalg import solve_lyapunov
+from torchdnn.observers import StiffStepError
+from torchdnn.plants.arm import TwoLinkArm
+from torchdnn.sim import ClosedLoop, simulate
+from torchdnn.sim.component import Signals
+
+DT = torch.float64
+T0 = torch.tensor(0.0, dtype=DT)
+
+
+def _inputs(B=3, seed=0, **extra):
+    g = torch.Generator().manual_seed(seed)
+    x = torch.randn(B, 4, generator=g, dtype=DT)
+    v = torch.randn(B, 4, generator=g, dtype=DT)
+    r = torch.randn(B, 4, generator=g, dtype=DT)
+    return Signals({"x": x, "v": v, "x_ref": r, **extra})
+
+
+# ---------------------------------------------------------------------------- 8.54 / 8.65
+def test_observer_eps_bound_reproduces_book():
+    # book 8.65 / Fig. 8.21: eps < 0.0558309561787 for d = 0.5; the printed constants
+    # (kappa2 = 84.3242, beta1 = 80.0288, ...) are rounded to ~6 digits, so 2e-6
+    eps_bar = observer_eps_bound(0.5)
+    assert eps_bar == pytest.approx(0.0558309561787, abs=2e-6)
+    c = observer_gain_polynomial(0.5, a1=80.0, a2=45.0, kappa2=84.3242, beta1=80.0288)
+    # the book's numeric coefficients (x d-factors 0.25 at d = 0.5)
+    assert c[0] == pytest.approx(3555.3 * 0.25, rel=1e-4)
+    assert c[2] == pytest.approx(6748.4 * 0.25, rel=1e-4)
+    assert c[3] == pytest.approx(6745.9 * 0.25, rel=1e-4)
+    assert c[4] == pytest.approx((3202.3 - 3600.0) * 0.25, rel=1e-3)
+
+    def f(e):
+        return sum(ci * e ** (4 - i) for i, ci in enumerate(c))
+
+    assert abs(f(eps_bar)) < 1e-8
+    assert all(f(e) < 0 for e in torch.linspace(1e-6, eps_bar * 0.999, 50).tolist())
+    assert f(eps_bar * 1.01) > 0
+    # the book's eps = 0.003 is admissible
+    assert eps_bar > 0.003
+    # f(0) >= 0: no admissible eps (d too small for these gains) -> clear error
+    with pytest.raises(ValueError, match="no eps"):
+        observer_eps_bound(0.1)
+    with pytest.raises(ValueError, match="d"):
+        observer_eps_bound(1.0)
+    with pytest.raises(ValueError, match="kappa2"):
+        observer_gain_polynomial(0.5, a1=80.0, a2=45.0, kappa2=-1.0, beta1=80.0)
+
+
+# ---------------------------------------------------------------------------- PD / CT
+def test_pd_law_and_gain_validation():
+    pd = PDController(2)
+    inp = _inputs(tau_c=torch.tensor([[1.0, -2.0]], dtype=DT))
+    u = pd.outputs(T0, {}, inp)["u"]
+    e1 = inp["x"][:, :2] - inp["x_ref"][:, :2]
+    e2 = inp["v"][:, 2:] - inp["x_ref"][:, 2:]
+    ref = -e1 * torch.tensor([31.0, 45.0], dtype=DT) - e2 * torch.tensor([60.0, 80.0],
+                                                                          dtype=DT)
+    torch.testing.assert_close(u, ref + torch.tensor([[1.0, -2.0]], dtype=DT))
+    with pytest.raises(ValueError, match="Kp"):
+        PDController(2, Kp=torch.ones(3))
+    with pytest.raises(ValueError, match="Kd"):
+        PDController(2, Kd=-1.0)
+    with pytest.raises(ValueError, match="n"):
+        PDController(0)
+
+
+def test_computed_torque_gives_the_linear_error_dynamics():
+    # exact model: e'' + Kd e' + Kp e = 0 with Kp = 100, Kd = 20 -> critically damped,
+    # e(t) = e0 (1 + 10 t) exp(-10 t) from rest, reference q_d = a (1 - cos w t)
+    arm = TwoLinkArm(x0=(0.1, -0.2, 0.0, 0.0))
+    loop = ClosedLoop({"plant": arm, "ref": arm_reference([0.5, 0.4], [1.0, 1.3]),
+                       "ct": ComputedTorque(arm)},
+                      {"ct.x": "plant.x", "ct.v": "plant.x", "ct.x_ref": "ref.x",
+                       "ct.ddx_ref": "ref.ddx", "plant.u": "ct.u"})
+    tr = simulate(loop, (0.0, 0.3), 1e-3, record_every=100, progress=False)
+    e = (tr["plant.x"][:, 0] - tr["ref.x"][:, 0])[:, :2]
+    t = tr.t.unsqueeze(-1)
+    e0 = torch.tensor([0.1, -0.2], dtype=DT)
+    # 1e-7: RK4 error of the exact-model loop (the sign friction is cancelled exactly)
+    torch.testing.assert_close(e, e0 * (1 + 10 * t) * torch.exp(-10 * t), rtol=0, atol=1e-7)
+
+
+# ---------------------------------------------------------------------------- RBF
+def test_rbf_laws_cancel_the_lyapunov_cross_terms():
+    # 8.33-8.37: with W~ = W* - W, V~ = V* - V, the law makes
+    # tr(W~^T Kw^-1 W') + x~2^T W~ Phi = 0 and tr(V~^T Kv^-1 V') + x~2^T W D V~ z = 0
+    rbf = RBFCompensator(2, N=10, Kw=7.0, Kv=3.0)
+    inp = _inputs(B=2)
+    st = {k: v + 0.1 * torch.randn_like(v) for k, v in rbf.initial_state(2, DT, "cpu").items()}
+    d = rbf.derivatives(T0, st, inp)
+    s = rbf.tracking_error(inp)
+    z = rbf.rbf_argument(inp, s)
+    Phi, D = rbf.basis((st["V"] @ z.unsqueeze(-1)).squeeze(-1))
+    x2 = s[:, 2:]
+    Wt = torch.randn(2, 2, 10, dtype=DT)
+    Vt = torch.randn(2, 4, 4, dtype=DT)
+    lhs_w = (Wt * d["W"]).sum((-2, -1)) / 7.0 + torch.einsum("bi,bij,bj->b", x2, Wt, Phi)
+    WDVz = torch.einsum("bij,bjk,bkl,bl->bi", st["W"], D, Vt, z)
+    lhs_v = (Vt * d["V"]).sum((-2, -1)) / 3.0 + (x2 * WDVz).sum(-1)
+    torch.testing.assert_close(lhs_w, torch.zeros(2, dtype=DT), atol=1e-12, rtol=0)
+    torch.testing.assert_close(lhs_v, torch.zeros(2, dtype=DT), atol=1e-12, rtol=0)
+    # D_sigma = dPhi / d(Vz), checked by autograd
+    zeta = torch.randn(4, dtype=DT, requires_grad=True)
+    J = torch.autograd.functional.jacobian(lambda q: rbf.basis(q.unsqueeze(0))[0][0], zeta)
+    torch.testing.assert_close(rbf.basis(zeta.detach().unsqueeze(0))[1][0], J)
+    # tau_c = W Phi(V z)
+    out = rbf.outputs(T0, st, inp)
+    torch.testing.assert_close(out["tau_c"], (st["W"] @ Phi.unsqueeze(-1)).squeeze(-1))
+
+
+def test_dead_zone_freezes_learning_inside_its_band():
+    rbf = RBFCompensator(2, dead_zone=0.05)
+    st = rbf.initial_state(2, DT, "cpu")
+    x = torch.tensor([[0.3, -0.2, 0.1, 0.4]], dtype=DT).expand(2, 4).clone()
+    ref = x.clone()
+    ref[0] -= torch.tensor([0.02, 0.0, 0.0, 0.03], dtype=DT)  # |s| = 0.036 < 0.05: inside
+    ref[1] -= torch.tensor([0.02, 0.0, 0.0, 0.06], dtype=DT)  # |s| = 0.063 > 0.05: outside
+    inp = Signals({"x": x, "v": x, "x_ref": ref})
+    d = rbf.derivatives(T0, st, inp)
+    assert float(d["W"][0].abs().max()) == 0.0 and float(d["V"][0].abs().max()) == 0.0
+    assert float(d["W"][1].abs().max()) > 1.0
+    torch.testing.assert_close(rbf.outputs(T0, st, inp)["d"], torch.tensor([0.0, 1.0],
+                                                                           dtype=DT))
+    # in a loop: weights stay exactly constant while the error is inside the band
+    arm = TwoLinkArm(friction="none")
+    big = RBFCompensator(2, dead_zone=10.0)  # band larger than any error of this run
+    loop = ClosedLoop({"plant": arm, "ref": arm_reference([0.5, 0.4], [1.0, 1.3]),
+                       "pd": PDController(2), "rbf": big},
+                      {"pd.x": "plant.x", "pd.v": "plant.x", "pd.x_ref": "ref.x",
+                       "pd.tau_c": "rbf.tau_c", "rbf.x": "plant.x", "rbf.v": "plant.x",
+                       "rbf.x_ref": "ref.x", "plant.u": "pd.u"})
+    tr = simulate(loop, (0.0, 0.2), 1e-3, record_every=50, progress=False)
+    assert torch.equal(tr["rbf.W"][-1], tr["rbf.W"][0])
+    assert torch.equal(tr["rbf.V"][-1], tr["rbf.V"][0])
+
+
+def test_velocity_free_law_uses_psi():
+    arm = TwoLinkArm()
+    eps, d = 0.003, 0.5
+    rbf = RBFCompensator(2, velocity_free=True, inertia=arm.inertia, eps=eps, K1=10.0,
+                         K2=25.0, d=d)
+    meas = RBFCompensator(2)
+    st = rbf.initial_state(2, DT, "cpu")
+    inp = _inputs(B=2, e_obs=torch.zeros(2, 2, dtype=DT))
+    # with x1 = x1_hat, psi = x2_hat - x2d: the same law as 8.30 fed x2_hat
+    dv, dm = rbf.derivatives(T0, st, inp), meas.derivatives(T0, st, inp)
+    torch.testing.assert_close(dv["W"], dm["W"])
+    e_obs = torch.tensor([[1e-3, -2e-3], [3e-3, 1e-3]], dtype=DT)
+    inp2 = _inputs(B=2, e_obs=e_obs)
+    A = torch.zeros(4, 4, dtype=DT)
+    A[:2, :2], A[:2, 2:], A[2:, :2] = -10 * torch.eye(2), torch.eye(2), -25 * torch.eye(2)
+    P21 = solve_lyapunov(A, torch.eye(4, dtype=DT))[2:, :2]
+    s = rbf.tracking_error(inp2)
+    Minv = torch.linalg.inv(arm.inertia(inp2["x"][:, :2]))
+    psi = s[:, 2:] + 2 * d * eps / (1 - d) * (Minv @ (e_obs @ P21.T).unsqueeze(-1)).squeeze(-1)
+    torch.testing.assert_close(rbf.learning_signal(inp2, s), psi)
+    with pytest.raises(ValueError, match="velocity_free"):
+        RBFCompensator(2, velocity_free=True)
+    with pytest.raises(ValueError, match="eps"):
+        RBFCompensator(2, velocity_free=True, inertia=arm.inertia, eps=0.0)
+    with pytest.raises(ValueError, match="d"):
+        RBFCompensator(2, velocity_free=True, inertia=arm.inertia, eps=0.003, d=1.0)
+
+
+def test_rbf_bad_input():
+    with pytest.raises(ValueError, match="N"):
+        RBFCompensator(2, N=0)
+    with pytest.raises(ValueError, match="centres"):
+        RBFCompensator(2, N=10, centres=torch.zeros(10, 3))
+    with pytest.raises(ValueError, match="W0"):
+        RBFCompensator(2, W0=torch.zeros(3, 10))
+    with pytest.raises(ValueError, match="Kw"):
+        RBFCompensator(2, Kw=0.0)
+    with pytest.raises(ValueError, match="dead_zone"):
+        RBFCompensator(2, dead_zone=-1.0)
+    with pytest.raises(ValueError, match="width"):
+        RBFCompensator(2, width=0.0)
+    with pytest.raises(ValueError, match="rbf_input"):
+        RBFCompensator(2, rbf_input="q")
+    with pytest.raises(ValueError, match="x_ref|signal"):
+        PDController(2).outputs(T0, {}, Signals({"x": torch.zeros(1, 4), "v": torch.zeros(
+            1, 4), "x_ref": torch.zeros(1, 3), "tau_c": torch.zeros(1, 2)}))
+    sel = SampleSelect([True, False])
+    out = sel.outputs(T0, {}, Signals({"a": torch.ones(2, 3), "b": torch.zeros(())}))
+    torch.testing.assert_close(out["value"], torch.tensor([[1.0] * 3, [0.0] * 3]))
+
+
+# ---------------------------------------------------------------------------- 8.5.3 loop
+def test_loop_step_check_rejects_unstable_step():
+    # linearised loop poles reach ~ -3100 1/s: RK4 unstable at dt = 1e-3, stable at 5e-4
+    loop = pd_observer_rbf_loop(["pd_rbf_hgo"])
+    factor, fastest = loop_step_factor(loop, 5e-4, "rk4")
+    assert factor <= 1.0 and -4000 < fastest < -2000
+    with pytest.raises(StiffStepError, match="dt = 0.001"):
+        loop_step_factor(loop, 1e-3, "rk4")
+
+
+def test_pd_rbf_observer_short_run():
+    # 0.6 s of the 8.5.3 batch: the observer variant tracks like the measured one and
+    # computed torque is exact (errors: measured run, pd 0.18 / pd_rbf 0.05 rad RMS)
+    loop = pd_observer_rbf_loop(PD_VARIANTS)
+    tr = simulate(loop, (0.0, 0.6), 5e-4, batch=4, record_every=20, progress=False)
+    e = (tr["plant.x"] - tr["ref.x"])[..., :2]
+    sel = tr.t >= 0.3
+    rms = e[sel].pow(2).sum(-1).mean(0).sqrt()  # (B,)
+    pd, rbf, hgo, ct = (float(v) for v in rms)
+    assert ct < 1e-9
+    assert rbf < 0.6 * pd  # compensation already helps within 0.6 s
+    assert abs(hgo / rbf - 1) < 0.1  # observer within 10 % of the measured velocity
+    assert math.isfinite(float(tr["rbf.W"].abs().max()))

@@ -1,0 +1,344 @@
+"""Distillation column experiments (book ch. 10): open loop, DNN identification and neuro
+control against a decentralised PI baseline.
+
+Every run records, per recorded time, everything the balances need (see
+:func:`column_arrays`): ``x_stage`` (T, 15, 5), ``T_stage`` (T, 15), ``L``, ``V``, ``M``
+(T, 15), ``D``, ``B_flow`` (T,), the feed ``L_f``, ``V_f`` (T,), ``z_feed`` (T, 5) and the
+feed vapour ``y_feed`` (T, 5), ``u`` (T, 2), ``y`` (T, 2) and ``y_hat`` where an identifier
+runs. Integration: ``method="scipy_solver"`` (LSODA through torchdiffeq): the column is
+stiff (see :mod:`torchdnn.plants.distillation`); steps in the schedules are logistic
+ramps of ``ramp`` s (book 10.21: steps approximated by sigmoids) so that the integrator
+is not fed discontinuities.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import torch
+
+from torchdnn.control.distillation import (
+    ColumnLearningLaw,
+    ColumnLocalOptimal,
+    DecentralisedPI,
+    InputSum,
+    column_identifier,
+)
+from torchdnn.control.linearization import DirectLinearization
+from torchdnn.control.reference import SetPointReference
+from torchdnn.experiments.base import ExperimentResult, RunContext, experiment
+from torchdnn.experiments.plotting import compare_states, plot_signals
+from torchdnn.plants.distillation import (
+    BubblePointError,
+    ColumnMonitor,
+    DistillationColumn,
+    InfeasibleOperation,
+)
+from torchdnn.sim import ClosedLoop, SimulationDiverged, simulate
+from torchdnn.sim.signals import Constant, Piecewise
+
+Y_NAMES = ["x_15,5 (bottom, heavy)", "x_1,1 (top, light)"]
+
+
+def column_loop(col: DistillationColumn, blocks: dict, wiring: dict, *, feed, z) -> ClosedLoop:
+    """Plant + monitor + feed signals + ``blocks``; ``wiring`` must feed ``plant.u``."""
+    comps = {"plant": col, "mon": ColumnMonitor(col), "feed": feed, "z": z, **blocks}
+    w = {"plant.feed": "feed.value", "plant.z_feed": "z.value", "mon.x": "plant.x",
+         "mon.feed": "feed.value", "mon.z_feed": "z.value", **wiring}
+    w["mon.u"] = w["plant.u"]
+    return ClosedLoop(comps, w)
+
+
+def column_arrays(tr, u_signal: str, y_hat: str | None = None) -> dict[str, torch.Tensor]:
+    """The contract arrays of a column run (sample 0) from a trajectory."""
+    s = lambda k: tr[k][:, 0]  # noqa: E731
+    feed = s("feed.value")
+    out = {"t": tr.t, "x_stage": s("plant.x").reshape(len(tr.t), -1, 5), "T_stage": s("mon.T"),
+           "L": s("mon.L"), "V": s("mon.V"), "M": s("mon.M"), "D": s("mon.D")[:, 0],
+           "B_flow": s("mon.B")[:, 0], "L_f": feed[:, 0], "V_f": feed[:, 1],
+           "z_feed": s("z.value"), "y_feed": s("mon.y_feed"), "u": s(u_signal),
+           "y": s("plant.y"), "bubble_residual": s("mon.bubble_residual"),
+           "inventory": s("mon.inventory")}
+    if y_hat is not None:
+        out["y_hat"] = s(y_hat)
+    return out
+
+
+def _run(loop, t_end, record_dt, cfg, ctx, x0=None):
+    """simulate with the stiff solver; an infeasible operating point or a failed bubble
+    point ends the run (status "diverged", with the message) but keeps what was recorded
+    before the failing record interval."""
+    try:
+        tr = simulate(loop, (0.0, t_end), record_dt, method="scipy_solver", rtol=cfg["rtol"],
+                      atol=cfg["atol"], progress=ctx.progress, dtype=ctx.dtype,
+                      device=ctx.device, x0=x0)
+        return tr, "ok", ""
+    except (InfeasibleOperation, BubblePointError) as err:
+        return None, "diverged", str(err)
+    except SimulationDiverged as err:
+        return err.trajectory, "diverged", str(err)
+
+
+def _balance_metrics(a: dict, prefix: str = "") -> dict[str, float]:
+    """Checks computable from the file alone: fractions, residual, inventory balance
+    (trapezoidal integral of the product flows over the records)."""
+    X = a["x_stage"]
+    t = a["t"]
+    flow = (a["L_f"][:, None] * a["z_feed"] + a["V_f"][:, None] * a["y_feed"]
+            - a["D"][:, None] * X[:, 0] - a["B_flow"][:, None] * X[:, -1])
+    integ = torch.cat([torch.zeros(1, 5, dtype=X.dtype),
+                       torch.cumulative_trapezoid(flow, t, dim=0)])
+    inv = a["inventory"]
+    through = float(torch.trapezoid(a["L_f"] + a["V_f"], t))
+    return {f"{prefix}fraction_sum_error": float((X.sum(-1) - 1).abs().max()),
+            f"{prefix}fraction_min": float(X.min()), f"{prefix}fraction_max": float(X.max()),
+            f"{prefix}bubble_residual_max": float(a["bubble_residual"].abs().max()),
+            f"{prefix}inventory_balance_rel": float((inv - inv[0] - integ).abs().max())
+            / max(through, 1e-300)}
+
+
+def _ramp(times, values, ramp):
+    return Piecewise(times, values, smooth=ramp)
+
+
+COMMON = {"rtol": 1e-6, "atol": 1e-10, "ramp": 5.0, "record_dt": 50.0,
+          "enthalpy": "equimolar", "vapour_feed": "same"}
+
+
+def _column(cfg, u, feed) -> DistillationColumn:
+    return DistillationColumn(u_nominal=u, feed_nominal=feed, enthalpy=cfg["enthalpy"],
+                              vapour_feed=cfg["vapour_feed"])
+
+
+def _book_energy_failure(cfg, ctx, u, feed) -> float:
+    """Time (s) at which the uniform start at ``u`` stops as infeasible with the book's
+    energy balance 10.9 (NaN if it does not within 2000 s)."""
+    col = DistillationColumn(u_nominal=u, feed_nominal=feed, enthalpy="book")
+    loop = column_loop(col, {"u": Constant(list(u))}, {"plant.u": "u.value"},
+                       feed=Constant(list(feed)), z=Constant(col.z_nominal))
+    try:
+        simulate(loop, (0.0, 2000.0), 100.0, method="scipy_solver", rtol=cfg["rtol"],
+                 atol=cfg["atol"], progress=False, dtype=ctx.dtype)
+    except InfeasibleOperation as err:
+        return err.time
+    return math.nan
+
+
+# ---------------------------------------------------------------------------- open loop
+@experiment("column-openloop",
+            help="distillation column (book ch. 10): steady state from a uniform start, then "
+                 "steps in R_L and R_V",
+            defaults={**COMMON, "R_L": 4.0, "R_V": 3.5, "L_f": 2.0, "V_f": 2.0,
+                      "t_settle": 6000.0, "step_RL": 0.2, "step_RV": 0.2, "t_step": 4000.0})
+def column_openloop(cfg: dict, ctx: RunContext) -> ExperimentResult:
+    """A uniform start (every stage at the feed composition) at the nominal inputs for
+    ``t_settle`` s, then three continuations of ``t_step`` s from that state: nominal,
+    R_L + ``step_RL`` and R_V + ``step_RV`` (mol/s). The nominal continuation measures how
+    steady the state is; the step runs give the directions of the responses."""
+    col = _column(cfg, (cfg["R_L"], cfg["R_V"]), (cfg["L_f"], cfg["V_f"]))
+    feed = Constant([cfg["L_f"], cfg["V_f"]])
+    u0 = [cfg["R_L"], cfg["R_V"]]
+
+    def loop_for(u):
+        return column_loop(col, {"u": Constant(u)}, {"plant.u": "u.value"}, feed=feed,
+                           z=Constant(col.z_nominal))
+
+    res, status, message = {}, "ok", ""
+    tr, status, message = _run(loop_for(u0), cfg["t_settle"], cfg["record_dt"], cfg, ctx)
+    if tr is not None:
+        res["settle"] = column_arrays(tr, "u.value")
+    if status == "ok":
+        x_ss = tr.final
+        runs = {"nominal": u0, "R_L step": [u0[0] + cfg["step_RL"], u0[1]],
+                "R_V step": [u0[0], u0[1] + cfg["step_RV"]]}
+        for name, u in runs.items():
+            tr2, st, msg = _run(loop_for(u), cfg["t_step"], cfg["record_dt"], cfg, ctx,
+                                x0=x_ss)
+            if st != "ok":
+                status, message = st, f"{name}: {msg}"
+            if tr2 is None:
+                break
+            b = column_arrays(tr2, "u.value")
+            b["t"] = b["t"] + cfg["t_settle"]
+            res[name] = b
+    metrics: dict[str, float] = {}
+    if cfg["enthalpy"] != "book":
+        metrics["book_energy_infeasible_at_s"] = _book_energy_failure(
+            cfg, ctx, (cfg["R_L"], cfg["R_V"]), (cfg["L_f"], cfg["V_f"]))
+    figures = {}
+    traj: dict[str, torch.Tensor] = {}
+    if "settle" in res:
+        a = res["settle"]
+        traj = dict(a)
+        metrics.update(_balance_metrics(a))
+        xs = a["x_stage"]
+        metrics.update({"x11_settle": float(a["y"][-1, 1]), "x155_settle": float(a["y"][-1, 0]),
+                        "D_settle": float(a["D"][-1]), "B_settle": float(a["B_flow"][-1]),
+                        "top_light_minus_max_other": float(xs[-1, 0, 0] - xs[-1, 0, 1:].max()),
+                        "bottom_heavy_minus_max_other":
+                            float(xs[-1, -1, 4] - xs[-1, -1, :4].max()),
+                        "T_top": float(a["T_stage"][-1, 0]),
+                        "T_bottom": float(a["T_stage"][-1, -1])})
+        figures["settle"] = compare_states(a["t"], {"column": a["y"]}, names=Y_NAMES,
+                                           title="column outputs from a uniform start")
+        figures["temperatures"] = plot_signals(a["t"], {"T_i [R]": a["T_stage"]}, ylabel="R",
+                                               title="stage temperatures")
+        figures["products"] = plot_signals(a["t"], {"D": a["D"], "B": a["B_flow"]},
+                                           ylabel="mol/s", title="product flows")
+    if "nominal" in res:
+        n = res["nominal"]
+        metrics["steady_change_over_t_step"] = float(
+            (n["x_stage"][-1] - n["x_stage"][0]).abs().max())
+        for name, key in (("R_L step", "RL"), ("R_V step", "RV")):
+            if name in res:
+                b = res[name]
+                k = min(len(b["t"]), len(n["t"])) - 1
+                metrics[f"{key}_step_dx11"] = float(b["y"][k, 1] - n["y"][k, 1])
+                metrics[f"{key}_step_dx155"] = float(b["y"][k, 0] - n["y"][k, 0])
+                traj[f"{key}_step_y"] = b["y"]
+                traj[f"{key}_step_u"] = b["u"]
+                traj[f"{key}_step_x_stage"] = b["x_stage"]
+        traj["step_t"] = n["t"]
+        k = min(len(v["t"]) for key, v in res.items() if key != "settle")
+        figures["steps"] = compare_states(n["t"][:k], {key: v["y"][:k] for key, v in res.items()
+                                                       if key != "settle"},
+                                          names=Y_NAMES, title="step responses")
+    return ExperimentResult(trajectory=traj, metrics=metrics, figures=figures, status=status,
+                            message=message, notes={**col.notes(),
+                                                    "integrator": "scipy LSODA via "
+                                                                  "torchdiffeq, rtol/atol of "
+                                                                  "the config"})
+
+
+# ---------------------------------------------------------------------------- identification
+@experiment("column-identification",
+            help="DNN identification of the column outputs (book 10.14, Figs. 10.5-10.7)",
+            defaults={**COMMON, "t_end": 10000.0, "learning_gain": 50.0, "A": -2.8,
+                      "regressor": "u"})
+def column_identification(cfg: dict, ctx: RunContext) -> ExperimentResult:
+    """R_L 5.0 -> 3.5 at 2800 s, R_V 4.5 -> 2.5 at 5100 s, L_f = V_f 1.5 -> 2.0 at 7800 s
+    (book 10.4), from a uniform start at the feed composition."""
+    col = _column(cfg, (5.0, 4.5), (1.5, 1.5))
+    y0 = col.measure(col.x0[None])[0]
+    ident = column_identifier(y0, A=cfg["A"])
+    law = ColumnLearningLaw(ident, gain=cfg["learning_gain"], regressor=cfg["regressor"])
+    u = _ramp([0.0, 2800.0, 5100.0], [[5.0, 4.5], [3.5, 4.5], [3.5, 2.5]], cfg["ramp"])
+    feed = _ramp([0.0, 7800.0], [[1.5, 1.5], [2.0, 2.0]], cfg["ramp"])
+    loop = column_loop(col, {"u": u, "dnn": ident, "law": law},
+                       {"plant.u": "u.value", "dnn.u": "u.value", "dnn.W1": "law.W1",
+                        "dnn.W2": "law.W2", "law.x_hat": "dnn.x_hat", "law.x": "plant.y",
+                        "law.u": "u.value"}, feed=feed, z=Constant(col.z_nominal))
+    tr, status, message = _run(loop, cfg["t_end"], cfg["record_dt"], cfg, ctx)
+    if tr is None:
+        return ExperimentResult({}, {}, status=status, message=message, notes=col.notes())
+    a = column_arrays(tr, "u.value", "dnn.x_hat")
+    a["W1"], a["W2"] = tr["law.W1"][:, 0], tr["law.W2"][:, 0]
+    e = a["y_hat"] - a["y"]
+    late = a["t"] >= 0.1 * cfg["t_end"]
+    metrics = {**_balance_metrics(a),
+               "rms_error_x155": float(e[late, 0].pow(2).mean().sqrt()),
+               "rms_error_x11": float(e[late, 1].pow(2).mean().sqrt()),
+               "max_error_after_10pct": float(e[late].abs().max()),
+               "W1_max_abs": float(a["W1"].abs().max())}
+    figures = {
+        "identification": compare_states(a["t"], {"column": a["y"], "DNN": a["y_hat"]},
+                                         names=Y_NAMES, title="identification (book 10.5-10.6)"),
+        "W1": plot_signals(a["t"], {"W1": a["W1"].reshape(len(a["t"]), -1)},
+                           title="W1 (book Fig. 10.7)", ylabel="-"),
+        "inputs": plot_signals(a["t"], {"u": a["u"], "feed": torch.stack([a["L_f"], a["V_f"]], -1)},
+                               ylabel="mol/s", title="R_L, R_V and feed"),
+    }
+    return ExperimentResult(a, metrics, figures, status=status, message=message,
+                            notes={**col.notes(), "identifier": "10.14, A = -2.8 I (P = 0.84 I "
+                                   "from 10.19 with R = I, Q = 4 I), sigma = phi = 2/(1+e^-2y)"
+                                   " - 0.5, W1(0) = 0, W2(0) = I",
+                                   "law": f"W1' = -B D sigma^T, W2' = -B D u^T, B = "
+                                          f"{cfg['learning_gain']} I"})
+
+
+# ---------------------------------------------------------------------------- control
+@experiment("column-control",
+            help="neuro control (book 10.25) vs decentralised PI: set points and feed step",
+            defaults={**COMMON, "t_end": 40000.0, "R_L0": 6.0, "R_V0": 7.5,
+                      "learning_gain": 50.0, "A": -2.8, "Rc": 0.05, "P_c": 0.84,
+                      "ref_smooth": 200.0, "pi_Kp": [4.5, 0.8], "pi_Ki": [0.0075, 0.0013],
+                      "methods": ["pi", "neuro"]})
+def column_control(cfg: dict, ctx: RunContext) -> ExperimentResult:
+    """Set points (x11*, x155*) = (0.3, 0.8), (0.3, 0.9) from 8000 s, (0.2, 0.8) from
+    20000 s; L_f = V_f 4.0 -> 6.0 at 32000 s; horizon 40000 s (book 10.4). Both methods
+    start from the same uniform state at (R_L0, R_V0)."""
+    col = _column(cfg, (cfg["R_L0"], cfg["R_V0"]), (4.0, 4.0))
+    y0 = col.measure(col.x0[None])[0]
+    # reference in the output order y = (x155, x11)
+    ref_vals = [[0.8, 0.3], [0.9, 0.3], [0.8, 0.2]]
+    T = cfg["t_end"]
+    metrics: dict[str, float] = {}
+    traj: dict[str, torch.Tensor] = {}
+    curves, inputs = {}, {}
+    status, message = "ok", ""
+    for method in cfg["methods"]:
+        ref = SetPointReference([0.0, 8000.0, 20000.0], ref_vals, smooth=cfg["ref_smooth"])
+        feed = _ramp([0.0, 32000.0], [[4.0, 4.0], [6.0, 6.0]], cfg["ramp"])
+        if method == "pi":
+            pi = DecentralisedPI(u0=(cfg["R_L0"], cfg["R_V0"]), Kp=cfg["pi_Kp"], Ki=cfg["pi_Ki"])
+            blocks = {"ref": ref, "ctrl": pi}
+            wiring = {"plant.u": "ctrl.u", "ctrl.y": "plant.y", "ctrl.y_ref": "ref.x"}
+            u_sig, yh = "ctrl.u", None
+        elif method == "neuro":
+            ident = column_identifier(y0, A=cfg["A"])
+            law = ColumnLearningLaw(ident, gain=cfg["learning_gain"])
+            dl = DirectLinearization(ident)
+            lo = ColumnLocalOptimal(ident, Rc=cfg["Rc"], P_c=cfg["P_c"])
+            blocks = {"ref": ref, "dnn": ident, "law": law, "lin": dl, "lo": lo,
+                      "ctrl": InputSum()}
+            wiring = {"plant.u": "ctrl.u", "dnn.u": "ctrl.u", "dnn.W1": "law.W1",
+                      "dnn.W2": "law.W2", "law.x_hat": "dnn.x_hat", "law.x": "plant.y",
+                      "law.u": "ctrl.u", "lin.x_hat": "dnn.x_hat", "lin.W1": "law.W1",
+                      "lin.W2": "law.W2", "lin.x_ref": "ref.x", "lin.dx_ref": "ref.dx",
+                      "lo.x_hat": "dnn.x_hat", "lo.W2": "law.W2", "lo.y": "plant.y",
+                      "lo.y_ref": "ref.x", "ctrl.u1": "lin.u1", "ctrl.u_star": "lo.u_star"}
+            u_sig, yh = "ctrl.u", "dnn.x_hat"
+        else:
+            raise ValueError(f"methods: expected 'pi' or 'neuro', got {method!r}")
+        loop = column_loop(col, blocks, wiring, feed=feed, z=Constant(col.z_nominal))
+        start = time.perf_counter()
+        tr, st, msg = _run(loop, T, cfg["record_dt"], cfg, ctx)
+        wall = time.perf_counter() - start
+        metrics[f"{method}_wall_s"] = wall
+        metrics[f"{method}_ok"] = float(st == "ok")
+        if st != "ok":
+            status, message = st, f"{method}: {msg}"
+        if tr is None:
+            continue
+        a = column_arrays(tr, u_sig, yh)
+        r = tr["ref.x"][:, 0]
+        e = a["y"] - r
+        t = a["t"]
+        for name, (t0, t1) in {"sp1": (4000.0, 8000.0), "sp2": (16000.0, 20000.0),
+                               "sp3": (28000.0, 32000.0), "feed": (36000.0, 40000.0)}.items():
+            m = (t >= t0) & (t <= t1)
+            if bool(m.any()):
+                metrics[f"{method}_{name}_mean_abs_err_x155"] = float(e[m, 0].abs().mean())
+                metrics[f"{method}_{name}_mean_abs_err_x11"] = float(e[m, 1].abs().mean())
+        metrics[f"{method}_J_D"] = float(torch.trapezoid((e**2).sum(-1), t) / (t[-1] - t[0]))
+        metrics[f"{method}_t_reached"] = float(t[-1])
+        metrics.update(_balance_metrics(a, f"{method}_"))
+        for k, v in a.items():
+            traj[f"{method}_{k}" if k != "t" else f"{method}_t"] = v
+        curves[method] = (t, a["y"], r)
+        inputs[method] = (t, a["u"])
+    figures = {}
+    for method, (t, y, r) in curves.items():
+        figures[f"{method}_outputs"] = compare_states(t, {"column": y, "set point": r},
+                                                      names=Y_NAMES,
+                                                      title=f"{method}: outputs (book 10.8-10.9)")
+        figures[f"{method}_inputs"] = plot_signals(inputs[method][0], {"u": inputs[method][1]},
+                                                   ylabel="mol/s",
+                                                   title=f"{method}: R_L, R_V (10.10-10.11)")
+    return ExperimentResult(traj, metrics, figures, status=status, message=message,
+                            notes={**col.notes(),
+                                   "start": f"uniform (feed composition) at R_L = "
+                                            f"{cfg['R_L0']}, R_V = {cfg['R_V0']}",
+                                   "pi": "LV pairing R_L -> x11, R_V -> x155, gains "
+                                         f"Kp = {cfg['pi_Kp']}, Ki = {cfg['pi_Ki']}"})
