@@ -1,6 +1,9 @@
 """Training step time: library IdentifierModule vs a bare torchdiffeq loop (same model,
 batch, solver), and direct vs adjoint backprop time and peak memory (tracemalloc).
 
+Also: step time against the hidden width ``k`` of the DNN ``W1 sigma(V1 x_hat)`` and
+float32 against float64 (the ``train.precision`` choice).
+
 Run: ``python benchmarks/training_speed.py [--steps 30]``; prints the ratios.
 """
 
@@ -14,6 +17,7 @@ import torch
 import torchdiffeq
 
 from torchdnn.identifiers.dnn import DNNIdentifier
+from torchdnn.identifiers.multilayer import MultilayerDNN
 from torchdnn.training.module import IdentifierModule
 
 
@@ -91,6 +95,20 @@ def main(argv=None):
               f"memory {peak / 1024:.0f} KiB")
     print(f"adjoint/direct: time {res[True][0] / res[False][0]:.2f}x, memory "
           f"{res[True][1] / res[False][1]:.2f}x")
+    base = None
+    for k in (2, 32, 320):
+        for dtype in (torch.float64, torch.float32):
+            g = torch.Generator().manual_seed(0)
+            m = MultilayerDNN(2, 2, k=k, A=-2.0,
+                              V1=torch.randn(k, 2, generator=g, dtype=torch.float64)).to(dtype)
+            mod = IdentifierModule(m, sample_period=period).to(dtype)
+            o = torch.optim.Adam(m.parameters(), 1e-3)
+            b = {key: v.to(dtype) for key, v in batch.items()}
+            t = timeit(lambda mod=mod, o=o, b=b: lib_step(mod, o, b), args.steps)
+            base = base or t
+            print(f"hidden width k = {k:>3} ({2 * 2 * k:>4} parameters), "
+                  f"{str(dtype).removeprefix('torch.')}: {t * 1e3:.2f} ms/step "
+                  f"({t / base:.2f}x k = 2 float64)")
 
 
 if __name__ == "__main__":

@@ -217,14 +217,30 @@ def test_closed_loop_is_bounded_and_the_error_shrinks_over_the_first_seconds():
 @pytest.mark.slow
 def test_full_controller_beats_the_variant_without_delay_compensation():
     # backstepping.md: without the delay-window term the loop diverges at eps_i0 = 1
-    # (measured here at t = 7.2 s for dt = 2e-3 and 5e-3); the full controller stays
-    # bounded with |z1| near the band after the transient
+    # (measured here at t = 7.19 s for dt = 2e-3 and 7.20 s for 5e-3); the full
+    # controller stays bounded over these 9 s with |z1| near the band
     tr = _closed_loop(9.0, 2e-3, [True, False], [True, True])
     assert tr.diverged_at is not None
     assert math.isnan(float(tr.diverged_at[0])), tr.message
     assert 5.0 < float(tr.diverged_at[1]) < 9.0, tr.message
     late = tr.t >= 5.0
     z1 = tr["ctrl.z"][late, 0, 0]
-    # RMS |z1| on [5, 9] s measured 0.05: the bound 0.15 is well below the nonn_ level
-    # (0.6) and the nocomp_ divergence
-    assert float(z1.pow(2).mean().sqrt()) < 0.15
+    # RMS |z1| on [5, 9] s measured 0.040 (the same run inside `delay-backstepping`;
+    # nonn_ there: 0.16): 0.1 leaves a factor 2.5 and fails without networks
+    assert float(z1.pow(2).mean().sqrt()) < 0.1
+
+
+def test_batched_variants_are_independent_samples():
+    # one batch (full controller; nocomp + nonn with eps0 = 0.5 through a (B, n)
+    # parameter) against single runs: the samples must not see each other (round-off
+    # level differences only; 0.3 s is past the first switchings of the band)
+    eps = torch.tensor([[1.0], [0.5]], dtype=DT)
+    batched = _closed_loop(0.3, 5e-3, [True, False], [True, False], eps0=eps, per_dim=2)
+    for b, (comp, nn, e) in enumerate([(True, True, 1.0), (False, False, 0.5)]):
+        single = _closed_loop(0.3, 5e-3, [comp], [nn], eps0=e, per_dim=2)
+        torch.testing.assert_close(batched["plant.x"][:, b], single["plant.x"][:, 0],
+                                   rtol=0, atol=1e-10)
+        torch.testing.assert_close(batched["ctrl.W2"][:, b], single["ctrl.W2"][:, 0],
+                                   rtol=0, atol=1e-10)
+        torch.testing.assert_close(batched["ctrl.I"][:, b], single["ctrl.I"][:, 0],
+                                   rtol=0, atol=1e-12)

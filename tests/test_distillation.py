@@ -128,22 +128,24 @@ def test_exact_energy_balance_10_9_holds():
     assert float((dMh[:, 1:-1] - flux).abs().max()) < 1e-7 * scale
 
 
-def test_component_inventory_balance_integrated():
+@pytest.mark.parametrize("enthalpy, horizon", [("book", 10.0), ("equimolar", 200.0)])
+def test_component_inventory_balance_integrated(enthalpy, horizon):
     """Each component's total holdup changes by feed in - D x_D - B x_B (integrated by the
-    simulator as a state; relative 1e-6 of the throughput)."""
-    col = DistillationColumn()
-    x0 = col.x0  # uniform start: the book energy balance stays feasible for ~70 s
+    simulator as a state; relative 1e-6 of the throughput). From the uniform start the
+    book energy balance stays feasible for ~15 s only (D < 0 after), so it runs 10 s."""
+    col = DistillationColumn(enthalpy=enthalpy)
     mon = ColumnMonitor(col)
     loop = ClosedLoop({"plant": col, "mon": mon, "bal": ComponentBalance()},
                       {"mon.x": "plant.x", "bal.flow": "mon.product_flow"})
-    tr = simulate(loop, (0.0, 50.0), 25.0, method="scipy_solver", rtol=1e-10, atol=1e-13,
-                  x0=torch.cat([x0, torch.zeros(5, dtype=torch.float64)])[None],
+    tr = simulate(loop, (0.0, horizon), horizon / 2, method="scipy_solver", rtol=1e-10,
+                  atol=1e-13, x0=torch.cat([col.x0, torch.zeros(5, dtype=torch.float64)])[None],
                   progress=False)
     inv = tr["mon.inventory"][:, 0]
     N = tr["bal.N"][:, 0]
-    through = float(col.feed_nominal.sum() * 50.0)
+    through = float(col.feed_nominal.sum() * horizon)
     err = (inv[-1] - inv[0] - N[-1]).abs().max()
     assert float(err) < 1e-6 * through
+    assert float((inv[-1] - inv[0]).abs().max()) > 1e-3 * through  # the check is not vacuous
     xs = tr["plant.x"][:, 0].reshape(-1, col.stages, 5)
     assert float((xs.sum(-1) - 1).abs().max()) < 1e-10
     assert float(xs.min()) > -1e-10 and float(xs.max()) < 1 + 1e-10
@@ -209,7 +211,9 @@ def test_column_openloop_experiment(tmp_path):
     assert res.status == "ok", res.message
     assert m["fraction_sum_error"] < 1e-10 and m["fraction_min"] > -1e-10
     assert m["bubble_residual_max"] < 1e-8
-    assert m["steady_change_over_t_step"] < 1e-3   # mole fraction over the last t_step s
+    # outputs settle within t_settle; an intermediate component (3) keeps accumulating
+    # in the middle trays much more slowly (classic), so only the outputs are asserted
+    assert m["steady_change_y_over_t_step"] < 1e-3
     assert m["top_light_minus_max_other"] > 0 and m["bottom_heavy_minus_max_other"] > 0
     assert m["RL_step_dx11"] > 0 and m["RV_step_dx155"] > 0
     assert m["book_energy_infeasible_at_s"] < 200.0

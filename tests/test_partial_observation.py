@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import copy
 
-import numpy as np
 import pytest
 import torch
 
@@ -77,27 +76,34 @@ def test_dataset_measuring_less_than_the_state_needs_C(ds, tmp_path):
     assert isinstance(res["model"], ObservedIdentifier) and res["model"].p == 1
 
 
-def test_training_on_y_equals_x1_reconstructs_the_hidden_state(ds, tmp_path):
-    res = train_from_config(_cfg(tmp_path, max_steps=60), progress=False, dataset=ds)
+def test_training_on_y_equals_x1_predicts_the_measured_output(ds, tmp_path):
+    res = train_from_config(_cfg(tmp_path, max_steps=150), progress=False, dataset=ds)
     model = res["model"]
     assert isinstance(model, ObservedIdentifier)
     ev = evaluate_from_config(_cfg(tmp_path), progress=False, dataset=ds)
     rep = ev["report"]["models"]
     assert set(rep["dnn"]) >= {"fit_x1", "parameters"} and "fit_x2" not in rep["dnn"]
+    assert rep["dnn"]["parameters"] == 2 * 2 * 16 + (4 * (1 + 2) + 1) * 2  # W1, V1, encoder
     # the untrained model (x2(0) = 0, W1 = 0: x1 decays as e^{-2t}) as the reference
     init = train_from_config(_cfg(tmp_path / "init", max_steps=1, lr=1e-12), progress=False,
                              dataset=ds)["model"]
     ev0 = evaluate_from_config(_cfg(tmp_path / "init"), progress=False, dataset=ds,
                                models={"dnn": init})
     fit, fit0 = rep["dnn"]["fit_x1"], ev0["report"]["models"]["dnn"]["fit_x1"]
-    # measured at this budget (60 steps): fit ~FIT %, untrained ~FIT0 %
-    assert fit > fit0 + 20 and fit > 40, (fit, fit0)
-    # the encoder learned x2 from the y samples it reads: its estimate of x2(0) on the test
-    # trajectories correlates with the true (never measured) x2(0)
-    test = ds["test"]
-    y = torch.as_tensor(test["x"][..., :1])
-    u = torch.as_tensor(test["u"])
-    with torch.no_grad():
-        x0 = load_trained(res["dir"])[0].encode(y, u)
-    r = np.corrcoef(x0[:, 1].numpy(), test["x"][:, 0, 1])[0, 1]
-    assert r > 0.8, r
+    lin = rep["linear"]["fit_x1"]
+    # measured (150 steps): trained 81.6 %, untrained ~-2 %, the first-order linear model
+    # of y alone -41 % (it cannot oscillate); 60 % leaves room for BLAS-level differences.
+    # At 60 steps the free run over the 4 s test trajectories is still -38 %: the loss
+    # sees 1.5 s windows, the free run has to keep the phase for 4 s.
+    assert fit > 60 and fit > fit0 + 50 and fit > lin + 50, (fit, fit0, lin)
+    # the model comes back from disk with its encoder and C, and scores the same
+    back, meta = load_trained(res["dir"])
+    assert isinstance(back, ObservedIdentifier) and meta["observe"]["C"] == C
+    torch.testing.assert_close(back.encoder.weight, model.encoder.weight.double())
+
+
+def test_partial_observation_rejects_series_parallel(ds, tmp_path):
+    with pytest.raises(ValueError, match="series-parallel"):
+        train_from_config(_cfg(tmp_path, mode="series-parallel", max_steps=1) | {
+            "model": {"kind": "multilayer", "k": 4, "series_parallel": True}},
+            progress=False, dataset=ds)

@@ -230,3 +230,44 @@ def test_pd_rbf_observer_short_run():
     assert rbf < 0.6 * pd  # compensation already helps within 0.6 s
     assert abs(hgo / rbf - 1) < 0.1  # observer within 10 % of the measured velocity
     assert math.isfinite(float(tr["rbf.W"].abs().max()))
+
+
+# ---------------------------------------------------------------------------- experiments
+@pytest.mark.slow
+def test_robot_pd_observer_rbf_experiment(tmp_path):
+    from torchdnn.experiments import run_experiment
+
+    res, _ = run_experiment("robot-pd-observer-rbf", out=tmp_path, progress=False)
+    m = res.metrics
+    assert res.status == "ok"
+    # measured at the defaults: PD 0.328 rad RMS, PD + RBF 0.0305 (-91 %), with the
+    # observer 0.0301 (ratio 0.987), computed torque 5e-14
+    assert m["rbf_error_reduction"] > 0.8
+    assert abs(m["hgo_to_measured_error_ratio"] - 1) < 0.1
+    assert m["computed_torque_rms_error"] < 1e-9
+    assert m["pd_rbf_hgo_velocity_estimation_rms"] < 0.01
+    assert m["eps_bound_book_865"] == pytest.approx(0.0558309561787, abs=2e-6)
+
+
+@pytest.mark.slow
+def test_robot_identification_experiment(tmp_path):
+    from torchdnn.experiments import run_experiment
+
+    res, _ = run_experiment("robot-identification", out=tmp_path, progress=False)
+    m = res.metrics
+    # measured: dead zone 1.71, sliding mode 0.0136 (RMS over t >= 2 s, rad and rad/s)
+    assert m["sliding_mode_rms_error"] < 0.05
+    assert m["sliding_mode_rms_error"] < 0.1 * m["dead_zone_rms_error"]
+    assert m["tap_mismatch"] < 1e-9
+
+
+@pytest.mark.slow
+def test_highgain_observer_experiment(tmp_path):
+    from torchdnn.experiments import run_experiment
+
+    res, _ = run_experiment("highgain-observer", out=tmp_path, progress=False)
+    m = res.metrics
+    # measured: velocity ratios 1.92, 1.77; position ratios 3.99, 3.91
+    for a, b in (("0.012", "0.006"), ("0.006", "0.003")):
+        assert 1.6 < m[f"velocity_error_ratio_{a}_to_{b}"] < 2.3
+        assert 3.0 < m[f"position_error_ratio_{a}_to_{b}"] < 5.0

@@ -177,3 +177,11 @@ def test_loop_is_reusable_for_autograd_after_simulate():
     x = loop.initial_state(1).requires_grad_()
     loop.rhs(torch.tensor(0.0, dtype=torch.float64), x).sum().backward()
     assert x.grad is not None
+
+
+def test_adaptive_run_leaves_the_loop_usable_for_autograd():
+    loop = ClosedLoop({"plant": Lorenz()})
+    simulate(loop, (0, 0.1), 1e-2, method="dopri5")
+    x = loop.initial_state(1).requires_grad_()
+    loop.rhs(torch.tensor(0.0, dtype=torch.float64), x).sum().backward()
+    assert x.grad is not None

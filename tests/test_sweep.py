@@ -37,6 +37,29 @@ def _close(a: float, b: float, rel: float) -> bool:
     return (math.isnan(a) and math.isnan(b)) or abs(a - b) <= rel * max(abs(a), abs(b), 1e-12)
 
 
+def test_batched_ricalde_equals_batches_of_one(tmp_path):
+    import torch
+
+    from torchdnn.experiments.base import RunContext, parse_overrides
+    from torchdnn.experiments.sweep import BATCHED
+
+    exp = get_experiment("ricalde-tracking")
+    cfg = parse_overrides(exp, RICALDE)
+    ctx = RunContext(tmp_path, torch.float64, torch.device("cpu"), 0, False)
+    variants = [{"phi": 0.1, "umax": 1.0}, {"phi": 2.0, "umax": 5.0}]
+    fn = BATCHED["ricalde-tracking"].fn
+    together, status = fn(cfg, variants, ctx)
+    assert status == ["ok", "ok"]
+    for v, row in zip(variants, together, strict=True):
+        (alone,), _ = fn(cfg, [v], ctx)
+        # same per-sample arithmetic in a batch of 2 and of 1 (a GEMM's summation order
+        # may differ by an ulp, amplified by the switching law over 1.5 s): 1e-6
+        for k in ("rms_tracking_error", "max_tracking_error", "max_abs_u", "J"):
+            assert _close(row[k], alone[k], 1e-6), (k, row[k], alone[k])
+    assert together[0]["max_abs_u"] != together[1]["max_abs_u"]
+
+
+@pytest.mark.slow
 def test_batched_ricalde_equals_one_run_per_variant(tmp_path):
     grid = ["phi=0.1,2.0"]
     batched = run_sweep("ricalde-tracking", grid, overrides=RICALDE, out=tmp_path / "b")

@@ -304,3 +304,27 @@ def test_eval_scores_best_like_train_eval_and_keeps_its_report(ds_dir, tmp_path,
     assert main(["eval", str(out / "dnn" / "checkpoints" / "last.ckpt"), "--quiet"]) == 0
     assert "checkpoint" in capsys.readouterr().out
     assert (out / "eval-dnn-last" / "eval_report.json").exists()
+
+
+def test_riccati_law_adapts_W1_of_a_hidden_width_dnn():
+    """``W1' = -K1 P D sigma(V1 z)^T`` with W1 (n, k), V1 kept (the multilayer law
+    :class:`MultilayerLaw` is the one that learns V1 too)."""
+    from torchdnn.identifiers.multilayer import MultilayerDNN
+    from torchdnn.laws.multilayer import MultilayerLaw
+    from torchdnn.laws.riccati import RiccatiLaw
+
+    g = torch.Generator().manual_seed(0)
+    V1 = torch.randn(5, 2, generator=g, dtype=torch.float64)
+    dnn = MultilayerDNN(2, 2, k=5, A=-2.0, V1=V1, W1=0.1 * torch.ones(2, 5,
+                                                                      dtype=torch.float64))
+    law = RiccatiLaw(dnn, K1=3.0)
+    assert law.state_shapes == {"W1": (2, 5)}
+    st = law.initial_state(4, torch.float64, "cpu")
+    x_hat = torch.randn(4, 2, generator=g, dtype=torch.float64)
+    x = torch.randn(4, 2, generator=g, dtype=torch.float64)
+    u = torch.zeros(4, 2, dtype=torch.float64)
+    dW = law.derivatives(torch.tensor(0.0), st, {"x_hat": x_hat, "x": x, "u": u})["W1"]
+    want = -3.0 * ((x_hat - x) @ law.P).unsqueeze(-1) * dnn.sigma(x_hat @ V1.T).unsqueeze(-2)
+    torch.testing.assert_close(dW, want, rtol=1e-12, atol=1e-14)
+    ml = MultilayerLaw(dnn)
+    assert ml.state_shapes == {"W1": (2, 5), "V1": (5, 2)}

@@ -31,6 +31,13 @@ from torchdnn.control.linearization import (
     InputAverage,
     regularized_pinv,
 )
+from torchdnn.control.observer_tracking import (
+    ObserverTracker,
+    StableDifferentialRiccati,
+    WeightedRiccatiTerms,
+    WeightRiccatiTerms,
+    weight_riccati,
+)
 from torchdnn.control.performance import PerformanceIndex
 from torchdnn.control.qp import box_constraints, project_polyhedron, solve_local_optimal_qp
 from torchdnn.control.reference import (
@@ -57,4 +64,6 @@ __all__ = ["AdaptiveBackstepping", "DelayBounds", "SineReference",
            "solve_local_optimal_qp", "FilteredErrorReference", "ReferenceModel",
            "SetPointReference", "circle_reference", "Saturation", "ColumnLearningLaw",
            "ColumnLocalOptimal", "DecentralisedPI", "column_identifier", "ComputedTorque",
-           "PDController", "RBFCompensator", "observer_eps_bound"]
+           "PDController", "RBFCompensator", "observer_eps_bound", "ObserverTracker",
+           "StableDifferentialRiccati", "WeightedRiccatiTerms", "WeightRiccatiTerms",
+           "weight_riccati"]

@@ -129,7 +129,7 @@ def _book_energy_failure(cfg, ctx, u, feed) -> float:
 @experiment("column-openloop",
             help="distillation column (book ch. 10): steady state from a uniform start, then "
                  "steps in R_L and R_V",
-            defaults={**COMMON, "R_L": 4.0, "R_V": 3.5, "L_f": 2.0, "V_f": 2.0,
+            defaults={**COMMON, "rtol": 1e-7, "R_L": 4.0, "R_V": 3.5, "L_f": 2.0, "V_f": 2.0,
                       "t_settle": 6000.0, "step_RL": 0.2, "step_RV": 0.2, "t_step": 4000.0})
 def column_openloop(cfg: dict, ctx: RunContext) -> ExperimentResult:
     """A uniform start (every stage at the feed composition) at the nominal inputs for
@@ -188,7 +188,8 @@ def column_openloop(cfg: dict, ctx: RunContext) -> ExperimentResult:
                                            ylabel="mol/s", title="product flows")
     if "nominal" in res:
         n = res["nominal"]
-        metrics["steady_change_over_t_step"] = float(
+        metrics["steady_change_y_over_t_step"] = float((n["y"][-1] - n["y"][0]).abs().max())
+        metrics["steady_change_x_over_t_step"] = float(
             (n["x_stage"][-1] - n["x_stage"][0]).abs().max())
         for name, key in (("R_L step", "RL"), ("R_V step", "RV")):
             if name in res:
@@ -260,10 +261,10 @@ def column_identification(cfg: dict, ctx: RunContext) -> ExperimentResult:
 # ---------------------------------------------------------------------------- control
 @experiment("column-control",
             help="neuro control (book 10.25) vs decentralised PI: set points and feed step",
-            defaults={**COMMON, "t_end": 40000.0, "R_L0": 6.0, "R_V0": 7.5,
+            defaults={**COMMON, "t_end": 40000.0, "R_L0": 6.0, "R_V0": 6.0,
                       "learning_gain": 50.0, "A": -2.8, "Rc": 0.05, "P_c": 0.84,
                       "ref_smooth": 200.0, "pi_Kp": [4.5, 0.8], "pi_Ki": [0.0075, 0.0013],
-                      "methods": ["pi", "neuro"]})
+                      "methods": ["pi", "neuro"], "W2_0": [[1.0, 0.0], [0.0, 1.0]]})
 def column_control(cfg: dict, ctx: RunContext) -> ExperimentResult:
     """Set points (x11*, x155*) = (0.3, 0.8), (0.3, 0.9) from 8000 s, (0.2, 0.8) from
     20000 s; L_f = V_f 4.0 -> 6.0 at 32000 s; horizon 40000 s (book 10.4). Both methods
@@ -286,7 +287,7 @@ def column_control(cfg: dict, ctx: RunContext) -> ExperimentResult:
             wiring = {"plant.u": "ctrl.u", "ctrl.y": "plant.y", "ctrl.y_ref": "ref.x"}
             u_sig, yh = "ctrl.u", None
         elif method == "neuro":
-            ident = column_identifier(y0, A=cfg["A"])
+            ident = column_identifier(y0, A=cfg["A"], W2=torch.as_tensor(cfg["W2_0"]))
             law = ColumnLearningLaw(ident, gain=cfg["learning_gain"])
             dl = DirectLinearization(ident)
             lo = ColumnLocalOptimal(ident, Rc=cfg["Rc"], P_c=cfg["P_c"])

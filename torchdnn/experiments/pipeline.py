@@ -446,7 +446,7 @@ def _stages(cfg, ctx, out, recipe, talk, metrics, traj, figs, notes):
     )
 
     trained = train_from_config(tcfg, out=out, progress=progress, dataset=ds, force=True)
-    model = trained["model"]
+    model = trained["model"].to(device="cpu", dtype=torch.float64)  # trained in any precision
     s = trained["summary"]
     talk.say(f"{count_parameters(model)} trainable parameters, {s['epochs']} epochs, "
              f"{s['global_step']} steps, best val/loss {s['best_val_loss']:.4g}")

@@ -116,13 +116,15 @@ def _rms(v, sel) -> torch.Tensor:
 
 
 def loop_step_factor(loop: ClosedLoop, dt: float, method: str, *, batch: int = 1,
-                     velocity: float = 0.01) -> tuple[float, float]:
+                     velocity: float = 0.01, tol: float = 1e-4) -> tuple[float, float]:
     """Linearised step check of a whole loop: eigenvalues ``lambda`` of the Jacobian of its
     right-hand side at the initial state (joint velocities set to ``velocity`` rad/s so
     that the sign friction is differentiable there), returns ``(max |R(dt lambda)|`` over
     the decaying modes ``Re lambda < 0``, ``min Re lambda)``. Raises
-    :class:`StiffStepError` when a decaying mode is amplified by the step (an unstable
-    step, not an unstable loop)."""
+    :class:`StiffStepError` when a decaying mode is amplified by the step by more than
+    ``tol`` per step (an unstable step, not an unstable loop; the default 1e-4 ignores
+    rounding-level growth of near-neutral modes, e.g. 1 + 3e-6 seen for the 8.5.3 batch
+    at dt = 5e-4, against 1.55 at dt = 1e-3)."""
     if method not in STABILITY_POLYNOMIALS:
         return 0.0, float("nan")
     x0 = loop.initial_state(batch)
@@ -135,7 +137,7 @@ def loop_step_factor(loop: ClosedLoop, dt: float, method: str, *, batch: int = 1
     ev = torch.linalg.eigvals(J)
     stable = ev[ev.real < -1e-9]  # modes the step must not destabilise
     factor = float(stability_factor(dt * stable, method).max()) if stable.numel() else 0.0
-    if factor > 1 + 1e-9:
+    if factor > 1 + tol:
         raise StiffStepError(
             f"dt = {dt:g} s with method {method!r}: the linearised loop has eigenvalues down "
             f"to {float(ev.real.min()):.4g} 1/s and |R(dt lambda)| = {factor:.3g} > 1; "
@@ -429,5 +431,156 @@ def robot_identification(cfg: dict, ctx: RunContext) -> ExperimentResult:
         })
 
 
+# ---------------------------------------------------------------------------- 8.5.2
+class NeuroRobotReference(Component):
+    """8.5.2 references: link 1 ``a sin(w t)`` (smooth), link 2 a square wave of +-amp
+    starting at -amp and switching at ``switches`` (s), each jump smoothed by a sigmoid of
+    time constant ``smooth`` (book 10.21). Outputs ``x`` (2,), ``dx`` (2,) and ``x_pd``
+    (4,) = ``(x, 0, 0)`` for the PD warm-up ``tau = -Kp (q - q*) - Kd q'``."""
+
+    output_names = ("x", "dx", "x_pd")
+    feedthrough = ()
+
+    def __init__(self, switches, *, a1: float = 0.5, w1: float = 1.0, amp2: float = 2.0,
+                 smooth: float = 0.05):
+        super().__init__()
+        self.register_buffer("switches", torch.as_tensor(list(switches), dtype=torch.float64))
+        self.a1, self.w1, self.amp2, self.smooth = float(a1), float(w1), float(amp2), \
+            float(smooth)
+
+    def outputs(self, t, state, inputs):
+        sw = self.switches.to(t.dtype)
+        signs = torch.tensor([(-1.0) ** k for k in range(len(sw))], dtype=t.dtype)
+        w = torch.sigmoid((t - sw) / self.smooth)
+        x2 = -self.amp2 + (2 * self.amp2 * signs * w).sum()
+        dx2 = (2 * self.amp2 * signs * w * (1 - w) / self.smooth).sum()
+        x1 = self.a1 * torch.sin(self.w1 * t)
+        dx1 = self.a1 * self.w1 * torch.cos(self.w1 * t)
+        x = torch.stack([x1, x2]).unsqueeze(0)
+        return {"x": x, "dx": torch.stack([dx1, dx2]).unsqueeze(0),
+                "x_pd": torch.cat([x, torch.zeros_like(x)], -1)}
+
+
+NEURO_VARIANTS = ("exact", "sliding", "local_optimal")
+
+
+def neuro_control_loop(cfg: dict, variants=NEURO_VARIANTS) -> ClosedLoop:
+    """8.5.2 as one batch (sample b runs ``variants[b]``): identifier ``theta_hat' = -1.5
+    theta_hat + W sigma(theta_hat) + tau`` (Riccati gradient law) on the positions; PD
+    ``tau = -Kp (q - q*) - Kd q'`` until ``t_on``, then ``tau = u1 + u2`` (6.9) with the
+    compensator ``u2`` of the sample's variant."""
+    from torchdnn.control.compensators import (
+        ExactCompensator,
+        LocalOptimalCompensator,
+        SlidingModeCompensator,
+    )
+    from torchdnn.control.linearization import CompensatedInput, DirectLinearization
+    from torchdnn.laws.riccati import RiccatiLaw
+    from torchdnn.linalg import DifferentialRiccati
+    from torchdnn.sim.signals import Switch
+
+    st = cfg["step_time"]
+    arm = TwoLinkArm()
+    A = -1.5
+    dnn = DNNIdentifier(2, 2, A=A, input_mode="direct", x_hat0=torch.zeros(2))
+    Am = A * torch.eye(2, dtype=torch.float64)
+    comps = {
+        "plant": arm, "pos": StateTap(arm, (0, 1)), "vel": StateTap(arm, (2, 3)),
+        "ref": NeuroRobotReference([s * st for s in cfg["switch_steps"]],
+                                   smooth=cfg["smooth"]),
+        "dnn": dnn, "law": RiccatiLaw(dnn, K1=cfg["K_law"], P=1.0),
+        "lin": DirectLinearization(dnn),
+        "exact": ExactCompensator(dnn),
+        "sliding": SlidingModeCompensator(Am, cfg["k_sliding"]),
+        "riccati": DifferentialRiccati(Am, cfg["Lambda"], cfg["Q"]),
+        "lo": LocalOptimalCompensator(R=cfg["R"], P=torch.eye(2), gain=cfg["gain"]),
+        "sel1": SampleSelect([v == "exact" for v in variants]),
+        "sel2": SampleSelect([v == "local_optimal" for v in variants]),
+        "neuro": CompensatedInput(),
+        "pd": PDController(2, Kp=cfg["Kp_warmup"], Kd=cfg["Kd_warmup"]),
+        "switch": Switch(cfg["warmup_steps"] * st),
+    }
+    wiring = {
+        "pos.x": "plant.x", "pos.u": "switch.value", "vel.x": "plant.x", "vel.u": "switch.value",
+        "dnn.W1": "law.W1", "dnn.u": "switch.value", "law.x_hat": "dnn.x_hat",
+        "law.x": "pos.z", "law.u": "switch.value",
+        "lin.x_hat": "dnn.x_hat", "lin.W1": "law.W1", "lin.x_ref": "ref.x",
+        "lin.dx_ref": "ref.dx",
+        "exact.x": "pos.z", "exact.x_hat": "dnn.x_hat", "exact.dx": "vel.z",
+        "exact.W1": "law.W1", "sliding.x": "pos.z", "sliding.x_ref": "ref.x",
+        "lo.x": "pos.z", "lo.x_ref": "ref.x", "lo.P": "riccati.P",
+        "sel1.a": "exact.u2", "sel1.b": "sliding.u2", "sel2.a": "lo.u2", "sel2.b": "sel1.value",
+        "neuro.u1": "lin.u1", "neuro.u2": "sel2.value",
+        "pd.x": "plant.x", "pd.v": "plant.x", "pd.x_ref": "ref.x_pd",
+        "switch.before": "pd.u", "switch.after": "neuro.u", "plant.u": "switch.value",
+    }
+    return ClosedLoop(comps, wiring)
+
+
+@experiment("robot-neuro-control",
+            help="book 8.5.2: PD warm-up while the DNN learns, then direct linearisation "
+                 "with the exact / sliding / local-optimal (differential Riccati) compensators",
+            defaults={"step_time": 0.002, "warmup_steps": 480, "switch_steps": [800, 2000, 2800],
+                      "end_steps": 3000, "dt": 2e-3, "method": "rk4", "record_every": 5,
+                      "smooth": 0.02, "K_law": 50.0, "Kp_warmup": 5.0, "Kd_warmup": 10.0,
+                      "k_sliding": 3.0, "Lambda": 4.5, "Q": 0.49, "R": 0.25, "gain": 2.0,
+                      "transient_steps": 100})
+def robot_neuro_control(cfg: dict, ctx: RunContext) -> ExperimentResult:
+    st = cfg["step_time"]
+    loop = neuro_control_loop(cfg)
+    tr = simulate(loop, (0.0, cfg["end_steps"] * st), cfg["dt"], method=cfg["method"],
+                  batch=len(NEURO_VARIANTS), record_every=cfg["record_every"],
+                  progress=ctx.progress, dtype=ctx.dtype, device=ctx.device,
+                  on_divergence="return")
+    t = tr.t
+    q, qr = tr["plant.x"][..., :2], tr["ref.x"].expand(len(t), len(NEURO_VARIANTS), 2)
+    u = tr["switch.value"]
+    e = q - qr
+    t_on = cfg["warmup_steps"] * st
+    sel = t >= t_on + cfg["transient_steps"] * st
+    metrics: dict[str, float] = {}
+    for b, name in enumerate(NEURO_VARIANTS):
+        metrics[f"{name}_rms_error"] = float(e[sel][:, b].pow(2).sum(-1).mean().sqrt())
+        metrics[f"{name}_rms_error_q1"] = float(e[sel][:, b, 0].pow(2).mean().sqrt())
+        metrics[f"{name}_rms_error_q2"] = float(e[sel][:, b, 1].pow(2).mean().sqrt())
+        metrics[f"{name}_input_tv"] = float(u[t >= t_on][:, b].diff(dim=0).abs().sum())
+        metrics[f"{name}_input_rms"] = float(u[sel][:, b].pow(2).sum(-1).mean().sqrt())
+    at_on = int((t < t_on).sum()) - 1
+    metrics["identification_error_at_switch"] = float(
+        (tr["dnn.x_hat"][at_on, 0] - q[at_on, 0]).norm())
+    metrics["riccati_P"] = float(tr["riccati.P"][-1, 0, 0, 0])
+    figures = {}
+    for j in range(2):
+        figures[f"link{j + 1}"] = plot_signals(
+            t, {"reference": qr[:, 0, j], **{n: q[:, b, j] for b, n in
+                                             enumerate(NEURO_VARIANTS)}},
+            ylabel=f"q{j + 1} [rad]", title=f"link {j + 1} (book fig. 8.12-8.19)")
+    figures["inputs"] = plot_signals(t, {n: u[:, b] for b, n in enumerate(NEURO_VARIANTS)},
+                                     ylabel="tau [N m]", title="control inputs "
+                                     "(book fig. 8.14, 8.17, 8.20)")
+    return ExperimentResult(
+        trajectory={"t": t, "x": tr["plant.x"], "u": u, "x_ref": qr[:, 0],
+                    "x_hat": tr["dnn.x_hat"], "W1": tr["law.W1"], "P": tr["riccati.P"]},
+        metrics=metrics, figures=figures, status=tr.status, message=tr.message,
+        notes={
+            "batch": f"batch axis = variants {list(NEURO_VARIANTS)}",
+            "time": f"one book step = {st} s (book axis in steps): PD until "
+                    f"{cfg['warmup_steps']} steps, link-2 switches at {cfg['switch_steps']}",
+            "identifier": "theta_hat' = -1.5 theta_hat + W sigma(theta_hat) + tau on the "
+                          f"joint positions, Riccati gradient law K = {cfg['K_law']}, P = I",
+            "exact": "u2 = A (theta - theta_hat) - (theta' - theta_hat'(tau = 0)) with theta' "
+                     "= q' measured: since q' carries no direct tau, the loop becomes "
+                     "tau = -(q' - q*') + A (q - q*), a weak PD",
+            "sliding": f"u2 = -k P^-1 sgn(theta - theta*), P = 1/3 (A^T P + P A = -I), "
+                       f"k = {cfg['k_sliding']}",
+            "local_optimal": f"u2 = -gain R^-1 P (theta - theta*), gain = {cfg['gain']} "
+                             f"(book's printed factor 2), R = {cfg['R']}, P from the "
+                             f"differential Riccati with Lambda = {cfg['Lambda']}, Q = "
+                             f"{cfg['Q']} (Q <= 0.5 for a real solution; P = 0.286, the book "
+                             "reports P ~ 0.33; its printed gain -20 does not follow from "
+                             "R = 1/4 and P = 0.33)",
+        })
+
+
 __all__ = ["pd_observer_rbf_loop", "arm_reference", "PD_VARIANTS", "loop_step_factor",
-           "StateTap", "arm_identifier"]
+           "StateTap", "arm_identifier", "neuro_control_loop", "NEURO_VARIANTS"]

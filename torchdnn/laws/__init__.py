@@ -2,6 +2,7 @@
 
 from torchdnn.laws.dead_zone import DeadZoneRiccatiLaw, dead_zone_radius
 from torchdnn.laws.least_squares import LeastSquaresLaw, least_squares_closed_form
+from torchdnn.laws.monitoring import rise_fraction
 from torchdnn.laws.multilayer import MultilayerLaw
 from torchdnn.laws.projection import SigmaModificationLaw, sigma_modification
 from torchdnn.laws.riccati import RiccatiLaw
@@ -9,4 +10,4 @@ from torchdnn.laws.sliding_mode import SlidingModeLaw
 
 __all__ = ["RiccatiLaw", "DeadZoneRiccatiLaw", "dead_zone_radius", "SigmaModificationLaw",
            "sigma_modification", "MultilayerLaw", "SlidingModeLaw", "LeastSquaresLaw",
-           "least_squares_closed_form"]
+           "least_squares_closed_form", "rise_fraction"]

@@ -142,7 +142,7 @@ class ObserverDesign:
 
 
 def observer_riccati(observer: DNNObserver, *, delta: float = 0.01, Q0=0.1, Lambda1=1.0,
-                     Lambda2=1.0, Lambda3=1.0, Lambda4=10.0, Lambda_f=1e4, Lambda_xi1=1e4,
+                     Lambda2=1.0, Lambda3=None, Lambda4=10.0, Lambda_f=1e4, Lambda_xi1=1e4,
                      Lambda_xi2=100.0, Lambda_d=1.0, Lambda_sigma=None, Lambda_phi=None,
                      ubar: float = 0.0, phibar_v1: float = 0.0,
                      R_floor: float = 1e-6) -> ObserverDesign:
@@ -154,8 +154,11 @@ def observer_riccati(observer: DNNObserver, *, delta: float = 0.01, Q0=0.1, Lamb
     disturbances (``Lambda_f``, ``Lambda_xi1``: unmodelled dynamics and state noise) are
     large by default so that their ``Lam^-1`` terms are small; their price is a larger
     ``beta``. ``ubar`` bounds ``|u|^2``; ``phibar_v1`` is ``phibar v1`` of A6.3.
-    ``R_floor * I`` is added to ``R1`` and ``R2`` (they are only positive semi-definite
-    when e.g. ``W* = 0`` and ``p < n``); the proof needs only
+    ``Lambda3`` defaults to ``delta``: then ``M`` stays O(1) in the unmeasured directions
+    (``N_delta ~ 1/delta`` there), which keeps the robustness term of 6.45 from making the
+    law stiff, and ``Q1`` gets ``n_w I``. ``R_floor * I`` is added to ``R1`` and ``R2``
+    (they are only positive semi-definite when e.g. ``W* = 0`` and ``p < n``); the proof
+    needs only
     ``A^T P + P A + P R P + Q <= 0``, which a solution for a larger ``R`` satisfies.
 
     Raises :class:`~torchdnn.linalg.RiccatiError` naming the equation (``P`` of 6.43 with
@@ -169,7 +172,7 @@ def observer_riccati(observer: DNNObserver, *, delta: float = 0.01, Q0=0.1, Lamb
     C_plus, N = pseudo_inverse(C, delta)
     c = 2.0 if observer.multilayer else 1.0
     Lam1 = _spd("Lambda1", as_matrix("Lambda1", Lambda1, k))
-    Lam3 = _spd("Lambda3", as_matrix("Lambda3", Lambda3, n))
+    Lam3 = _spd("Lambda3", as_matrix("Lambda3", delta if Lambda3 is None else Lambda3, n))
     Lam4 = _spd("Lambda4", as_matrix("Lambda4", Lambda4, n))
     Lam_f = _spd("Lambda_f", as_matrix("Lambda_f", Lambda_f, n))
     Lam_xi1 = _spd("Lambda_xi1", as_matrix("Lambda_xi1", Lambda_xi1, n))

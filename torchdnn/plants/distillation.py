@@ -35,8 +35,10 @@ Choices the book leaves open (documented in :meth:`DistillationColumn.notes`):
 * ``M_D = M_B = 500`` mol;
 * feed: liquid ``L_f`` of composition ``z`` at its bubble point at ``P_f``, and vapour
   ``V_f`` in equilibrium with it (``y_F = z p(T_F) / P_f``): a flashed two-phase feed;
-  default ``z = (0.25, 0.15, 0.15, 0.15, 0.30)`` (chosen so the book's set points of
-  section 10.4 satisfy the sharp-split mass balance ``z1/x11* + z5/x155* >= 1``);
+  default ``z = (0.15, 0.15, 0.13, 0.12, 0.45)``, chosen so that the three set points of
+  book section 10.4 are reachable by mass balance with comp. 1 leaving only at the top
+  (``x11* D <= z1 F``, ``x155* B <= z5 F``, ``D + B = F``: ``z1 < 0.2``, ``z5 > 0.9 (1 -
+  z1 / 0.3)``);
 * energy balance 10.9 with the book's ``dh_i/dx_ij = T_i C3_j`` (T frozen over the step,
   ``enthalpy="book"``) or the total derivative including ``dT_i/dx_ij`` of the bubble
   point (``enthalpy="exact"``).
@@ -115,7 +117,7 @@ class DistillationColumn(Plant):
                  P_top: float = 19.7, P_bottom: float = 21.2, weir_height: float = 0.75,
                  column_diameter: float = 72.0, rho=RHO, M_D: float = 500.0,
                  M_B: float = 500.0, u_nominal=(4.0, 3.5), feed_nominal=(2.0, 2.0),
-                 z_nominal=(0.25, 0.15, 0.15, 0.15, 0.30), enthalpy: str = "book",
+                 z_nominal=(0.15, 0.15, 0.13, 0.12, 0.45), enthalpy: str = "book",
                  vapour_feed: str = "equilibrium",
                  newton_tol: float = 1e-10, newton_max_iter: int = 50):
         if stages < 4:

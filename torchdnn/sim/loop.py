@@ -252,9 +252,10 @@ class ClosedLoop(nn.Module):
         key = (batch, x.dtype, x.device)
         got = self._defaults_cache.get(key)
         if got is None:
-            got = {(c, i): self.blocks[c].default_input(i, batch, x.dtype, x.device)
-                   for c, srcs in self._sources.items() for i, src in srcs.items()
-                   if src is None}
+            with torch.inference_mode(False):  # ordinary tensors: autograd may reuse them
+                got = {(c, i): self.blocks[c].default_input(i, batch, x.dtype, x.device)
+                       for c, srcs in self._sources.items() for i, src in srcs.items()
+                       if src is None}
             self._defaults_cache[key] = got
         return got
 

@@ -706,6 +706,8 @@ def evaluate_from_config(cfg: Mapping[str, Any], *, out: str | Path | None = Non
                                                 get_dataset(cfg), force=True)["model"]
         else:
             raise ValueError(f"eval.baselines: unknown baseline {b!r}; valid: linear, mlp")
+    for model in todo.values():  # scored in float64 on the CPU, whatever they trained in
+        model.to(device="cpu", dtype=torch.float64)
     test = ds["test"]
     start = cfg["observe"]["samples"] if C is not None else 1
     report, preds = evaluate_models(todo, test, ds.sample_period, method=tc["method"],
