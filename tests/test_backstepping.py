@@ -197,12 +197,12 @@ def _closed_loop(t_end, dt, compensate, use_nn, **kw):
 
 
 def test_closed_loop_is_bounded_and_the_error_shrinks_over_the_first_seconds():
-    # 3 s of the spec example, full controller and the variant without networks in one
-    # batch: z1(0) = 0.1 - y_d(0) = 0.1; the full controller brings |z1| to the band
-    # (c_z = 0.02) and the weights stay small. Measured: max |z1| on [2.5, 3] s 0.037
-    # (no networks: 0.35), max |x| 1.16, max |u| 3.3, max |W2| 1.6; the bounds below
-    # leave a factor >= 2.5 and still fail for the variant without networks
-    tr = _closed_loop(3.0, 5e-3, [True, True], [True, False])
+    # 3 s of the spec example (dt = 1e-2 to keep the default suite short), the full
+    # controller and the variant without networks in one batch: z1(0) = 0.1; the full
+    # controller brings |z1| to the band (c_z = 0.02). Measured: max |z1| on [2.5, 3] s
+    # 0.034 (no networks: 0.35), max |x| 1.16, max |u| 4.5, max |W2| 1.7 (at dt = 5e-3:
+    # 0.037, 0.35, 1.16, 3.3, 1.6); the bounds leave a factor >= 2.2
+    tr = _closed_loop(3.0, 1e-2, [True, True], [True, False])
     assert tr.status == "ok", tr.message
     x, u = tr["plant.x"], tr["ctrl.u"]
     assert bool(torch.isfinite(x).all()) and float(x.abs().max()) < 3.0

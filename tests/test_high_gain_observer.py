@@ -8,13 +8,20 @@ import pytest
 import torch
 
 from torchdnn.control.robot import JointReference, PDController
-from torchdnn.experiments.robot import arm_reference
+from torchdnn.experiments.robot import arm_reference, single_thread
 from torchdnn.observers import HighGainObserver, StiffStepError
 from torchdnn.observers.high_gain import stability_factor
 from torchdnn.plants.arm import TwoLinkArm
 from torchdnn.sim import ClosedLoop, simulate
 
 EPS = (0.012, 0.006, 0.003)
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    # tiny tensors: torch's thread pool only adds overhead (5x CPU here); restored after
+    with single_thread():
+        yield
 
 
 def _observers(K1=2.0, K2=1.0):

@@ -83,9 +83,20 @@ def test_matched_plant_error_below_1e_3_and_V_non_increasing(L2, h):
     assert float(V[-1]) < 1e-3 * float(V[0])
 
 
-def test_plain_luenberger_without_learning_converges():
+def test_plain_luenberger_without_learning_converges_and_its_V_decreases():
     tr, err = matched_run(law=False)
     assert float(err[tr.t >= 6.0].max()) < 1e-3
+    # fixed W = W*, L2 = 0: V = Delta^T P Delta with P of 6.43 satisfies
+    # V' <= Delta^T (A1^T P + P A1 + P Wbar P + Lam_sigma) Delta <= -Delta^T Q0 Delta
+    P = observer_riccati(make_observer()).P
+    obs = DNNObserver(2, C1, A=A_M, L1=L1, input_mode="none", W1=W_M, x_hat0=[0.0, 0.0], P=P)
+    tr = simulate(ClosedLoop({"plant": MatchedPlant(), "obs": obs}, observer_wiring()),
+                  (0.0, 4.0), 0.02, method="rk4", record_every=5, progress=False)
+    V = tr["obs.V"][:, 0]
+    assert rise_fraction(tr.t, V, rtol=1e-9) == 0.0  # tolerance: RK4 round-off level
+    assert float(V[-1]) < 1e-6 * float(V[0])
+    with pytest.raises(ValueError, match="P: expected a symmetric positive definite"):
+        DNNObserver(2, C1, input_mode="none", P=[[1.0, 2.0], [2.0, 1.0]])
 
 
 def test_multilayer_with_fixed_identity_hidden_layer_equals_single_layer():

@@ -19,6 +19,7 @@ from torchdnn.experiments.robot import (
     arm_reference,
     loop_step_factor,
     pd_observer_rbf_loop,
+    single_thread,
 )
 from torchdnn.linalg import solve_lyapunov
 from torchdnn.observers import StiffStepError
@@ -28,6 +29,13 @@ from torchdnn.sim.component import Signals
 
 DT = torch.float64
 T0 = torch.tensor(0.0, dtype=DT)
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    # tiny tensors: torch's thread pool only adds overhead (5x CPU here); restored after
+    with single_thread():
+        yield
 
 
 def _inputs(B=3, seed=0, **extra):
@@ -218,17 +226,18 @@ def test_loop_step_check_rejects_unstable_step():
 
 
 def test_pd_rbf_observer_short_run():
-    # 0.6 s of the 8.5.3 batch: the observer variant tracks like the measured one and
-    # computed torque is exact (errors: measured run, pd 0.18 / pd_rbf 0.05 rad RMS)
+    # 0.4 s of the 8.5.3 batch (errors over [0.2, 0.4] s, measured: pd 0.069, pd_rbf
+    # 0.0336, pd_rbf_hgo 0.0334 rad RMS): compensation already halves the error and the
+    # observer variant tracks like the measured one; computed torque is exact
     loop = pd_observer_rbf_loop(PD_VARIANTS)
-    tr = simulate(loop, (0.0, 0.6), 5e-4, batch=4, record_every=20, progress=False)
+    tr = simulate(loop, (0.0, 0.4), 5e-4, batch=4, record_every=20, progress=False)
     e = (tr["plant.x"] - tr["ref.x"])[..., :2]
-    sel = tr.t >= 0.3
+    sel = tr.t >= 0.2
     rms = e[sel].pow(2).sum(-1).mean(0).sqrt()  # (B,)
     pd, rbf, hgo, ct = (float(v) for v in rms)
     assert ct < 1e-9
-    assert rbf < 0.6 * pd  # compensation already helps within 0.6 s
-    assert abs(hgo / rbf - 1) < 0.1  # observer within 10 % of the measured velocity
+    assert rbf < 0.6 * pd
+    assert abs(hgo / rbf - 1) < 0.05
     assert math.isfinite(float(tr["rbf.W"].abs().max()))
 
 

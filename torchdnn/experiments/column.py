@@ -287,7 +287,12 @@ def column_control(cfg: dict, ctx: RunContext) -> ExperimentResult:
             wiring = {"plant.u": "ctrl.u", "ctrl.y": "plant.y", "ctrl.y_ref": "ref.x"}
             u_sig, yh = "ctrl.u", None
         elif method == "neuro":
-            ident = column_identifier(y0, A=cfg["A"], W2=torch.as_tensor(cfg["W2_0"]))
+            W2_0 = torch.as_tensor(cfg["W2_0"], dtype=torch.float64)
+            probe = column_identifier(y0, A=cfg["A"], W2=W2_0)
+            u0 = torch.tensor([cfg["R_L0"], cfg["R_V0"]], dtype=torch.float64)
+            # W1(0) (not given by the book): diagonal, so that y_hat' = 0 at (y0, u0)
+            w = (-cfg["A"] * y0 - W2_0 @ (probe.phi(y0) * u0)) / probe.sigma(y0)
+            ident = column_identifier(y0, A=cfg["A"], W1=torch.diag(w), W2=W2_0)
             law = ColumnLearningLaw(ident, gain=cfg["learning_gain"])
             dl = DirectLinearization(ident)
             lo = ColumnLocalOptimal(ident, Rc=cfg["Rc"], P_c=cfg["P_c"])
@@ -341,5 +346,7 @@ def column_control(cfg: dict, ctx: RunContext) -> ExperimentResult:
                             notes={**col.notes(),
                                    "start": f"uniform (feed composition) at R_L = "
                                             f"{cfg['R_L0']}, R_V = {cfg['R_V0']}",
+                                   "neuro": "W1(0) diagonal with y_hat' = 0 at (y0, u0); "
+                                            f"W2(0) = {cfg['W2_0']}",
                                    "pi": "LV pairing R_L -> x11, R_V -> x155, gains "
                                          f"Kp = {cfg['pi_Kp']}, Ki = {cfg['pi_Ki']}"})

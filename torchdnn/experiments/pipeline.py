@@ -429,8 +429,8 @@ def _stages(cfg, ctx, out, recipe, talk, metrics, traj, figs, notes):
                 f" trajectories x {recipe['horizon']:g} s, sampled every "
                 f"{recipe['sample_period']:g} s -> {dsdir}")
     if not (dsdir / "manifest.json").exists():
-        generate_dataset(recipe, dsdir, progress=ctx.progress)
-    ds = ensure_dataset(recipe, dsdir)
+        generate_dataset(recipe, dsdir, progress=ctx.progress, force=ctx.force)
+    ds = ensure_dataset(recipe, dsdir, force=ctx.force)  # --force: may replace another
     talk.say(f"splits {ds.manifest['splits']}")
     # -- 2. training -----------------------------------------------------------------------
     k = cfg["k"] if cfg["model"] == "multilayer" else ds.manifest["n"]

@@ -23,6 +23,7 @@ Numerical choices shared by the arm experiments (all fixed-step RK4):
 
 from __future__ import annotations
 
+import contextlib
 import math
 
 import torch
@@ -55,6 +56,24 @@ from torchdnn.sim.component import Component
 from torchdnn.sim.signals import SumOfSines
 
 PD_VARIANTS = ("pd", "pd_rbf", "pd_rbf_hgo", "computed_torque")
+
+
+@contextlib.contextmanager
+def single_thread():
+    """Run with one intra-op thread, then restore: these loops work on tensors of a few
+    dozen numbers, where torch's thread pool only adds overhead (measured: 25 s vs 4.5 s
+    CPU for 0.4 s of the 8.5.3 batch)."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(n)
+
+
+def _simulate(*args, **kwargs):
+    with single_thread():
+        return simulate(*args, **kwargs)
 
 
 def arm_reference(amplitude, frequency) -> JointReference:
@@ -165,7 +184,7 @@ def robot_pd_observer_rbf(cfg: dict, ctx: RunContext) -> ExperimentResult:
     factor = _check_fixed_step({"hgo": loop.blocks["hgo"]}, cfg["dt"], cfg["method"])["hgo"]
     loop_factor, fastest = loop_step_factor(loop, cfg["dt"], cfg["method"],
                                             batch=len(PD_VARIANTS))
-    tr = simulate(loop, (0.0, cfg["t_end"]), cfg["dt"], method=cfg["method"],
+    tr = _simulate(loop, (0.0, cfg["t_end"]), cfg["dt"], method=cfg["method"],
                   batch=len(PD_VARIANTS), record_every=cfg["record_every"],
                   progress=ctx.progress, dtype=ctx.dtype, device=ctx.device,
                   on_divergence="return")
@@ -257,7 +276,7 @@ def highgain_observer(cfg: dict, ctx: RunContext) -> ExperimentResult:
         f"hgo{min(range(len(eps_list)), key=lambda i: eps_list[i])}.x_hat"
     wiring = {"pd.x": "plant.x", "pd.v": fb, "pd.x_ref": "ref.x", "plant.u": "pd.u",
               **{f"{k}.y": "plant.x" for k in obs}}
-    tr = simulate(ClosedLoop(comps, wiring), (0.0, cfg["t_end"]), cfg["dt"],
+    tr = _simulate(ClosedLoop(comps, wiring), (0.0, cfg["t_end"]), cfg["dt"],
                   method=cfg["method"], record_every=cfg["record_every"],
                   progress=ctx.progress, dtype=ctx.dtype, device=ctx.device,
                   on_divergence="return")
@@ -377,7 +396,7 @@ def robot_identification(cfg: dict, ctx: RunContext) -> ExperimentResult:
             wiring |= {f"{name}_dnn.W1": f"{name}_law.W1", f"{name}_dnn.u": "tau.value",
                        f"{name}_law.x_hat": f"{name}_dnn.x_hat", f"{name}_law.x": f"{part}.z",
                        f"{name}_law.u": "tau.value"}
-    tr = simulate(ClosedLoop(comps, wiring), (0.0, cfg["t_end"]), cfg["dt"],
+    tr = _simulate(ClosedLoop(comps, wiring), (0.0, cfg["t_end"]), cfg["dt"],
                   method=cfg["method"], record_every=cfg["record_every"],
                   progress=ctx.progress, dtype=ctx.dtype, device=ctx.device,
                   on_divergence="return")
@@ -528,7 +547,7 @@ def neuro_control_loop(cfg: dict, variants=NEURO_VARIANTS) -> ClosedLoop:
 def robot_neuro_control(cfg: dict, ctx: RunContext) -> ExperimentResult:
     st = cfg["step_time"]
     loop = neuro_control_loop(cfg)
-    tr = simulate(loop, (0.0, cfg["end_steps"] * st), cfg["dt"], method=cfg["method"],
+    tr = _simulate(loop, (0.0, cfg["end_steps"] * st), cfg["dt"], method=cfg["method"],
                   batch=len(NEURO_VARIANTS), record_every=cfg["record_every"],
                   progress=ctx.progress, dtype=ctx.dtype, device=ctx.device,
                   on_divergence="return")

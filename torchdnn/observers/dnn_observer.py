@@ -102,7 +102,11 @@ class DNNObserver(Component):
     State ``x_hat`` (n,). Inputs ``x`` (plant state), ``x_hat`` (its own state, for the
     delayed ``y_hat``), ``xi`` (if ``noise``), ``u`` (zero when unwired) and the weights
     (unwired: the module's own parameters). Outputs ``y = C x + xi``, ``y_hat = C x_hat``,
-    ``e = y_hat - y``.
+    ``e = y_hat - y`` and, when ``P`` (n, n) SPD is given (e.g. ``observer_riccati(...).P``),
+    ``V = Delta^T P Delta``: the Lyapunov function of the observer with fixed weights
+    ``W = W*`` and ``L2 = 0`` (the proof of 6.43 without the weight terms; a monitoring
+    output, it uses the plant state). With learning or ``L2 != 0`` the full function of
+    Theorem 6.1 is the ``V`` output of :class:`~torchdnn.observers.law.ObserverLaw`.
     """
 
     def __init__(self, n: int, C, m: int = 0, *, A=-1.0, L1=None, L2=None,
@@ -110,7 +114,7 @@ class DNNObserver(Component):
                  sigma: nn.Module | str | dict | None = None,
                  phi: nn.Module | str | dict | None = None, input_mode: str = "phi",
                  input_matrix=None, W1=None, W2=None, V1=None, V2=None, x_hat0=None,
-                 noise: bool = False):
+                 noise: bool = False, P=None):
         super().__init__()
         if n < 1:
             raise ValueError(f"n: expected >= 1, got {n}")
@@ -165,6 +169,16 @@ class DNNObserver(Component):
         ins = ["x", "x_hat"] + (["xi"] if self.noise else []) + (["u"] if m else [])
         self.input_names = tuple(ins + names)
         self.output_names = ("y", "y_hat", "e")
+        if P is not None:
+            from torchdnn.linalg.matrices import as_matrix
+
+            P_ = as_matrix("P", P, n)
+            if not torch.allclose(P_, P_.T) or bool((torch.linalg.eigvalsh(P_) <= 0).any()):
+                raise ValueError("P: expected a symmetric positive definite (n, n) matrix")
+            self.register_buffer("P", P_)
+            self.output_names = ("y", "y_hat", "e", "V")
+        else:
+            self.P = None
         self.feedthrough = ("x", "xi") if self.noise else ("x",)
         if self.delay_term:
             self.delays = {"x": self.h, "x_hat": self.h} | ({"xi": self.h} if self.noise else {})
@@ -217,7 +231,11 @@ class DNNObserver(Component):
     def outputs(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
         y = self.output(inputs["x"], inputs.get("xi"))
         y_hat = matvec(self.C.to(y.dtype), state["x_hat"])
-        return {"y": y, "y_hat": y_hat, "e": y_hat - y}
+        out = {"y": y, "y_hat": y_hat, "e": y_hat - y}
+        if self.P is not None:
+            D = state["x_hat"] - inputs["x"]
+            out["V"] = (matvec(self.P.to(D.dtype), D) * D).sum(-1)
+        return out
 
     def derivatives(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
         x_hat = state["x_hat"]
