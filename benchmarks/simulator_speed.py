@@ -23,7 +23,8 @@ with the ``torchdnn`` found under DIR (e.g. an unpacked ``git archive`` of an ol
 commit), interleaved with this tree, in fresh subprocesses.
 
 Usage: ``python benchmarks/simulator_speed.py [--steps 2000] [--repeats 5]
-[--batches 1 1024] [--no-compiled] [--baseline-src DIR] [--json out.json]``.
+[--batches 1 1024] [--no-compiled] [--baseline-src DIR] [--json out.json]``;
+``--compile-time B`` only times one compilation (run it twice for the warm cache).
 """
 
 from __future__ import annotations
@@ -233,8 +234,21 @@ def main() -> None:
     p.add_argument("--baseline-src", default=None,
                    help="folder holding an older torchdnn for the sliding-mode comparison")
     p.add_argument("--skip", nargs="*", default=[], choices=["rk4", "sliding", "adaptive"])
+    p.add_argument("--compile-time", type=int, default=None, metavar="B",
+                   help="only compile the B-scenario chunk once and print its compile time "
+                   "(run twice: the second process finds inductor's on-disk cache warm)")
     p.add_argument("--json", default=None)
     args = p.parse_args()
+    if args.compile_time is not None:
+        torch.set_num_threads(1)
+        start, cpu = time.perf_counter(), time.process_time()
+        tr = simulate(lorenz_identification_loop(), (0, args.chunk * DT), DT,
+                      batch=args.compile_time, record_every=args.chunk, compile=True,
+                      progress=False)
+        print(f"B={args.compile_time}: compile {tr.timings['compile_s']:.1f} s "
+              f"(process: {time.perf_counter() - start:.1f} s wall, "
+              f"{time.process_time() - cpu:.1f} s CPU); load average {os.getloadavg()}")
+        return
     if args.repeats < 1:
         p.error("--repeats: expected >= 1")
     torch.set_num_threads(1)

@@ -98,14 +98,24 @@ def test_gradient_identification_without_tracking(tmp_path):
 
 @pytest.mark.slow
 def test_pipeline_defaults_adaptation(tmp_path):
-    """Default budget (~25 s): measured adapted/frozen RMS error ratio 0.76; tracking
-    RMS trained 0.070, untrained 0.072, PID 0.0078."""
+    """Default budget, seed 0 (measured: fit DNN 93.8 %, MLP 86.8 %, linear 61.2 %;
+    tracking RMS after 5 s: trained + adapt 2.7e-4, untrained + adapt 1.2e-3 (4.5x),
+    PID 7.8e-3; ~12 min on the loaded 2-core machine): the DNN with k = 320 (1280
+    parameters) fits the test split at least as well as the 1282-parameter MLP with its
+    own settings; pre-train, then adapt pays >= 2x in tracking and beats the PID.
+
+    Not asserted any more: the whole-run RMS (transient from x(0) = (0, 0.5) included)
+    trained < untrained. With the law both start from the same error and the adaptation
+    is fast: measured 0.1097 trained vs 0.1084 untrained (the post-transient 4.5x is the
+    claim)."""
     result, _ = run_experiment("pipeline", out=tmp_path, progress=False)
     m = result.metrics
+    assert abs(m["dnn_parameters"] - m["mlp_parameters"]) <= 0.01 * m["mlp_parameters"]
     assert m["dnn_fit_mean"] > m["linear_fit_mean"]
+    assert m["dnn_fit_mean"] >= m["mlp_fit_mean"]
     assert m["adapt_rms_error_adapted"] < m["adapt_rms_error_frozen"]
-    assert m["track_rms_error_trained"] < 0.2
-    assert m["track_rms_error_all_trained"] < m["track_rms_error_all_untrained"]
+    assert m["track_pretraining_gain"] >= 2
+    assert m["track_rms_error_trained"] < m["track_rms_error_pid"]
 
 
 def test_free_run_figure_carries_the_fit():

@@ -48,6 +48,19 @@ def column_identifier(y0, *, A: float = -2.8, W1=None, W2=None) -> DNNIdentifier
                          x_hat0=y0)
 
 
+def equilibrium_identifier(y0, u0, *, A: float = -2.8, W2=None) -> DNNIdentifier:
+    """:func:`column_identifier` with ``W1(0) = diag(w)`` chosen so that ``y_hat' = 0`` at
+    ``(y0, u0)``: ``w = (-A y0 - W2 phi(y0) u0) / sigma(y0)`` (the book gives no W1(0);
+    ``W1(0) = 0`` makes ``y_hat`` jump to ``phi u / 2.8`` ~ 1.5 at once)."""
+    y0 = torch.as_tensor(y0, dtype=torch.float64)
+    u0 = torch.as_tensor(u0, dtype=torch.float64)
+    W2_0 = torch.eye(2, dtype=torch.float64) if W2 is None else \
+        torch.as_tensor(W2, dtype=torch.float64)
+    probe = column_identifier(y0, A=A, W2=W2_0)
+    w = (-A * y0 - W2_0 @ (probe.phi(y0) * u0)) / probe.sigma(y0)
+    return column_identifier(y0, A=A, W1=torch.diag(w), W2=W2_0)
+
+
 class ColumnLearningLaw(RiccatiLaw):
     """Book ch. 10 law ``W1' = -B D sigma(y_hat)^T``, ``W2' = -B D u^T`` (``D = y_hat - y``).
 

@@ -23,7 +23,7 @@ from torchdnn.control.distillation import (
     ColumnLocalOptimal,
     DecentralisedPI,
     InputSum,
-    column_identifier,
+    equilibrium_identifier,
 )
 from torchdnn.control.linearization import DirectLinearization
 from torchdnn.control.reference import SetPointReference
@@ -65,19 +65,45 @@ def column_arrays(tr, u_signal: str, y_hat: str | None = None) -> dict[str, torc
     return out
 
 
-def _run(loop, t_end, record_dt, cfg, ctx, x0=None):
-    """simulate with the stiff solver; an infeasible operating point or a failed bubble
-    point ends the run (status "diverged", with the message) but keeps what was recorded
-    before the failing record interval."""
-    try:
-        tr = simulate(loop, (0.0, t_end), record_dt, method="scipy_solver", rtol=cfg["rtol"],
-                      atol=cfg["atol"], progress=ctx.progress, dtype=ctx.dtype,
-                      device=ctx.device, x0=x0)
-        return tr, "ok", ""
-    except (InfeasibleOperation, BubblePointError) as err:
-        return None, "diverged", str(err)
-    except SimulationDiverged as err:
-        return err.trajectory, "diverged", str(err)
+class _Joined:
+    """Trajectory segments joined in time (``t``, ``[name]``, ``final``)."""
+
+    def __init__(self, parts):
+        self.t = torch.cat([parts[0].t] + [p.t[1:] for p in parts[1:]])
+        self.signals = {k: torch.cat([parts[0].signals[k]] + [p.signals[k][1:]
+                                                             for p in parts[1:]])
+                        for k in parts[0].signals}
+        self.final = parts[-1].final
+        self.rhs_calls = sum(float(p.timings.get("rhs_calls", 0.0)) for p in parts)
+
+    def __getitem__(self, name):
+        return self.signals[name]
+
+
+def _run(loop, t_end, record_dt, cfg, ctx, x0=None, overrides=None):
+    """simulate with the stiff solver in segments of ``segment`` s (each continues from
+    the last state; the schedules use absolute time). An infeasible operating point or a
+    failed bubble point stops the run (status "diverged", with the message, which names
+    the balance and the time); the segments before it are kept."""
+    parts, t0 = [], 0.0
+    seg = float(cfg.get("segment", t_end))
+    status, message = "ok", ""
+    while t0 < t_end - 1e-9:
+        t1 = min(t_end, t0 + seg)
+        try:
+            tr = simulate(loop, (t0, t1), record_dt, method="scipy_solver", rtol=cfg["rtol"],
+                          atol=cfg["atol"], progress=ctx.progress, dtype=ctx.dtype,
+                          device=ctx.device, x0=x0, overrides=overrides if x0 is None else None)
+        except (InfeasibleOperation, BubblePointError) as err:
+            status, message = "diverged", str(err)
+            break
+        except SimulationDiverged as err:
+            parts.append(err.trajectory)
+            status, message = "diverged", str(err)
+            break
+        parts.append(tr)
+        x0, t0 = tr.final, t1
+    return (_Joined(parts) if parts else None), status, message
 
 
 def _balance_metrics(a: dict, prefix: str = "") -> dict[str, float]:
@@ -102,7 +128,7 @@ def _ramp(times, values, ramp):
     return Piecewise(times, values, smooth=ramp)
 
 
-COMMON = {"rtol": 1e-6, "atol": 1e-10, "ramp": 5.0, "record_dt": 50.0,
+COMMON = {"rtol": 1e-6, "atol": 1e-10, "ramp": 5.0, "record_dt": 50.0, "segment": 2000.0,
           "enthalpy": "equimolar", "vapour_feed": "same"}
 
 
@@ -130,7 +156,7 @@ def _book_energy_failure(cfg, ctx, u, feed) -> float:
             help="distillation column (book ch. 10): steady state from a uniform start, then "
                  "steps in R_L and R_V",
             defaults={**COMMON, "rtol": 1e-7, "R_L": 4.0, "R_V": 3.5, "L_f": 2.0, "V_f": 2.0,
-                      "t_settle": 6000.0, "step_RL": 0.2, "step_RV": 0.2, "t_step": 4000.0})
+                      "t_settle": 20000.0, "step_RL": 0.2, "step_RV": 0.2, "t_step": 4000.0})
 def column_openloop(cfg: dict, ctx: RunContext) -> ExperimentResult:
     """A uniform start (every stage at the feed composition) at the nominal inputs for
     ``t_settle`` s, then three continuations of ``t_step`` s from that state: nominal,
@@ -215,14 +241,14 @@ def column_openloop(cfg: dict, ctx: RunContext) -> ExperimentResult:
 # ---------------------------------------------------------------------------- identification
 @experiment("column-identification",
             help="DNN identification of the column outputs (book 10.14, Figs. 10.5-10.7)",
-            defaults={**COMMON, "t_end": 10000.0, "learning_gain": 50.0, "A": -2.8,
+            defaults={**COMMON, "t_end": 10000.0, "learning_gain": 0.05, "A": -2.8,
                       "regressor": "u"})
 def column_identification(cfg: dict, ctx: RunContext) -> ExperimentResult:
     """R_L 5.0 -> 3.5 at 2800 s, R_V 4.5 -> 2.5 at 5100 s, L_f = V_f 1.5 -> 2.0 at 7800 s
     (book 10.4), from a uniform start at the feed composition."""
     col = _column(cfg, (5.0, 4.5), (1.5, 1.5))
     y0 = col.measure(col.x0[None])[0]
-    ident = column_identifier(y0, A=cfg["A"])
+    ident = equilibrium_identifier(y0, (5.0, 4.5), A=cfg["A"])
     law = ColumnLearningLaw(ident, gain=cfg["learning_gain"], regressor=cfg["regressor"])
     u = _ramp([0.0, 2800.0, 5100.0], [[5.0, 4.5], [3.5, 4.5], [3.5, 2.5]], cfg["ramp"])
     feed = _ramp([0.0, 7800.0], [[1.5, 1.5], [2.0, 2.0]], cfg["ramp"])
@@ -262,24 +288,39 @@ def column_identification(cfg: dict, ctx: RunContext) -> ExperimentResult:
 @experiment("column-control",
             help="neuro control (book 10.25) vs decentralised PI: set points and feed step",
             defaults={**COMMON, "t_end": 40000.0, "R_L0": 6.0, "R_V0": 6.0,
-                      "learning_gain": 50.0, "A": -2.8, "Rc": 0.05, "P_c": 0.84,
-                      "ref_smooth": 200.0, "pi_Kp": [4.5, 0.8], "pi_Ki": [0.0075, 0.0013],
+                      "learning_gain": 0.05, "A": -2.8, "Rc": 0.05, "P_c": 0.84,
+                      "ref_smooth": 200.0, "t_ref1": 1500.0, "t_pre": 6000.0, "pi_Kp": [4.5, 0.8],
+                      "pi_Ki": [0.0075, 0.0013],
                       "methods": ["pi", "neuro"], "W2_0": [[1.0, 0.0], [0.0, 1.0]]})
 def column_control(cfg: dict, ctx: RunContext) -> ExperimentResult:
     """Set points (x11*, x155*) = (0.3, 0.8), (0.3, 0.9) from 8000 s, (0.2, 0.8) from
     20000 s; L_f = V_f 4.0 -> 6.0 at 32000 s; horizon 40000 s (book 10.4). Both methods
-    start from the same uniform state at (R_L0, R_V0)."""
+    start from the same state: ``t_pre`` s of open loop at (R_L0, R_V0) from a uniform
+    start; the reference starts at the outputs there and reaches the first set point
+    around ``t_ref1``."""
     col = _column(cfg, (cfg["R_L0"], cfg["R_V0"]), (4.0, 4.0))
-    y0 = col.measure(col.x0[None])[0]
+    # start: the open-loop state after t_pre s at (R_L0, R_V0) from a uniform start
+    pre = column_loop(col, {"u": Constant([cfg["R_L0"], cfg["R_V0"]])}, {"plant.u": "u.value"},
+                      feed=Constant([4.0, 4.0]), z=Constant(col.z_nominal))
+    start_pre = time.perf_counter()
+    tr_pre, st, msg = _run(pre, cfg["t_pre"], 500.0, cfg, ctx)
+    if st != "ok":
+        return ExperimentResult({}, {}, status=st, message=f"start-up: {msg}", notes=col.notes())
+    x_start = tr_pre["plant.x"][-1, 0]
+    y0 = col.measure(x_start[None])[0]
     # reference in the output order y = (x155, x11)
     ref_vals = [[0.8, 0.3], [0.9, 0.3], [0.8, 0.2]]
     T = cfg["t_end"]
-    metrics: dict[str, float] = {}
+    metrics: dict[str, float] = {"startup_wall_s": time.perf_counter() - start_pre,
+                                 "x11_start": float(y0[1]), "x155_start": float(y0[0])}
     traj: dict[str, torch.Tensor] = {}
     curves, inputs = {}, {}
     status, message = "ok", ""
     for method in cfg["methods"]:
-        ref = SetPointReference([0.0, 8000.0, 20000.0], ref_vals, smooth=cfg["ref_smooth"])
+        # the reference model (10.21) starts at the measured outputs y(0) and moves to the
+        # first set point around t_ref1, so that no controller sees a step at t = 0
+        ref = SetPointReference([0.0, cfg["t_ref1"], 8000.0, 20000.0],
+                                [y0.tolist(), *ref_vals], smooth=cfg["ref_smooth"])
         feed = _ramp([0.0, 32000.0], [[4.0, 4.0], [6.0, 6.0]], cfg["ramp"])
         if method == "pi":
             pi = DecentralisedPI(u0=(cfg["R_L0"], cfg["R_V0"]), Kp=cfg["pi_Kp"], Ki=cfg["pi_Ki"])
@@ -287,12 +328,8 @@ def column_control(cfg: dict, ctx: RunContext) -> ExperimentResult:
             wiring = {"plant.u": "ctrl.u", "ctrl.y": "plant.y", "ctrl.y_ref": "ref.x"}
             u_sig, yh = "ctrl.u", None
         elif method == "neuro":
-            W2_0 = torch.as_tensor(cfg["W2_0"], dtype=torch.float64)
-            probe = column_identifier(y0, A=cfg["A"], W2=W2_0)
-            u0 = torch.tensor([cfg["R_L0"], cfg["R_V0"]], dtype=torch.float64)
-            # W1(0) (not given by the book): diagonal, so that y_hat' = 0 at (y0, u0)
-            w = (-cfg["A"] * y0 - W2_0 @ (probe.phi(y0) * u0)) / probe.sigma(y0)
-            ident = column_identifier(y0, A=cfg["A"], W1=torch.diag(w), W2=W2_0)
+            ident = equilibrium_identifier(y0, (cfg["R_L0"], cfg["R_V0"]), A=cfg["A"],
+                                           W2=cfg["W2_0"])
             law = ColumnLearningLaw(ident, gain=cfg["learning_gain"])
             dl = DirectLinearization(ident)
             lo = ColumnLocalOptimal(ident, Rc=cfg["Rc"], P_c=cfg["P_c"])
@@ -309,9 +346,12 @@ def column_control(cfg: dict, ctx: RunContext) -> ExperimentResult:
             raise ValueError(f"methods: expected 'pi' or 'neuro', got {method!r}")
         loop = column_loop(col, blocks, wiring, feed=feed, z=Constant(col.z_nominal))
         start = time.perf_counter()
-        tr, st, msg = _run(loop, T, cfg["record_dt"], cfg, ctx)
+        tr, st, msg = _run(loop, T, cfg["record_dt"], cfg, ctx,
+                           overrides={"plant.x": x_start})
         wall = time.perf_counter() - start
         metrics[f"{method}_wall_s"] = wall
+        if tr is not None:
+            metrics[f"{method}_rhs_calls"] = tr.rhs_calls
         metrics[f"{method}_ok"] = float(st == "ok")
         if st != "ok":
             status, message = st, f"{method}: {msg}"
@@ -344,8 +384,9 @@ def column_control(cfg: dict, ctx: RunContext) -> ExperimentResult:
                                                    title=f"{method}: R_L, R_V (10.10-10.11)")
     return ExperimentResult(traj, metrics, figures, status=status, message=message,
                             notes={**col.notes(),
-                                   "start": f"uniform (feed composition) at R_L = "
-                                            f"{cfg['R_L0']}, R_V = {cfg['R_V0']}",
+                                   "start": f"{cfg['t_pre']} s open loop from a uniform "
+                                            f"start at R_L = {cfg['R_L0']}, R_V = "
+                                            f"{cfg['R_V0']}",
                                    "neuro": "W1(0) diagonal with y_hat' = 0 at (y0, u0); "
                                             f"W2(0) = {cfg['W2_0']}",
                                    "pi": "LV pairing R_L -> x11, R_V -> x155, gains "

@@ -40,7 +40,8 @@ from torchdnn.experiments.plotting import compare_states, plot_signals
 DEFAULTS = {
     "recipe": "datasets/van_der_pol.yaml", "n_trajectories": 48, "horizon": 10.0,
     "model": "multilayer", "k": 320, "V_scale": 1.0, "lr": 0.01, "max_epochs": 45,
-    "patience": 10, "mlp_lr": 0.01, "mlp_epochs": 45, "mlp_patience": 10, "mlp_hidden": 32,
+    "patience": 0, "scheduler": "cosine", "mlp_lr": 0.01, "mlp_epochs": 45, "mlp_patience": 10,
+    "mlp_scheduler": "none", "mlp_hidden": 32,
     "mlp_depth": 2, "window": 20, "stride": 10, "batch_size": 32, "A": -2.0, "sigma_b": 1.0,
     "mode": "free-run", "adjoint": False, "precision": "64", "accelerator": "auto",
     "baselines": ["linear", "mlp"], "adapt_t_end": 40.0, "adapt_dt": 0.01, "K1": 20.0,
@@ -137,11 +138,13 @@ def _train_config(cfg: dict, out: Path, recipe: dict) -> dict:
                     "batch_size": cfg["batch_size"]},
         "train": {"mode": cfg["mode"], "adjoint": cfg["adjoint"], "lr": cfg["lr"],
                   "max_epochs": cfg["max_epochs"], "patience": cfg["patience"],
+                  "scheduler": cfg["scheduler"],
                   "seed": cfg["seed"], "precision": str(cfg["precision"]),
                   "accelerator": cfg["accelerator"], "figure_every": 0},
         "eval": {"baselines": list(cfg["baselines"]),
                  "mlp": {"lr": cfg["mlp_lr"], "max_epochs": cfg["mlp_epochs"],
-                         "patience": cfg["mlp_patience"], "hidden": cfg["mlp_hidden"],
+                         "patience": cfg["mlp_patience"], "scheduler": cfg["mlp_scheduler"],
+                         "hidden": cfg["mlp_hidden"],
                          "depth": cfg["mlp_depth"]}},
         "name": "dnn", "out": str(out),
     }
@@ -360,13 +363,13 @@ def summary_lines(metrics: dict, params: dict, cfg: dict) -> list[str]:
         r = metrics["adapt_error_ratio"]
         verdict = "adaptation helps." if r < 1 else "adaptation does not help here."
         lines.append(f"  On-line adaptation from the trained weights: the adapted model's RMS "
-                     f"error is {r:.2f} x the frozen one's "
+                     f"error is {r:.3g} x the frozen one's "
                      f"({metrics['adapt_rms_error_adapted']:.3g} vs "
                      f"{metrics['adapt_rms_error_frozen']:.3g}); {verdict}")
     if "track_rms_error_pid" in metrics:
         lines.append(f"  Tracking the circle, RMS |x - x*| after {cfg['track_transient']:g} s:")
         for name, label in TRACK_LABELS.items():
-            lines.append(f"    {label:<26}{metrics[f'track_rms_error_{name}']:>10.4f}")
+            lines.append(f"    {label:<26}{metrics[f'track_rms_error_{name}']:>10.3g}")
         g = metrics["track_pretraining_gain"]
         lines.append(f"    pre-training {'pays' if g >= 2 else 'does not pay 2x'}: trained + "
                      f"adapt is {g:.1f} x better than untrained + adapt;")
@@ -407,11 +410,11 @@ def run_pipeline(cfg: dict, ctx: RunContext) -> ExperimentResult:
 
         why = exc.message if isinstance(exc, TrainingInterrupted) else (str(exc) or "Ctrl-C")
         status, message = "interrupted", f"interrupted during the {talk.stage} stage ({why})"
-        print(f"\\n   {message}", flush=True)
+        print(f"\n   {message}", flush=True)
     notes["summary"] = summary_lines(metrics, notes.get("_models", {}), cfg)
     notes.pop("_models", None)
     if not talk.quiet:
-        print("\\n" + "\\n".join(notes["summary"]), flush=True)
+        print("\n" + "\n".join(notes["summary"]), flush=True)
     return ExperimentResult(trajectory=traj, metrics=metrics, figures=figs, notes=notes,
                             status=status, message=message)
 
@@ -436,8 +439,10 @@ def _stages(cfg, ctx, out, recipe, talk, metrics, traj, figs, notes):
     k = cfg["k"] if cfg["model"] == "multilayer" else ds.manifest["n"]
     talk.header(2, "training", f"DNN x_hat' = A x_hat + W1 sigma(V1 x_hat) + u, hidden width "
                 f"k = {k}, free-run backprop through torchdiffeq rk4 on "
-                f"{cfg['window']}-sample windows, lr {cfg['lr']}, up to {cfg['max_epochs']} "
-                f"epochs (early stop after {cfg['patience']} without progress)")
+                f"{cfg['window']}-sample windows, lr {cfg['lr']} ({cfg['scheduler']} schedule), "
+                f"{cfg['max_epochs']} epochs"
+                + (f" (early stop after {cfg['patience']} without progress)"
+                   if cfg["patience"] else ""))
     from torchdnn.training.config import (
         count_parameters,
         evaluate_from_config,

@@ -424,8 +424,8 @@ def _clean_model_dir(mdir: Path, out: Path, name: str, force: bool, resume: bool
         raise ValueError(str(exc).replace("--force", "--force (or another --out / name)")) \
             from None
     if force:
-        for f in (mdir / "checkpoints").glob("*.ckpt"):
-            f.unlink()
+        for f in [*(mdir / "checkpoints").glob("*.ckpt"), mdir / "model.pt", mdir / "model.json"]:
+            f.unlink(missing_ok=True)
         for d in (out / "tb" / name, out / "csv" / name):
             for f in d.glob("*") if d.is_dir() else ():
                 if f.is_file():
