@@ -18,7 +18,11 @@ DOCUMENTED = ("arm-openloop", "chua-identification", "chua-tracking", "delay-ope
               "duffing-identification", "duffing-tracking", "gradient-identification",
               "lorenz-identification", "lorenz-regulation", "lorenz-tracking",
               "ozonation-openloop", "pipeline", "ricalde-sweep", "ricalde-tracking",
-              "tracking-compensators")
+              "tracking-compensators",
+              # observers.py, ozonation.py, robot.py
+              "observer-estimation", "observer-tracking", "ozonation-estimation",
+              "robot-pd-observer-rbf", "highgain-observer", "robot-identification",
+              "robot-neuro-control")
 
 
 def _commands() -> list[str]:

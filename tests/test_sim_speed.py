@@ -1,6 +1,6 @@
 """The fast paths of the simulator compute what the general paths compute (issue 16):
 O(1) history reads, the matmul form of ``matvec``, one adaptive solve per run,
-``compile="auto"`` and inference-mode stepping that still returns ordinary tensors."""
+``compile="auto"`` and no_grad stepping that still returns ordinary tensors."""
 
 from __future__ import annotations
 
@@ -169,6 +169,27 @@ def test_results_are_ordinary_tensors():
     w = torch.ones(3, dtype=torch.float64, requires_grad=True)
     (tr["plant.x"][-1, 0] * w).sum().backward()  # and autograd on them
     assert w.grad is not None and math.isfinite(float(w.grad.sum()))
+
+
+def test_components_may_differentiate_inside_the_simulator():
+    """Stepping runs under no_grad (not inference mode): a component's own
+    ``enable_grad`` block works, as the backstepping controller's autograd partials need."""
+    from torchdnn.sim.component import Component
+
+    class GradientFlow(Component):  # x' = -d/dx (x^2 / 2) = -x, by autograd
+        state_shapes = {"x": (1,)}
+
+        def initial_state(self, batch, dtype, device):
+            return {"x": torch.ones(batch, 1, dtype=dtype, device=device)}
+
+        def derivatives(self, t, state, inputs):
+            with torch.enable_grad():
+                x = state["x"].detach().requires_grad_(True)
+                (g,) = torch.autograd.grad((0.5 * x**2).sum(), x)
+            return {"x": -g}
+
+    tr = simulate(ClosedLoop({"g": GradientFlow()}), (0, 1), 1e-2, method="rk4")
+    assert abs(float(tr["g.x"][-1, 0, 0]) - math.exp(-1.0)) < 1e-8  # RK4 error ~1e-10
 
 
 def test_loop_is_reusable_for_autograd_after_simulate():

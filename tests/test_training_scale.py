@@ -121,7 +121,10 @@ def test_accelerator_auto_and_cuda_check(ds, tmp_path):
 
 
 def test_ddp_two_cpu_processes_match_one_process(ds, tmp_path):
-    """DDP (``ddp_spawn``, gloo) with 2 CPU processes of half the batch each equals one
+    """(9 s on the idle machine; 59 s at load average 7, 149 s at 20: spawning two Python
+    processes that import torch and Lightning dominates.)
+
+    DDP (``ddp_spawn``, gloo) with 2 CPU processes of half the batch each equals one
     process with the whole batch: the averaged gradient is the full-batch gradient (20
     training windows, batch 20 vs 2 x 10, full batch so the sampler's split does not
     matter). Tolerance 1e-10: float64 summation order only (measured 1e-16)."""

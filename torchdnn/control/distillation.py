@@ -20,8 +20,8 @@ Outputs ``y = (x_{15,5}, x_{1,1})``, inputs ``u = (R_L, R_V)`` (book 10.13).
   ``u* = -Rc^{-1} phi(y_hat)^T W2^T P_c D*``, ``D* = y - y*`` (:class:`ColumnLocalOptimal`),
   ``Rc = 0.05 I``, ``P_c = 0.84 I``.
 * Baseline: :class:`DecentralisedPI`, the "LV" pairing (R_L -> top x_{1,1}, R_V -> bottom
-  x_{15,5}) with anti-windup-free PI (the inputs stay far from their limits in the
-  scenarios; a limit violation stops the plant with an error instead).
+  x_{15,5}), PI with the controller's own input limits (default 0.5..30 mol/s) and
+  back-calculation anti-windup.
 """
 
 from __future__ import annotations
@@ -146,23 +146,39 @@ class DecentralisedPI(Component):
     state_shapes = {"integral": (2,)}
     feedthrough = ("y", "y_ref")
 
-    def __init__(self, *, u0=(4.0, 3.5), Kp=(20.0, 20.0), Ki=(0.02, 0.02)):
+    def __init__(self, *, u0=(4.0, 3.5), Kp=(20.0, 20.0), Ki=(0.02, 0.02),
+                 u_min=(0.5, 0.5), u_max=(30.0, 30.0)):
         super().__init__()
-        for name, v in (("Kp", Kp), ("Ki", Ki)):
+        for name, v in (("Kp", Kp), ("Ki", Ki), ("u_min", u_min), ("u_max", u_max)):
             t = torch.as_tensor(v, dtype=torch.float64)
             if t.shape != (2,) or (t < 0).any():
-                raise ValueError(f"{name}: expected 2 non-negative gains, got {v}")
+                raise ValueError(f"{name}: expected 2 non-negative values, got {v}")
             self.register_buffer(name, t)
+        if bool((self.u_min >= self.u_max).any()):
+            raise ValueError(f"u_min, u_max: expected u_min < u_max, got {u_min}, {u_max}")
         self.register_buffer("u0", torch.as_tensor(u0, dtype=torch.float64).reshape(2))
 
     def error(self, inputs: Signals) -> Tensor:
         e = inputs["y_ref"] - inputs["y"]     # (x155, x11) order
         return torch.stack([e[..., 1], e[..., 0]], -1)  # (top -> R_L, bottom -> R_V)
 
-    def outputs(self, t, state, inputs):
-        e = self.error(inputs)
+    def _raw(self, state, e):
         d = e.dtype
-        return {"u": self.u0.to(d) + self.Kp.to(d) * e + self.Ki.to(d) * state["integral"]}
+        return self.u0.to(d) + self.Kp.to(d) * e + self.Ki.to(d) * state["integral"]
+
+    def outputs(self, t, state, inputs):
+        """``u = clamp(u0 + Kp e + Ki int e, u_min, u_max)`` (the controller's own input
+        limits, mol/s; the plant itself never clips)."""
+        e = self.error(inputs)
+        return {"u": torch.minimum(torch.maximum(self._raw(state, e), self.u_min.to(e)),
+                                   self.u_max.to(e))}
 
     def derivatives(self, t, state, inputs):
-        return {"integral": self.error(inputs).expand_as(state["integral"])}
+        """Back-calculation anti-windup: ``int' = e + (u - u_raw) / Kp`` (tracking time
+        ``Kp / Ki`` = the integral time), continuous in the state, unlike conditional
+        integration, whose switching makes LSODA crawl along a limit."""
+        e = self.error(inputs)
+        raw = self._raw(state, e)
+        u = torch.minimum(torch.maximum(raw, self.u_min.to(e)), self.u_max.to(e))
+        kp = self.Kp.to(e).clamp_min(torch.finfo(e.dtype).tiny)
+        return {"integral": (e + (u - raw) / kp).expand_as(state["integral"])}

@@ -119,10 +119,12 @@ _NOTES = {
 @experiment("delay-backstepping",
             help="Ge-Hong-Lee adaptive NN backstepping on the second-order delay example, "
                  "with the nocomp_ and nonn_ variants in one batch (backstepping.md)",
-            defaults={"t_end": 40.0, **_COMMON})
+            defaults={**_COMMON, "t_end": 40.0, "dt": 1e-3})
 def delay_backstepping(cfg: dict, ctx: RunContext) -> ExperimentResult:
     """``y_d = 0.5 (sin t + sin 0.5 t)``, GeExamplePlant (tau = 1, 2 s, tau_max = 3 s,
-    history 0.1), RBF grids of 3 centres per input on [-1, 1] (27 and 729 nodes)."""
+    history 0.1), RBF grids of 3 centres per input on [-1, 1] (27 and 729 nodes).
+    dt = 1e-3 as in ``backstepping.md``: the loop chatters at the band edge and at
+    dt = 2e-3 the full controller diverged at t = 24.35 s (bounded over 40 s at 1e-3)."""
     plant = GeExamplePlant()
     tr, metrics, figs, status, message = _variant_run(plant, cfg, ctx, 3, 1.0)
     return ExperimentResult(trajectory=_traj(tr, plant.n), metrics=metrics, figures=figs,

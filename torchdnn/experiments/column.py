@@ -128,7 +128,7 @@ def _ramp(times, values, ramp):
     return Piecewise(times, values, smooth=ramp)
 
 
-COMMON = {"rtol": 1e-6, "atol": 1e-10, "ramp": 5.0, "record_dt": 50.0, "segment": 2000.0,
+COMMON = {"rtol": 1e-6, "atol": 1e-10, "ramp": 5.0, "record_dt": 50.0, "segment": 10000.0,
           "enthalpy": "equimolar", "vapour_feed": "same"}
 
 
@@ -290,7 +290,8 @@ def column_identification(cfg: dict, ctx: RunContext) -> ExperimentResult:
             defaults={**COMMON, "t_end": 40000.0, "R_L0": 6.0, "R_V0": 6.0,
                       "learning_gain": 0.05, "A": -2.8, "Rc": 0.05, "P_c": 0.84,
                       "ref_smooth": 200.0, "t_ref1": 1500.0, "t_pre": 6000.0, "pi_Kp": [4.5, 0.8],
-                      "pi_Ki": [0.0075, 0.0013],
+                      "pi_Ki": [0.0075, 0.0013], "pi_u_min": [0.5, 0.5],
+                      "pi_u_max": [30.0, 30.0],
                       "methods": ["pi", "neuro"], "W2_0": [[1.0, 0.0], [0.0, 1.0]]})
 def column_control(cfg: dict, ctx: RunContext) -> ExperimentResult:
     """Set points (x11*, x155*) = (0.3, 0.8), (0.3, 0.9) from 8000 s, (0.2, 0.8) from
@@ -323,7 +324,8 @@ def column_control(cfg: dict, ctx: RunContext) -> ExperimentResult:
                                 [y0.tolist(), *ref_vals], smooth=cfg["ref_smooth"])
         feed = _ramp([0.0, 32000.0], [[4.0, 4.0], [6.0, 6.0]], cfg["ramp"])
         if method == "pi":
-            pi = DecentralisedPI(u0=(cfg["R_L0"], cfg["R_V0"]), Kp=cfg["pi_Kp"], Ki=cfg["pi_Ki"])
+            pi = DecentralisedPI(u0=(cfg["R_L0"], cfg["R_V0"]), Kp=cfg["pi_Kp"], Ki=cfg["pi_Ki"],
+                                 u_min=cfg["pi_u_min"], u_max=cfg["pi_u_max"])
             blocks = {"ref": ref, "ctrl": pi}
             wiring = {"plant.u": "ctrl.u", "ctrl.y": "plant.y", "ctrl.y_ref": "ref.x"}
             u_sig, yh = "ctrl.u", None

@@ -90,10 +90,39 @@ ESTIMATION_DEFAULTS = {
 }
 
 
+# --show-config: one line per key, with its unit (see ``experiment(key_help=...)``);
+# the modified Van der Pol (Ricalde eq. 32) is dimensionless: "state units" for x, y.
+ESTIMATION_HELP = {
+    "A": "Hurwitz matrix A of the observer 6.36, 2 x 2 (1/s)",
+    "L1": "Luenberger gain on y - y_hat, (2,) (1/s)",
+    "L2": "gain of the delay term L2/h of the delay_term variant, (2,) (-)",
+    "h": "delay of the delay term y(t) - y(t - h) (s)",
+    "K1": "learning gain K1 of the W1 law 6.45, scalar x I (-)",
+    "delta": "regularisation delta of C+ = (C^T C + delta I)^-1 C^T (6.39) (-)",
+    "Q0": "Q0 of the Riccati pair 6.43-6.44, scalar x I (-)",
+    "Lambda4": "Lambda4 splitting the x_hat^T P2 Lh C Delta cross term, scalar x I (-)",
+    "Lambda_d": "Lambda_d splitting C Delta(t - h) (Krasovskii weight), scalar x I (-)",
+    "Lambda_f": "normaliser Lambda_f of the unmodelled dynamics, scalar x I (-)",
+    "Lambda_xi2": "normaliser Lambda_xi2 of the output noise, scalar x I (-)",
+    "Lambda3": "Lambda3 of the delta N_delta Delta part of 6.39, scalar x I (-)",
+    "state_term": "include the P2 x_hat sigma^T term of law 6.45 (bool)",
+    "robust": "include the robustness term of law 6.45 (bool)",
+    "x_hat0": "initial observer state x_hat(0), (2,) (state units)",
+    "u_amplitude": "amplitudes of the sum-of-sines input, per sine (input units)",
+    "u_frequency": "frequencies of the first input's sines; the second input uses 1.3 x "
+                   "(Hz)",
+    "noise": "bound of the measurement noise |xi| <= noise on y = x1; 0: no noisy "
+             "observers (state units)",
+    "noise_hold": "hold time of the random noise levels (s)",
+    "noise_tf": "time constant of the first-order noise filter (s)",
+    "seed": "random seed of the noise levels (-)",
+}
+
+
 @experiment("observer-estimation",
             help="book 6.2: DNN observer (Luenberger vs delay term, law 6.45) of the Van der "
                  "Pol oscillator from y = x1, without and with bounded noise",
-            defaults=ESTIMATION_DEFAULTS)
+            defaults=ESTIMATION_DEFAULTS, key_help=ESTIMATION_HELP)
 def observer_estimation(cfg: dict, ctx: RunContext) -> ExperimentResult:
     loop, observers = estimation_loop(cfg)
     loop = loop.to(ctx.dtype)
@@ -241,11 +270,32 @@ TRACKING_DEFAULTS = {
 }
 
 
+TRACKING_HELP = {
+    **{k: v for k, v in ESTIMATION_HELP.items() if k in TRACKING_DEFAULTS},
+    "L2": "gain of the observer's delay term L2/h, (2,); [] = no delay term (-)",
+    "h": "delay of the observer's delay term; used only when L2 is given (s)",
+    "Lambda_f": "not used by observer-tracking (kept from observer-estimation) (-)",
+    "state_term": "not used by observer-tracking: the P2 term is always off (bool)",
+    "seed": "not used by observer-tracking: no random signals (-)",
+    "x0": "initial plant state, (2,) (state units)",
+    "plant": "'matched' (x' = A x + W* sigma(x) + sat(u)) or 'van-der-pol' (-)",
+    "W_plant": "W* of the matched plant, 2 x 2 (1/s)",
+    "W_nominal_scale": "observer W1(0) = W_nominal_scale W_plant (matched plant only) (-)",
+    "Lambda": "Lambda of R_t = W1 Lam^-1 W1^T + Lam^-1 + B B^T in 6.75, scalar x I (-)",
+    "Q": "Q of Q_t = 2 Lam_sigma + Q in 6.75, scalar x I (-)",
+    "Rc": "control weight Rc of the tracker and of the performance index (-)",
+    "u_max": "input box |u_i| <= u_max of the extra constrained run (6.77-6.79); 0: no "
+             "constrained run (input units)",
+    "qp_iters": "iterations of the constrained gradient scheme 6.77-6.79 (iterations)",
+    "riccati": "P_c choice: algebraic, differential, differential_stable or all (-)",
+}
+
+
 @experiment("observer-tracking",
             help="book 6.2.5: Van der Pol tracks the circle with only y = x1 measured "
                  "(DNN observer + law 6.45, local optimal control with the weight-dependent "
                  "differential Riccati 6.75; algebraic vs differential; constrained by 6.77-6.79)",
-            defaults=TRACKING_DEFAULTS)
+            defaults=TRACKING_DEFAULTS, key_help=TRACKING_HELP)
 def observer_tracking(cfg: dict, ctx: RunContext) -> ExperimentResult:
     from torchdnn.control.observer_tracking import spd_report
 

@@ -96,7 +96,23 @@ def estimation_loop(preset: str = "9.7.1", *, observer: str = "neuro", eta: floa
             defaults={"preset": "9.7.1", "observer": "neuro", "q_source": "qbar",
                       "t_end": 150.0, "dt": 0.1, "record_every": 5, "h": 1.0, "t_on": None,
                       "eta": 1e-3, "K0": [0.1, 0.1], "noise": 0.0, "noise_hold": 0.5,
-                      "c_plus": "pinv", "tol": 0.05, "transient": 5.0})
+                      "c_plus": "pinv", "tol": 0.05, "transient": 5.0},
+            key_help={
+                "preset": "book experiment: 9.7.1 or 9.7.2 (-)",
+                "observer": "'neuro' (9.18-9.21) or 'oracle' (true c and c', a reference) (-)",
+                "q_source": "'qbar' (Qbar reconstructed by 9.7) or 'exact' (true Q, a "
+                            "reference) (-)",
+                "h": "backward-difference step of c_gas in the reconstruction 9.6-9.7 (s)",
+                "t_on": "start of the least squares; null: h (s)",
+                "eta": "prior weight of the least squares, Gamma(0) = 1/eta "
+                       "([1e-5 mol/l x 1e-8 mol]^2 s)",
+                "K0": "initial rate constants k(0), one per compound (l mol^-1 s^-1)",
+                "noise": "std of the c_gas measurement noise relative to c_gas_in (-)",
+                "noise_hold": "hold time of the uniform random noise levels (s)",
+                "c_plus": "observer C+: 'pinv' (C^T / |C|^2) or 'transpose' (printed N) (-)",
+                "tol": "relative tolerance |k_hat - k| / k of the t_within_tol metrics (-)",
+                "transient": "initial interval left out of the Qbar error metric (s)",
+            })
 def ozonation_estimation(cfg: dict, ctx: RunContext) -> ExperimentResult:
     loop, r, reg = estimation_loop(cfg["preset"], observer=cfg["observer"], eta=cfg["eta"],
                                    K0=cfg["K0"], h=cfg["h"], noise=cfg["noise"],

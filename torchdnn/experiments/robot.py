@@ -57,6 +57,14 @@ from torchdnn.sim.signals import SumOfSines
 
 PD_VARIANTS = ("pd", "pd_rbf", "pd_rbf_hgo", "computed_torque")
 
+# --show-config: one line per key, with its unit (see ``experiment(key_help=...)``)
+_OBSERVER_REF_HELP = {
+    "K1": "high-gain observer gain K1 (x1_hat' = x2_hat + K1 e / eps), scalar x I (-)",
+    "K2": "high-gain observer gain K2 (x2_hat' = K2 e / eps^2), scalar x I (-)",
+    "ref_amplitude": "amplitude a of q_d = a (1 - cos w t), per joint (rad)",
+    "ref_frequency": "angular frequency w of q_d = a (1 - cos w t), per joint (rad/s)",
+}
+
 
 @contextlib.contextmanager
 def single_thread():
@@ -175,7 +183,18 @@ def _check_fixed_step(observers, dt: float, method: str) -> dict[str, float]:
                       "transient": 1.5, "eps": 0.003, "K1": 10.0, "K2": 25.0,
                       "Kw": 200.0, "Kv": 5.0, "width": 1.5, "dead_zone": 0.01, "d": 0.5,
                       "rbf_input": "state", "ref_amplitude": [0.5, 0.4],
-                      "ref_frequency": [1.0, 1.3]})
+                      "ref_frequency": [1.0, 1.3]},
+            key_help={
+                **_OBSERVER_REF_HELP,
+                "eps": "high-gain observer eps: error poles scale as -1/eps (s)",
+                "Kw": "learning gain of the RBF output weights W (8.30 / 8.50) (1/s per unit)",
+                "Kv": "learning gain of the RBF hidden weights V (8.30 / 8.50) (1/s per unit)",
+                "width": "width sigma of the 10 Gaussian RBF nodes, in units of z "
+                         "(rad, rad/s)",
+                "dead_zone": "learning stops while |s| <= dead_zone (units of s: rad, rad/s)",
+                "d": "d in (0, 1) of 8.55, also in the eps bound of 8.65 (-)",
+                "rbf_input": "RBF input z: 'state' (q, velocity; 8.25) or 'error' (s; 8.42) (-)",
+            })
 def robot_pd_observer_rbf(cfg: dict, ctx: RunContext) -> ExperimentResult:
     loop = pd_observer_rbf_loop(
         PD_VARIANTS, eps=cfg["eps"], K1=cfg["K1"], K2=cfg["K2"], Kw=cfg["Kw"], Kv=cfg["Kv"],
@@ -259,7 +278,12 @@ def robot_pd_observer_rbf(cfg: dict, ctx: RunContext) -> ExperimentResult:
             defaults={"t_end": 4.0, "dt": 1e-3, "method": "rk4", "record_every": 5,
                       "transient": 1.0, "eps": [0.012, 0.006, 0.003], "K1": 2.0, "K2": 1.0,
                       "feedback": "measured", "ref_amplitude": [0.5, 0.4],
-                      "ref_frequency": [1.0, 1.3]})
+                      "ref_frequency": [1.0, 1.3]},
+            key_help={
+                **_OBSERVER_REF_HELP,
+                "eps": "eps of each parallel high-gain observer (error poles ~ -1/eps) (s)",
+                "feedback": "PD velocity: 'measured' or 'observer' (the smallest eps) (-)",
+            })
 def highgain_observer(cfg: dict, ctx: RunContext) -> ExperimentResult:
     eps_list = [float(e) for e in cfg["eps"]]
     if not eps_list:
@@ -375,7 +399,17 @@ def arm_identifier() -> DNNIdentifier:
                  "tau = (7 sin t, 0); dead-zone Riccati law vs sliding-mode learning",
             defaults={"t_end": 10.0, "dt": 2e-3, "method": "rk4", "record_every": 5,
                       "transient": 2.0, "amplitude": 7.0, "P": 0.2, "K": 50.0, "d0": 0.1,
-                      "sliding_P": 20.0, "sliding_tau": 0.01, "sliding_boundary": 0.05})
+                      "sliding_P": 20.0, "sliding_tau": 0.01, "sliding_boundary": 0.05},
+            key_help={
+                "amplitude": "excitation torque tau = (amplitude sin t, 0) on link 1 (N m)",
+                "P": "P of the dead-zone Riccati law, scalar x I (-)",
+                "K": "learning gains K1 = K2 of the dead-zone Riccati law (-)",
+                "d0": "dead zone: learning stops while |x_hat - x| <= d0 (rad or rad/s)",
+                "sliding_P": "gain P of the sat(D / boundary) term of sliding-mode "
+                             "learning (rad/s or rad/s^2)",
+                "sliding_tau": "delay tau of the derivative estimate (x_t - x_t-tau) / tau (s)",
+                "sliding_boundary": "boundary layer of sat(D / boundary) (rad or rad/s)",
+            })
 def robot_identification(cfg: dict, ctx: RunContext) -> ExperimentResult:
     arm = TwoLinkArm()
     exc = SumOfSines([[cfg["amplitude"]], [0.0]], [[1 / (2 * math.pi)], [0.0]])
@@ -543,7 +577,27 @@ def neuro_control_loop(cfg: dict, variants=NEURO_VARIANTS) -> ClosedLoop:
                       "end_steps": 3000, "dt": 2e-3, "method": "rk4", "record_every": 5,
                       "smooth": 0.02, "K_law": 50.0, "Kp_warmup": 5.0, "Kd_warmup": 10.0,
                       "k_sliding": 3.0, "Lambda": 4.5, "Q": 0.49, "R": 0.25, "gain": 2.0,
-                      "transient_steps": 100})
+                      "transient_steps": 100},
+            key_help={
+                "step_time": "duration of one book time step (the book's axis is in steps) "
+                             "(s)",
+                "warmup_steps": "PD warm-up length; neuro control from then on (steps)",
+                "switch_steps": "times of the link-2 square-wave switches (steps)",
+                "end_steps": "simulated horizon (steps)",
+                "smooth": "time constant of the sigmoid smoothing each link-2 jump (s)",
+                "K_law": "learning gain K of the identifier's Riccati gradient law (-)",
+                "Kp_warmup": "proportional gain of the warm-up PD (N m/rad)",
+                "Kd_warmup": "derivative gain of the warm-up PD (N m s/rad)",
+                "k_sliding": "gain k of the sliding-mode compensator u2 = -k P^-1 sgn(D) "
+                             "(N m)",
+                "Lambda": "Lambda (R) of the differential Riccati 6.75 of the "
+                          "local-optimal compensator (-)",
+                "Q": "Q of the differential Riccati 6.75 (<= 0.5 for a real solution) (-)",
+                "R": "input weight R of the local-optimal compensator (-)",
+                "gain": "factor g of u2 = -g R^-1 P D (book prints 2) (-)",
+                "transient_steps": "steps after the warm-up left out of the error metrics "
+                                   "(steps)",
+            })
 def robot_neuro_control(cfg: dict, ctx: RunContext) -> ExperimentResult:
     st = cfg["step_time"]
     loop = neuro_control_loop(cfg)

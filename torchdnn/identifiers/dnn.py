@@ -34,6 +34,11 @@ class DNNIdentifier(Identifier):
     States: ``x_hat`` (n,). Inputs: ``x`` (series-parallel only), ``u`` (zero when
     unwired), ``W1`` and ``W2`` (per-sample weights from a learning law; when unwired the
     module's own parameters are used, so a trained identifier runs as is).
+
+    This is the ``k = n``, ``V1 = V2 = I`` case of the general form
+    ``W1 sigma(V1 x_hat) + W2 phi(V2 x_hat) u`` (book 6.36); a hidden width ``k`` other
+    than ``n`` is :class:`~torchdnn.identifiers.multilayer.MultilayerDNN` (``W1`` (n, k),
+    ``V1`` (k, n)), which the Riccati and multilayer laws and gradient training accept.
     """
 
     def __init__(self, n: int, m: int = 0, *, A=-1.0, sigma: nn.Module | str | dict | None = None,

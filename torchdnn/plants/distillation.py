@@ -41,7 +41,14 @@ Choices the book leaves open (documented in :meth:`DistillationColumn.notes`):
   z1 / 0.3)``);
 * energy balance 10.9 with the book's ``dh_i/dx_ij = T_i C3_j`` (T frozen over the step,
   ``enthalpy="book"``) or the total derivative including ``dT_i/dx_ij`` of the bubble
-  point (``enthalpy="exact"``).
+  point (``enthalpy="exact"``), or constant molar overflow ``V_i = V_{i+1}`` (+ ``V_f``
+  on the feed stage; ``enthalpy="equimolar"``, the book's "ideal case"). With Table 1 the
+  book energy balance is infeasible from uniform starts within 15-150 s (the reflux, at
+  the condenser's bubble point hundreds of R below stage 2, condenses the vapour there:
+  ``D = V_2 - R_L < 0``; HVAP / HCAPL is only ~167 R while the boiling points span
+  350 R), so the experiments use ``"equimolar"``;
+* ``vapour_feed="same"``: the vapour feed has the liquid's composition ``z`` (used by the
+  experiments: the overall feed composition is then ``z``).
 
 Stiffness: a component that is dilute on a hot stage has a large K value (K_1 ~ 10^3 at
 the bottom), which gives modes ``-V K / M`` of order 1-10 1/s, while the compositions

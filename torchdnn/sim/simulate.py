@@ -219,9 +219,10 @@ class _Run:
         status, message = "ok", ""
         self.x = x
         try:
-            # inference mode: the cheapest dispatch for tensors nobody differentiates
-            # (results are made outside it, by _Recorder.result, so they are ordinary)
-            with torch.inference_mode():
+            # no_grad, not inference_mode: a component may still differentiate inside
+            # its own ``torch.enable_grad()`` block (e.g. autograd partials of a
+            # backstepping controller, activation derivatives)
+            with torch.no_grad():
                 self.x = body(self, bar)
         except KeyboardInterrupt:
             status = "interrupted"
