@@ -99,3 +99,22 @@ def test_column_control_pi(tmp_path):
     assert m["pi_t_reached"] == 40000.0
     assert m["pi_sp2_mean_abs_err_x11"] < 0.01 and m["pi_sp2_mean_abs_err_x155"] < 0.01
     assert m["pi_fraction_sum_error"] < 3e-10 and m["pi_bubble_residual_max"] < 1e-8
+
+
+def test_pi_limits_and_anti_windup():
+    pi = DecentralisedPI(u0=(1.0, 1.0), Kp=(10.0, 10.0), Ki=(0.1, 0.1), u_min=(0.5, 0.5),
+                         u_max=(30.0, 30.0))
+    y = torch.tensor([[0.9, 0.5]], dtype=torch.float64)   # both above their set points
+    r = torch.tensor([[0.8, 0.3]], dtype=torch.float64)
+    st = {"integral": torch.zeros(1, 2, dtype=torch.float64)}
+    sig = Signals({"y": y, "y_ref": r})
+    u = pi.outputs(torch.tensor(0.0), st, sig)["u"][0]
+    assert torch.equal(u, torch.tensor([0.5, 0.5], dtype=torch.float64))  # at the limit
+    d = pi.derivatives(torch.tensor(0.0), st, sig)["integral"]
+    raw = torch.tensor([1.0 + 10 * -0.2, 1.0 + 10 * -0.1], dtype=torch.float64)
+    e = torch.tensor([-0.2, -0.1], dtype=torch.float64)
+    # back-calculation: int' = e + (u - raw) / Kp = (u - u0 - Ki int) / Kp
+    assert torch.allclose(d[0], e + (torch.tensor([0.5, 0.5], dtype=torch.float64) - raw) / 10)
+    assert bool((d[0] > e).all())  # integration slowed at the limit
+    with pytest.raises(ValueError, match="u_min"):
+        DecentralisedPI(u_min=(2.0, 2.0), u_max=(1.0, 3.0))
