@@ -22,7 +22,9 @@ DOCUMENTED = ("arm-openloop", "chua-identification", "chua-tracking", "delay-ope
               # observers.py, ozonation.py, robot.py
               "observer-estimation", "observer-tracking", "ozonation-estimation",
               "robot-pd-observer-rbf", "highgain-observer", "robot-identification",
-              "robot-neuro-control")
+              "robot-neuro-control",
+              # backstepping.py
+              "delay-backstepping", "delay-backstepping-sweep", "delay-backstepping-order3")
 
 
 def _commands() -> list[str]:

@@ -99,6 +99,37 @@ _COMMON = {"dt": 2e-3, "method": "rk4", "record_dt": 0.01, "transient": 10.0,
            "integral_gain": None,
            "ref_amplitude": [0.5, 0.5], "ref_omega": [1.0, 0.5]}
 
+# --show-config: one line per key, with its unit (see ``experiment(key_help=...)``);
+# the Ge-Hong-Lee examples are dimensionless: "state units" for x, z, y_d.
+BACKSTEPPING_HELP = {
+    "t_end": "simulated horizon (s)",
+    "dt": "integration step; the loop chatters at the c_z band edge, keep it small (s)",
+    "method": "integration method: euler, heun, rk4 or a torchdiffeq method (-)",
+    "record_dt": "recording interval, rounded to a whole number of steps dt (s)",
+    "transient": "initial interval left out of the rms/max |z1| metrics (s)",
+    "gamma": "adaptation gain gamma_i of Gamma_i = gamma_i I in the W_i law, eqs. 29/34/40 "
+             "(-)",
+    "sigma": "sigma-modification gain sigma_i > 0 of the W_i law, eqs. 29/34/40 (-)",
+    "eps0": "design constant eps_i0 in (0, 2] of the gain k_i, eqs. 12-16 (-)",
+    "c_z": "dead-zone width: p(z_i) = 1 if |z_i| >= c_z else 0, eq. 4 (state units)",
+    "width": "width eta of the Gaussian RBF nodes, same for every step (state units)",
+    "integral_gain": "c_Ui weighting I_i / z_i^2 in k_i; null: 1/eps_i0 as in the proof "
+                     "(-)",
+    "ref_amplitude": "amplitudes a_k of y_d = sum_k a_k sin(w_k t), per tone (state units)",
+    "ref_omega": "angular frequencies w_k of the reference tones, per tone (rad/s)",
+}
+SWEEP_HELP = {
+    **BACKSTEPPING_HELP,
+    "gamma": "nominal adaptation gain gamma_i of the W_i law, eqs. 29/34/40 (-)",
+    "sigma": "nominal sigma-modification gain sigma_i of the W_i law (-)",
+    "eps0": "nominal design constant eps_i0 in (0, 2] of k_i, eqs. 12-16 (-)",
+    "c_z": "nominal dead-zone width of p(z_i), eq. 4 (state units)",
+    "sweep_gamma": "values of gamma swept one at a time, others nominal (-)",
+    "sweep_sigma": "values of sigma swept one at a time, others nominal (-)",
+    "sweep_eps0": "values of eps_i0 swept one at a time, others nominal (-)",
+    "sweep_c_z": "values of c_z swept one at a time, others nominal (state units)",
+}
+
 _NOTES = {
     "controller": "Ge, Hong & Lee eqs. 4, 21/33/39, 29/34/40; gains derived from eqs. "
                   "12-16 (torchdnn.control.backstepping docstring): k_i = (1/eps_i0)"
@@ -119,7 +150,7 @@ _NOTES = {
 @experiment("delay-backstepping",
             help="Ge-Hong-Lee adaptive NN backstepping on the second-order delay example, "
                  "with the nocomp_ and nonn_ variants in one batch (backstepping.md)",
-            defaults={**_COMMON, "t_end": 40.0, "dt": 1e-3})
+            defaults={**_COMMON, "t_end": 40.0, "dt": 1e-3}, key_help=BACKSTEPPING_HELP)
 def delay_backstepping(cfg: dict, ctx: RunContext) -> ExperimentResult:
     """``y_d = 0.5 (sin t + sin 0.5 t)``, GeExamplePlant (tau = 1, 2 s, tau_max = 3 s,
     history 0.1), RBF grids of 3 centres per input on [-1, 1] (27 and 729 nodes).
@@ -137,7 +168,8 @@ def delay_backstepping(cfg: dict, ctx: RunContext) -> ExperimentResult:
             help="the same controller on a third-order delay plant of ours (one negative "
                  "g_i), showing order-n generality",
             defaults={**_COMMON, "t_end": 10.0, "dt": 5e-3, "gamma": 0.2,
-                      "ref_amplitude": [0.5], "ref_omega": [1.0], "transient": 5.0})
+                      "ref_amplitude": [0.5], "ref_omega": [1.0], "transient": 5.0},
+            key_help=BACKSTEPPING_HELP)
 def delay_backstepping_order3(cfg: dict, ctx: RunContext) -> ExperimentResult:
     """GeThirdOrderPlant (tau = 0.5, 1, 1.5 s, tau_max = 2 s, signs +, -, +),
     ``y_d = 0.5 sin t``; RBF grids of 3, 2, 2 centres per input on [-1, 1] (27, 64, 512
@@ -170,7 +202,7 @@ def sweep_points(cfg: dict) -> list[dict[str, float]]:
                  "simulation of the second-order example",
             defaults={**_COMMON, "t_end": 20.0, "sweep_gamma": [0.5, 8.0],
                       "sweep_sigma": [0.05, 0.8], "sweep_eps0": [0.25, 0.5, 2.0],
-                      "sweep_c_z": [0.005, 0.08]})
+                      "sweep_c_z": [0.005, 0.08]}, key_help=SWEEP_HELP)
 def delay_backstepping_sweep(cfg: dict, ctx: RunContext) -> ExperimentResult:
     plant = GeExamplePlant()
     pts = sweep_points(cfg)
