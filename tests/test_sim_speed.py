@@ -206,3 +206,4 @@ def test_adaptive_run_leaves_the_loop_usable_for_autograd():
     x = loop.initial_state(1).requires_grad_()
     loop.rhs(torch.tensor(0.0, dtype=torch.float64), x).sum().backward()
     assert x.grad is not None
+

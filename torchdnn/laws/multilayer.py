@@ -60,19 +60,11 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from torchdnn.identifiers.activations import activation_derivative as act_grad
 from torchdnn.identifiers.multilayer import MultilayerDNN
 from torchdnn.linalg.matrices import as_matrix
 from torchdnn.sim.component import Component, Signals, StateDict
 from torchdnn.validation import positive
-
-
-def _derivative(act, v: Tensor) -> Tensor:
-    if hasattr(act, "derivative"):
-        return act.derivative(v)
-    with torch.enable_grad():
-        vv = v.detach().requires_grad_(True)
-        (g,) = torch.autograd.grad(act(vv).sum(), vv)
-    return g
 
 
 class MultilayerLaw(Component):
@@ -153,7 +145,7 @@ class MultilayerLaw(Component):
         W1, V1 = state["W1"], state["V1"]
         h1 = ident.hidden(x_hat, x, V1)
         s = ident.sigma(h1)
-        back1 = _derivative(ident.sigma, h1) * (W1.transpose(-1, -2) @ PD.unsqueeze(-1))[..., 0]
+        back1 = act_grad(ident.sigma, h1) * (W1.transpose(-1, -2) @ PD.unsqueeze(-1))[..., 0]
         out = {"W1": -self.gains["W1"] * PD.unsqueeze(-1) * s.unsqueeze(-2),
                "V1": -self.gains["V1"] * back1.unsqueeze(-1) * z.unsqueeze(-2)}
         if "W2" in self.names:
@@ -161,7 +153,7 @@ class MultilayerLaw(Component):
             W2, V2 = state["W2"], state["V2"]
             h2 = ident.input_hidden(x_hat, x, V2)
             pu = ident.phi(h2) * u
-            back2 = _derivative(ident.phi, h2) * u * \
+            back2 = act_grad(ident.phi, h2) * u * \
                 (W2.transpose(-1, -2) @ PD.unsqueeze(-1))[..., 0]
             out["W2"] = -self.gains["W2"] * PD.unsqueeze(-1) * pu.unsqueeze(-2)
             out["V2"] = -self.gains["V2"] * back2.unsqueeze(-1) * z.unsqueeze(-2)
@@ -188,7 +180,7 @@ class MultilayerLaw(Component):
             gW = PCe.unsqueeze(-1) * f.unsqueeze(-2) + 0.5 * PMP @ (
                 (Wt @ f.unsqueeze(-1)) * f.unsqueeze(-2))
             out[wn] = -self.gains[wn] * gW
-            D = _derivative(act, h) if u is None else _derivative(act, h) * u
+            D = act_grad(act, h) if u is None else act_grad(act, h) * u
             W0 = getattr(self, f"{wn}_0").to(dt)
             Vt = state[vn] - getattr(self, f"{vn}_0").to(dt)
             back = D * (PCe @ W0)  # Ds W*^T P C+ e (B, k)

@@ -72,6 +72,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from torchdnn.identifiers.activations import activation_derivative as act_grad
 from torchdnn.linalg import RiccatiError, solve_riccati
 from torchdnn.linalg.matrices import as_matrix, matvec
 from torchdnn.observers.dnn_observer import DNNObserver
@@ -247,15 +248,6 @@ def _gain(name: str, value, size: int) -> Tensor:
     return G
 
 
-def _derivative(act, v: Tensor) -> Tensor:
-    if hasattr(act, "derivative"):
-        return act.derivative(v)
-    with torch.enable_grad():
-        vv = v.detach().requires_grad_(True)
-        (g,) = torch.autograd.grad(act(vv).sum(), vv)
-    return g
-
-
 class ObserverLaw(Component):
     """The learning law 6.45 of a :class:`DNNObserver` (module docstring).
 
@@ -373,11 +365,11 @@ class ObserverLaw(Component):
             return -getattr(self, f"K_{name}").to(dt) @ G
 
         if "V1" in self.names:
-            Ds = _derivative(obs.sigma, h1)
+            Ds = act_grad(obs.sigma, h1)
             out["V1"] = hidden_layer("V1", self.W1_star.to(dt), Ds, self.Lambda1.to(dt),
                                      self.l1, True)
         if "V2" in self.names:
-            Dp = _derivative(obs.phi, obs.input_hidden(x_hat, state["V2"])) * inputs["u"]
+            Dp = act_grad(obs.phi, obs.input_hidden(x_hat, state["V2"])) * inputs["u"]
             out["V2"] = hidden_layer("V2", self.W2_star.to(dt), Dp, self.Lambda2.to(dt),
                                      self.l2, False)
         D = x_hat - inputs["x"]

@@ -446,6 +446,9 @@ def simulate(
     if progress is None:
         progress = sys.stderr.isatty()
     run = _Run(loop, t0, dt, n_steps, bool(progress), max_abs)
+    # default inputs (an unwired weight is the module's parameter, cast to the run's dtype)
+    # are made afresh for each run, so weights loaded between runs are seen
+    loop._defaults_cache.clear()
     if fixed:
         return _simulate_fixed(run, x, method, record_every, compile, on_divergence,
                                initial_history, interpolation)
