@@ -28,7 +28,13 @@ import torch
 from torch import Tensor, nn
 
 from torchdnn.identifiers.activations import Sigmoid, make_activation
-from torchdnn.identifiers.base import hurwitz_matrix, init_weight, initial_vector, input_matrix_of
+from torchdnn.identifiers.base import (
+    Identifier,
+    hurwitz_matrix,
+    init_weight,
+    initial_vector,
+    input_matrix_of,
+)
 from torchdnn.linalg.matrices import matvec
 from torchdnn.sim.component import Component, Signals, StateDict
 
@@ -86,7 +92,7 @@ class MeasurementNoise(Component):
         return {"xi": (inputs["r"].expand_as(xi) - xi) / self.T_f}
 
 
-class DNNObserver(Component):
+class DNNObserver(Identifier):
     """The DNN observer (book 6.36) as a loop component; see the module docstring.
 
     Arguments: ``n`` states, ``C`` (p, n), ``m`` inputs; ``A`` (n, n) Hurwitz (scalar or
@@ -108,6 +114,8 @@ class DNNObserver(Component):
     output, it uses the plant state). With learning or ``L2 != 0`` the full function of
     Theorem 6.1 is the ``V`` output of :class:`~torchdnn.observers.law.ObserverLaw`.
     """
+
+    series_parallel = False  # the network reads x_hat (Identifier convention)
 
     def __init__(self, n: int, C, m: int = 0, *, A=-1.0, L1=None, L2=None,
                  h: float | None = None, k: int | None = None,
@@ -215,18 +223,10 @@ class DNNObserver(Component):
             out = out + matvec(self.B.to(u.dtype), u)
         return out
 
-    # -- Component --------------------------------------------------------------------------
-    def initial_state(self, batch, dtype, device) -> StateDict:
-        x0 = self.x_hat0.to(dtype=dtype, device=device)
-        return {"x_hat": x0.expand(batch, self.n).clone() if x0.dim() == 1 else x0.clone()}
-
-    def has_default_input(self, name: str) -> bool:
-        return name == "u" or name in self.weight_names
-
+    # -- Component (initial state and unwired u / weights from Identifier) -------------------
     def default_input(self, name, batch, dtype, device) -> Tensor:
-        if name == "u":
-            return torch.zeros(batch, self.m, dtype=dtype, device=device)
-        return getattr(self, name).detach().to(dtype=dtype, device=device)
+        # unwired weights are constants of the loop: ObserverLaw learns them as states
+        return super().default_input(name, batch, dtype, device).detach()
 
     def outputs(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
         y = self.output(inputs["x"], inputs.get("xi"))
