@@ -105,3 +105,18 @@ def test_undeclared_shapes_are_not_checked():
 
     loop = ClosedLoop({"plant": Lorenz(), "f": Free()}, {"f.a": "plant.x"})
     assert simulate(loop, (0, 0.1), 0.01).status == "ok"
+
+
+def test_solver_options_reach_the_adaptive_solver():
+    """``options`` go to torchdiffeq's scipy wrapper: BDF and LSODA agree to their
+    tolerances, but take different numbers of right-hand sides (so the option is used)."""
+    loop = ClosedLoop({"p": Lorenz()}, {})
+    runs = {s: simulate(loop, (0.0, 1.0), 0.1, method="scipy_solver", rtol=1e-9, atol=1e-11,
+                        options={"solver": s}) for s in ("LSODA", "BDF")}
+    # both at rtol 1e-9 over 1 s of Lorenz: agree to ~1e-6 (the local error grows ~e^{0.9})
+    assert torch.allclose(runs["LSODA"]["p.x"], runs["BDF"]["p.x"], rtol=1e-5, atol=1e-5)
+    assert runs["LSODA"].timings["rhs_calls"] != runs["BDF"].timings["rhs_calls"]
+    with pytest.raises(ValueError, match="options"):
+        simulate(loop, (0.0, 1.0), 0.1, options={"solver": "BDF"})
+    with pytest.raises(ValueError, match="options"):
+        simulate(loop, (0.0, 1.0), 0.1, method="dopri5", options=3)

@@ -357,6 +357,7 @@ def simulate(
     device: torch.device | str = "cpu",
     rtol: float = 1e-7,
     atol: float = 1e-9,
+    options: Mapping[str, object] | None = None,
 ) -> Trajectory:
     """Integrate ``loop`` over ``t_span`` (s) and record every ``record_every`` steps.
 
@@ -377,6 +378,9 @@ def simulate(
     steps only) the diverging samples and go on with the others (a batched sweep keeps
     its good scenarios; see ``Trajectory.diverged_at``). ``max_abs``: a finite bound on
     ``|x|`` beyond which the run counts as diverged (non-finite values always do).
+    ``rtol``, ``atol`` and ``options`` (adaptive methods only) go to the torchdiffeq
+    solver as in ``odeint(..., options=options)``; e.g. ``method="scipy_solver",
+    options={"solver": "BDF"}``.
     Ctrl-C returns the partial trajectory with ``status="interrupted"``. The loop's
     parameters and buffers are moved to ``dtype``/``device`` in place, as
     :meth:`torch.nn.Module.to` does. Every argument is checked first; a bad one raises
@@ -421,6 +425,14 @@ def simulate(
     if not fixed and loop.history_slots:
         raise ValueError(f"method={method!r}: loops with delayed signals need a fixed-step "
                          f"method {sorted(TABLEAUX)}")
+    if options is not None:
+        if not isinstance(options, Mapping):
+            raise ValueError(f"options: expected a mapping of solver options, got "
+                             f"{type(options).__name__}")
+        if fixed:
+            raise ValueError(f"options: solver options apply to adaptive methods, not "
+                             f"method={method!r}")
+        options = dict(options)
     if x0 is not None and overrides:
         raise ValueError("x0, overrides: give a full flat x0 or per-state overrides, not both")
     overrides = _check_overrides(overrides)
@@ -452,7 +464,8 @@ def simulate(
     if fixed:
         return _simulate_fixed(run, x, method, record_every, compile, on_divergence,
                                initial_history, interpolation)
-    return _simulate_adaptive(run, x, method, record_every, on_divergence, rtol, atol)
+    return _simulate_adaptive(run, x, method, record_every, on_divergence, rtol, atol,
+                              options)
 
 
 def _torchdiffeq_methods() -> set[str]:
@@ -650,17 +663,19 @@ class _CountingRHS:
         return self.loop.rhs(t, x)
 
 
-def _adaptive_solver(method: str, func, x: Tensor, grid: Tensor, rtol: float, atol: float):
+def _adaptive_solver(method: str, func, x: Tensor, grid: Tensor, rtol: float, atol: float,
+                     options: dict | None = None):
     """A torchdiffeq solver set up as ``odeint`` does (its input checks and wrappers)."""
     from torchdiffeq._impl.misc import _check_inputs
     from torchdiffeq._impl.odeint import SOLVERS
 
     shapes, func, y0, grid, rtol, atol, method, options, _, reversed_ = _check_inputs(
-        func, x, grid, rtol, atol, method, None, None, SOLVERS)
+        func, x, grid, rtol, atol, method, options, None, SOLVERS)
     return SOLVERS[method](func=func, y0=y0, rtol=rtol, atol=atol, **options), grid
 
 
-def _simulate_adaptive(run: _Run, x, method, record_every, on_divergence, rtol, atol):
+def _simulate_adaptive(run: _Run, x, method, record_every, on_divergence, rtol, atol,
+                       options=None):
     """One solve over the record grid: the solver advances from record time to record
     time (``_advance``), so its step size and error control carry over; solvers without
     that entry point (fixed-grid torchdiffeq methods, scipy) integrate the grid in one
@@ -675,7 +690,7 @@ def _simulate_adaptive(run: _Run, x, method, record_every, on_divergence, rtol, 
         x = run.x
         _, outs = loop.evaluate(grid[0], x, need_derivative=False)
         run.rec.add(run.t0, x, outs)
-        solver, g = _adaptive_solver(method, func, x, grid, rtol, atol)
+        solver, g = _adaptive_solver(method, func, x, grid, rtol, atol, options)
         stepwise = hasattr(solver, "_advance") and hasattr(solver, "_before_integrate")
         if stepwise:
             advance = _guarded(solver._advance)
