@@ -7,7 +7,9 @@ import pytest
 import torch
 
 from torchdnn.control.robot import (
+    CompositeVariable,
     ComputedTorque,
+    InertiaMap,
     PDController,
     RBFCompensator,
     SampleSelect,
@@ -15,9 +17,13 @@ from torchdnn.control.robot import (
     observer_gain_polynomial,
 )
 from torchdnn.experiments.robot import (
+    NEURO_DEFAULTS,
+    NEURO_VARIANTS,
     PD_VARIANTS,
+    NeuroRobotReference,
     arm_reference,
     loop_step_factor,
+    neuro_control_loop,
     pd_observer_rbf_loop,
     single_thread,
 )
@@ -280,3 +286,128 @@ def test_highgain_observer_experiment(tmp_path):
     for a, b in (("0.012", "0.006"), ("0.006", "0.003")):
         assert 1.6 < m[f"velocity_error_ratio_{a}_to_{b}"] < 2.3
         assert 3.0 < m[f"position_error_ratio_{a}_to_{b}"] < 5.0
+
+
+# ---------------------------------------------------------------------------- 8.5.2
+def test_inertia_map_gives_theta_unit_input_gain():
+    # theta = q' + Lambda_s q and tau = M(q) v: theta' = (theta' at tau = 0) + v exactly,
+    # the input term of the book's network theta_hat' = A theta_hat + W sigma + tau
+    arm = TwoLinkArm()
+    g = torch.Generator().manual_seed(3)
+    x = torch.randn(5, 4, generator=g, dtype=DT)
+    v = 10 * torch.randn(5, 2, generator=g, dtype=DT)
+    t = torch.tensor(0.3, dtype=DT)
+    tau = InertiaMap(arm).outputs(t, {}, Signals({"x": x, "v": v}))["out"]
+    torch.testing.assert_close(tau, (arm.inertia(x[:, :2]) @ v.unsqueeze(-1)).squeeze(-1))
+    back = InertiaMap(arm, inverse=True).outputs(t, {}, Signals({"x": x, "v": tau}))["out"]
+    torch.testing.assert_close(back, v, rtol=1e-12, atol=1e-12)
+    th = CompositeVariable(2, Lambda_s=5.0)
+    drift = th.outputs(t, {}, Signals({"x": x, "dx": arm.equations(t, x, 0 * v)}))
+    full = th.outputs(t, {}, Signals({"x": x, "dx": arm.equations(t, x, tau)}))
+    torch.testing.assert_close(full["theta"], x[:, 2:] + 5.0 * x[:, :2])
+    torch.testing.assert_close(full["dtheta"], drift["dtheta"] + v, rtol=1e-10, atol=1e-10)
+    # Lambda_s = 0: the book's literal variable theta = q, theta' = q' (no torque in it)
+    lit = CompositeVariable(2, Lambda_s=0.0).outputs(
+        t, {}, Signals({"x": x, "dx": arm.equations(t, x, tau)}))
+    torch.testing.assert_close(lit["dtheta"], x[:, 2:])
+    with pytest.raises(ValueError, match="Lambda_s"):
+        CompositeVariable(2, Lambda_s=-1.0)
+    with pytest.raises(TypeError, match="plant"):
+        InertiaMap(object())
+
+
+def test_neuro_reference_derivatives_are_consistent():
+    # the feedforward theta*' = q*'' + Lambda_s q*' of 6.9 needs the analytic q*', q*'':
+    # compare with central differences (h = 1e-5 s: truncation ~ h^2 |q*^(4)| / 6 and
+    # rounding ~ 1e-16 / h, both < 1e-5 here)
+    ref = NeuroRobotReference([0.5, 1.5], smooth=0.05)
+    h = 1e-5
+    for tt in (0.2, 0.49, 0.52, 1.51):
+        t = torch.tensor(tt, dtype=DT)
+        out = ref.outputs(t, {}, Signals({}))
+        xp = ref.outputs(t + h, {}, Signals({}))["x"]
+        xm = ref.outputs(t - h, {}, Signals({}))["x"]
+        torch.testing.assert_close(out["dx"], (xp - xm) / (2 * h), rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(out["dx"][:, :2], out["x"][:, 2:])
+    # square wave: -2 before the first switch, +2 between the first and the second, -2
+    # after (10 smoothing time constants from a switch: off by 4 sigmoid(-10) = 2e-4)
+    for tt, level in ((0.0, -2.0), (1.0, 2.0), (2.0, -2.0)):
+        x = ref.outputs(torch.tensor(tt, dtype=DT), {}, Signals({}))["x"]
+        assert float(x[0, 1]) == pytest.approx(level, abs=1e-3)
+    with pytest.raises(ValueError, match="smooth"):
+        NeuroRobotReference([1.0], smooth=0.0)
+
+
+def test_neuro_exact_compensation_gives_linear_error_dynamics():
+    # 6.11 / 6.12: after the switch the exact compensator cancels the identification
+    # residual, so D = theta - theta* obeys D' = A D: D(t) = exp(A (t - t_on)) D(t_on)
+    # (measured 6.9e-8 relative: RK4 on a linear mode at dt |A| = 0.009 plus the one step
+    # whose last stage falls on the switch; bound 1e-6). The sliding / local-optimal
+    # samples do not follow it (their u2 adds to A D): they must differ by > 5 %
+    # (measured 109 % and 143 %). Without the inertia map (tau = v) the test fails.
+    cfg = {**NEURO_DEFAULTS, "warmup_steps": 60, "end_steps": 360, "switch_steps": [200]}
+    st = cfg["step_time"]
+    loop = neuro_control_loop(cfg)
+    tr = simulate(loop, (0.0, cfg["end_steps"] * st), cfg["dt"], batch=3, progress=False)
+    assert tr.status == "ok"
+    D = tr["theta.theta"] - tr["theta_ref.theta"]
+    t_on = cfg["warmup_steps"] * st
+    on = tr.t >= t_on - 1e-12
+    i_on = int(on.nonzero()[0])
+    decay = torch.exp(cfg["A"] * (tr.t[on] - tr.t[i_on])).unsqueeze(-1)
+    for b, name in enumerate(NEURO_VARIANTS):
+        dev = float((D[on][:, b] - decay * D[i_on, b]).norm(dim=-1).max() / D[i_on, b].norm())
+        if name == "exact":
+            assert dev < 1e-6
+        else:
+            assert dev > 0.05
+    # 6.9: u1 = theta*' - A theta* - W sigma(theta_hat) makes the network follow the
+    # reference model: theta_hat' = A (theta_hat - theta*) + theta*' (+ u2) for any W
+    lin, dnn = loop.blocks["lin"], loop.blocks["dnn"]
+    g = torch.Generator().manual_seed(1)
+    x_hat = torch.randn(3, 2, generator=g, dtype=DT)
+    W = 5 * torch.randn(3, 2, 2, generator=g, dtype=DT)
+    r, dr = torch.randn(3, 2, generator=g, dtype=DT), torch.randn(3, 2, generator=g, dtype=DT)
+    u1 = lin.outputs(T0, {}, Signals({"x_hat": x_hat, "W1": W, "x_ref": r,
+                                      "dx_ref": dr}))["u1"]
+    torch.testing.assert_close(dnn.vector_field(x_hat, u1, None, W),
+                               -1.5 * (x_hat - r) + dr)
+
+
+def test_neuro_loop_bad_input():
+    with pytest.raises(ValueError, match="variable"):
+        neuro_control_loop({"variable": "velocity"})
+    with pytest.raises(ValueError, match="variants"):
+        neuro_control_loop(variants=("exact", "pid"))
+    with pytest.raises(ValueError, match="Lambda_s"):
+        neuro_control_loop({"Lambda_s": 0.0})
+    # the book's literal form stays reachable (network on theta = q, torque as input)
+    loop = neuro_control_loop({"variable": "position"})
+    assert "tau" not in loop.blocks and loop.blocks["theta"].Lambda_s == 0.0
+
+
+@pytest.mark.slow
+def test_robot_neuro_control_experiment(tmp_path):
+    from torchdnn.experiments import run_experiment
+
+    res, _ = run_experiment("robot-neuro-control", out=tmp_path, progress=False)
+    m = res.metrics
+    assert res.status == "ok"
+    # measured at the defaults (dt = 6e-3 s, errors over t >= 1.46 s): exact 0.287 rad,
+    # sliding 0.0267, local optimal 0.0878. Step study (dt = 2e-3 / 4e-3 / 6e-3 / 8e-3):
+    # exact 0.290 / 0.288 / 0.287 / 0.287, local optimal 0.0879 / 0.0879 / 0.0878 /
+    # 0.0908, sliding (chattering amplitude ~ k P^-1 dt) 0.023 / 0.024 / 0.027 / 0.029:
+    # bounds ~1.3x (exact, local optimal) and ~2x (sliding) the measured values.
+    assert m["exact_rms_error"] < 0.35
+    assert m["local_optimal_rms_error"] < 0.12
+    assert m["sliding_rms_error"] < 0.05
+    # 6.12 holds along the whole run (measured 8.5e-8 relative)
+    assert m["exact_decay_mismatch"] < 1e-6
+    # chattering: the sgn compensator's torque has by far the largest total variation
+    # (measured 41714 vs 900 local optimal and 379 exact N m)
+    assert m["sliding_input_tv"] > 10 * m["local_optimal_input_tv"]
+    assert m["sliding_input_tv"] > 10 * m["exact_input_tv"]
+    # algebraic Riccati root kept by the differential Riccati (a repeller forward in time,
+    # started on it): 4.5 P^2 - 3 P + 0.49 = 0 -> P = (3 - sqrt(0.18)) / 9; gain 20
+    assert m["riccati_P"] == pytest.approx((3 - math.sqrt(0.18)) / 9, rel=1e-9)
+    assert m["local_optimal_feedback_gain"] == pytest.approx(20.0, abs=0.05)

@@ -120,13 +120,59 @@ class ColumnLocalOptimal(Component):
 
 
 class InputSum(Component):
-    """``u = u1 + u_star`` (the column controller's two parts, book 6.8 / 10.25)."""
+    """``u = sat(u1 + u_star)`` (the column controller's two parts, book 6.8 / 10.25),
+    saturated to the actuator range ``u_min <= u <= u_max`` (mol/s, per input) when
+    limits are given (our addition: the book's law has no limits, and without them it
+    drives R_L or R_V through zero chasing an unreachable set point; a real reflux or
+    boil-up valve saturates). The identifier and its learning law see the saturated
+    ``u``, the one the column gets. ``None``: no limit (the book's form)."""
 
     input_names = ("u1", "u_star")
     output_names = ("u",)
 
+    def __init__(self, u_min=None, u_max=None):
+        super().__init__()
+        for name, v in (("u_min", u_min), ("u_max", u_max)):
+            t = None if v is None else torch.as_tensor(v, dtype=torch.float64)
+            if t is not None and (t.shape != (2,) or not bool(torch.isfinite(t).all())):
+                raise ValueError(f"{name}: expected 2 finite values (mol/s) or None, got {v}")
+            self.register_buffer(name, t)
+        if u_min is not None and u_max is not None and bool((self.u_min >= self.u_max).any()):
+            raise ValueError(f"u_min, u_max: expected u_min < u_max, got {u_min}, {u_max}")
+
     def outputs(self, t, state, inputs):
-        return {"u": inputs["u1"] + inputs["u_star"]}
+        u = inputs["u1"] + inputs["u_star"]
+        if self.u_min is not None:
+            u = torch.maximum(u, self.u_min.to(u))
+        if self.u_max is not None:
+            u = torch.minimum(u, self.u_max.to(u))
+        return {"u": u}
+
+
+def step_gain_W2(K, y0, *, A: float = -2.8) -> Tensor:
+    """Sign-informed ``W2(0)`` (2, 2) from open-loop step gains (our choice; the book's
+    ``W2(0) = I`` has the wrong sign pattern for this column).
+
+    ``K`` (2, 2): measured steady step gains ``dy_i / du_j`` (mole fraction per mol/s),
+    rows ``y = (x_{15,5}, x_{1,1})``, columns ``u = (R_L, R_V)``. The identifier 10.14
+    ``y_hat' = A y_hat + W1 sigma + W2 diag(phi(y_hat)) u`` has, at an equilibrium and
+    neglecting the slopes of ``sigma`` and ``phi``, the static gain
+    ``dy/du = -A^{-1} W2 diag(phi(y0))``; equating it to ``K``:
+    ``W2(0) = -A K diag(phi(y0))^{-1}`` (``A = a I``, scalar). Why the sign matters:
+    ``W2' = -B D u^T`` moves every column of ``W2`` along the same vector ``B D`` and, with
+    both inputs positive, cannot flip the sign of one entry without the others; ``I``
+    claims that more reflux enriches the bottom in comp. 5, the opposite of the column
+    (more R_L at fixed R_V lowers the cut D/F: x_{1,1} up, x_{15,5} down)."""
+    K = torch.as_tensor(K, dtype=torch.float64)
+    y0 = torch.as_tensor(y0, dtype=torch.float64)
+    if K.shape != (2, 2) or not bool(torch.isfinite(K).all()):
+        raise ValueError(f"K: expected a finite (2, 2) step-gain matrix, got {K.tolist()}")
+    if y0.shape != (2,):
+        raise ValueError(f"y0: expected (2,) = (x155, x11), got {tuple(y0.shape)}")
+    if not A < 0:
+        raise ValueError(f"A: expected a negative scalar (A = a I, a < 0), got {A}")
+    phi = Sigmoid(**BOOK_SIGMOID)(y0)
+    return -A * K / phi.unsqueeze(0)
 
 
 class DecentralisedPI(Component):

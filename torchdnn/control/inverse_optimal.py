@@ -208,7 +208,7 @@ class BoundedInverseOptimalControl(Component):
         p = getattr(self, name)
         if p.dim() == 0:
             return self._scalars[name]
-        if p.shape[0] != batch:
+        if not torch.jit.is_tracing() and p.shape[0] != batch:
             raise ValueError(f"{name}: per-sample parameter of length {p.shape[0]} does not "
                              f"match the batch size {batch}")
         return p.to(dtype=like.dtype, device=like.device)

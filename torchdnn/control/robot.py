@@ -1,7 +1,9 @@
 """Robot-manipulator control of book ch. 8: PD (8.29, 8.42), the RBF compensator of
 friction and gravity with the dead-zone learning laws (8.24-8.30, 8.50, Remark 8.7),
-computed torque with the exact model (baseline), and the admissible observer gain bound
-of Theorem 8.4 (8.54, 8.65).
+computed torque with the exact model (baseline), the admissible observer gain bound
+of Theorem 8.4 (8.54, 8.65), and the two maps of the 8.5.2 neuro controller
+(:class:`CompositeVariable` ``theta = q' + Lambda_s q``, :class:`InertiaMap`
+``tau = M(q) v``).
 
 Signals (n joints, the two-link arm: n = 2): ``x = (x1, x2) = (q, q')`` (2n,) in rad and
 rad/s; ``x_ref = (x1d, x2d)`` (2n,); torques ``u`` (n,) in N m. The velocity used by a
@@ -217,6 +219,75 @@ class SampleSelect(Component):
         return {"value": torch.where(m, a, b.to(a.dtype))}
 
 
+class CompositeVariable(Component):
+    """Filtered joint variable ``theta = q' + Lambda_s q`` (n,) and its derivative
+    ``theta' = q'' + Lambda_s q'`` (n,) from a (2n,) state ``x = (q, q')`` and its time
+    derivative ``dx = (q', q'')`` (the first-order variable of the 8.5.2 neuro controller,
+    see :func:`torchdnn.experiments.robot.neuro_control_loop`).
+
+    ``Lambda_s`` > 0 (1/s, scalar x I): a tracking error ``D = theta - theta*`` with
+    ``theta* = q*' + Lambda_s q*`` is the sliding variable ``D = e' + Lambda_s e``,
+    ``e = q - q*``, so ``e`` is ``D`` low-pass filtered at ``Lambda_s`` and
+    ``|e| <= sup |D| / Lambda_s`` once the initial error has decayed. ``Lambda_s = 0``
+    selects the book's literal variable ``theta = q``, ``theta' = q'`` (the joint
+    positions). Wire ``dx`` to the plant's drift (:class:`~torchdnn.control.compensators.
+    PlantDrift`) to get ``theta'`` at zero torque (the exact compensator 6.11), or to a
+    reference's ``(q*', q*'')`` to get ``phi(theta*) = theta*'`` (6.9)."""
+
+    input_names = ("x", "dx")
+    output_names = ("theta", "dtheta")
+
+    def __init__(self, n: int = 2, *, Lambda_s: float = 5.0):
+        super().__init__()
+        if not (isinstance(n, int) and n >= 1):
+            raise ValueError(f"n: expected an int >= 1 joints, got {n!r}")
+        if not Lambda_s >= 0:
+            raise ValueError(f"Lambda_s: expected >= 0 1/s (0: theta = q), got {Lambda_s}")
+        self.n, self.Lambda_s = n, float(Lambda_s)
+
+    def outputs(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
+        (q, dq), (dq2, ddq) = _split(inputs["x"], self.n), _split(inputs["dx"], self.n)
+        if self.Lambda_s == 0:
+            return {"theta": q, "dtheta": dq2}
+        return {"theta": dq + self.Lambda_s * q, "dtheta": ddq + self.Lambda_s * dq2}
+
+
+class InertiaMap(Component):
+    """Torque from an acceleration-level input and back with the known inertia (Remark 8.6:
+    M is known): ``out = M(q) v`` (default) or ``out = M(q)^-1 v`` (``inverse=True``).
+
+    With ``tau = M(q) v`` the arm obeys ``q'' = v + M^-1 (-C q' - g - W2)``: the input
+    enters ``theta' = q'' + Lambda_s q'`` with unit gain, as ``tau`` enters the book's
+    network ``theta_hat' = -1.5 theta_hat + W sigma(theta_hat) + tau`` (8.5.2). Inputs ``x``
+    (2n,) (positions from ``x[:n]``), ``v`` (n,); output ``out`` (n,) (N m for ``M v``,
+    rad/s^2 for ``M^-1 tau``). ``plant``: a :class:`TwoLinkArm` (2x2 closed-form inverse).
+    """
+
+    input_names = ("x", "v")
+    output_names = ("out",)
+
+    def __init__(self, plant: TwoLinkArm, *, inverse: bool = False):
+        super().__init__()
+        if not isinstance(plant, TwoLinkArm):
+            raise TypeError(f"plant: expected a TwoLinkArm, got {type(plant)}")
+        self.plant, self.inverse = plant, bool(inverse)
+
+    def outputs(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
+        p, v = self.plant, inputs["v"]
+        # the entries of TwoLinkArm.inertia, without building the (B, 2, 2) matrix
+        h = p.m2 * p.a1 * p.a2 * torch.cos(inputs["x"][..., 1])
+        d = p.m2 * p.a2**2
+        a = (p.m1 + p.m2) * p.a1**2 + d + 2 * h
+        b = d + h
+        if self.inverse:  # closed-form 2x2 solve, as TwoLinkArm.equations
+            det = a * d - b**2
+            out = torch.stack([(d * v[..., 0] - b * v[..., 1]) / det,
+                               (a * v[..., 1] - b * v[..., 0]) / det], -1)
+        else:
+            out = torch.stack([a * v[..., 0] + b * v[..., 1], b * v[..., 0] + d * v[..., 1]], -1)
+        return {"out": out}
+
+
 def default_centres(N: int, k: int, half_width: float = 1.5) -> Tensor:
     """``N`` RBF centres (N, k) spread over ``[-half_width, half_width]^k`` by the first N
     points of the (unscrambled) Sobol sequence: deterministic, no grid (N = 10 nodes cannot
@@ -416,6 +487,6 @@ def observer_eps_bound(d: float = 0.5, **constants: float) -> float:
 
 
 __all__ = ["JointReference", "SampleSelect", "PDController", "ComputedTorque",
-           "RBFCompensator", "JointTracking",
+           "RBFCompensator", "JointTracking", "CompositeVariable", "InertiaMap",
            "default_centres", "observer_gain_polynomial", "observer_eps_bound",
            "KP_BOOK", "KD_BOOK", "BOOK_865"]

@@ -19,6 +19,11 @@ Numerical choices shared by the arm experiments (all fixed-step RK4):
   :func:`loop_step_factor` (raises as well when ``|R(dt lambda)| > 1``).
 * The reference starts at rest at the initial state, ``q_d = a (1 - cos w t)``: a jump of
   the reference makes the high-gain loop kick (the peaking of high-gain observers).
+* 8.5.2 (``robot-neuro-control``): the book's first-order network runs on the filtered
+  variable ``theta = q' + Lambda_s q`` with the torque ``tau = M(q) v`` (see
+  :func:`neuro_control_loop` for the derivation); one book step = ``step_time`` =
+  2 ms, RK4 with dt = 6 ms (3 book steps; the results change by < 1 % for dt = 2-6 ms
+  except the sliding compensator's, whose chattering scales with dt).
 """
 
 from __future__ import annotations
@@ -486,59 +491,140 @@ def robot_identification(cfg: dict, ctx: RunContext) -> ExperimentResult:
 
 # ---------------------------------------------------------------------------- 8.5.2
 class NeuroRobotReference(Component):
-    """8.5.2 references: link 1 ``a sin(w t)`` (smooth), link 2 a square wave of +-amp
-    starting at -amp and switching at ``switches`` (s), each jump smoothed by a sigmoid of
-    time constant ``smooth`` (book 10.21). Outputs ``x`` (2,), ``dx`` (2,) and ``x_pd``
-    (4,) = ``(x, 0, 0)`` for the PD warm-up ``tau = -Kp (q - q*) - Kd q'``."""
+    """8.5.2 references: link 1 ``a1 sin(w1 t)`` (smooth), link 2 a square wave of +-amp2
+    starting at -amp2 and switching at ``switches`` (s), each jump smoothed by a sigmoid of
+    time constant ``smooth`` (s) (book 10.21), so that ``q*''`` (peak ``0.38 amp2 /
+    smooth^2``) and the feedforward of 6.9 stay finite.
+
+    Outputs ``x = (q*, q*')`` (4,), ``dx = (q*', q*'')`` (4,) and ``x_pd = (q*, 0)`` (4,)
+    for the warm-up PD ``tau = -Kp (q - q*) - Kd q'`` (book 8.5.2)."""
 
     output_names = ("x", "dx", "x_pd")
     feedthrough = ()
 
     def __init__(self, switches, *, a1: float = 0.5, w1: float = 1.0, amp2: float = 2.0,
-                 smooth: float = 0.05):
+                 smooth: float = 0.1):
         super().__init__()
-        self.register_buffer("switches", torch.as_tensor(list(switches), dtype=torch.float64))
+        if not smooth > 0:
+            raise ValueError(f"smooth: expected > 0 s, got {smooth}")
+        sw = torch.as_tensor(list(switches), dtype=torch.float64)
+        self.register_buffer("switches", sw)
         self.a1, self.w1, self.amp2, self.smooth = float(a1), float(w1), float(amp2), \
             float(smooth)
+        # jump k: +2 amp2 for even k (from -amp2 up), -2 amp2 for odd k
+        self.register_buffer("jumps", 2 * self.amp2 * (-1.0) ** torch.arange(
+            len(sw), dtype=torch.float64))
 
     def outputs(self, t, state, inputs):
-        sw = self.switches.to(t.dtype)
-        signs = torch.tensor([(-1.0) ** k for k in range(len(sw))], dtype=t.dtype)
-        w = torch.sigmoid((t - sw) / self.smooth)
-        x2 = -self.amp2 + (2 * self.amp2 * signs * w).sum()
-        dx2 = (2 * self.amp2 * signs * w * (1 - w) / self.smooth).sum()
-        x1 = self.a1 * torch.sin(self.w1 * t)
-        dx1 = self.a1 * self.w1 * torch.cos(self.w1 * t)
-        x = torch.stack([x1, x2]).unsqueeze(0)
-        return {"x": x, "dx": torch.stack([dx1, dx2]).unsqueeze(0),
-                "x_pd": torch.cat([x, torch.zeros_like(x)], -1)}
+        sw, s, jump = self.switches.to(t.dtype), self.smooth, self.jumps.to(t.dtype)
+        w = torch.sigmoid((t - sw) / s)
+        x2 = -self.amp2 + (jump * w).sum()
+        dx2 = (jump * w * (1 - w) / s).sum()
+        ddx2 = (jump * w * (1 - w) * (1 - 2 * w) / s**2).sum()
+        wt = self.w1 * t
+        x1, dx1 = self.a1 * torch.sin(wt), self.a1 * self.w1 * torch.cos(wt)
+        ddx1 = -self.a1 * self.w1**2 * torch.sin(wt)
+        x = torch.stack([x1, x2, dx1, dx2]).unsqueeze(0)
+        return {"x": x, "dx": torch.stack([dx1, dx2, ddx1, ddx2]).unsqueeze(0),
+                "x_pd": torch.cat([x[:, :2], torch.zeros_like(x[:, :2])], -1)}
 
 
 NEURO_VARIANTS = ("exact", "sliding", "local_optimal")
+NEURO_VARIABLES = ("composite", "position")
+
+#: defaults of ``robot-neuro-control`` (also used by :func:`neuro_control_loop`)
+NEURO_DEFAULTS = {
+    "step_time": 0.002, "warmup_steps": 480, "switch_steps": [800, 2000, 2800],
+    "end_steps": 3000, "dt": 6e-3, "method": "rk4", "record_every": 1, "smooth": 0.1,
+    "variable": "composite", "Lambda_s": 5.0, "A": -1.5, "K_law": 50.0, "Kp_warmup": 5.0,
+    "Kd_warmup": 10.0, "k_sliding": 40.0, "Lambda": 4.5, "Q": 0.49, "R": 0.25,
+    "gain": 17.5, "transient_steps": 250,
+}
 
 
-def neuro_control_loop(cfg: dict, variants=NEURO_VARIANTS) -> ClosedLoop:
-    """8.5.2 as one batch (sample b runs ``variants[b]``): identifier ``theta_hat' = -1.5
-    theta_hat + W sigma(theta_hat) + tau`` (Riccati gradient law) on the positions; PD
-    ``tau = -Kp (q - q*) - Kd q'`` until ``t_on``, then ``tau = u1 + u2`` (6.9) with the
-    compensator ``u2`` of the sample's variant."""
+def neuro_control_loop(cfg: dict | None = None, variants=NEURO_VARIANTS) -> ClosedLoop:
+    """Book 8.5.2 as one batch (sample b runs ``variants[b]``; ``cfg`` overrides
+    :data:`NEURO_DEFAULTS`).
+
+    **Why not the literal form.** The book's network ``theta_hat' = -1.5 theta_hat +
+    W sigma(theta_hat) + tau`` on the joint positions ``theta = q`` treats the torque as a
+    velocity: the arm is second order, ``q'`` carries no ``tau``, the exact compensator
+    6.11 then degenerates to a weak PD and the sliding / local-optimal ones have no
+    velocity damping (they diverge: ``variable = "position"`` keeps this form).
+
+    **Reconstruction** (``variable = "composite"``, default): the same first-order network
+    (2 states, ``A = -1.5 I``, unit input gain) on the filtered variable
+    ``theta = q' + Lambda_s q`` (:class:`CompositeVariable`), and the torque
+    ``tau = M(q) v`` (:class:`InertiaMap`, M known as in Remark 8.6). Then
+
+        theta' = f(t, q, q') + v,   f = Lambda_s q' - M^-1 (C q' + g + W2)
+
+    (f: the arm's drift, unknown to the controller), so ``v`` enters ``theta'`` exactly as
+    ``tau`` enters the network: the plant model of 6.4 ``theta' = A theta + W sigma +
+    v + d`` holds with the identification residual ``d = f - A theta - W sigma(theta_hat)``.
+    The network is trained on-line by the Riccati gradient law ``W' = -K P (theta_hat -
+    theta) sigma^T`` (P = I; K = ``K_law``; the book gives none) from t = 0 on.
+
+    * warm-up (``t < warmup_steps``): the book's PD ``tau = -Kp (q - q*) - Kd q'``,
+      ``Kp = 5 I``, ``Kd = 10 I`` (the network sees ``v = M^-1 tau``);
+    * then direct linearisation 6.9 ``v = u1 + u2``, ``u1 = theta*' - A theta* -
+      W sigma(theta_hat)`` (:class:`DirectLinearization`, ``B = I``) with ``theta* =
+      q*' + Lambda_s q*``, ``theta*' = q*'' + Lambda_s q*'``, so that the tracking error
+      ``D = theta - theta*`` obeys ``D' = A D + u2 + d`` (6.10) and ``e = q - q*`` obeys
+      ``e' = -Lambda_s e + D``.
+
+    Compensators ``u2`` (sample's variant):
+
+    * ``exact`` (6.11, :class:`ExactCompensator`): ``u2 = A (theta - theta_hat) -
+      (theta' - theta_hat')``, both derivatives at zero input (``theta'`` from the
+      measured drift, :class:`PlantDrift`): ``u2 = -d`` and ``D' = A D`` exactly (6.12):
+      ``D(t) = exp(A (t - t_on)) D(t_on)`` (metric ``exact_decay_mismatch``);
+    * ``sliding`` (6.16, :class:`SlidingModeCompensator`): ``u2 = -k P^-1 sgn(D)``,
+      ``A^T P + P A = -I`` (``P = I / 3``), sliding while ``k > lambda_max(P) |d|``
+      (metric ``sliding_gain_margin = k / (lambda_max(P) max |d|)``); chatters;
+    * ``local_optimal`` (6.28, :class:`LocalOptimalCompensator`): ``u2 = -g R^-1 P_t D``,
+      ``P_t`` from the differential Riccati ``A^T P + P A + P Lambda P + Q = -P'``
+      (:class:`DifferentialRiccati`), ``Lambda = 4.5 I``, ``R = 1/4 I`` (book). ``Q =
+      0.49 I`` (the book gives none; Q <= 0.5 for a real solution, P = 0.286 I; the book
+      reports P ~ 0.33 I, the double root at Q = 0.5). The book prints the resulting law
+      ``u2 = -20 (theta - theta*)``, which does not follow from its ``-2 R^-1 P`` (= -2.3
+      with our P, -2.7 with its 0.33); ``g = 17.5`` reproduces the printed gain
+      ``g R^-1 P = 20.0`` (metric ``local_optimal_feedback_gain``). With the factor 2 the
+      gain is too weak for the residual (``--set gain=2``: see the closing note).
+    """
     from torchdnn.control.compensators import (
         ExactCompensator,
         LocalOptimalCompensator,
+        PlantDrift,
         SlidingModeCompensator,
     )
     from torchdnn.control.linearization import CompensatedInput, DirectLinearization
+    from torchdnn.control.robot import CompositeVariable, InertiaMap
     from torchdnn.laws.riccati import RiccatiLaw
     from torchdnn.linalg import DifferentialRiccati
     from torchdnn.sim.signals import Switch
 
+    cfg = {**NEURO_DEFAULTS, **(cfg or {})}
+    variants = tuple(variants)
+    bad = set(variants) - set(NEURO_VARIANTS)
+    if bad:
+        raise ValueError(f"variants: unknown {sorted(bad)}; expected from {NEURO_VARIANTS}")
+    if cfg["variable"] not in NEURO_VARIABLES:
+        raise ValueError(f"variable: expected one of {NEURO_VARIABLES}, got "
+                         f"{cfg['variable']!r}")
+    composite = cfg["variable"] == "composite"
+    if composite and not cfg["Lambda_s"] > 0:
+        raise ValueError(f"Lambda_s: expected > 0 1/s, got {cfg['Lambda_s']}")
     st = cfg["step_time"]
     arm = TwoLinkArm()
-    A = -1.5
+    A = float(cfg["A"])
     dnn = DNNIdentifier(2, 2, A=A, input_mode="direct", x_hat0=torch.zeros(2))
     Am = A * torch.eye(2, dtype=torch.float64)
+    lam = cfg["Lambda_s"] if composite else 0.0
     comps = {
-        "plant": arm, "pos": StateTap(arm, (0, 1)), "vel": StateTap(arm, (2, 3)),
+        "plant": arm, "drift": PlantDrift(arm),
+        "theta": CompositeVariable(2, Lambda_s=lam),
+        "theta_ref": CompositeVariable(2, Lambda_s=lam),
         "ref": NeuroRobotReference([s * st for s in cfg["switch_steps"]],
                                    smooth=cfg["smooth"]),
         "dnn": dnn, "law": RiccatiLaw(dnn, K1=cfg["K_law"], P=1.0),
@@ -554,74 +640,113 @@ def neuro_control_loop(cfg: dict, variants=NEURO_VARIANTS) -> ClosedLoop:
         "switch": Switch(cfg["warmup_steps"] * st),
     }
     wiring = {
-        "pos.x": "plant.x", "pos.u": "switch.value", "vel.x": "plant.x", "vel.u": "switch.value",
-        "dnn.W1": "law.W1", "dnn.u": "switch.value", "law.x_hat": "dnn.x_hat",
-        "law.x": "pos.z", "law.u": "switch.value",
-        "lin.x_hat": "dnn.x_hat", "lin.W1": "law.W1", "lin.x_ref": "ref.x",
-        "lin.dx_ref": "ref.dx",
-        "exact.x": "pos.z", "exact.x_hat": "dnn.x_hat", "exact.dx": "vel.z",
-        "exact.W1": "law.W1", "sliding.x": "pos.z", "sliding.x_ref": "ref.x",
-        "lo.x": "pos.z", "lo.x_ref": "ref.x", "lo.P": "riccati.P",
+        "drift.x": "plant.x", "theta.x": "plant.x", "theta.dx": "drift.dx",
+        "theta_ref.x": "ref.x", "theta_ref.dx": "ref.dx",
+        "dnn.W1": "law.W1", "law.x_hat": "dnn.x_hat", "law.x": "theta.theta",
+        "lin.x_hat": "dnn.x_hat", "lin.W1": "law.W1", "lin.x_ref": "theta_ref.theta",
+        "lin.dx_ref": "theta_ref.dtheta",
+        "exact.x": "theta.theta", "exact.x_hat": "dnn.x_hat", "exact.dx": "theta.dtheta",
+        "exact.W1": "law.W1", "sliding.x": "theta.theta", "sliding.x_ref": "theta_ref.theta",
+        "lo.x": "theta.theta", "lo.x_ref": "theta_ref.theta", "lo.P": "riccati.P",
         "sel1.a": "exact.u2", "sel1.b": "sliding.u2", "sel2.a": "lo.u2", "sel2.b": "sel1.value",
         "neuro.u1": "lin.u1", "neuro.u2": "sel2.value",
         "pd.x": "plant.x", "pd.v": "plant.x", "pd.x_ref": "ref.x_pd",
-        "switch.before": "pd.u", "switch.after": "neuro.u", "plant.u": "switch.value",
     }
+    if composite:  # network input v (rad/s^2), torque tau = M(q) v
+        comps |= {"pd_v": InertiaMap(arm, inverse=True), "tau": InertiaMap(arm)}
+        wiring |= {"pd_v.x": "plant.x", "pd_v.v": "pd.u", "switch.before": "pd_v.out",
+                   "switch.after": "neuro.u", "tau.x": "plant.x", "tau.v": "switch.value",
+                   "plant.u": "tau.out"}
+    else:  # the book's literal form: network input = torque
+        wiring |= {"switch.before": "pd.u", "switch.after": "neuro.u",
+                   "plant.u": "switch.value"}
+    wiring |= {"dnn.u": "switch.value", "law.u": "switch.value"}
     return ClosedLoop(comps, wiring)
+
+
+def neuro_torque_signal(cfg: dict) -> str:
+    """The loop signal that carries the applied joint torque (N m) of
+    :func:`neuro_control_loop`."""
+    return "tau.out" if cfg.get("variable", "composite") == "composite" else "switch.value"
 
 
 @experiment("robot-neuro-control",
             help="book 8.5.2: PD warm-up while the DNN learns, then direct linearisation "
                  "with the exact / sliding / local-optimal (differential Riccati) compensators",
-            defaults={"step_time": 0.002, "warmup_steps": 480, "switch_steps": [800, 2000, 2800],
-                      "end_steps": 3000, "dt": 2e-3, "method": "rk4", "record_every": 5,
-                      "smooth": 0.02, "K_law": 50.0, "Kp_warmup": 5.0, "Kd_warmup": 10.0,
-                      "k_sliding": 3.0, "Lambda": 4.5, "Q": 0.49, "R": 0.25, "gain": 2.0,
-                      "transient_steps": 100},
+            defaults=NEURO_DEFAULTS,
             key_help={
-                "step_time": "duration of one book time step (the book's axis is in steps) "
-                             "(s)",
+                "step_time": "duration of one book time step (the book's time axis is in "
+                             "steps) (s)",
                 "warmup_steps": "PD warm-up length; neuro control from then on (steps)",
                 "switch_steps": "times of the link-2 square-wave switches (steps)",
                 "end_steps": "simulated horizon (steps)",
                 "smooth": "time constant of the sigmoid smoothing each link-2 jump (s)",
-                "K_law": "learning gain K of the identifier's Riccati gradient law (-)",
+                "variable": "network variable: 'composite' theta = q' + Lambda_s q with "
+                            "tau = M(q) v (default), or 'position' theta = q with tau = v "
+                            "(the book's literal form; diverges) (-)",
+                "Lambda_s": "Lambda_s of theta = q' + Lambda_s q; position error = D "
+                            "low-pass filtered at Lambda_s (1/s)",
+                "A": "network matrix A = a I (book: -1.5) (1/s)",
+                "K_law": "learning gain K of the network's Riccati gradient law (-)",
                 "Kp_warmup": "proportional gain of the warm-up PD (N m/rad)",
                 "Kd_warmup": "derivative gain of the warm-up PD (N m s/rad)",
                 "k_sliding": "gain k of the sliding-mode compensator u2 = -k P^-1 sgn(D) "
-                             "(N m)",
-                "Lambda": "Lambda (R) of the differential Riccati 6.75 of the "
-                          "local-optimal compensator (-)",
-                "Q": "Q of the differential Riccati 6.75 (<= 0.5 for a real solution) (-)",
-                "R": "input weight R of the local-optimal compensator (-)",
-                "gain": "factor g of u2 = -g R^-1 P D (book prints 2) (-)",
+                             "(units of theta')",
+                "Lambda": "Lambda of the differential Riccati A^T P + P A + P Lambda P + Q "
+                          "= -P' (book 4.5) (-)",
+                "Q": "Q of the differential Riccati (<= 0.5 for a real solution) (-)",
+                "R": "input weight R of the local-optimal compensator (book 1/4) (-)",
+                "gain": "factor g of u2 = -g R^-1 P D (17.5: the book's printed closed gain "
+                        "20; the book's formula has 2) (-)",
                 "transient_steps": "steps after the warm-up left out of the error metrics "
                                    "(steps)",
             })
 def robot_neuro_control(cfg: dict, ctx: RunContext) -> ExperimentResult:
     st = cfg["step_time"]
     loop = neuro_control_loop(cfg)
+    B = len(NEURO_VARIANTS)
     tr = _simulate(loop, (0.0, cfg["end_steps"] * st), cfg["dt"], method=cfg["method"],
-                  batch=len(NEURO_VARIANTS), record_every=cfg["record_every"],
-                  progress=ctx.progress, dtype=ctx.dtype, device=ctx.device,
-                  on_divergence="return")
+                  batch=B, record_every=cfg["record_every"], progress=ctx.progress,
+                  dtype=ctx.dtype, device=ctx.device, on_divergence="return")
     t = tr.t
-    q, qr = tr["plant.x"][..., :2], tr["ref.x"].expand(len(t), len(NEURO_VARIANTS), 2)
-    u = tr["switch.value"]
+    q, qr = tr["plant.x"][..., :2], tr["ref.x"][..., :2].expand(len(t), B, 2)
+    u = tr[neuro_torque_signal(cfg)]
     e = q - qr
+    D = tr["theta.theta"] - tr["theta_ref.theta"].expand(len(t), B, 2)
     t_on = cfg["warmup_steps"] * st
-    sel = t >= t_on + cfg["transient_steps"] * st
+    on = t >= t_on - 1e-9 * st
+    sel = t >= t_on + cfg["transient_steps"] * st - 1e-9 * st
     metrics: dict[str, float] = {}
     for b, name in enumerate(NEURO_VARIANTS):
-        metrics[f"{name}_rms_error"] = float(e[sel][:, b].pow(2).sum(-1).mean().sqrt())
-        metrics[f"{name}_rms_error_q1"] = float(e[sel][:, b, 0].pow(2).mean().sqrt())
-        metrics[f"{name}_rms_error_q2"] = float(e[sel][:, b, 1].pow(2).mean().sqrt())
-        metrics[f"{name}_input_tv"] = float(u[t >= t_on][:, b].diff(dim=0).abs().sum())
+        eb = e[sel][:, b]
+        metrics[f"{name}_rms_error"] = float(eb.pow(2).sum(-1).mean().sqrt())
+        metrics[f"{name}_rms_error_q1"] = float(eb[:, 0].pow(2).mean().sqrt())
+        metrics[f"{name}_rms_error_q2"] = float(eb[:, 1].pow(2).mean().sqrt())
+        metrics[f"{name}_max_error"] = float(eb.norm(dim=-1).max())
+        metrics[f"{name}_rms_theta_error"] = float(D[sel][:, b].pow(2).sum(-1).mean().sqrt())
+        metrics[f"{name}_input_tv"] = float(u[on][:, b].diff(dim=0).abs().sum())
         metrics[f"{name}_input_rms"] = float(u[sel][:, b].pow(2).sum(-1).mean().sqrt())
-    at_on = int((t < t_on).sum()) - 1
+        metrics[f"{name}_input_max"] = float(u[on][:, b].abs().max())
+    # 6.12: D(t) = exp(A (t - t_on)) D(t_on) under exact compensation
+    b_ex = NEURO_VARIANTS.index("exact")
+    i_on = int(on.nonzero()[0])
+    D_on = D[i_on, b_ex]
+    pred = torch.exp(cfg["A"] * (t[on] - t[i_on])).unsqueeze(-1) * D_on
+    metrics["exact_decay_mismatch"] = float((D[on][:, b_ex] - pred).norm(dim=-1).max()
+                                            / D_on.norm())
+    # residual d = -u2_exact (every sample computes it) against the sliding gain (6.16)
+    b_sl = NEURO_VARIANTS.index("sliding")
+    d_max = float(tr["exact.d_hat"][sel][:, b_sl].abs().max())
+    lam_P = float(torch.linalg.eigvalsh(loop.blocks["sliding"].P).max())
+    metrics["sliding_residual_max"] = d_max
+    metrics["sliding_gain_margin"] = cfg["k_sliding"] / (lam_P * d_max)
+    P_end = tr["riccati.P"][-1, NEURO_VARIANTS.index("local_optimal")]
+    metrics["riccati_P"] = float(P_end[0, 0])
+    metrics["local_optimal_feedback_gain"] = float(cfg["gain"] / cfg["R"] * P_end[0, 0])
     metrics["identification_error_at_switch"] = float(
-        (tr["dnn.x_hat"][at_on, 0] - q[at_on, 0]).norm())
-    metrics["riccati_P"] = float(tr["riccati.P"][-1, 0, 0, 0])
+        (tr["dnn.x_hat"][i_on, 0] - tr["theta.theta"][i_on, 0]).norm())
+    metrics["tv_ratio_sliding_to_local_optimal"] = (metrics["sliding_input_tv"]
+                                                    / metrics["local_optimal_input_tv"])
     figures = {}
     for j in range(2):
         figures[f"link{j + 1}"] = plot_signals(
@@ -629,31 +754,51 @@ def robot_neuro_control(cfg: dict, ctx: RunContext) -> ExperimentResult:
                                              enumerate(NEURO_VARIANTS)}},
             ylabel=f"q{j + 1} [rad]", title=f"link {j + 1} (book fig. 8.12-8.19)")
     figures["inputs"] = plot_signals(t, {n: u[:, b] for b, n in enumerate(NEURO_VARIANTS)},
-                                     ylabel="tau [N m]", title="control inputs "
+                                     ylabel="tau [N m]", title="joint torques "
                                      "(book fig. 8.14, 8.17, 8.20)")
+    figures["theta_error"] = plot_signals(
+        t, {n: D[:, b] for b, n in enumerate(NEURO_VARIANTS)},
+        ylabel="theta - theta* [rad/s]", title="filtered tracking error D (6.10)")
+    lam = cfg["Lambda_s"]
     return ExperimentResult(
-        trajectory={"t": t, "x": tr["plant.x"], "u": u, "x_ref": qr[:, 0],
-                    "x_hat": tr["dnn.x_hat"], "W1": tr["law.W1"], "P": tr["riccati.P"]},
+        trajectory={"t": t, "x": tr["plant.x"], "u": u, "x_ref": tr["ref.x"][:, 0],
+                    "q": q, "q_ref": qr[:, 0], "tau": u, "theta": tr["theta.theta"],
+                    "theta_ref": tr["theta_ref.theta"][:, 0], "x_hat": tr["dnn.x_hat"],
+                    "W1": tr["law.W1"], "P": tr["riccati.P"], "d_hat": tr["exact.d_hat"]},
         metrics=metrics, figures=figures, status=tr.status, message=tr.message,
         notes={
             "batch": f"batch axis = variants {list(NEURO_VARIANTS)}",
-            "time": f"one book step = {st} s (book axis in steps): PD until "
-                    f"{cfg['warmup_steps']} steps, link-2 switches at {cfg['switch_steps']}",
-            "identifier": "theta_hat' = -1.5 theta_hat + W sigma(theta_hat) + tau on the "
-                          f"joint positions, Riccati gradient law K = {cfg['K_law']}, P = I",
-            "exact": "u2 = A (theta - theta_hat) - (theta' - theta_hat'(tau = 0)) with theta' "
-                     "= q' measured: since q' carries no direct tau, the loop becomes "
-                     "tau = -(q' - q*') + A (q - q*), a weak PD",
-            "sliding": f"u2 = -k P^-1 sgn(theta - theta*), P = 1/3 (A^T P + P A = -I), "
-                       f"k = {cfg['k_sliding']}",
-            "local_optimal": f"u2 = -gain R^-1 P (theta - theta*), gain = {cfg['gain']} "
-                             f"(book's printed factor 2), R = {cfg['R']}, P from the "
-                             f"differential Riccati with Lambda = {cfg['Lambda']}, Q = "
-                             f"{cfg['Q']} (Q <= 0.5 for a real solution; P = 0.286, the book "
-                             "reports P ~ 0.33; its printed gain -20 does not follow from "
-                             "R = 1/4 and P = 0.33)",
+            "time": f"one book step = {st} s (the book's axis is in steps): PD until "
+                    f"{cfg['warmup_steps']} steps, link-2 switches at {cfg['switch_steps']}, "
+                    f"end {cfg['end_steps']}; RK4 step dt = {cfg['dt']} s; errors over t >= "
+                    f"warm-up + {cfg['transient_steps']} steps",
+            "variable": (f"theta = q' + {lam} q (1/s), theta* = q*' + {lam} q*; torque tau = "
+                         "M(q) v (known M, Remark 8.6): v enters theta' with unit gain as "
+                         "tau enters the book's network (the literal theta = q treats the "
+                         "torque as a velocity and diverges: --set variable=position)")
+            if cfg["variable"] == "composite" else
+            "theta = q, tau = v (book literal; torque acts as a velocity)",
+            "identifier": f"theta_hat' = {cfg['A']} theta_hat + W sigma(theta_hat) + v, "
+                          f"sigma = 2/(1+e^-2x) - 1/2, W(0) = 0, Riccati law K = "
+                          f"{cfg['K_law']}, P = I (book: no K)",
+            "linearisation": "v = u1 + u2, u1 = theta*' - A theta* - W sigma(theta_hat) "
+                             "(6.9); D = theta - theta*: D' = A D + u2 + d (6.10)",
+            "reference": f"q1* = 0.5 sin t, q2* = +-2 square wave, jumps smoothed by a "
+                         f"sigmoid of {cfg['smooth']} s",
+            "exact": "u2 = A (theta - theta_hat) - (theta' - theta_hat') at zero input, "
+                     "theta' from the measured drift: D' = A D exactly (6.12)",
+            "sliding": f"u2 = -k P^-1 sgn(D), P = I/3 (A^T P + P A = -I), k = "
+                       f"{cfg['k_sliding']} (book: garbled gain); sliding needs k > "
+                       "lambda_max(P) |d| (metric sliding_gain_margin)",
+            "local_optimal": f"u2 = -g R^-1 P D, g = {cfg['gain']}, R = {cfg['R']}, P from "
+                             f"A^T P + P A + P Lambda P + Q = -P', Lambda = {cfg['Lambda']}, "
+                             f"Q = {cfg['Q']} (book: none; real P needs Q <= 0.5): P = "
+                             f"{metrics['riccati_P']:.3f}, gain g R^-1 P = "
+                             f"{metrics['local_optimal_feedback_gain']:.2f} (book prints -20 "
+                             "with R = 1/4, P ~ 0.33, which its -2 R^-1 P does not give)",
         })
 
 
 __all__ = ["pd_observer_rbf_loop", "arm_reference", "PD_VARIANTS", "loop_step_factor",
-           "StateTap", "arm_identifier", "neuro_control_loop", "NEURO_VARIANTS"]
+           "StateTap", "arm_identifier", "neuro_control_loop", "NEURO_VARIANTS",
+           "NEURO_DEFAULTS", "NeuroRobotReference"]

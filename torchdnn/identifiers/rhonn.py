@@ -82,7 +82,7 @@ class HighOrderTerms(nn.Module):
             (_Tanh() if activation == "tanh" else make_activation(activation))
 
     def forward(self, x: Tensor) -> Tensor:
-        if x.shape[-1] != self.n:
+        if not torch.jit.is_tracing() and x.shape[-1] != self.n:
             raise ValueError(f"HighOrderTerms: expected x with {self.n} columns, "
                              f"got {tuple(x.shape)}")
         y = self.activation(x)

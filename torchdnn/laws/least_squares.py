@@ -101,7 +101,7 @@ class LeastSquaresLaw(Component):
         phi, y = inputs["phi"], inputs["y"]
         if phi.dim() == 2:
             phi = phi.unsqueeze(-1)
-        if phi.shape[1] != self.p:
+        if not torch.jit.is_tracing() and phi.shape[1] != self.p:
             raise ValueError(f"phi: expected (B, {self.p}) or (B, {self.p}, q), "
                              f"got {tuple(inputs['phi'].shape)}")
         y = y.reshape(y.shape[0], -1)

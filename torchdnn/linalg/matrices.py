@@ -39,5 +39,5 @@ def matvec(M: Tensor, x: Tensor) -> Tensor:
     if torch.compiler.is_compiling() or M.dtype != x.dtype or not x.dtype.is_floating_point:
         return (M * x.unsqueeze(-2)).sum(-1)
     if M.dim() == 2:
-        return x @ M.mT
+        return torch.nn.functional.linear(x, M)  # x M^T in one dispatch
     return (M @ x.unsqueeze(-1)).squeeze(-1)

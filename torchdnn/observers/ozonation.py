@@ -313,7 +313,7 @@ class OzonationNeuroObserver(Component):
 
     def _error(self, state: StateDict, inputs: Signals) -> Tensor:
         y = inputs["y"]
-        if y.shape[-1] != 1:
+        if not torch.jit.is_tracing() and y.shape[-1] != 1:
             raise ValueError(f"y: expected (B, 1) total concentration, got {tuple(y.shape)}")
         return y - state["x"].sum(-1, keepdim=True)
 
@@ -405,7 +405,8 @@ class RateRegressor(Component):
 
     def outputs(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
         x, xd, qb = inputs["x_hat"], inputs["x_dot"], inputs["Qbar"]
-        if x.shape[-1] != self.N or xd.shape[-1] != self.N or qb.shape[-1] != 1:
+        if not torch.jit.is_tracing() and (x.shape[-1] != self.N or xd.shape[-1] != self.N
+                                           or qb.shape[-1] != 1):
             raise ValueError(f"x_hat, x_dot: expected (B, {self.N}) and Qbar (B, 1), got "
                              f"{tuple(x.shape)}, {tuple(xd.shape)}, {tuple(qb.shape)}")
         on = (t >= self.t_on).to(x.dtype)

@@ -119,7 +119,8 @@ class TwoLinkArm(Plant):
             return torch.zeros_like(qd)
         sgn = torch.sign(qd) if self.friction_mode == "exact" else torch.tanh(qd / self.eps)
         v = torch.stack([qd[..., 0], sgn[..., 0], qd[..., 1], sgn[..., 1]], -1)
-        k = self.kappa(torch.as_tensor(t, dtype=qd.dtype)).to(qd)
+        t = t.to(qd.dtype) if isinstance(t, torch.Tensor) else torch.as_tensor(t, dtype=qd.dtype)
+        k = self.kappa(t).to(qd)
         return v @ k.T
 
     def energy(self, x: Tensor) -> Tensor:

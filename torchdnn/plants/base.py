@@ -83,7 +83,7 @@ class Plant(Component):
 
     def derivatives(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
         u = inputs["u"]
-        if u.shape[-1] != self.m:
+        if not torch.jit.is_tracing() and u.shape[-1] != self.m:
             raise ValueError(f"{type(self).__name__}: input u has {u.shape[-1]} columns, "
                              f"expected m={self.m}")
         return {"x": self.equations(t, state["x"], u)}

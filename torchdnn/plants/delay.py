@@ -149,7 +149,7 @@ class StrictFeedbackDelayPlant(Plant):
 
     def derivatives(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
         u = inputs["u"]
-        if u.shape[-1] != 1:
+        if not torch.jit.is_tracing() and u.shape[-1] != 1:
             raise ValueError(f"{type(self).__name__}: input u has {u.shape[-1]} columns, "
                              "expected 1")
         x_tau = [inputs.delayed(i, tau) for i, tau in zip(self.delay_inputs, self.tau,

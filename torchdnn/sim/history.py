@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import torch
 from torch import Tensor
@@ -22,6 +23,19 @@ from torch import Tensor
 from torchdnn.sim.loop import StateSlot
 
 InitialHistory = Callable[[str, Tensor, Tensor], Tensor]
+
+
+@dataclass(frozen=True)
+class GridTime:
+    """A stage time ``t = t0 + (step + frac) dt`` of a traced step: ``step`` is the grid
+    index as a 0-d integer tensor (an input of the trace), ``frac`` the stage's fraction
+    of a step (a Python float, a constant of the trace) and ``time`` the same time as a
+    0-d float tensor. A read at a Python-number delay then needs only the grid index in
+    tensor form: the cell offset and the interpolation weights are constants."""
+
+    step: Tensor
+    frac: float
+    time: Tensor
 
 
 class HistoryBuffer:
@@ -114,14 +128,44 @@ class HistoryBuffer:
                 value = torch.zeros_like(data[0, :, a:b])
             return value.reshape(value.shape[0], *shape)
 
-        def read(signal: str, tau: Tensor | float, t: Tensor | float) -> Tensor:
+        def read_traced_grid(signal: str, tau: float, t: GridTime) -> Tensor:
+            """Traced fast path: the grid cell is ``t.step`` plus a constant, the weights
+            are constants (built by ``new_tensor``, which a trace keeps as constants)."""
+            a, b, shape = offsets[signal]
+            rel = t.frac - tau / dt  # pos = step + rel
+            i_rel = math.floor(rel + 1e-9)
+            w = min(max(rel - i_rel, 0.0), 1.0)
+            i0 = t.step + i_rel
+            if cubic:
+                offs = data.new_tensor((-2, -1, 0, 1), dtype=torch.long)
+                cub = data.new_tensor((-(w + 1) * w * (w - 1) / 6, (w + 2) * w * (w - 1) / 2,
+                                       -(w + 2) * (w + 1) * (w - 1) / 2,
+                                       (w + 2) * (w + 1) * w / 6))
+                lin = data.new_tensor((0.0, 0.0, 1 - w, w))
+                weights = torch.where((i0 >= 0) & (i0 < 2), lin, cub)  # see the tensor path
+            else:
+                offs = data.new_tensor((0, 1), dtype=torch.long)
+                weights = data.new_tensor((1 - w, w))
+            rows = data[:, :, a:b].index_select(0, torch.remainder(i0 + offs, size))
+            value = torch.tensordot(weights, rows, dims=1)
+            return value.reshape(value.shape[0], *shape)
+
+        def read(signal: str, tau: Tensor | float, t: Tensor | float | GridTime) -> Tensor:
             if isinstance(t, float) and isinstance(tau, (int, float)):
                 return read_grid(signal, float(tau), t)
+            if isinstance(t, GridTime):
+                if isinstance(tau, (int, float)):
+                    return read_traced_grid(signal, float(tau), t)
+                t = t.time
             if not isinstance(t, Tensor):
                 t = torch.tensor(t, dtype=data.dtype, device=data.device)
             a, b, shape = offsets[signal]
-            pos = ((t - tau - t0) / dt).reshape(-1)
-            if not torch.compiler.is_compiling():
+            pos = (t - tau - t0) / dt
+            # one delay for the whole batch, or one per sample (decided from the rank, which
+            # a trace sees as a constant, unlike the sizes)
+            shared = pos.dim() == 0 or (not torch.jit.is_tracing() and pos.numel() == 1)
+            pos = pos.reshape(-1)
+            if not (torch.compiler.is_compiling() or torch.jit.is_tracing()):
                 newest = self.count  # grid index of the last written row
                 hi, lo = float(pos.max()), float(pos.min())
                 tol = 1e-6 + 8 * torch.finfo(pos.dtype).eps * max(abs(hi), 1.0)  # rounding
@@ -148,7 +192,7 @@ class HistoryBuffer:
             value = 0
             for o, wt in zip(offs, weights, strict=True):
                 rows = torch.remainder(i0 + o, size)
-                if rows.shape[0] == 1:  # one delay for the whole batch
+                if shared:  # one delay for the whole batch
                     v, wt_ = data[rows[0], :, a:b], wt.reshape(())
                 else:  # a per-sample delay, shape (B,) or (B, 1): each sample its own row
                     v = data[rows, torch.arange(rows.shape[0], device=data.device), a:b]

@@ -250,6 +250,9 @@ class ClosedLoop(nn.Module):
     def _default_inputs(self, batch: int, x: Tensor) -> dict[tuple[str, str], Tensor]:
         """Default (unwired) inputs, made once per batch/dtype/device and reused."""
         key = (batch, x.dtype, x.device)
+        if torch.jit.is_tracing():  # the batch is a traced size: use the run's entry
+            key = next((k for k in reversed(self._defaults_cache)
+                        if k[1:] == (x.dtype, x.device)), key)
         got = self._defaults_cache.get(key)
         if got is None:
             with torch.inference_mode(False):  # ordinary tensors: autograd may reuse them

@@ -19,6 +19,7 @@ trajectory comes back with ``status="interrupted"``) and divergence reports.
 
 from __future__ import annotations
 
+import logging
 import math
 import numbers
 import sys
@@ -30,8 +31,10 @@ from dataclasses import dataclass, field
 import torch
 from torch import Tensor
 
-from torchdnn.sim.history import HistoryBuffer, InitialHistory
+from torchdnn.sim.history import GridTime, HistoryBuffer, InitialHistory
 from torchdnn.sim.loop import ClosedLoop
+
+_log = logging.getLogger("torchdnn.sim")
 
 #: Butcher tableaux (a, b, c) of the fixed-step methods.
 TABLEAUX: dict[str, tuple[list[list[float]], list[float], list[float]]] = {
@@ -100,10 +103,12 @@ class Trajectory:
 
 # ---------------------------------------------------------------------- stepping
 def _rk_step(loop: ClosedLoop, tableau, dt: float, t: float | Tensor, x: Tensor,
-             read) -> Tensor:
+             read, step: Tensor | None = None) -> Tensor:
     """One explicit Runge–Kutta step. ``t`` is a Python float (eager: the history reads
-    are index arithmetic) or a 0-d tensor (compiled chunks). Stage sums use
-    ``torch.add(..., alpha=)``: one operation per term."""
+    are index arithmetic) or a 0-d tensor (compiled chunks); a traced step also gets its
+    grid index ``step`` (0-d integer tensor), so that its history reads are
+    :class:`GridTime` reads. Stage sums use ``torch.add(..., alpha=)``: one operation
+    per term."""
     a, b, c = tableau
     eager = not isinstance(t, Tensor)
     times: dict[float, Tensor] = {}
@@ -120,7 +125,8 @@ def _rk_step(loop: ClosedLoop, tableau, dt: float, t: float | Tensor, x: Tensor,
                 tt = times[c[i]] = torch.tensor(ti, dtype=x.dtype, device=x.device)
         else:
             tt = ti
-        hist = None if read is None else (lambda name, tau, _t=ti: read(name, tau, _t))
+        when = ti if step is None else GridTime(step, c[i], ti)
+        hist = None if read is None else (lambda name, tau, _t=when: read(name, tau, _t))
         ks.append(loop.evaluate(tt, xi, hist)[0])
     out = x
     for bi, k in zip(b, ks, strict=True):
@@ -133,16 +139,26 @@ def _time_tensor(t: float | Tensor, x: Tensor) -> Tensor:
 
 
 def _make_chunk(loop: ClosedLoop, method: str, dt: float, steps: int, with_history: bool,
-                keep_all: bool):
+                keep_all: bool, traced_step=None, t_grid0: float = 0.0):
     """``chunk(t0, x, hdata, reader_factory) -> (x_end, xs (steps, B, N) | None, outputs)``
-    advancing ``steps`` steps from ``t0`` (float: eager; 0-d tensor: compiled)."""
+    advancing ``steps`` steps from ``t0`` (float: eager; 0-d tensor: compiled). With
+    ``traced_step`` (see :func:`_trace_step`) the steps run through that TorchScript
+    graph; the outputs at the chunk's end are evaluated eagerly as always."""
     tableau = TABLEAUX[method]
 
     def chunk(t0, x: Tensor, hdata: Tensor | None, reader_factory):
         read = reader_factory(hdata) if with_history else None
+        if traced_step is not None and with_history:  # the grid index of t0
+            first_step = round((t0 - t_grid0) / dt)
         xs = []
         for k in range(steps):
-            x = _rk_step(loop, tableau, dt, t0 + k * dt, x, read)
+            if traced_step is None:
+                x = _rk_step(loop, tableau, dt, t0 + k * dt, x, read)
+            elif with_history:
+                tk = torch.tensor(t0 + k * dt, dtype=x.dtype, device=x.device)
+                x = traced_step(tk, x, hdata, torch.tensor(first_step + k))
+            else:
+                x = traced_step(torch.tensor(t0 + k * dt, dtype=x.dtype, device=x.device), x)
             if keep_all:
                 xs.append(x)
         t_end = t0 + steps * dt
@@ -151,6 +167,51 @@ def _make_chunk(loop: ClosedLoop, method: str, dt: float, steps: int, with_histo
         return x, (torch.stack(xs) if keep_all else None), outs
 
     return chunk
+
+
+def _trace_step(loop: ClosedLoop, method: str, dt: float, t0: float, x: Tensor,
+                hdata: Tensor | None, reader_factory):
+    """One Runge–Kutta step ``(t, x[, history]) -> x_next`` recorded by
+    :func:`torch.jit.trace` into a TorchScript graph: the same aten operations, run from
+    C++ without the components' Python code (a few ms to record, no code generation).
+    Returns ``(step, "")``, or ``(None, reason)`` when the loop is not traceable: any
+    :class:`torch.jit.TracerWarning` (a component turning a tensor into a Python number
+    or branch, which a trace would freeze) is an error, and the traced step must
+    reproduce the eager step from ``x`` (to 1e-12 relative)."""
+    tableau = TABLEAUX[method]
+    with_history = hdata is not None
+
+    def step(t: Tensor, x: Tensor, *h: Tensor) -> Tensor:
+        if not with_history:
+            return _rk_step(loop, tableau, dt, t, x, None)
+        return _rk_step(loop, tableau, dt, t, x, reader_factory(h[0]), h[1])
+
+    args = (torch.tensor(t0, dtype=x.dtype, device=x.device), x) + \
+        ((hdata, torch.tensor(0)) if with_history else ())
+    # parameters enter the trace as constants, which must not require grad (the trace is
+    # made afresh for every run, so later changes to them are seen)
+    grads = [p for p in loop.parameters() if p.requires_grad]
+    try:
+        for p in grads:
+            p.requires_grad_(False)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", torch.jit.TracerWarning)
+            traced = torch.jit.trace(step, args, check_trace=False)
+        frozen = [w for w in caught if issubclass(w.category, torch.jit.TracerWarning)]
+        if frozen:
+            w = frozen[0]
+            return None, (f"{w.filename}:{w.lineno}: {str(w.message).split('.')[0]}")
+        got = traced(*args)
+        want = _rk_step(loop, tableau, dt, t0, x,
+                        reader_factory(hdata) if with_history else None)
+    except Exception as exc:  # noqa: BLE001 - any failure means: run eagerly
+        return None, f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+    finally:
+        for p in grads:
+            p.requires_grad_(True)
+    if not torch.allclose(got, want, rtol=1e-12, atol=1e-12 * float(want.abs().max() + 1)):
+        return None, "the traced step does not reproduce the eager step"
+    return traced, ""
 
 
 # ---------------------------------------------------------------------- the shared run
@@ -347,7 +408,7 @@ def simulate(
     x0: Tensor | None = None,
     overrides: Mapping[str, Tensor | float] | None = None,
     record_every: int = 1,
-    compile: bool | str = False,
+    compile: bool | str = "trace",
     progress: bool | None = None,
     max_abs: float = 1e8,
     on_divergence: str = "raise",
@@ -400,8 +461,8 @@ def simulate(
     if on_divergence not in ("raise", "return", "freeze"):
         raise ValueError("on_divergence: expected 'raise', 'return' or 'freeze', got "
                          f"{on_divergence!r}")
-    if compile not in (True, False, "auto"):
-        raise ValueError(f"compile: expected True, False or 'auto', got {compile!r}")
+    if compile not in (True, False, "auto", "trace"):
+        raise ValueError(f"compile: expected True, False, 'trace' or 'auto', got {compile!r}")
     if interpolation not in ("cubic", "linear"):
         raise ValueError(f"interpolation: expected 'cubic' or 'linear', got {interpolation!r}")
     max_abs = _real("max_abs", max_abs, positive=True)
@@ -522,6 +583,19 @@ def _simulate_fixed(run: _Run, x, method, record_every, compile, on_divergence,
     cache = loop.__dict__.get("_compiled_chunks", {})
     # "auto": compiled code already made for these settings costs nothing: use it
     state = {"compiled": compile is True or (compile == "auto" and key in cache)}
+    stepping_chunk = eager_chunk  # the chunk of the non-compiled stretches
+    if compile in ("trace", "auto") and not state["compiled"]:
+        start = time.perf_counter()
+        traced, why = _trace_step(loop, method, dt, t0, x,
+                                  None if history is None else history.data, reader_factory)
+        run.timings["trace_s"] = time.perf_counter() - start
+        if traced is not None:
+            stepping_chunk = _make_chunk(loop, method, dt, k_chunk, with_history, keep_all,
+                                         traced, t0)
+            run.timings["traced"] = 1.0
+        else:
+            run.timings["traced"] = 0.0
+            _log.info("simulate: the loop is not traced (%s); stepping eagerly", why)
     max_abs = run.max_abs
 
     def body(run: _Run, bar) -> Tensor:
@@ -558,7 +632,7 @@ def _simulate_fixed(run: _Run, x, method, record_every, compile, on_divergence,
                     state["warm"] = True
                     run.timings["compiled"] = 1.0
             else:
-                fn = eager_chunk if n == k_chunk else \
+                fn = stepping_chunk if n == k_chunk else \
                     _make_chunk(loop, method, dt, n, with_history, keep_all)
                 x_new, xs, outs = fn(run.time_of(step), x, hdata, reader_factory)
                 eager_s += time.perf_counter() - t_start

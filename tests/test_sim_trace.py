@@ -1,0 +1,107 @@
+"""The traced stepping path (``simulate(compile="trace")``, the default): a TorchScript
+trace of one step, made per run, that must give the eager numbers, see the time and the
+history as inputs, see parameter changes between runs, and fall back to eager stepping
+for any loop it cannot trace faithfully."""
+
+from __future__ import annotations
+
+import logging
+
+import pytest
+import torch
+
+from torchdnn.experiments.identification import (
+    _defaults,
+    identification_loop,
+    lorenz_identification_loop,
+)
+from torchdnn.identifiers.dnn import DNNIdentifier
+from torchdnn.plants import Duffing, Lorenz
+from torchdnn.sim import ClosedLoop, Component, simulate
+from torchdnn.sim.signals import Constant, Switch
+
+
+def _same(a, b, tol=0.0):
+    """Every floating signal of two trajectories equal (to ``tol`` relative)."""
+    for k in a.signals:
+        if a[k].is_floating_point():
+            torch.testing.assert_close(a[k], b[k], rtol=tol, atol=tol * (1 + a[k].abs().max()))
+
+
+def test_traced_rk4_run_is_the_eager_run():
+    """Same aten operations in the same order: the numbers are bit-identical (the trace
+    only removes the Python work between them)."""
+    loop = lorenz_identification_loop()
+    eager = simulate(loop, (0.0, 0.2), 1e-3, record_every=10, compile=False, batch=3)
+    traced = simulate(loop, (0.0, 0.2), 1e-3, record_every=10, compile="trace", batch=3)
+    assert traced.timings["traced"] == 1.0 and "traced" not in eager.timings
+    _same(eager, traced)
+
+
+def test_traced_history_reads_match_the_eager_reads():
+    """The sliding-mode law reads x(t - tau) at every Heun stage: the traced grid read
+    (constant weights, the grid index as a traced input) gives the eager index-arithmetic
+    read's values to rounding (1e-12: the cell offset is computed from ``frac - tau/dt``
+    instead of ``(t - tau - t0)/dt``)."""
+    cfg = _defaults([1.0, -5.0, 0.0])
+    loop = identification_loop(Lorenz(), cfg)
+    kw = dict(method="heun", record_every=5, progress=False)
+    eager = simulate(loop, (0.0, 0.5), cfg["dt"], compile=False, **kw)
+    traced = simulate(loop, (0.0, 0.5), cfg["dt"], compile="trace", **kw)
+    assert traced.timings["traced"] == 1.0
+    _same(eager, traced, 1e-12)
+
+
+def test_time_is_an_input_of_the_trace_not_a_constant():
+    """A time switch inside the vector field flips at 0.05 s, after the trace was made at
+    t = 0: the traced run must still switch (a frozen time would not)."""
+    plant = Duffing()
+    loop = ClosedLoop({"plant": plant, "high": Constant([5.0]), "sw": Switch(0.05)},
+                      {"sw.after": "high.value", "plant.u": "sw.value"})
+    eager = simulate(loop, (0.0, 0.1), 1e-3, record_every=10, compile=False)
+    traced = simulate(loop, (0.0, 0.1), 1e-3, record_every=10, compile="trace")
+    assert traced.timings["traced"] == 1.0
+    _same(eager, traced)
+    u = traced["sw.value"][:, 0, 0]
+    assert float(u[0]) == 0.0 and float(u[-1]) == pytest.approx(5.0)
+
+
+def test_parameters_changed_between_runs_are_seen():
+    """An unwired weight is the module's parameter, baked into the trace as a constant;
+    the trace is made per run, so a changed parameter changes the next run."""
+    dnn = DNNIdentifier(3, 3, A=-1.0, x_hat0=(1.0, 0.0, 0.0))
+    loop = ClosedLoop({"dnn": dnn}, {})
+    first = simulate(loop, (0.0, 0.1), 1e-2, compile="trace")
+    with torch.no_grad():
+        dnn.W1.fill_(0.5)
+    second = simulate(loop, (0.0, 0.1), 1e-2, compile="trace")
+    reference = simulate(loop, (0.0, 0.1), 1e-2, compile=False)
+    assert second.timings["traced"] == 1.0
+    assert not torch.equal(first["dnn.x_hat"], second["dnn.x_hat"])
+    _same(reference, second)
+    assert all(p.requires_grad for p in dnn.parameters())  # restored after tracing
+
+
+class _PythonBranch(Component):
+    """``x' = -x`` before t = 1 s, ``x' = +x`` after, decided by a Python ``if`` on the
+    time: a trace would freeze the branch taken at t = 0."""
+
+    state_shapes = {"x": (1,)}
+
+    def initial_state(self, batch, dtype, device):
+        return {"x": torch.ones(batch, 1, dtype=dtype, device=device)}
+
+    def derivatives(self, t, state, inputs):
+        x = state["x"]
+        return {"x": -x if float(t) < 1.0 else x}
+
+
+def test_an_untraceable_loop_falls_back_to_eager_and_says_why(caplog):
+    loop = ClosedLoop({"c": _PythonBranch()}, {})
+    with caplog.at_level(logging.INFO, logger="torchdnn.sim"):
+        tr = simulate(loop, (0.0, 2.0), 1e-2, record_every=10, compile="trace")
+    assert tr.timings["traced"] == 0.0
+    assert "not traced" in caplog.text and "float" in caplog.text
+    # x(1) = e^-1, then it grows back: x(2) = 1 (to O(dt) = 0.005: the step ending at t = 1
+    # already uses the new branch in its last stage); a frozen branch would give e^-2
+    assert float(tr["c.x"][-1, 0, 0]) == pytest.approx(1.0, abs=0.005)
