@@ -8,8 +8,9 @@ recorded every ``--chunk`` steps. Rows, at each batch size B:
   one plain torch function, ``torchdiffeq.odeint(f, x0, t_record, method="rk4",
   options={"step_size": dt})`` under ``torch.no_grad()``, as a user would write it;
 * ``torchdiffeq on loop.rhs``: the same call on the library's right-hand side;
-* ``torchdnn eager`` / ``torchdnn compiled``: ``simulate(..., compile=False/True)``
-  (the compile time of the warm-up call is reported separately).
+* ``torchdnn eager`` / ``traced`` / ``compiled``: ``simulate(..., compile=False /
+  "trace" (the default: a TorchScript trace of one step, made per run) / True)`` (the
+  compile time of the warm-up call is reported separately).
 
 Plus the sliding-mode identification loop (history reads, heun, dt = 2e-3, the
 experiment's defaults) and the adaptive path (Van der Pol, mu = 1, over 20 s, recorded
@@ -76,7 +77,7 @@ def _odeint_steps_per_s(f, x0, steps: int, chunk: int) -> float:
         return steps / (time.perf_counter() - start)
 
 
-def _simulate_steps_per_s(loop, batch: int, steps: int, chunk: int, compile: bool) -> float:
+def _simulate_steps_per_s(loop, batch: int, steps: int, chunk: int, compile) -> float:
     start = time.perf_counter()
     simulate(loop, (0, steps * DT), DT, batch=batch, record_every=chunk, compile=compile,
              progress=False)
@@ -104,7 +105,8 @@ def bench_batch(batch: int, steps: int, chunk: int, repeats: int, compiled: bool
         compile_s = time.perf_counter() - start
     variants = {"hand_torchdiffeq": lambda: _odeint_steps_per_s(hand, x0, steps, chunk),
                 "loop_rhs_torchdiffeq": lambda: _odeint_steps_per_s(loop.rhs, x0, steps, chunk),
-                "eager": lambda: _simulate_steps_per_s(loop, batch, steps, chunk, False)}
+                "eager": lambda: _simulate_steps_per_s(loop, batch, steps, chunk, False),
+                "traced": lambda: _simulate_steps_per_s(loop, batch, steps, chunk, "trace")}
     if compiled:
         variants["compiled"] = lambda: _simulate_steps_per_s(loop, batch, steps, chunk, True)
     for fn in variants.values():  # warm-up (allocator, first calls)
@@ -133,22 +135,25 @@ from torchdnn.sim import simulate
 cfg = _defaults([1.0, -5.0, 0.0])
 loop = identification_loop(Lorenz(), cfg)
 steps = int(sys.argv[1])
-simulate(loop, (0, 50 * cfg["dt"]), cfg["dt"], method="heun", record_every=5, progress=False)
+mode = {"True": True, "False": False}.get(sys.argv[2], sys.argv[2])
+kw = {} if mode == "default" else {"compile": mode}
+simulate(loop, (0, 50 * cfg["dt"]), cfg["dt"], method="heun", record_every=5, progress=False,
+         **kw)
 start = time.perf_counter()
 simulate(loop, (0, steps * cfg["dt"]), cfg["dt"], method="heun", record_every=5,
-         progress=False)
+         progress=False, **kw)
 print(json.dumps({"steps_per_s": steps / (time.perf_counter() - start),
                   "module": __import__("torchdnn").__file__}))
 """
 
 
-def _sliding_once(steps: int, src: str | None) -> float:
+def _sliding_once(steps: int, src: str | None, mode: str = "default") -> float:
     env = dict(os.environ)
     here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     if src is not None:
         env["PYTHONPATH"] = os.pathsep.join([src, env.get("PYTHONPATH", "")])
     # `python -c` puts the working directory first on sys.path: run inside the tree
-    out = subprocess.run([sys.executable, "-c", SLIDING_CODE, str(steps)], env=env,
+    out = subprocess.run([sys.executable, "-c", SLIDING_CODE, str(steps), mode], env=env,
                          cwd=src or here, capture_output=True, text=True, check=True)
     got = json.loads(out.stdout.strip().splitlines()[-1])
     if src is not None and not got["module"].startswith(os.path.abspath(src)):
@@ -157,15 +162,19 @@ def _sliding_once(steps: int, src: str | None) -> float:
 
 
 def bench_sliding(steps: int, repeats: int, baseline_src: str | None) -> dict:
-    now, before = [], []
+    """This tree at its default stepping (traced) and eager, and ``baseline_src`` at its
+    default, interleaved in fresh processes."""
+    now, eager, before = [], [], []
     for _ in range(repeats):
         now.append(_sliding_once(steps, None))
+        eager.append(_sliding_once(steps, None, "False"))
         if baseline_src:
             before.append(_sliding_once(steps, baseline_src))
-    row = {"steps": steps, "steps_per_s": _summary(now)}
+    row = {"steps": steps, "steps_per_s": _summary(now), "eager_steps_per_s": _summary(eager)}
     if baseline_src:
         row["baseline_steps_per_s"] = _summary(before)
         row["speedup"] = _summary([a / b for a, b in zip(now, before, strict=True)])
+        row["eager_speedup"] = _summary([a / b for a, b in zip(eager, before, strict=True)])
     return row
 
 
@@ -264,7 +273,8 @@ def main() -> None:
             base = row["steps_per_s"]["hand_torchdiffeq"]
             line = (f"B={batch:5d}: hand-written torchdiffeq {base['median'] * batch:10.0f} "
                     f"scenario-steps/s | loop.rhs torchdiffeq "
-                    f"{_fmt(ratios['loop_rhs_torchdiffeq'])} | eager {_fmt(ratios['eager'])}")
+                    f"{_fmt(ratios['loop_rhs_torchdiffeq'])} | eager {_fmt(ratios['eager'])} | "
+                    f"traced {_fmt(ratios['traced'])}")
             if "compiled" in ratios:
                 line += (f" | compiled {_fmt(ratios['compiled'])} (compile "
                          f"{row['compile_s']:.1f} s)")
@@ -272,11 +282,12 @@ def main() -> None:
     if "sliding" not in args.skip:
         row = bench_sliding(args.sliding_steps, args.repeats, args.baseline_src)
         report["sliding_mode"] = row
-        line = f"sliding-mode loop (heun, history reads): eager {_fmt(row['steps_per_s'], '')}" \
-               " steps/s"
+        line = (f"sliding-mode loop (heun, history reads): traced "
+                f"{_fmt(row['steps_per_s'], '')}, eager {_fmt(row['eager_steps_per_s'], '')}"
+                " steps/s")
         if "speedup" in row:
             line += (f" vs {_fmt(row['baseline_steps_per_s'], '')} with --baseline-src: "
-                     f"{_fmt(row['speedup'])}")
+                     f"traced {_fmt(row['speedup'])}, eager {_fmt(row['eager_speedup'])}")
         print(line, flush=True)
     if "adaptive" not in args.skip:
         row = bench_adaptive(args.repeats)

@@ -395,9 +395,10 @@ def test_robot_neuro_control_experiment(tmp_path):
     assert res.status == "ok"
     # measured at the defaults (dt = 6e-3 s, errors over t >= 1.46 s): exact 0.287 rad,
     # sliding 0.0267, local optimal 0.0878. Step study (dt = 2e-3 / 4e-3 / 6e-3 / 8e-3):
-    # exact 0.290 / 0.288 / 0.287 / 0.287, local optimal 0.0879 / 0.0879 / 0.0878 /
-    # 0.0908, sliding (chattering amplitude ~ k P^-1 dt) 0.023 / 0.024 / 0.027 / 0.029:
-    # bounds ~1.3x (exact, local optimal) and ~2x (sliding) the measured values.
+    # exact 0.288 / 0.289 / 0.287 / 0.287, local optimal 0.0879 / 0.0879 / 0.0878 /
+    # 0.0908, sliding (chattering amplitude ~ k P^-1 dt) 0.022 / 0.024 / 0.027 / 0.031:
+    # bounds ~1.2-1.4x (exact, local optimal) and ~1.9x (sliding) the measured values.
+    # Without learning (K_law ~ 0) local optimal gives 0.46 and sliding 0.14: both fail.
     assert m["exact_rms_error"] < 0.35
     assert m["local_optimal_rms_error"] < 0.12
     assert m["sliding_rms_error"] < 0.05

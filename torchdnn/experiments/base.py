@@ -98,7 +98,8 @@ COMMON_KEY_HELP: dict[str, str] = {
     "method": "integration method: euler, heun, rk4 or a torchdiffeq method (-)",
     "record_every": "record one sample every this many steps (steps)",
     "transient": "initial interval left out of the error metrics (s)",
-    "compile": "run the loop through torch.compile (bool)",
+    "compile": "stepping: trace (TorchScript trace of one step, default), false (eager), "
+               "true (torch.compile) or auto (trace, then torch.compile when it pays) (-)",
     "seed": "random seed (-)",
     "x0": "initial plant state (plant state units)",
     "x_hat0": "initial identifier state x_hat(0) (plant state units)",
@@ -171,6 +172,11 @@ def parse_overrides(exp: Experiment, items: list[str] | None) -> dict[str, Any]:
 def _coerce(key: str, value: Any, default: Any, valid: str) -> Any:
     if default is None or value is None:
         return value
+    if key == "compile":  # simulate's compile argument
+        if isinstance(value, bool) or value in ("trace", "auto"):
+            return value
+        raise ValueError(f"--set compile={value!r}: expected trace, auto, true or false; "
+                         f"valid keys: {valid}")
     kind = type(default)
     if kind is float and isinstance(value, int) and not isinstance(value, bool):
         return float(value)

@@ -395,6 +395,40 @@ def _neuro_W2_0(cfg: dict, y0: torch.Tensor) -> torch.Tensor:
     raise ValueError(f"W2_init: expected 'step_gains', 'book' or 'matrix', got {mode!r}")
 
 
+def control_loop(method: str, cfg: dict, col: DistillationColumn, y0: torch.Tensor,
+                 y_sp: list[list[float]], W2_0: torch.Tensor) -> tuple[ClosedLoop, str, str | None]:
+    """The closed loop of ``method`` ("pi" or "neuro") for :func:`column_control`: the
+    column, the set-point reference (from ``y0`` to ``y_sp`` (3, 2), order (x155, x11)),
+    the feed step and the controller. Returns (loop, input signal, y_hat signal or None)."""
+    ref = SetPointReference([0.0, cfg["t_ref1"], *SET_POINT_TIMES], [y0.tolist(), *y_sp],
+                            smooth=cfg["ref_smooth"])
+    feed = _ramp([0.0, T_FEED_STEP], [[4.0, 4.0], [6.0, 6.0]], cfg["ramp"])
+    if method == "pi":
+        pi = DecentralisedPI(u0=(cfg["R_L0"], cfg["R_V0"]), Kp=cfg["pi_Kp"], Ki=cfg["pi_Ki"],
+                             u_min=cfg["pi_u_min"], u_max=cfg["pi_u_max"])
+        blocks = {"ref": ref, "ctrl": pi}
+        wiring = {"plant.u": "ctrl.u", "ctrl.y": "plant.y", "ctrl.y_ref": "ref.x"}
+        u_sig, yh = "ctrl.u", None
+    elif method == "neuro":
+        ident = equilibrium_identifier(y0, (cfg["R_L0"], cfg["R_V0"]), A=cfg["A"], W2=W2_0)
+        law = ColumnLearningLaw(ident, gain=cfg["learning_gain"])
+        dl = DirectLinearization(ident)
+        lo = ColumnLocalOptimal(ident, Rc=cfg["Rc"], P_c=cfg["P_c"])
+        blocks = {"ref": ref, "dnn": ident, "law": law, "lin": dl, "lo": lo,
+                  "ctrl": InputSum(u_min=cfg["neuro_u_min"], u_max=cfg["neuro_u_max"])}
+        wiring = {"plant.u": "ctrl.u", "dnn.u": "ctrl.u", "dnn.W1": "law.W1",
+                  "dnn.W2": "law.W2", "law.x_hat": "dnn.x_hat", "law.x": "plant.y",
+                  "law.u": "ctrl.u", "lin.x_hat": "dnn.x_hat", "lin.W1": "law.W1",
+                  "lin.W2": "law.W2", "lin.x_ref": "ref.x", "lin.dx_ref": "ref.dx",
+                  "lo.x_hat": "dnn.x_hat", "lo.W2": "law.W2", "lo.y": "plant.y",
+                  "lo.y_ref": "ref.x", "ctrl.u1": "lin.u1", "ctrl.u_star": "lo.u_star"}
+        u_sig, yh = "ctrl.u", "dnn.x_hat"
+    else:
+        raise ValueError(f"methods: expected 'pi' or 'neuro', got {method!r}")
+    loop = column_loop(col, blocks, wiring, feed=feed, z=Constant(col.z_nominal))
+    return loop, u_sig, yh
+
+
 @experiment("column-control",
             help="neuro control (book 10.25) vs decentralised PI: set points and feed step",
             defaults={**COMMON, "solver": "BDF", "t_end": 40000.0, "R_L0": 6.0, "R_V0": 6.0,
@@ -455,32 +489,7 @@ def column_control(cfg: dict, ctx: RunContext) -> ExperimentResult:
     for method in cfg["methods"]:
         # the reference model (10.21) starts at the measured outputs y(0) and moves to the
         # first set point around t_ref1, so that no controller sees a step at t = 0
-        ref = SetPointReference([0.0, cfg["t_ref1"], *SET_POINT_TIMES], [y0.tolist(), *y_sp],
-                                smooth=cfg["ref_smooth"])
-        feed = _ramp([0.0, T_FEED_STEP], [[4.0, 4.0], [6.0, 6.0]], cfg["ramp"])
-        if method == "pi":
-            pi = DecentralisedPI(u0=(cfg["R_L0"], cfg["R_V0"]), Kp=cfg["pi_Kp"], Ki=cfg["pi_Ki"],
-                                 u_min=cfg["pi_u_min"], u_max=cfg["pi_u_max"])
-            blocks = {"ref": ref, "ctrl": pi}
-            wiring = {"plant.u": "ctrl.u", "ctrl.y": "plant.y", "ctrl.y_ref": "ref.x"}
-            u_sig, yh = "ctrl.u", None
-        elif method == "neuro":
-            ident = equilibrium_identifier(y0, (cfg["R_L0"], cfg["R_V0"]), A=cfg["A"], W2=W2_0)
-            law = ColumnLearningLaw(ident, gain=cfg["learning_gain"])
-            dl = DirectLinearization(ident)
-            lo = ColumnLocalOptimal(ident, Rc=cfg["Rc"], P_c=cfg["P_c"])
-            blocks = {"ref": ref, "dnn": ident, "law": law, "lin": dl, "lo": lo,
-                      "ctrl": InputSum(u_min=cfg["neuro_u_min"], u_max=cfg["neuro_u_max"])}
-            wiring = {"plant.u": "ctrl.u", "dnn.u": "ctrl.u", "dnn.W1": "law.W1",
-                      "dnn.W2": "law.W2", "law.x_hat": "dnn.x_hat", "law.x": "plant.y",
-                      "law.u": "ctrl.u", "lin.x_hat": "dnn.x_hat", "lin.W1": "law.W1",
-                      "lin.W2": "law.W2", "lin.x_ref": "ref.x", "lin.dx_ref": "ref.dx",
-                      "lo.x_hat": "dnn.x_hat", "lo.W2": "law.W2", "lo.y": "plant.y",
-                      "lo.y_ref": "ref.x", "ctrl.u1": "lin.u1", "ctrl.u_star": "lo.u_star"}
-            u_sig, yh = "ctrl.u", "dnn.x_hat"
-        else:
-            raise ValueError(f"methods: expected 'pi' or 'neuro', got {method!r}")
-        loop = column_loop(col, blocks, wiring, feed=feed, z=Constant(col.z_nominal))
+        loop, u_sig, yh = control_loop(method, cfg, col, y0, y_sp, W2_0)
         start = time.perf_counter()
         tr, st, msg = _run(loop, T, cfg["record_dt"], cfg, ctx,
                            overrides={"plant.x": x_start})

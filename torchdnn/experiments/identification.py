@@ -103,7 +103,7 @@ def _defaults(x_hat0: list[float]) -> dict:
             "law": "sliding_mode", "A": -8.0, "x_hat0": x_hat0, "series_parallel": False,
             "P": 20.0, "tau": 0.01, "boundary_layer": 0.0,
             "K1": 20000.0, "R": 1.0, "Q": 1.0, "mu": 0.0, "d0": 0.1,
-            "transient": 1.0, "compile": False}
+            "transient": 1.0, "compile": "trace"}
 
 
 _NOTES = {

@@ -133,7 +133,7 @@ def tracking_metrics(loop: ClosedLoop, tr, *, t_on: float, window: float, w_b,
 DEFAULTS = {"t_end": 20.0, "dt": 1e-3, "method": "euler", "record_every": 10, "t_on": 5.0,
             "umax": 5.0, "gamma": 25.0, "w_max": 5.0, "sigma": 5.0, "law_mode": "switching",
             "lam": 5.0, "chi": 2.1, "phi": 0.1, "w_b": 0.5, "eps": 0.0, "window": 10.0,
-            "compile": False}
+            "compile": "trace"}
 
 # --show-config: one line per key, with its unit (see ``experiment(key_help=...)``)
 RICALDE_HELP = {

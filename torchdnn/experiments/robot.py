@@ -581,7 +581,9 @@ def neuro_control_loop(cfg: dict | None = None, variants=NEURO_VARIANTS) -> Clos
       ``D(t) = exp(A (t - t_on)) D(t_on)`` (metric ``exact_decay_mismatch``);
     * ``sliding`` (6.16, :class:`SlidingModeCompensator`): ``u2 = -k P^-1 sgn(D)``,
       ``A^T P + P A = -I`` (``P = I / 3``), sliding while ``k > lambda_max(P) |d|``
-      (metric ``sliding_gain_margin = k / (lambda_max(P) max |d|)``); chatters;
+      (metric ``sliding_gain_margin = k / (lambda_max(P) max |d|)``; the book's gain is
+      unreadable: k = 40 gives a margin of 1.17 at the defaults, k = 30 one of 0.98);
+      chatters;
     * ``local_optimal`` (6.28, :class:`LocalOptimalCompensator`): ``u2 = -g R^-1 P_t D``,
       ``P_t`` from the differential Riccati ``A^T P + P A + P Lambda P + Q = -P'``
       (:class:`DifferentialRiccati`), ``Lambda = 4.5 I``, ``R = 1/4 I`` (book). ``Q =
@@ -787,7 +789,7 @@ def robot_neuro_control(cfg: dict, ctx: RunContext) -> ExperimentResult:
                          f"sigmoid of {cfg['smooth']} s",
             "exact": "u2 = A (theta - theta_hat) - (theta' - theta_hat') at zero input, "
                      "theta' from the measured drift: D' = A D exactly (6.12)",
-            "sliding": f"u2 = -k P^-1 sgn(D), P = I/3 (A^T P + P A = -I), k = "
+            "sliding": f"u2 = -k P^-1 sgn(D), P = {lam_P:.4g} I (A^T P + P A = -I), k = "
                        f"{cfg['k_sliding']} (book: garbled gain); sliding needs k > "
                        "lambda_max(P) |d| (metric sliding_gain_margin)",
             "local_optimal": f"u2 = -g R^-1 P D, g = {cfg['gain']}, R = {cfg['R']}, P from "

@@ -70,20 +70,23 @@ class RiccatiLaw(Component):
     def default_input(self, name, batch, dtype, device):
         return torch.zeros(batch, self.identifier.m, dtype=dtype, device=device)
 
-    def gain(self, D: Tensor) -> Tensor:
-        """Scalar factor ``s_t`` (B, 1, 1) multiplying the law; 1 here, dead zones override."""
-        return torch.ones(D.shape[0], 1, 1, dtype=D.dtype, device=D.device)
+    def gain(self, D: Tensor) -> Tensor | None:
+        """Scalar factor ``s_t`` (B, 1, 1) multiplying the law; ``None`` (= 1) here, dead
+        zones override."""
+        return None
 
     def derivatives(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
         x_hat, x = inputs["x_hat"], inputs["x"]
         D = x_hat - x
-        PD = matvec(self.P.to(D.dtype), D)
+        PD = matvec(self.P.to(D.dtype), D).unsqueeze(-1)
         s = self.gain(D)
+        if s is not None:
+            PD = s * PD
         ident = self.identifier
-        out = {"W1": -self.K1 * s * PD.unsqueeze(-1) * ident.features(x_hat, x).unsqueeze(-2)}
+        out = {"W1": (-self.K1 * PD) * ident.features(x_hat, x).unsqueeze(-2)}
         if self.has_W2:
             pu = ident.input_features(x_hat, inputs["u"], x)
-            out["W2"] = -self.K2 * s * PD.unsqueeze(-1) * pu.unsqueeze(-2)
+            out["W2"] = (-self.K2 * PD) * pu.unsqueeze(-2)
         return out
 
     def outputs(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
