@@ -62,7 +62,9 @@ BOOK_865 = {"a1": 80.0, "a2": 45.0, "kappa2": 84.3242, "beta1": 80.0288}
 
 
 def _split(v: Tensor, n: int) -> tuple[Tensor, Tensor]:
-    if v.shape[-1] != 2 * n:
+    # the shape check runs eagerly (a traced step, sim compile='trace', sees sizes as
+    # tensors; the loop's shapes were checked by the eager step it is compared with)
+    if not torch.jit.is_tracing() and v.shape[-1] != 2 * n:
         raise ValueError(f"expected a (2n,) = ({2 * n},) signal (positions, velocities), got "
                          f"{tuple(v.shape)}")
     return v[..., :n], v[..., n:]
@@ -212,7 +214,7 @@ class SampleSelect(Component):
 
     def outputs(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
         a, b = inputs["a"], inputs["b"]
-        if a.shape[0] not in (1, self.mask.shape[0]):
+        if not torch.jit.is_tracing() and a.shape[0] not in (1, self.mask.shape[0]):
             raise ValueError(f"a: batch {a.shape[0]} does not match mask of "
                              f"{self.mask.shape[0]} samples")
         m = self.mask.to(a.device).reshape(-1, *([1] * (a.dim() - 1)))

@@ -98,8 +98,8 @@ class SlidingModeLaw(Component):
         elif ident.input_mode == "phi":
             target = target - matvec(ident.W2.to(D.dtype), ident.input_features(x_hat, u, x))
         s = ident.features(x_hat, x)
-        return target.unsqueeze(-1) * s.unsqueeze(-2) / (
-            (s * s).sum(-1)[:, None, None] + self.eps)
+        return target.unsqueeze(-1) * (s / ((s * s).sum(-1, keepdim=True) + self.eps)
+                                       ).unsqueeze(-2)
 
     def outputs(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
         D = inputs["x_hat"] - inputs["x"]

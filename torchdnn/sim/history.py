@@ -61,6 +61,7 @@ class HistoryBuffer:
             offsets[s.signal] = (start, start + (s.stop - s.start), s.shape)
             start += s.stop - s.start
         self.offsets = offsets
+        self.width = start  # all delayed columns
         batch = x0.shape[0]
         self.data = torch.empty(self.size, batch, start, dtype=x0.dtype, device=x0.device)
         self.count = 0  # grid index of the newest value
@@ -93,6 +94,7 @@ class HistoryBuffer:
         index arithmetic; with tensors (compiled chunks, per-sample delays) it is the
         same interpolation written in tensor operations."""
         t0, dt, size, offsets, cubic = self.t0, self.dt, self.size, self.offsets, self.cubic
+        width = self.width
         eps = torch.finfo(data.dtype).eps
 
         def read_grid(signal: str, tau: float, t: float) -> Tensor:
@@ -146,9 +148,10 @@ class HistoryBuffer:
             else:
                 offs = data.new_tensor((0, 1), dtype=torch.long)
                 weights = data.new_tensor((1 - w, w))
-            rows = data[:, :, a:b].index_select(0, torch.remainder(i0 + offs, size))
-            value = torch.tensordot(weights, rows, dims=1)
-            return value.reshape(value.shape[0], *shape)
+            part = data if (a, b) == (0, width) else data[:, :, a:b]
+            value = torch.tensordot(weights, part.index_select(
+                0, torch.remainder(i0 + offs, size)), dims=1)
+            return value if len(shape) == 1 else value.reshape(value.shape[0], *shape)
 
         def read(signal: str, tau: Tensor | float, t: Tensor | float | GridTime) -> Tensor:
             if isinstance(t, float) and isinstance(tau, (int, float)):
