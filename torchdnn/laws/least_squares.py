@@ -105,7 +105,7 @@ class LeastSquaresLaw(Component):
             raise ValueError(f"phi: expected (B, {self.p}) or (B, {self.p}, q), "
                              f"got {tuple(inputs['phi'].shape)}")
         y = y.reshape(y.shape[0], -1)
-        if y.shape[1] != phi.shape[2]:
+        if not torch.jit.is_tracing() and y.shape[1] != phi.shape[2]:
             raise ValueError(f"y: expected {phi.shape[2]} values per sample, got {y.shape[1]}")
         return phi, y
 

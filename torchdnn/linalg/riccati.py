@@ -82,6 +82,12 @@ class RiccatiError(ValueError):
 
 def _prepare(**mats: Tensor) -> tuple[list[Tensor], torch.Size]:
     names = list(mats)
+    if torch.jit.is_tracing():  # the checks below ran in the run's first (eager) step
+        dtype = mats[names[0]].dtype
+        for m in mats.values():
+            dtype = torch.promote_types(dtype, m.dtype)
+        out = list(torch.broadcast_tensors(*(m.to(dtype) for m in mats.values())))
+        return out, out[0].shape[:-2]
     for name in names:
         _check_square(name, mats[name])
         if mats[name].dtype.is_complex:

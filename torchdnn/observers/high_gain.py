@@ -171,7 +171,7 @@ class HighGainObserver(Component):
     def _x1(self, y: Tensor) -> Tensor:
         if self.y_index is not None:
             return y.index_select(-1, self.y_index.to(y.device))
-        if y.shape[-1] != self.n:
+        if not torch.jit.is_tracing() and y.shape[-1] != self.n:
             raise ValueError(f"y: expected last dimension n = {self.n} (or give y_index), "
                              f"got {tuple(y.shape)}")
         return y
@@ -180,7 +180,10 @@ class HighGainObserver(Component):
         y = inputs["y"]
         x1h, x2h = state["x1_hat"], state["x2_hat"]
         e = self._x1(y) - x1h
-        if self.y_index is not None and y.shape[-1] == 2 * self.n:
+        # V is a diagnostic, not part of any dynamics: a traced step (which cannot see y's
+        # width) leaves it out; outputs at record times are always evaluated eagerly
+        if self.y_index is not None and not torch.jit.is_tracing() and \
+                y.shape[-1] == 2 * self.n:
             z = torch.cat([e, self.eps * (y[..., self.n:] - x2h)], -1)
             V = (z @ self.P.to(z.dtype) * z).sum(-1)
         else:

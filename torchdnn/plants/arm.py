@@ -108,7 +108,8 @@ class TwoLinkArm(Plant):
     def kappa(self, t: Tensor | float) -> Tensor:
         """``kappa(t) = kappa0 + dkappa(t)`` (book 8.5), (2, 4); ``dkappa`` carries the
         factor ``w`` unless ``variation="no-w"``."""
-        t = torch.as_tensor(t, dtype=self.kappa0.dtype)
+        t = t.to(self.kappa0.dtype) if isinstance(t, torch.Tensor) else \
+            torch.as_tensor(t, dtype=self.kappa0.dtype)
         amp = self.w if self.variation == "book" else 1.0
         return self.kappa0 + amp * (self.kappa_sin * torch.sin(self.w * t)
                                     + self.kappa_cos * torch.cos(self.w * t))
@@ -119,7 +120,6 @@ class TwoLinkArm(Plant):
             return torch.zeros_like(qd)
         sgn = torch.sign(qd) if self.friction_mode == "exact" else torch.tanh(qd / self.eps)
         v = torch.stack([qd[..., 0], sgn[..., 0], qd[..., 1], sgn[..., 1]], -1)
-        t = t.to(qd.dtype) if isinstance(t, torch.Tensor) else torch.as_tensor(t, dtype=qd.dtype)
         k = self.kappa(t).to(qd)
         return v @ k.T
 

@@ -1,12 +1,23 @@
 """Batched simulation of a :class:`~torchdnn.sim.loop.ClosedLoop`.
 
 Fixed-step explicit Runge–Kutta (``euler``, ``heun``, ``rk4``) advances in *chunks* of
-``record_every`` steps (fewer when a delay is shorter). Eagerly, a chunk is a Python loop
-over steps with float times, so delayed reads are O(1) index arithmetic in the history
-buffer; ``compile=True`` hands a tensor-time version of the chunk, a pure function of
-``(t, x, history)``, to :func:`torch.compile` (the Python work then runs once, at compile
-time); ``compile="auto"`` starts eagerly and compiles only when the measured eager speed
-says the rest of the horizon would take longer than a compilation.
+``record_every`` steps (fewer when a delay is shorter). How a step runs (``compile``):
+
+* ``"trace"`` (default): one step, as a pure function of ``(t, x, history, grid index)``,
+  is recorded once per run by :func:`torch.jit.trace` and replayed by TorchScript's
+  interpreter, so the components' Python code runs once per run instead of once per
+  stage (a few ms to record, no code generation). A loop that a trace would not
+  reproduce (a component turning a tensor into a Python number or branch: any
+  ``TracerWarning``), or whose traced step differs from the eager step, steps eagerly;
+  the reason is logged on the ``torchdnn.sim`` logger.
+* ``False``: eager, a Python loop over steps with float times, so delayed reads are O(1)
+  index arithmetic in the history buffer.
+* ``True``: the tensor-time chunk goes to :func:`torch.compile` (the Python work runs
+  once, at compile time; a cold compilation takes minutes on a small CPU).
+* ``"auto"``: traced, then compiled when the measured speed says the rest of the horizon
+  would take longer than a compilation.
+
+Outputs are evaluated eagerly at record times in every mode.
 
 Any other ``method`` (``"dopri5"``, ``"bosh3"``, ...) is one :mod:`torchdiffeq` solve over
 the whole record grid: the solver is advanced from record time to record time (its step
@@ -77,8 +88,9 @@ class Trajectory:
     ``on_divergence="freeze"``, ``diverged_at`` (B,) holds each sample's divergence time
     (NaN for samples that did not diverge) and their signals are NaN from then on.
     ``timings``: ``compile_s`` (time spent compiling, s), ``run_s`` (the rest of the
-    integration, s), ``compiled`` (1.0 when compiled chunks ran, else 0.0) and, for the
-    adaptive methods, ``rhs_calls``.
+    integration, s), ``compiled`` (1.0 when compiled chunks ran, else 0.0), ``traced``
+    and ``trace_s`` (fixed-step runs that tried a trace: 1.0 when the traced step ran, and
+    the time spent recording it, s) and, for the adaptive methods, ``rhs_calls``.
     """
 
     t: Tensor
@@ -428,11 +440,14 @@ def simulate(
     built from the components and ``overrides``. ``initial_history`` gives delayed state
     signals before ``t0`` (default: constant); ``interpolation`` (``"cubic"`` or
     ``"linear"``) is how the history buffer interpolates between steps.
-    ``compile``: ``False`` (eager), ``True`` (:func:`torch.compile` the chunks; the
-    compiled code is cached on the loop for later runs, and inductor keeps its
-    kernels in its on-disk cache across processes) or ``"auto"`` (compile only when the
-    measured eager speed projects more than ``AUTO_COMPILE_BREAK_EVEN_S`` for the rest
-    of the run; a compilation failure then falls back to eager with a warning).
+    ``compile``: ``"trace"`` (default: a TorchScript trace of one step, made for this
+    run; loops it cannot reproduce step eagerly, see the module docstring), ``False``
+    (eager), ``True`` (:func:`torch.compile` the chunks; the compiled code is cached on
+    the loop for later runs, and inductor keeps its kernels in its on-disk cache across
+    processes) or ``"auto"`` (traced, compiled only when the measured speed projects
+    more than ``AUTO_COMPILE_BREAK_EVEN_S`` for the rest of the run; a compilation
+    failure then falls back with a warning). ``Trajectory.timings`` has ``traced``
+    (1.0 / 0.0) and ``trace_s``.
     ``on_divergence``:
     ``"raise"`` a :class:`SimulationDiverged` carrying the partial trajectory, or
     ``"return"`` the partial trajectory with ``status="diverged"``, or ``"freeze"`` (fixed
