@@ -572,12 +572,16 @@ def _progress_bar(total: int, enabled: bool):
 
 
 # ---------------------------------------------------------------------- fixed step
-def _compiled_chunk(loop: ClosedLoop, key: tuple, chunk):
-    """The loop's cache of compiled chunks: one per (method, dt, chunk, shape, ...)."""
+def _compiled_chunk(loop: ClosedLoop, key: tuple, chunk, cpp_wrapper: bool):
+    """The loop's cache of compiled chunks: one per (method, dt, chunk, shape, ...).
+    On CPU inductor's C++ wrapper calls the kernels (``cpp_wrapper``): a chunk of small
+    kernels then runs ~1.4x faster than from the Python wrapper, for a longer first
+    compilation (issue 16 benchmark)."""
     cache = loop.__dict__.setdefault("_compiled_chunks", {})
-    if key not in cache:
-        cache[key] = torch.compile(chunk, dynamic=False)
-    return cache[key]
+    if (key, cpp_wrapper) not in cache:
+        cache[key, cpp_wrapper] = torch.compile(
+            chunk, dynamic=False, options={"cpp_wrapper": True} if cpp_wrapper else None)
+    return cache[key, cpp_wrapper]
 
 
 def _simulate_fixed(run: _Run, x, method, record_every, compile, on_divergence,
@@ -596,8 +600,10 @@ def _simulate_fixed(run: _Run, x, method, record_every, compile, on_divergence,
     loop._default_inputs(x.shape[0], x)  # made eagerly, outside any compiled code
     key = (method, dt, k_chunk, keep_all, x.shape, x.dtype, x.device)
     cache = loop.__dict__.get("_compiled_chunks", {})
+    cpp = x.device.type == "cpu"
     # "auto": compiled code already made for these settings costs nothing: use it
-    state = {"compiled": compile is True or (compile == "auto" and key in cache)}
+    state = {"compiled": compile is True or (compile == "auto" and (key, cpp) in cache),
+             "cpp": cpp}
     stepping_chunk = eager_chunk  # the chunk of the non-compiled stretches
     if compile in ("trace", "auto") and not state["compiled"]:
         start = time.perf_counter()
@@ -629,13 +635,19 @@ def _simulate_fixed(run: _Run, x, method, record_every, compile, on_divergence,
             hdata = None if history is None else history.data
             t_start = time.perf_counter()
             if n == k_chunk and state["compiled"]:
-                fn = _compiled_chunk(loop, key, eager_chunk)
+                fn = _compiled_chunk(loop, key, eager_chunk, state["cpp"])
                 first = not state.get("warm")
                 try:
                     x_new, xs, outs = fn(torch.tensor(run.time_of(step), dtype=x.dtype,
                                                       device=x.device), x, hdata,
                                          reader_factory)
                 except Exception as exc:  # noqa: BLE001 - only "auto" falls back
+                    run.timings["compile_s"] += time.perf_counter() - t_start
+                    if state["cpp"]:  # once more, with inductor's Python wrapper
+                        _log.info("simulate: compiling with cpp_wrapper failed (%r); "
+                                  "retrying with the Python wrapper", exc)
+                        state["cpp"] = False
+                        continue
                     if compile is True:
                         raise
                     warnings.warn(f"simulate(compile='auto'): compilation failed ({exc!r}); "
