@@ -35,6 +35,7 @@ def test_traced_rk4_run_is_the_eager_run():
     eager = simulate(loop, (0.0, 0.2), 1e-3, record_every=10, compile=False, batch=3)
     traced = simulate(loop, (0.0, 0.2), 1e-3, record_every=10, compile="trace", batch=3)
     assert traced.timings["traced"] == 1.0 and "traced" not in eager.timings
+    assert traced.timings["traced_outputs"] == 1.0  # the recorded outputs too
     _same(eager, traced)
 
 
@@ -48,7 +49,7 @@ def test_traced_history_reads_match_the_eager_reads():
     kw = dict(method="heun", record_every=5, progress=False)
     eager = simulate(loop, (0.0, 0.5), cfg["dt"], compile=False, **kw)
     traced = simulate(loop, (0.0, 0.5), cfg["dt"], compile="trace", **kw)
-    assert traced.timings["traced"] == 1.0
+    assert traced.timings["traced"] == 1.0 and traced.timings["traced_outputs"] == 1.0
     _same(eager, traced, 1e-12)
 
 

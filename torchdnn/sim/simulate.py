@@ -151,55 +151,56 @@ def _time_tensor(t: float | Tensor, x: Tensor) -> Tensor:
 
 
 def _make_chunk(loop: ClosedLoop, method: str, dt: float, steps: int, with_history: bool,
-                keep_all: bool, traced_step=None, t_grid0: float = 0.0):
+                keep_all: bool, traced: _TracedStep | None = None, t_grid0: float = 0.0):
     """``chunk(t0, x, hdata, reader_factory) -> (x_end, xs (steps, B, N) | None, outputs)``
     advancing ``steps`` steps from ``t0`` (float: eager; 0-d tensor: compiled). With
-    ``traced_step`` (see :func:`_trace_step`) the steps run through that TorchScript
-    graph; the outputs at the chunk's end are evaluated eagerly as always."""
+    ``traced`` (see :func:`_trace_step`) the steps, and the outputs at the chunk's end
+    where they could be traced, run through TorchScript graphs."""
     tableau = TABLEAUX[method]
 
     def chunk(t0, x: Tensor, hdata: Tensor | None, reader_factory):
         read = reader_factory(hdata) if with_history else None
-        if traced_step is not None and with_history:  # the grid index of t0
-            first_step = round((t0 - t_grid0) / dt)
+        first = round((t0 - t_grid0) / dt) if traced is not None else 0  # t0's grid index
         xs = []
         for k in range(steps):
-            if traced_step is None:
+            if traced is None:
                 x = _rk_step(loop, tableau, dt, t0 + k * dt, x, read)
-            elif with_history:
-                tk = torch.tensor(t0 + k * dt, dtype=x.dtype, device=x.device)
-                x = traced_step(tk, x, hdata, torch.tensor(first_step + k))
             else:
-                x = traced_step(torch.tensor(t0 + k * dt, dtype=x.dtype, device=x.device), x)
+                x = traced.step(*traced.args(t0 + k * dt, x, hdata, first + k))
             if keep_all:
                 xs.append(x)
         t_end = t0 + steps * dt
-        hist = None if read is None else (lambda name, tau: read(name, tau, t_end))
-        _, outs = loop.evaluate(_time_tensor(t_end, x), x, hist, need_derivative=False)
+        if traced is not None and traced.outputs is not None:
+            outs = dict(zip(traced.names, traced.outputs(
+                *traced.args(t_end, x, hdata, first + steps)), strict=True))
+        else:
+            hist = None if read is None else (lambda name, tau: read(name, tau, t_end))
+            _, outs = loop.evaluate(_time_tensor(t_end, x), x, hist, need_derivative=False)
         return x, (torch.stack(xs) if keep_all else None), outs
 
     return chunk
 
 
-def _trace_step(loop: ClosedLoop, method: str, dt: float, t0: float, x: Tensor,
-                hdata: Tensor | None, reader_factory):
-    """One Runge–Kutta step ``(t, x[, history]) -> x_next`` recorded by
-    :func:`torch.jit.trace` into a TorchScript graph: the same aten operations, run from
-    C++ without the components' Python code (a few ms to record, no code generation).
-    Returns ``(step, "")``, or ``(None, reason)`` when the loop is not traceable: any
-    :class:`torch.jit.TracerWarning` (a component turning a tensor into a Python number
-    or branch, which a trace would freeze) is an error, and the traced step must
-    reproduce the eager step from ``x`` (to 1e-12 relative)."""
-    tableau = TABLEAUX[method]
-    with_history = hdata is not None
+@dataclass
+class _TracedStep:
+    """TorchScript graphs of one step and of the outputs, made by :func:`_trace_step`;
+    both take ``(t, x)`` or, with a history, ``(t, x, hdata, grid index)``."""
 
-    def step(t: Tensor, x: Tensor, *h: Tensor) -> Tensor:
-        if not with_history:
-            return _rk_step(loop, tableau, dt, t, x, None)
-        return _rk_step(loop, tableau, dt, t, x, reader_factory(h[0]), h[1])
+    step: Callable
+    outputs: Callable | None
+    names: list[str]
+    with_history: bool
 
-    args = (torch.tensor(t0, dtype=x.dtype, device=x.device), x) + \
-        ((hdata, torch.tensor(0)) if with_history else ())
+    def args(self, t: float, x: Tensor, hdata: Tensor | None, index: int) -> tuple:
+        tt = torch.tensor(t, dtype=x.dtype, device=x.device)
+        return (tt, x, hdata, torch.tensor(index)) if self.with_history else (tt, x)
+
+
+def _trace(loop: ClosedLoop, fn, args: tuple, eager: Callable[[], Tensor | tuple], what: str):
+    """``(graph, "")`` for ``fn`` recorded by :func:`torch.jit.trace` on ``args``, or
+    ``(None, reason)``: any :class:`torch.jit.TracerWarning` (a component turning a tensor
+    into a Python number or branch, which a trace would freeze) or any difference from
+    ``eager()`` (beyond 1e-12 relative) means the graph would not reproduce the loop."""
     # parameters enter the trace as constants, which must not require grad (the trace is
     # made afresh for every run, so later changes to them are seen)
     grads = [p for p in loop.parameters() if p.requires_grad]
@@ -208,21 +209,69 @@ def _trace_step(loop: ClosedLoop, method: str, dt: float, t0: float, x: Tensor,
             p.requires_grad_(False)
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", torch.jit.TracerWarning)
-            traced = torch.jit.trace(step, args, check_trace=False)
+            graph = torch.jit.trace(fn, args, check_trace=False)
         frozen = [w for w in caught if issubclass(w.category, torch.jit.TracerWarning)]
         if frozen:
             w = frozen[0]
-            return None, (f"{w.filename}:{w.lineno}: {str(w.message).split('.')[0]}")
-        got = traced(*args)
-        want = _rk_step(loop, tableau, dt, t0, x,
-                        reader_factory(hdata) if with_history else None)
+            return None, f"{w.filename}:{w.lineno}: {str(w.message).split('.')[0]}"
+        got, want = graph(*args), eager()
     except Exception as exc:  # noqa: BLE001 - any failure means: run eagerly
         return None, f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
     finally:
         for p in grads:
             p.requires_grad_(True)
-    if not torch.allclose(got, want, rtol=1e-12, atol=1e-12 * float(want.abs().max() + 1)):
-        return None, "the traced step does not reproduce the eager step"
+    got, want = ((got,), (want,)) if isinstance(want, Tensor) else (got, want)
+    for g, w in zip(got, want, strict=True):
+        if g.shape != w.shape or not (torch.allclose(
+                g, w, rtol=1e-12, atol=1e-12 * float(w.abs().nan_to_num().max() + 1),
+                equal_nan=True) if w.is_floating_point() else torch.equal(g, w)):
+            return None, f"the traced {what} does not reproduce the eager {what}"
+    return graph, ""
+
+
+def _trace_step(loop: ClosedLoop, method: str, dt: float, t0: float, x: Tensor,
+                hdata: Tensor | None, reader_factory) -> tuple[_TracedStep | None, str]:
+    """One Runge–Kutta step ``(t, x[, history, grid index]) -> x_next`` and the outputs
+    ``(t, x[, ...]) -> (values...)``, each recorded by :func:`torch.jit.trace` into a
+    TorchScript graph: the same aten operations, run from C++ without the components'
+    Python code (a few ms to record, no code generation). Returns ``(traced, "")``, or
+    ``(None, reason)`` when the step cannot be traced (see :func:`_trace`); outputs that
+    cannot be traced are evaluated eagerly (``traced.outputs`` is ``None``)."""
+    tableau = TABLEAUX[method]
+    with_history = hdata is not None
+    traced = _TracedStep(None, None, [], with_history)  # type: ignore[arg-type]
+    args = traced.args(t0, x, hdata, 0)
+    eager_read = reader_factory(hdata) if with_history else None
+
+    def step(t: Tensor, x: Tensor, *h: Tensor) -> Tensor:
+        if not with_history:
+            return _rk_step(loop, tableau, dt, t, x, None)
+        return _rk_step(loop, tableau, dt, t, x, reader_factory(h[0]), h[1])
+
+    traced.step, why = _trace(loop, step, args,
+                              lambda: _rk_step(loop, tableau, dt, t0, x, eager_read), "step")
+    if traced.step is None:
+        return None, why
+
+    def outputs(t: Tensor, x: Tensor, *h: Tensor) -> tuple[Tensor, ...]:
+        read = reader_factory(h[0]) if with_history else None
+
+        def hist(name: str, tau):
+            return read(name, tau, GridTime(h[1], 0.0, t))
+
+        _, outs = loop.evaluate(t, x, hist if with_history else None, need_derivative=False)
+        traced.names = list(outs)
+        return tuple(outs.values())
+
+    def eager_outputs() -> tuple[Tensor, ...]:
+        hist = None if eager_read is None else (lambda name, tau: eager_read(name, tau, t0))
+        _, outs = loop.evaluate(args[0], x, hist, need_derivative=False)
+        return tuple(outs.values())
+
+    if loop.order:
+        traced.outputs, why = _trace(loop, outputs, args, eager_outputs, "outputs")
+        if traced.outputs is None:
+            _log.info("simulate: outputs not traced (%s); evaluated eagerly", why)
     return traced, ""
 
 
@@ -613,6 +662,7 @@ def _simulate_fixed(run: _Run, x, method, record_every, compile, on_divergence,
         if traced is not None:
             stepping_chunk = _make_chunk(loop, method, dt, k_chunk, with_history, keep_all,
                                          traced, t0)
+            run.timings["traced_outputs"] = float(traced.outputs is not None)
             run.timings["traced"] = 1.0
         else:
             run.timings["traced"] = 0.0
