@@ -4,9 +4,10 @@ Fixed-step explicit Runge–Kutta (``euler``, ``heun``, ``rk4``) advances in *ch
 ``record_every`` steps (fewer when a delay is shorter). How a step runs (``compile``):
 
 * ``"trace"`` (default): one step, as a pure function of ``(t, x, history, grid index)``,
-  is recorded once per run by :func:`torch.jit.trace` and replayed by TorchScript's
-  interpreter, so the components' Python code runs once per run instead of once per
-  stage (a few ms to record, no code generation). A loop that a trace would not
+  and the outputs at a record time are recorded once per run by
+  :func:`torch.jit.trace` and replayed by TorchScript's interpreter, so the components'
+  Python code runs once per run instead of once per stage (a few ms to record, no code
+  generation). A loop that a trace would not
   reproduce (a component turning a tensor into a Python number or branch: any
   ``TracerWarning``), or whose traced step differs from the eager step, steps eagerly;
   the reason is logged on the ``torchdnn.sim`` logger.
@@ -16,8 +17,6 @@ Fixed-step explicit Runge–Kutta (``euler``, ``heun``, ``rk4``) advances in *ch
   once, at compile time; a cold compilation takes minutes on a small CPU).
 * ``"auto"``: traced, then compiled when the measured speed says the rest of the horizon
   would take longer than a compilation.
-
-Outputs are evaluated eagerly at record times in every mode.
 
 Any other ``method`` (``"dopri5"``, ``"bosh3"``, ...) is one :mod:`torchdiffeq` solve over
 the whole record grid: the solver is advanced from record time to record time (its step
