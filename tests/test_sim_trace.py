@@ -106,3 +106,17 @@ def test_an_untraceable_loop_falls_back_to_eager_and_says_why(caplog):
     # x(1) = e^-1, then it grows back: x(2) = 1 (to O(dt) = 0.005: the step ending at t = 1
     # already uses the new branch in its last stage); a frozen branch would give e^-2
     assert float(tr["c.x"][-1, 0, 0]) == pytest.approx(1.0, abs=0.005)
+
+
+def test_traced_reads_off_the_grid_and_near_t0_match_the_eager_reads():
+    """A delay of 4.5 steps read at RK4's half-step stages falls between grid points, and
+    in the first two cells after t0 the eager read interpolates linearly (the cubic
+    stencil would straddle the kink at t0): the traced run leaves those steps to eager
+    stepping and matches to rounding (1e-12)."""
+    cfg = {**_defaults([1.0, -5.0, 0.0]), "tau": 0.009}
+    loop = identification_loop(Lorenz(), cfg)
+    kw = dict(method="rk4", record_every=5, progress=False)
+    eager = simulate(loop, (0.0, 0.1), cfg["dt"], compile=False, **kw)
+    traced = simulate(loop, (0.0, 0.1), cfg["dt"], compile="trace", **kw)
+    assert traced.timings["traced"] == 1.0
+    _same(eager, traced, 1e-12)

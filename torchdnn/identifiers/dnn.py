@@ -96,6 +96,8 @@ class DNNIdentifier(Identifier):
         W1 = self.W1 if W1 is None else W1
         s = self.features(x_hat, x)
         out = matvec(self.A.to(x_hat.dtype), x_hat) + _apply(W1, s)
+        if u is None:  # no input (or the zero default)
+            return out
         if self.input_mode == "phi":
             W2 = self.W2 if W2 is None else W2
             out = out + _apply(W2, self.input_features(x_hat, u, x))
@@ -105,7 +107,8 @@ class DNNIdentifier(Identifier):
 
     # -- Component ---------------------------------------------------------------------
     def derivatives(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
-        return {"x_hat": self.vector_field(state["x_hat"], inputs.get("u"), inputs.get("x"),
+        u = None if inputs.is_default("u") else inputs.get("u")  # the default u is 0
+        return {"x_hat": self.vector_field(state["x_hat"], u, inputs.get("x"),
                                            inputs["W1"], inputs.get("W2"))}
 
 def _apply(W: Tensor, s: Tensor) -> Tensor:

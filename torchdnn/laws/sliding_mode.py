@@ -93,10 +93,12 @@ class SlidingModeLaw(Component):
         target = self.derivative_estimate(inputs) - matvec(ident.A.to(D.dtype), x_hat) \
             - matvec(self.P.to(D.dtype), self.switching(D))
         u = inputs.get("u")
-        if ident.input_mode == "direct":
-            target = target - matvec(ident.B.to(D.dtype), u)
-        elif ident.input_mode == "phi":
-            target = target - matvec(ident.W2.to(D.dtype), ident.input_features(x_hat, u, x))
+        if not inputs.is_default("u"):  # the default input is 0: no input term
+            if ident.input_mode == "direct":
+                target = target - matvec(ident.B.to(D.dtype), u)
+            elif ident.input_mode == "phi":
+                target = target - matvec(ident.W2.to(D.dtype),
+                                         ident.input_features(x_hat, u, x))
         s = ident.features(x_hat, x)
         return target.unsqueeze(-1) * (s / ((s * s).sum(-1, keepdim=True) + self.eps)
                                        ).unsqueeze(-2)

@@ -36,9 +36,16 @@ class Signals(dict):
     interpolation in the loop's history buffer; the initial history before ``t0``).
     """
 
-    def __init__(self, values: Mapping[str, Tensor], history: Callable | None = None):
+    def __init__(self, values: Mapping[str, Tensor], history: Callable | None = None,
+                 defaults: frozenset[str] = frozenset()):
         super().__init__(values)
         self._history = history
+        self._defaults = defaults
+
+    def is_default(self, name: str) -> bool:
+        """Whether input ``name`` is unwired, i.e. holds the component's own
+        ``default_input`` (a component may then skip terms it knows to be zero)."""
+        return name in self._defaults
 
     def delayed(self, name: str, tau: float | Tensor) -> Tensor:
         if self._history is None:

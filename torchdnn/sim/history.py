@@ -62,6 +62,9 @@ class HistoryBuffer:
             start += s.stop - s.start
         self.offsets = offsets
         self.width = start  # all delayed columns
+        #: grid indices of the steps a traced step must leave to eager stepping (filled
+        #: while tracing: their reads fall in the first two cells after t0)
+        self.eager_steps: set[int] = set()
         batch = x0.shape[0]
         self.data = torch.empty(self.size, batch, start, dtype=x0.dtype, device=x0.device)
         self.count = 0  # grid index of the newest value
@@ -132,7 +135,9 @@ class HistoryBuffer:
 
         def read_traced_grid(signal: str, tau: float, t: GridTime) -> Tensor:
             """Traced fast path: the grid cell is ``t.step`` plus a constant, the weights
-            are constants (built by ``new_tensor``, which a trace keeps as constants)."""
+            are constants (built by ``new_tensor``, which a trace keeps as constants); the
+            steps that would need the linear fallback near t0 are noted in
+            ``eager_steps``."""
             a, b, shape = offsets[signal]
             rel = t.frac - tau / dt  # pos = step + rel
             i_rel = math.floor(rel + 1e-9)
@@ -140,11 +145,13 @@ class HistoryBuffer:
             i0 = t.step + i_rel
             if cubic:
                 offs = data.new_tensor((-2, -1, 0, 1), dtype=torch.long)
-                cub = data.new_tensor((-(w + 1) * w * (w - 1) / 6, (w + 2) * w * (w - 1) / 2,
-                                       -(w + 2) * (w + 1) * (w - 1) / 2,
-                                       (w + 2) * (w + 1) * w / 6))
-                lin = data.new_tensor((0.0, 0.0, 1 - w, w))
-                weights = torch.where((i0 >= 0) & (i0 < 2), lin, cub)  # see the tensor path
+                weights = data.new_tensor((-(w + 1) * w * (w - 1) / 6,
+                                           (w + 2) * w * (w - 1) / 2,
+                                           -(w + 2) * (w + 1) * (w - 1) / 2,
+                                           (w + 2) * (w + 1) * w / 6))
+                # the two cells after t0 interpolate linearly (see the tensor path): the
+                # steps whose reads fall there must run eagerly
+                self.eager_steps.update((-i_rel, 1 - i_rel))
             else:
                 offs = data.new_tensor((0, 1), dtype=torch.long)
                 weights = data.new_tensor((1 - w, w))

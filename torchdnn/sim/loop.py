@@ -246,6 +246,8 @@ class ClosedLoop(nn.Module):
             c: {i: delay_range(f"{c}.delays[{i!r}]", spec) for i, spec in comp.delays.items()}
             for c, comp in self.blocks.items() if comp.delays}
         self._defaults_cache: dict[tuple, dict[tuple[str, str], Tensor]] = {}
+        self._unwired = {c: frozenset(i for i, src in srcs.items() if src is None)
+                         for c, srcs in self._sources.items()}
 
     def _default_inputs(self, batch: int, x: Tensor) -> dict[tuple[str, str], Tensor]:
         """Default (unwired) inputs, made once per batch/dtype/device and reused."""
@@ -305,9 +307,10 @@ class ClosedLoop(nn.Module):
     def _signals(self, c: str, srcs, values: Mapping[str, Tensor], defaults,
                  history: Callable | None) -> Signals:
         got = {i: (defaults[(c, i)] if src is None else values[src]) for i, src in srcs}
+        unwired = self._unwired[c]
         ranges = self._delay_ranges.get(c)
         if history is None or ranges is None:
-            return Signals(got)
+            return Signals(got, defaults=unwired)
         sources = self._sources[c]
 
         def hist(name: str, tau):
@@ -320,7 +323,7 @@ class ClosedLoop(nn.Module):
                     f"range [{span[0]}, {span[1]}] s of `delays`; declare (tau_min, tau_max)")
             return history(sources[name], tau)
 
-        return Signals(got, hist)
+        return Signals(got, hist, unwired)
 
     def rhs(self, t: Tensor, x: Tensor) -> Tensor:
         """``dx/dt`` of the flat state, for integrators (``torchdiffeq.odeint(loop.rhs, ...)``)."""

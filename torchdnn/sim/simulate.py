@@ -162,14 +162,15 @@ def _make_chunk(loop: ClosedLoop, method: str, dt: float, steps: int, with_histo
         first = round((t0 - t_grid0) / dt) if traced is not None else 0  # t0's grid index
         xs = []
         for k in range(steps):
-            if traced is None:
+            if traced is None or first + k in traced.eager_steps:
                 x = _rk_step(loop, tableau, dt, t0 + k * dt, x, read)
             else:
                 x = traced.step(*traced.args(t0 + k * dt, x, hdata, first + k))
             if keep_all:
                 xs.append(x)
         t_end = t0 + steps * dt
-        if traced is not None and traced.outputs is not None:
+        if traced is not None and traced.outputs is not None and \
+                first + steps not in traced.eager_steps:
             outs = dict(zip(traced.names, traced.outputs(
                 *traced.args(t_end, x, hdata, first + steps)), strict=True))
         else:
@@ -189,6 +190,7 @@ class _TracedStep:
     outputs: Callable | None
     names: list[str]
     with_history: bool
+    eager_steps: set[int] = field(default_factory=set)  # grid indices stepped eagerly
 
     def args(self, t: float, x: Tensor, hdata: Tensor | None, index: int) -> tuple:
         tt = torch.tensor(t, dtype=x.dtype, device=x.device)
@@ -659,6 +661,8 @@ def _simulate_fixed(run: _Run, x, method, record_every, compile, on_divergence,
                                   None if history is None else history.data, reader_factory)
         run.timings["trace_s"] = time.perf_counter() - start
         if traced is not None:
+            if history is not None:
+                traced.eager_steps = history.eager_steps
             stepping_chunk = _make_chunk(loop, method, dt, k_chunk, with_history, keep_all,
                                          traced, t0)
             run.timings["traced_outputs"] = float(traced.outputs is not None)
