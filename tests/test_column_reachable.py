@@ -150,6 +150,7 @@ def test_window_errors_and_step_recovery():
     assert m["mean_abs_err_x155"] == pytest.approx(0.01, abs=1e-15)
     assert m["mean_abs_err_x11"] == pytest.approx(0.02, abs=1e-15)
     assert m["dist_to_reachable"] == pytest.approx(math.hypot(0.01, 0.02), abs=1e-15)
+    assert m["mean_err_norm"] == pytest.approx(math.hypot(0.01, 0.02), abs=1e-15)
     assert window_errors(t, y, r, r[0], (20000.0, 30000.0)) == {}
     # first-order recovery a exp(-(t - ts) / tau) leaves the 0.005 band until
     # tau ln(a / band) = 1000 ln 4 = 1386 s: the last record outside is at 1350 s

@@ -95,6 +95,12 @@ def _run(loop, t_end, record_dt, cfg, ctx, x0=None, overrides=None):
     solver = cfg.get("solver", "LSODA")
     if solver not in ("LSODA", "BDF", "Radau"):
         raise ValueError(f"solver: expected 'LSODA', 'BDF' or 'Radau' (scipy), got {solver!r}")
+    opts: dict = {"solver": solver}
+    max_step = float(cfg.get("max_step", 0.0))
+    if max_step < 0:
+        raise ValueError(f"max_step: expected >= 0 s (0: no limit), got {max_step}")
+    if max_step > 0:
+        opts["max_step"] = max_step
     while t0 < t_end - 1e-9:
         t1 = min(t_end, t0 + seg)
         try:
@@ -105,7 +111,7 @@ def _run(loop, t_end, record_dt, cfg, ctx, x0=None, overrides=None):
                               rtol=cfg["rtol"], atol=cfg["atol"], progress=ctx.progress,
                               dtype=ctx.dtype, device=ctx.device, x0=x0,
                               overrides=overrides if x0 is None else None,
-                              options={"solver": solver})
+                              options=opts)
         except (InfeasibleOperation, BubblePointError) as err:
             status, message = "diverged", str(err)
             break
@@ -335,17 +341,18 @@ def column_set_points(cfg: dict, z) -> list[list[float]]:
 
 def window_errors(t: torch.Tensor, y: torch.Tensor, r: torch.Tensor, y_reach: torch.Tensor,
                   window: tuple[float, float]) -> dict[str, float]:
-    """Mean ``|y - r|`` per output over ``window`` (s) and the mean distance
-    ``|y - y_reach|`` (Euclidean, mole fractions) to the attainable point nearest the
-    window's set point. ``y``, ``r`` (T, 2) (outputs, set point) in the order (x155, x11);
-    ``y_reach`` (2,).
-    Empty dict if no record falls in the window (the run stopped before it)."""
+    """Mean ``|y - r|`` per output and of the error norm over ``window`` (s), and the mean
+    distance ``|y - y_reach|`` (Euclidean, mole fractions) to the attainable point nearest
+    the window's set point. ``y``, ``r`` (T, 2) (outputs, set point) in the order
+    (x155, x11); ``y_reach`` (2,). Empty dict if no record falls in the window (the run
+    stopped before it)."""
     m = (t >= window[0]) & (t <= window[1])
     if not bool(m.any()):
         return {}
     e = (y[m] - r[m]).abs().mean(0)
     dist = (y[m] - y_reach).norm(dim=-1).mean()
     return {"mean_abs_err_x155": float(e[0]), "mean_abs_err_x11": float(e[1]),
+            "mean_err_norm": float((y[m] - r[m]).norm(dim=-1).mean()),
             "dist_to_reachable": float(dist)}
 
 
