@@ -47,7 +47,9 @@ from torchdnn.control.reference import (
     circle_reference,
 )
 from torchdnn.control.robot import (
+    CompositeVariable,
     ComputedTorque,
+    InertiaMap,
     PDController,
     RBFCompensator,
     observer_eps_bound,
@@ -64,6 +66,7 @@ __all__ = ["AdaptiveBackstepping", "DelayBounds", "SineReference",
            "solve_local_optimal_qp", "FilteredErrorReference", "ReferenceModel",
            "SetPointReference", "circle_reference", "Saturation", "ColumnLearningLaw",
            "ColumnLocalOptimal", "DecentralisedPI", "column_identifier", "ComputedTorque",
-           "PDController", "RBFCompensator", "observer_eps_bound", "ObserverTracker",
+           "PDController", "RBFCompensator", "observer_eps_bound", "CompositeVariable",
+           "InertiaMap", "ObserverTracker",
            "StableDifferentialRiccati", "WeightedRiccatiTerms", "WeightRiccatiTerms",
            "weight_riccati"]
