@@ -201,7 +201,8 @@ def _trace(loop: ClosedLoop, fn, args: tuple, eager: Callable[[], Tensor | tuple
     """``(graph, "")`` for ``fn`` recorded by :func:`torch.jit.trace` on ``args``, or
     ``(None, reason)``: any :class:`torch.jit.TracerWarning` (a component turning a tensor
     into a Python number or branch, which a trace would freeze) or any difference from
-    ``eager()`` (beyond 1e-12 relative) means the graph would not reproduce the loop."""
+    ``eager()`` (beyond 1e-12 relative in float64, 1000 eps in lower precisions) means
+    the graph would not reproduce the loop."""
     # parameters enter the trace as constants, which must not require grad (the trace is
     # made afresh for every run, so later changes to them are seen)
     grads = [p for p in loop.parameters() if p.requires_grad]
@@ -223,8 +224,9 @@ def _trace(loop: ClosedLoop, fn, args: tuple, eager: Callable[[], Tensor | tuple
             p.requires_grad_(True)
     got, want = ((got,), (want,)) if isinstance(want, Tensor) else (got, want)
     for g, w in zip(got, want, strict=True):
+        tol = max(1e-12, 1e3 * torch.finfo(w.dtype).eps) if w.is_floating_point() else 0.0
         if g.shape != w.shape or not (torch.allclose(
-                g, w, rtol=1e-12, atol=1e-12 * float(w.abs().nan_to_num().max() + 1),
+                g, w, rtol=tol, atol=tol * float(w.abs().nan_to_num().max() + 1),
                 equal_nan=True) if w.is_floating_point() else torch.equal(g, w)):
             return None, f"the traced {what} does not reproduce the eager {what}"
     return graph, ""
