@@ -59,7 +59,7 @@ def test_reachable_schedule_is_reached_and_feed_step_rejected(tmp_path):
     reachable``): both controllers reach them and return after the feed step. Bounds
     are a few times the measured values (see the README section / note_13b)."""
     res, _ = run_experiment("column-control", out=tmp_path, progress=False,
-                            overrides={"set_points_mode": "reachable", "max_step": 20.0})
+                            overrides={"set_points_mode": "reachable", "neuro_max_step": 20.0})
     m = res.metrics
     assert res.status == "ok", res.message
     for method, tol in (("neuro", 0.002), ("pi", 0.012)):

@@ -438,7 +438,8 @@ def control_loop(method: str, cfg: dict, col: DistillationColumn, y0: torch.Tens
 
 @experiment("column-control",
             help="neuro control (book 10.25) vs decentralised PI: set points and feed step",
-            defaults={**COMMON, "solver": "BDF", "t_end": 40000.0, "R_L0": 6.0, "R_V0": 6.0,
+            defaults={**COMMON, "solver": "BDF", "pi_solver": "LSODA", "neuro_solver": "BDF",
+                      "neuro_max_step": 0.0, "t_end": 40000.0, "R_L0": 6.0, "R_V0": 6.0,
                       "learning_gain": 0.05, "A": -2.8, "Rc": 0.05, "P_c": 0.84,
                       "ref_smooth": 200.0, "t_ref1": 1500.0, "t_pre": 6000.0, "pi_Kp": [4.5, 0.8],
                       "pi_Ki": [0.0075, 0.0013], "pi_u_min": [0.5, 0.5],
@@ -498,7 +499,12 @@ def column_control(cfg: dict, ctx: RunContext) -> ExperimentResult:
         # first set point around t_ref1, so that no controller sees a step at t = 0
         loop, u_sig, yh = control_loop(method, cfg, col, y0, y_sp, W2_0)
         start = time.perf_counter()
-        tr, st, msg = _run(loop, T, cfg["record_dt"], cfg, ctx,
+        # per-method integrator (measured, note_13b): the PI drives the bottom to pure
+        # comp. 5 (x155 -> 1 - 1e-11) chasing (0.2, 0.8), where BDF crawls and LSODA does
+        # not; the neuro loop is fastest with BDF
+        mcfg = {**cfg, "solver": cfg[f"{method}_solver"],
+                "max_step": cfg["neuro_max_step"] if method == "neuro" else 0.0}
+        tr, st, msg = _run(loop, T, cfg["record_dt"], mcfg, ctx,
                            overrides={"plant.x": x_start})
         wall = time.perf_counter() - start
         metrics[f"{method}_wall_s"] = wall
@@ -561,7 +567,11 @@ def column_control(cfg: dict, ctx: RunContext) -> ExperimentResult:
                                             f"{cfg['neuro_u_max']} mol/s",
                                    "pi": "LV pairing R_L -> x11, R_V -> x155, gains "
                                          f"Kp = {cfg['pi_Kp']}, Ki = {cfg['pi_Ki']}",
-                                   "integrator": f"scipy {cfg['solver']} via torchdiffeq, "
+                                   "integrator": f"scipy {cfg['solver']} (start-up), "
+                                                 f"{cfg['pi_solver']} (pi), "
+                                                 f"{cfg['neuro_solver']} (neuro, max_step "
+                                                 f"{cfg['neuro_max_step']} s, 0 = none) "
+                                                 "via torchdiffeq, "
                                                  f"rtol {cfg['rtol']}, atol {cfg['atol']}, "
                                                  f"{cfg['segment']} s segments"})
 
