@@ -5,6 +5,7 @@ assert the numbers of the README section (measured values in the comments)."""
 from __future__ import annotations
 
 import math
+import re
 
 import pytest
 
@@ -21,7 +22,9 @@ def test_book_w2_identity_stops_at_once(tmp_path):
     assert res.status == "diverged"
     assert "bottoms B" in res.message
     assert res.metrics["neuro_ok"] == 0.0
-    assert res.metrics["neuro_t_reached"] < 100.0
+    # the plant's error names the time; the first 10 000 s segment kept nothing
+    t_stop = float(re.search(r"at t = ([0-9.e+-]+) s", res.message).group(1))
+    assert 10.0 < t_stop < 100.0
 
 
 @pytest.mark.slow
@@ -43,7 +46,9 @@ def test_book_schedule_runs_through_and_misses_only_the_unreachable(tmp_path):
         assert m[f"{method}_sp2_mean_abs_err_x155"] < 0.01
         for sp in ("sp1", "sp3"):
             assert m[f"{method}_{sp}_mean_err_norm"] >= 0.95 * m[f"{sp}_unreachable_by"]
-        assert m[f"{method}_fraction_sum_error"] < 3e-9  # BDF at rtol 1e-6 on 75 states
+        # sum_j x_ij = 1 drifts only by integration error (the model conserves it to
+        # rounding): measured 2.4e-9 (neuro, BDF) and 2.0e-10 (PI, LSODA) at rtol 1e-6
+        assert m[f"{method}_fraction_sum_error"] < 1e-8
         assert m[f"{method}_bubble_residual_max"] < 1e-8
         assert m[f"{method}_inventory_balance_rel"] < 1e-4  # trapezoid over 50 s records
         assert m[f"{method}_u_min_reached_RL"] >= 0.5 - 1e-12  # the input limits hold
@@ -59,7 +64,7 @@ def test_reachable_schedule_is_reached_and_feed_step_rejected(tmp_path):
     reachable``): both controllers reach them and return after the feed step. Bounds
     are a few times the measured values (see the README section / note_13b)."""
     res, _ = run_experiment("column-control", out=tmp_path, progress=False,
-                            overrides={"set_points_mode": "reachable", "neuro_max_step": 20.0})
+                            overrides={"set_points_mode": "reachable", "neuro_solver": "Radau"})
     m = res.metrics
     assert res.status == "ok", res.message
     for method, tol in (("neuro", 0.002), ("pi", 0.012)):

@@ -5,8 +5,10 @@ Every run records, per recorded time, everything the balances need (see
 :func:`column_arrays`): ``x_stage`` (T, 15, 5), ``T_stage`` (T, 15), ``L``, ``V``, ``M``
 (T, 15), ``D``, ``B_flow`` (T,), the feed ``L_f``, ``V_f`` (T,), ``z_feed`` (T, 5) and the
 feed vapour ``y_feed`` (T, 5), ``u`` (T, 2), ``y`` (T, 2) and ``y_hat`` where an identifier
-runs. Integration: ``method="scipy_solver"`` (LSODA through torchdiffeq): the column is
-stiff (see :mod:`torchdnn.plants.distillation`); steps in the schedules are logistic
+runs. Integration: ``method="scipy_solver"`` (scipy through torchdiffeq; LSODA, and in
+``column-control`` BDF for the start-up and the neuro loop, LSODA for the PI, Radau
+recommended for tracking schedules, see the comment in :func:`column_control`): the column
+is stiff (see :mod:`torchdnn.plants.distillation`); steps in the schedules are logistic
 ramps of ``ramp`` s (book 10.21: steps approximated by sigmoids) so that the integrator
 is not fed discontinuities.
 """
@@ -500,8 +502,14 @@ def column_control(cfg: dict, ctx: RunContext) -> ExperimentResult:
         loop, u_sig, yh = control_loop(method, cfg, col, y0, y_sp, W2_0)
         start = time.perf_counter()
         # per-method integrator (measured, note_13b): the PI drives the bottom to pure
-        # comp. 5 (x155 -> 1 - 1e-11) chasing (0.2, 0.8), where BDF crawls and LSODA does
-        # not; the neuro loop is fastest with BDF
+        # comp. 5 (x155 -> 1 - 1e-11) chasing (0.2, 0.8), where BDF and Radau crawl and
+        # LSODA does not; the neuro loop has lightly damped fast modes (identifier +
+        # learning law, ~ -1.4 +- 1.5i 1/s), outside the stability sectors of BDF orders
+        # 3-5 at large steps: where the loop tracks (reachable set points) BDF/LSODA take
+        # 10^4-10^5 RHS calls per set-point change, erratically, and the L-stable Radau
+        # IIA does not (36 s for the reachable schedule); where the saturation is active
+        # (book set points) Radau crawls on its kinks and BDF takes 30 s: default BDF,
+        # use neuro_solver=Radau for tracking schedules
         mcfg = {**cfg, "solver": cfg[f"{method}_solver"],
                 "max_step": cfg["neuro_max_step"] if method == "neuro" else 0.0}
         tr, st, msg = _run(loop, T, cfg["record_dt"], mcfg, ctx,
