@@ -176,3 +176,13 @@ def test_metric_bars_linear_from_zero_unless_spread_needs_log(values, log):
     texts = [t.get_text() for t in ax.texts]
     assert len(texts) == len(values)
     plt.close(fig)
+
+
+def test_set_reads_exponent_floats_without_a_dot():
+    """YAML 1.1 reads ``1e-5`` as a string; a float key takes it as the number."""
+    from torchdnn.experiments.base import get_experiment, parse_overrides
+
+    exp = get_experiment("lorenz-identification")
+    assert parse_overrides(exp, ["dt=1e-3"])["dt"] == 1e-3
+    with pytest.raises(ValueError, match="expected float"):
+        parse_overrides(exp, ["dt=abc"])

@@ -180,6 +180,11 @@ def _coerce(key: str, value: Any, default: Any, valid: str) -> Any:
     kind = type(default)
     if kind is float and isinstance(value, int) and not isinstance(value, bool):
         return float(value)
+    if kind is float and isinstance(value, str):  # YAML 1.1 reads "1e-5" as a string
+        try:
+            return float(value)
+        except ValueError:
+            pass
     if kind is list and isinstance(value, (list, tuple)):
         return list(value)
     if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
