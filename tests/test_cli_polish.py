@@ -24,7 +24,9 @@ DOCUMENTED = ("arm-openloop", "chua-identification", "chua-tracking", "delay-ope
               "robot-pd-observer-rbf", "highgain-observer", "robot-identification",
               "robot-neuro-control",
               # backstepping.py
-              "delay-backstepping", "delay-backstepping-sweep", "delay-backstepping-order3")
+              "delay-backstepping", "delay-backstepping-sweep", "delay-backstepping-order3",
+              # column.py
+              "column-openloop", "column-identification", "column-control")
 
 
 def _commands() -> list[str]:

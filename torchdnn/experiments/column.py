@@ -152,6 +152,59 @@ COMMON = {"rtol": 1e-6, "atol": 1e-10, "ramp": 5.0, "record_dt": 50.0, "segment"
           "enthalpy": "equimolar", "vapour_feed": "same"}
 
 
+#: One line with its unit for every config key of the column experiments.
+COLUMN_KEY_HELP = {
+    "rtol": "relative tolerance of the stiff scipy solver (-)",
+    "atol": "absolute tolerance of the stiff scipy solver (mole fraction)",
+    "ramp": "time constant of the sigmoid smoothing every input / feed step (s)",
+    "record_dt": "spacing of the recorded samples (s)",
+    "segment": "integrate in segments of this length; a failure keeps the ones before (s)",
+    "enthalpy": "energy balance: equimolar (constant molar overflow, default), book (10.9 "
+                "as printed: infeasible from a uniform start) or exact (-)",
+    "vapour_feed": "vapour feed composition: same (as the liquid feed z) or equilibrium (-)",
+    "solver": "scipy method of the open-loop start-up (BDF, LSODA, Radau) (-)",
+    "pi_solver": "scipy method of the PI closed loop (-)",
+    "neuro_solver": "scipy method of the neuro closed loop (Radau for the reachable "
+                    "schedule) (-)",
+    "neuro_max_step": "largest step of the neuro loop's solver, 0 = no limit (s)",
+    "R_L": "reflux flow R_L (mol/s)",
+    "R_V": "boil-up flow R_V (mol/s)",
+    "L_f": "liquid feed flow (mol/s)",
+    "V_f": "vapour feed flow (mol/s)",
+    "t_settle": "open-loop run from the uniform start to the steady state (s)",
+    "step_RL": "step added to R_L after t_settle (mol/s)",
+    "step_RV": "step added to R_V after t_settle (mol/s)",
+    "t_step": "length of each step-response run (s)",
+    "learning_gain": "learning gain b of W1' = -B D sigma^T, W2' = -B D u^T, B = b I (1/s)",
+    "A": "identifier matrix A = a I (1/s)",
+    "regressor": "W2's regressor: u (book 10.20) or phi_u (phi(y_hat) u) (-)",
+    "R_L0": "reflux of the open-loop start-up (mol/s)",
+    "R_V0": "boil-up of the open-loop start-up (mol/s)",
+    "Rc": "input weight Rc = rc I of 10.25 (-)",
+    "P_c": "P_c = p I of the controller 10.25 (-)",
+    "ref_smooth": "time constant of the sigmoid between set points (s)",
+    "t_ref1": "time at which the reference reaches the first set point (s)",
+    "t_pre": "open-loop start-up before the closed loops (s)",
+    "pi_Kp": "PI proportional gains (R_L from x11, R_V from x155) (mol/s per unit)",
+    "pi_Ki": "PI integral gains (mol/s^2 per unit)",
+    "pi_u_min": "PI input lower limits (R_L, R_V) (mol/s)",
+    "pi_u_max": "PI input upper limits (R_L, R_V) (mol/s)",
+    "neuro_u_min": "neuro input lower limits (R_L, R_V) (mol/s)",
+    "neuro_u_max": "neuro input upper limits (R_L, R_V) (mol/s)",
+    "methods": "controllers to run: pi, neuro (-)",
+    "W2_init": "W2(0): step_gains (from the open-loop step gains, default), book (I) or "
+               "matrix (W2_0) (-)",
+    "step_gain": "open-loop step gains dy/du (rows x155, x11; columns R_L, R_V) used by "
+                 "W2_init=step_gains (per mol/s)",
+    "W2_0": "W2(0) for W2_init=matrix, 2 x 2 (-)",
+    "set_points": "set points [x11*, x155*] switched at t_ref1, 8000 s, 20000 s (mole "
+                  "fraction)",
+    "set_points_mode": "given (set_points) or reachable (their nearest attainable points) (-)",
+    "recovery_band": "band around the pre-step output for the feed-step recovery time "
+                     "(mole fraction)",
+}
+
+
 def _column(cfg, u, feed) -> DistillationColumn:
     return DistillationColumn(u_nominal=u, feed_nominal=feed, enthalpy=cfg["enthalpy"],
                               vapour_feed=cfg["vapour_feed"])
@@ -176,7 +229,8 @@ def _book_energy_failure(cfg, ctx, u, feed) -> float:
             help="distillation column (book ch. 10): steady state from a uniform start, then "
                  "steps in R_L and R_V",
             defaults={**COMMON, "rtol": 1e-7, "R_L": 4.0, "R_V": 3.5, "L_f": 2.0, "V_f": 2.0,
-                      "t_settle": 20000.0, "step_RL": 0.2, "step_RV": 0.2, "t_step": 4000.0})
+                      "t_settle": 20000.0, "step_RL": 0.2, "step_RV": 0.2, "t_step": 4000.0},
+            key_help=COLUMN_KEY_HELP)
 def column_openloop(cfg: dict, ctx: RunContext) -> ExperimentResult:
     """A uniform start (every stage at the feed composition) at the nominal inputs for
     ``t_settle`` s, then three continuations of ``t_step`` s from that state: nominal,
@@ -262,7 +316,8 @@ def column_openloop(cfg: dict, ctx: RunContext) -> ExperimentResult:
 @experiment("column-identification",
             help="DNN identification of the column outputs (book 10.14, Figs. 10.5-10.7)",
             defaults={**COMMON, "t_end": 10000.0, "learning_gain": 0.05, "A": -2.8,
-                      "regressor": "u"})
+                      "regressor": "u"},
+            key_help=COLUMN_KEY_HELP)
 def column_identification(cfg: dict, ctx: RunContext) -> ExperimentResult:
     """R_L 5.0 -> 3.5 at 2800 s, R_V 4.5 -> 2.5 at 5100 s, L_f = V_f 1.5 -> 2.0 at 7800 s
     (book 10.4), from a uniform start at the feed composition."""
@@ -450,7 +505,8 @@ def control_loop(method: str, cfg: dict, col: DistillationColumn, y0: torch.Tens
                       "methods": ["pi", "neuro"], "W2_init": "step_gains",
                       "step_gain": OPENLOOP_STEP_GAIN, "W2_0": [[1.0, 0.0], [0.0, 1.0]],
                       "set_points": BOOK_SET_POINTS, "set_points_mode": "given",
-                      "recovery_band": 0.005})
+                      "recovery_band": 0.005},
+            key_help=COLUMN_KEY_HELP)
 def column_control(cfg: dict, ctx: RunContext) -> ExperimentResult:
     """Set points (x11*, x155*) = (0.3, 0.8), (0.3, 0.9) from 8000 s, (0.2, 0.8) from
     20000 s; L_f = V_f 4.0 -> 6.0 at 32000 s; horizon 40000 s (book 10.4). Both methods
