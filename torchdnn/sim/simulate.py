@@ -7,10 +7,10 @@ Fixed-step explicit Runge–Kutta (``euler``, ``heun``, ``rk4``) advances in *ch
   and the outputs at a record time are recorded once per run by
   :func:`torch.jit.trace` and replayed by TorchScript's interpreter, so the components'
   Python code runs once per run instead of once per stage (a few ms to record, no code
-  generation). A loop that a trace would not
-  reproduce (a component turning a tensor into a Python number or branch: any
-  ``TracerWarning``), or whose traced step differs from the eager step, steps eagerly;
-  the reason is logged on the ``torchdnn.sim`` logger.
+  generation). A loop that a trace would not reproduce (a component turning a tensor
+  into a Python number or branch: any ``TracerWarning``), or whose traced step differs
+  from the eager step, steps eagerly; the reason is logged on the ``torchdnn.sim``
+  logger.
 * ``False``: eager, a Python loop over steps with float times, so delayed reads are O(1)
   index arithmetic in the history buffer.
 * ``True``: the tensor-time chunk goes to :func:`torch.compile` (the Python work runs
