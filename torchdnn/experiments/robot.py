@@ -84,9 +84,13 @@ def single_thread():
         torch.set_num_threads(n)
 
 
-def _simulate(*args, **kwargs):
+def _simulate(loop: ClosedLoop, t_end: float, cfg: dict, ctx: RunContext, batch: int = 1):
+    """``simulate`` over ``(0, t_end)`` with the experiment's ``dt``, ``method`` and
+    ``record_every``, one intra-op thread, a divergence kept as a result."""
     with single_thread():
-        return simulate(*args, **kwargs)
+        return simulate(loop, (0.0, t_end), cfg["dt"], method=cfg["method"], batch=batch,
+                        record_every=cfg["record_every"], progress=ctx.progress,
+                        dtype=ctx.dtype, device=ctx.device, on_divergence="return")
 
 
 def arm_reference(amplitude, frequency) -> JointReference:
@@ -208,10 +212,7 @@ def robot_pd_observer_rbf(cfg: dict, ctx: RunContext) -> ExperimentResult:
     factor = _check_fixed_step({"hgo": loop.blocks["hgo"]}, cfg["dt"], cfg["method"])["hgo"]
     loop_factor, fastest = loop_step_factor(loop, cfg["dt"], cfg["method"],
                                             batch=len(PD_VARIANTS))
-    tr = _simulate(loop, (0.0, cfg["t_end"]), cfg["dt"], method=cfg["method"],
-                  batch=len(PD_VARIANTS), record_every=cfg["record_every"],
-                  progress=ctx.progress, dtype=ctx.dtype, device=ctx.device,
-                  on_divergence="return")
+    tr = _simulate(loop, cfg["t_end"], cfg, ctx, batch=len(PD_VARIANTS))
     t = tr.t
     x, xr = tr["plant.x"], tr["ref.x"].expand_as(tr["plant.x"])
     u, x_hat = tr["ctl.value"], tr["hgo.x_hat"]
@@ -305,10 +306,7 @@ def highgain_observer(cfg: dict, ctx: RunContext) -> ExperimentResult:
         f"hgo{min(range(len(eps_list)), key=lambda i: eps_list[i])}.x_hat"
     wiring = {"pd.x": "plant.x", "pd.v": fb, "pd.x_ref": "ref.x", "plant.u": "pd.u",
               **{f"{k}.y": "plant.x" for k in obs}}
-    tr = _simulate(ClosedLoop(comps, wiring), (0.0, cfg["t_end"]), cfg["dt"],
-                  method=cfg["method"], record_every=cfg["record_every"],
-                  progress=ctx.progress, dtype=ctx.dtype, device=ctx.device,
-                  on_divergence="return")
+    tr = _simulate(ClosedLoop(comps, wiring), cfg["t_end"], cfg, ctx)
     t, x = tr.t, tr["plant.x"][:, 0]
     sel = t >= cfg["transient"]
     metrics: dict[str, float] = {}
@@ -435,10 +433,7 @@ def robot_identification(cfg: dict, ctx: RunContext) -> ExperimentResult:
             wiring |= {f"{name}_dnn.W1": f"{name}_law.W1", f"{name}_dnn.u": "tau.value",
                        f"{name}_law.x_hat": f"{name}_dnn.x_hat", f"{name}_law.x": f"{part}.z",
                        f"{name}_law.u": "tau.value"}
-    tr = _simulate(ClosedLoop(comps, wiring), (0.0, cfg["t_end"]), cfg["dt"],
-                  method=cfg["method"], record_every=cfg["record_every"],
-                  progress=ctx.progress, dtype=ctx.dtype, device=ctx.device,
-                  on_divergence="return")
+    tr = _simulate(ClosedLoop(comps, wiring), cfg["t_end"], cfg, ctx)
     t, x = tr.t, tr["plant.x"][:, 0]
     sel = t >= cfg["transient"]
     metrics: dict[str, float] = {}
@@ -707,9 +702,7 @@ def robot_neuro_control(cfg: dict, ctx: RunContext) -> ExperimentResult:
     st = cfg["step_time"]
     loop = neuro_control_loop(cfg)
     B = len(NEURO_VARIANTS)
-    tr = _simulate(loop, (0.0, cfg["end_steps"] * st), cfg["dt"], method=cfg["method"],
-                  batch=B, record_every=cfg["record_every"], progress=ctx.progress,
-                  dtype=ctx.dtype, device=ctx.device, on_divergence="return")
+    tr = _simulate(loop, cfg["end_steps"] * st, cfg, ctx, batch=B)
     t = tr.t
     q, qr = tr["plant.x"][..., :2], tr["ref.x"][..., :2].expand(len(t), B, 2)
     u = tr[neuro_torque_signal(cfg)]
