@@ -85,6 +85,34 @@ def test_integrate_exact_for_linear_field():
     torch.testing.assert_close(out[0, :, 0], 1 + 2 * torch.exp(-t), rtol=0, atol=1e-8)
 
 
+@pytest.mark.parametrize("substeps, series_parallel", [(1, False), (3, True)])
+def test_fixed_step_forward_equals_torchdiffeq_rk4(substeps, series_parallel):
+    """The hand-written rk4 path (Kutta's 3/8 rule) gives torchdiffeq's rk4 values and
+    gradients to round-off (1e-12: ~80 steps of O(1) values), series-parallel included."""
+    import torchdiffeq
+
+    from torchdnn.identifiers.multilayer import MultilayerDNN
+    from torchdnn.training.module import WindowODE, rk4_windows
+
+    g = torch.Generator().manual_seed(3)
+    u = torch.randn(4, 21, 2, generator=g, dtype=torch.float64)
+    y = torch.randn(4, 21, 2, generator=g, dtype=torch.float64)
+    model = MultilayerDNN(2, 2, k=16, A=-2.0, series_parallel=series_parallel,
+                          V1=torch.randn(16, 2, generator=g, dtype=torch.float64),
+                          W1=0.3 * torch.randn(2, 16, generator=g, dtype=torch.float64))
+    func = WindowODE(model, 0.05, series_parallel)
+    func.set_window(u, y)
+    s = torch.arange(21, dtype=torch.float64) * 0.05
+    ref = torchdiffeq.odeint(func, y[:, 0], s, method="rk4",
+                             options={"step_size": 0.05 / substeps}).transpose(0, 1)
+    (gr,) = torch.autograd.grad(ref.square().sum(), model.W1)
+    out = rk4_windows(model, y[:, 0], u, 0.05, y=y, series_parallel=series_parallel,
+                      substeps=substeps)
+    (go,) = torch.autograd.grad(out.square().sum(), model.W1)
+    torch.testing.assert_close(out, ref, rtol=0, atol=1e-12)
+    torch.testing.assert_close(go, gr, rtol=1e-12, atol=1e-12)
+
+
 def test_adjoint_gradient_matches_direct(ds):
     from torchdnn.data.windows import TrajectoryWindows
     from torchdnn.identifiers.dnn import DNNIdentifier

@@ -114,6 +114,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--device", default="cpu", help="cpu or cuda")
     r.add_argument("--seed", type=int, default=None)
     r.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_threads_argument(r)
     r.add_argument("--show-config", action="store_true",
                    help="print every config key with its default, meaning and unit, and exit")
     r.set_defaults(func=_cmd_run)
@@ -136,8 +137,22 @@ def _extra_commands():
     return out
 
 
+def add_threads_argument(parser: argparse.ArgumentParser) -> None:
+    """``--threads N``: torch's intra-op threads (the policy of :mod:`torchdnn.threads`)."""
+    parser.add_argument("--threads", type=int, default=None, metavar="N",
+                        help="intra-op threads of torch (default 1, or $TORCHDNN_THREADS; "
+                        "0 = torch's default of one per core)")
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    from torchdnn import threads
+
+    try:
+        threads.apply(getattr(args, "threads", None))
+    except ValueError as exc:
+        print(f"torchdnn {args.command}: error: {exc}", file=sys.stderr)
+        return 2
     try:
         return args.func(args)
     except KeyboardInterrupt:  # commands that do not handle Ctrl-C themselves

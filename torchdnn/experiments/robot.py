@@ -28,7 +28,6 @@ Numerical choices shared by the arm experiments (all fixed-step RK4):
 
 from __future__ import annotations
 
-import contextlib
 import math
 
 import torch
@@ -59,6 +58,7 @@ from torchdnn.plants.arm import TwoLinkArm
 from torchdnn.sim import ClosedLoop, simulate
 from torchdnn.sim.component import Component
 from torchdnn.sim.signals import SumOfSines
+from torchdnn.threads import policy_threads
 
 PD_VARIANTS = ("pd", "pd_rbf", "pd_rbf_hgo", "computed_torque")
 
@@ -71,17 +71,12 @@ _OBSERVER_REF_HELP = {
 }
 
 
-@contextlib.contextmanager
 def single_thread():
-    """Run with one intra-op thread, then restore: these loops work on tensors of a few
-    dozen numbers, where torch's thread pool only adds overhead (measured: 25 s vs 4.5 s
-    CPU for 0.4 s of the 8.5.3 batch)."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(n)
+    """The library's thread policy (:func:`torchdnn.threads.policy_threads`: one intra-op
+    thread unless ``--threads`` / ``$TORCHDNN_THREADS`` say otherwise), then restore:
+    these loops work on tensors of a few dozen numbers, where torch's thread pool only
+    adds overhead (measured: 25 s vs 4.5 s CPU for 0.4 s of the 8.5.3 batch)."""
+    return policy_threads()
 
 
 def _simulate(loop: ClosedLoop, t_end: float, cfg: dict, ctx: RunContext, batch: int = 1):

@@ -350,6 +350,8 @@ def _cmd_sweep(args) -> int:
 
 def register(subparsers) -> None:
     """The ``sweep`` sub-command (see :mod:`torchdnn.cli`)."""
+    from torchdnn.cli import add_threads_argument
+
     s = subparsers.add_parser(
         "sweep", help="run an experiment over a grid of config values (batched when the "
         "loop allows)",
@@ -371,4 +373,5 @@ def register(subparsers) -> None:
     s.add_argument("--device", default="cpu", help="cpu or cuda")
     s.add_argument("--seed", type=int, default=None)
     s.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_threads_argument(s)
     s.set_defaults(func=_cmd_sweep)

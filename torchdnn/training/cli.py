@@ -141,6 +141,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
 
 def register(subparsers) -> None:
+    from torchdnn.cli import add_threads_argument
+
     t = subparsers.add_parser("train", help="train an identifier from a YAML config")
     t.add_argument("config")
     t.add_argument("--out", default=None, help="output folder (default: the config's out)")
@@ -150,6 +152,7 @@ def register(subparsers) -> None:
     t.add_argument("--force", action="store_true",
                    help="train into a non-empty model folder (its old checkpoints/logs go)")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_threads_argument(t)
     t.set_defaults(func=_cmd_train)
     e = subparsers.add_parser(
         "eval", help="free-run test-split report vs baselines (default: the best checkpoint, "
@@ -160,4 +163,5 @@ def register(subparsers) -> None:
     e.add_argument("--force", action="store_true", help="write into a non-empty --out")
     e.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     e.add_argument("--quiet", action="store_true")
+    add_threads_argument(e)
     e.set_defaults(func=_cmd_eval)

@@ -83,11 +83,14 @@ def integrate(model: nn.Module, y0: Tensor, u: Tensor, period: float, *,
               atol: float = 1e-8) -> Tensor:
     """Predicted states (B, K, n) at the K sample times of ``u`` (B, K, m) from ``y0``
     (B, n); ``y`` (B, K, n) is the measured state series-parallel identifiers read."""
+    if series_parallel and y is None:
+        raise ValueError("y: series-parallel integration needs the measured states")
+    if method == "rk4" and not adjoint:
+        return rk4_windows(model, y0, u, period, y=y, series_parallel=series_parallel,
+                           substeps=substeps)
     import torchdiffeq
 
     func = WindowODE(model, period, series_parallel)
-    if series_parallel and y is None:
-        raise ValueError("y: series-parallel integration needs the measured states")
     func.set_window(u, y)
     K = u.shape[1]
     s = torch.arange(K, dtype=y0.dtype, device=y0.device) * period
@@ -98,6 +101,36 @@ def integrate(model: nn.Module, y0: Tensor, u: Tensor, period: float, *,
     kw = {"adjoint_params": tuple(model.parameters())} if adjoint else {}
     out = solver(func, y0, s, method=method, options=opts, rtol=rtol, atol=atol, **kw)
     return out.transpose(0, 1)
+
+
+def rk4_windows(model: nn.Module, y0: Tensor, u: Tensor, period: float, *,
+                y: Tensor | None = None, series_parallel: bool = False,
+                substeps: int = 1) -> Tensor:
+    """:func:`integrate`'s ``method="rk4"`` without torchdiffeq's per-step bookkeeping:
+    the same fixed grid (``substeps`` steps of ``h = period / substeps`` per sample) and
+    the same step, torchdiffeq's ``rk4`` being Kutta's 3/8 rule (``rk4_alt_step_func``):
+    ``k1 = f(t, x)``, ``k2 = f(t + h/3, x + h k1/3)``, ``k3 = f(t + 2h/3, x + h (k2 -
+    k1/3))``, ``k4 = f(t + h, x + h (k1 - k2 + k3))``, ``x+ = x + h (k1 + 3 (k2 + k3) +
+    k4) / 8``, with ``u`` (and, series-parallel, ``y``) linearly interpolated within the
+    sample interval. Equal to the torchdiffeq path to round-off (tests/test_training.py);
+    ~15 % less time per training step. Returns (B, K, n)."""
+    K = u.shape[1]
+    h = period / substeps
+    x, out = y0, [y0]
+    for i in range(K - 1):
+        def field(a: float, xs: Tensor, i: int = i) -> Tensor:  # inputs at t_i + a period
+            u_a = u[:, i] + a * (u[:, i + 1] - u[:, i])
+            z = y[:, i] + a * (y[:, i + 1] - y[:, i]) if series_parallel else None
+            return model_field(model, xs, u_a, z)
+
+        for j in range(substeps):
+            k1 = field(j / substeps, x)
+            k2 = field((j + 1 / 3) / substeps, x + h * k1 * (1 / 3))
+            k3 = field((j + 2 / 3) / substeps, x + h * (k2 - k1 * (1 / 3)))
+            k4 = field((j + 1) / substeps, x + h * (k1 - k2 + k3))
+            x = x + (k1 + 3 * (k2 + k3) + k4) * h * 0.125
+        out.append(x)
+    return torch.stack(out, 1)
 
 
 class ObservedIdentifier(nn.Module):

@@ -1,0 +1,70 @@
+"""Intra-op thread policy for the small tensors this library works with.
+
+A closed loop or a training batch here holds a few hundred to a few thousand numbers per
+operation; torch's intra-op pool then only adds synchronisation, and on a machine whose
+cores are busy with other jobs its spinning workers wait for cores they do not get (the
+main job ran ~20x slower beside two CPU-bound processes with the default pool, see
+``benchmarks/under_load.py``). Policy: **one intra-op thread** unless overridden by
+``--threads N`` on the command line or the environment variable ``TORCHDNN_THREADS``
+(``--threads`` wins; ``0`` leaves torch's own default, one thread per core).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Iterator
+
+import torch
+
+ENV = "TORCHDNN_THREADS"
+DEFAULT = 1
+
+_chosen: int | None = None  # set by apply(); None: the policy was not applied yet
+
+
+def _parse(value: object, what: str) -> int:
+    try:
+        n = int(str(value).strip())
+    except ValueError:
+        n = -1
+    if n < 0:
+        raise ValueError(f"{what}: expected an integer >= 0 (intra-op threads; 0 = torch's "
+                         f"default), got {value!r}")
+    return n
+
+
+def resolve(threads: int | None = None) -> int:
+    """The intra-op thread count of the policy: ``threads`` (from ``--threads``) if given,
+    else ``$TORCHDNN_THREADS``, else :data:`DEFAULT`; ``0`` means torch's default."""
+    if threads is not None:
+        return _parse(threads, "--threads")
+    env = os.environ.get(ENV)
+    if env is not None and env.strip():
+        return _parse(env, ENV)
+    return DEFAULT
+
+
+def apply(threads: int | None = None) -> int:
+    """Set torch's intra-op threads by the policy (:func:`resolve`); returns the count in
+    force. Called once by the command line; library users may call it themselves."""
+    global _chosen
+    n = resolve(threads)
+    if n > 0:
+        torch.set_num_threads(n)
+    _chosen = n
+    return torch.get_num_threads()
+
+
+@contextlib.contextmanager
+def policy_threads() -> Iterator[int]:
+    """Run a block under the policy's thread count (the one :func:`apply` chose, else
+    :func:`resolve`'s), then restore torch's previous count."""
+    n = _chosen if _chosen is not None else resolve()
+    before = torch.get_num_threads()
+    if n > 0:
+        torch.set_num_threads(n)
+    try:
+        yield torch.get_num_threads()
+    finally:
+        torch.set_num_threads(before)
