@@ -49,6 +49,7 @@ DEFAULTS = {
     "tracking": True, "track_t_end": 20.0, "track_dt": 0.02, "track_transient": 5.0,
     "track_radius": 1.0, "track_x0": [0.0, 0.5], "track_K1": 20.0, "track_R": 0.3,
     "track_Lambda": 1.0, "track_Q": 1.0, "track_pid_Kp": 20.0, "track_pid_Ki": 50.0,
+    "resume": None,
 }
 
 # --show-config: one line per key, with its unit (see ``experiment(key_help=...)``)
@@ -95,27 +96,77 @@ PIPELINE_HELP = {
     "track_Q": "Q of the controller's Riccati equation 6.25 (scalar -> I) (-)",
     "track_pid_Kp": "proportional gain of the PID baseline (input units/state units)",
     "track_pid_Ki": "integral gain of the PID baseline (input units/state units/s)",
+    "resume": "Lightning checkpoint the DNN's training resumes from (an interrupted run's "
+              "OUT/dnn/checkpoints/interrupted.ckpt or last.ckpt; the hint printed on "
+              "Ctrl-C) (path)",
 }
 
 STAGES = ("dataset", "training", "evaluation", "adaptation", "tracking")
 
 
 class Talker:
-    """The main job's voice: a header per stage (stdout, flushed), and the summary."""
+    """The main job's voice (stdout, flushed): a header per stage, a closing line per stage
+    with its own duration, the elapsed time and, once a stage has shown how fast this
+    machine is, an estimate of the time left (:meth:`estimate`)."""
 
     def __init__(self, total: int, quiet: bool = False):
         self.total, self.quiet, self.t0 = total, quiet, time.perf_counter()
-        self.stage = ""
+        self.stage, self.index, self.started = "", 0, self.t0
+        self.durations: dict[str, float] = {}
+        self.work: dict[str, float] = {}  # predicted seconds per stage (set by the job)
 
     def header(self, i: int, name: str, what: str) -> None:
-        self.stage = name
+        self.end()
+        self.stage, self.index, self.started = name, i, time.perf_counter()
         if not self.quiet:
-            print(f"\n== [{i}/{self.total}] {name} ({time.perf_counter() - self.t0:.0f} s): "
-                  f"{what}", flush=True)
+            print(f"\n== [{i}/{self.total}] {name}: {what}", flush=True)
+
+    def end(self) -> None:
+        """Close the running stage: ``-- training took 21.3 s (elapsed 24 s, about 18 s
+        left)``."""
+        if not self.stage or self.stage in self.durations:
+            return
+        now = time.perf_counter()
+        self.durations[self.stage] = now - self.started
+        left = self.estimate()
+        if not self.quiet:
+            est = f", about {left:.0f} s left" if left is not None and left > 0.5 else ""
+            print(f"   -- {self.stage} took {self.durations[self.stage]:.1f} s (elapsed "
+                  f"{now - self.t0:.0f} s{est})", flush=True)
+
+    def estimate(self) -> float | None:
+        """Seconds left: the predicted cost of the stages to come (``work``, quiet-machine
+        seconds) scaled by how much longer than predicted the finished stages took;
+        ``None`` before a predicted stage has finished."""
+        done = [k for k in self.durations if self.work.get(k, 0) > 0]
+        if not done:
+            return None
+        speed = sum(self.durations[k] for k in done) / sum(self.work[k] for k in done)
+        return speed * sum(v for k, v in self.work.items() if k not in self.durations)
 
     def say(self, line: str) -> None:
         if not self.quiet:
             print(f"   {line}", flush=True)
+
+
+#: quiet-machine seconds (one intra-op thread, 2-core machine) per unit of work of each
+#: stage, for the time-left estimate of :class:`Talker`: a training step (batch of
+#: windows, forward + backward), an adaptation step, a tracking step of one loop
+STAGE_COST = {"train_step": 0.04, "adapt_step": 6e-4, "track_step": 4e-4}
+
+
+def predicted_seconds(cfg: dict, ds) -> dict[str, float]:
+    """Predicted quiet-machine seconds of the stages after the dataset (:data:`STAGE_COST`
+    times the work the config asks for: epochs x batches, integration steps)."""
+    N, T = ds["train"]["y"].shape[:2]
+    batches = math.ceil(N * len(range(0, T - cfg["window"], cfg["stride"])) / cfg["batch_size"])
+    c = STAGE_COST
+    mlp = cfg["mlp_epochs"] * batches * c["train_step"] if "mlp" in cfg["baselines"] else 0.0
+    return {"training": cfg["max_epochs"] * batches * c["train_step"],
+            "evaluation": mlp + 0.5,
+            "adaptation": cfg["adapt_t_end"] / cfg["adapt_dt"] * c["adapt_step"],
+            "tracking": (5 * cfg["track_t_end"] / cfg["track_dt"] * c["track_step"]
+                         if cfg["tracking"] else 0.0)}
 
 
 def resolve_recipe(path: str) -> Path:
@@ -140,7 +191,7 @@ def _train_config(cfg: dict, out: Path, recipe: dict) -> dict:
                     "batch_size": cfg["batch_size"]},
         "train": {"mode": cfg["mode"], "adjoint": cfg["adjoint"], "lr": cfg["lr"],
                   "max_epochs": cfg["max_epochs"], "patience": cfg["patience"],
-                  "scheduler": cfg["scheduler"],
+                  "scheduler": cfg["scheduler"], "resume": cfg["resume"],
                   "seed": cfg["seed"], "precision": str(cfg["precision"]),
                   "accelerator": cfg["accelerator"], "figure_every": 0},
         "eval": {"baselines": list(cfg["baselines"]),
@@ -346,9 +397,10 @@ MODEL_NAMES = {"dnn": "DNN (trained)", "linear": "linear least squares",
                "mlp": "MLP neural ODE"}
 
 
-def summary_lines(metrics: dict, params: dict, cfg: dict) -> list[str]:
-    """The headline numbers in words (what the main job ends with)."""
-    lines = ["Summary"]
+def summary_lines(metrics: dict, params: dict, cfg: dict, partial: str = "") -> list[str]:
+    """The headline numbers in words (what the main job ends with); ``partial``: the
+    interruption, said before any number."""
+    lines = ["Summary"] if not partial else ["Summary (PARTIAL)", f"  {partial}"]
     fits = [k.removesuffix("_fit_mean") for k in metrics if k.endswith("_fit_mean")]
     if fits:
         lines.append("  Identification, free run on the test split "
@@ -387,7 +439,33 @@ def _interrupted(tr) -> None:
         raise KeyboardInterrupt(tr.message)
 
 
-def run_pipeline(cfg: dict, ctx: RunContext) -> ExperimentResult:
+def resume_hint(cfg: dict, ctx: RunContext, out: Path, name: str, defaults: dict) -> str:
+    """The command that continues an interrupted run in ``out``: the DNN's training from
+    its Ctrl-C checkpoint (or, once trained, from its last checkpoint, so that it is not
+    trained again; the later stages rerun), with this run's non-default settings."""
+    import json
+    import shlex
+
+    ck = out / "dnn" / "checkpoints"
+    ckpt = ck / ("last.ckpt" if (out / "dnn" / "model.pt").is_file() else "interrupted.ckpt")
+    ckpt = ckpt if ckpt.is_file() else None
+    sets = [f"{k}={json.dumps(v)}" for k, v in cfg.items()
+            if k != "resume" and v != defaults.get(k)]
+    if ckpt is not None:
+        sets.append(f"resume={ckpt}")
+    cmd = ["torchdnn", "run", name, "--out", str(out), "--force"]
+    if ctx.dtype != torch.float64:
+        cmd += ["--dtype", str(ctx.dtype).removeprefix("torch.")]
+    if ctx.device.type != "cpu":
+        cmd += ["--device", str(ctx.device)]
+    for item in sets:
+        cmd += ["--set", item]
+    what = "resume with" if ckpt is not None else "nothing to resume; run again with"
+    return f"{what}: {shlex.join(cmd)}"
+
+
+def run_pipeline(cfg: dict, ctx: RunContext, name: str = "pipeline",
+                 defaults: dict | None = None) -> ExperimentResult:
     """The stages of the module docstring; a header per stage, a summary in words at the
     end (also in ``notes["summary"]``). Ctrl-C: status ``"interrupted"`` with what was
     computed so far (the CLI exits 130)."""
@@ -407,13 +485,24 @@ def run_pipeline(cfg: dict, ctx: RunContext) -> ExperimentResult:
     status, message = "ok", ""
     try:
         status, message = _stages(cfg, ctx, out, recipe, talk, metrics, traj, figs, notes)
+        talk.end()
+        partial = ""
     except KeyboardInterrupt as exc:
         from torchdnn.training.config import TrainingInterrupted
 
-        why = exc.message if isinstance(exc, TrainingInterrupted) else (str(exc) or "Ctrl-C")
+        why = (f"training interrupted at step {exc.step}" if isinstance(exc, TrainingInterrupted)
+               else (str(exc) or "Ctrl-C"))
         status, message = "interrupted", f"interrupted during the {talk.stage} stage ({why})"
-        print(f"\n   {message}", flush=True)
-    notes["summary"] = summary_lines(metrics, notes.get("_models", {}), cfg)
+        done = len(talk.durations)
+        metrics |= {"partial": 1.0, "stages_completed": float(done)}
+        partial = (f"PARTIAL results: {message}; {done} of {talk.total} stages completed, the "
+                   "metrics below (and metrics.json, partial = 1) cover only those")
+        hint = resume_hint(cfg, ctx, out, name, DEFAULTS if defaults is None else defaults)
+        message += f"; {hint}"
+        if not talk.quiet:
+            print(f"\n   {partial}\n   {hint}", flush=True)
+    notes["stage_seconds"] = {k: round(v, 2) for k, v in talk.durations.items()}
+    notes["summary"] = summary_lines(metrics, notes.get("_models", {}), cfg, partial)
     notes.pop("_models", None)
     if not talk.quiet:
         print("\n" + "\n".join(notes["summary"]), flush=True)
@@ -437,6 +526,7 @@ def _stages(cfg, ctx, out, recipe, talk, metrics, traj, figs, notes):
         generate_dataset(recipe, dsdir, progress=ctx.progress, force=ctx.force)
     ds = ensure_dataset(recipe, dsdir, force=ctx.force)  # --force: may replace another
     talk.say(f"splits {ds.manifest['splits']}")
+    talk.work = predicted_seconds(cfg, ds)
     # -- 2. training -----------------------------------------------------------------------
     k = cfg["k"] if cfg["model"] == "multilayer" else ds.manifest["n"]
     talk.header(2, "training", f"DNN x_hat' = A x_hat + W1 sigma(V1 x_hat) + u, hidden width "
@@ -455,7 +545,8 @@ def _stages(cfg, ctx, out, recipe, talk, metrics, traj, figs, notes):
     trained = train_from_config(tcfg, out=out, progress=progress, dataset=ds, force=True)
     model = trained["model"].to(device="cpu", dtype=torch.float64)  # trained in any precision
     s = trained["summary"]
-    talk.say(f"{count_parameters(model)} trainable parameters, {s['epochs']} epochs, "
+    talk.say(f"{count_parameters(model)} trainable parameters, {s['epochs']}/"
+             f"{cfg['max_epochs']} epochs, "
              f"{s['global_step']} steps, best val/loss {s['best_val_loss']:.4g}")
     metrics["train_global_step"] = float(s["global_step"])
     if s["best_val_loss"] is not None:
@@ -503,7 +594,7 @@ def _stages(cfg, ctx, out, recipe, talk, metrics, traj, figs, notes):
     metrics["adapt_weight_change"] = float((W1[-1] - W1[0]).norm())
     talk.say(f"RMS error, second half: frozen {metrics['adapt_rms_error_frozen']:.4g}, "
              f"adapted {metrics['adapt_rms_error_adapted']:.4g} "
-             f"(x{metrics['adapt_error_ratio']:.2f})")
+             f"(x{metrics['adapt_error_ratio']:.3g})")
     figs |= {
         "adaptation": compare_states(t, {"plant": x, "frozen DNN": xf, "adapted DNN": xa},
                                      title="pre-trained DNN: frozen vs on-line adaptation"),
@@ -564,10 +655,13 @@ def pipeline(cfg: dict, ctx: RunContext) -> ExperimentResult:
     return run_pipeline(cfg, ctx)
 
 
+GRADIENT_DEFAULTS = DEFAULTS | {"n_trajectories": 24, "max_epochs": 6, "mlp_epochs": 6,
+                                "adapt_t_end": 20.0}
+
+
 @experiment("gradient-identification",
             help="design card: off-line torchdiffeq training of a DNN, then on-line adaptation "
                  "(the pipeline with a smaller budget)",
-            defaults=DEFAULTS | {"n_trajectories": 24, "max_epochs": 6, "mlp_epochs": 6,
-                                 "adapt_t_end": 20.0}, key_help=PIPELINE_HELP)
+            defaults=GRADIENT_DEFAULTS, key_help=PIPELINE_HELP)
 def gradient_identification(cfg: dict, ctx: RunContext) -> ExperimentResult:
-    return run_pipeline(cfg, ctx)
+    return run_pipeline(cfg, ctx, "gradient-identification", GRADIENT_DEFAULTS)

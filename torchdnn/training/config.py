@@ -450,7 +450,12 @@ def train_from_config(cfg: Mapping[str, Any], *, out: str | Path | None = None,
     )
 
     from torchdnn.io import atomic_write_json
-    from torchdnn.training.module import FinalCheckpoint, IdentifierModule, InterruptFlag
+    from torchdnn.training.module import (
+        FinalCheckpoint,
+        IdentifierModule,
+        InterruptFlag,
+        epoch_progress_bar,
+    )
 
     cfg = merge_config(cfg)
     validate_config(cfg)
@@ -484,7 +489,7 @@ def train_from_config(cfg: Mapping[str, Any], *, out: str | Path | None = None,
                  FinalCheckpoint(str(mdir / "checkpoints" / "last.ckpt"))]
     if tc["patience"] and tc["patience"] > 0:
         callbacks.append(EarlyStopping(monitor="val/loss", patience=tc["patience"]))
-    callbacks += _user_callbacks(tc)
+    callbacks += _user_callbacks(tc) + ([epoch_progress_bar()] if progress else [])
     n_batches = len(dm.train_dataloader())
     loggers = _loggers(tc, out, name)
     try:

@@ -222,6 +222,25 @@ class InterruptFlag(L.Callback):
                 trainer.save_checkpoint(self.checkpoint)
 
 
+def epoch_label(epoch: int, max_epochs: int) -> str:
+    """``"epoch 3/45"``: the 0-based ``epoch`` counted from 1, with its total."""
+    return f"epoch {epoch + 1}/{max_epochs}" if max_epochs > 0 else f"epoch {epoch + 1}"
+
+
+def epoch_progress_bar() -> L.Callback:
+    """Lightning's tqdm bar, its description the epoch counter with its total
+    (:func:`epoch_label`, e.g. ``epoch 3/45``) instead of the bare 0-based ``Epoch 2``."""
+    from lightning.pytorch.callbacks import TQDMProgressBar
+
+    class EpochBar(TQDMProgressBar):
+        def on_train_epoch_start(self, trainer, *args) -> None:
+            super().on_train_epoch_start(trainer, *args)
+            self.train_progress_bar.set_description(
+                epoch_label(trainer.current_epoch, trainer.max_epochs))
+
+    return EpochBar()
+
+
 class FinalCheckpoint(L.Callback):
     """``checkpoint`` ("last.ckpt") written at every epoch end and at the end of ``fit``,
     at the true final step (``max_steps`` can stop mid-epoch); runs inside DDP workers too.
