@@ -42,6 +42,40 @@ def test_pipeline_tiny(tmp_path, capsys):
     assert rep["models"]["dnn"]["fit_x1"] == m["dnn_fit_x1"]
     assert json.loads((out / "config.json").read_text())["notes"]["tensorboard"]
     check_tracking(m, out)
+    check_figure_styles(result.figures)
+    # each stage closes with its own duration; the time-left estimate once one is known
+    assert said.count("   -- ") == 5 and "-- training took " in said
+    assert "s left)" in said.split("-- training took ")[1].split("\n")[0]
+    stage_s = json.loads((out / "config.json").read_text())["notes"]["stage_seconds"]
+    assert list(stage_s) == ["dataset", "training", "evaluation", "adaptation", "tracking"]
+    assert f"4/{TINY['max_epochs']} epochs" in said
+    # the adaptation ratio with 3 significant digits (the default run's 0.00176 read x0.00)
+    r = m["adapt_error_ratio"]
+    assert f"(x{r:.3g})" in said and "partial" not in m
+
+
+def check_figure_styles(figs):
+    """One name and one colour per curve across the pipeline's figures (legend handles of
+    the saved figures), no two curves of one figure in the same colour."""
+    from matplotlib.colors import to_hex
+
+    seen = {}
+    for key in ("adaptation", "adaptation_error", "tracking", "tracking_inputs",
+                "tracking_error"):
+        legend = figs[key].axes[0].get_legend()
+        assert legend is not None, key
+        names = {}
+        for handle, text in zip(legend.legend_handles, legend.get_texts(), strict=True):
+            name = text.get_text().partition("[")[0]
+            names.setdefault(name, set()).add(to_hex(handle.get_color()))
+        for name, colours in names.items():
+            assert len(colours) == 1, (key, name, colours)  # columns differ by line style
+            assert seen.setdefault(name, colours) == colours, (key, name, seen[name], colours)
+        flat = [c for cs in names.values() for c in cs]
+        assert len(flat) == len(set(flat)), (key, names)
+    assert {"PID", "neuro, untrained frozen", "neuro, trained + adapt", "adapted DNN",
+            "frozen DNN", "reference"} <= set(seen)
+    assert seen["PID"] == {to_hex("tab:red")} != seen["neuro, untrained frozen"]
 
 
 def check_tracking(m, out):
@@ -147,4 +181,52 @@ def test_ctrl_c_in_the_pipeline_exits_130_with_status_interrupted(tmp_path, monk
     assert rc == 130
     cfg = json.loads((tmp_path / "run" / "config.json").read_text())
     assert cfg["status"] == "interrupted" and "training stage" in cfg["message"]
-    assert (tmp_path / "run" / "metrics.json").exists()
+    # the partial metrics say so, in metrics.json and on screen before any number
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert metrics == {"partial": 1.0, "stages_completed": 1.0}
+    said = capsys.readouterr().out
+    assert said.index("PARTIAL results") < said.index("Summary (PARTIAL)")
+    assert "1 of 5 stages completed" in said
+
+
+class CtrlCAtStep:
+    """A Lightning callback that raises KeyboardInterrupt once, after ``step`` steps."""
+
+    def __init__(self, step):
+        import lightning as L
+
+        outer = self
+
+        class Callback(L.Callback):
+            def on_train_batch_end(self, trainer, *args):
+                if trainer.global_step == step and not outer.fired:
+                    outer.fired = True
+                    raise KeyboardInterrupt
+
+        self.fired, self.callback = False, Callback()
+
+
+def test_ctrl_c_hint_resumes_the_pipeline(tmp_path, monkeypatch, capsys):
+    """The printed resume command works: it continues the DNN's training from the Ctrl-C
+    checkpoint to the same total of steps and finishes the run."""
+    import shlex
+
+    import torchdnn.training.config as tc
+    from torchdnn.cli import main
+
+    over = ["n_trajectories=8", "horizon=2.0", "max_epochs=3", "batch_size=4",
+            "baselines=[linear]", "tracking=false", "adapt_t_end=1.0", "k=8"]
+    args = [x for kv in over for x in ("--set", kv)]
+    ctrl_c = CtrlCAtStep(2)
+    monkeypatch.setattr(tc, "_user_callbacks", lambda _tc: [ctrl_c.callback])
+    assert main(["run", "pipeline", "--out", str(tmp_path / "run"), "--quiet", *args]) == 130
+    said = capsys.readouterr()
+    hint = [ln for ln in said.out.splitlines() if "resume with: " in ln][0]
+    cmd = shlex.split(hint.split("resume with: ", 1)[1])
+    assert cmd[:3] == ["torchdnn", "run", "pipeline"] and "--force" in cmd
+    assert any(c.endswith("interrupted.ckpt") for c in cmd) and "max_epochs=3" in cmd
+    assert main(cmd[1:] + ["--quiet"]) == 0
+    cfg = json.loads((tmp_path / "run" / "config.json").read_text())
+    steps = json.loads((tmp_path / "run" / "metrics.json").read_text())["train_global_step"]
+    assert cfg["status"] == "ok" and cfg["config"]["resume"].endswith("interrupted.ckpt")
+    assert steps == 3 * 5  # 3 epochs x 5 batches (6 train trajectories x 3 windows / 4)

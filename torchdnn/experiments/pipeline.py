@@ -340,7 +340,7 @@ def tracking_stage(cfg: dict, ctx: RunContext, recipe, model_dir: Path):
         metrics["track_rms_error_trained"], 1e-300)
     t = res["trained"][0]
     labels = {k: v for k, v in TRACK_LABELS.items() if k != "untrained_frozen"}
-    figs = {
+    figs = {k: styled(f) for k, f in {
         "tracking": compare_states(t, {"reference": traj["x_ref_track"]}
                                    | {labels[k]: res[k][1] for k in labels},
                                    title="tracking the circle: states vs reference"),
@@ -350,7 +350,7 @@ def tracking_stage(cfg: dict, ctx: RunContext, recipe, model_dir: Path):
         "tracking_error": plot_signals(t, {TRACK_LABELS[k]: res[k][3].clamp_min(1e-12)
                                            for k in res},
                                        ylabel="|x - x*|", logy=True, title="tracking error"),
-    }
+    }.items()}
     for sgn in (-1, 1):
         figs["tracking_inputs"].axes[0].axhline(sgn * umax, color="k", ls=":", lw=0.8)
     return metrics, traj, figs, status, msg
@@ -359,6 +359,31 @@ def tracking_stage(cfg: dict, ctx: RunContext, recipe, model_dir: Path):
 TRACK_LABELS = {"trained": "neuro, trained + adapt", "untrained": "neuro, untrained + adapt",
                 "trained_frozen": "neuro, trained frozen",
                 "untrained_frozen": "neuro, untrained frozen", "pid": "PID"}
+
+#: one colour per curve name in every figure of the pipeline (the PID's and the
+#: reference's as in :data:`~torchdnn.experiments.plotting.CONTROLLERS`)
+STYLES = {"reference": "black", "plant": "black", "frozen DNN": "tab:gray",
+          "adapted DNN": "tab:blue", "neuro, trained + adapt": "tab:blue",
+          "neuro, untrained + adapt": "tab:orange", "neuro, trained frozen": "tab:green",
+          "neuro, untrained frozen": "tab:purple", "PID": "tab:red"}
+
+
+def styled(fig):
+    """``fig`` with every line named in :data:`STYLES` in its colour (the columns of a
+    multi-column signal, ``name[j]``, told apart by line style) and its legends redrawn."""
+    from torchdnn.experiments.plotting import legend_outside
+
+    for ax in fig.axes:
+        for line in ax.get_lines():
+            name, _, col = line.get_label().partition("[")
+            if name in STYLES:
+                line.set_color(STYLES[name])
+                if col:
+                    line.set_linestyle(("-", "--", ":", "-.")[int(col.rstrip("]")) % 4])
+        old = ax.get_legend()
+        if old is not None:
+            legend_outside(ax, fontsize=old.get_texts()[0].get_fontsize())
+    return fig
 
 
 def tracking_notes(cfg: dict) -> dict:
@@ -530,7 +555,7 @@ def _stages(cfg, ctx, out, recipe, talk, metrics, traj, figs, notes):
     # -- 2. training -----------------------------------------------------------------------
     k = cfg["k"] if cfg["model"] == "multilayer" else ds.manifest["n"]
     talk.header(2, "training", f"DNN x_hat' = A x_hat + W1 sigma(V1 x_hat) + u, hidden width "
-                f"k = {k}, free-run backprop through torchdiffeq rk4 on "
+                f"k = {k}, free-run backprop through fixed-step rk4 (torchdiffeq's 3/8 rule) on "
                 f"{cfg['window']}-sample windows, lr {cfg['lr']} ({cfg['scheduler']} schedule), "
                 f"{cfg['max_epochs']} epochs"
                 + (f" (early stop after {cfg['patience']} without progress)"
@@ -596,12 +621,12 @@ def _stages(cfg, ctx, out, recipe, talk, metrics, traj, figs, notes):
              f"adapted {metrics['adapt_rms_error_adapted']:.4g} "
              f"(x{metrics['adapt_error_ratio']:.3g})")
     figs |= {
-        "adaptation": compare_states(t, {"plant": x, "frozen DNN": xf, "adapted DNN": xa},
-                                     title="pre-trained DNN: frozen vs on-line adaptation"),
-        "adaptation_error": plot_signals(t, {"frozen": (xf - x).norm(dim=-1),
-                                             "adapted": (xa - x).norm(dim=-1)},
-                                         ylabel="|x_hat - x|", logy=True,
-                                         title="identification error"),
+        "adaptation": styled(compare_states(
+            t, {"plant": x, "frozen DNN": xf, "adapted DNN": xa},
+            title="pre-trained DNN: frozen vs on-line adaptation")),
+        "adaptation_error": styled(plot_signals(
+            t, {"frozen DNN": (xf - x).norm(dim=-1), "adapted DNN": (xa - x).norm(dim=-1)},
+            ylabel="|x_hat - x|", logy=True, title="identification error")),
         "weights": plot_signals(t, {"|W1(t) - W1(0)|": (W1 - W1[:1]).flatten(1).norm(dim=-1)},
                                 ylabel="Frobenius norm",
                                 title=f"on-line change of the trained W1 ({W1.shape[-2]} x "
