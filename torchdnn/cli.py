@@ -48,9 +48,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
     except OSError as exc:  # RunWriteError (says where the result went) or another fault
         return error(exc, 1)
     print(f"wrote {out}")
+    partial = "partial " if result.status == "interrupted" else ""
     if result.notes.get("summary"):  # the experiment printed its numbers in words already
-        print(f"  {len(result.metrics)} metrics in {out / 'metrics.json'}")
+        print(f"  {len(result.metrics)} {partial}metrics in {out / 'metrics.json'}")
     else:
+        if partial:  # said before the numbers, not after them
+            print(f"  PARTIAL: {result.message}; the metrics below cover only what ran")
         for k, v in result.metrics.items():
             print(f"  {k} = {v:.6g}")
     if result.status != "ok":

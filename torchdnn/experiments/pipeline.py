@@ -39,9 +39,9 @@ from torchdnn.experiments.plotting import compare_states, plot_signals
 
 DEFAULTS = {
     "recipe": "datasets/van_der_pol.yaml", "n_trajectories": 48, "horizon": 10.0,
-    "model": "multilayer", "k": 320, "V_scale": 1.0, "lr": 0.01, "max_epochs": 45,
-    "patience": 0, "scheduler": "cosine", "mlp_lr": 0.01, "mlp_epochs": 45, "mlp_patience": 10,
-    "mlp_scheduler": "none", "mlp_hidden": 32,
+    "model": "multilayer", "k": 320, "V_scale": 1.0, "lr": 0.01, "max_epochs": 25,
+    "patience": 0, "scheduler": "cosine", "mlp_lr": 0.02, "mlp_epochs": 45, "mlp_patience": 10,
+    "mlp_scheduler": "none", "mlp_hidden": 32, "mlp_batch_size": 64,
     "mlp_depth": 2, "window": 20, "stride": 10, "batch_size": 32, "A": -2.0, "sigma_b": 1.0,
     "mode": "free-run", "adjoint": False, "precision": "64", "accelerator": "auto",
     "baselines": ["linear", "mlp"], "adapt_t_end": 40.0, "adapt_dt": 0.01, "K1": 20.0,
@@ -70,6 +70,7 @@ PIPELINE_HELP = {
     "mlp_scheduler": "learning-rate schedule of the MLP baseline: cosine or none (-)",
     "mlp_hidden": "hidden width of the MLP baseline (-)",
     "mlp_depth": "hidden layers of the MLP baseline (-)",
+    "mlp_batch_size": "windows per training batch of the MLP baseline (-)",
     "window": "training window length (samples)",
     "stride": "stride between training windows (samples)",
     "batch_size": "windows per training batch (-)",
@@ -161,7 +162,8 @@ def predicted_seconds(cfg: dict, ds) -> dict[str, float]:
     N, T = ds["train"]["y"].shape[:2]
     batches = math.ceil(N * len(range(0, T - cfg["window"], cfg["stride"])) / cfg["batch_size"])
     c = STAGE_COST
-    mlp = cfg["mlp_epochs"] * batches * c["train_step"] if "mlp" in cfg["baselines"] else 0.0
+    mlp = (cfg["mlp_epochs"] * batches * cfg["batch_size"] / cfg["mlp_batch_size"]
+           * c["train_step"] if "mlp" in cfg["baselines"] else 0.0)
     return {"training": cfg["max_epochs"] * batches * c["train_step"],
             "evaluation": mlp + 0.5,
             "adaptation": cfg["adapt_t_end"] / cfg["adapt_dt"] * c["adapt_step"],
@@ -197,7 +199,7 @@ def _train_config(cfg: dict, out: Path, recipe: dict) -> dict:
         "eval": {"baselines": list(cfg["baselines"]),
                  "mlp": {"lr": cfg["mlp_lr"], "max_epochs": cfg["mlp_epochs"],
                          "patience": cfg["mlp_patience"], "scheduler": cfg["mlp_scheduler"],
-                         "hidden": cfg["mlp_hidden"],
+                         "hidden": cfg["mlp_hidden"], "batch_size": cfg["mlp_batch_size"],
                          "depth": cfg["mlp_depth"]}},
         "name": "dnn", "out": str(out),
     }

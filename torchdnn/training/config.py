@@ -48,7 +48,8 @@ from torchdnn.data.windows import Normalization, WindowDataModule
 #: and ~45 epochs reach 80-88 % fit; the DNN's lr 0.05 gave 74.5 %)
 MLP_DEFAULTS: dict[str, Any] = {"lr": 1e-2, "max_epochs": 45, "max_steps": -1, "patience": 10,
                                 "weight_decay": 0.0, "scheduler": "none",
-                                "gradient_clip_val": 1.0, "hidden": 32, "depth": 2}
+                                "gradient_clip_val": 1.0, "hidden": 32, "depth": 2,
+                                "batch_size": None}
 
 DEFAULTS: dict[str, Any] = {
     "dataset": {"recipe": None, "dir": None},
@@ -174,6 +175,8 @@ def validate_config(cfg: Mapping[str, Any]) -> None:
     mlp = cfg["eval"]["mlp"]
     validate_optimiser(mlp, "eval.mlp.")
     _int("eval.mlp.hidden", mlp["hidden"], 1)
+    if mlp["batch_size"] is not None:
+        _int("eval.mlp.batch_size", mlp["batch_size"], 1)
     _int("eval.mlp.depth", mlp["depth"], 1)
     ob = cfg["observe"]
     _int("observe.samples", ob["samples"], 1)
@@ -653,8 +656,9 @@ def describe_weights(meta: Mapping[str, Any]) -> str:
 
 
 def mlp_config(cfg: Mapping[str, Any]) -> dict[str, Any]:
-    """The MLP baseline's training config: its own optimiser settings (``eval.mlp``);
-    solver, seed, precision, hardware and windows as the main model's."""
+    """The MLP baseline's training config: its own optimiser settings and batch size
+    (``eval.mlp``; ``batch_size: null`` = the main model's); solver, seed, precision,
+    hardware and windows as the main model's."""
     mcfg = merge_config(cfg)
     own = mcfg["eval"]["mlp"]
     mcfg["name"] = "mlp"
@@ -666,6 +670,8 @@ def mlp_config(cfg: Mapping[str, Any]) -> dict[str, Any]:
     for k in ("lr", "max_epochs", "max_steps", "patience", "weight_decay", "scheduler",
               "gradient_clip_val"):
         mcfg["train"][k] = own[k]
+    if own["batch_size"] is not None:
+        mcfg["windows"]["batch_size"] = own["batch_size"]
     return mcfg
 
 
