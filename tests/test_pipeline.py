@@ -132,9 +132,9 @@ def test_gradient_identification_without_tracking(tmp_path):
 
 @pytest.mark.slow
 def test_pipeline_defaults_adaptation(tmp_path):
-    """Default budget, seed 0 (measured: fit DNN 93.8 %, MLP 86.8 %, linear 61.2 %;
-    tracking RMS after 5 s: trained + adapt 2.7e-4, untrained + adapt 1.2e-3 (4.5x),
-    PID 7.8e-3; 113 s at load average 3-5, ~12 min at load 10-14): the DNN with k = 320
+    """Default budget, seed 0 (measured: fit DNN 93.2 %, MLP 87.5 %, linear 61.2 %;
+    tracking RMS after 5 s: trained + adapt 2.7e-4, untrained + adapt 1.2e-3 (4.4x),
+    PID 7.8e-3; 130 s wall, 55 s CPU at load average 6-7): the DNN with k = 320
     (1280 parameters) fits the test split at least as well as the 1282-parameter MLP with its
     own settings; pre-train, then adapt pays >= 2x in tracking and beats the PID.
 
