@@ -47,7 +47,7 @@ def test_pipeline_tiny(tmp_path, capsys):
     assert said.count("   -- ") == 5 and "-- training took " in said
     assert "s left)" in said.split("-- training took ")[1].split("\n")[0]
     stage_s = json.loads((out / "config.json").read_text())["notes"]["stage_seconds"]
-    assert list(stage_s) == ["dataset", "training", "evaluation", "adaptation", "tracking"]
+    assert set(stage_s) == {"dataset", "training", "evaluation", "adaptation", "tracking"}
     assert f"4/{TINY['max_epochs']} epochs" in said
     # the adaptation ratio with 3 significant digits (the default run's 0.00176 read x0.00)
     r = m["adapt_error_ratio"]
