@@ -206,27 +206,39 @@ class CtrlCAtStep:
         self.fired, self.callback = False, Callback()
 
 
-def test_ctrl_c_hint_resumes_the_pipeline(tmp_path, monkeypatch, capsys):
+@pytest.mark.parametrize("stage, ckpt", [("training", "interrupted.ckpt"),
+                                         ("adaptation", "last.ckpt")])
+def test_ctrl_c_hint_resumes_the_pipeline(tmp_path, monkeypatch, capsys, stage, ckpt):
     """The printed resume command works: it continues the DNN's training from the Ctrl-C
-    checkpoint to the same total of steps and finishes the run."""
+    checkpoint (after the training stage: from the last one, no step more) to the same
+    total of steps and finishes the run."""
     import shlex
 
+    import torchdnn.experiments.pipeline as pl
     import torchdnn.training.config as tc
     from torchdnn.cli import main
 
     over = ["n_trajectories=8", "horizon=2.0", "max_epochs=3", "batch_size=4",
             "baselines=[linear]", "tracking=false", "adapt_t_end=1.0", "k=8"]
     args = [x for kv in over for x in ("--set", kv)]
-    ctrl_c = CtrlCAtStep(2)
-    monkeypatch.setattr(tc, "_user_callbacks", lambda _tc: [ctrl_c.callback])
+    if stage == "training":
+        ctrl_c = CtrlCAtStep(2)
+        monkeypatch.setattr(tc, "_user_callbacks", lambda _tc: [ctrl_c.callback])
+    else:
+        def ctrl_c(*a, **k):
+            raise KeyboardInterrupt
+
+        monkeypatch.setattr(pl, "adaptation_loop", ctrl_c)
     assert main(["run", "pipeline", "--out", str(tmp_path / "run"), "--quiet", *args]) == 130
     said = capsys.readouterr()
+    assert f"interrupted during the {stage} stage" in said.out
     hint = [ln for ln in said.out.splitlines() if "resume with: " in ln][0]
     cmd = shlex.split(hint.split("resume with: ", 1)[1])
     assert cmd[:3] == ["torchdnn", "run", "pipeline"] and "--force" in cmd
-    assert any(c.endswith("interrupted.ckpt") for c in cmd) and "max_epochs=3" in cmd
+    assert any(c.endswith(ckpt) for c in cmd) and "max_epochs=3" in cmd
+    monkeypatch.undo()
     assert main(cmd[1:] + ["--quiet"]) == 0
     cfg = json.loads((tmp_path / "run" / "config.json").read_text())
     steps = json.loads((tmp_path / "run" / "metrics.json").read_text())["train_global_step"]
-    assert cfg["status"] == "ok" and cfg["config"]["resume"].endswith("interrupted.ckpt")
+    assert cfg["status"] == "ok" and cfg["config"]["resume"].endswith(ckpt)
     assert steps == 3 * 5  # 3 epochs x 5 batches (6 train trajectories x 3 windows / 4)

@@ -112,13 +112,13 @@ class Talker:
 
     def __init__(self, total: int, quiet: bool = False):
         self.total, self.quiet, self.t0 = total, quiet, time.perf_counter()
-        self.stage, self.index, self.started = "", 0, self.t0
+        self.stage, self.started = "", self.t0
         self.durations: dict[str, float] = {}
         self.work: dict[str, float] = {}  # predicted seconds per stage (set by the job)
 
     def header(self, i: int, name: str, what: str) -> None:
         self.end()
-        self.stage, self.index, self.started = name, i, time.perf_counter()
+        self.stage, self.started = name, time.perf_counter()
         if not self.quiet:
             print(f"\n== [{i}/{self.total}] {name}: {what}", flush=True)
 
@@ -153,7 +153,7 @@ class Talker:
 #: quiet-machine seconds (one intra-op thread, 2-core machine) per unit of work of each
 #: stage, for the time-left estimate of :class:`Talker`: a training step (batch of
 #: windows, forward + backward), an adaptation step, a tracking step of one loop
-STAGE_COST = {"train_step": 0.04, "adapt_step": 6e-4, "track_step": 4e-4}
+STAGE_COST = {"train_step": 0.04, "adapt_step": 8e-4, "track_step": 8e-4}
 
 
 def predicted_seconds(cfg: dict, ds) -> dict[str, float]:
@@ -485,6 +485,8 @@ def resume_hint(cfg: dict, ctx: RunContext, out: Path, name: str, defaults: dict
         cmd += ["--dtype", str(ctx.dtype).removeprefix("torch.")]
     if ctx.device.type != "cpu":
         cmd += ["--device", str(ctx.device)]
+    if ctx.seed != cfg["seed"]:
+        cmd += ["--seed", str(ctx.seed)]
     for item in sets:
         cmd += ["--set", item]
     what = "resume with" if ckpt is not None else "nothing to resume; run again with"
