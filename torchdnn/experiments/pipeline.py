@@ -685,7 +685,7 @@ def pipeline(cfg: dict, ctx: RunContext) -> ExperimentResult:
 
 
 GRADIENT_DEFAULTS = DEFAULTS | {"n_trajectories": 24, "max_epochs": 6, "mlp_epochs": 6,
-                                "adapt_t_end": 20.0}
+                                "adapt_t_end": 20.0, "track_t_end": 10.0}
 
 
 @experiment("gradient-identification",
