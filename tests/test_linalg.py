@@ -60,6 +60,24 @@ def test_lyapunov_matches_scipy_and_residual() -> None:
         assert torch.linalg.eigvalsh(P).min() > 0
 
 
+def test_lyapunov_symmetric_for_roundoff_asymmetric_q() -> None:
+    """A Q that is symmetric only up to round-off still gives a bit-symmetric P; a
+    genuinely non-symmetric Q keeps its non-symmetric solution."""
+    A, _, Q = _well_posed(4, seed=3)
+    Q = 0.5 * (Q + Q.T)
+    Q_round = Q.clone()
+    Q_round[0, 1] += 4 * torch.finfo(D).eps * Q.abs().max()  # |Q - Q^T| ~ 1e-15 relative
+    assert not torch.equal(Q_round, Q_round.T)
+    P = solve_lyapunov(A, Q_round)
+    assert torch.equal(P, P.T)
+    torch.testing.assert_close(P, solve_lyapunov(A, Q), atol=1e-13, rtol=0)
+    Q_skew = Q.clone()
+    Q_skew[0, 1] += 0.1
+    P_skew = solve_lyapunov(A, Q_skew)
+    assert (P_skew - P_skew.T).abs().max() > 1e-3
+    assert (A.T @ P_skew + P_skew @ A + Q_skew).abs().max() < 1e-12
+
+
 def test_lyapunov_batched_equals_per_element_and_broadcasts() -> None:
     As = torch.stack([_well_posed(3, s)[0] for s in range(5)])
     Q = torch.eye(3, dtype=D)

@@ -49,8 +49,11 @@ def solve_lyapunov(A: Tensor, Q: Tensor, *, check: bool = True) -> Tensor:
             eigenvalues with ``lambda_i + lambda_j = 0``.
 
     Returns:
-        ``P`` of the broadcast batch shape, symmetrised when ``Q`` is symmetric (the result is
-        ``(P + P^T) / 2``; for non-symmetric ``Q`` the unsymmetrised solution is returned).
+        ``P`` of the broadcast batch shape. When ``Q`` is symmetric up to round-off
+        (``max |Q - Q^T| <= 100 n eps max |Q|``, e.g. ``Q = M @ M.T``, which is not
+        bit-symmetric in floating point) the equation is solved for ``(Q + Q^T) / 2`` and the
+        returned ``P`` is exactly symmetric (``(P + P^T) / 2``, bit-equal to its transpose);
+        for a genuinely non-symmetric ``Q`` the unsymmetrised solution is returned.
 
     Solved by vectorisation, ``(A^T (x) I + I (x) A^T) vec P = -vec Q``, with
     ``torch.linalg.solve`` (cost ``O(n^6)``: meant for small ``n``, say ``n <= 20``).
@@ -90,9 +93,21 @@ def solve_lyapunov(A: Tensor, Q: Tensor, *, check: bool = True) -> Tensor:
                     f"(min |lambda_i + lambda_j| = {sums.min().item():.3e}); the Lyapunov "
                     f"equation is singular{where}"
                 )
+    symmetric = _symmetric_up_to_roundoff(Q)
+    if symmetric:
+        Q = 0.5 * (Q + Q.transpose(-1, -2))
     op = _kron_operator(A)
     p = torch.linalg.solve(op, -Q.reshape(*batch, n * n, 1))
     P = p.reshape(*batch, n, n)
-    if torch.equal(Q, Q.transpose(-1, -2)):
+    if symmetric:
         P = 0.5 * (P + P.transpose(-1, -2))
     return P
+
+
+def _symmetric_up_to_roundoff(Q: Tensor) -> bool:
+    """Whether every matrix of the batch ``Q`` is symmetric to ``100 n eps`` relative."""
+    Qd = Q.detach()
+    asym = (Qd - Qd.transpose(-1, -2)).abs().amax(dim=(-1, -2))
+    scale = Qd.abs().amax(dim=(-1, -2))
+    tol = 100 * Q.shape[-1] * torch.finfo(Qd.dtype).eps
+    return bool((asym <= tol * scale).all())
