@@ -56,6 +56,22 @@ def test_version(capsys):
     assert capsys.readouterr().out.strip() == f"torchdnn {__version__}"
 
 
+@pytest.mark.parametrize("flag", ["--version", "--help"])
+def test_version_and_help_do_not_import_torch(flag):
+    """``--version`` / ``--help`` answer without importing torch (it takes seconds on a
+    busy machine): checked on the modules loaded, not on a wall time."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from torchdnn.cli import main\n"
+            f"try:\n    main([{flag!r}])\nexcept SystemExit:\n    pass\n"
+            "print('TORCH' if 'torch' in sys.modules else 'NO-TORCH', file=sys.stderr)")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert res.stderr.strip().splitlines()[-1] == "NO-TORCH"
+
+
 def test_did_you_mean_for_a_mistyped_experiment(capsys):
     assert main(["run", "lorenz-identifcation"]) == 2
     err = capsys.readouterr().err

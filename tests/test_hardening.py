@@ -152,7 +152,7 @@ def toy():
     be interrupted, and draws one figure."""
 
     @experiment("_toy-hardening", help="toy", defaults={"t_end": 1.0, "mode": "ok"},
-                key_help={"mode": "ok, diverge or interrupt (-)"})
+                key_help={"mode": "ok, diverge, interrupt or partial (-)"})
     def _toy(cfg, ctx):
         import matplotlib.pyplot as plt
 
@@ -162,10 +162,11 @@ def toy():
         t = np.linspace(0, cfg["t_end"], 11)
         fig, ax = plt.subplots()
         ax.plot(t, t)
-        status = "diverged" if cfg["mode"] == "diverge" else "ok"
+        status = {"diverge": "diverged", "partial": "interrupted"}.get(cfg["mode"], "ok")
+        message = {"diverged": "diverged at t = 1 s (documented)",
+                   "interrupted": "interrupted at t = 0.5 s"}.get(status, "")
         return ExperimentResult({"t": t, "x": t[:, None]}, {"x_end": float(t[-1])},
-                                {"line": fig}, {}, status,
-                                "diverged at t = 1 s (documented)" if status != "ok" else "")
+                                {"line": fig}, {}, status, message)
 
     CALLS.clear()
     yield "_toy-hardening"
@@ -249,6 +250,20 @@ def test_ctrl_c_in_experiment_exits_130_without_empty_folder(toy, tmp_path, caps
     assert _run(toy, out, "--set", "mode=interrupt") == 130
     assert "interrupted" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_interrupted_run_marks_its_metrics_partial(toy, tmp_path, capsys):
+    """An experiment stopped by Ctrl-C after computing some metrics: exit 130, the status
+    is said before any number, and metrics.json nests them as partial (no flat floats that
+    would read as a result)."""
+    out = tmp_path / "run"
+    assert _run(toy, out, "--set", "mode=partial") == 130
+    cap = capsys.readouterr()
+    assert "status: interrupted" in cap.err
+    assert "PARTIAL metrics" in cap.out and cap.out.index("PARTIAL") < cap.out.index("x_end")
+    saved = json.loads((out / "metrics.json").read_text())
+    assert saved == {"status": "interrupted", "partial": True,
+                     "message": "interrupted at t = 0.5 s", "partial_metrics": {"x_end": 1.0}}
 
 
 def test_default_out_dir_is_fresh(tmp_path, monkeypatch):

@@ -1,7 +1,28 @@
-"""torchdnn: differential neural networks for identification, observation and control."""
+"""torchdnn: differential neural networks for identification, observation and control.
 
-from torchdnn.sim import ClosedLoop, Component, SimulationDiverged, Trajectory, simulate
+The top-level names are imported on first use (PEP 562), so that ``import torchdnn`` and
+``torchdnn --version`` / ``--help`` do not pay for importing torch.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
 
 __version__ = "0.1.0"
-__all__ = ["ClosedLoop", "Component", "SimulationDiverged", "Trajectory", "simulate",
-           "__version__"]
+
+_LAZY = {name: "torchdnn.sim" for name in
+         ("ClosedLoop", "Component", "SimulationDiverged", "Trajectory", "simulate")}
+__all__ = [*_LAZY, "__version__"]
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'torchdnn' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -48,15 +48,20 @@ def _cmd_run(args: argparse.Namespace) -> int:
     except OSError as exc:  # RunWriteError (says where the result went) or another fault
         return error(exc, 1)
     print(f"wrote {out}")
+    if result.status != "ok":  # said before the numbers, so that none reads as a result
+        print(f"status: {result.status}: {result.message}", file=sys.stderr)
+    partial = result.status == "interrupted"
+    what = "PARTIAL metrics (interrupted run)" if partial else "metrics"
     if result.notes.get("summary"):  # the experiment printed its numbers in words already
-        print(f"  {len(result.metrics)} metrics in {out / 'metrics.json'}")
+        print(f"  {len(result.metrics)} {what} in {out / 'metrics.json'}")
     else:
+        if partial:
+            print(f"  {what}, computed before the interrupt:")
         for k, v in result.metrics.items():
             print(f"  {k} = {v:.6g}")
+    if partial:
+        return 130
     if result.status != "ok":
-        print(f"status: {result.status}: {result.message}", file=sys.stderr)
-        if result.status == "interrupted":
-            return 130
         return 1 if result.status != "diverged" or args.fail_on_divergence else 0
     return 0
 
@@ -127,7 +132,7 @@ def _extra_commands():
     import importlib
 
     out = []
-    for mod in ("torchdnn.data.cli", "torchdnn.training.cli", "torchdnn.experiments.sweep"):
+    for mod in ("torchdnn.data.cli", "torchdnn.training.cli", "torchdnn.experiments.sweep_cli"):
         try:
             out.append(importlib.import_module(mod).register)
         except ModuleNotFoundError as exc:

@@ -8,7 +8,9 @@ output directory:
 * ``trajectory.npz``: ``t`` (T,), ``x`` (T, n), ``u`` (T, m), and where they exist ``y``,
   ``x_hat``, ``x_ref``, weight histories ``W1``...; a batch run keeps a batch axis after
   time (T, B, ...);
-* ``metrics.json``: flat JSON of named floats;
+* ``metrics.json``: flat JSON of named floats; for an interrupted run (Ctrl-C) the
+  metrics computed so far are nested as ``{"status": "interrupted", "partial": true,
+  "message": ..., "partial_metrics": {...}}``, so that nothing reads them as a result;
 * ``config.json``: every parameter used, the seed, dtype/device, library version and the
   reconstruction choices (``notes``);
 * PNG plots (``ExperimentResult.figures``) and TensorBoard event files (``tb/``) with the
@@ -290,7 +292,9 @@ def _check_destination(out: Path, force: bool) -> None:
 def _write_contract(out_dir: Path, result: ExperimentResult, metrics: Mapping[str, float],
                     config: Mapping[str, Any], tensorboard: bool = True) -> None:
     atomic_save_npz(out_dir / "trajectory.npz", result.trajectory)
-    atomic_write_json(out_dir / "metrics.json", metrics)
+    atomic_write_json(out_dir / "metrics.json", metrics if result.status != "interrupted" else
+                      {"status": "interrupted", "partial": True, "message": result.message,
+                       "partial_metrics": dict(metrics)})
     atomic_write_json(out_dir / "config.json", config)
     for fname, fig in result.figures.items():
         atomic_save_figure(out_dir / f"{fname}.png", fig)
