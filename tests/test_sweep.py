@@ -107,6 +107,19 @@ def test_unbatchable_key_runs_sequentially_and_batched_flag_refuses(tmp_path):
                   out=tmp_path / "c")
 
 
+def test_sweep_figure_axes_carry_units(tmp_path):
+    """sweep.png: each metric axis names its unit, the swept-key axis its description."""
+    from torchdnn.experiments.sweep import sweep_figure
+
+    res = run_sweep("lorenz-identification", ["A=-8,-6"], overrides=LORENZ,
+                    out=tmp_path / "a")
+    fig = sweep_figure(res, ["rms_error_after_transient", "weight_max"])
+    labels = [ax.get_ylabel() for ax in fig.axes]
+    assert labels == ["rms_error_after_transient\n[state units]", "weight_max\n[-]"]
+    assert fig.axes[-1].get_xlabel().startswith("A: ") and "(1/s)" in \
+        fig.axes[-1].get_xlabel()
+
+
 def test_cli_sweep(tmp_path, capsys):
     code = main(["sweep", "ricalde-tracking", "--grid", "phi=0.1,2.0", "--quiet",
                  "--out", str(tmp_path / "cli"), "--metrics", "max_abs_u,J",

@@ -85,6 +85,19 @@ class Experiment:
     help: str
     defaults: dict[str, Any]
     key_help: dict[str, str] = field(default_factory=dict)
+    metric_units: dict[str, str] = field(default_factory=dict)
+
+    def unit(self, metric: str) -> str | None:
+        """Unit of metric ``metric``: the first ``metric_units`` pattern (``fnmatch``, e.g.
+        ``"rms_*"``) that matches it, else the shared :data:`COMMON_METRIC_UNITS`, else
+        None (unknown)."""
+        from fnmatch import fnmatchcase
+
+        for table in (self.metric_units, COMMON_METRIC_UNITS):
+            for pattern, unit in table.items():
+                if fnmatchcase(metric, pattern):
+                    return unit
+        return None
 
     def describe(self, key: str) -> str:
         """One line on config key ``key`` with its unit: the experiment's own ``key_help``,
@@ -110,18 +123,29 @@ COMMON_KEY_HELP: dict[str, str] = {
 }
 
 
+#: units of metric names that mean the same everywhere (``fnmatch`` patterns)
+COMMON_METRIC_UNITS: dict[str, str] = {
+    "*wall_s": "s", "run_s": "s", "*_time": "s", "*_time_s": "s", "*_fraction": "-",
+    "fraction_*": "-",
+}
+
+
 def experiment(name: str, *, help: str, defaults: Mapping[str, Any],
-               key_help: Mapping[str, str] | None = None):
+               key_help: Mapping[str, str] | None = None,
+               metric_units: Mapping[str, str] | None = None):
     """Register ``fn(cfg, ctx) -> ExperimentResult`` as experiment ``name``.
 
     ``key_help`` (optional): ``{key: "one line (unit)"}`` shown by ``--show-config``;
     keys without one fall back to :data:`COMMON_KEY_HELP` (``tests/test_cli_polish.py``
-    checks that every key has a description and no entry names a missing key)."""
+    checks that every key has a description and no entry names a missing key).
+    ``metric_units`` (optional): ``{pattern: unit}`` of the metrics (``fnmatch``
+    patterns, first match wins), shown on sweep plots."""
 
     def deco(fn):
         if name in EXPERIMENTS:
             raise ValueError(f"experiment {name!r} registered twice")
-        EXPERIMENTS[name] = Experiment(name, fn, help, dict(defaults), dict(key_help or {}))
+        EXPERIMENTS[name] = Experiment(name, fn, help, dict(defaults), dict(key_help or {}),
+                                       dict(metric_units or {}))
         return fn
 
     return deco

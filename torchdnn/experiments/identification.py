@@ -28,6 +28,9 @@ LAWS = ("riccati", "dead_zone", "sliding_mode")
 
 
 # --show-config: one line per key, with its unit (see ``experiment(key_help=...)``)
+#: units of :func:`identification_metrics` and the Lyapunov monitor's metrics
+IDENT_UNITS = {"*error*": "state units", "weight_*": "-", "V_*": "-"}
+
 IDENT_HELP = {
     "law": "learning law: sliding_mode, riccati or dead_zone (-)",
     "A": "Hurwitz matrix A of the identifier (scalar a -> a I) (1/s)",
@@ -164,20 +167,23 @@ def _run(plant: Plant, name: str, cfg: dict, ctx: RunContext, figs: dict[str, st
 
 @experiment("lorenz-identification",
             help="book Exp. 1.1: on-line DNN identification of the free Lorenz chaos",
-            defaults=_defaults([1.0, -5.0, 0.0]), key_help=IDENT_HELP)
+            defaults=_defaults([1.0, -5.0, 0.0]), key_help=IDENT_HELP,
+            metric_units=IDENT_UNITS)
 def lorenz_identification(cfg: dict, ctx: RunContext) -> ExperimentResult:
     return _run(Lorenz(), "Lorenz", cfg, ctx, {"states": "figs. 7.2-7.4", "weights": "fig. 7.5"})
 
 
 @experiment("duffing-identification",
             help="book Exp. 2.1: on-line DNN identification of the forced Duffing chaos",
-            defaults=_defaults([1.0, -5.0]), key_help=IDENT_HELP)
+            defaults=_defaults([1.0, -5.0]), key_help=IDENT_HELP,
+            metric_units=IDENT_UNITS)
 def duffing_identification(cfg: dict, ctx: RunContext) -> ExperimentResult:
     return _run(Duffing(), "Duffing", cfg, ctx, {"states": "figs. 7.15", "weights": "fig. 7.16"})
 
 
 @experiment("chua-identification",
             help="book Exp. 3.1: on-line DNN identification of Chua's double scroll",
-            defaults=_defaults([1.0, -5.0, 0.0]), key_help=IDENT_HELP)
+            defaults=_defaults([1.0, -5.0, 0.0]), key_help=IDENT_HELP,
+            metric_units=IDENT_UNITS)
 def chua_identification(cfg: dict, ctx: RunContext) -> ExperimentResult:
     return _run(Chua(), "Chua", cfg, ctx, {"states": "fig. 7.20", "weights": "fig. 7.21"})

@@ -130,6 +130,12 @@ def tracking_metrics(loop: ClosedLoop, tr, *, t_on: float, window: float, w_b,
     }
 
 
+#: units of the metrics of :func:`tracking_metrics` (fnmatch patterns, first match wins)
+RICALDE_UNITS = {"settling_time": "s", "projection_active_time_first_s": "s",
+                 "*tracking_error*": "state units", "*identification_error*": "state units",
+                 "*_u*": "input units", "u_norm*": "input units", "max_w_per*": "state units/s",
+                 "J*": "state units^2", "V_*": "state units^2", "max_weight_row_norm": "-"}
+
 DEFAULTS = {"t_end": 20.0, "dt": 1e-3, "method": "euler", "record_every": 10, "t_on": 5.0,
             "umax": 5.0, "gamma": 25.0, "w_max": 5.0, "sigma": 5.0, "law_mode": "switching",
             "lam": 5.0, "chi": 2.1, "phi": 0.1, "w_b": 0.5, "eps": 0.0, "window": 10.0,
@@ -157,7 +163,7 @@ RICALDE_HELP = {
 
 @experiment("ricalde-tracking",
             help="Ricalde & Sanchez 2003: RHONN + bounded inverse-optimal tracking (figs. 1-4)",
-            defaults=DEFAULTS, key_help=RICALDE_HELP)
+            defaults=DEFAULTS, key_help=RICALDE_HELP, metric_units=RICALDE_UNITS)
 def ricalde_tracking(cfg: dict, ctx: RunContext) -> ExperimentResult:
     loop = ricalde_loop(gamma=cfg["gamma"], w_max=cfg["w_max"], sigma=cfg["sigma"],
                         law_mode=cfg["law_mode"], lam=cfg["lam"], chi=cfg["chi"],

@@ -218,17 +218,19 @@ def sweep_figure(res: SweepResult, metrics: Sequence[str] | None = None, limit: 
     numeric = len(keys) == 1 and all(isinstance(v, (int, float)) and not isinstance(v, bool)
                                      for v in res.grid[keys[0]])
     xs = [r[keys[0]] for r in res.rows] if numeric else [r["variant"] for r in res.rows]
+    exp = get_experiment(res.name)
     for ax, m in zip(axes[:, 0], shown, strict=False):
         ys = [float(r.get(m, math.nan)) for r in res.rows]
         ax.plot(xs, ys, "o-", lw=1.0)
-        ax.set_ylabel(m, fontsize=8)
+        unit = exp.unit(m)
+        ax.set_ylabel(f"{m}\n[{unit}]" if unit else f"{m}\n[unit: see metrics]", fontsize=8)
         ax.grid(alpha=0.3)
         positive = [y for y in ys if math.isfinite(y)]
         if positive and min(positive) > 0 and max(positive) / min(positive) > 100:
             ax.set_yscale("log")
     if numeric and min(xs) > 0 and max(xs) / min(xs) > 50:
         axes[-1, 0].set_xscale("log")
-    axes[-1, 0].set_xlabel(keys[0] if numeric else
+    axes[-1, 0].set_xlabel(f"{keys[0]}: {exp.describe(keys[0])}" if numeric else
                            "variant (" + ", ".join(keys) + ": see sweep.md)")
     fig.suptitle(f"{res.name}: sweep over {', '.join(keys)} ({res.mode}, "
                  f"{len(res.rows)} variants)")
