@@ -187,7 +187,9 @@ def test_tracking_experiment_defaults(tmp_path):
                               overrides={"t_end": 8.0, "window": 2.0}, progress=False)
     m = res.metrics
     assert res.status == "ok"
-    assert m["rms_tracking_error"] < 1.5e-2  # measured 4.5e-3 (20 s run, last 10 s: 5.4e-3)
+    # bound, not a value: the switching law amplifies round-off (the 20 s default run gives
+    # 6.4e-3 over its last 10 s: README table, rebuilt by benchmarks/readme_table.py)
+    assert m["rms_tracking_error"] < 1.5e-2
     assert m["max_abs_u"] <= 5.0 * (1 + 1e-12)
     assert m["u_norm_at_switch_on"] == pytest.approx(5.0, rel=1e-9)  # saturated at switch-on
     assert m["projection_active_time_first_s"] > 0.05
@@ -209,8 +211,11 @@ def test_tracking_experiment_defaults(tmp_path):
 def test_tracking_experiment_full_defaults(tmp_path):
     res, _ = run_experiment("ricalde-tracking", out=tmp_path, progress=False)
     m = res.metrics
-    assert m["rms_tracking_error"] < 1e-2  # last 10 s of 20 s; measured 5.4e-3
-    assert m["max_tracking_error"] < 5e-2  # measured 2.8e-2
+    # last 10 s of 20 s: measured 6.40e-3 and max 3.16e-2 (torch 2.13 CPU, float64; earlier
+    # builds gave 5.4e-3 / 2.8e-2: the switching law amplifies round-off of the stepping
+    # order, so the test bounds the values instead of pinning them)
+    assert m["rms_tracking_error"] < 1e-2
+    assert m["max_tracking_error"] < 5e-2
     assert m["max_abs_u"] <= 5.0 * (1 + 1e-12)
     assert m["settling_time"] < 2.0  # |e| < 0.05 for good after 0.42 s
 

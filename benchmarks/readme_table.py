@@ -1,0 +1,296 @@
+"""Rebuild the README's experiment table from the experiments' own metrics, and check it.
+
+Each row of the table (``| `name` | source | what it shows (defaults) |``) is made from a
+template in :data:`ROWS`: the text between ``{{`` and ``}}`` is a Python expression over
+the metrics of the experiment's default run (``m["metric"]``) and of its named variant
+runs (``v["variant"]["metric"]``, with the ``--set`` overrides of :data:`VARIANTS`),
+followed by an optional ``|format`` (see :func:`fmt`). So every number of the table comes
+from a run of the command that the row names.
+
+Usage::
+
+    python benchmarks/readme_table.py --check            # run, compare, exit 1 on a change
+    python benchmarks/readme_table.py --write            # run, rewrite the README's rows
+    python benchmarks/readme_table.py --check --only lorenz-identification chua-tracking
+    python benchmarks/readme_table.py --check --reuse    # reuse runs of an earlier call
+
+Runs go to ``--runs DIR`` (default ``runs/readme-table``), one folder per run
+(``NAME`` or ``NAME@VARIANT``); ``--reuse`` takes a folder's ``metrics.json`` again when its
+``config.json`` says the run finished with the same overrides. The slow experiments
+(column, backstepping, pipeline) take minutes each: see the README's experiment times.
+``tests/test_readme_table.py`` runs the check on fast experiments.
+"""
+
+from __future__ import annotations
+
+import argparse
+import difflib
+import json
+import math
+import re
+import sys
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+#: extra runs of an experiment, by name: their ``--set`` overrides
+VARIANTS: dict[str, dict[str, list[str]]] = {
+    "lorenz-identification": {"riccati": ["law=riccati"]},
+    "duffing-identification": {"riccati": ["law=riccati"]},
+    "chua-identification": {"riccati": ["law=riccati"], "dead_zone": ["law=dead_zone"]},
+    "lorenz-tracking": {"differential": ["riccati=differential_stable"]},
+    "delay-openloop": {"escape": ["t_end=5"]},
+}
+
+_RMS = 'm["rms_error_after_transient"]'
+
+#: experiment -> (source column, template of the "what it shows" column)
+ROWS: dict[str, tuple[str, str]] = {
+    "lorenz-identification": (
+        "book Exp. 1.1",
+        "sliding-mode DNN learning: RMS error {{%s}} after 1 s (max "
+        '{{m["max_error_after_transient"]}}), fast weights {{m["weight_min"]|int}}..'
+        '{{m["weight_max"]|int}} (`--set law=riccati` K1 = 2e4: RMS '
+        '{{v["riccati"]["rms_error_after_transient"]|3}})' % _RMS),
+    "duffing-identification": (
+        "book Exp. 2.1",
+        "RMS error {{%s}} after 1 s (Riccati law: "
+        '{{v["riccati"]["rms_error_after_transient"]|3}}, it cannot learn the time forcing)'
+        % _RMS),
+    "chua-identification": (
+        "book Exp. 3.1",
+        "RMS error {{%s}} after 1 s (Riccati law: "
+        '{{v["riccati"]["rms_error_after_transient"]}}, dead zone: '
+        '{{v["dead_zone"]["rms_error_after_transient"]}})' % _RMS),
+    "lorenz-regulation": (
+        "book Exp. 1.2",
+        'settling error {{m["neuro_settling_error_set1"]}} / '
+        '{{m["neuro_settling_error_set2"]|1}} at (11, 11, 45) / (8.5, 8.5, 28); PID '
+        '{{m["pid_settling_error_set1"]}} / {{m["pid_settling_error_set2"]}}; model-based '
+        'LQR {{m["lqr_settling_error_set1"]|1}} / {{m["lqr_settling_error_set2"]|1}}; peak '
+        'input {{m["neuro_peak_input"]|3}}'),
+    "lorenz-tracking": (
+        "book Exp. 1.3",
+        'circle reference: RMS error {{m["neuro_rms_error_after_transient"]}} after 1 s (PID '
+        '{{m["pid_rms_error_after_transient"]}}, LQR {{m["lqr_rms_error_after_transient"]|1}}'
+        '), input RMS {{m["neuro_input_rms"]|3}}; `--set riccati=differential_stable`: '
+        '{{v["differential"]["neuro_rms_error_after_transient"]}} with P_c(t) SPD (plot '
+        "`riccati.png`, book Fig. 7.13)"),
+    "duffing-tracking": (
+        "book Exp. 2.2",
+        'one input: RMS error {{m["neuro_rms_error_after_transient"]}} (PID '
+        '{{m["pid_rms_error_after_transient"]}}, LQR {{m["lqr_rms_error_after_transient"]}})'),
+    "chua-tracking": (
+        "book Exp. 3.2",
+        'RMS error {{m["neuro_rms_error_after_transient"]}} (PID '
+        '{{m["pid_rms_error_after_transient"]}})'),
+    "tracking-compensators": (
+        "book 6.1, 6.3",
+        'RMS error: exact {{m["exact_rms_error_after_transient"]}}, none '
+        '{{m["none_rms_error_after_transient"]}}, local optimal '
+        '{{m["local-optimal_rms_error_after_transient"]}}, derivative estimate '
+        '{{m["derivative_rms_error_after_transient"]}}, sliding '
+        '{{m["sliding_rms_error_after_transient"]}}, sliding with boundary layer '
+        '{{m["sliding-bl_rms_error_after_transient"]}}; local optimal with \\|u_i\\| <= 250: '
+        'peak {{m["local-optimal-constrained_peak_input"]|int}} (unconstrained '
+        '{{m["local-optimal_peak_input"]|int}}), QP violation '
+        '{{m["local-optimal-constrained_qp_max_violation"]|.3g}}'),
+    "highgain-observer": (
+        "book 8.12, Thm 8.1",
+        "arm under PD, eps = 0.012 / 0.006 / 0.003: velocity-estimate RMS "
+        '{{m["velocity_error_rms_eps0.012"]|3}} / {{m["velocity_error_rms_eps0.006"]|.4f}} / '
+        '{{m["velocity_error_rms_eps0.003"]|.4f}} rad/s (x{{m["velocity_error_ratio_0.012_to_0.006"]'
+        '|.1f}}, x{{m["velocity_error_ratio_0.006_to_0.003"]|.1f}} per halving), '
+        'position-estimate RMS x{{m["position_error_ratio_0.012_to_0.006"]|.1f}}, '
+        'x{{m["position_error_ratio_0.006_to_0.003"]|.1f}} per halving'),
+    "ricalde-tracking": (
+        "Ricalde & Sanchez §V",
+        'RHONN + bounded inverse-optimal law: RMS error {{m["rms_tracking_error"]}} over the '
+        'last 10 s, max \\|u\\| = {{m["max_abs_u"]|.3g}} = umax (hit at switch-on: '
+        '\\|u\\| = {{m["u_norm_at_switch_on"]|.3g}}), settling {{m["settling_time"]}} s'),
+    "ricalde-sweep": (
+        "Ricalde §V",
+        '{{m["scenarios"]|.0f}} scenarios in one batch: max error '
+        '{{m["max_tracking_error_phi_0.02"]}} (phi = 0.02) to {{m["max_tracking_error_phi_2"]}}'
+        ' (phi = 2); umax = 0.5 cannot track (max error {{m["max_tracking_error_umax_0.5"]}})'),
+    "arm-openloop": (
+        "book 8.1-8.5",
+        "two-link arm with the book's time-varying friction (factor w) under sine torques: "
+        'speeds up to {{m["max_speed"]}} rad/s, RMS friction torque {{m["rms_friction"]}} N m'),
+    "ozonation-openloop": (
+        "book 9.7.1",
+        '{{"c_gas >= 0" if m["c_gas_min"] >= 0 else "c_gas < 0 (!)"}}, '
+        '{{"c_i decrease monotonically" if m["c_max_increase"] <= 0 else "c_i increase (!)"}}'
+        ', ozone balance (9.2) residual {{m["balance_rel_residual"]|1}}, reconstructed Qbar '
+        'within {{m["Qbar_rel_max_error"]|%}}'),
+    "delay-openloop": (
+        "Ge eq. 1 example",
+        'matches a method-of-steps reference to {{m["reference_max_error"]|1}}; '
+        '`--set t_end=5` reports the finite escape (exit 0, status "diverged at t = '
+        '{{v["escape"]["t_reached"]|.2f}} s")'),
+    "gradient-identification": (
+        "experiments.md",
+        'the pipeline with a small budget: fit DNN {{m["dnn_fit_mean"]|.1f}} %, linear '
+        '{{m["linear_fit_mean"]|.1f}} %, MLP {{m["mlp_fit_mean"]|.1f}} % at that budget; '
+        'pre-training gain {{m["track_pretraining_gain"]|.1f}}x'),
+}
+
+_FIELD = re.compile(r"\{\{(.+?)\}\}")
+_ROW = re.compile(r"^\| `([a-z0-9-]+)` \| (.*?) \| (.*) \|$")
+
+
+def fmt(x: float, spec: str = "") -> str:
+    """A number as the README prints it.
+
+    ``spec``: ``""`` or a digit ``n``: ``n`` significant digits (default 2), fixed point
+    for ``1e-2 <= |x| < 1e4`` and ``1.4e-3`` style otherwise; ``int``: rounded, thousands
+    grouped by spaces (``41 714``); ``%`` and ``+%``: ``x`` times 100 with 2 significant
+    digits (``+`` keeps the sign); any other spec is Python's ``format(x, spec)``."""
+    if spec == "int":
+        return f"{x:,.0f}".replace(",", " ")
+    if spec in ("%", "+%"):
+        s = fmt(100 * x)
+        return ("+" + s if spec == "+%" and x >= 0 else s) + " %"
+    if spec and not spec.isdigit():
+        return format(x, spec)
+    n = int(spec or 2)
+    if x == 0 or not math.isfinite(x):
+        return str(x) if x else "0"
+    a = abs(x)
+    exp10 = math.floor(math.log10(a))
+    if 1e-2 <= a < 1e4:
+        digits = n - 1 - exp10
+        if digits <= 0:
+            return f"{round(x, digits):.0f}"
+        out = f"{x:.{digits}f}"
+        # a value that rounds up to the next decade keeps n significant digits
+        if abs(float(out)) >= 10 ** (exp10 + 1) and digits > 0:
+            out = f"{x:.{digits - 1}f}"
+        return out
+    mant, e = f"{x:.{n - 1}e}".split("e")
+    return f"{mant}e{int(e)}"
+
+
+def render(template: str, m: Mapping[str, float], v: Mapping[str, Mapping[str, float]]) -> str:
+    """The template with each ``{{expression|format}}`` replaced by its value."""
+
+    def one(match: re.Match) -> str:
+        expr, _, spec = match.group(1).rpartition("|") if "|" in match.group(1) else \
+            (match.group(1), "", "")
+        try:
+            value = eval(expr, {"math": math}, {"m": m, "v": v})  # noqa: S307 - our templates
+        except KeyError as exc:
+            raise KeyError(f"template field {{{{{match.group(1)}}}}}: no metric {exc}") \
+                from None
+        return value if isinstance(value, str) else fmt(float(value), spec.strip())
+
+    return _FIELD.sub(one, template)
+
+
+def readme_rows(text: str) -> dict[str, tuple[str, str]]:
+    """``name -> (source, what it shows)`` of the README's experiment table."""
+    rows = {}
+    for line in text.splitlines():
+        hit = _ROW.match(line)
+        if hit:
+            rows.setdefault(hit.group(1), (hit.group(2), hit.group(3)))
+    return rows
+
+
+def row_line(name: str, source: str, shows: str) -> str:
+    return f"| `{name}` | {source} | {shows} |"
+
+
+def run_metrics(name: str, variant: str | None, runs: Path, reuse: bool) -> dict[str, float]:
+    """Metrics of experiment ``name`` at its defaults (or with ``VARIANTS[name][variant]``),
+    run now or, with ``reuse``, read back from a finished earlier run of the same
+    overrides."""
+    from torchdnn.experiments import run_experiment
+
+    overrides = VARIANTS.get(name, {}).get(variant, []) if variant else []
+    out = runs / (f"{name}@{variant}" if variant else name)
+    if reuse and (out / "config.json").is_file():
+        cfg = json.loads((out / "config.json").read_text())
+        if cfg.get("status") in ("ok", "diverged") and cfg.get("overrides") == overrides:
+            return json.loads((out / "metrics.json").read_text())
+    result, _ = run_experiment(name, out=out, overrides=overrides, progress=False, force=True)
+    if result.status == "interrupted":
+        raise KeyboardInterrupt
+    cfg_path = out / "config.json"
+    cfg = json.loads(cfg_path.read_text())
+    cfg["overrides"] = overrides
+    from torchdnn.io import atomic_write_json
+
+    atomic_write_json(cfg_path, cfg)
+    return {k: float(x) for k, x in result.metrics.items()}
+
+
+def build_rows(names: Sequence[str], runs: Path, reuse: bool) -> dict[str, str]:
+    """``name -> rendered README line`` for ``names``."""
+    lines = {}
+    for name in names:
+        source, template = ROWS[name]
+        m = run_metrics(name, None, runs, reuse)
+        v = {k: run_metrics(name, k, runs, reuse) for k in VARIANTS.get(name, {})}
+        lines[name] = row_line(name, source, render(template, m, v))
+        print(f"  {name}: done", file=sys.stderr)
+    return lines
+
+
+def compare(text: str, lines: Mapping[str, str]) -> list[str]:
+    """Unified diffs of the README rows that differ from ``lines`` (empty: all agree)."""
+    have = readme_rows(text)
+    diffs = []
+    for name, want in lines.items():
+        got = row_line(name, *have[name]) if name in have else "(no row)"
+        if got != want:
+            diffs.append("\n".join(difflib.unified_diff([got], [want], "README.md",
+                                                        "rebuilt", lineterm="")))
+    return diffs
+
+
+def rewrite(text: str, lines: Mapping[str, str]) -> str:
+    """``text`` with the experiment rows of ``lines`` replaced (the first row of each
+    name: the main table comes before the sections' own tables)."""
+    out, done = [], set()
+    for line in text.splitlines(keepends=True):
+        hit = _ROW.match(line.rstrip("\n"))
+        if hit and hit.group(1) in lines and hit.group(1) not in done:
+            done.add(hit.group(1))
+            line = lines[hit.group(1)] + "\n"
+        out.append(line)
+    return "".join(out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    mode = p.add_mutually_exclusive_group(required=True)
+    mode.add_argument("--check", action="store_true", help="exit 1 when a row differs")
+    mode.add_argument("--write", action="store_true", help="rewrite the README's rows")
+    p.add_argument("--only", nargs="+", default=None, metavar="NAME")
+    p.add_argument("--runs", type=Path, default=Path("runs/readme-table"))
+    p.add_argument("--reuse", action="store_true",
+                   help="reuse finished runs of an earlier call (same overrides)")
+    args = p.parse_args(argv)
+    names = args.only or list(ROWS)
+    unknown = sorted(set(names) - set(ROWS))
+    if unknown:
+        p.error(f"--only: no template for {unknown}; templates: {sorted(ROWS)}")
+    lines = build_rows(names, args.runs, args.reuse)
+    text = README.read_text()
+    if args.write:
+        from torchdnn.io import atomic_write_bytes
+
+        atomic_write_bytes(README, rewrite(text, lines).encode())
+        print(f"rewrote {len(lines)} rows of {README}")
+        return 0
+    diffs = compare(text, lines)
+    for d in diffs:
+        print(d)
+    print(f"{len(lines) - len(diffs)} of {len(lines)} rows agree with the README")
+    return 1 if diffs else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
