@@ -35,7 +35,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import yaml
+from torchdnn import yaml_loader
 
 KINDS = {"sines": {"amplitude", "n_sines", "freq"},
          "prbs": {"amplitude", "hold", "binary"},
@@ -218,8 +218,8 @@ def load_recipe(path: str | Path) -> Recipe:
     if not path.exists():
         raise RecipeError(f"recipe: no such file {path}")
     try:
-        raw = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
+        raw = yaml_loader.safe_load(path.read_text())
+    except yaml_loader.YAMLError as exc:
         raise RecipeError(f"recipe {path}: invalid YAML: {exc}") from None
     return validate_recipe(raw, name=path.stem)
 

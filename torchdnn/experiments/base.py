@@ -32,8 +32,8 @@ from typing import Any
 
 import numpy as np
 import torch
-import yaml
 
+from torchdnn import yaml_loader
 from torchdnn.io import (
     atomic_save_figure,
     atomic_save_npz,
@@ -188,8 +188,8 @@ def parse_overrides(exp: Experiment, items: list[str] | None) -> dict[str, Any]:
         if key not in cfg:
             raise ValueError(f"--set {key}: unknown key for {exp.name!r}; valid keys: {valid}")
         try:
-            value = yaml.safe_load(raw)
-        except yaml.YAMLError as exc:
+            value = yaml_loader.safe_load(raw)
+        except yaml_loader.YAMLError as exc:
             raise ValueError(f"--set {key}: cannot parse {raw!r}: {exc}") from None
         cfg[key] = _coerce(key, value, exp.defaults[key], valid)
     return cfg
@@ -206,11 +206,6 @@ def _coerce(key: str, value: Any, default: Any, valid: str) -> Any:
     kind = type(default)
     if kind is float and isinstance(value, int) and not isinstance(value, bool):
         return float(value)
-    if kind is float and isinstance(value, str):  # YAML 1.1 reads "1e-5" as a string
-        try:
-            return float(value)
-        except ValueError:
-            pass
     if kind is list and isinstance(value, (list, tuple)):
         return list(value)
     if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):

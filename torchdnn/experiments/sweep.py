@@ -89,7 +89,7 @@ def parse_grid(exp: Experiment, items: Sequence[str]) -> dict[str, list[Any]]:
     """``["key=v1,v2,...", ...]`` -> ``{key: [v1, v2, ...]}``. Each value is parsed and
     type-checked as ``--set key=value`` would; a value that is itself a list is written
     as a YAML list of values, ``key=[[1,0],[0,1]]``."""
-    import yaml
+    from torchdnn import yaml_loader
 
     if not items:
         raise ValueError(f"--grid: expected at least one KEY=V1,V2,... for {exp.name!r}; "
@@ -107,8 +107,8 @@ def parse_grid(exp: Experiment, items: Sequence[str]) -> dict[str, list[Any]]:
                              f"{', '.join(exp.defaults)}")
         if isinstance(exp.defaults[key], list):  # list-valued key: a YAML list of lists
             try:
-                values = yaml.safe_load(raw)
-            except yaml.YAMLError as exc:
+                values = yaml_loader.safe_load(raw)
+            except yaml_loader.YAMLError as exc:
                 raise ValueError(f"--grid {key}: cannot parse {raw!r}: {exc}") from None
             if not (isinstance(values, list) and values and all(isinstance(v, list)
                                                                  for v in values)):

@@ -14,7 +14,7 @@ from pathlib import Path
 
 def _overrides(cfg: dict, items: list[str]) -> dict:
     """``section.key=value`` (YAML value) into the nested config (``eval.mlp.lr=...``)."""
-    import yaml
+    from torchdnn import yaml_loader
 
     for item in items:
         key, sep, raw = item.partition("=")
@@ -29,8 +29,8 @@ def _overrides(cfg: dict, items: list[str]) -> dict:
         if k not in node:
             raise ValueError(f"--set {key}: unknown config key; valid: {sorted(node)}")
         try:
-            node[k] = yaml.safe_load(raw)
-        except yaml.YAMLError:
+            node[k] = yaml_loader.safe_load(raw)
+        except yaml_loader.YAMLError:
             raise ValueError(f"--set {key}: cannot parse value {raw!r}") from None
     return cfg
 

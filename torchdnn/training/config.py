@@ -38,9 +38,9 @@ from pathlib import Path
 from typing import Any
 
 import torch
-import yaml
 from torch import nn
 
+from torchdnn import yaml_loader
 from torchdnn.data.generate import LoadedDataset, ensure_dataset, load_dataset
 from torchdnn.data.windows import Normalization, WindowDataModule
 
@@ -187,8 +187,8 @@ def load_config(path: str | Path) -> dict[str, Any]:
     if not path.exists():
         raise ValueError(f"config: no such file {path}")
     try:
-        raw = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as exc:
+        raw = yaml_loader.safe_load(path.read_text()) or {}
+    except yaml_loader.YAMLError as exc:
         raise ValueError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from None
     cfg = merge_config(raw)
     ds = cfg["dataset"]
