@@ -266,6 +266,32 @@ def test_interrupted_run_marks_its_metrics_partial(toy, tmp_path, capsys):
                      "message": "interrupted at t = 0.5 s", "partial_metrics": {"x_end": 1.0}}
 
 
+def test_seed_flag_is_the_seed_the_experiment_reads(tmp_path):
+    """``--seed 7`` reaches the config key the experiments draw their noise from (it was
+    recorded in config.json while the noise used the default seed 0)."""
+    seen = []
+
+    @experiment("_toy-seed", help="toy", defaults={"seed": 0}, key_help={"seed": "(-)"})
+    def _toy(cfg, ctx):
+        seen.append((cfg["seed"], ctx.seed))
+        return ExperimentResult({"t": np.zeros(1)}, {"s": float(cfg["seed"])})
+
+    try:
+        run_experiment("_toy-seed", out=tmp_path / "a", seed=7, progress=False)
+        run_experiment("_toy-seed", out=tmp_path / "b", overrides=["seed=3"], progress=False)
+        run_experiment("_toy-seed", out=tmp_path / "c", overrides=["seed=5"], seed=5,
+                       progress=False)
+        assert seen == [(7, 7), (3, 3), (5, 5)]
+        cfg = json.loads((tmp_path / "a" / "config.json").read_text())
+        assert cfg["seed"] == 7 and cfg["config"]["seed"] == 7
+        with pytest.raises(ValueError, match="--seed 7 and --set seed=3 disagree"):
+            run_experiment("_toy-seed", out=tmp_path / "d", overrides=["seed=3"], seed=7)
+        with pytest.raises(ValueError, match="--seed: expected an integer"):
+            run_experiment("_toy-seed", out=tmp_path / "e", seed=-1)
+    finally:
+        EXPERIMENTS.pop("_toy-seed", None)
+
+
 def test_default_out_dir_is_fresh(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     first = default_out_dir("x")

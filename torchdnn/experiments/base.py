@@ -339,6 +339,24 @@ def _save_elsewhere(name: str, result: ExperimentResult, metrics, config) -> Pat
         return None
 
 
+def resolve_seed(cfg: dict[str, Any], seed: int | None,
+                  overrides: list[str] | Mapping[str, Any] | None) -> tuple[dict, int]:
+    """The run's seed: ``--seed`` wins and is also the config's ``seed`` key (the one the
+    experiments read for their noise and initial states); ``--seed`` and a different
+    ``--set seed=`` are refused."""
+    if seed is None:
+        return cfg, int(cfg.get("seed", 0))
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"--seed: expected an integer >= 0, got {seed!r}")
+    given = overrides.keys() if isinstance(overrides, Mapping) else \
+        [item.partition("=")[0].strip() for item in overrides or []]
+    if "seed" in given and cfg.get("seed") != seed:
+        raise ValueError(f"--seed {seed} and --set seed={cfg['seed']} disagree; give one")
+    if "seed" in cfg:
+        cfg = {**cfg, "seed": seed}
+    return cfg, seed
+
+
 def run_experiment(name: str, *, out: str | Path | None = None,
                    overrides: list[str] | Mapping[str, Any] | None = None,
                    dtype: str = "float64", device: str = "cpu", seed: int | None = None,
@@ -365,7 +383,7 @@ def run_experiment(name: str, *, out: str | Path | None = None,
     dev = torch.device(device)
     if dev.type == "cuda" and not torch.cuda.is_available():
         raise ValueError("--device cuda: CUDA is not available on this machine")
-    seed = int(cfg.get("seed", 0) if seed is None else seed)
+    cfg, seed = resolve_seed(cfg, seed, overrides)
     out_dir = Path(out) if out is not None else default_out_dir(name)
     created = not out_dir.exists()
     _check_destination(out_dir, force)

@@ -37,6 +37,7 @@ from torchdnn.experiments.base import (
     default_out_dir,
     get_experiment,
     parse_overrides,
+    resolve_seed,
     run_experiment,
 )
 from torchdnn.io import (
@@ -165,8 +166,9 @@ def run_sweep(name: str, grid_items: Sequence[str], *, overrides: Sequence[str] 
     rows: list[dict[str, Any]] = []
     if use_batch:
         assert spec is not None
-        ctx = RunContext(out_dir, getattr(torch, dtype), torch.device(device),
-                         int(base.get("seed", 0) if seed is None else seed), progress)
+        base, run_seed = resolve_seed(base, seed, overrides)
+        ctx = RunContext(out_dir, getattr(torch, dtype), torch.device(device), run_seed,
+                         progress)
         torch.manual_seed(ctx.seed)
         metrics, statuses = spec.fn(base, variants, ctx)
         for i, (v, m, s) in enumerate(zip(variants, metrics, statuses, strict=True)):
