@@ -1,0 +1,332 @@
+"""Rate constants of the ozonation compounds from the measured outlet gas alone (ours, beyond
+the book): an exponential fit in the integrated dissolved ozone, with its identifiability.
+
+Derivation (plant: book 9.2-9.4, 9.13 with n = 1; ``OzonationReactor``). Let
+``G = Q - v_liq y`` (``y = sum_i c_i``). From (9.4) and (9.13),
+``Q' - v_liq y' = Ksat (Qmax - Q)``, and the ozone balance (9.2) gives ``G`` from the
+measured ``c_gas`` without differentiation::
+
+    G(t) = G(0) + F(t) - v_gas (c_gas(t) - c_gas(0)),  F(t) = int_0^t w_gas (c_gas_in - c_gas)
+    int_0^t Q ds = Qmax t - (G(t) - G(0)) / Ksat                      (from G' = Ksat (Qmax - Q))
+    Y(t) := int_0^t y ds = (int_0^t Q ds - int_0^t G ds) / v_liq      (definition of G)
+
+(``G(0) = Q0 - v_liq y(0)``: the initial ozone and concentrations are known, as in 9.11).
+(9.13) integrates to ``c_i(t) = c_i(0) exp(-k_i tau(t))``, ``tau(t) = int_0^t Q ds / v_liq``,
+so the measured pair ``(tau, Y)`` obeys, for every t::
+
+    Y(t) = sum_i c_i(0) int_0^t exp(-k_i tau(s)) ds                          (*)
+
+a sum of exponentials in ``tau`` whose only unknowns are the k_i. Unlike the reconstruction
+(9.7), nothing here differentiates c_gas: a c_gas error ``d`` enters ``Y(t)`` as
+``-v_gas d(t) / (Ksat v_liq)`` (plus integrals of ``d``, which average it), so noise is not
+amplified by ``1/h``. :func:`fit_rate_constants` solves (*) by nonlinear least squares on
+every window ``[0, t_w]`` (a growing-horizon estimate, causal: ``k_hat(t_w)`` uses data up to
+``t_w`` only): a grid search over ``log k`` (no start value needed), then Levenberg-Marquardt
+in ``log k``. The integrals in (*) are trapezoidal sums over the samples.
+
+Labelling: compounds with equal ``c_i(0)`` enter (*) symmetrically, so only the unordered
+set of their k's is identifiable (this is why the book's observer cannot do it); within such
+a group we label by rate, ``k_1 >= k_2 >= ...``. Compounds of different ``c_i(0)`` keep
+their own label (their amplitude tells them apart).
+
+Identifiability is reported, not assumed: the covariance of ``log k`` is
+``s^2 (J^T J)^{-1}`` (``J`` the Jacobian of (*) in ``log k``, ``s`` the residual RMS, at
+least the sensor floor ``sigma_floor``), and an estimate is returned only where every
+relative standard error is ``<= max_rel_std``; otherwise the window says why (nothing
+reacted, e.g. ``Q = 0``; one rate constant fits the data, e.g. ``k_1 = k_2`` or a too short
+transient; or the transient is too short for the slow compound).
+
+Units: scaled as the reactor. ``tau_s = int Q ds / Q_scale`` (s), ``theta_i = k_i Q_scale /
+v_liq`` (1/s, so that ``k_i tau = theta_i tau_s``), ``Y_s = Y / c_scale`` (s),
+``a_i = c_i(0) / c_scale``.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from torchdnn.sim.component import Component, Signals, StateDict
+from torchdnn.sim.signals import SignalGenerator
+from torchdnn.validation import positive
+
+
+class OzoneBalanceIntegrals(Component):
+    """The regressors ``tau_s(t)`` and ``Y_s(t)`` of (*) (module docstring) from the measured
+    c_gas, integrated in the loop.
+
+    Input ``x``: the reactor state (scaled); only its c_gas column is read, plus the optional
+    sensor ``noise`` (a :class:`SignalGenerator` in cgas_scale units, as in
+    ``OzonationMeasurement``). Known: the reactor's parameters, ``Q0``, ``c(0)`` and
+    ``c_gas(0)``. States ``F`` = ``int w_gas (c_gas_in - c_gas_meas) ds / Q_scale`` (s^0) and
+    ``IG`` = ``int G ds / Q_scale`` (s). Outputs: ``c_gas`` (B, 1) the measured value
+    (cgas_scale), ``tau`` (B, 1) = ``tau_s`` (s) and ``Y`` (B, 1) = ``Y_s`` (s).
+    """
+
+    input_names = ("x",)
+    output_names = ("c_gas", "tau", "Y")
+    feedthrough = ("x",)
+
+    def __init__(self, reactor, noise: SignalGenerator | None = None):
+        super().__init__()
+        if noise is not None and not isinstance(noise, SignalGenerator):
+            raise TypeError(f"noise: expected a SignalGenerator or None, got {type(noise)}")
+        self.r = reactor
+        self.noise = noise
+        self.G0 = reactor.Q0 - reactor.v_liq * float(reactor.c0.sum())  # mol
+        self.state_shapes = {"F": (1,), "IG": (1,)}
+
+    def _c_gas(self, t: Tensor, inputs: Signals) -> Tensor:
+        cg = self.r.measure(inputs["x"])
+        if self.noise is not None:
+            cg = cg + self.noise.value(t).to(cg).reshape(-1, 1)
+        return cg
+
+    def _G(self, state: StateDict, cg: Tensor) -> Tensor:
+        """``G / Q_scale`` (B, 1) from the balance (9.2)."""
+        r = self.r
+        return (self.G0 + state["F"] * r.Q_scale
+                - r.v_gas * (cg - r.c_gas0 / r.cgas_scale) * r.cgas_scale) / r.Q_scale
+
+    def outputs(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
+        r = self.r
+        cg = self._c_gas(t, inputs)
+        G = self._G(state, cg)
+        int_Q = r.Qmax / r.Q_scale * t - (G - self.G0 / r.Q_scale) / r.Ksat  # Q_scale s
+        Y = (int_Q - state["IG"]) * r.Q_scale / (r.v_liq * r.c_scale)
+        return {"c_gas": cg, "tau": int_Q, "Y": Y}
+
+    def derivatives(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
+        r = self.r
+        cg = self._c_gas(t, inputs)
+        return {"F": r.w_gas * (r.c_gas_in / r.cgas_scale - cg) * r.cgas_scale / r.Q_scale,
+                "IG": self._G(state, cg)}
+
+    def residual_std(self, c_gas_std: float) -> float:
+        """Std of ``Y_s`` (s) caused by a c_gas error of std ``c_gas_std`` (mol/l):
+        ``v_gas c_gas_std / (Ksat v_liq c_scale)`` (module docstring)."""
+        r = self.r
+        return r.v_gas * c_gas_std / (r.Ksat * r.v_liq * r.c_scale)
+
+
+@dataclass
+class RateFit:
+    """Result of :func:`fit_rate_constants` on W windows ``[0, t_w]``.
+
+    ``t`` (W,) window ends (s); ``theta`` (W, N) fitted ``theta_i`` (1/s), NaN where not
+    identifiable; ``theta_fit`` (W, N) the least-squares point everywhere; ``rel_std`` (W, N)
+    relative standard errors of theta (inf: singular); ``identifiable`` (W,) bool;
+    ``rms_residual`` (W,) RMS of (*) (s); ``reason``: why the last window is not identifiable
+    ('' if it is).
+    """
+
+    t: Tensor
+    theta: Tensor
+    theta_fit: Tensor
+    rel_std: Tensor
+    identifiable: Tensor
+    rms_residual: Tensor
+    reason: str
+
+
+def _cumtrapz(f: Tensor, t: Tensor) -> Tensor:
+    """Cumulative trapezoidal integral of ``f`` (..., M) over ``t`` (M,), starting at 0."""
+    out = torch.zeros_like(f)
+    torch.cumsum(0.5 * (f[..., 1:] + f[..., :-1]) * torch.diff(t), -1, out=out[..., 1:])
+    return out
+
+
+def _model(theta: Tensor, a: Tensor, tau: Tensor, t: Tensor) -> tuple[Tensor, Tensor]:
+    """Right side of (*) for ``theta`` (W, N): ``m`` (W, M) and ``dm / d log theta``
+    (W, N, M)."""
+    e = torch.exp(-theta.unsqueeze(-1) * tau)  # (W, N, M)
+    m = (a.unsqueeze(-1) * _cumtrapz(e, t)).sum(-2)
+    J = -(a * theta).unsqueeze(-1) * _cumtrapz(tau * e, t)
+    return m, J
+
+
+def _normal_equations(r: Tensor, J: Tensor, mask: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """``SSE`` (W,), ``J^T J`` (W, N, N), ``J^T r`` (W, N) over each window's samples."""
+    Jm = J * mask.unsqueeze(-2)
+    return (r * r * mask).sum(-1), Jm @ J.transpose(-1, -2), (Jm * r.unsqueeze(-2)).sum(-1)
+
+
+def _grid_start(Y: Tensor, a: Tensor, tau: Tensor, t: Tensor, ends: Tensor,
+                max_cells: float = 1.2e7) -> Tensor:
+    """Best point (W, N) of a log-spaced theta grid per window: the range spans rates whose
+    decay ``theta tau_s`` is 1e-2 at the end of the data to 1e2 at its first sample."""
+    N, M = a.numel(), t.numel()
+    pos = tau[tau > 0]
+    lo = 1e-2 / float(tau[-1])
+    hi = 1e2 / float(pos[0]) if pos.numel() else 1e2 * lo
+    G = max(8, min(64, int((max_cells / M) ** (1.0 / N))))
+    grid = torch.logspace(math.log10(lo), math.log10(max(hi, 10 * lo)), G, dtype=tau.dtype)
+    S = _cumtrapz(torch.exp(-grid.unsqueeze(-1) * tau), t)  # (G, M)
+    combos = torch.tensor(list(itertools.product(range(G), repeat=N)), dtype=torch.long)
+    m = sum(a[i] * S[combos[:, i]] for i in range(N))  # (C, M)
+    sse = torch.cumsum((Y - m) ** 2, -1)[:, ends]  # (C, W)
+    return grid[combos[sse.argmin(0)]]
+
+
+def _label(theta: Tensor, C: Tensor, a: Tensor) -> tuple[Tensor, Tensor]:
+    """Within groups of equal ``a_i``, order theta descending (k_1 >= k_2 ...); permute the
+    covariance ``C`` (W, N, N) alike."""
+    perm = torch.arange(a.numel()).expand_as(theta).clone()
+    for g in torch.unique(a):
+        idx = torch.nonzero(a == g).reshape(-1)
+        order = torch.argsort(theta[:, idx], -1, descending=True)
+        perm[:, idx] = idx[order]
+    th = torch.gather(theta, 1, perm)
+    Cp = torch.gather(torch.gather(C, 1, perm.unsqueeze(-1).expand_as(C)), 2,
+                      perm.unsqueeze(-2).expand_as(C))
+    return th, Cp
+
+
+def _levenberg_marquardt(theta: Tensor, Y: Tensor, a: Tensor, tau: Tensor, t: Tensor,
+                         mask: Tensor, iters: int = 60) -> Tensor:
+    """Minimise the windowed SSE of (*) over ``log theta`` (W, N), all windows at once."""
+    phi = theta.log()
+    lam = torch.full(phi.shape[:1], 1e-3, dtype=phi.dtype)
+    m, J = _model(phi.exp(), a, tau, t)
+    sse, A, g = _normal_equations(Y - m, J, mask)
+    eye = torch.eye(phi.shape[1], dtype=phi.dtype)
+    for _ in range(iters):
+        D = A.diagonal(dim1=-2, dim2=-1).clamp_min(1e-300)
+        step = torch.linalg.solve(A + lam[:, None, None] * torch.diag_embed(D) + 1e-300 * eye,
+                                  g.unsqueeze(-1))[..., 0]
+        step = step.clamp(-2.0, 2.0)  # at most a factor e^2 per iteration
+        m2, J2 = _model((phi + step).exp(), a, tau, t)
+        sse2, A2, g2 = _normal_equations(Y - m2, J2, mask)
+        ok = sse2 <= sse
+        phi = torch.where(ok[:, None], phi + step, phi)
+        sse = torch.where(ok, sse2, sse)
+        A = torch.where(ok[:, None, None], A2, A)
+        g = torch.where(ok[:, None], g2, g)
+        lam = torch.where(ok, lam / 3, lam * 4).clamp(1e-12, 1e12)
+        if bool((step.abs().max(-1).values < 1e-10).all()):
+            break
+    return phi.exp()
+
+
+def _trapz_adjoint(u: Tensor, t: Tensor) -> Tensor:
+    """Adjoint of :func:`_cumtrapz` along the last axis: ``(T^T u)_l = sum_j u_j w_jl``."""
+    U = torch.flip(torch.cumsum(torch.flip(u, [-1]), -1), [-1])  # U_l = sum_{j >= l} u_j
+    half = 0.5 * torch.diff(t) * U[..., 1:]
+    out = torch.zeros_like(u)
+    out[..., :-1] += half
+    out[..., 1:] += half
+    return out
+
+
+def _noise_gram(rows: Tensor, g: Tensor, t: Tensor, balance: OzoneBalanceIntegrals) -> Tensor:
+    """``B^T rows`` Gram matrices (W, K, K), ``B`` (M, M) the linear map from c_gas errors at
+    the samples (mol/l) to the residuals of (*), linearised at the fit (``g`` (W, M) =
+    ``dm/dtau_s``). With ``dG = -w_gas T dc - v_gas dc`` (T: cumulative trapezoid),
+    ``dr = alpha dG + T((beta + gamma g) dG)``, ``alpha = -1/(Ksat v_liq c_scale)``,
+    ``beta = -1/(v_liq c_scale)``, ``gamma = 1/(Ksat Q_scale)`` (module docstring)."""
+    r = balance.r
+    alpha = -1.0 / (r.Ksat * r.v_liq * r.c_scale)
+    beta = -1.0 / (r.v_liq * r.c_scale)
+    gamma = 1.0 / (r.Ksat * r.Q_scale)
+    p = alpha * rows + (beta + gamma * g.unsqueeze(-2)) * _trapz_adjoint(rows, t)
+    V = -r.w_gas * _trapz_adjoint(p, t) - r.v_gas * p
+    return V @ V.transpose(-1, -2)
+
+
+def fit_rate_constants(t: Tensor, tau: Tensor, Y: Tensor, balance: OzoneBalanceIntegrals, *,
+                       ends: Tensor | None = None, c_gas_std: float, corr_time: float = 0.0,
+                       max_rel_std: float = 0.1) -> RateFit:
+    """Fit (*) of the module docstring on the windows ``[0, t[ends[w]]]``.
+
+    Args:
+        t: (M,) sample times (s), increasing, from the start of the batch.
+        tau: (M,) ``tau_s`` (s), Y: (M,) ``Y_s`` (s), outputs of ``balance``.
+        balance: the :class:`OzoneBalanceIntegrals` that produced them (its reactor gives
+            the known parameters and ``c_i(0)``).
+        ends: (W,) window end indices into t (default: every sample from the (N+2)-th).
+        c_gas_std: std of the c_gas measurement error (mol/l), the sensor's noise or
+            resolution, > 0: the covariance of ``log k`` is propagated from it through the
+            linear map ``B`` of :func:`_noise_gram`,
+            ``C = sigma^2 A^-1 J^T B B^T J A^-1``, ``A = J^T J``.
+        corr_time: correlation time of that error (s); errors are taken white with
+            variance ``c_gas_std^2 max(1, corr_time / dt)`` per sample (same spectral
+            density at low frequency, which is what the integrals in (*) see).
+        max_rel_std: an estimate is identifiable when every relative standard error of its
+            k_i is at most this.
+    """
+    t, tau, Y = (torch.as_tensor(v, dtype=torch.float64).reshape(-1) for v in (t, tau, Y))
+    a = (balance.r.c0 / balance.r.c_scale).to(torch.float64)
+    M, N = t.numel(), a.numel()
+    if tau.shape != (M,) or Y.shape != (M,):
+        raise ValueError(f"tau, Y: expected shape ({M},) like t, got {tuple(tau.shape)}, "
+                         f"{tuple(Y.shape)}")
+    if M < N + 2 or not bool((torch.diff(t) > 0).all()):
+        raise ValueError(f"t: expected at least {N + 2} increasing sample times, got {M}")
+    if not bool((a > 0).all()):
+        raise ValueError(f"c0: expected initial concentrations > 0, got {a.tolist()}")
+    positive("c_gas_std", c_gas_std)
+    if not (corr_time >= 0 and math.isfinite(corr_time)):
+        raise ValueError(f"corr_time: expected a finite time >= 0 s, got {corr_time}")
+    positive("max_rel_std", max_rel_std)
+    ends = torch.arange(N + 1, M) if ends is None else torch.as_tensor(ends).reshape(-1)
+    if ends.numel() < 1 or int(ends.min()) < N + 1 or int(ends.max()) >= M:
+        raise ValueError(f"ends: expected indices in [{N + 1}, {M - 1}], got {ends.tolist()}")
+    mask = (torch.arange(M) <= ends[:, None]).to(t.dtype)  # (W, M)
+    theta = _levenberg_marquardt(_grid_start(Y, a, tau, t, ends), Y, a, tau, t, mask)
+    m, J = _model(theta, a, tau, t)
+    sse, A, _ = _normal_equations(Y - m, J, mask)
+    g = -(a[:, None] * theta.unsqueeze(-1) * torch.exp(-theta.unsqueeze(-1) * tau)).sum(-2)
+    Jm = J * mask.unsqueeze(-2)
+    last = torch.nn.functional.one_hot(ends, M).to(t.dtype).unsqueeze(-2)  # Y at the end
+    rows = torch.cat([Jm, Jm.sum(-2, keepdim=True), last], -2)  # (W, N + 2, M)
+    var = c_gas_std ** 2 * max(1.0, corr_time / float(torch.diff(t).mean()))
+    gram = var * _noise_gram(rows, g, t, balance)
+    ev, V = torch.linalg.eigh(A)
+    good = (ev > 1e-12 * ev[:, -1:].abs().clamp_min(1e-300)).all(-1)
+    Ainv = torch.linalg.pinv(A)
+    C = Ainv @ gram[:, :N, :N] @ Ainv
+    C = torch.where(good[:, None, None], C, torch.full_like(C, math.inf))
+    theta, C = _label(theta, C, a)
+    rel_std = C.diagonal(dim1=-2, dim2=-1).clamp_min(0).sqrt()
+    ok = (rel_std <= max_rel_std).all(-1)
+    w = ends.numel() - 1
+    reason = ""
+    if not bool(ok[w]):
+        jc = float(rows[w, N].pow(2).sum())
+        common_std = math.sqrt(float(gram[w, N, N])) / jc if jc > 0 else math.inf
+        reason = _why_not(float(t[ends[w]]), float(a.sum() * t[ends[w]] - Y[ends[w]]),
+                          math.sqrt(float(gram[w, N + 1, N + 1])), float(tau[ends[w]]),
+                          theta[w], C[w], common_std, max_rel_std)
+    return RateFit(t=t[ends], theta=torch.where(ok[:, None], theta, math.nan),
+                   theta_fit=theta, rel_std=rel_std, identifiable=ok,
+                   rms_residual=(sse / mask.sum(-1)).sqrt(), reason=reason)
+
+
+def _why_not(tw: float, reacted: float, y_std: float, tau_end: float, theta: Tensor,
+             C: Tensor, common_std: float, max_rel_std: float) -> str:
+    """Why the window ending at ``tw`` (s) is not identifiable, in words: nothing reacted
+    measurably (``int (y(0) - y) dt`` within 3 std of its noise); one common rate is
+    determined and the compounds' rates are within 2 std of each other; or a k_i is too
+    uncertain (the transient is too short for it)."""
+    if reacted <= 3 * y_std:
+        return (f"no measurable reaction up to t = {tw:g} s: int (y(0) - y) dt = "
+                f"{reacted:.3g} is within 3 x its noise std {y_std:.3g} (1e-5 mol/l s); "
+                f"int Q dt = {tau_end:.3g} x 1e-8 mol s (Q = 0?)")
+    N = theta.numel()
+    if N > 1 and common_std <= max_rel_std:
+        for i in range(N - 1):
+            d = float(theta[i].log() - theta[i + 1].log())
+            var = float(C[i, i] + C[i + 1, i + 1] - 2 * C[i, i + 1])
+            if not (math.isfinite(var) and abs(d) > 2 * math.sqrt(max(var, 0.0))):
+                return (f"one rate constant (theta = {float(theta.log().mean().exp()):.4g} "
+                        f"1/s) fits the data up to t = {tw:g} s: k{i + 1} and k{i + 2} "
+                        "cannot be separated (equal rate constants, or too short a "
+                        "transient)")
+    worst = int(torch.nan_to_num(C.diagonal(), nan=math.inf).argmax())
+    return (f"too short a transient up to t = {tw:g} s: relative standard error of "
+            f"k{worst + 1} is {math.sqrt(max(float(C[worst, worst]), 0.0)):.3g} > "
+            f"max_rel_std = {max_rel_std:g}")
