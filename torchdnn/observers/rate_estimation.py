@@ -186,6 +186,18 @@ def _label(theta: Tensor, C: Tensor, a: Tensor) -> tuple[Tensor, Tensor]:
     return th, Cp
 
 
+def rate_order(k, c0) -> Tensor:
+    """Rate constants ``k`` (N,) labelled as :func:`fit_rate_constants` labels them:
+    descending within each group of equal initial concentration ``c0`` (N,)."""
+    k_t = torch.as_tensor(k, dtype=torch.float64).reshape(1, -1)
+    a = torch.as_tensor(c0, dtype=torch.float64).reshape(-1)
+    if k_t.shape[1] != a.numel():
+        raise ValueError(f"k, c0: expected the same length, got {k_t.shape[1]} and "
+                         f"{a.numel()}")
+    C = torch.zeros(1, a.numel(), a.numel(), dtype=torch.float64)
+    return _label(k_t, C, a)[0][0]
+
+
 def _levenberg_marquardt(theta: Tensor, Y: Tensor, a: Tensor, tau: Tensor, t: Tensor,
                          mask: Tensor, iters: int = 60) -> Tensor:
     """Minimise the windowed SSE of (*) over ``log theta`` (W, N), all windows at once."""
@@ -292,41 +304,54 @@ def fit_rate_constants(t: Tensor, tau: Tensor, Y: Tensor, balance: OzoneBalanceI
     C = torch.where(good[:, None, None], C, torch.full_like(C, math.inf))
     theta, C = _label(theta, C, a)
     rel_std = C.diagonal(dim1=-2, dim2=-1).clamp_min(0).sqrt()
-    ok = (rel_std <= max_rel_std).all(-1)
+    sep = _separated(theta, C)
+    ok = (rel_std <= max_rel_std).all(-1) & sep
     w = ends.numel() - 1
     reason = ""
     if not bool(ok[w]):
         jc = float(rows[w, N].pow(2).sum())
-        common_std = math.sqrt(float(gram[w, N, N])) / jc if jc > 0 else math.inf
+        common = float(theta[w].log().mean().exp())
         reason = _why_not(float(t[ends[w]]), float(a.sum() * t[ends[w]] - Y[ends[w]]),
                           math.sqrt(float(gram[w, N + 1, N + 1])), float(tau[ends[w]]),
-                          theta[w], C[w], common_std, max_rel_std)
+                          common * balance.r.v_liq / balance.r.Q_scale, bool(sep[w]),
+                          math.sqrt(float(gram[w, N, N])) / jc if jc > 0 else math.inf,
+                          rel_std[w], max_rel_std)
     return RateFit(t=t[ends], theta=torch.where(ok[:, None], theta, math.nan),
                    theta_fit=theta, rel_std=rel_std, identifiable=ok,
                    rms_residual=(sse / mask.sum(-1)).sqrt(), reason=reason)
 
 
-def _why_not(tw: float, reacted: float, y_std: float, tau_end: float, theta: Tensor,
-             C: Tensor, common_std: float, max_rel_std: float) -> str:
+def _separated(theta: Tensor, C: Tensor) -> Tensor:
+    """(W,) every pair of rates differs by more than 2 standard errors of
+    ``log(k_i / k_j)``; equal rates make (*) degenerate (J's columns collinear), so a pair
+    that is not separated has no individual values."""
+    N = theta.shape[-1]
+    if N < 2:
+        return torch.ones(theta.shape[0], dtype=torch.bool)
+    i, j = torch.triu_indices(N, N, 1)
+    phi = theta.log()
+    d = (phi[:, i] - phi[:, j]).abs()
+    var = C[:, i, i] + C[:, j, j] - 2 * C[:, i, j]
+    return (torch.nan_to_num(d * d - 4 * var, nan=-1.0) > 0).all(-1)
+
+
+def _why_not(tw: float, reacted: float, y_std: float, tau_end: float, k_common: float,
+             separated: bool, common_std: float, rel_std: Tensor, max_rel_std: float) -> str:
     """Why the window ending at ``tw`` (s) is not identifiable, in words: nothing reacted
-    measurably (``int (y(0) - y) dt`` within 3 std of its noise); one common rate is
-    determined and the compounds' rates are within 2 std of each other; or a k_i is too
+    measurably (``int (y(0) - y) dt`` within 3 std of its noise); the rates are not
+    separated but one common rate ``k_common`` (l/(mol s)) is determined; or a k_i is too
     uncertain (the transient is too short for it)."""
     if reacted <= 3 * y_std:
         return (f"no measurable reaction up to t = {tw:g} s: int (y(0) - y) dt = "
                 f"{reacted:.3g} is within 3 x its noise std {y_std:.3g} (1e-5 mol/l s); "
                 f"int Q dt = {tau_end:.3g} x 1e-8 mol s (Q = 0?)")
-    N = theta.numel()
-    if N > 1 and common_std <= max_rel_std:
-        for i in range(N - 1):
-            d = float(theta[i].log() - theta[i + 1].log())
-            var = float(C[i, i] + C[i + 1, i + 1] - 2 * C[i, i + 1])
-            if not (math.isfinite(var) and abs(d) > 2 * math.sqrt(max(var, 0.0))):
-                return (f"one rate constant (theta = {float(theta.log().mean().exp()):.4g} "
-                        f"1/s) fits the data up to t = {tw:g} s: k{i + 1} and k{i + 2} "
-                        "cannot be separated (equal rate constants, or too short a "
-                        "transient)")
-    worst = int(torch.nan_to_num(C.diagonal(), nan=math.inf).argmax())
+    if not separated and common_std <= max_rel_std:
+        return (f"one rate constant, k = {k_common:.4g} l/(mol s), fits the data up to "
+                f"t = {tw:g} s: the compounds' constants cannot be separated (equal rate "
+                "constants, or too short a transient)")
+    worst = int(torch.nan_to_num(rel_std, nan=math.inf).argmax())
+    if not separated and float(rel_std[worst]) <= max_rel_std:
+        return (f"the rate constants are not separated up to t = {tw:g} s: they differ by "
+                "less than 2 standard errors (equal rate constants?)")
     return (f"too short a transient up to t = {tw:g} s: relative standard error of "
-            f"k{worst + 1} is {math.sqrt(max(float(C[worst, worst]), 0.0)):.3g} > "
-            f"max_rel_std = {max_rel_std:g}")
+            f"k{worst + 1} is {float(rel_std[worst]):.3g} > max_rel_std = {max_rel_std:g}")
