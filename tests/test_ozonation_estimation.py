@@ -362,14 +362,15 @@ def test_qbar_backward_difference_biases_the_fast_constant():
 
 def test_experiment_files_and_noise(tmp_path):
     res, out = run_experiment("ozonation-estimation", out=tmp_path / "run",
-                              overrides={"t_end": 20.0, "noise": 0.01}, progress=False)
+                              overrides={"t_end": 20.0, "noise": 0.01, "observer": "book",
+                                         "record_every": 5}, progress=False)
     z = np.load(out / "trajectory.npz")
     T = z["t"].shape[0]
     assert z["c"].shape == (T, 2) and z["c_hat"].shape == (T, 2)
     assert z["k_hat"].shape == (T, 2) and z["y"].shape == (T,) and z["Qbar"].shape == (T,)
     assert (z["k_hat"] >= 0).all()
     m = json.loads((out / "metrics.json").read_text())
-    assert {"k1_final_rel_err", "k2_final_rel_err", "t_within_tol", "c_rms_error"} <= set(m)
+    assert {"k1_rel_error", "k2_rel_error", "time_to_5pct", "c_rms_error"} <= set(m)
     # the noise reaches Qbar, amplified by v_gas / (Ksat h) = 0.03 l: 1 % of c_gas_in
     # (1e-8 mol/l) -> ~3e-10 mol rms, i.e. 1.8 % of Qmax (vs 0.13 % without noise)
     assert 0.005 < m["Qbar_rel_rms_error"] < 0.05

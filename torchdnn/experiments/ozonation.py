@@ -261,9 +261,9 @@ def _rate_figure(t, k_hat, rel_std, k, preset: str):
                         alpha=0.2, lw=0)
         ax.axhline(float(k[i]), color=line.get_color(), ls="--", lw=0.9,
                    label=f"k{i + 1} (true)")
+    ax.set_ylim(float(k.min()) / 3, float(k.max()) * 3)
     ax.set_yscale("log")
     ax.set_xlim(0.0, float(tn[-1]))
-    ax.set_ylim(float(k.min()) / 3, float(k.max()) * 3)
     ax.set_xlabel("t [s]")
     ax.set_ylabel("l mol^-1 s^-1")
     ax.set_title(f"rate constants fitted on [0, t], 2-sigma band; gaps: not identifiable "
