@@ -16,8 +16,7 @@ from torchdnn.experiments.ozonation import rate_fit_loop
 from torchdnn.observers.rate_estimation import (
     OzoneBalanceIntegrals,
     _cumtrapz,
-    _noise_gram,
-    _trapz_adjoint,
+    _whiten,
     fit_rate_constants,
     rate_order,
 )
@@ -55,23 +54,23 @@ def test_balance_regressors_match_the_true_integrals():
     torch.testing.assert_close(_cumtrapz(model, tr.t), Y_true, rtol=1e-4, atol=0)
 
 
-def test_trapz_adjoint_and_noise_map_match_explicit_matrices():
+def test_whitening_inverts_the_noise_map_built_from_its_definition():
+    """B (c_gas errors -> residuals of (*)) built column by column from the perturbation of
+    the balance; _whiten(B x) = x."""
     torch.manual_seed(0)
     t = torch.cumsum(torch.rand(12, dtype=F64) + 0.1, 0)
-    T = _cumtrapz(torch.eye(12, dtype=F64), t).T  # (T f) = T @ f, column l = T e_l
-    u = torch.randn(3, 12, dtype=F64)
-    torch.testing.assert_close(_trapz_adjoint(u, t), u @ T, rtol=0, atol=1e-12)
-    # B of _noise_gram built column by column from its definition
+    T = _cumtrapz(torch.eye(12, dtype=F64), t).T  # (T f) = T @ f
     _, r, bal = rate_fit_loop("9.7.1")
     g = torch.randn(1, 12, dtype=F64)
     eye = torch.eye(12, dtype=F64)
-    dG = -r.w_gas * T @ eye - r.v_gas * eye
-    alpha, beta = -1 / (r.Ksat * r.v_liq * r.c_scale), -1 / (r.v_liq * r.c_scale)
-    gamma = 1 / (r.Ksat * r.Q_scale)
-    B = alpha * dG + T @ ((beta + gamma * g[0])[:, None] * dG)
-    rows = torch.randn(1, 3, 12, dtype=F64)
-    expected = rows[0] @ B @ B.T @ rows[0].T
-    torch.testing.assert_close(_noise_gram(rows, g, t, bal)[0], expected, rtol=1e-10, atol=0)
+    dG = -r.w_gas * T @ eye - r.v_gas * eye  # d G = dF - v_gas d c_gas
+    dintQ = -dG / r.Ksat  # int Q = Qmax t - (G - G0) / Ksat
+    dY = (dintQ - T @ dG) / (r.v_liq * r.c_scale)
+    dm = T @ (g[0][:, None] * dintQ / r.Q_scale)  # model: d/dtau_s of sum a int exp(-th tau)
+    B = dY - dm
+    x = torch.randn(2, 3, 12, dtype=F64)
+    torch.testing.assert_close(_whiten(x @ B.T, g.expand(2, 12), t, bal), x, rtol=0,
+                               atol=1e-9 * float(x.abs().max()))
 
 
 @pytest.mark.parametrize("preset", ["9.7.1", "9.7.2"])
@@ -96,8 +95,9 @@ def test_labelling_is_by_rate_for_equal_initial_concentrations():
     assert rate_order([1e4, 1e5], [1e-5, 2e-5]).tolist() == [1e4, 1e5]
 
 
+@pytest.mark.slow
 def test_propagated_standard_error_matches_the_spread_over_noise_seeds():
-    """The covariance propagated from the sensor noise (B of _noise_gram) predicts the
+    """The covariance from the sensor noise (whitened Jacobian) predicts the
     spread of the estimates over independent noise realisations (9.7.1, 1 % noise, 40 s,
     12 seeds: the sample std has a ~20 % sampling error, so a factor 2 either way fails)."""
     from torchdnn.plants.ozonation import OzonationReactor

@@ -211,7 +211,7 @@ def _fit_run(cfg: dict, ctx: RunContext) -> ExperimentResult:
         **{f"time_to_5pct_k{i + 1}": settling_time(tw, rel[:, i:i + 1], 0.05)
            for i in range(r.N)},
         "time_identifiable": settling_time(tw, (~ok).to(torch.float64)[:, None], 0.5),
-        "fit_rms_residual": float(fit.rms_residual[-1]),
+        "c_gas_rms_misfit": float(fit.rms_misfit[-1]),
         **{f"c{i + 1}_rel_rms_error": float((c_hat - c_w)[ok, i].pow(2).mean().sqrt() / c0[i])
            if bool(ok.any()) else math.nan for i in range(r.N)},
     }
@@ -224,6 +224,8 @@ def _fit_run(cfg: dict, ctx: RunContext) -> ExperimentResult:
              "noise": "uniform random levels on c_gas, std = noise * c_gas_in, held "
                       "noise_hold s; the fit assumes std max(noise, resolution) * c_gas_in",
              "identifiability": fit.reason or "identifiable at t_end",
+             "c_gas_rms_misfit": "RMS of the c_gas error (mol/l) that explains the fit's "
+                                 "misfit (the whitened residual); compare with the noise",
              "time_to_5pct": "first time after which every |k_hat - k| / k <= 5 % (inf: "
                              "not at the end; a window without an estimate counts as "
                              "outside)"}

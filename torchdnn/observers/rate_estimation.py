@@ -21,20 +21,22 @@ a sum of exponentials in ``tau`` whose only unknowns are the k_i. Unlike the rec
 ``-v_gas d(t) / (Ksat v_liq)`` (plus integrals of ``d``, which average it), so noise is not
 amplified by ``1/h``. :func:`fit_rate_constants` solves (*) by nonlinear least squares on
 every window ``[0, t_w]`` (a growing-horizon estimate, causal: ``k_hat(t_w)`` uses data up to
-``t_w`` only): a grid search over ``log k`` (no start value needed), then Levenberg-Marquardt
-in ``log k``. The integrals in (*) are trapezoidal sums over the samples.
+``t_w`` only): a grid search over ``log k`` (no start value needed), Levenberg-Marquardt in
+``log k``, then generalised least squares with the residual whitened by the map from c_gas
+errors to residuals (to first order the maximum-likelihood fit of c_gas itself). The
+integrals in (*) are trapezoidal sums over the samples.
 
 Labelling: compounds with equal ``c_i(0)`` enter (*) symmetrically, so only the unordered
 set of their k's is identifiable (this is why the book's observer cannot do it); within such
 a group we label by rate, ``k_1 >= k_2 >= ...``. Compounds of different ``c_i(0)`` keep
 their own label (their amplitude tells them apart).
 
-Identifiability is reported, not assumed: the covariance of ``log k`` is
-``s^2 (J^T J)^{-1}`` (``J`` the Jacobian of (*) in ``log k``, ``s`` the residual RMS, at
-least the sensor floor ``sigma_floor``), and an estimate is returned only where every
-relative standard error is ``<= max_rel_std``; otherwise the window says why (nothing
-reacted, e.g. ``Q = 0``; one rate constant fits the data, e.g. ``k_1 = k_2`` or a too short
-transient; or the transient is too short for the slow compound).
+Identifiability is reported, not assumed: the covariance of ``log k`` follows from the
+sensor's noise std (``c_gas_std``, its resolution for noise-free data) and the whitened
+Jacobian, and an estimate is returned only where every relative standard error is
+``<= max_rel_std`` and the k's differ by more than 2 standard errors; otherwise the window
+says why (nothing reacted, e.g. ``Q = 0``; one rate constant fits, e.g. ``k_1 = k_2`` or a
+too short transient; or a k is too uncertain).
 
 Units: scaled as the reactor. ``tau_s = int Q ds / Q_scale`` (s), ``theta_i = k_i Q_scale /
 v_liq`` (1/s, so that ``k_i tau = theta_i tau_s``), ``Y_s = Y / c_scale`` (s),
@@ -106,12 +108,6 @@ class OzoneBalanceIntegrals(Component):
         return {"F": r.w_gas * (r.c_gas_in / r.cgas_scale - cg) * r.cgas_scale / r.Q_scale,
                 "IG": self._G(state, cg)}
 
-    def residual_std(self, c_gas_std: float) -> float:
-        """Std of ``Y_s`` (s) caused by a c_gas error of std ``c_gas_std`` (mol/l):
-        ``v_gas c_gas_std / (Ksat v_liq c_scale)`` (module docstring)."""
-        r = self.r
-        return r.v_gas * c_gas_std / (r.Ksat * r.v_liq * r.c_scale)
-
 
 @dataclass
 class RateFit:
@@ -120,8 +116,8 @@ class RateFit:
     ``t`` (W,) window ends (s); ``theta`` (W, N) fitted ``theta_i`` (1/s), NaN where not
     identifiable; ``theta_fit`` (W, N) the least-squares point everywhere; ``rel_std`` (W, N)
     relative standard errors of theta (inf: singular); ``identifiable`` (W,) bool;
-    ``rms_residual`` (W,) RMS of (*) (s); ``reason``: why the last window is not identifiable
-    ('' if it is).
+    ``rms_misfit`` (W,) RMS of the whitened residual, the c_gas error that explains the
+    misfit (mol/l); ``reason``: why the last window is not identifiable ('' if it is).
     """
 
     t: Tensor
@@ -129,7 +125,7 @@ class RateFit:
     theta_fit: Tensor
     rel_std: Tensor
     identifiable: Tensor
-    rms_residual: Tensor
+    rms_misfit: Tensor
     reason: str
 
 
@@ -198,61 +194,77 @@ def rate_order(k, c0) -> Tensor:
     return _label(k_t, C, a)[0][0]
 
 
-def _levenberg_marquardt(theta: Tensor, Y: Tensor, a: Tensor, tau: Tensor, t: Tensor,
-                         mask: Tensor, iters: int = 60) -> Tensor:
-    """Minimise the windowed SSE of (*) over ``log theta`` (W, N), all windows at once."""
-    phi = theta.log()
+def _levenberg_marquardt(phi: Tensor, evaluate, iters: int = 60) -> Tensor:
+    """Minimise a windowed sum of squares over ``phi = log theta`` (W, N), all windows at
+    once; ``evaluate(phi) -> (SSE (W,), J^T J (W, N, N), -J^T r (W, N))``."""
     lam = torch.full(phi.shape[:1], 1e-3, dtype=phi.dtype)
-    m, J = _model(phi.exp(), a, tau, t)
-    sse, A, g = _normal_equations(Y - m, J, mask)
-    eye = torch.eye(phi.shape[1], dtype=phi.dtype)
+    sse, A, g = evaluate(phi)
     for _ in range(iters):
-        D = A.diagonal(dim1=-2, dim2=-1).clamp_min(1e-300)
-        step = torch.linalg.solve(A + lam[:, None, None] * torch.diag_embed(D) + 1e-300 * eye,
-                                  g.unsqueeze(-1))[..., 0]
+        D = torch.diag_embed(A.diagonal(dim1=-2, dim2=-1).clamp_min(1e-300))
+        step = torch.linalg.solve(A + lam[:, None, None] * D, g.unsqueeze(-1))[..., 0]
         step = step.clamp(-2.0, 2.0)  # at most a factor e^2 per iteration
-        m2, J2 = _model((phi + step).exp(), a, tau, t)
-        sse2, A2, g2 = _normal_equations(Y - m2, J2, mask)
+        sse2, A2, g2 = evaluate(phi + step)
         ok = sse2 <= sse
         phi = torch.where(ok[:, None], phi + step, phi)
         sse = torch.where(ok, sse2, sse)
         A = torch.where(ok[:, None, None], A2, A)
         g = torch.where(ok[:, None], g2, g)
         lam = torch.where(ok, lam / 3, lam * 4).clamp(1e-12, 1e12)
-        if bool((step.abs().max(-1).values < 1e-10).all()):
+        if bool((step.abs().max(-1).values < 1e-9).all()):
             break
-    return phi.exp()
+    return phi
 
 
-def _trapz_adjoint(u: Tensor, t: Tensor) -> Tensor:
-    """Adjoint of :func:`_cumtrapz` along the last axis: ``(T^T u)_l = sum_j u_j w_jl``."""
-    U = torch.flip(torch.cumsum(torch.flip(u, [-1]), -1), [-1])  # U_l = sum_{j >= l} u_j
-    half = 0.5 * torch.diff(t) * U[..., 1:]
-    out = torch.zeros_like(u)
-    out[..., :-1] += half
-    out[..., 1:] += half
+def _whiten(x: Tensor, g: Tensor, t: Tensor, balance: OzoneBalanceIntegrals) -> Tensor:
+    """``B^-1 x`` along the last axis of ``x`` (W, K, M): ``B`` (M, M) is the linear map
+    from c_gas errors at the samples (mol/l) to the residuals of (*), linearised at a fit
+    with ``g`` (W, M) = ``dm/dtau_s``. The c_gas error ``d`` gives ``dG = L d``,
+    ``L = -(v_gas I + w_gas T)`` (T: cumulative trapezoid), and ``dr = P dG``,
+    ``P = alpha I + T diag(beta + gamma g)``, ``alpha = -1/(Ksat v_liq c_scale)``,
+    ``beta = -1/(v_liq c_scale)``, ``gamma = 1/(Ksat Q_scale)``. Both are lower triangular
+    (causal); ``B^-1 = L^-1 P^-1`` by forward substitution, sample by sample."""
+    r = balance.r
+    alpha = -1.0 / (r.Ksat * r.v_liq * r.c_scale)
+    h = (-1.0 / (r.v_liq * r.c_scale) + g / (r.Ksat * r.Q_scale)).unsqueeze(-2)
+    half = torch.cat([t.new_zeros(1), 0.5 * torch.diff(t)]).tolist()
+    out = torch.empty_like(x)
+    S = x.new_zeros(x.shape[:-1])  # (T diag(h) v)_(j-1) and (T u)_(j-1)
+    Su, hv, u = S.clone(), S.clone(), S.clone()
+    for j in range(x.shape[-1]):
+        hj = h[..., j]
+        v = (x[..., j] - S - hv * half[j]) / (alpha + hj * half[j])
+        S = S + (hv + hj * v) * half[j]
+        hv = hj * v
+        u_new = (v + r.w_gas * (Su + u * half[j])) / (-r.v_gas - r.w_gas * half[j])
+        Su = Su + (u + u_new) * half[j]
+        u = u_new
+        out[..., j] = u
     return out
 
 
-def _noise_gram(rows: Tensor, g: Tensor, t: Tensor, balance: OzoneBalanceIntegrals) -> Tensor:
-    """``B^T rows`` Gram matrices (W, K, K), ``B`` (M, M) the linear map from c_gas errors at
-    the samples (mol/l) to the residuals of (*), linearised at the fit (``g`` (W, M) =
-    ``dm/dtau_s``). With ``dG = -w_gas T dc - v_gas dc`` (T: cumulative trapezoid),
-    ``dr = alpha dG + T((beta + gamma g) dG)``, ``alpha = -1/(Ksat v_liq c_scale)``,
-    ``beta = -1/(v_liq c_scale)``, ``gamma = 1/(Ksat Q_scale)`` (module docstring)."""
-    r = balance.r
-    alpha = -1.0 / (r.Ksat * r.v_liq * r.c_scale)
-    beta = -1.0 / (r.v_liq * r.c_scale)
-    gamma = 1.0 / (r.Ksat * r.Q_scale)
-    p = alpha * rows + (beta + gamma * g.unsqueeze(-2)) * _trapz_adjoint(rows, t)
-    V = -r.w_gas * _trapz_adjoint(p, t) - r.v_gas * p
-    return V @ V.transpose(-1, -2)
+def _gls_normal_equations(phi: Tensor, Y: Tensor, a: Tensor, tau: Tensor, t: Tensor,
+                          mask: Tensor, balance) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Whitened residual ``B^-1 r`` and Jacobian at ``phi`` (W, N): ``SSE``, ``A``,
+    ``-J^T r`` as :func:`_normal_equations`, and the whitened rows (W, N + 1, M)."""
+    theta = phi.exp()
+    m, J = _model(theta, a, tau, t)
+    g = -(a[:, None] * theta.unsqueeze(-1) * torch.exp(-theta.unsqueeze(-1) * tau)).sum(-2)
+    X = torch.cat([(Y - m).unsqueeze(-2), J], -2) * mask.unsqueeze(-2)
+    E = _whiten(X, g, t, balance) * mask.unsqueeze(-2)
+    return (*_normal_equations(E[:, 0], E[:, 1:], mask), E)
 
 
 def fit_rate_constants(t: Tensor, tau: Tensor, Y: Tensor, balance: OzoneBalanceIntegrals, *,
                        ends: Tensor | None = None, c_gas_std: float, corr_time: float = 0.0,
                        max_rel_std: float = 0.1) -> RateFit:
     """Fit (*) of the module docstring on the windows ``[0, t[ends[w]]]``.
+
+    Two stages: least squares on (*) from a grid start (robust), then generalised least
+    squares from there: the residual is whitened, ``e = B^-1 r`` (:func:`_whiten`), which is
+    the c_gas error sequence that explains the misfit, so the second stage is to first
+    order the output-error (maximum likelihood) fit of c_gas itself; c_gas noise reaches
+    (*) partly integrated (through ``F``), which the first stage alone weighs badly.
+    Covariance of ``log k``: ``sigma^2 (E_J^T E_J)^-1``, ``E_J = B^-1 J``.
 
     Args:
         t: (M,) sample times (s), increasing, from the start of the batch.
@@ -261,14 +273,13 @@ def fit_rate_constants(t: Tensor, tau: Tensor, Y: Tensor, balance: OzoneBalanceI
             the known parameters and ``c_i(0)``).
         ends: (W,) window end indices into t (default: every sample from the (N+2)-th).
         c_gas_std: std of the c_gas measurement error (mol/l), the sensor's noise or
-            resolution, > 0: the covariance of ``log k`` is propagated from it through the
-            linear map ``B`` of :func:`_noise_gram`,
-            ``C = sigma^2 A^-1 J^T B B^T J A^-1``, ``A = J^T J``.
+            resolution, > 0.
         corr_time: correlation time of that error (s); errors are taken white with
-            variance ``c_gas_std^2 max(1, corr_time / dt)`` per sample (same spectral
-            density at low frequency, which is what the integrals in (*) see).
+            variance ``sigma^2 = c_gas_std^2 max(1, corr_time / dt)`` per sample (the same
+            spectral density at low frequency, which is what the integrals in (*) see).
         max_rel_std: an estimate is identifiable when every relative standard error of its
-            k_i is at most this.
+            k_i is at most this and every pair of k's differs by more than 2 standard
+            errors.
     """
     t, tau, Y = (torch.as_tensor(v, dtype=torch.float64).reshape(-1) for v in (t, tau, Y))
     a = (balance.r.c0 / balance.r.c_scale).to(torch.float64)
@@ -287,38 +298,43 @@ def fit_rate_constants(t: Tensor, tau: Tensor, Y: Tensor, balance: OzoneBalanceI
     ends = torch.arange(N + 1, M) if ends is None else torch.as_tensor(ends).reshape(-1)
     if ends.numel() < 1 or int(ends.min()) < N + 1 or int(ends.max()) >= M:
         raise ValueError(f"ends: expected indices in [{N + 1}, {M - 1}], got {ends.tolist()}")
+    M = int(ends.max()) + 1  # later samples are in no window
+    t, tau, Y = t[:M], tau[:M], Y[:M]
     mask = (torch.arange(M) <= ends[:, None]).to(t.dtype)  # (W, M)
-    theta = _levenberg_marquardt(_grid_start(Y, a, tau, t, ends), Y, a, tau, t, mask)
-    m, J = _model(theta, a, tau, t)
-    sse, A, _ = _normal_equations(Y - m, J, mask)
-    g = -(a[:, None] * theta.unsqueeze(-1) * torch.exp(-theta.unsqueeze(-1) * tau)).sum(-2)
-    Jm = J * mask.unsqueeze(-2)
-    last = torch.nn.functional.one_hot(ends, M).to(t.dtype).unsqueeze(-2)  # Y at the end
-    rows = torch.cat([Jm, Jm.sum(-2, keepdim=True), last], -2)  # (W, N + 2, M)
+    n = mask.sum(-1)
+
+    def ols(phi):
+        m, J = _model(phi.exp(), a, tau, t)
+        return _normal_equations(Y - m, J, mask)
+
+    phi = _levenberg_marquardt(_grid_start(Y, a, tau, t, ends).log(), ols)
+    phi = _levenberg_marquardt(phi, lambda p: _gls_normal_equations(p, Y, a, tau, t, mask,
+                                                                    balance)[:3], iters=20)
+    sse, A, _, E = _gls_normal_equations(phi, Y, a, tau, t, mask, balance)
     var = c_gas_std ** 2 * max(1.0, corr_time / float(torch.diff(t).mean()))
-    gram = var * _noise_gram(rows, g, t, balance)
-    ev, V = torch.linalg.eigh(A)
+    ev = torch.linalg.eigvalsh(A)
     good = (ev > 1e-12 * ev[:, -1:].abs().clamp_min(1e-300)).all(-1)
-    Ainv = torch.linalg.pinv(A)
-    C = Ainv @ gram[:, :N, :N] @ Ainv
+    C = var * torch.linalg.pinv(A)
     C = torch.where(good[:, None, None], C, torch.full_like(C, math.inf))
-    theta, C = _label(theta, C, a)
+    theta, C = _label(phi.exp(), C, a)
     rel_std = C.diagonal(dim1=-2, dim2=-1).clamp_min(0).sqrt()
     sep = _separated(theta, C)
     ok = (rel_std <= max_rel_std).all(-1) & sep
     w = ends.numel() - 1
     reason = ""
     if not bool(ok[w]):
-        jc = float(rows[w, N].pow(2).sum())
-        common = float(theta[w].log().mean().exp())
-        reason = _why_not(float(t[ends[w]]), float(a.sum() * t[ends[w]] - Y[ends[w]]),
-                          math.sqrt(float(gram[w, N + 1, N + 1])), float(tau[ends[w]]),
-                          common * balance.r.v_liq / balance.r.Q_scale, bool(sep[w]),
-                          math.sqrt(float(gram[w, N, N])) / jc if jc > 0 else math.inf,
-                          rel_std[w], max_rel_std)
+        ec = float(E[w, 1:].sum(0).pow(2).sum())  # whitened d m / d(common log theta)
+        e0 = _whiten(((Y - a.sum() * t) * mask[w]).reshape(1, 1, M), torch.zeros(1, M), t,
+                     balance)[0, 0] * mask[w]  # the misfit of "nothing reacts"
+        reason = _why_not(float(t[ends[w]]), float(e0.pow(2).sum() / (n[w] * var)),
+                          int(n[w]), float(tau[ends[w]]),
+                          float(theta[w].log().mean().exp()) * balance.r.v_liq
+                          / balance.r.Q_scale, bool(sep[w]),
+                          math.sqrt(var / ec) if ec > 0 else math.inf, rel_std[w],
+                          max_rel_std)
     return RateFit(t=t[ends], theta=torch.where(ok[:, None], theta, math.nan),
                    theta_fit=theta, rel_std=rel_std, identifiable=ok,
-                   rms_residual=(sse / mask.sum(-1)).sqrt(), reason=reason)
+                   rms_misfit=(sse / n).sqrt(), reason=reason)
 
 
 def _separated(theta: Tensor, C: Tensor) -> Tensor:
@@ -335,15 +351,16 @@ def _separated(theta: Tensor, C: Tensor) -> Tensor:
     return (torch.nan_to_num(d * d - 4 * var, nan=-1.0) > 0).all(-1)
 
 
-def _why_not(tw: float, reacted: float, y_std: float, tau_end: float, k_common: float,
+def _why_not(tw: float, null_chi2: float, n: int, tau_end: float, k_common: float,
              separated: bool, common_std: float, rel_std: Tensor, max_rel_std: float) -> str:
-    """Why the window ending at ``tw`` (s) is not identifiable, in words: nothing reacted
-    measurably (``int (y(0) - y) dt`` within 3 std of its noise); the rates are not
-    separated but one common rate ``k_common`` (l/(mol s)) is determined; or a k_i is too
-    uncertain (the transient is too short for it)."""
-    if reacted <= 3 * y_std:
-        return (f"no measurable reaction up to t = {tw:g} s: int (y(0) - y) dt = "
-                f"{reacted:.3g} is within 3 x its noise std {y_std:.3g} (1e-5 mol/l s); "
+    """Why the window ending at ``tw`` (s) is not identifiable, in words: "nothing reacts"
+    explains the data (its whitened misfit per sample over ``sigma^2``, ``null_chi2``, is
+    within 3 std of a chi-square's mean, ``1 + 3 sqrt(2/n)``); the rates are not separated
+    but one common rate ``k_common`` (l/(mol s)) is determined; or a k_i is too uncertain
+    (the transient is too short for it)."""
+    if null_chi2 <= 1 + 3 * math.sqrt(2 / n):
+        return (f"no measurable reaction up to t = {tw:g} s: 'nothing reacts' explains the "
+                f"c_gas record within its noise (misfit {null_chi2:.3g} sigma^2 per sample); "
                 f"int Q dt = {tau_end:.3g} x 1e-8 mol s (Q = 0?)")
     if not separated and common_std <= max_rel_std:
         return (f"one rate constant, k = {k_common:.4g} l/(mol s), fits the data up to "
