@@ -174,7 +174,13 @@ def ozonation_estimation(cfg: dict, ctx: RunContext) -> ExperimentResult:
 
 def _fit_run(cfg: dict, ctx: RunContext) -> ExperimentResult:
     """Our estimator: the rate fit of :mod:`torchdnn.observers.rate_estimation`."""
-    over = {} if cfg["k"] is None else {"k": cfg["k"]}
+    over = {}
+    if cfg["k"] is not None:
+        try:  # YAML 1.1 reads 1e5 as a string
+            over["k"] = [float(v) for v in cfg["k"]]
+        except (TypeError, ValueError):
+            raise ValueError(f"k: expected a list of rate constants (l mol^-1 s^-1), got "
+                             f"{cfg['k']!r}") from None
     loop, r, bal = rate_fit_loop(cfg["preset"], noise=cfg["noise"],
                                  noise_hold=cfg["noise_hold"], t_end=cfg["t_end"],
                                  seed=ctx.seed, **over)
@@ -210,6 +216,7 @@ def _fit_run(cfg: dict, ctx: RunContext) -> ExperimentResult:
         "time_to_5pct": settling_time(tw, rel, 0.05),
         **{f"time_to_5pct_k{i + 1}": settling_time(tw, rel[:, i:i + 1], 0.05)
            for i in range(r.N)},
+        "time_to_10pct": settling_time(tw, rel, 0.10),
         "time_identifiable": settling_time(tw, (~ok).to(torch.float64)[:, None], 0.5),
         "c_gas_rms_misfit": float(fit.rms_misfit[-1]),
         **{f"c{i + 1}_rel_rms_error": float((c_hat - c_w)[ok, i].pow(2).mean().sqrt() / c0[i])
@@ -228,7 +235,7 @@ def _fit_run(cfg: dict, ctx: RunContext) -> ExperimentResult:
                                  "misfit (the whitened residual); compare with the noise",
              "time_to_5pct": "first time after which every |k_hat - k| / k <= 5 % (inf: "
                              "not at the end; a window without an estimate counts as "
-                             "outside)"}
+                             "outside); time_to_10pct likewise with 10 %"}
     if not bool(ok[-1]):
         print(f"ozonation-estimation: no rate constants reported: {fit.reason}",
               file=sys.stderr)
