@@ -192,15 +192,17 @@ def test_experiment_files(tmp_path):
 
 # ------------------------------------------------------------------ the targets (slow)
 @pytest.mark.slow
-@pytest.mark.parametrize("preset,noise,t5", [("9.7.1", 0.0, 15.0), ("9.7.2", 0.0, 20.0),
-                                             ("9.7.1", 0.01, 60.0), ("9.7.2", 0.01, 60.0)])
-def test_targets_after_150_s(tmp_path, preset, noise, t5):
-    """Both k within 5 % after 150 s noise-free (within 0.2 %), within 10 % with 1 % noise
-    (default seed; 9.7.2's fast constant has a standard error of ~8 % there)."""
+@pytest.mark.parametrize("preset,noise,t_tol", [("9.7.1", 0.0, 15.0), ("9.7.2", 0.0, 20.0),
+                                                ("9.7.1", 0.01, 60.0),
+                                                ("9.7.2", 0.01, 60.0)])
+def test_targets_after_150_s(tmp_path, preset, noise, t_tol):
+    """Both k within 5 % after 150 s noise-free (within 0.1 %, from 7 s / 12 s on), within
+    10 % with 1 % noise (default seed: 9.7.1 0.09 % / 0.7 %, 9.7.2 6.4 % / 0.3 %, whose fast
+    constant has a standard error of 4.6 %; the time is then that to 10 %)."""
     res, _ = run_experiment("ozonation-estimation", out=tmp_path / "run",
                             overrides={"preset": preset, "noise": noise}, progress=False)
     m = res.metrics
-    tol = 2e-3 if noise == 0 else 0.1
+    tol = 1e-3 if noise == 0 else 0.1
     assert m["identifiable"] == 1.0
     assert m["k1_rel_error"] < tol and m["k2_rel_error"] < tol
-    assert m["time_to_5pct"] <= t5
+    assert m["time_to_5pct" if noise == 0 else "time_to_10pct"] <= t_tol
