@@ -17,11 +17,14 @@ so the measured pair ``(tau, Y)`` obeys, for every t::
     Y(t) = sum_i c_i(0) int_0^t exp(-k_i tau(s)) ds                          (*)
 
 a sum of exponentials in ``tau`` whose only unknowns are the k_i. Unlike the reconstruction
-(9.7), nothing here differentiates c_gas: a c_gas error ``d`` enters ``Y(t)`` as
-``-v_gas d(t) / (Ksat v_liq)`` (plus integrals of ``d``, which average it), so noise is not
-amplified by ``1/h``. :func:`fit_rate_constants` solves (*) by nonlinear least squares on
-every window ``[0, t_w]`` (a growing-horizon estimate, causal: ``k_hat(t_w)`` uses data up to
-``t_w`` only): a grid search over ``log k`` (no start value needed), Levenberg-Marquardt in
+(9.7), nothing here differentiates c_gas: a c_gas error ``d`` enters ``Y(t)`` and ``tau`` as
+``v_gas d(t) / Ksat`` plus integrals of ``d`` (through F, a random walk for white ``d``), so
+noise is not amplified by ``1/h``, but the errors of (*) are correlated in time, which the
+generalised least squares below accounts for.
+
+:func:`fit_rate_constants` solves (*) by nonlinear least squares on every window
+``[0, t_w]`` (a growing-horizon estimate, causal: ``k_hat(t_w)`` uses data up to ``t_w``
+only): a grid search over ``log k`` (no start value needed), Levenberg-Marquardt in
 ``log k``, then generalised least squares with the residual whitened by the map from c_gas
 errors to residuals (to first order the maximum-likelihood fit of c_gas itself). The
 integrals in (*) are trapezoidal sums over the samples.
@@ -64,8 +67,9 @@ class OzoneBalanceIntegrals(Component):
     Input ``x``: the reactor state (scaled); only its c_gas column is read, plus the optional
     sensor ``noise`` (a :class:`SignalGenerator` in cgas_scale units, as in
     ``OzonationMeasurement``). Known: the reactor's parameters, ``Q0``, ``c(0)`` and
-    ``c_gas(0)``. States ``F`` = ``int w_gas (c_gas_in - c_gas_meas) ds / Q_scale`` (s^0) and
-    ``IG`` = ``int G ds / Q_scale`` (s). Outputs: ``c_gas`` (B, 1) the measured value
+    ``c_gas(0)`` (the initial conditions, as in 9.11). States ``F`` =
+    ``int w_gas (c_gas_in - c_gas_meas) ds`` and ``IG`` = ``int G ds``, in units of
+    ``Q_scale`` mol and ``Q_scale`` mol s. Outputs: ``c_gas`` (B, 1) the measured value
     (cgas_scale), ``tau`` (B, 1) = ``tau_s`` (s) and ``Y`` (B, 1) = ``Y_s`` (s).
     """
 
