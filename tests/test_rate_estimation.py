@@ -171,6 +171,10 @@ def test_bad_input_is_rejected_with_the_parameter_named():
     with pytest.raises(ValueError, match="observer"):
         run_experiment("ozonation-estimation", overrides={"observer": "kalman"},
                        progress=False)
+    with pytest.raises(ValueError, match="t_end"):
+        run_experiment("ozonation-estimation", overrides={"t_end": 0.2}, progress=False)
+    with pytest.raises(ValueError, match="k: expected"):
+        run_experiment("ozonation-estimation", overrides={"k": 3.0}, progress=False)
     with pytest.raises(ValueError, match="k: only"):
         run_experiment("ozonation-estimation", overrides={"observer": "book", "k": [1.0, 2.0]},
                        progress=False)

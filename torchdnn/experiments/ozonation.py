@@ -189,7 +189,12 @@ def _fit_run(cfg: dict, ctx: RunContext) -> ExperimentResult:
                   progress=ctx.progress, dtype=ctx.dtype, device=ctx.device,
                   on_divergence="return")
     t, x = tr.t.to(torch.float64), tr["plant.x"][:, 0].to(torch.float64)
-    tau, Y = tr["balance.tau"][:, 0, 0], tr["balance.Y"][:, 0, 0]
+    if len(t) < r.N + 2:
+        raise ValueError(f"t_end: the fit needs at least {r.N + 2} recorded samples, got "
+                         f"{len(t)} (t_end = {cfg['t_end']} s, dt x record_every = "
+                         f"{cfg['dt'] * cfg['record_every']} s)")
+    tau = tr["balance.tau"][:, 0, 0].to(torch.float64)
+    Y = tr["balance.Y"][:, 0, 0].to(torch.float64)
     step = max(1, round(positive("fit_every", cfg["fit_every"]) / float(t[1] - t[0])))
     ends = torch.arange(step, len(t), step)
     ends = ends[ends >= r.N + 1]
@@ -203,7 +208,7 @@ def _fit_run(cfg: dict, ctx: RunContext) -> ExperimentResult:
     k_hat = fit.theta * r.v_liq / r.Q_scale
     rel = (k_hat - k).abs() / k
     tw = fit.t
-    tau_w = tau.to(torch.float64)[ends]
+    tau_w = tau[ends]
     c0 = r.c0.to(torch.float64)
     c_hat = c0 * torch.exp(-k_hat * tau_w[:, None] * r.Q_scale / r.v_liq)
     c_w = r.physical(x)["c"][ends]
@@ -226,8 +231,9 @@ def _fit_run(cfg: dict, ctx: RunContext) -> ExperimentResult:
              "observer": "fit (ours): Y(t) = sum_i c_i(0) int_0^t exp(-k_i tau) ds with "
                          "tau = int Q dt / v_liq and Y = int y dt from the ozone balance "
                          "(9.2) of the measured c_gas (no differentiation); nonlinear LS in "
-                         "log k on every window [0, t], grid start + Levenberg-Marquardt; "
-                         "compounds of equal c(0) labelled k1 >= k2",
+                         "log k on every window [0, t], grid start + Levenberg-Marquardt, "
+                         "then generalised LS on the whitened residual (first-order output "
+                         "error of c_gas); compounds of equal c(0) labelled k1 >= k2",
              "noise": "uniform random levels on c_gas, std = noise * c_gas_in, held "
                       "noise_hold s; the fit assumes std max(noise, resolution) * c_gas_in",
              "identifiability": fit.reason or "identifiable at t_end",
