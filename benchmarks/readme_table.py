@@ -43,26 +43,23 @@ VARIANTS: dict[str, dict[str, list[str]]] = {
     "delay-openloop": {"escape": ["t_end=5"]},
 }
 
-_RMS = 'm["rms_error_after_transient"]'
-
 #: experiment -> (source column, template of the "what it shows" column)
 ROWS: dict[str, tuple[str, str]] = {
     "lorenz-identification": (
         "book Exp. 1.1",
-        "sliding-mode DNN learning: RMS error {{%s}} after 1 s (max "
-        '{{m["max_error_after_transient"]}}), fast weights {{m["weight_min"]|int}}..'
+        'sliding-mode DNN learning: RMS error {{m["rms_error_after_transient"]}} after 1 s '
+        '(max {{m["max_error_after_transient"]}}), fast weights {{m["weight_min"]|int}}..'
         '{{m["weight_max"]|int}} (`--set law=riccati` K1 = 2e4: RMS '
-        '{{v["riccati"]["rms_error_after_transient"]|3}})' % _RMS),
+        '{{v["riccati"]["rms_error_after_transient"]|3}})'),
     "duffing-identification": (
         "book Exp. 2.1",
-        "RMS error {{%s}} after 1 s (Riccati law: "
-        '{{v["riccati"]["rms_error_after_transient"]|3}}, it cannot learn the time forcing)'
-        % _RMS),
+        'RMS error {{m["rms_error_after_transient"]}} after 1 s (Riccati law: '
+        '{{v["riccati"]["rms_error_after_transient"]|3}}, it cannot learn the time forcing)'),
     "chua-identification": (
         "book Exp. 3.1",
-        "RMS error {{%s}} after 1 s (Riccati law: "
+        'RMS error {{m["rms_error_after_transient"]}} after 1 s (Riccati law: '
         '{{v["riccati"]["rms_error_after_transient"]}}, dead zone: '
-        '{{v["dead_zone"]["rms_error_after_transient"]}})' % _RMS),
+        '{{v["dead_zone"]["rms_error_after_transient"]}})'),
     "lorenz-regulation": (
         "book Exp. 1.2",
         'settling error {{m["neuro_settling_error_set1"]}} / '
@@ -100,8 +97,9 @@ ROWS: dict[str, tuple[str, str]] = {
         "book 8.12, Thm 8.1",
         "arm under PD, eps = 0.012 / 0.006 / 0.003: velocity-estimate RMS "
         '{{m["velocity_error_rms_eps0.012"]|3}} / {{m["velocity_error_rms_eps0.006"]|.4f}} / '
-        '{{m["velocity_error_rms_eps0.003"]|.4f}} rad/s (x{{m["velocity_error_ratio_0.012_to_0.006"]'
-        '|.1f}}, x{{m["velocity_error_ratio_0.006_to_0.003"]|.1f}} per halving), '
+        '{{m["velocity_error_rms_eps0.003"]|.4f}} rad/s '
+        '(x{{m["velocity_error_ratio_0.012_to_0.006"]|.1f}}, '
+        'x{{m["velocity_error_ratio_0.006_to_0.003"]|.1f}} per halving), '
         'position-estimate RMS x{{m["position_error_ratio_0.012_to_0.006"]|.1f}}, '
         'x{{m["position_error_ratio_0.006_to_0.003"]|.1f}} per halving'),
     "ricalde-tracking": (
