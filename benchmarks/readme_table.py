@@ -41,6 +41,10 @@ VARIANTS: dict[str, dict[str, list[str]]] = {
     "chua-identification": {"riccati": ["law=riccati"], "dead_zone": ["law=dead_zone"]},
     "lorenz-tracking": {"differential": ["riccati=differential_stable"]},
     "delay-openloop": {"escape": ["t_end=5"]},
+    "ozonation-estimation": {
+        "p972": ["preset=9.7.2"], "noisy": ["noise=0.01"],
+        "p972_noisy": ["preset=9.7.2", "noise=0.01"], "book": ["observer=book"],
+        "book_p972": ["observer=book", "preset=9.7.2"]},
 }
 
 #: experiment -> (source column, template of the "what it shows" column)
@@ -127,6 +131,21 @@ ROWS: dict[str, tuple[str, str]] = {
         'matches a method-of-steps reference to {{m["reference_max_error"]|1}}; '
         '`--set t_end=5` reports the finite escape (exit 0, status "diverged at t = '
         '{{v["escape"]["t_reached"]|.2f}} s")'),
+    "ozonation-estimation": (
+        "book 9.5-9.7 + ours",
+        'our fit of both rate constants from c_gas alone (default): errors '
+        '{{100 * m["k1_rel_error"]|.3f}} % / {{100 * m["k2_rel_error"]|.4f}} % (9.7.1), '
+        '{{100 * v["p972"]["k1_rel_error"]|.3f}} % / '
+        '{{100 * v["p972"]["k2_rel_error"]|.4f}} % (9.7.2), within 5 % after '
+        '{{m["time_to_5pct"]|.0f}} s / {{v["p972"]["time_to_5pct"]|.0f}} s; with 1 % noise '
+        '{{100 * v["noisy"]["k1_rel_error"]|.2f}} % / {{100 * v["noisy"]["k2_rel_error"]|.1f}}'
+        ' % and {{100 * v["p972_noisy"]["k1_rel_error"]|.1f}} % / '
+        '{{100 * v["p972_noisy"]["k2_rel_error"]|.1f}} %; k1 = k2, Q = 0 and short '
+        "transients reported as not identifiable. The book's neuro-observer (`--set "
+        "observer=book`) cannot separate two compounds of equal c(0): "
+        '{{100 * v["book"]["k1_rel_error"]|.0f}} % / {{100 * v["book"]["k2_rel_error"]|.0f}}'
+        ' % (9.7.1), {{100 * v["book_p972"]["k1_rel_error"]|.0f}} % / '
+        '{{100 * v["book_p972"]["k2_rel_error"]|.0f}} % (9.7.2)'),
     "gradient-identification": (
         "experiments.md",
         'the pipeline with a small budget: fit DNN {{m["dnn_fit_mean"]|.1f}} %, linear '
