@@ -52,3 +52,81 @@ def register(subparsers) -> None:
                    help="write into a non-empty output folder (replacing the dataset there)")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=_cmd_generate)
+    _register_dataset(subparsers)
+
+
+def _cmd_import(args: argparse.Namespace) -> int:
+    from torchdnn.data.importer import RecordError, import_records
+    from torchdnn.io import OutputDirError, OutputExistsError
+
+    def error(msg: object, code: int) -> int:
+        print(f"torchdnn dataset import: error: {msg}; nothing was written", file=sys.stderr)
+        return code
+
+    try:
+        man = import_records(
+            args.files, time=args.time, states=args.states, inputs=args.inputs,
+            outputs=args.outputs, run=args.run, out=args.out, split=args.split,
+            fill=None if args.fill == "none" else args.fill, period=args.period,
+            states_resampling=args.states_resampling,
+            inputs_resampling=args.inputs_resampling, window=args.window, seed=args.seed,
+            name=args.name, force=args.force)
+    except (RecordError, OutputExistsError, OutputDirError, NotADirectoryError) as exc:
+        return error(exc, 2)
+    except OSError as exc:
+        return error(exc, 1)
+    src = man["source"]
+    n_runs = sum(len(v) for v in src["runs"].values())
+    how = (f"resampled onto a uniform grid (states {src['resampling']['states']}, inputs "
+           f"{src['resampling']['inputs']})" if src["resampled"] else "uniform sampling kept")
+    print(f"wrote {args.out}: {n_runs} runs -> " + ", ".join(
+        f"{k} {v} trajectories" for k, v in man["splits"].items())
+        + f", {man['n_samples']} samples each every {man['sample_period']:.6g} s; {how}")
+    if src["missing_cells"]:
+        total = sum(v["count"] for v in src["missing_cells"].values())
+        print(f"filled {total} missing cells by linear interpolation in time")
+    dropped = sum(src["dropped_samples"].values())
+    if dropped:
+        print(f"dropped {dropped} samples at run ends (runs cut into segments of the "
+              "shortest run's length)")
+    return 0
+
+
+def _register_dataset(subparsers) -> None:
+    d = subparsers.add_parser("dataset", help="dataset tools: import measured records",
+                              description="Dataset tools.")
+    sub = d.add_subparsers(dest="dataset_command", required=True, metavar="ACTION")
+    i = sub.add_parser(
+        "import", help="import CSV / npz records into a dataset folder",
+        description="Import measured records (CSV with a header row, comma or semicolon "
+                    "separated, or npz of 1-D arrays named by column) into train/val/test "
+                    ".npz files and manifest.json (the format `torchdnn fit` and "
+                    "`torchdnn train` read). Irregular sampling is resampled onto a uniform "
+                    "grid. Nothing is written on error.")
+    i.add_argument("files", nargs="+", metavar="FILE", help="CSV or .npz files (one run "
+                   "each, or several told apart by --run)")
+    i.add_argument("--time", required=True, metavar="COL", help="time column (s)")
+    i.add_argument("--states", required=True, metavar="COLS",
+                   help="state columns, comma-separated (e.g. 'h1 [m],h2 [m]')")
+    i.add_argument("--inputs", required=True, metavar="COLS", help="input columns")
+    i.add_argument("--outputs", default=None, metavar="COLS",
+                   help="measured subset of the state columns (p < n: partial observation)")
+    i.add_argument("--run", default=None, metavar="COL", help="run label column")
+    i.add_argument("--out", required=True, metavar="DIR", help="dataset folder (new or "
+                   "empty unless --force)")
+    i.add_argument("--split", default="0.7,0.15,0.15", metavar="TRAIN,VAL,TEST",
+                   help="fractions of the runs per split (default 0.7,0.15,0.15)")
+    i.add_argument("--fill", default="none", choices=["none", "linear"],
+                   help="missing (NaN) cells: refuse (none, default) or interpolate in time")
+    i.add_argument("--period", type=float, default=None, metavar="S",
+                   help="sampling period of the grid (default: the median time step)")
+    i.add_argument("--states-resampling", default="linear", choices=["linear", "zoh"],
+                   help="how states are resampled on irregular sampling (default linear)")
+    i.add_argument("--inputs-resampling", default="zoh", choices=["linear", "zoh"],
+                   help="how inputs are resampled (default zoh: zero-order hold)")
+    i.add_argument("--window", type=int, default=20, metavar="SAMPLES",
+                   help="training window length; shorter runs are refused (default 20)")
+    i.add_argument("--seed", type=int, default=0, help="seed of the run shuffle (split)")
+    i.add_argument("--name", default=None, help="dataset name (default: the --out folder's)")
+    i.add_argument("--force", action="store_true", help="write into a non-empty --out")
+    i.set_defaults(func=_cmd_import)
