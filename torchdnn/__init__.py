@@ -13,6 +13,7 @@ __version__ = "0.1.0"
 
 _LAZY = {name: "torchdnn.sim" for name in
          ("ClosedLoop", "Component", "SimulationDiverged", "Trajectory", "simulate")}
+_LAZY["load_model"] = "torchdnn.training.fit"  # the model of `torchdnn fit` (Lightning)
 __all__ = [*_LAZY, "__version__"]
 
 

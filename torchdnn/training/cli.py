@@ -161,3 +161,58 @@ def register(subparsers) -> None:
     e.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     e.add_argument("--quiet", action="store_true")
     e.set_defaults(func=_cmd_eval)
+    _register_fit(subparsers)
+
+
+def _cmd_fit(args: argparse.Namespace) -> int:
+    from torchdnn.data.generate import DatasetError
+    from torchdnn.io import OutputDirError, OutputExistsError
+    from torchdnn.training.config import TrainingInterrupted
+    from torchdnn.training.fit import fit_dataset
+
+    try:
+        met = fit_dataset(args.data, args.out, model=args.model, hidden=args.hidden,
+                          epochs=args.epochs, online=args.online, seed=args.seed,
+                          force=args.force, progress=not args.quiet)
+    except TrainingInterrupted as exc:
+        print(f"torchdnn fit: interrupted: {exc.message}", file=sys.stderr)
+        return 130
+    except (ValueError, DatasetError, OutputExistsError, OutputDirError,
+            NotADirectoryError) as exc:
+        print(f"torchdnn fit: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {args.out} ({met['seconds']:.0f} s); held-out free-run fit on "
+          f"{met['test_runs']} test trajectories (100 (1 - |y - y_hat| / |y - mean y|), mean "
+          "over outputs):")
+    for k, v in met.items():
+        if k.startswith("fit_percent_"):
+            print(f"  {k.removeprefix('fit_percent_'):<7} {v:6.1f} %")
+    if "online" in met:
+        on = met["online"]
+        print(f"on-line {on['law']} law on the recorded {on['split']} runs, RMS x_hat - x:")
+        for r in on["rms_over_time"]:
+            print(f"  t {r['t_from']:8.3g} .. {r['t_to']:8.3g} s   {r['rms']:.4g}")
+    return 0
+
+
+def _register_fit(subparsers) -> None:
+    f = subparsers.add_parser(
+        "fit", help="identify DNN / MLP / linear models from a dataset folder",
+        description="Train the identifiers on DATA_DIR (from `torchdnn dataset import` or "
+                    "`torchdnn generate`) with the Lightning pipeline and score them in "
+                    "free run on the test runs: OUT/metrics.json (fit_percent_<model>), "
+                    "OUT/test_run<i>.png, checkpoints and TensorBoard logs (OUT/tb).")
+    f.add_argument("data", metavar="DATA_DIR")
+    f.add_argument("--out", required=True, metavar="DIR", help="output folder (new or empty "
+                   "unless --force)")
+    f.add_argument("--model", default="all", choices=["dnn", "mlp", "linear", "all"])
+    f.add_argument("--hidden", type=int, default=None, metavar="K",
+                   help="hidden width of the DNN (default 64)")
+    f.add_argument("--epochs", type=int, default=None, metavar="N",
+                   help="training epochs of the DNN and the MLP (default 20)")
+    f.add_argument("--online", default=None, choices=["riccati", "sliding"],
+                   help="also run this on-line learning law on the recorded test runs")
+    f.add_argument("--seed", type=int, default=0)
+    f.add_argument("--force", action="store_true", help="write into a non-empty --out")
+    f.add_argument("--quiet", action="store_true", help="no progress bar")
+    f.set_defaults(func=_cmd_fit)
