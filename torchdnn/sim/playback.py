@@ -71,19 +71,22 @@ class Playback(Component):
         self.register_buffer("slopes", _hermite_slopes(t, x))
         self.register_buffer("u", u)
         self.state_shapes = {"x": (self.n,)}
+        self.output_names = ("u",) if self.m else ()  # no recorded input: no output
         self.output_shapes = {"u": (self.m,)}
 
     @property
     def t_end(self) -> float:
         return float(self.t[-1])
 
-    def _segment(self, t: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """Segment index (1,), its length and the position ``s`` in [0, 1] of ``t``."""
+    def _segment(self, t: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """Segment index (1,), its length, the position ``s`` in [0, 1] of ``t`` and
+        whether ``t`` lies inside the record (to 1e-6 of a sampling interval)."""
         tt = self.t.to(t.dtype)
         k = (torch.searchsorted(tt, t.reshape(1), right=True) - 1).clamp(0, tt.shape[0] - 2)
         t0 = tt.index_select(0, k)
         h = tt.index_select(0, k + 1) - t0
-        return k, h, ((t - t0) / h).clamp(0.0, 1.0)
+        s = (t - t0) / h
+        return k, h, s.clamp(0.0, 1.0), (s >= -1e-6) & (s <= 1.0 + 1e-6)
 
     def _at(self, v: Tensor, k: Tensor, dtype) -> tuple[Tensor, Tensor]:
         return (v.to(dtype).index_select(1, k).squeeze(1),
@@ -101,19 +104,18 @@ class Playback(Component):
     def derivatives(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
         """``x' = dp/dt`` of the cubic Hermite interpolant (zero outside the record)."""
         dt = state["x"].dtype
-        k, h, s = self._segment(t)
+        k, h, s, inside = self._segment(t)
         x0, x1 = self._at(self.x, k, dt)
         m0, m1 = self._at(self.slopes, k, dt)
         s2 = s * s
         d = ((6 * s2 - 6 * s) * (x0 - x1) / h + (3 * s2 - 4 * s + 1) * m0
              + (3 * s2 - 2 * s) * m1)
-        inside = (t >= self.t[0].to(dt)) & (t <= self.t[-1].to(dt))
         d = torch.where(inside, d, torch.zeros_like(d))
         return {"x": d + torch.zeros_like(state["x"])}  # one recorded run: broadcast
 
     def outputs(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
         dt = state["x"].dtype
-        k, _, s = self._segment(t)
+        k, _, s, _ = self._segment(t)
         u0, u1 = self._at(self.u, k, dt)
         if self.input_interp == "linear":
             u = u0 + s * (u1 - u0)
