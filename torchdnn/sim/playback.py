@@ -117,8 +117,7 @@ class Playback(Component):
         dt = state["x"].dtype
         k, _, s, _ = self._segment(t)
         u0, u1 = self._at(self.u, k, dt)
-        if self.input_interp == "linear":
-            u = u0 + s * (u1 - u0)
-        else:  # zero-order hold: the sample at or before t (the next one at s = 1)
-            u = torch.where(s >= 1.0, u1, u0)
+        # zero-order hold: the sample at or before t (the next one at s = 1)
+        u = u0 + s * (u1 - u0) if self.input_interp == "linear" else \
+            torch.where(s >= 1.0, u1, u0)
         return {"u": u + torch.zeros_like(state["x"][:, :1])}

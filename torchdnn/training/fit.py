@@ -85,7 +85,8 @@ def structured_init(ds, hidden: int, seed: int, sigma: dict, *, v_scale: float =
         A = -2.0 * np.eye(n)
     g = torch.Generator().manual_seed(int(seed))
     s_x = y.reshape(-1, n).std(0).clip(1e-8)
-    V1 = torch.randn(hidden, n, generator=g, dtype=torch.float64).numpy() / math.sqrt(n) / s_x * v_scale
+    V1 = torch.randn(hidden, n, generator=g, dtype=torch.float64).numpy() * (
+        v_scale / math.sqrt(n)) / s_x
     act = make_activation(sigma)
     phi = act(torch.as_tensor(y.reshape(-1, n) @ V1.T)).numpy()  # (K, k)
     dy = np.gradient(y, T, axis=1).reshape(-1, n)
