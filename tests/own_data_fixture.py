@@ -79,3 +79,20 @@ def write_fixture(folder: Path, **kw) -> list[Path]:
 
 
 IMPORT_ARGS = {"time": "time [s]", "states": "h1 [m],h2 [m]", "inputs": "u1 [V],u2 [V]"}
+
+
+def tank_plant():
+    """The same two tanks as a torchdnn plant (the live plant a fitted model controls)."""
+    import torch
+
+    from torchdnn.plants.base import Plant
+
+    class TwoTanks(Plant):
+        n, m, x0_default = 2, 2, (0.7, 1.8)
+
+        def equations(self, t, x, u):
+            s = x.clamp_min(0.0).sqrt()
+            return torch.stack([Q1 * u[:, 0] - A1 * s[:, 0],
+                                Q2 * u[:, 1] + A1 * s[:, 0] - A2 * s[:, 1]], -1)
+
+    return TwoTanks()

@@ -192,7 +192,7 @@ def fit_dataset(data_dir: str | Path, out: str | Path, *, model: str = "all",
     metrics["fit_definition"] = ev["report"]["definition"]
     metrics["test_runs"] = int(y.shape[0])
     metrics["settings"] = {"model": model, "hidden": hidden, "epochs": epochs, "seed": seed,
-                           "input_matrix": cfg["model"]["input_matrix"],
+                           "input_matrix": cfg["model"].get("input_matrix"),
                            "observe_C": cfg["observe"]["C"]}
     metrics["training"] = summaries
     if online:
@@ -207,7 +207,9 @@ def online_identification(ds, law: str, out: Path, cfg: dict[str, Any], *,
     """The on-line law ``law`` (``riccati``: book ch. 2 gradient law, ``sliding``: book
     ch. 3 sliding-mode learning) identifying the recorded runs of ``split`` (one batch,
     :class:`~torchdnn.sim.playback.Playback` as the plant), single-layer DNN
-    ``x_hat' = A x_hat + W1 sigma(x_hat) + B u`` from ``W1 = 0``, ``x_hat(0) = x(0)``;
+    ``x_hat' = A x_hat + W1 sigma(x_hat) + B u`` from ``W1 = 0``, ``x_hat(0) = x(0)``,
+    ``A = -2 I`` (the least-squares ``A`` of a slow plant leaves the Riccati equation
+    6.25 of the law without a solution at ``R = Q = I``), ``B`` as for training;
     rk4 at a tenth of the sampling period (and <= the sliding law's tau). Returns the
     RMS of ``x_hat - x`` (pooled over runs and states) in ``bins`` equal time bins;
     writes ``OUT/online.json`` and ``OUT/online.png``."""
@@ -224,7 +226,7 @@ def online_identification(ds, law: str, out: Path, cfg: dict[str, Any], *,
     x = torch.as_tensor(sp["y"], dtype=torch.float64)
     u = torch.as_tensor(sp["u"], dtype=torch.float64)
     t = torch.as_tensor(sp["t"], dtype=torch.float64)
-    dnn = DNNIdentifier(n, m, A=cfg["model"]["A"], input_mode="direct" if m else "none",
+    dnn = DNNIdentifier(n, m, A=DEFAULTS["A"], input_mode="direct" if m else "none",
                         input_matrix=cfg["model"].get("input_matrix"))
     gains = ONLINE[law]
     rule = RiccatiLaw(dnn, **gains) if law == "riccati" else SlidingModeLaw(dnn, **gains)
