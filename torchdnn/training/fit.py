@@ -130,7 +130,19 @@ def fit_dataset(data_dir: str | Path, out: str | Path, *, model: str = "all",
                 online: str | None = None, seed: int = 0, force: bool = False,
                 progress: bool = False) -> dict[str, Any]:
     """Train and score the ``model`` identifiers on ``data_dir``; returns the metrics
-    (also in ``OUT/metrics.json``). The output folder is checked before any training."""
+    (also in ``OUT/metrics.json``). The output folder is checked before any training.
+    Runs with one intra-op thread (batches of a few thousand numbers: torch's thread pool
+    only adds overhead, and on a loaded machine it stalls: 8 min instead of 1 at load 8
+    on 2 cores), restored afterwards."""
+    from torchdnn.experiments.robot import single_thread
+
+    with single_thread():
+        return _fit(data_dir, out, model=model, hidden=hidden, epochs=epochs, online=online,
+                    seed=seed, force=force, progress=progress)
+
+
+def _fit(data_dir, out, *, model, hidden, epochs, online, seed, force, progress
+         ) -> dict[str, Any]:
     import matplotlib
 
     matplotlib.use("Agg")
