@@ -68,7 +68,7 @@ def write_csv(path: Path, rows: list[list], header: list[str] = COLUMNS,
 
 def run_rows(run: dict[str, np.ndarray]) -> list[list]:
     return [[f"{t:.6f}", f"{h[0]:.6f}", f"{h[1]:.6f}", f"{u[0]:.6f}", f"{u[1]:.6f}"]
-            for t, h, u in zip(run["t"], run["h"], run["u"])]
+            for t, h, u in zip(run["t"], run["h"], run["u"], strict=True)]
 
 
 def write_fixture(folder: Path, **kw) -> list[Path]:

@@ -142,3 +142,22 @@ def test_fit_quality_on_the_scipy_fixture_at_the_default_budget(tmp_path):
           f"{met['fit_percent_linear']:.2f} in {seconds:.1f} s")
     assert met["fit_percent_dnn"] >= 80
     assert met["fit_percent_dnn"] >= met["fit_percent_mlp"] - 2
+
+
+def test_continuous_linear_model_inverts_the_zero_order_hold():
+    """(A, B, c) -> ZOH map by scipy's expm of the augmented matrix -> recovered."""
+    import numpy as np
+    from scipy.linalg import expm
+
+    from torchdnn.training.fit import continuous_linear_model
+
+    rng = np.random.default_rng(3)
+    A = -np.eye(3) + 0.3 * rng.standard_normal((3, 3))
+    B, c, T = rng.standard_normal((3, 2)), rng.standard_normal(3), 0.1
+    M = np.zeros((6, 6))
+    M[:3, :3], M[:3, 3:5], M[:3, 5] = A, B, c
+    E = expm(M * T)
+    got = continuous_linear_model(E[:3, :3], E[:3, 3:5], E[:3, 5], T)
+    for g, w in zip(got, (A, B, c), strict=True):
+        np.testing.assert_allclose(g, w, atol=1e-9)
+    assert continuous_linear_model(-np.eye(3), B, c, T) is None  # no real logarithm

@@ -253,3 +253,19 @@ def test_too_few_runs_for_the_split(tmp_path, clean):
 def test_fixture_default_size(tmp_path):
     files = write_fixture(tmp_path / "csv")
     assert len(files) == 7 and files[0].read_text().splitlines()[0] == ",".join(COLUMNS)
+
+
+def test_npz_dirty_cells_and_missing_column(tmp_path, runs):
+    r = runs[0]
+    cols = {"time [s]": r["t"], "h1 [m]": r["h"][:, 0], "h2 [m]": r["h"][:, 1],
+            "u1 [V]": r["u"][:, 0].astype(str), "u2 [V]": r["u"][:, 1]}
+    cols["u1 [V]"][6] = "off"
+    np.savez(tmp_path / "a.npz", **cols)
+    with pytest.raises(RecordError, match=r"a.npz: row 7 \(index 6\), column 'u1 \[V\]': "
+                                          r"non-numeric cell 'off'"):
+        _import([tmp_path / "a.npz"], tmp_path / "o")
+    del cols["h2 [m]"]
+    np.savez(tmp_path / "b.npz", **cols)
+    with pytest.raises(RecordError, match="b.npz: missing column 'h2 \\[m\\]' in its npz"):
+        _import([tmp_path / "b.npz"], tmp_path / "o")
+    assert not (tmp_path / "o").exists()
