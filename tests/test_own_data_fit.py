@@ -45,7 +45,7 @@ def test_fit_writes_metrics_plots_checkpoints_and_logs(fitted):
         assert met[f"fit_percent_{k}"] == pytest.approx(json.loads(
             (fitted / "eval_report.json").read_text())["models"][k]["fit_mean"])
     # the DNN starts from the least-squares structure (fit.structured_init): one epoch
-    # already beats a poor model (measured 74-80 % on this small set)
+    # already beats a poor model (measured 66.5 % on this small set)
     assert met["fit_percent_dnn"] > 60
     assert met["settings"]["hidden"] == 16 and met["parameters_dnn"] == 2 * 16 * 2
     for f in ("dnn/model.pt", "dnn/checkpoints/best.ckpt", "mlp/model.pt", "test_run0.png",
@@ -68,7 +68,7 @@ def test_load_model_tracks_a_reference_on_the_live_plant(fitted):
     """The fitted DNN (series-parallel twin) drives direct linearisation (6.9) with
     local-optimal compensation (6.28) on the two tanks: level set points (0.8, 2.0) ->
     (1.0, 2.6) m; tracking RMS after 5 s below 1 cm, and 3x below the same controller
-    with the nonlinear part switched off (W1 = 0), measured 2.8e-3 vs 1.4e-2 m."""
+    with the nonlinear part switched off (W1 = 0), measured 1.8e-3 vs 1.4e-2 m."""
     from torchdnn.control.reference import SetPointReference
     from torchdnn.experiments.pipeline import tracking_loop
     from torchdnn.identifiers.multilayer import MultilayerDNN
