@@ -92,6 +92,13 @@ def test_load_model_tracks_a_reference_on_the_live_plant(fitted):
     assert rms["dnn"] < 0.01 and rms["linear part"] > 3 * rms["dnn"]
 
 
+def test_fit_refuses_an_empty_split(csvs, tmp_path):
+    import_records(csvs, out=tmp_path / "ds", split="1,0,0", **IMPORT_ARGS)
+    with pytest.raises(ValueError, match="the val split is empty"):
+        fit_dataset(tmp_path / "ds", tmp_path / "fit")
+    assert not (tmp_path / "fit").exists()
+
+
 def test_partial_observation_and_online_refusal(csvs, tmp_path):
     """--outputs h2 only (p = 1 < n = 2): the partial-observation path (encoder + C)."""
     ds = tmp_path / "ds"

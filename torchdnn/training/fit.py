@@ -14,13 +14,16 @@ import`` or ``torchdnn generate`` output) and runs the library's Lightning pipel
 
 Models (``model``): ``dnn`` the two-layer DNN ``x_hat' = A x_hat + W1 sigma(V1 x_hat) + B u``
 (book 6.36 without observer terms, hidden width ``hidden``), ``mlp`` the MLP neural ODE,
-``linear`` least squares, ``all``. Choices (ours): the DNN's input matrix ``B`` is not
-learnt by gradient training (a known matrix in the identifier), so for records of an
-unknown plant it is estimated from the data: ``B`` of the continuous-time equivalent
-(matrix logarithm of the zero-order-hold map) of the least-squares linear model of the
-training runs; with a partial measurement (p < n) the state coordinates are the
-encoder's and ``B = I`` (n, m). ``A = -2`` 1/s as in the pipeline (:data:`DEFAULTS`);
-the trained ``W1 sigma`` term corrects it.
+``linear`` least squares, ``all``. Choices (ours, not the book's): the DNN's input
+matrix ``B`` is not learnt by gradient training (a known matrix in the identifier), and
+the pipeline's ``A = -2 I``, ``W1 = 0`` start reached only 27.5 % on the two-tank
+fixture (40 epochs, lr 0.01), so for a full-state dataset :func:`structured_init` takes
+``A``, ``B`` from the continuous-time equivalent (matrix logarithm of the zero-order-hold
+map) of the least-squares linear model of the training runs and ``W1`` from a ridge
+regression of the remaining derivative on the features; training (Adam, lr 1e-3: the
+initial ``W1`` is small, lr 0.01 destroys it in one epoch) then refines a model that
+starts at least as good as the linear one. With a partial measurement (p < n) the state
+coordinates are the encoder's: ``A = -2 I``, ``B = I`` (n, m), random ``V1``, ``W1 = 0``.
 """
 
 from __future__ import annotations
@@ -166,6 +169,10 @@ def _fit(data_dir, out, *, model, hidden, epochs, online, seed, force, progress
     if online not in (None, *ONLINE):
         raise ValueError(f"--online: expected riccati or sliding, got {online!r}")
     ds = load_dataset(data_dir)
+    empty = [k for k in ("train", "val", "test") if not ds.manifest["splits"].get(k)]
+    if empty:
+        raise ValueError(f"{data_dir}: the {empty[0]} split is empty; fit needs train, val "
+                         "and test runs (re-import with another --split)")
     if online and ds.manifest["p"] < ds.manifest["n"]:
         raise ValueError(f"--online: the on-line laws need the full state; {data_dir} "
                          f"measures p = {ds.manifest['p']} of n = {ds.manifest['n']}")
