@@ -1,10 +1,15 @@
 """DNN observers with partial measurement (book 6.2, 6.2.5, ch. 7 Fig. 7.13).
 
 * ``observer-estimation``: the modified Van der Pol oscillator (Ricalde eq. 32) driven by a
-  sum of sines, measured through ``y = x1`` only, observed by the single-layer DNN observer
-  (6.36) with the learning law 6.45: Luenberger (``L2 = 0``) and delay-term variants,
-  without and with bounded measurement noise, all in one simulation (one plant, four
-  observers).
+  sum of sines, measured through ``y = x1`` only, all observers in one simulation (one
+  plant), without and with bounded measurement noise:
+  ``dnn_observer`` (ours: the DNN observer 6.36 in chain form, :mod:`torchdnn.observers.
+  chain`, bandwidth from the measured RMS frequency of ``y``, a fixed random hidden layer
+  and law 6.45 with the quasi-static error map), ``high_gain`` (book 8.12 on ``y`` at the
+  same bandwidth, with the known input; no model), ``ekf`` (extended Kalman filter with
+  the *true* plant model: an upper reference, not a model-free observer) and the book's
+  printed design ``luenberger`` / ``delay_term`` (6.36 with ``A``, ``L1``, ``L2`` as
+  printed, law 6.45).
 * ``observer-tracking``: the same plant made to track a reference with only ``y``
   measured: the tracker of 6.2.5 (direct linearisation + local optimal ``u*``) driven by
   ``x_hat``, with the weight-dependent differential Riccati equation 6.75.
@@ -20,14 +25,25 @@ from torchdnn.experiments.base import ExperimentResult, RunContext, experiment
 from torchdnn.experiments.plotting import compare_states, plot_signals
 from torchdnn.identifiers.activations import Sigmoid
 from torchdnn.laws.monitoring import rise_fraction
+from torchdnn.observers.chain import chain_gains, output_bandwidth
 from torchdnn.observers.dnn_observer import DNNObserver, MeasurementNoise, observer_wiring
+from torchdnn.observers.ekf import ExtendedKalmanFilter
+from torchdnn.observers.high_gain import HighGainObserver
 from torchdnn.observers.law import ObserverLaw, observer_riccati
 from torchdnn.plants.base import Plant
 from torchdnn.plants.chaotic import ModifiedVanDerPol
 from torchdnn.sim import ClosedLoop, simulate
 from torchdnn.sim.signals import RandomSteps, SumOfSines
 
-VARIANTS = ("luenberger", "delay_term")
+#: observer-estimation variants: key -> (display name, colour), one colour per variant
+VARIANTS = {
+    "dnn_observer": ("DNN observer, chain form + 6.45 (ours)", "tab:blue"),
+    "high_gain": ("high-gain observer 8.12 (no model)", "tab:orange"),
+    "ekf": ("EKF with the true model (reference)", "tab:green"),
+    "luenberger": ("book DNN observer 6.36, L2 = 0", "tab:red"),
+    "delay_term": ("book DNN observer 6.36, delay term", "tab:purple"),
+}
+BOOK_VARIANTS = ("luenberger", "delay_term")
 
 
 def _input_signal(cfg) -> SumOfSines:
@@ -37,16 +53,48 @@ def _input_signal(cfg) -> SumOfSines:
 
 
 def make_observer(cfg, *, delay: bool, noise: bool) -> DNNObserver:
-    """Single-layer DNN observer of the Van der Pol state from ``y = x1`` (``C = (1, 0)``),
-    input term ``B u`` with the known ``B = I``, ``W1(0) = 0``."""
+    """The book's printed design: single-layer DNN observer of the Van der Pol state from
+    ``y = x1`` (``C = (1, 0)``), ``A``, ``L1`` (``L2``, ``h``) of the config, input term
+    ``B u`` with the known ``B = I``, ``W1(0) = 0``."""
     return DNNObserver(2, [[1.0, 0.0]], 2, A=cfg["A"], L1=cfg["L1"],
                        L2=cfg["L2"] if delay else None, h=cfg["h"] if delay else None,
                        input_mode="direct", x_hat0=cfg["x_hat0"], noise=noise)
 
 
-def estimation_loop(cfg) -> tuple[ClosedLoop, dict[str, DNNObserver]]:
-    """Plant + input + noise + one observer/law pair per variant (names ``obs_<v>``,
-    ``law_<v>``; ``<v>`` = ``luenberger``/``delay_term`` with ``_noisy`` when noise > 0)."""
+def measured_bandwidth(cfg) -> float:
+    """RMS frequency (rad/s) of the noise-free ``y = x1`` recorded over the first
+    ``calibration`` s of the plant under the experiment's input (a sensor record taken
+    before the observer is designed; :func:`~torchdnn.observers.chain.output_bandwidth`)."""
+    loop = ClosedLoop({"plant": ModifiedVanDerPol(), "u": _input_signal(cfg)},
+                      {"plant.u": "u.value"})
+    tr = simulate(loop, (0.0, cfg["calibration"]), cfg["dt"], method=cfg["method"],
+                  progress=False)
+    return output_bandwidth(tr.t, tr["plant.x"][:, 0, 0])
+
+
+def chain_observer(cfg, bandwidth: float, *, noise: bool) -> DNNObserver:
+    """Ours: the DNN observer 6.36 in chain form (:mod:`torchdnn.observers.chain`) with
+    poles at ``-bandwidth``, the network ``w1^T sigma(V1 x_hat)`` (``dnn_k`` hidden units,
+    ``V1`` fixed, Gaussian with std ``dnn_V1_scale``, seed ``dnn_seed``) in the x2 row."""
+    A, L = chain_gains(bandwidth, 2)
+    g = torch.Generator().manual_seed(int(cfg["dnn_seed"]))
+    V1 = cfg["dnn_V1_scale"] * torch.randn(cfg["dnn_k"], 2, generator=g, dtype=torch.float64)
+    return DNNObserver(2, [[1.0, 0.0]], 2, A=A, Ly=L, k=cfg["dnn_k"], V1=V1,
+                       input_mode="direct", x_hat0=cfg["x_hat0"], noise=noise,
+                       network_rows=[1])
+
+
+def _design(cfg, obs: DNNObserver):
+    return observer_riccati(obs, delta=cfg["delta"], Q0=cfg["Q0"], Lambda4=cfg["Lambda4"],
+                            Lambda_d=cfg["Lambda_d"], Lambda_f=cfg["Lambda_f"],
+                            Lambda_xi2=cfg["Lambda_xi2"], Lambda3=cfg["Lambda3"])
+
+
+def estimation_loop(cfg, bandwidth: float) -> tuple[ClosedLoop, dict[str, str]]:
+    """Plant + input + noise + every variant of :data:`VARIANTS`, once noise-free and,
+    when ``noise > 0``, once on the noisy output (suffix ``_noisy``). Returns the loop and
+    ``name -> signal of its x_hat``. Observer blocks ``obs_<name>`` (DNN observers with a
+    law ``law_<name>``, :class:`HighGainObserver`, :class:`ExtendedKalmanFilter`)."""
     comps = {"plant": ModifiedVanDerPol(), "u": _input_signal(cfg)}
     wiring = {"plant.u": "u.value"}
     noisy = [False] + ([True] if cfg["noise"] > 0 else [])
@@ -56,23 +104,41 @@ def estimation_loop(cfg) -> tuple[ClosedLoop, dict[str, DNNObserver]]:
                                  seed=cfg["seed"])
         comps["xi"] = MeasurementNoise(1, cfg["noise_tf"])
         wiring["xi.r"] = "r.value"
-    observers = {}
-    for variant in VARIANTS:
-        for nz in noisy:
-            name = variant + ("_noisy" if nz else "")
-            obs = make_observer(cfg, delay=variant == "delay_term", noise=nz)
-            obs.check_step(cfg["dt"])
-            design = observer_riccati(obs, delta=cfg["delta"], Q0=cfg["Q0"],
-                                      Lambda4=cfg["Lambda4"], Lambda_d=cfg["Lambda_d"],
-                                      Lambda_f=cfg["Lambda_f"], Lambda_xi2=cfg["Lambda_xi2"],
-                                      Lambda3=cfg["Lambda3"])
-            law = ObserverLaw(obs, design, K1=cfg["K1"], state_term=cfg["state_term"],
-                              robust=cfg["robust"])
-            comps[f"obs_{name}"], comps[f"law_{name}"] = obs, law
+    x_hat = {}
+    for nz in noisy:
+        sfx = "_noisy" if nz else ""
+        # the DNN observer (ours) also forms y = x1 + xi for the model-free observers
+        obs = chain_observer(cfg, bandwidth, noise=nz)
+        law = ObserverLaw(obs, _design(cfg, obs), K1=cfg["dnn_K1"],
+                          state_term=cfg["dnn_state_term"], robust=cfg["dnn_robust"],
+                          learn_hidden=False, error_map="quasi_static")
+        blocks = {f"dnn_observer{sfx}": (obs, law)}
+        for variant in BOOK_VARIANTS:
+            b = make_observer(cfg, delay=variant == "delay_term", noise=nz)
+            b.check_step(cfg["dt"])
+            blocks[variant + sfx] = (b, ObserverLaw(b, _design(cfg, b), K1=cfg["K1"],
+                                                    state_term=cfg["state_term"],
+                                                    robust=cfg["robust"]))
+        for name, (o, lw) in blocks.items():
+            comps[f"obs_{name}"], comps[f"law_{name}"] = o, lw
             wiring |= observer_wiring(f"obs_{name}", noise="xi" if nz else None, u="u.value",
-                                      law=f"law_{name}", weights=obs.weight_names)
-            observers[name] = obs
-    return ClosedLoop(comps, wiring), observers
+                                      law=f"law_{name}", weights=o.weight_names)
+            x_hat[name] = f"obs_{name}.x_hat"
+        y = f"obs_dnn_observer{sfx}.y"
+        eps = 1.0 / bandwidth  # (s + 1/eps)^2 with the book's K1 = 2, K2 = 1: same poles
+        hg = HighGainObserver(1, K1=cfg["hg_K1"], K2=cfg["hg_K2"], eps=eps,
+                              x1_hat0=cfg["x_hat0"][:1], x2_hat0=cfg["x_hat0"][1:],
+                              input_matrix=torch.eye(2, dtype=torch.float64))
+        hg.check_step(cfg["dt"], cfg["method"])
+        comps[f"obs_high_gain{sfx}"] = hg
+        wiring |= {f"obs_high_gain{sfx}.y": y, f"obs_high_gain{sfx}.u": "u.value"}
+        x_hat[f"high_gain{sfx}"] = f"obs_high_gain{sfx}.x_hat"
+        comps[f"obs_ekf{sfx}"] = ExtendedKalmanFilter(
+            ModifiedVanDerPol(), [[1.0, 0.0]], Q=cfg["ekf_Q"], R=cfg["ekf_R"],
+            P0=cfg["ekf_P0"], x_hat0=cfg["x_hat0"])
+        wiring |= {f"obs_ekf{sfx}.y": y, f"obs_ekf{sfx}.u": "u.value"}
+        x_hat[f"ekf{sfx}"] = f"obs_ekf{sfx}.x_hat"
+    return ClosedLoop(comps, wiring), x_hat
 
 
 def _rms(t, v, t0):
@@ -80,7 +146,11 @@ def _rms(t, v, t0):
 
 
 ESTIMATION_DEFAULTS = {
-    "t_end": 20.0, "dt": 0.02, "method": "heun", "record_every": 2, "transient": 5.0,
+    "t_end": 20.0, "dt": 0.02, "method": "heun", "record_every": 2, "transient": 10.0,
+    "calibration": 10.0, "bandwidth": 0.0, "bandwidth_factor": 12.0,
+    "dnn_k": 20, "dnn_V1_scale": 0.5, "dnn_seed": 0, "dnn_K1": 3.0,
+    "dnn_robust": False, "dnn_state_term": False,
+    "hg_K1": 2.0, "hg_K2": 1.0, "ekf_Q": 1e-3, "ekf_R": 1e-2, "ekf_P0": 0.1,
     "A": [[-1.0, 1.0], [-1.0, -1.0]], "L1": [4.0, 2.0], "L2": [0.0, 0.2], "h": 0.2,
     "K1": 0.3, "delta": 0.01, "Q0": 0.1, "Lambda4": 30.0, "Lambda_d": 3.0,
     "Lambda_f": 1e4, "Lambda_xi2": 1e4, "Lambda3": 0.01, "state_term": False,
@@ -93,11 +163,28 @@ ESTIMATION_DEFAULTS = {
 # --show-config: one line per key, with its unit (see ``experiment(key_help=...)``);
 # the modified Van der Pol (Ricalde eq. 32) is dimensionless: "state units" for x, y.
 ESTIMATION_HELP = {
-    "A": "Hurwitz matrix A of the observer 6.36, 2 x 2 (1/s)",
-    "L1": "Luenberger gain on y - y_hat, (2,) (1/s)",
+    "calibration": "length of the noise-free y record whose RMS frequency sets the "
+                   "bandwidth (s)",
+    "bandwidth": "poles of the chain-form DNN and high-gain observers (all at -bandwidth); "
+                 "0: bandwidth_factor x the measured RMS frequency of y (rad/s)",
+    "bandwidth_factor": "bandwidth / measured RMS frequency of y when bandwidth = 0 (-)",
+    "dnn_k": "hidden units of the chain-form DNN observer (fixed random V1) (-)",
+    "dnn_V1_scale": "standard deviation of the fixed random hidden weights V1 (-)",
+    "dnn_seed": "random seed of V1 (-)",
+    "dnn_K1": "learning gain K1 of law 6.45 for the chain-form DNN observer (-)",
+    "dnn_robust": "robustness term of 6.45 in the chain-form DNN observer's law (bool)",
+    "dnn_state_term": "P2 x_hat sigma^T term of 6.45 in the chain-form DNN observer's law "
+                      "(bool)",
+    "hg_K1": "K1 of the high-gain observer 8.12 (eps = 1 / bandwidth) (-)",
+    "hg_K2": "K2 of the high-gain observer 8.12 (-)",
+    "ekf_Q": "process-noise intensity Q of the EKF (reference), scalar x I (state^2 s)",
+    "ekf_R": "measurement-noise intensity R of the EKF (state^2 s)",
+    "ekf_P0": "initial covariance P(0) of the EKF, scalar x I (state^2)",
+    "A": "Hurwitz matrix A of the book's observer 6.36, 2 x 2 (1/s)",
+    "L1": "Luenberger gain of the book's observer on y - y_hat, (2,) (1/s)",
     "L2": "gain of the delay term L2/h of the delay_term variant, (2,) (-)",
     "h": "delay of the delay term y(t) - y(t - h) (s)",
-    "K1": "learning gain K1 of the W1 law 6.45, scalar x I (-)",
+    "K1": "learning gain K1 of the W1 law 6.45 of the book's design, scalar x I (-)",
     "delta": "regularisation delta of C+ = (C^T C + delta I)^-1 C^T (6.39) (-)",
     "Q0": "Q0 of the Riccati pair 6.43-6.44, scalar x I (-)",
     "Lambda4": "Lambda4 splitting the x_hat^T P2 Lh C Delta cross term, scalar x I (-)",
@@ -105,9 +192,10 @@ ESTIMATION_HELP = {
     "Lambda_f": "normaliser Lambda_f of the unmodelled dynamics, scalar x I (-)",
     "Lambda_xi2": "normaliser Lambda_xi2 of the output noise, scalar x I (-)",
     "Lambda3": "Lambda3 of the delta N_delta Delta part of 6.39, scalar x I (-)",
-    "state_term": "include the P2 x_hat sigma^T term of law 6.45 (bool)",
-    "robust": "include the robustness term of law 6.45 (bool)",
-    "x_hat0": "initial observer state x_hat(0), (2,) (state units)",
+    "state_term": "include the P2 x_hat sigma^T term of law 6.45 in the book's design "
+                  "(bool)",
+    "robust": "include the robustness term of law 6.45 in the book's design (bool)",
+    "x_hat0": "initial estimate x_hat(0) of every observer, (2,) (state units)",
     "u_amplitude": "amplitudes of the sum-of-sines input, per sine (input units)",
     "u_frequency": "frequencies of the first input's sines; the second input uses 1.3 x "
                    "(Hz)",
@@ -119,12 +207,37 @@ ESTIMATION_HELP = {
 }
 
 
+def _variant_figure(t, errs: dict[str, torch.Tensor], title: str):
+    """x2 and |x2_hat - x2| per variant, noise-free (left) and noisy (right), one colour
+    and one display name per variant (:data:`VARIANTS`)."""
+    import matplotlib.pyplot as plt
+
+    from torchdnn.experiments.plotting import legend_outside
+
+    cols = [s for s in ("", "_noisy") if any(k.endswith("_noisy") == bool(s) for k in errs)]
+    fig, axes = plt.subplots(1, len(cols), figsize=(6 * len(cols) + 3, 3.8), squeeze=False)
+    for ax, sfx in zip(axes[0], cols, strict=True):
+        for key, (label, colour) in VARIANTS.items():
+            if key + sfx in errs:
+                ax.semilogy(t, errs[key + sfx].abs().clamp_min(1e-8), lw=0.8, color=colour,
+                            label=label)
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel("|x2_hat - x2|")
+        ax.set_title(title + (" (noise |xi| <= d)" if sfx else " (noise-free)"))
+    legend_outside(axes[0][-1])
+    fig.tight_layout()
+    return fig
+
+
 @experiment("observer-estimation",
-            help="book 6.2: DNN observer (Luenberger vs delay term, law 6.45) of the Van der "
-                 "Pol oscillator from y = x1, without and with bounded noise",
+            help="book 6.2 and ours: Van der Pol seen through y = x1; chain-form DNN "
+                 "observer (ours), high-gain 8.12, EKF with the true model (reference) and "
+                 "the book's printed DNN observer, without and with bounded noise",
             defaults=ESTIMATION_DEFAULTS, key_help=ESTIMATION_HELP)
 def observer_estimation(cfg: dict, ctx: RunContext) -> ExperimentResult:
-    loop, observers = estimation_loop(cfg)
+    measured = measured_bandwidth(cfg)
+    bandwidth = cfg["bandwidth"] if cfg["bandwidth"] > 0 else cfg["bandwidth_factor"] * measured
+    loop, x_hat_of = estimation_loop(cfg, bandwidth)
     loop = loop.to(ctx.dtype)
     t0 = time.perf_counter()
     tr = simulate(loop, (0.0, cfg["t_end"]), cfg["dt"], method=cfg["method"],
@@ -133,58 +246,72 @@ def observer_estimation(cfg: dict, ctx: RunContext) -> ExperimentResult:
     wall = time.perf_counter() - t0
     t = tr.t
     x = tr["plant.x"][:, 0]
-    metrics: dict[str, float] = {"wall_time_s": wall}
+    t0s = cfg["transient"]
+    x2_rms = _rms(t, x[:, 1], t0s)
+    metrics: dict[str, float] = {"wall_time_s": wall, "measured_bandwidth": measured,
+                                 "bandwidth": bandwidth, "x2_rms": x2_rms}
     x_hats, errs, Vs = {}, {}, {}
-    h = cfg["h"]
-    for name in observers:
-        xh = tr[f"obs_{name}.x_hat"][:, 0]
+    for name, sig in x_hat_of.items():
+        xh = tr[sig][:, 0]
         err = xh - x
         x_hats[name], errs[name] = xh, err
-        V = tr[f"law_{name}.V"][:, 0]
-        Vs[name] = V
-        metrics[f"{name}_rms_x2_error"] = _rms(t, err[:, 1], cfg["transient"])
-        metrics[f"{name}_rms_x1_error"] = _rms(t, err[:, 0], cfg["transient"])
-        metrics[f"{name}_max_x2_error"] = float(err[t >= cfg["transient"], 1].abs().max())
-        # mu = 0: the fraction of time V rises at all (the bound of the noise-free,
-        # exactly matched case); the Van der Pol plant is not matched, so this measures
-        # how far the run is from that case. Tolerance 1e-6 of max V: round-off level.
-        metrics[f"{name}_V_rise_fraction"] = rise_fraction(t, V, t_min=h)
-    for nz in ("", "_noisy"):
-        if f"luenberger{nz}" in observers:
-            metrics[f"delay_over_luenberger{nz}_rms_x2"] = (
-                metrics[f"delay_term{nz}_rms_x2_error"]
-                / metrics[f"luenberger{nz}_rms_x2_error"])
-    y = tr["obs_luenberger_noisy.y"][:, 0] if "luenberger_noisy" in observers else \
-        tr["obs_luenberger.y"][:, 0]
+        metrics[f"{name}_rms_x2_error"] = _rms(t, err[:, 1], t0s)
+        metrics[f"{name}_rms_x1_error"] = _rms(t, err[:, 0], t0s)
+        metrics[f"{name}_x2_error_ratio"] = metrics[f"{name}_rms_x2_error"] / x2_rms
+        metrics[f"{name}_max_x2_error"] = float(err[t >= t0s, 1].abs().max())
+        if f"law_{name}.V" in tr.signals:
+            # mu = 0: the fraction of time V rises at all (the bound of the noise-free,
+            # exactly matched case); the Van der Pol plant is not matched, so this
+            # measures how far the run is from that case
+            Vs[name] = tr[f"law_{name}.V"][:, 0]
+            metrics[f"{name}_V_rise_fraction"] = rise_fraction(t, Vs[name],
+                                                               t_min=cfg["h"])
+    y = tr["obs_dnn_observer_noisy.y"][:, 0] if "dnn_observer_noisy" in x_hats else \
+        tr["obs_dnn_observer.y"][:, 0]
+    label = {k + s: VARIANTS[k][0] + (" (noisy)" if s else "") for k in VARIANTS
+             for s in ("", "_noisy")}
     figures = {
-        "states": compare_states(t, {"plant": x, **x_hats}, names=("x1", "x2"),
-                                 title="Van der Pol state and DNN observer estimates (y = x1)"),
-        "error_x2": plot_signals(t, {k: e[:, 1].abs() for k, e in errs.items()},
-                                 ylabel="|x2_hat - x2|", logy=True,
-                                 title="estimation error of the unmeasured state"),
-        "lyapunov": plot_signals(t, Vs, ylabel="V (6.48)", logy=True,
-                                 title="Lyapunov-Krasovskii function of Theorem 6.1"),
+        "states": compare_states(t, {"plant": x, **{label[k]: v for k, v in x_hats.items()
+                                                    if not k.endswith("_noisy")}},
+                                 names=("x1", "x2"),
+                                 title="Van der Pol state and its estimates from y = x1"),
+        "error_x2": _variant_figure(t, {k: e[:, 1] for k, e in errs.items()},
+                                    "error of the unmeasured x2"),
+        "lyapunov": plot_signals(t, {label[k]: v for k, v in Vs.items()}, ylabel="V (6.48)",
+                                 logy=True, title="Lyapunov-Krasovskii function of "
+                                 "Theorem 6.1 (DNN observers)"),
     }
-    main = "delay_term" if "delay_term" in observers else next(iter(observers))
-    traj = {"t": t, "x": x, "u": tr["u.value"][:, 0], "y": y, "x_hat": x_hats[main],
-            "V": Vs[main], **{f"x_hat_{k}": v for k, v in x_hats.items()},
+    traj = {"t": t, "x": x, "u": tr["u.value"][:, 0], "y": y,
+            "x_hat": x_hats["dnn_observer"], "V": Vs["dnn_observer"],
+            **{f"x_hat_{k}": v for k, v in x_hats.items()},
             **{f"V_{k}": v for k, v in Vs.items()}}
     notes = {
         "plant": "modified Van der Pol (Ricalde eq. 32), u = sum of sines (u_amplitude, "
                  "u_frequency; the second input at 1.3 x the frequencies), |u| < 5 so sat(u) = u",
         "measurement": "y = x1 + xi, xi = MeasurementNoise state: first-order filter (noise_tf "
                        "s) of RandomSteps in [-noise, noise] held noise_hold s, |xi| <= noise",
-        "observer": "single layer (V = I), x_hat' = A x_hat + W1 sigma(x_hat) + u + L1 (y - "
-                    "y_hat) [+ L2/h ((y_t - y_t-h) - (y_hat_t - y_hat_t-h))], sigma = "
-                    "2/(1+exp(-2x)) - 1 (sigma(0) = 0, book 6.40), W1(0) = 0",
-        "delay_access": "the observer reads the plant state and the noise state and forms "
-                        "y = C x + xi itself, so the history buffer delivers y(t - h)",
-        "law": "6.45 single layer with backprop and robustness terms; state_term (the P2 "
-               "x_hat sigma^T term) off by default: it drives x_hat to 0, which Theorem 6.1 "
-               "assumes (A6.1) but the excited plant does not do",
-        "riccati": "P, P2 from 6.43-6.44 as reconstructed in torchdnn/observers/law.py",
-        "metric": "RMS errors after `transient` s; V_rise_fraction: fraction of time V rises "
-                  "(mu = 0) after t = h",
+        "dnn_observer": "ours: 6.36 in chain form (torchdnn/observers/chain.py): A = A0 - L C, "
+                        "+ L y, poles at -bandwidth, bandwidth = bandwidth_factor x measured "
+                        "RMS frequency of y; network w1^T sigma(V1 x_hat) in the x2 row only, "
+                        "dnn_k hidden units, V1 fixed random; law 6.45 with C+ replaced by the "
+                        "quasi-static error map A1^-1 B_w (C A1^-1 B_w)^-1 (law.py), "
+                        "robustness and P2 terms off (dnn_robust, dnn_state_term)",
+        "high_gain": "book 8.12 on y with K1, K2 = hg_K1, hg_K2 and eps = 1 / bandwidth (the "
+                     "same poles), plus the known input u (ours; 8.10 has x1' = x2): no "
+                     "model of the x2 dynamics",
+        "ekf": "extended Kalman-Bucy filter with the TRUE plant equations (Q = ekf_Q, R = "
+               "ekf_R, P0 = ekf_P0): an upper reference, it uses the model the others lack",
+        "book": "luenberger / delay_term: the book's printed design, single layer (V = I), "
+                "A, L1 (L2, h) of the config, law 6.45 with its robustness term, P2 term off "
+                "(state_term: on, it drives x_hat to 0, which Theorem 6.1 assumes (A6.1) but "
+                "the excited plant does not do); P21 < 0 for its A1 = A - L1 C, so C+ e "
+                "(which sees only the x1 error) moves the x2 row the wrong way",
+        "delay_access": "the DNN observers read the plant state and the noise state and form "
+                        "y = C x + xi themselves, so the history buffer delivers y(t - h); "
+                        "high_gain and ekf read that y",
+        "metric": "RMS errors after `transient` s (the first half of the run); "
+                  "<name>_x2_error_ratio = RMS x2 error / RMS x2 over the same window; "
+                  "V_rise_fraction: fraction of time V rises (mu = 0) after t = h",
     }
     return ExperimentResult(trajectory=traj, metrics=metrics, figures=figures, notes=notes,
                             status=tr.status, message=tr.message)
@@ -261,7 +388,9 @@ def observer_tracking_loop(cfg, *, riccati: str = "differential",
 
 TRACKING_DEFAULTS = {
     **{k: v for k, v in ESTIMATION_DEFAULTS.items()
-       if k not in ("noise", "noise_hold", "noise_tf", "u_amplitude", "u_frequency")},
+       if k not in ("noise", "noise_hold", "noise_tf", "u_amplitude", "u_frequency",
+                    "calibration", "bandwidth", "bandwidth_factor", "hg_K1", "hg_K2",
+                    "ekf_Q", "ekf_R", "ekf_P0") and not k.startswith("dnn_")},
     "A": [[-3.0, 1.0], [-1.0, -3.0]], "Lambda4": 3.0, "Lambda_d": 1.0, "L2": [],
     "x0": [0.5, 0.5], "x_hat0": [0.0, 0.0], "t_end": 12.0, "transient": 4.0,
     "plant": "matched", "W_plant": [[1.0, 0.5], [-0.75, 1.0]], "W_nominal_scale": 0.8,

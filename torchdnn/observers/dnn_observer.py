@@ -122,7 +122,7 @@ class DNNObserver(Identifier):
                  sigma: nn.Module | str | dict | None = None,
                  phi: nn.Module | str | dict | None = None, input_mode: str = "phi",
                  input_matrix=None, W1=None, W2=None, V1=None, V2=None, x_hat0=None,
-                 noise: bool = False, P=None):
+                 noise: bool = False, P=None, Ly=None, network_rows=None):
         super().__init__()
         if n < 1:
             raise ValueError(f"n: expected >= 1, got {n}")
@@ -142,6 +142,8 @@ class DNNObserver(Identifier):
         self.register_buffer("A", hurwitz_matrix(A, n))
         self.register_buffer("L1", gain_matrix("L1", L1, n, p))
         self.register_buffer("L2", gain_matrix("L2", L2, n, p))
+        self.register_buffer("Ly", gain_matrix("Ly", Ly, n, p))
+        self.output_feedforward = bool(self.Ly.abs().max() > 0)
         self.delay_term = bool(self.L2.abs().max() > 0)
         if h is not None:
             h = float(h)
@@ -171,6 +173,17 @@ class DNNObserver(Identifier):
         if input_mode == "direct":
             self.register_buffer("B", input_matrix_of(input_matrix, n, m))
         self.weight_names = tuple(names)
+        rows = torch.zeros(n, dtype=torch.float64)
+        if network_rows is None:
+            rows[:] = 1.0
+        else:
+            idx = [int(i) for i in network_rows]
+            if not idx or any(i < 0 or i >= n for i in idx) or len(set(idx)) != len(idx):
+                raise ValueError(f"network_rows: expected distinct state indices in [0, {n}), "
+                                 f"got {network_rows}")
+            rows[idx] = 1.0
+        # (n, 1): rows of W1, W2 that learn; the others stay at their initial values
+        self.register_buffer("row_mask", rows.unsqueeze(-1))
         self.register_buffer("x_hat0", initial_vector("x_hat0", x_hat0, n))
         self.noise = bool(noise)
         self.state_shapes = {"x_hat": (n,)}
@@ -244,6 +257,8 @@ class DNNObserver(Identifier):
         W = {k: inputs[k] for k in self.weight_names}
         dx = self.vector_field(x_hat, inputs.get("u"), W) + matvec(
             self.L1.to(x_hat.dtype), y - matvec(C, x_hat))
+        if self.output_feedforward:
+            dx = dx + matvec(self.Ly.to(x_hat.dtype), y)
         if self.delay_term:
             xi_h = inputs.delayed("xi", self.h) if self.noise else None
             y_h = self.output(inputs.delayed("x", self.h), xi_h)

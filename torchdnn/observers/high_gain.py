@@ -73,13 +73,19 @@ class HighGainObserver(Component):
     it needs x2, so it is evaluated from ``e`` and ``x2_hat`` only when ``y`` carries the
     velocities too, ``y_index`` given and ``y`` has 2n entries ordered ``(x1, x2)``;
     otherwise NaN).
+
+    ``input_matrix`` (2n, m), ours (not in 8.12): a *known* input term ``+ B u`` (input
+    ``u``) for plants ``x1' = x2 + B1 u``, ``x2' = H + B2 u``, e.g. the forced Van der Pol of
+    ``observer-estimation``; it is no model of ``H``. Without it (the book's form 8.10 has
+    ``x1' = x2``) an input in the ``x1`` equation makes ``x2_hat`` estimate ``x1'``.
     """
 
     output_names = ("x_hat", "e", "V")
     input_names = ("y",)
 
     def __init__(self, n: int, *, K1=2.0, K2=1.0, eps: float = 0.003,
-                 y_index: Sequence[int] | None = None, x1_hat0=None, x2_hat0=None):
+                 y_index: Sequence[int] | None = None, x1_hat0=None, x2_hat0=None,
+                 input_matrix=None):
         super().__init__()
         if not (isinstance(n, int) and n >= 1):
             raise ValueError(f"n: expected an int >= 1, got {n!r}")
@@ -107,6 +113,15 @@ class HighGainObserver(Component):
             self.register_buffer("y_index", torch.tensor(idx, dtype=torch.long))
         else:
             self.y_index = None
+        if input_matrix is not None:
+            Bu = torch.as_tensor(input_matrix, dtype=torch.float64)
+            if Bu.dim() != 2 or Bu.shape[0] != 2 * n or Bu.shape[1] < 1:
+                raise ValueError(f"input_matrix: expected shape ({2 * n}, m) (the known "
+                                 f"input term of x1_hat, x2_hat), got {tuple(Bu.shape)}")
+            self.register_buffer("input_matrix", Bu)
+            self.input_names = ("y", "u")
+        else:
+            self.input_matrix = None
         self.state_shapes = {"x1_hat": (n,), "x2_hat": (n,)}
         self._init = {"x1_hat": x1_hat0, "x2_hat": x2_hat0}
 
@@ -193,8 +208,11 @@ class HighGainObserver(Component):
     def derivatives(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
         e = self._x1(inputs["y"]) - state["x1_hat"]
         K1, K2 = self.K1.to(e.dtype), self.K2.to(e.dtype)
-        return {"x1_hat": state["x2_hat"] + (e @ K1.T) / self.eps,
-                "x2_hat": (e @ K2.T) / self.eps**2}
+        d1, d2 = state["x2_hat"] + (e @ K1.T) / self.eps, (e @ K2.T) / self.eps**2
+        if self.input_matrix is not None:
+            Bu = inputs["u"] @ self.input_matrix.to(e.dtype).T
+            d1, d2 = d1 + Bu[..., : self.n], d2 + Bu[..., self.n:]
+        return {"x1_hat": d1, "x2_hat": d2}
 
     def extra_repr(self) -> str:
         return f"n={self.n}, eps={self.eps:g}"

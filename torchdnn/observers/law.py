@@ -217,7 +217,8 @@ def observer_riccati(observer: DNNObserver, *, delta: float = 0.01, Q0=0.1, Lamb
     Q1 = Lam_sigma + ubar * Lam_phi + n_w * delta * inv(Lam3) + Lam4 + P1 + Q0_
     R2 = Wbar + Wbar2 + Lh @ (C @ inv(Lam4) @ C.T + inv(Lam_xi2)) @ Lh.T + L2term
     lam2max = float(torch.linalg.eigvalsh(Lam2).max()) if Lam2 is not None else 0.0
-    Q2 = c * V1s.T @ Lam_sigma[:k, :k] @ V1s if observer.multilayer else c * Lam_sigma
+    # hidden-space bound |sigma(V1* a) - sigma(V1* b)|^2_{Lam1} <= |V1* (a - b)|^2_{l^2 Lam1}
+    Q2 = c * V1s.T @ (l_sigma**2 * Lam1) @ V1s if observer.multilayer else c * Lam_sigma
     Q2 = Q2 + lam2max * float(phibar_v1) * torch.eye(n, dtype=torch.float64) + Q0_
     if not R_floor >= 0:
         raise ValueError(f"R_floor: expected >= 0, got {R_floor}")
@@ -239,6 +240,29 @@ def observer_riccati(observer: DNNObserver, *, delta: float = 0.01, Q0=0.1, Lamb
     return ObserverDesign(P=P, P2=P2, P1=P1, A1=A1, R1=R1, Q1=Q1, R2=R2, Q2=Q2, Q0=Q0_,
                           C_plus=C_plus, N_delta=N, M=0.5 * (M + M.T), Lambda1=Lam1,
                           Lambda2=Lam2, delta=float(delta))
+
+
+#: how the law maps the output error e to a state-error estimate: the book's C+ e (6.39)
+#: or the quasi-static error direction (ours, :func:`quasi_static_inverse`)
+ERROR_MAPS = ("pseudo_inverse", "quasi_static")
+
+
+def quasi_static_inverse(A1: Tensor, C: Tensor, row_mask: Tensor) -> Tensor:
+    """``C_qs = A1^-1 B_w (C A1^-1 B_w)^+`` (n, p), ours: the state error that a slowly
+    varying residual ``B_w d`` of the network rows produces, per unit output error.
+
+    ``B_w`` (n, r) selects the rows the network drives (``row_mask``). With the weights
+    frozen, ``Delta' = A1 Delta - B_w d`` settles at ``Delta = A1^-1 B_w d`` and
+    ``e = C Delta``, so ``Delta = C_qs e`` on that manifold (``C C_qs = I`` when
+    ``C A1^-1 B_w`` has full row rank). Replacing ``C+ e`` by ``C_qs e`` in 6.45 gives the
+    gradient direction ``B_w^T P Delta`` of the cross term ``2 Delta^T P W~ sigma`` of the
+    proof (6.52) on that manifold. ``C+`` assumes ``Delta`` orthogonal to ker C, which the
+    unmeasured state's error is not: for the chain form ``A1 = [[-l1, 1], [-l2, 0]]``,
+    ``C = (1, 0)``, ``B_w = (0, 1)^T``, ``C_qs = (1, l1)^T`` while ``C+ ~ (1, 0)^T``.
+    """
+    Bw = torch.eye(A1.shape[0], dtype=A1.dtype)[:, row_mask[:, 0] > 0]
+    X = torch.linalg.solve(A1, Bw)  # A1^-1 B_w (n, r)
+    return X @ torch.linalg.pinv(C.to(A1.dtype) @ X)
 
 
 def _gain(name: str, value, size: int) -> Tensor:
@@ -267,7 +291,8 @@ class ObserverLaw(Component):
 
     def __init__(self, observer: DNNObserver, design: ObserverDesign, *, K1=1.0, K2=1.0,
                  K3=1.0, K4=1.0, l1: float = 0.0, l2: float = 0.0, robust: bool = True,
-                 state_term: bool = True, learn_hidden: bool = True):
+                 state_term: bool = True, learn_hidden: bool = True,
+                 error_map: str = "pseudo_inverse"):
         super().__init__()
         if not isinstance(observer, DNNObserver):
             raise TypeError(f"observer: expected a DNNObserver, got {type(observer)}")
@@ -275,6 +300,11 @@ class ObserverLaw(Component):
         n, k, m = observer.n, observer.k, observer.m
         for name in ("P", "P2", "P1", "C_plus", "M", "Lambda1"):
             self.register_buffer(name, getattr(design, name).clone())
+        if error_map not in ERROR_MAPS:
+            raise ValueError(f"error_map: expected one of {ERROR_MAPS}, got {error_map!r}")
+        self.error_map = error_map
+        if error_map == "quasi_static":
+            self.C_plus = quasi_static_inverse(design.A1, observer.C, observer.row_mask)
         if design.Lambda2 is not None:
             self.register_buffer("Lambda2", design.Lambda2.clone())
         self.gains = {"W1": _gain("K1", K1, n)}
@@ -338,7 +368,7 @@ class ObserverLaw(Component):
                 G = G + 0.5 * PMP @ (matvec(Wt, feat).unsqueeze(-1) * feat.unsqueeze(-2))
             if self.state_term:
                 G = G + P2x.unsqueeze(-1) * feat.unsqueeze(-2)
-            return -getattr(self, f"K_{name}").to(dt) @ G
+            return -self.observer.row_mask.to(dt) * (getattr(self, f"K_{name}").to(dt) @ G)
 
         out["W1"] = output_layer("W1", s)
         pu = None
@@ -392,4 +422,4 @@ class ObserverLaw(Component):
 
 
 __all__ = ["ObserverDesign", "ObserverLaw", "observer_riccati", "pseudo_inverse",
-           "activation_slope"]
+           "activation_slope", "quasi_static_inverse", "ERROR_MAPS"]
