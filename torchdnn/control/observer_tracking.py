@@ -7,6 +7,14 @@ or a known ``B``) supplies the state. With the reference model ``x_m' = f_m(x_m,
 
 * direct linearisation (6.9 with ``x_hat``): ``G u1 = f_m(x_m, t) - A x_m - W1 sigma(x_hat)``,
   ``u1 = G^+ (...)``; then ``Delta_m' = A Delta_m + G u2 + (observer correction) + ...``;
+  for an observer with the measured-output term ``+ Ly y`` (the chain form of
+  :mod:`torchdnn.observers.chain`, ours) ``Ly y`` is subtracted too (``y`` is measured),
+  which keeps ``Delta_m' = A Delta_m + G u2 + ...``; ``sigma`` acts on ``V1 x_hat`` for a
+  multilayer observer (its fixed ``V1``). A tracking-error matrix ``A_c`` other than the
+  observer's ``A`` (ours; e.g. the chain-form ``A`` is too fast and non-normal for the
+  control Riccati equation 6.75) adds ``(A_c - A) x_hat`` to ``G u1 + A x_m`` ... i.e.
+  ``G u1 = f_m - A_c x_m - (A - A_c) x_hat - W1 sigma - Ly y``, so that
+  ``Delta_m' = A_c Delta_m + G u2 + ...`` (exact when ``G`` is invertible);
 * locally optimal ``u2`` (6.74-6.76): minimise ``Psi_t(u) = 2 (G u)^T P_c Delta_m + u^T Rc u``,
   unconstrained ``u2 = -Rc^{-1} G^T P_c(t) Delta_m`` (6.81), or, with input constraints
   ``A0 (u1 + u2) <= B0``, the gradient scheme 6.77-6.79
@@ -133,15 +141,23 @@ class StableDifferentialRiccati(DifferentialRiccati):
 
 
 def weight_riccati(observer: DNNObserver, terms: WeightRiccatiTerms, *,
-                   stable: bool = False) -> DifferentialRiccati:
+                   stable: bool = False, A_c=None) -> DifferentialRiccati:
     """The differential Riccati equation 6.75 for ``observer`` with ``A`` the observer's,
     started at the algebraic solution for the initial weights (raises
     :class:`~torchdnn.linalg.RiccatiError` when that does not exist). ``stable``: the
-    attracting variant :class:`StableDifferentialRiccati`."""
+    attracting variant :class:`StableDifferentialRiccati`. ``A_c`` (n, n): the tracking-error
+    matrix in place of the observer's ``A`` (see :class:`ObserverTracker`)."""
     W2 = observer.W2.detach() if observer.W2 is not None else None
     R0, Q0 = terms.terms(observer.W1.detach().double(), W2)
     cls = StableDifferentialRiccati if stable else DifferentialRiccati
-    return cls(observer.A, R0, Q0)
+    return cls(observer.A if A_c is None else tracking_matrix(A_c, observer.n), R0, Q0)
+
+
+def tracking_matrix(A_c, n: int) -> Tensor:
+    """The tracking-error matrix ``A_c`` (n, n), Hurwitz (scalar or vector accepted)."""
+    from torchdnn.identifiers.base import hurwitz_matrix
+
+    return hurwitz_matrix(A_c, n)
 
 
 class ObserverTracker(Component):
@@ -153,16 +169,18 @@ class ObserverTracker(Component):
     given or solved here). ``Rc`` (m) SPD. ``u_bounds = (lo, hi)`` switches on the
     constrained local optimal control by the gradient scheme 6.77-6.79 (``qp_iters``
     iterations, ``tau_k = tau0 / (1 + k)``, ``tau0 = 1 / (2 lambda_max(Rc))``).
-    ``reg``: relative Tikhonov regularisation of ``G^+``.
+    ``reg``: relative Tikhonov regularisation of ``G^+``. ``A_c`` (n, n) Hurwitz: the
+    tracking-error matrix (default: the observer's ``A``; module docstring).
 
-    Outputs ``u = u1 + u2`` (m,), ``u1``, ``u2``, ``D_m = x_hat - x_ref``.
+    Outputs ``u = u1 + u2`` (m,), ``u1``, ``u2``, ``D_m = x_hat - x_ref``. An observer with
+    ``Ly != 0`` adds the input ``y`` (p,), the measured output (module docstring).
     """
 
     output_names = ("u", "u1", "u2", "D_m")
 
     def __init__(self, observer: DNNObserver, *, Rc=1.0, P=None,
                  u_bounds: tuple[float, float] | None = None, qp_iters: int = 100,
-                 reg: float = 1e-6):
+                 reg: float = 1e-6, A_c=None):
         super().__init__()
         if observer.input_mode == "none":
             raise ValueError("observer: needs an input term (input_mode 'phi' or 'direct')")
@@ -172,6 +190,8 @@ class ObserverTracker(Component):
         if bool((torch.linalg.eigvalsh(0.5 * (Rc_ + Rc_.T)) <= 0).any()):
             raise ValueError("Rc: expected symmetric positive definite")
         self.register_buffer("Rc", Rc_)
+        self.register_buffer("A_c", observer.A.clone() if A_c is None
+                             else tracking_matrix(A_c, n))
         self.register_buffer("Rc_inv", torch.linalg.inv(Rc_))
         self.register_buffer("P", torch.eye(n, dtype=torch.float64) if P is None
                              else as_matrix("P", P, n))
@@ -182,7 +202,8 @@ class ObserverTracker(Component):
             self.register_buffer("B0", B0)
         self.qp_iters, self.reg = int(qp_iters), float(reg)
         names = ["x_hat", "W1"] + (["W2"] if observer.input_mode == "phi" else [])
-        self.input_names = (*names, "x_ref", "dx_ref", "P")
+        self.input_names = (*names, "x_ref", "dx_ref", "P") + (
+            ("y",) if observer.output_feedforward else ())
 
     def has_default_input(self, name: str) -> bool:
         return name in ("W1", "W2", "P")
@@ -203,8 +224,12 @@ class ObserverTracker(Component):
         obs = self.observer
         x_hat, x_ref, dx_ref = inputs["x_hat"], inputs["x_ref"], inputs["dx_ref"]
         batch = x_hat.shape[0]
-        A = obs.A.to(x_hat.dtype)
-        v1 = dx_ref - matvec(A, x_ref) - matvec(inputs["W1"], obs.sigma(x_hat))
+        A, A_c = obs.A.to(x_hat.dtype), self.A_c.to(x_hat.dtype)
+        V1 = obs.V1.detach().to(x_hat.dtype) if obs.multilayer else None
+        v1 = dx_ref - matvec(A_c, x_ref) - matvec(A - A_c, x_hat) - matvec(
+            inputs["W1"], obs.sigma(obs.hidden(x_hat, V1)))
+        if obs.output_feedforward:
+            v1 = v1 - matvec(obs.Ly.to(x_hat.dtype), inputs["y"])
         G = self.input_gain(x_hat, inputs.get("W2"))
         Gp, _ = regularized_pinv(G, self.reg)
         u1 = matvec(Gp, v1.expand(batch, -1))

@@ -341,9 +341,12 @@ class MatchedDNNPlant(Plant):
 
 
 def observer_tracking_loop(cfg, *, riccati: str = "differential",
-                           u_bounds: tuple[float, float] | None = None) -> ClosedLoop:
+                           u_bounds: tuple[float, float] | None = None,
+                           observer: str = "book") -> ClosedLoop:
     """Van der Pol measured through ``y = x1``, DNN observer + law 6.45, tracker of 6.2.5
-    on ``x_hat`` with ``P_c`` algebraic (frozen at t = 0) or from 6.75 (``riccati``)."""
+    on ``x_hat`` with ``P_c`` algebraic (frozen at t = 0) or from 6.75 (``riccati``).
+    ``observer``: ``"book"`` (the printed design, config ``A``, ``L1``...) or ``"chain"``
+    (ours, :func:`chain_observer` with poles at ``-bandwidth``, as in observer-estimation)."""
     from torchdnn.control.observer_tracking import (
         ObserverTracker,
         WeightRiccatiTerms,
@@ -355,20 +358,32 @@ def observer_tracking_loop(cfg, *, riccati: str = "differential",
 
     if riccati not in RICCATI:
         raise ValueError(f"riccati: expected one of {RICCATI}, got {riccati!r}")
-    W1_0 = None if cfg["plant"] == "van-der-pol" else \
-        cfg["W_nominal_scale"] * torch.tensor(cfg["W_plant"], dtype=torch.float64)
-    obs = DNNObserver(2, [[1.0, 0.0]], 2, A=cfg["A"], L1=cfg["L1"], L2=cfg["L2"] or None,
-                      h=cfg["h"] if cfg["L2"] else None, input_mode="direct",
-                      x_hat0=cfg["x_hat0"], W1=W1_0)
-    obs.check_step(cfg["dt"])
-    design = observer_riccati(obs, delta=cfg["delta"], Q0=cfg["Q0"], Lambda4=cfg["Lambda4"],
-                              Lambda_d=cfg["Lambda_d"], Lambda_xi2=cfg["Lambda_xi2"],
-                              Lambda3=cfg["Lambda3"])
-    law = ObserverLaw(obs, design, K1=cfg["K1"], state_term=False, robust=cfg["robust"])
+    if observer not in ("book", "chain"):
+        raise ValueError(f"observer: expected 'book' or 'chain', got {observer!r}")
+    design_kw = {"delta": cfg["delta"], "Q0": cfg["Q0"], "Lambda4": cfg["Lambda4"],
+                 "Lambda_d": cfg["Lambda_d"], "Lambda_xi2": cfg["Lambda_xi2"],
+                 "Lambda3": cfg["Lambda3"]}
+    if observer == "chain":
+        obs = chain_observer(dict(cfg, x_hat0=cfg["x_hat0"]), cfg["bandwidth"], noise=False)
+        law = ObserverLaw(obs, observer_riccati(obs, **design_kw), K1=cfg["dnn_K1"],
+                          state_term=False, robust=False, learn_hidden=False,
+                          error_map="quasi_static")
+    else:
+        W1_0 = None if cfg["plant"] == "van-der-pol" else \
+            cfg["W_nominal_scale"] * torch.tensor(cfg["W_plant"], dtype=torch.float64)
+        obs = DNNObserver(2, [[1.0, 0.0]], 2, A=cfg["A"], L1=cfg["L1"],
+                          L2=cfg["L2"] or None, h=cfg["h"] if cfg["L2"] else None,
+                          input_mode="direct", x_hat0=cfg["x_hat0"], W1=W1_0)
+        obs.check_step(cfg["dt"])
+        law = ObserverLaw(obs, observer_riccati(obs, **design_kw), K1=cfg["K1"],
+                          state_term=cfg["state_term"], robust=cfg["robust"])
     terms = WeightRiccatiTerms(obs, Lambda=cfg["Lambda"], Q=cfg["Q"])
-    dre = weight_riccati(obs, terms, stable=riccati == "differential_stable")
+    # the chain form's fast, non-normal A fails the frequency condition of 6.75: the
+    # tracking error keeps the config's A (ObserverTracker's A_c)
+    A_c = cfg["A"] if observer == "chain" else None
+    dre = weight_riccati(obs, terms, stable=riccati == "differential_stable", A_c=A_c)
     ctl = ObserverTracker(obs, Rc=cfg["Rc"], P=dre.P0, u_bounds=u_bounds,
-                          qp_iters=cfg["qp_iters"])
+                          qp_iters=cfg["qp_iters"], A_c=A_c)
     plant = ModifiedVanDerPol(x0=cfg["x0"]) if cfg["plant"] == "van-der-pol" else \
         MatchedDNNPlant(cfg["A"], cfg["W_plant"], x0=cfg["x0"])
     comps = {"plant": plant, "ref": circle_reference(2, held=()), "obs": obs, "law": law,
@@ -376,6 +391,8 @@ def observer_tracking_loop(cfg, *, riccati: str = "differential",
              "perf": PerformanceIndex(2, 2, Qc=1.0, Rc=cfg["Rc"])}
     # the plant saturates |u_i| <= 5 (eq. 32): the observer must see the applied input
     wiring = observer_wiring(u="sat.u", law="law", weights=obs.weight_names)
+    if obs.output_feedforward:
+        wiring["ctl.y"] = "obs.y"
     wiring |= {"sat.u": "ctl.u", "plant.u": "sat.u", "ctl.x_hat": "obs.x_hat",
                "ctl.W1": "law.W1", "ctl.x_ref": "ref.x", "ctl.dx_ref": "ref.dx",
                "perf.x": "plant.x", "perf.x_ref": "ref.x", "perf.u": "sat.u"}
@@ -390,12 +407,12 @@ TRACKING_DEFAULTS = {
     **{k: v for k, v in ESTIMATION_DEFAULTS.items()
        if k not in ("noise", "noise_hold", "noise_tf", "u_amplitude", "u_frequency",
                     "calibration", "bandwidth", "bandwidth_factor", "hg_K1", "hg_K2",
-                    "ekf_Q", "ekf_R", "ekf_P0") and not k.startswith("dnn_")},
+                    "ekf_Q", "ekf_R", "ekf_P0", "dnn_robust", "dnn_state_term")},
     "A": [[-3.0, 1.0], [-1.0, -3.0]], "Lambda4": 3.0, "Lambda_d": 1.0, "L2": [],
     "x0": [0.5, 0.5], "x_hat0": [0.0, 0.0], "t_end": 12.0, "transient": 4.0,
     "plant": "matched", "W_plant": [[1.0, 0.5], [-0.75, 1.0]], "W_nominal_scale": 0.8,
     "Lambda": 10.0, "Q": 0.5, "Rc": 0.1, "u_max": 3.0, "qp_iters": 10,
-    "riccati": "all",
+    "riccati": "all", "state_term": False, "observer": "both", "bandwidth": 10.0,
 }
 
 
@@ -404,7 +421,12 @@ TRACKING_HELP = {
     "L2": "gain of the observer's delay term L2/h, (2,); [] = no delay term (-)",
     "h": "delay of the observer's delay term; used only when L2 is given (s)",
     "Lambda_f": "not used by observer-tracking (kept from observer-estimation) (-)",
-    "state_term": "not used by observer-tracking: the P2 term is always off (bool)",
+    "state_term": "include the P2 x_hat sigma^T term of law 6.45 in the book observer "
+                  "(bool)",
+    "observer": "'book': the printed observer design in every run; 'both': also one run "
+                "(named chain) with the chain-form DNN observer of observer-estimation "
+                "(ours), riccati = differential_stable (-)",
+    "bandwidth": "poles of the chain-form observer, all at -bandwidth (rad/s)",
     "seed": "not used by observer-tracking: no random signals (-)",
     "x0": "initial plant state, (2,) (state units)",
     "plant": "'matched' (x' = A x + W* sigma(x) + sat(u)) or 'van-der-pol' (-)",
@@ -433,6 +455,10 @@ def observer_tracking(cfg: dict, ctx: RunContext) -> ExperimentResult:
     if cfg["u_max"] > 0:
         runs["constrained"] = {"riccati": choices[-1],
                                "u_bounds": (-cfg["u_max"], cfg["u_max"])}
+    if cfg["observer"] not in ("book", "both"):
+        raise ValueError(f"observer: expected 'book' or 'both', got {cfg['observer']!r}")
+    if cfg["observer"] == "both":
+        runs["chain"] = {"riccati": "differential_stable", "observer": "chain"}
     metrics: dict[str, float] = {}
     trs, status, msg = {}, "ok", ""
     for name, kw in runs.items():
@@ -516,9 +542,12 @@ def observer_tracking(cfg: dict, ctx: RunContext) -> ExperimentResult:
                  "the observer's A, W* = W_plant, observer W1(0) = W_nominal_scale W*; "
                  "'van-der-pol' = Ricalde eq. 32 (W1(0) = 0). y = x1; reference: circle "
                  "x1*' = x2*, x2*' = -sin(x1*), x*(0) = (1, 0)",
-        "observer": "single-layer DNN observer, A = [[-3, 1], [-1, -3]] (stability margin "
-                    "for the control Riccati equation), L2 = 0 by default, law 6.45 without "
-                    "the P2 term; it sees the saturated input",
+        "observer": "book runs: single-layer DNN observer, A = [[-3, 1], [-1, -3]] "
+                    "(stability margin for the control Riccati equation), L2 = 0 by "
+                    "default, law 6.45 (P2 term: state_term); chain run (ours): the "
+                    "chain-form DNN observer of observer-estimation with poles at "
+                    "-bandwidth, its + Ly y term cancelled in u1 (y is measured); both see "
+                    "the saturated input",
         "control": "u = B^+ (x*' - A x* - W1 sigma(x_hat)) - Rc^-1 B^T P_c (x_hat - x*) "
                    "(6.9, 6.81 with W2 -> the known B = I)",
         "riccati": "R_t = W1 Lam^-1 W1^T + Lam^-1 + B B^T, Q_t = 2 Lam_sigma + Q (6.75), "
