@@ -153,7 +153,7 @@ ESTIMATION_DEFAULTS = {
     "hg_K1": 2.0, "hg_K2": 1.0, "ekf_Q": 1e-3, "ekf_R": 1e-2, "ekf_P0": 0.1,
     "A": [[-1.0, 1.0], [-1.0, -1.0]], "L1": [4.0, 2.0], "L2": [0.0, 0.2], "h": 0.2,
     "K1": 0.3, "delta": 0.01, "Q0": 0.1, "Lambda4": 30.0, "Lambda_d": 3.0,
-    "Lambda_f": 1e4, "Lambda_xi2": 1e4, "Lambda3": 0.01, "state_term": False,
+    "Lambda_f": 1e4, "Lambda_xi2": 1e4, "Lambda3": 0.01, "state_term": True,
     "robust": True, "x_hat0": [0.5, 0.0],
     "u_amplitude": [0.5, 0.3], "u_frequency": [0.1, 0.37],
     "noise": 0.05, "noise_hold": 0.05, "noise_tf": 0.02, "seed": 0,
@@ -302,10 +302,11 @@ def observer_estimation(cfg: dict, ctx: RunContext) -> ExperimentResult:
         "ekf": "extended Kalman-Bucy filter with the TRUE plant equations (Q = ekf_Q, R = "
                "ekf_R, P0 = ekf_P0): an upper reference, it uses the model the others lack",
         "book": "luenberger / delay_term: the book's printed design, single layer (V = I), "
-                "A, L1 (L2, h) of the config, law 6.45 with its robustness term, P2 term off "
-                "(state_term: on, it drives x_hat to 0, which Theorem 6.1 assumes (A6.1) but "
-                "the excited plant does not do); P21 < 0 for its A1 = A - L1 C, so C+ e "
-                "(which sees only the x1 error) moves the x2 row the wrong way",
+                "A, L1 (L2, h) of the config, law 6.45 as printed (robustness and P2 terms "
+                "on; the P2 term drives x_hat to 0, which Theorem 6.1 assumes (A6.1) but the "
+                "excited plant does not do: it costs a few per cent here); C+ e sees only "
+                "the x1 error, so the x2 row of W1 learns from P21 e, and P21 < 0 for this "
+                "A1 = A - L1 C: the x2 row moves the wrong way",
         "delay_access": "the DNN observers read the plant state and the noise state and form "
                         "y = C x + xi themselves, so the history buffer delivers y(t - h); "
                         "high_gain and ekf read that y",

@@ -113,6 +113,11 @@ class DNNObserver(Identifier):
     ``W = W*`` and ``L2 = 0`` (the proof of 6.43 without the weight terms; a monitoring
     output, it uses the plant state). With learning or ``L2 != 0`` the full function of
     Theorem 6.1 is the ``V`` output of :class:`~torchdnn.observers.law.ObserverLaw`.
+
+    Ours (not in 6.36), for the chain form of :mod:`torchdnn.observers.chain`: ``Ly`` (n, p)
+    adds ``+ Ly y`` (the measured output as a known input; with ``A = A0 - Ly C`` the
+    observer is ``A0 x_hat + Ly (y - y_hat) + ...``); ``network_rows`` (state indices) are
+    the rows whose output-layer weights learn (default all; the others stay at ``W1(0)``).
     """
 
     series_parallel = False  # the network reads x_hat (Identifier convention)

@@ -22,6 +22,10 @@ inequality ``X^T Y + Y^T X <= X^T Lam X + Y^T Lam^-1 Y`` (6.53) of the proof:
               + Lh Lam_xi2^-1 Lh^T + h^-1 L2 (Lam_xi2^-1 + Lam_d^-1) L2^T,
          Q1 = Lam_sigma + ubar Lam_phi + n_w delta Lam3^-1 + Lam4 + P1 + Q0,
          P1 = (2 / h) C^T Lam_d C      (the Krasovskii weight; 0 when L2 = 0),
+         (with the ``+ Ly y`` term of the chain form, ours, ``Lh + Ly`` in place of
+         ``Lh`` in the noise term ``Lh Lam_xi2^-1 Lh^T`` of R1: the noise enters through
+         both; the x_hat part of the proof (P2) would need ``A + Ly C``, which is not
+         Hurwitz in the chain form, so the P2 term has no support there),
     P2 : A^T P2 + P2 A + P2 R2 P2 + Q2 = 0,
          R2 = W1* Lam1^-1 W1*^T + W2* Lam2^-1 W2*^T
               + Lh (C Lam4^-1 C^T + Lam_xi2^-1) Lh^T + h^-1 L2 (Lam_xi2^-1 + Lam_d^-1) L2^T,
@@ -63,6 +67,33 @@ Learning law (6.45), from ``tr{L_W W~} + tr{(2 sigma x_hat^T P2) W~} = 0`` etc.
 kept away from 0 by its input this term biases the weights; ``state_term=False`` drops it
 (then ``x_hat^T P2 x_hat`` is not part of V). Note that ``e`` (not ``Delta``) drives the
 law: the plant state ``x`` is read only to *monitor* V.
+
+Remark 6.6's second term ``K1 P C+ e x_hat^T V1~^T D_sigma`` (printed ``V1``) is not part of
+6.45 as implemented, by this derivation. The proof needs the weight error of the output
+layer split into one term per learned matrix. Two exact splits exist (``nu`` the
+second-order residual, ``sigma(V1 x) - sigma(V1* x) = D_sigma V1~ x + nu``):
+
+    (a)  W1 sigma(V1 x) - W1* sigma(V1* x) = W1~ sigma(V1 x) + W1* D_sigma V1~ x + W1* nu,
+    (b)  ...                               = W1~ (sigma(V1 x) - D_sigma V1~ x)
+                                             + W1 D_sigma V1~ x + W1 nu - W1~ nu.
+
+(a) puts the nominal ``W1*`` in front of ``V1~``: the cross terms are cancelled by
+``W1' = -K1 P C+ e sigma^T`` and ``V1' = -K3 D_sigma W1*^T P C+ e x^T``; this is the split
+behind the printed ``L_V1`` (it carries ``(W1*)^T``) and what this module implements.
+(b) puts the current ``W1`` there: then ``W1~`` multiplies ``sigma - D_sigma V1~ x`` and
+the W1 law gains exactly Remark 6.6's ``+K1 P C+ e x^T V1~^T D_sigma``, with ``W1`` (not
+``W1*``) in the V1 law (Yu & Poznyak's multilayer identifier). Mixing the two (the
+Remark's term with the printed ``W1*`` V1 law) leaves an uncancelled
+``+2 Delta^T P W1~ D_sigma V1~ x`` in V'. So the term belongs to split (b), not to 6.45 as
+printed; the single layer (``V1 = I``, ``V1~ = 0``) has it identically zero.
+
+Ours, not the book's (used by the chain-form observer of ``observer-estimation``):
+``DNNObserver(network_rows=...)`` masks the output-layer laws to the rows the network
+drives (the others keep ``W*``), and ``ObserverLaw(error_map="quasi_static")`` replaces
+``C+`` by :func:`quasi_static_inverse` (``C_qs e`` is the state error that a slowly varying
+residual of those rows produces; ``C+ e`` assumes the error of the unmeasured states is
+zero, and with ``P21 < 0``, as the Riccati solutions of both designs here have, it moves
+the unmeasured row's weights against their error). ``M`` keeps ``C+`` in both maps.
 """
 
 from __future__ import annotations
@@ -212,7 +243,8 @@ def observer_riccati(observer: DNNObserver, *, delta: float = 0.01, Q0=0.1, Lamb
     L2term = (L2 @ (inv(Lam_xi2) + inv(Lam_d)) @ L2.T / h) if delay else torch.zeros(n, n).double()
     P1 = (2.0 / h) * C.T @ Lam_d @ C if delay else torch.zeros(n, n, dtype=torch.float64)
     A1 = observer.A - Lh @ C
-    R1 = c * Wbar + c * Wbar2 + inv(Lam_f) + inv(Lam_xi1) + Lh @ inv(Lam_xi2) @ Lh.T + L2term
+    Lxi = Lh + observer.Ly  # the output noise enters through every output gain
+    R1 = c * Wbar + c * Wbar2 + inv(Lam_f) + inv(Lam_xi1) + Lxi @ inv(Lam_xi2) @ Lxi.T + L2term
     n_w = len(observer.weight_names)
     Q1 = Lam_sigma + ubar * Lam_phi + n_w * delta * inv(Lam3) + Lam4 + P1 + Q0_
     R2 = Wbar + Wbar2 + Lh @ (C @ inv(Lam4) @ C.T + inv(Lam_xi2)) @ Lh.T + L2term
@@ -286,7 +318,9 @@ class ObserverLaw(Component):
     ``l1``, ``l2 >= 0``: the Lipschitz constants of the second-order residuals
     ``|nu_sigma|^2_{Lam1} <= l1 |V1~ x_hat|^2`` (6.40). ``robust``/``state_term`` switch the
     robustness and the ``P2`` terms (both on: the law as printed). ``learn_hidden=False``
-    keeps ``V1, V2`` fixed.
+    keeps ``V1, V2`` fixed. ``error_map``: ``"pseudo_inverse"`` (the book's ``C+ e``) or
+    ``"quasi_static"`` (ours, :func:`quasi_static_inverse`); the output-layer updates are
+    masked to the observer's ``network_rows``.
     """
 
     def __init__(self, observer: DNNObserver, design: ObserverDesign, *, K1=1.0, K2=1.0,
