@@ -145,3 +145,40 @@ def test_observer_tracker_rejects_observer_without_input():
         ObserverTracker(obs)
     with pytest.raises(ValueError, match="riccati: expected one of"):
         observer_tracking_loop(dict(TRACKING_DEFAULTS), riccati="both")
+
+
+def test_chain_observer_tracking_on_van_der_pol():
+    """Van der Pol, only y = x1 measured, the chain-form DNN observer of
+    observer-estimation (ours) driving the tracker: RMS tracking error after 4 s below
+    0.1 (measured 0.030 over 12 s; the book's observer gives 1.88 there, its x2 estimate
+    being ~100 % off)."""
+    cfg = dict(TRACKING_DEFAULTS, plant="van-der-pol", t_end=8.0)
+    loop = observer_tracking_loop(cfg, riccati="differential_stable", observer="chain")
+    tr = simulate(loop, (0.0, cfg["t_end"]), cfg["dt"], method=cfg["method"],
+                  record_every=cfg["record_every"], progress=False)
+    sel = tr.t >= 4.0
+    e = (tr["plant.x"][:, 0] - tr["ref.x"][:, 0])[sel]
+    assert float(e.pow(2).sum(-1).mean().sqrt()) < 0.1
+    with pytest.raises(ValueError, match="observer: expected 'book' or 'chain'"):
+        observer_tracking_loop(cfg, observer="ekf")
+
+
+def test_tracker_with_a_separate_tracking_matrix():
+    """``A_c``: u1 = B^+ (x*' - A_c x* - (A - A_c) x_hat - W1 sigma) gives
+    Delta_m' = A_c Delta_m + B u2 for B = I (W1 = 0, no observer correction)."""
+    A = [[-20.0, 1.0], [-100.0, 0.0]]
+    obs = DNNObserver(2, [[1.0, 0.0]], 2, A=A, input_mode="direct")
+    A_c = torch.tensor([[-3.0, 1.0], [-1.0, -3.0]], dtype=F64)
+    ctl = ObserverTracker(obs, Rc=0.1, P=torch.eye(2, dtype=F64), A_c=A_c)
+    from torchdnn.sim.component import Signals
+
+    x_hat = torch.tensor([[0.3, -0.8]], dtype=F64)
+    x_ref, dx_ref = torch.tensor([[0.1, 0.4]], dtype=F64), torch.tensor([[0.2, -0.1]], dtype=F64)
+    out = ctl.outputs(torch.tensor(0.0, dtype=F64), {}, Signals(
+        {"x_hat": x_hat, "W1": torch.zeros(2, 2, dtype=F64), "x_ref": x_ref,
+         "dx_ref": dx_ref, "P": torch.eye(2, dtype=F64)}))
+    D_dot = x_hat @ torch.tensor(A, dtype=F64).T + out["u"] - dx_ref
+    # atol: the regularised G^+ (reg = 1e-6 relative) and the ~100 entries of A; measured 3e-11
+    torch.testing.assert_close(D_dot, (x_hat - x_ref) @ A_c.T + out["u2"], rtol=0, atol=1e-9)
+    with pytest.raises(ValueError, match="A: must be Hurwitz"):
+        ObserverTracker(obs, A_c=[[1.0, 0.0], [0.0, -1.0]])
