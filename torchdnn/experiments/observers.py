@@ -142,7 +142,13 @@ def estimation_loop(cfg, bandwidth: float) -> tuple[ClosedLoop, dict[str, str]]:
 
 
 def _rms(t, v, t0):
+    """RMS of ``v`` over ``t >= t0`` (NaN when a diverged run stopped before ``t0``)."""
     return float(v[t >= t0].pow(2).mean().sqrt())
+
+
+def _max_abs(t, v, t0) -> float:
+    sel = v[t >= t0]
+    return float(sel.abs().max()) if sel.numel() else float("nan")
 
 
 ESTIMATION_DEFAULTS = {
@@ -258,7 +264,7 @@ def observer_estimation(cfg: dict, ctx: RunContext) -> ExperimentResult:
         metrics[f"{name}_rms_x2_error"] = _rms(t, err[:, 1], t0s)
         metrics[f"{name}_rms_x1_error"] = _rms(t, err[:, 0], t0s)
         metrics[f"{name}_x2_error_ratio"] = metrics[f"{name}_rms_x2_error"] / x2_rms
-        metrics[f"{name}_max_x2_error"] = float(err[t >= t0s, 1].abs().max())
+        metrics[f"{name}_max_x2_error"] = _max_abs(t, err[:, 1], t0s)
         if f"law_{name}.V" in tr.signals:
             # mu = 0: the fraction of time V rises at all (the bound of the noise-free,
             # exactly matched case); the Van der Pol plant is not matched, so this

@@ -1,17 +1,21 @@
-"""State observers: the DNN (Luenberger + delay term) observer, the high-gain observer and
-the ozonation neuro-observer, as loop components."""
+"""State observers: the DNN (Luenberger + delay term) observer and its chain form, the
+high-gain observer, the extended Kalman filter (a model-based reference) and the
+ozonation neuro-observer, as loop components."""
 
+from torchdnn.observers.chain import chain_gains, output_bandwidth  # noqa: F401
 from torchdnn.observers.dnn_observer import (  # noqa: F401
     DNNObserver,
     MeasurementNoise,
     observer_wiring,
 )
+from torchdnn.observers.ekf import ExtendedKalmanFilter  # noqa: F401
 from torchdnn.observers.high_gain import HighGainObserver, StiffStepError  # noqa: F401
 from torchdnn.observers.law import (  # noqa: F401
     ObserverDesign,
     ObserverLaw,
     observer_riccati,
     pseudo_inverse,
+    quasi_static_inverse,
 )
 from torchdnn.observers.ozonation import (  # noqa: F401
     ObservabilityError,
