@@ -45,6 +45,7 @@ VARIANTS: dict[str, dict[str, list[str]]] = {
         "p972": ["preset=9.7.2"], "noisy": ["noise=0.01"],
         "p972_noisy": ["preset=9.7.2", "noise=0.01"], "book": ["observer=book"],
         "book_p972": ["observer=book", "preset=9.7.2"]},
+    "observer-tracking": {"vdp": ["plant=van-der-pol"]},
 }
 
 #: experiment -> (source column, template of the "what it shows" column)
@@ -106,6 +107,29 @@ ROWS: dict[str, tuple[str, str]] = {
         'x{{m["velocity_error_ratio_0.006_to_0.003"]|.1f}} per halving), '
         'position-estimate RMS x{{m["position_error_ratio_0.012_to_0.006"]|.1f}}, '
         'x{{m["position_error_ratio_0.006_to_0.003"]|.1f}} per halving'),
+    "observer-estimation": (
+        "book 6.2, ours",
+        "Van der Pol seen through y = x1, RMS error of x2 / RMS of x2 over 10-20 s, "
+        "noise-free (noise d = 0.05): chain-form DNN observer (ours) "
+        '{{m["dnn_observer_x2_error_ratio"]}} ({{m["dnn_observer_noisy_x2_error_ratio"]|3}}), '
+        'high-gain 8.12 {{m["high_gain_x2_error_ratio"]|3}} '
+        '({{m["high_gain_noisy_x2_error_ratio"]|3}}), EKF with the true model (reference) '
+        '{{m["ekf_x2_error_ratio"]|1}} ({{m["ekf_noisy_x2_error_ratio"]}}); the book\'s printed '
+        'design {{m["luenberger_x2_error_ratio"]|3}} ({{m["luenberger_noisy_x2_error_ratio"]|3}}),'
+        ' with the delay term {{m["delay_term_x2_error_ratio"]|3}} '
+        '({{m["delay_term_noisy_x2_error_ratio"]|3}})'),
+    "observer-tracking": (
+        "book 6.2.5, ours",
+        "tracking with only y measured: RMS error after 4 s "
+        '{{m["algebraic_rms_tracking_error"]|3}} (algebraic Riccati), '
+        '{{m["differential_stable_rms_tracking_error"]|3}} (`differential_stable`), '
+        '{{m["constrained_rms_tracking_error"]|3}} with \\|u_i\\| <= 3; the book-sign '
+        'differential Riccati leaves the positive cone at t = '
+        '{{m["differential_t_reached"]|.2f}} s; chain-form observer (ours) '
+        '{{m["chain_rms_tracking_error"]|3}} (this matched plant is not in chain form); '
+        '`--set plant=van-der-pol`: book observer '
+        '{{v["vdp"]["differential_stable_rms_tracking_error"]|3}}, chain-form observer '
+        '{{v["vdp"]["chain_rms_tracking_error"]|3}}'),
     "ricalde-tracking": (
         "Ricalde & Sanchez §V",
         'RHONN + bounded inverse-optimal law: RMS error {{m["rms_tracking_error"]}} over the '
