@@ -11,7 +11,8 @@ Not from the book: a *reference* observer that knows the plant's equations. For
 it is the Kalman-Bucy filter and ``P`` tends to the stabilising solution of the filter
 Riccati equation ``A P + P A^T + Q - P C^T R^-1 C P = 0``). ``F`` is the model's
 ``jacobian(t, x, u)`` when it has one, else central differences of ``equations`` with
-steps ``1e-6 (1 + |x_j|)`` (truncation error ~1e-12 relative for smooth ``f``, float64).
+steps ``eps^(1/3) (1 + |x_j|)`` (``eps`` the dtype's machine epsilon, 6e-6 in float64:
+truncation and round-off both ~eps^(2/3) ~ 4e-11 relative for smooth ``f``).
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ def model_jacobian(model: Plant, t: Tensor, x: Tensor, u: Tensor) -> Tensor:
     if hasattr(model, "jacobian"):
         return model.jacobian(t, x, u)
     B, n = x.shape
-    step = 1e-6 * (1.0 + x.abs())  # (B, n)
+    step = torch.finfo(x.dtype).eps ** (1 / 3) * (1.0 + x.abs())  # (B, n)
     E = torch.eye(n, dtype=x.dtype, device=x.device)
     dx = step.unsqueeze(-2) * E  # (B, n, n): row j perturbs x_j
     xs = torch.cat([(x.unsqueeze(-2) + dx), (x.unsqueeze(-2) - dx)], 1).reshape(2 * B * n, n)
