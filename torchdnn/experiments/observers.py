@@ -111,7 +111,7 @@ def estimation_loop(cfg, bandwidth: float) -> tuple[ClosedLoop, dict[str, str]]:
         obs = chain_observer(cfg, bandwidth, noise=nz)
         law = ObserverLaw(obs, _design(cfg, obs), K1=cfg["dnn_K1"],
                           state_term=cfg["dnn_state_term"], robust=cfg["dnn_robust"],
-                          learn_hidden=False, error_map="quasi_static")
+                          learn_hidden=False, error_map="quasi_static", t_on=cfg["dnn_t_on"])
         blocks = {f"dnn_observer{sfx}": (obs, law)}
         for variant in BOOK_VARIANTS:
             b = make_observer(cfg, delay=variant == "delay_term", noise=nz)
@@ -154,7 +154,7 @@ def _max_abs(t, v, t0) -> float:
 ESTIMATION_DEFAULTS = {
     "t_end": 20.0, "dt": 0.02, "method": "heun", "record_every": 2, "transient": 10.0,
     "calibration": 10.0, "bandwidth": 0.0, "bandwidth_factor": 12.0,
-    "dnn_k": 20, "dnn_V1_scale": 0.5, "dnn_seed": 0, "dnn_K1": 3.0,
+    "dnn_k": 20, "dnn_V1_scale": 0.5, "dnn_seed": 0, "dnn_K1": 3.0, "dnn_t_on": 1.0,
     "dnn_robust": False, "dnn_state_term": False,
     "hg_K1": 2.0, "hg_K2": 1.0, "ekf_Q": 1e-3, "ekf_R": 1e-2, "ekf_P0": 0.1,
     "A": [[-1.0, 1.0], [-1.0, -1.0]], "L1": [4.0, 2.0], "L2": [0.0, 0.2], "h": 0.2,
@@ -178,6 +178,8 @@ ESTIMATION_HELP = {
     "dnn_V1_scale": "standard deviation of the fixed random hidden weights V1 (-)",
     "dnn_seed": "random seed of V1 (-)",
     "dnn_K1": "learning gain K1 of law 6.45 for the chain-form DNN observer (-)",
+    "dnn_t_on": "the chain-form DNN observer's weights learn from t = dnn_t_on on (after "
+                "the observer's own transient, ~4 / bandwidth) (s)",
     "dnn_robust": "robustness term of 6.45 in the chain-form DNN observer's law (bool)",
     "dnn_state_term": "P2 x_hat sigma^T term of 6.45 in the chain-form DNN observer's law "
                       "(bool)",
@@ -301,7 +303,8 @@ def observer_estimation(cfg: dict, ctx: RunContext) -> ExperimentResult:
                         "RMS frequency of y; network w1^T sigma(V1 x_hat) in the x2 row only, "
                         "dnn_k hidden units, V1 fixed random; law 6.45 with C+ replaced by the "
                         "quasi-static error map A1^-1 B_w (C A1^-1 B_w)^-1 (law.py), "
-                        "robustness and P2 terms off (dnn_robust, dnn_state_term)",
+                        "learning from t = dnn_t_on, robustness and P2 terms off "
+                        "(dnn_robust, dnn_state_term)",
         "high_gain": "book 8.12 on y with K1, K2 = hg_K1, hg_K2 and eps = 1 / bandwidth (the "
                      "same poles), plus the known input u (ours; 8.10 has x1' = x2): no "
                      "model of the x2 dynamics",
@@ -374,7 +377,7 @@ def observer_tracking_loop(cfg, *, riccati: str = "differential",
         obs = chain_observer(dict(cfg, x_hat0=cfg["x_hat0"]), cfg["bandwidth"], noise=False)
         law = ObserverLaw(obs, observer_riccati(obs, **design_kw), K1=cfg["dnn_K1"],
                           state_term=False, robust=False, learn_hidden=False,
-                          error_map="quasi_static")
+                          error_map="quasi_static", t_on=cfg["dnn_t_on"])
     else:
         W1_0 = None if cfg["plant"] == "van-der-pol" else \
             cfg["W_nominal_scale"] * torch.tensor(cfg["W_plant"], dtype=torch.float64)

@@ -320,13 +320,16 @@ class ObserverLaw(Component):
     robustness and the ``P2`` terms (both on: the law as printed). ``learn_hidden=False``
     keeps ``V1, V2`` fixed. ``error_map``: ``"pseudo_inverse"`` (the book's ``C+ e``) or
     ``"quasi_static"`` (ours, :func:`quasi_static_inverse`); the output-layer updates are
-    masked to the observer's ``network_rows``.
+    masked to the observer's ``network_rows``. ``t_on`` (s, ours): the weights stay at
+    ``W*`` before ``t_on`` (the quasi-static map holds only after the observer's own
+    transient from ``x_hat(0)``, ~4 / bandwidth; learning on that transient's error
+    overshoots the weights).
     """
 
     def __init__(self, observer: DNNObserver, design: ObserverDesign, *, K1=1.0, K2=1.0,
                  K3=1.0, K4=1.0, l1: float = 0.0, l2: float = 0.0, robust: bool = True,
                  state_term: bool = True, learn_hidden: bool = True,
-                 error_map: str = "pseudo_inverse"):
+                 error_map: str = "pseudo_inverse", t_on: float = 0.0):
         super().__init__()
         if not isinstance(observer, DNNObserver):
             raise TypeError(f"observer: expected a DNNObserver, got {type(observer)}")
@@ -337,6 +340,9 @@ class ObserverLaw(Component):
         if error_map not in ERROR_MAPS:
             raise ValueError(f"error_map: expected one of {ERROR_MAPS}, got {error_map!r}")
         self.error_map = error_map
+        if not (isinstance(t_on, (int, float)) and t_on >= 0):
+            raise ValueError(f"t_on: expected a switch-on time >= 0 (s), got {t_on!r}")
+        self.t_on = float(t_on)
         if error_map == "quasi_static":
             self.C_plus = quasi_static_inverse(design.A1, observer.C, observer.row_mask)
         if design.Lambda2 is not None:
@@ -436,6 +442,9 @@ class ObserverLaw(Component):
             Dp = act_grad(obs.phi, obs.input_hidden(x_hat, state["V2"])) * inputs["u"]
             out["V2"] = hidden_layer("V2", self.W2_star.to(dt), Dp, self.Lambda2.to(dt),
                                      self.l2, False)
+        if self.t_on > 0:  # no learning before t_on (the observer's own transient)
+            on = (t >= self.t_on).to(dt)
+            out = {k: on * v for k, v in out.items()}
         D = x_hat - inputs["x"]
         out["Z"] = (matvec(self.P1.to(dt), D) * D).sum(-1)
         return out
