@@ -37,7 +37,8 @@ def _chain_run(cfg, bandwidth, *, learn=True, t_end=20.0):
     kw = {}
     if learn:
         comps["law"] = ObserverLaw(obs, _design(cfg, obs), K1=cfg["dnn_K1"], state_term=False,
-                                   robust=False, learn_hidden=False, error_map="quasi_static")
+                                   robust=False, learn_hidden=False, error_map="quasi_static",
+                                   t_on=cfg["dnn_t_on"])
         kw = {"law": "law", "weights": obs.weight_names}
     wiring |= observer_wiring(u="u.value", **kw)
     hg = HighGainObserver(1, K1=2.0, K2=1.0, eps=1.0 / bandwidth, x1_hat0=cfg["x_hat0"][:1],
@@ -68,12 +69,22 @@ def test_measured_bandwidth_of_the_van_der_pol_output(bandwidth):
 
 def test_chain_dnn_observer_meets_the_10_percent_target(bandwidth):
     """Issue 21 target, noise-free: RMS error of the unmeasured x2 over the second half of
-    the 20 s run <= 10 % of x2's RMS. Measured 0.051 (the high-gain observer with the
+    the 20 s run <= 10 % of x2's RMS. Measured 0.038 (the high-gain observer with the
     same poles and no network: 0.224); the network's learning is what brings it below."""
     _, dnn, hg = _chain_run(CFG, bandwidth)
     assert dnn <= 0.10
     assert hg > 0.15
     assert dnn < 0.5 * hg
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [1, 2, 3, 4])
+def test_chain_dnn_observer_target_for_other_hidden_layers(bandwidth, seed):
+    """Other random hidden layers V1 (dnn_seed): measured 0.033 / 0.034 / 0.035 / 0.027;
+    without the learning onset t_on (dnn_t_on = 0) seed 2 gives 0.20 (the weights learn
+    the observer's own initial transient and overshoot)."""
+    _, dnn, _ = _chain_run(dict(CFG, dnn_seed=seed), bandwidth)
+    assert dnn <= 0.10
 
 
 def test_chain_observer_without_learning_is_the_high_gain_observer(bandwidth):
@@ -145,6 +156,8 @@ def test_chain_pieces_reject_bad_input():
 
     with pytest.raises(ValueError, match="error_map: expected one of"):
         ObserverLaw(obs, observer_riccati(obs), error_map="exact")
+    with pytest.raises(ValueError, match=r"t_on: expected a switch-on time >= 0"):
+        ObserverLaw(obs, observer_riccati(obs), t_on=-1.0)
     with pytest.raises(ValueError, match=r"input_matrix: expected shape \(2, m\)"):
         HighGainObserver(1, input_matrix=[[1.0, 0.0]])
 
@@ -234,7 +247,7 @@ def test_ekf_rejects_bad_input():
 def test_observer_estimation_defaults_every_variant(tmp_path):
     """The experiment's defaults (one batch of ten observers, 20 s): measured ratios of
     the x2 RMS error to x2's RMS over 10-20 s, noise-free / noisy d = 0.05: DNN observer
-    (ours) 0.051 / 0.244, high-gain 0.224 / 0.231, EKF (true model) 2e-4 / 1.9e-3, book
+    (ours) 0.038 / 0.235, high-gain 0.224 / 0.231, EKF (true model) 2e-4 / 1.9e-3, book
     luenberger 0.524 / 0.524, delay_term 0.514 / 0.514."""
     from torchdnn.experiments.base import run_experiment
 
