@@ -69,7 +69,7 @@ def test_measured_bandwidth_of_the_van_der_pol_output(bandwidth):
 
 def test_chain_dnn_observer_meets_the_10_percent_target(bandwidth):
     """Issue 21 target, noise-free: RMS error of the unmeasured x2 over the second half of
-    the 20 s run <= 10 % of x2's RMS. Measured 0.038 (the high-gain observer with the
+    the 20 s run <= 10 % of x2's RMS. Measured 0.060 (the high-gain observer with the
     same poles and no network: 0.224); the network's learning is what brings it below."""
     _, dnn, hg = _chain_run(CFG, bandwidth)
     assert dnn <= 0.10
@@ -80,9 +80,9 @@ def test_chain_dnn_observer_meets_the_10_percent_target(bandwidth):
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [1, 2, 3, 4])
 def test_chain_dnn_observer_target_for_other_hidden_layers(bandwidth, seed):
-    """Other random hidden layers V1 (dnn_seed): measured 0.033 / 0.034 / 0.035 / 0.027;
-    without the learning onset t_on (dnn_t_on = 0) seed 2 gives 0.20 (the weights learn
-    the observer's own initial transient and overshoot)."""
+    """Other random hidden layers V1 (dnn_seed): measured 0.049 / 0.050 / 0.056 / 0.042
+    (without the learning onset, dnn_t_on = 0, and K1 = 3, seed 2 gave 0.20: the weights
+    learn the observer's own initial transient and overshoot)."""
     _, dnn, _ = _chain_run(dict(CFG, dnn_seed=seed), bandwidth)
     assert dnn <= 0.10
 
@@ -247,7 +247,7 @@ def test_ekf_rejects_bad_input():
 def test_observer_estimation_defaults_every_variant(tmp_path):
     """The experiment's defaults (one batch of ten observers, 20 s): measured ratios of
     the x2 RMS error to x2's RMS over 10-20 s, noise-free / noisy d = 0.05: DNN observer
-    (ours) 0.038 / 0.235, high-gain 0.224 / 0.231, EKF (true model) 2e-4 / 1.9e-3, book
+    (ours) 0.060 / 0.170, high-gain 0.224 / 0.231, EKF (true model) 2e-4 / 1.9e-3, book
     luenberger 0.524 / 0.524, delay_term 0.514 / 0.514."""
     from torchdnn.experiments.base import run_experiment
 
@@ -255,7 +255,8 @@ def test_observer_estimation_defaults_every_variant(tmp_path):
     m = res.metrics
     assert res.status == "ok"
     assert m["dnn_observer_x2_error_ratio"] <= 0.10
-    assert m["dnn_observer_noisy_x2_error_ratio"] < 0.3
+    # with noise, better than the model-free high-gain observer at the same bandwidth
+    assert m["dnn_observer_noisy_x2_error_ratio"] < m["high_gain_noisy_x2_error_ratio"]
     assert m["ekf_x2_error_ratio"] < 0.01 and m["ekf_noisy_x2_error_ratio"] < 0.01
     assert 0.15 < m["high_gain_x2_error_ratio"] < 0.3
     for v in ("luenberger", "delay_term"):

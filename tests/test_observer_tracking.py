@@ -150,7 +150,7 @@ def test_observer_tracker_rejects_observer_without_input():
 def test_chain_observer_tracking_on_van_der_pol():
     """Van der Pol, only y = x1 measured, the chain-form DNN observer of
     observer-estimation (ours) driving the tracker: RMS tracking error after 4 s below
-    0.1 (measured 0.030 over 12 s; the book's observer gives 1.88 there, its x2 estimate
+    0.1 (measured 0.037 over 12 s; the book's observer gives 1.88 there, its x2 estimate
     being ~100 % off)."""
     cfg = dict(TRACKING_DEFAULTS, plant="van-der-pol", t_end=8.0)
     loop = observer_tracking_loop(cfg, riccati="differential_stable", observer="chain")

@@ -154,7 +154,7 @@ def _max_abs(t, v, t0) -> float:
 ESTIMATION_DEFAULTS = {
     "t_end": 20.0, "dt": 0.02, "method": "heun", "record_every": 2, "transient": 10.0,
     "calibration": 10.0, "bandwidth": 0.0, "bandwidth_factor": 12.0,
-    "dnn_k": 20, "dnn_V1_scale": 0.5, "dnn_seed": 0, "dnn_K1": 3.0, "dnn_t_on": 1.0,
+    "dnn_k": 20, "dnn_V1_scale": 0.5, "dnn_seed": 0, "dnn_K1": 2.0, "dnn_t_on": 1.0,
     "dnn_robust": False, "dnn_state_term": False,
     "hg_K1": 2.0, "hg_K2": 1.0, "ekf_Q": 1e-3, "ekf_R": 1e-2, "ekf_P0": 0.1,
     "A": [[-1.0, 1.0], [-1.0, -1.0]], "L1": [4.0, 2.0], "L2": [0.0, 0.2], "h": 0.2,
