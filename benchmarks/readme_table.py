@@ -154,7 +154,7 @@ ROWS: dict[str, tuple[str, str]] = {
         "Ge eq. 1 example",
         'matches a method-of-steps reference to {{m["reference_max_error"]|1}}; '
         '`--set t_end=5` reports the finite escape (exit 0, status "diverged at t = '
-        '{{v["escape"]["t_reached"]|.2f}} s")'),
+        '{{v["escape"]["divergence_time"]|.2f}} s")'),
     "ozonation-estimation": (
         "book 9.5-9.7 + ours",
         'our fit of both rate constants from c_gas alone (default): errors '
