@@ -412,3 +412,107 @@ def test_robot_neuro_control_experiment(tmp_path):
     # started on it): 4.5 P^2 - 3 P + 0.49 = 0 -> P = (3 - sqrt(0.18)) / 9; gain 20
     assert m["riccati_P"] == pytest.approx((3 - math.sqrt(0.18)) / 9, rel=1e-9)
     assert m["local_optimal_feedback_gain"] == pytest.approx(20.0, abs=0.05)
+
+
+# ---------------------------------------------------------------------------- issue 25
+def test_printed_P_and_Q_solve_the_observer_lyapunov_equation():
+    # the row-by-row reading of 8.5.3's P, Q solves 8.49 exactly for K1 = K2 = 10 and has
+    # |Q| (largest real part of an eigenvalue, the book's norm) = 45 = a2 of 8.65
+    from torchdnn.control.robot import BOOK_865, book_observer_matrices
+
+    P, Q, A = book_observer_matrices()
+    torch.testing.assert_close(A.T @ P + P @ A, -Q, atol=0, rtol=0)
+    assert float(torch.linalg.eigvals(Q).real.max()) == pytest.approx(BOOK_865["a2"])
+    # not a Lyapunov matrix: the symmetric part is indefinite
+    ev = torch.linalg.eigvalsh((P + P.T) / 2)
+    assert float(ev.min()) < 0 < float(ev.max())
+    # the compensator uses the symmetric part's coupling block: (-5 - 0.5) / 2 = -2.75
+    arm = TwoLinkArm()
+    rbf = RBFCompensator(2, velocity_free=True, inertia=arm.inertia, eps=0.003, P=P)
+    torch.testing.assert_close(rbf.P21, -2.75 * torch.eye(2, dtype=DT))
+    with pytest.raises(ValueError, match="P"):
+        RBFCompensator(2, velocity_free=True, inertia=arm.inertia, eps=0.003, P=torch.eye(3))
+
+
+def test_printed_taylor_and_robustness_terms():
+    # W law 8.30: "printed" adds -Kw xi (D_sigma V z)^T, "derived" the opposite sign;
+    # V law: + l Kv Lambda3 (V z) z^T; both vanish inside the dead zone
+    inp = _inputs(B=2)
+    base = RBFCompensator(2, Kw=7.0, Kv=3.0)
+    st = {k: v + 0.1 * torch.randn_like(v) for k, v in base.initial_state(2, DT, "cpu").items()}
+    s = base.tracking_error(inp)
+    z = base.rbf_argument(inp, s)
+    Vz = (st["V"] @ z.unsqueeze(-1)).squeeze(-1)
+    Phi, D = base.basis(Vz)
+    xi = s[:, 2:]
+    DVz = (D @ Vz.unsqueeze(-1)).squeeze(-1)
+    d0 = base.derivatives(T0, st, inp)
+    for mode, sign in (("printed", 1.0), ("derived", -1.0)):
+        d = RBFCompensator(2, Kw=7.0, Kv=3.0, w_taylor=mode).derivatives(T0, st, inp)
+        torch.testing.assert_close(d["W"] - d0["W"], -7.0 * sign * xi.unsqueeze(-1)
+                                   * DVz.unsqueeze(-2))
+        torch.testing.assert_close(d["V"], d0["V"])
+    # the derived sign cancels the W~ (Phi - D_sigma V z) cross term of the exact expansion
+    d = RBFCompensator(2, Kw=7.0, Kv=3.0, w_taylor="derived").derivatives(T0, st, inp)
+    Wt = torch.randn(2, 2, 10, dtype=DT)
+    lhs = (Wt * d["W"]).sum((-2, -1)) / 7.0 + torch.einsum("bi,bij,bj->b", xi, Wt, Phi - DVz)
+    torch.testing.assert_close(lhs, torch.zeros(2, dtype=DT), atol=1e-12, rtol=0)
+    L3 = torch.diag(torch.tensor([0.5, 1.0, 2.0, 3.0], dtype=DT))
+    d = RBFCompensator(2, Kw=7.0, Kv=3.0, l=0.2, Lambda3=L3).derivatives(T0, st, inp)
+    torch.testing.assert_close(d["V"] - d0["V"], 0.2 * 3.0 * (Vz @ L3).unsqueeze(-1)
+                               * z.unsqueeze(-2))
+    frozen = RBFCompensator(2, l=0.2, w_taylor="printed", dead_zone=1e3)
+    d = frozen.derivatives(T0, st, inp)
+    assert float(d["W"].abs().max()) == 0.0 and float(d["V"].abs().max()) == 0.0
+    with pytest.raises(ValueError, match="w_taylor"):
+        RBFCompensator(2, w_taylor="book")
+    with pytest.raises(ValueError, match="l:"):
+        RBFCompensator(2, l=-1.0)
+    with pytest.raises(ValueError, match="Lambda3"):
+        RBFCompensator(2, Lambda3=-1.0)
+
+
+def test_remark87_dead_zone_formula():
+    from torchdnn.control.robot import remark87_dead_zone
+
+    mu = remark87_dead_zone(b=24.0, Kd=KD, a=0.5, eps=0.003, C_H=100.0, R1=2.0)
+    assert mu == pytest.approx(math.sqrt(0.5 + 24.0**2 / (4 * 60.0) + 4 * 0.003**2 * 2.0
+                                         * 100.0), rel=1e-12)
+    # measured velocity, no constant part: the band where |x~2| Kd can lose to b
+    assert remark87_dead_zone(b=24.0, Kd=60.0) == pytest.approx(24.0 / math.sqrt(240.0))
+    with pytest.raises(ValueError, match="b"):
+        remark87_dead_zone(b=-1.0, Kd=60.0)
+    with pytest.raises(ValueError, match="Kd"):
+        remark87_dead_zone(b=1.0, Kd=-60.0)
+    with pytest.raises(ValueError, match="eps"):
+        remark87_dead_zone(b=1.0, Kd=60.0, eps=-1.0)
+
+
+KD = ((60.0, 0.0), (0.0, 80.0))
+
+
+def test_arm_viscous_reading_and_assumed_entry():
+    from torchdnn.plants.arm import KAPPA0, KAPPA0_LAST_ASSUMED, VISCOUS_BOOK
+
+    assert KAPPA0[1][3] == KAPPA0_LAST_ASSUMED == 0.8
+    a, b = TwoLinkArm(), TwoLinkArm(viscous=VISCOUS_BOOK)
+    qd = torch.tensor([[0.7, -1.3]], dtype=DT)
+    # only the viscous entries change: W2 differs by (v - 0.8) q'
+    torch.testing.assert_close(b.friction(0.3, qd) - a.friction(0.3, qd),
+                               (torch.tensor(VISCOUS_BOOK, dtype=DT) - 0.8) * qd)
+    with pytest.raises(ValueError, match="viscous"):
+        TwoLinkArm(viscous=(0.4,))
+
+
+def test_scalar_riccati_root_and_r_reading():
+    # R = 1/30 with Q = 0.5 (double root P = 1/3) gives the printed -2 R^-1 P = -20
+    from torchdnn.experiments.robot import scalar_riccati_root
+    from torchdnn.linalg import solve_riccati
+
+    I2 = torch.eye(2, dtype=DT)
+    P = scalar_riccati_root(-1.5, 4.5, 0.49)
+    torch.testing.assert_close(solve_riccati(-1.5 * I2, 4.5 * I2, 0.49 * I2), P * I2)
+    assert scalar_riccati_root(-1.5, 4.5, 0.5) == pytest.approx(1 / 3, rel=1e-15)
+    assert NEURO_DEFAULTS["gain"] / NEURO_DEFAULTS["R"] * (1 / 3) == pytest.approx(20.0)
+    with pytest.raises(ValueError, match="Q = 0.6"):
+        scalar_riccati_root(-1.5, 4.5, 0.6)

@@ -25,8 +25,26 @@ first-order Taylor step ``Phi(V* z) = Phi(V z) + D_sigma V~ z + nu`` (Property 3
 (``W`` (n, N), ``V`` (k, 2n); the book writes ``W^T`` and the factor 2 is absorbed in
 ``Kw``, ``Kv``), leaving ``V1' <= -x~2^T Kd x~2 + |x~2| eta + ...`` and so the dead zone
 ``d_t`` (Theorem 8.2): learning only while the error is outside the band where the
-residual can dominate. The printed robustness term ``+2 d_t l Kv s s^T V Lambda3`` (from
-bounding the Taylor residual) is left out: it is positive feedback on V.
+residual can dominate.
+
+The printed 8.30 has two more terms; both are options of :class:`RBFCompensator`
+(numbered decisions, issue 25):
+
+1. W law, ``-2 d_t Kw D_sigma V^T s x~2^T`` (``w_taylor="printed"``:
+   ``W' = -d_t Kw x~2 (Phi + D_sigma V z)^T``). The printed 8.37 keeps only
+   ``W~ Phi + W D_sigma V~ z`` and gives this term no source. Expanding exactly,
+   ``W* Phi(V* z) - W Phi(V z) = W~ (Phi - D_sigma V z) + W D_sigma V~ z +
+   [W~ D_sigma V* z + W* nu]`` (Lewis' form, bracket bounded), whose cancelling law is
+   ``W' = -d_t Kw x~2 (Phi - D_sigma V z)^T`` (``w_taylor="derived"``, the opposite
+   sign). Default ``"none"`` (the law above).
+2. V law, ``+2 d_t l Kv s s^T V Lambda3`` (``l > 0``: ``V' += d_t l Kv Lambda3 (V z)
+   z^T``, our V being the book's ``V^T``; ``Lambda3 = W*^T Lambda1 W*`` is unknown, a
+   scalar x I or a (k, k) SPD matrix here). It comes from bounding the Taylor residual
+   ``|nu|^2 <= l |V~ z|^2`` and is positive feedback on V. Default ``l = 0``.
+3. Dead zone (Remark 8.7): a fixed band (``dead_zone``) or the band of the bound,
+   :func:`remark87_dead_zone`.
+4. ``P21`` (8.50): from ``Q`` by 8.49 (default ``Q = I``) or from a given ``P``
+   (:data:`BOOK_P`, the printed 8.5.3 matrix, see :func:`book_observer_matrices`).
 
 Velocity-free variant (8.50, Theorem 8.4, Remark 8.6). With the observer error
 ``z_o = (x1 - x1_hat, eps (x2 - x2_hat))`` and ``V3 = (1 - d) V1 + d z_o^T P z_o``
@@ -38,7 +56,9 @@ measurable
 
 which replaces ``x~2`` in 8.30 (the ``1 / (1 - d)`` of 8.50 is absorbed). ``M`` must be
 known (Remark 8.6); ``P21`` is the off-diagonal block of ``A^T P + P A = -Q`` (8.49),
-``A = [[-K1, I], [-K2, 0]]``.
+``A = [[-K1, I], [-K2, 0]]``. For a non-symmetric ``P`` (the book's) ``d(z^T P z)/dt =
+z^T (P + P^T) z'``: the coupling is the block of the symmetric part,
+``(P21 + P12^T) / 2`` (the printed 8.51 writes ``P12``, as for a symmetric P).
 """
 
 from __future__ import annotations
@@ -59,6 +79,14 @@ KP_BOOK = (31.0, 45.0)
 KD_BOOK = (60.0, 80.0)
 #: book 8.65 constants (a1 = lambda(Kd), a2 = |Q|, kappa2, beta1), d = 0.5 -> eps < 0.0558
 BOOK_865 = {"a1": 80.0, "a2": 45.0, "kappa2": 84.3242, "beta1": 80.0288}
+#: book 8.5.3 "P and Q are selected as" (4 x 4, n = 2), read row by row from the garbled
+#: print; see :func:`book_observer_matrices`
+BOOK_P = ((5.0, 0.0, -0.5, 0.0), (0.0, 5.0, 0.0, -0.5), (-5.0, 0.0, 1.0, 0.0),
+          (0.0, -5.0, 0.0, 1.0))
+BOOK_Q = ((45.0, 0.0, 0.0, 0.0), (0.0, 45.0, 0.0, 0.0), (-45.0, 0.0, 5.5, 0.0),
+          (0.0, -45.0, 0.0, 5.5))
+#: the observer gains K1 = K2 for which the printed P, Q solve 8.49 exactly
+BOOK_PQ_K = 10.0
 
 
 def _split(v: Tensor, n: int) -> tuple[Tensor, Tensor]:
@@ -300,6 +328,56 @@ def default_centres(N: int, k: int, half_width: float = 1.5) -> Tensor:
     return (2 * pts - 1) * half_width
 
 
+def book_observer_matrices() -> tuple[Tensor, Tensor, Tensor]:
+    """The printed 8.5.3 ``P``, ``Q`` (4, 4) and the observer matrix ``A`` (8.18) they
+    belong to (numbered decision 4 of the module docstring).
+
+    The print is garbled; read row by row (the stray ``45 0`` after Kd is Q's first row)
+    ``P = [[5 I, -0.5 I], [-5 I, I]]``, ``Q = [[45 I, 0], [-45 I, 5.5 I]]``. This reading
+    is confirmed by the numbers: ``A^T P + P A = -Q`` holds exactly for
+    ``A = [[-K1, I], [-K2, 0]]`` with ``K1 = K2 = 10`` I (:data:`BOOK_PQ_K`, the gains
+    the book never states), and ``|Q|`` by the book's definition (the largest real part
+    of an eigenvalue) is 45, the ``a2 = |Q| = 45`` of 8.65. Neither P nor Q is symmetric
+    and the symmetric parts are indefinite (eigenvalues of (P + P^T)/2: -0.40, 6.40), so
+    ``z^T P z`` is not a Lyapunov function; only the coupling block is used (8.50)."""
+    P = torch.tensor(BOOK_P, dtype=torch.float64)
+    Q = torch.tensor(BOOK_Q, dtype=torch.float64)
+    k, eye = BOOK_PQ_K, torch.eye(2, dtype=torch.float64)
+    A = torch.cat([torch.cat([-k * eye, eye], 1), torch.cat([-k * eye, 0 * eye], 1)], 0)
+    return P, Q, A
+
+
+def remark87_dead_zone(*, b: float, Kd, a: float = 0.0, R1=None, eps: float = 0.0,
+                       C_H: float = 0.0) -> float:
+    """Radius ``mu`` of the dead zone of Remark 8.7: learning runs while ``|y|_R1 > mu``,
+    ``y = x - x_d`` measured (the observer's ``x_hat`` in place of the unmeasured x),
+
+        mu^2 = a + b^2 / (4 lambda_min(Kd)) + 4 eps^2 lambda_max(R1) C_H.
+
+    Our reading of the garbled remark (numbered decision 3): in 8.62-8.63,
+    ``V3' <= a - (1 - d) 2 d_t |x~2| (lambda_min(Kd) |x~2| - b) - y^T R1 y``; the middle
+    term is at most ``b^2 / (4 lambda_min(Kd))`` (per unit of ``(1 - d) 2``), so
+    ``V3' < 0`` once ``|y|_R1^2`` exceeds ``a`` plus that maximum; replacing the true y
+    by the measured one costs the observer error of Theorem 8.1, ``|x~| <= 2 eps^2 C_H``,
+    the last term. ``a``, ``b`` (8.52) bound the residual (``b``: N m, the bound of the
+    compensation residual ``|p~ + W* nu|``; ``a``: its constant part), ``Kd`` (n, n) SPD
+    (N m s/rad), ``R1`` (2n, 2n) SPD (default I), ``eps`` the observer's, ``C_H`` the
+    bound of Theorem 8.1 (0: measured velocity)."""
+    if not (math.isfinite(b) and b >= 0):
+        raise ValueError(f"b: expected a residual bound >= 0 (N m), got {b}")
+    for name, v in (("a", a), ("eps", eps), ("C_H", C_H)):
+        if not (math.isfinite(v) and v >= 0):
+            raise ValueError(f"{name}: expected >= 0, got {v}")
+    K = torch.as_tensor(Kd, dtype=torch.float64)
+    n = K.shape[0] if K.dim() else 1
+    lam_kd = float(torch.linalg.eigvalsh(_gain("Kd", Kd, n)).min())
+    lam_r = 1.0 if R1 is None else float(torch.linalg.eigvalsh(_gain("R1", R1, 2 * n)).max())
+    return math.sqrt(a + b**2 / (4 * lam_kd) + 4 * eps**2 * lam_r * C_H)
+
+
+W_TAYLOR = ("none", "printed", "derived")
+
+
 class RBFCompensator(JointTracking):
     """RBF compensator ``tau_c = W Phi(V z)`` of friction and gravity (book 8.25) with the
     dead-zone learning laws 8.30 (velocity measured) or 8.50 (velocity from the high-gain
@@ -315,12 +393,19 @@ class RBFCompensator(JointTracking):
 
     Dead zone (Theorem 8.2, Remark 8.7, on the available error ``s``): ``d_t = 1`` if
     ``|s|_R > dead_zone`` else 0 (``R`` (2n, 2n) SPD weight, default I; ``dead_zone >= 0``
-    in the units of s): inside the band learning stops (the weights are frozen).
+    in the units of s, a fixed band or :func:`remark87_dead_zone` of the bounds): inside
+    the band learning stops (the weights are frozen).
+
+    Printed terms of 8.30 (module docstring, decisions 1-2): ``w_taylor`` in
+    :data:`W_TAYLOR` (``"printed"``: ``W' = -d Kw xi (Phi + D_sigma V z)^T``,
+    ``"derived"``: ``... (Phi - D_sigma V z)^T``, ``"none"``: ``... Phi^T``); ``l >= 0``
+    with ``Lambda3`` (scalar x I or (k, k) SPD): ``V' += d l Kv Lambda3 (V z) z^T``.
 
     ``velocity_free=True`` (8.50): uses ``psi`` instead of ``x~2`` and needs the input
     ``e_obs = x1 - x1_hat`` (the observer's ``e``), the known inertia ``inertia(q)`` (B, n,
     n) (Remark 8.6), the observer's ``eps``, ``K1``, ``K2`` (for P21 of 8.49 with ``Q``)
-    and ``d`` in (0, 1) (8.55).
+    and ``d`` in (0, 1) (8.55); or ``P`` (2n, 2n), a given solution of 8.49 (e.g.
+    :data:`BOOK_P`), whose symmetric part's lower-left block is used.
 
     States ``W`` (n, N), ``V`` (k, 2n). Outputs ``tau_c`` (n,), ``d`` (dead-zone factor,
     (B,)), ``Phi`` (N,).
@@ -332,7 +417,8 @@ class RBFCompensator(JointTracking):
                  W0=0.7, V0=0.7, Kw: float = 20.0, Kv: float = 1.0, dead_zone: float = 0.0,
                  R=None, rbf_input: str = "state", velocity_free: bool = False,
                  inertia: Callable[[Tensor], Tensor] | None = None, eps: float | None = None,
-                 K1=2.0, K2=1.0, Q=1.0, d: float = 0.5):
+                 K1=2.0, K2=1.0, Q=1.0, P=None, d: float = 0.5, w_taylor: str = "none",
+                 l: float = 0.0, Lambda3=1.0):
         super().__init__(n)
         if not (isinstance(N, int) and N >= 1):
             raise ValueError(f"N: expected an int >= 1 RBF nodes, got {N!r}")
@@ -350,6 +436,12 @@ class RBFCompensator(JointTracking):
             raise ValueError(f"dead_zone: expected >= 0, got {dead_zone}")
         if rbf_input not in ("state", "error"):
             raise ValueError(f"rbf_input: expected 'state' or 'error', got {rbf_input!r}")
+        if w_taylor not in W_TAYLOR:
+            raise ValueError(f"w_taylor: expected one of {W_TAYLOR}, got {w_taylor!r}")
+        if not (math.isfinite(l) and l >= 0):
+            raise ValueError(f"l: expected >= 0 (robustness term of 8.30), got {l}")
+        self.w_taylor, self.l = w_taylor, float(l)
+        self.register_buffer("Lambda3", _gain("Lambda3", Lambda3, k))
         self.N, self.k, self.width = N, k, float(width)
         self.Kw, self.Kv, self.dead_zone = float(Kw), float(Kv), float(dead_zone)
         self.rbf_input, self.velocity_free = rbf_input, bool(velocity_free)
@@ -372,7 +464,13 @@ class RBFCompensator(JointTracking):
             A[n:, :n] = -as_matrix("K2", K2, n)
             if bool((torch.linalg.eigvals(A).real >= 0).any()):
                 raise ValueError("K1, K2: [[-K1, I], [-K2, 0]] must be Hurwitz")
-            P = solve_lyapunov(A, _gain("Q", Q, k))
+            if P is None:
+                P = solve_lyapunov(A, _gain("Q", Q, k))
+            else:
+                P = torch.as_tensor(P, dtype=torch.float64)
+                if P.shape != (k, k):
+                    raise ValueError(f"P: expected shape ({k}, {k}), got {tuple(P.shape)}")
+                P = (P + P.T) / 2  # d(z^T P z)/dt = z^T (P + P^T) z'
             self.register_buffer("P21", P[n:, :n].clone())
             self.inertia, self.eps, self.d = inertia, float(eps), float(d)
             names.append("e_obs")
@@ -435,10 +533,18 @@ class RBFCompensator(JointTracking):
         z = self.rbf_argument(inputs, s)
         W, V = state["W"], state["V"]
         Phi, Dsig = self.basis((V @ z.unsqueeze(-1)).squeeze(-1))
-        xi = self.learning_signal(inputs, s) * self.dead_zone_factor(s).unsqueeze(-1)
+        dz = self.dead_zone_factor(s)
+        xi = self.learning_signal(inputs, s) * dz.unsqueeze(-1)
+        Vz = (V @ z.unsqueeze(-1)).squeeze(-1)
+        if self.w_taylor != "none":  # D_sigma V z term of the printed 8.30 (decision 1)
+            sign = 1.0 if self.w_taylor == "printed" else -1.0
+            Phi = Phi + sign * (Dsig @ Vz.unsqueeze(-1)).squeeze(-1)
         dW = -self.Kw * xi.unsqueeze(-1) * Phi.unsqueeze(-2)
         back = (Dsig.transpose(-1, -2) @ (W.transpose(-1, -2) @ xi.unsqueeze(-1)))  # (B,k,1)
         dV = -self.Kv * back * z.unsqueeze(-2)
+        if self.l > 0:  # robustness term +2 d l Kv s s^T V Lambda3 (decision 2)
+            grow = (Vz @ self.Lambda3.to(Vz.dtype).T) * (self.l * self.Kv * dz).unsqueeze(-1)
+            dV = dV + grow.unsqueeze(-1) * z.unsqueeze(-2)
         return {"W": dW, "V": dV}
 
 
@@ -491,4 +597,5 @@ def observer_eps_bound(d: float = 0.5, **constants: float) -> float:
 __all__ = ["JointReference", "SampleSelect", "PDController", "ComputedTorque",
            "RBFCompensator", "JointTracking", "CompositeVariable", "InertiaMap",
            "default_centres", "observer_gain_polynomial", "observer_eps_bound",
-           "KP_BOOK", "KD_BOOK", "BOOK_865"]
+           "book_observer_matrices", "remark87_dead_zone", "W_TAYLOR",
+           "KP_BOOK", "KD_BOOK", "BOOK_865", "BOOK_P", "BOOK_Q", "BOOK_PQ_K"]

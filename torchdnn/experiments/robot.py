@@ -34,6 +34,7 @@ import math
 import torch
 
 from torchdnn.control.robot import (
+    BOOK_P,
     KD_BOOK,
     KP_BOOK,
     ComputedTorque,
@@ -42,6 +43,7 @@ from torchdnn.control.robot import (
     RBFCompensator,
     SampleSelect,
     observer_eps_bound,
+    remark87_dead_zone,
 )
 from torchdnn.experiments.base import ExperimentResult, RunContext, experiment
 from torchdnn.experiments.plotting import compare_states, plot_signals
@@ -55,7 +57,7 @@ from torchdnn.observers.high_gain import (
     StiffStepError,
     stability_factor,
 )
-from torchdnn.plants.arm import TwoLinkArm
+from torchdnn.plants.arm import KAPPA0, TwoLinkArm
 from torchdnn.sim import ClosedLoop, simulate
 from torchdnn.sim.component import Component
 from torchdnn.sim.signals import SumOfSines
@@ -69,6 +71,22 @@ _OBSERVER_REF_HELP = {
     "ref_amplitude": "amplitude a of q_d = a (1 - cos w t), per joint (rad)",
     "ref_frequency": "angular frequency w of q_d = a (1 - cos w t), per joint (rad/s)",
 }
+# the arm's friction data (TwoLinkArm decisions 1-2)
+_FRICTION_HELP = {
+    "kappa0_last": "kappa0[1, 3], joint 2's Coulomb coefficient: ASSUMED, the book's entry "
+                   "is illegible ('0.8 O.i') (N m)",
+    "viscous": "viscous entries kappa0[0, 0], kappa0[1, 2]: the printed kappa0 has 0.8, "
+               "the text's v1 = v2 = 0.4 names the same entries (--set "
+               "'viscous=[0.4, 0.4]') (N m s/rad)",
+}
+_FRICTION_DEFAULTS = {"kappa0_last": KAPPA0[1][3], "viscous": [KAPPA0[0][0], KAPPA0[1][2]]}
+
+
+def arm_from_config(cfg: dict) -> TwoLinkArm:
+    """The arm with the friction keys of :data:`_FRICTION_DEFAULTS` applied."""
+    k0 = [list(r) for r in KAPPA0]
+    k0[1][3] = float(cfg["kappa0_last"])
+    return TwoLinkArm(kappa0=k0, viscous=cfg["viscous"])
 
 
 @contextlib.contextmanager
@@ -103,6 +121,7 @@ def pd_observer_rbf_loop(variants=PD_VARIANTS, *, eps: float = 0.003, K1=10.0, K
                          width: float = 1.5, dead_zone: float = 0.01, d: float = 0.5,
                          rbf_input: str = "state", ct_Kp: float = 100.0, ct_Kd: float = 20.0,
                          ref_amplitude=(0.5, 0.4), ref_frequency=(1.0, 1.3),
+                         w_taylor: str = "none", l: float = 0.0, Lambda3=1.0, P=None,
                          plant: TwoLinkArm | None = None) -> ClosedLoop:
     """The four controllers of 8.5.3 as one batch (sample b runs ``variants[b]``):
 
@@ -114,6 +133,8 @@ def pd_observer_rbf_loop(variants=PD_VARIANTS, *, eps: float = 0.003, K1=10.0, K
     Every sample carries the same blocks; :class:`SampleSelect` picks per sample the
     velocity (``plant.x`` or ``hgo.x_hat``), whether ``tau_c`` is applied and which
     controller drives the plant, so the variants share each simulator step.
+    ``w_taylor``, ``l``, ``Lambda3``, ``P``: the printed terms of 8.30 / 8.50 and the
+    observer's Lyapunov matrix (:class:`RBFCompensator`); ``dead_zone``: the band.
     """
     variants = tuple(variants)
     bad = set(variants) - set(PD_VARIANTS)
@@ -129,7 +150,8 @@ def pd_observer_rbf_loop(variants=PD_VARIANTS, *, eps: float = 0.003, K1=10.0, K
         "eobs": SampleSelect(hgo_mask),
         "rbf": RBFCompensator(2, N=10, Kw=Kw, Kv=Kv, width=width, dead_zone=dead_zone,
                               rbf_input=rbf_input, velocity_free=True, inertia=arm.inertia,
-                              eps=eps, K1=K1, K2=K2, d=d),
+                              eps=eps, K1=K1, K2=K2, P=P, d=d, w_taylor=w_taylor, l=l,
+                              Lambda3=Lambda3),
         "comp": SampleSelect([v in ("pd_rbf", "pd_rbf_hgo") for v in variants]),
         "pd": PDController(2, Kp=Kp, Kd=Kd),
         "ct": ComputedTorque(arm, Kp=ct_Kp, Kd=ct_Kd),
@@ -185,16 +207,110 @@ def _check_fixed_step(observers, dt: float, method: str) -> dict[str, float]:
     return {name: o.check_step(dt, method) for name, o in observers.items()}
 
 
+def residual_bounds(arm: TwoLinkArm, amplitude, frequency, t_end: float,
+                    samples: int = 2001) -> tuple[float, float]:
+    """A priori bounds for Remark 8.7 from the model over the reference ``q_d`` on
+    ``[0, t_end]``: ``b = max |g(q_d) + W2(t, q_d')|`` (N m; the residual of the
+    compensation with W* = 0, so a valid if crude bound of ``|p~ + W* nu|``) and
+    ``C_H = max |M(q_d)^-1 (g + W2)|`` (rad/s^2; the acceleration the observer must
+    follow, our stand-in for Theorem 8.1's bound)."""
+    ref = arm_reference(amplitude, frequency)
+    t = torch.linspace(0.0, t_end, samples, dtype=torch.float64)
+    x = torch.cat([ref.outputs(ti, {}, {})["x"] for ti in t], 0)
+    q, qd = x[:, :2], x[:, 2:]
+    p = torch.stack([arm.gravity(q[i:i + 1])[0] + arm.friction(t[i], qd[i:i + 1])[0]
+                     for i in range(samples)])
+    acc = torch.linalg.solve(arm.inertia(q), p.unsqueeze(-1)).squeeze(-1)
+    return float(p.norm(dim=-1).max()), float(acc.norm(dim=-1).max())
+
+
+def _rbf_settings(cfg: dict, arm: TwoLinkArm) -> tuple[dict, dict[str, float]]:
+    """Keyword arguments of :func:`pd_observer_rbf_loop` for the RBF choices of ``cfg``
+    and the dead-zone numbers (metrics)."""
+    for key, allowed in (("dead_zone_rule", ("fixed", "remark-8.7")),
+                         ("P21", ("lyapunov", "book"))):
+        if cfg[key] not in allowed:
+            raise ValueError(f"{key}: expected one of {allowed}, got {cfg[key]!r}")
+    info: dict[str, float] = {}
+    band = cfg["dead_zone"]
+    if cfg["dead_zone_rule"] == "remark-8.7":
+        b, C_H = residual_bounds(arm, cfg["ref_amplitude"], cfg["ref_frequency"],
+                                 cfg["t_end"])
+        band = remark87_dead_zone(b=b, Kd=KD_BOOK, eps=cfg["eps"], C_H=C_H)
+        info = {"remark87_b": b, "remark87_C_H": C_H}
+    info["dead_zone_band"] = band
+    kw = {"eps": cfg["eps"], "K1": cfg["K1"], "K2": cfg["K2"], "Kw": cfg["Kw"],
+          "Kv": cfg["Kv"], "width": cfg["width"], "dead_zone": band, "d": cfg["d"],
+          "rbf_input": cfg["rbf_input"], "ref_amplitude": cfg["ref_amplitude"],
+          "ref_frequency": cfg["ref_frequency"], "w_taylor": cfg["w_taylor"], "l": cfg["l"],
+          "Lambda3": cfg["Lambda3"], "P": BOOK_P if cfg["P21"] == "book" else None,
+          "plant": arm}
+    return kw, info
+
+
+#: the printed terms / choices that ``ablations`` flips, one at a time: key -> the value
+#: that switches it on (the other side is the default)
+RBF_ABLATIONS = {"w_printed": ("w_taylor", "printed"), "w_derived": ("w_taylor", "derived"),
+                 "v_robustness": ("l", 1.0), "dead_zone_remark87": ("dead_zone_rule",
+                                                                   "remark-8.7"),
+                 "p21_book": ("P21", "book"), "viscous_book": ("viscous", [0.4, 0.4])}
+_ABLATION_VARIANTS = ("pd", "pd_rbf", "pd_rbf_hgo")
+#: the "off" side of each ablated key (the library's form before issue 25)
+_RBF_OFF = {"w_taylor": "none", "l": 0.0, "dead_zone_rule": "fixed", "P21": "lyapunov",
+            "viscous": [KAPPA0[0][0], KAPPA0[1][2]]}
+
+
+def _ablation_errors(cfg: dict, ctx: RunContext, base: dict[str, float]) -> dict[str, float]:
+    """For each entry of :data:`RBF_ABLATIONS`: RMS tracking errors (rad, over
+    ``t >= transient``) of PD, PD + RBF and PD + RBF + observer with the term on and off
+    (``effect_<name>_<variant>_with`` / ``_without``; ``_status_<side>`` 1 = ok, the
+    dead-zone band ``_band_<side>``). The side equal to ``cfg`` reuses ``base``
+    (variant -> error of the main run)."""
+    out: dict[str, float] = {}
+    for name, (key, on) in RBF_ABLATIONS.items():
+        for side, value in (("with", on), ("without", _RBF_OFF[key])):
+            c = {**cfg, key: value}
+            arm = arm_from_config(c)
+            kw, info = _rbf_settings(c, arm)
+            out[f"effect_{name}_band_{side}"] = info["dead_zone_band"]
+            if c == cfg:
+                errs, ok = base, True
+            else:
+                tr = _simulate(pd_observer_rbf_loop(_ABLATION_VARIANTS, **kw), c["t_end"], c,
+                               ctx, batch=len(_ABLATION_VARIANTS))
+                e = (tr["plant.x"] - tr["ref.x"])[..., :2][tr.t >= c["transient"]]
+                errs = {v: float(e[:, b].pow(2).sum(-1).mean().sqrt())
+                        for b, v in enumerate(_ABLATION_VARIANTS)}
+                ok = tr.status == "ok"
+            for v in _ABLATION_VARIANTS:
+                out[f"effect_{name}_{v}_{side}"] = errs[v]
+            out[f"effect_{name}_status_{side}"] = float(ok)
+    return out
+
+
 @experiment("robot-pd-observer-rbf",
             help="book 8.5.3: PD vs PD + RBF compensation (measured velocity) vs PD + RBF + "
                  "high-gain observer (eps = 0.003) vs computed torque, two-link arm",
             defaults={"t_end": 3.0, "dt": 5e-4, "method": "rk4", "record_every": 20,
-                      "transient": 1.5, "eps": 0.003, "K1": 10.0, "K2": 25.0,
+                      "transient": 1.5, "eps": 0.003, "K1": 10.0, "K2": 10.0,
                       "Kw": 200.0, "Kv": 5.0, "width": 1.5, "dead_zone": 0.01, "d": 0.5,
                       "rbf_input": "state", "ref_amplitude": [0.5, 0.4],
-                      "ref_frequency": [1.0, 1.3]},
+                      "ref_frequency": [1.0, 1.3], "dead_zone_rule": "fixed",
+                      "w_taylor": "printed", "l": 1.0, "Lambda3": 1.0, "P21": "book",
+                      "ablations": True, **_FRICTION_DEFAULTS},
             key_help={
-                **_OBSERVER_REF_HELP,
+                **_OBSERVER_REF_HELP, **_FRICTION_HELP,
+                "dead_zone_rule": "'fixed' (band = dead_zone) or 'remark-8.7' (band of the "
+                                  "residual bound, remark87_dead_zone) (-)",
+                "w_taylor": "W-law term -2 d Kw D_sigma V^T s x~2^T of 8.30: 'none', "
+                            "'printed' (as printed) or 'derived' (opposite sign, from the "
+                            "exact expansion) (-)",
+                "l": "l of the V-law robustness term +2 d l Kv s s^T V Lambda3 (0: off) (-)",
+                "Lambda3": "Lambda3 = W*^T Lambda1 W* of that term (unknown), scalar x I (-)",
+                "P21": "P21 of 8.50: 'lyapunov' (8.49 with Q = I and K1, K2) or 'book' (the "
+                       "printed 8.5.3 P) (-)",
+                "ablations": "also run PD+RBF with each printed term / choice flipped "
+                             "(metrics effect_*) (bool)",
                 "eps": "high-gain observer eps: error poles scale as -1/eps (s)",
                 "Kw": "learning gain of the RBF output weights W (8.30 / 8.50) (1/s per unit)",
                 "Kv": "learning gain of the RBF hidden weights V (8.30 / 8.50) (1/s per unit)",
@@ -205,10 +321,9 @@ def _check_fixed_step(observers, dt: float, method: str) -> dict[str, float]:
                 "rbf_input": "RBF input z: 'state' (q, velocity; 8.25) or 'error' (s; 8.42) (-)",
             })
 def robot_pd_observer_rbf(cfg: dict, ctx: RunContext) -> ExperimentResult:
-    loop = pd_observer_rbf_loop(
-        PD_VARIANTS, eps=cfg["eps"], K1=cfg["K1"], K2=cfg["K2"], Kw=cfg["Kw"], Kv=cfg["Kv"],
-        width=cfg["width"], dead_zone=cfg["dead_zone"], d=cfg["d"], rbf_input=cfg["rbf_input"],
-        ref_amplitude=cfg["ref_amplitude"], ref_frequency=cfg["ref_frequency"])
+    arm = arm_from_config(cfg)
+    kw, dz_info = _rbf_settings(cfg, arm)
+    loop = pd_observer_rbf_loop(PD_VARIANTS, **kw)
     factor = _check_fixed_step({"hgo": loop.blocks["hgo"]}, cfg["dt"], cfg["method"])["hgo"]
     loop_factor, fastest = loop_step_factor(loop, cfg["dt"], cfg["method"],
                                             batch=len(PD_VARIANTS))
@@ -238,6 +353,10 @@ def robot_pd_observer_rbf(cfg: dict, ctx: RunContext) -> ExperimentResult:
     metrics["loop_step_stability_factor"] = loop_factor
     metrics["loop_fastest_eigenvalue"] = fastest
     metrics["eps_bound_book_865"] = observer_eps_bound(cfg["d"])
+    metrics |= dz_info
+    if cfg["ablations"]:
+        metrics |= _ablation_errors(cfg, ctx, {v: metrics[f"{v}_rms_error"]
+                                               for v in _ABLATION_VARIANTS})
     figures = {}
     for j in range(2):
         figures[f"positions_link{j + 1}"] = plot_signals(
@@ -525,6 +644,14 @@ class NeuroRobotReference(Component):
 
 
 NEURO_VARIANTS = ("exact", "sliding", "local_optimal")
+#: what each 8.5.2 compensator uses that the book's controller does not have (composite
+#: variable; see :func:`neuro_control_loop`)
+_NEURO_COMMON = "known M(q) (tau = M v, Remark 8.6); measured q' (theta = q' + Lambda_s q)"
+NEURO_BEYOND_BOOK = {
+    "exact": f"{_NEURO_COMMON}; the plant's true drift theta' at zero input (PlantDrift)",
+    "sliding": f"{_NEURO_COMMON}; gain k = 40 of ours (the book's is unreadable)",
+    "local_optimal": f"{_NEURO_COMMON}; Q = 0.5 of ours (book: none), R read as 1/30",
+}
 NEURO_VARIABLES = ("composite", "position")
 
 #: defaults of ``robot-neuro-control`` (also used by :func:`neuro_control_loop`)
@@ -532,9 +659,24 @@ NEURO_DEFAULTS = {
     "step_time": 0.002, "warmup_steps": 480, "switch_steps": [800, 2000, 2800],
     "end_steps": 3000, "dt": 6e-3, "method": "rk4", "record_every": 1, "smooth": 0.1,
     "variable": "composite", "Lambda_s": 5.0, "A": -1.5, "K_law": 50.0, "Kp_warmup": 5.0,
-    "Kd_warmup": 10.0, "k_sliding": 40.0, "Lambda": 4.5, "Q": 0.49, "R": 0.25,
-    "gain": 17.5, "transient_steps": 250,
+    "Kd_warmup": 10.0, "k_sliding": 40.0, "Lambda": 4.5, "Q": 0.5, "R": 1 / 30,
+    "gain": 2.0, "transient_steps": 250, **_FRICTION_DEFAULTS,
 }
+
+
+def scalar_riccati_root(a: float, lam: float, q: float) -> float:
+    """Stabilising root of ``2 a P + lam P^2 + q = 0`` (6.25 with ``A = a I``,
+    ``Lambda = lam I``, ``Q = q I``): ``P = (-a - sqrt(a^2 - lam q)) / lam``; also at the
+    double root ``a^2 = lam q``, where the Hamiltonian test of :func:`solve_riccati`
+    refuses (eigenvalues on the imaginary axis)."""
+    if not (a < 0 and lam > 0 and q >= 0):
+        raise ValueError(f"expected A = a I with a < 0, Lambda > 0, Q >= 0; got a = {a}, "
+                         f"Lambda = {lam}, Q = {q}")
+    disc = a * a - lam * q
+    if disc < 0:
+        raise ValueError(f"Q = {q}: no real Riccati solution, need Q <= a^2 / Lambda = "
+                         f"{a * a / lam:g}")
+    return (-a - math.sqrt(disc)) / lam
 
 
 def neuro_control_loop(cfg: dict | None = None, variants=NEURO_VARIANTS) -> ClosedLoop:
@@ -581,13 +723,25 @@ def neuro_control_loop(cfg: dict | None = None, variants=NEURO_VARIANTS) -> Clos
       chatters;
     * ``local_optimal`` (6.28, :class:`LocalOptimalCompensator`): ``u2 = -g R^-1 P_t D``,
       ``P_t`` from the differential Riccati ``A^T P + P A + P Lambda P + Q = -P'``
-      (:class:`DifferentialRiccati`), ``Lambda = 4.5 I``, ``R = 1/4 I`` (book). ``Q =
-      0.49 I`` (the book gives none; Q <= 0.5 for a real solution, P = 0.286 I; the book
-      reports P ~ 0.33 I, the double root at Q = 0.5). The book prints the resulting law
-      ``u2 = -20 (theta - theta*)``, which does not follow from its ``-2 R^-1 P`` (= -2.3
-      with our P, -2.7 with its 0.33); ``g = 17.5`` reproduces the printed gain
-      ``g R^-1 P = 20.0`` (metric ``local_optimal_feedback_gain``). With the factor 2 the
-      gain is too weak for the residual (``--set gain=2``: see the closing note).
+      (:class:`DifferentialRiccati`), ``Lambda = 4.5 I`` (book), started on the
+      algebraic root ``P = (-a - sqrt(a^2 - 4.5 Q)) / 4.5`` (A = a I; real for
+      Q <= a^2 / 4.5 = 0.5). **Reading of R (decision, issue 25):** the book prints
+      ``R = 1/4``, ``P ~ 0.33`` and the law ``u2 = -20 (theta - theta*)``; with its own
+      ``u2 = -2 R^-1 P D`` R = 1/4 gives -2.7, not -20. ``R = 1/30`` with ``Q = 0.5``
+      (the book gives no Q; 0.5 is the double root, ``P = 1/3``) gives every printed
+      number at once: P = 0.333, ``2 R^-1 P = 20`` exactly, with no fitted factor, so
+      ``R = 1/30`` (a misread 1/4 in the print, we assume) and ``g = 2`` are the
+      defaults. The earlier reading (R = 1/4, Q = 0.49, P = 0.286 and a fitted factor
+      ``g = 17.5`` for the gain 20) gives the same closed loop (only ``g R^-1 P`` enters):
+      ``--set R=0.25 --set Q=0.49 --set gain=17.5``; R = 1/4 with the printed factor 2
+      is too weak (``--set R=0.25``: closing note of the README).
+
+    Information each compensator uses beyond the book's controller
+    (:data:`NEURO_BEYOND_BOOK`, also in ``config.json`` and the README table): all three
+    use the known M(q) (``tau = M v``) and the measured q' (in ``theta``); ``exact`` also
+    the plant's true drift (:class:`PlantDrift`) for ``theta'`` at zero input;
+    ``sliding`` a gain k of our choice (the book's is unreadable); ``local_optimal`` our
+    Q (the book gives none) and the R reading above.
     """
     from torchdnn.control.compensators import (
         ExactCompensator,
@@ -613,7 +767,7 @@ def neuro_control_loop(cfg: dict | None = None, variants=NEURO_VARIANTS) -> Clos
     if composite and not cfg["Lambda_s"] > 0:
         raise ValueError(f"Lambda_s: expected > 0 1/s, got {cfg['Lambda_s']}")
     st = cfg["step_time"]
-    arm = TwoLinkArm()
+    arm = arm_from_config(cfg)
     A = float(cfg["A"])
     dnn = DNNIdentifier(2, 2, A=A, input_mode="direct", x_hat0=torch.zeros(2))
     Am = A * torch.eye(2, dtype=torch.float64)
@@ -628,7 +782,8 @@ def neuro_control_loop(cfg: dict | None = None, variants=NEURO_VARIANTS) -> Clos
         "lin": DirectLinearization(dnn),
         "exact": ExactCompensator(dnn),
         "sliding": SlidingModeCompensator(Am, cfg["k_sliding"]),
-        "riccati": DifferentialRiccati(Am, cfg["Lambda"], cfg["Q"]),
+        "riccati": DifferentialRiccati(Am, cfg["Lambda"], cfg["Q"],
+                                       P0=scalar_riccati_root(A, cfg["Lambda"], cfg["Q"])),
         "lo": LocalOptimalCompensator(R=cfg["R"], P=torch.eye(2), gain=cfg["gain"]),
         "sel1": SampleSelect([v == "exact" for v in variants]),
         "sel2": SampleSelect([v == "local_optimal" for v in variants]),
@@ -672,6 +827,7 @@ def neuro_torque_signal(cfg: dict) -> str:
                  "with the exact / sliding / local-optimal (differential Riccati) compensators",
             defaults=NEURO_DEFAULTS,
             key_help={
+                **_FRICTION_HELP,
                 "step_time": "duration of one book time step (the book's time axis is in "
                              "steps) (s)",
                 "warmup_steps": "PD warm-up length; neuro control from then on (steps)",
@@ -691,10 +847,11 @@ def neuro_torque_signal(cfg: dict) -> str:
                              "(units of theta')",
                 "Lambda": "Lambda of the differential Riccati A^T P + P A + P Lambda P + Q "
                           "= -P' (book 4.5) (-)",
-                "Q": "Q of the differential Riccati (<= 0.5 for a real solution) (-)",
-                "R": "input weight R of the local-optimal compensator (book 1/4) (-)",
-                "gain": "factor g of u2 = -g R^-1 P D (17.5: the book's printed closed gain "
-                        "20; the book's formula has 2) (-)",
+                "Q": "Q of the differential Riccati (<= 0.5 for a real solution; 0.5: "
+                     "P = 1/3, the book's ~0.33) (-)",
+                "R": "input weight R of the local-optimal compensator (printed 1/4; read "
+                     "as 1/30, the value for which -2 R^-1 P gives the printed -20) (-)",
+                "gain": "factor g of u2 = -g R^-1 P D (book: 2) (-)",
                 "transient_steps": "steps after the warm-up left out of the error metrics "
                                    "(steps)",
             })
@@ -790,10 +947,13 @@ def robot_neuro_control(cfg: dict, ctx: RunContext) -> ExperimentResult:
                              f"Q = {cfg['Q']} (book: none; real P needs Q <= 0.5): P = "
                              f"{metrics['riccati_P']:.3f}, gain g R^-1 P = "
                              f"{metrics['local_optimal_feedback_gain']:.2f} (book prints -20 "
-                             "with R = 1/4, P ~ 0.33, which its -2 R^-1 P does not give)",
+                             "and P ~ 0.33 with R = 1/4, which its -2 R^-1 P does not give; "
+                             "R = 1/30 with Q = 0.5 gives both: our reading)",
+            "information_beyond_book": dict(NEURO_BEYOND_BOOK),
         })
 
 
 __all__ = ["pd_observer_rbf_loop", "arm_reference", "PD_VARIANTS", "loop_step_factor",
            "StateTap", "arm_identifier", "neuro_control_loop", "NEURO_VARIANTS",
-           "NEURO_DEFAULTS", "NeuroRobotReference"]
+           "NEURO_DEFAULTS", "NeuroRobotReference", "NEURO_BEYOND_BOOK", "RBF_ABLATIONS",
+           "scalar_riccati_root", "residual_bounds", "arm_from_config"]

@@ -8,8 +8,13 @@ from torch import Tensor
 from torchdnn.plants.base import Plant, register_plant
 from torchdnn.validation import positive
 
-#: book 8.5: nominal friction coefficients kappa0 (2, 4) acting on v = (q1', sgn q1', q2', sgn q2')
+#: book 8.5: nominal friction coefficients kappa0 (2, 4) acting on v = (q1', sgn q1', q2', sgn q2');
+#: the last entry prints illegibly ("0.8 O.i"): 0.8 is our assumption (KAPPA0_LAST_ASSUMED)
 KAPPA0 = ((0.8, 0.8, 0.0, 0.0), (0.0, 0.0, 0.8, 0.8))
+#: the assumed value of kappa0[1, 3] (Coulomb coefficient of joint 2), see KAPPA0
+KAPPA0_LAST_ASSUMED = 0.8
+#: book 8.5: "v1 = v2 = 0.4", the viscous coefficients of 8.1's friction matrix (option)
+VISCOUS_BOOK = (0.4, 0.4)
 #: book 8.5: dkappa(t) = w (KAPPA_SIN sin(w t) + KAPPA_COS cos(w t)); the book prints every
 #: entry with the factor w ("0.5 w sin wt, 0.9 w cos wt, 0.2 w sin wt, 0.6 w cos wt")
 KAPPA_SIN = ((0.5, 0.0, 0.0, 0.0), (0.0, 0.0, 0.2, 0.0))
@@ -42,7 +47,21 @@ class TwoLinkArm(Plant):
 
     ``friction``: ``"exact"`` (sign), ``"tanh"`` (``sgn s ~ tanh(s / eps)``) or ``"none"``.
     Defaults m1 = m2 = 1.53 kg, l1 = l2 = 0.365 m, g = 9.81 m/s^2 (book 8.5; the book's
-    r = 0.1 and v = 0.4 do not enter the equations and are left out). x(0) = 0.
+    r1 = r2 = 0.1 enters no equation and is left out). x(0) = 0.
+
+    Decisions on the printed friction data (issue 25):
+
+    1. **Assumed entry.** The last entry of kappa0 (joint 2's Coulomb coefficient) prints
+       illegibly ("0.8 O.i"); ``KAPPA0_LAST_ASSUMED = 0.8`` (as its three neighbours) is
+       our assumption (``--show-config`` of the arm experiments says so).
+    2. **Viscous v1 = v2 = 0.4.** 8.1 writes the friction matrix as
+       ``kappa = [[v1, k1, 0, 0], [0, 0, v2, k2]]`` on ``v = (q1', sgn q1', q2',
+       sgn q2')``, so v1, v2 are the viscous entries of kappa; 8.5 prints
+       ``v1 = v2 = 0.4`` and, for the same entries, ``kappa0[0, 0] = kappa0[1, 2] =
+       0.8``. The text supports either number for those entries, not both: the default
+       keeps the printed kappa0 (the matrix is the fuller statement and the reproduced
+       results use it); ``viscous=VISCOUS_BOOK`` (or any (v1, v2)) puts v1, v2 in place
+       of kappa0's viscous entries (dkappa unchanged).
     """
 
     n, m = 4, 2
@@ -51,7 +70,7 @@ class TwoLinkArm(Plant):
     def __init__(self, m1: float = 1.53, m2: float = 1.53, l1: float = 0.365,
                  l2: float = 0.365, g: float = 9.81, friction: str = "exact",
                  eps: float = 0.01, w: float = 2.0, kappa0=KAPPA0, kappa_sin=KAPPA_SIN,
-                 kappa_cos=KAPPA_COS, variation: str = "book", x0=None):
+                 kappa_cos=KAPPA_COS, variation: str = "book", viscous=None, x0=None):
         super().__init__(x0)
         self.m1, self.m2 = positive("m1", m1), positive("m2", m2)
         self.a1, self.a2 = positive("l1", l1), positive("l2", l2)
@@ -68,6 +87,13 @@ class TwoLinkArm(Plant):
             if k.shape != (2, 4):
                 raise ValueError(f"{name}: expected shape (2, 4), got {tuple(k.shape)}")
             self.register_buffer(name, k)
+        if viscous is not None:  # decision 2: v1, v2 in kappa0's viscous entries
+            v = torch.as_tensor(viscous, dtype=torch.float64).reshape(-1)
+            if v.shape != (2,) or not bool(torch.isfinite(v).all()):
+                raise ValueError(f"viscous: expected (v1, v2) finite (N m s/rad), got "
+                                 f"{viscous!r}")
+            self.kappa0 = self.kappa0.clone()
+            self.kappa0[0, 0], self.kappa0[1, 2] = v[0], v[1]
 
     @classmethod
     def without_w_factor(cls, **kwargs) -> TwoLinkArm:
