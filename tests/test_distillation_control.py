@@ -53,8 +53,14 @@ def test_local_optimal_is_10_25():
     out = lo.outputs(torch.tensor(0.0), {}, Signals({"x_hat": y_hat, "W2": W2, "y": y,
                                                       "y_ref": r}))["u_star"]
     phi = torch.diag(2 / (1 + torch.exp(-2 * y_hat[0])) - 0.5)
-    ref = -(1 / 0.05) * phi.T @ W2[0].T @ (0.84 * (y - r)[0])
+    # R = Rc / (1 + 1/eta), eta = 0.1 (10.24): R^-1 = 11 / 0.05
+    ref = -(11 / 0.05) * phi.T @ W2[0].T @ (0.84 * (y - r)[0])
     assert torch.allclose(out[0], ref)
+    sig = Signals({"x_hat": y_hat, "W2": W2, "y": y, "y_ref": r})
+    plain = ColumnLocalOptimal(ident, Rc=0.05, P_c=0.84, eta=None)  # R = Rc
+    assert torch.allclose(plain.outputs(torch.tensor(0.0), {}, sig)["u_star"][0], ref / 11)
+    with pytest.raises(ValueError, match="eta"):
+        ColumnLocalOptimal(ident, eta=0.0)
 
 
 def test_pi_pairing_and_signs():

@@ -255,13 +255,35 @@ def test_robot_pd_observer_rbf_experiment(tmp_path):
     res, _ = run_experiment("robot-pd-observer-rbf", out=tmp_path, progress=False)
     m = res.metrics
     assert res.status == "ok"
-    # measured at the defaults: PD 0.328 rad RMS, PD + RBF 0.0305 (-91 %), with the
-    # observer 0.0301 (ratio 0.987), computed torque 5e-14
+    # measured at the defaults (printed W term, l = 0, K1 = K2 = 10, P21 from the
+    # printed P): PD 0.328 rad RMS, PD + RBF 0.0330 (-90 %), with the observer 0.0322
+    # (ratio 0.974), computed torque 5e-14
     assert m["rbf_error_reduction"] > 0.8
     assert abs(m["hgo_to_measured_error_ratio"] - 1) < 0.1
     assert m["computed_torque_rms_error"] < 1e-9
     assert m["pd_rbf_hgo_velocity_estimation_rms"] < 0.01
     assert m["eps_bound_book_865"] == pytest.approx(0.0558309561787, abs=2e-6)
+    # effect of each printed term / choice (PD + RBF RMS error with and without)
+    for name in ("w_printed", "w_derived", "v_robustness", "dead_zone_remark87", "p21_book",
+                 "viscous_book"):
+        assert m[f"effect_{name}_status_with"] == m[f"effect_{name}_status_without"] == 1.0
+    ratio = {name: m[f"effect_{name}_pd_rbf_with"] / m[f"effect_{name}_pd_rbf_without"]
+             for name in ("w_printed", "w_derived", "p21_book", "viscous_book")}
+    # the Taylor term of the W law and the book's viscous reading change PD + RBF by a
+    # few % (measured 0.0330 vs 0.0305 without the printed term), the printed P21 by
+    # < 1e-3 (its term carries x1 - x1_hat = O(eps^2))
+    assert abs(ratio["w_printed"] - 1) < 0.2 and abs(ratio["w_derived"] - 1) < 0.2
+    assert abs(ratio["viscous_book"] - 1) < 0.1
+    assert abs(m["effect_p21_book_pd_rbf_hgo_with"] / m["effect_p21_book_pd_rbf_hgo_without"]
+               - 1) < 1e-3
+    # the V-law robustness term is positive feedback on V: with l = 1, Lambda3 = I the
+    # compensation is lost (measured 0.178 vs 0.033 rad)
+    assert m["effect_v_robustness_pd_rbf_with"] > 3 * m["effect_v_robustness_pd_rbf_without"]
+    # Remark 8.7's band from the a priori residual bound (measured 1.32) is wider than the
+    # errors: learning mostly stops and PD + RBF loses most of its gain over PD
+    assert m["effect_dead_zone_remark87_band_with"] > 1.0
+    assert m["effect_dead_zone_remark87_pd_rbf_with"] > 2 * m[
+        "effect_dead_zone_remark87_pd_rbf_without"]
 
 
 @pytest.mark.slow
@@ -408,10 +430,10 @@ def test_robot_neuro_control_experiment(tmp_path):
     # (measured 41714 vs 900 local optimal and 379 exact N m)
     assert m["sliding_input_tv"] > 10 * m["local_optimal_input_tv"]
     assert m["sliding_input_tv"] > 10 * m["exact_input_tv"]
-    # algebraic Riccati root kept by the differential Riccati (a repeller forward in time,
-    # started on it): 4.5 P^2 - 3 P + 0.49 = 0 -> P = (3 - sqrt(0.18)) / 9; gain 20
-    assert m["riccati_P"] == pytest.approx((3 - math.sqrt(0.18)) / 9, rel=1e-9)
-    assert m["local_optimal_feedback_gain"] == pytest.approx(20.0, abs=0.05)
+    # the differential Riccati started on its double root (Q = 0.5): 4.5 P^2 - 3 P + 0.5
+    # = 0 -> P = 1/3 (book ~0.33) kept; with R = 1/30 the printed 2 R^-1 P = 20
+    assert m["riccati_P"] == pytest.approx(1 / 3, rel=1e-9)
+    assert m["local_optimal_feedback_gain"] == pytest.approx(20.0, rel=1e-9)
 
 
 # ---------------------------------------------------------------------------- issue 25

@@ -7,24 +7,35 @@ Outputs ``y = (x_{15,5}, x_{1,1})``, inputs ``u = (R_L, R_V)`` (book 10.13).
   library's :class:`~torchdnn.identifiers.DNNIdentifier` with ``input_mode="phi"``,
   ``sigma = phi = 2 / (1 + exp(-2 y)) - 0.5`` (10.15 with the ch. 10 constants),
   ``W2(0) = I``.
-* Learning law (10.20 context): ``W1' = -B D sigma(y_hat)^T``, ``W2' = -B D u^T``,
-  ``D = y_hat - y``, ``B = diag(b)`` -- :class:`ColumnLearningLaw`, the library's
-  :class:`~torchdnn.laws.RiccatiLaw` with ``P = B``, ``K1 = K2 = 1`` and the book's
-  regressor ``u`` (instead of ``phi(y_hat) u``) for ``W2``.
+* Learning law: the simple law printed in 10.3 (after 10.18), ``W1' = -B D
+  sigma(y_hat)^T``, ``W2' = -B D u^T``, ``D = y_hat - y``, ``B = diag(b)`` --
+  :class:`ColumnLearningLaw`, the library's :class:`~torchdnn.laws.RiccatiLaw` with
+  ``P = B``, ``K1 = K2 = 1`` and the book's regressor ``u`` (instead of
+  ``phi(y_hat) u``) for ``W2``. (The 10.4 text says "the same learning algorithm as in
+  Chapter 6 (6.45)"; 6.45 is the observer law with output injection, not this one: we
+  use the law 10.3 prints.)
 * ``A``: the book gives only ``P = 0.84 I`` as the solution of (10.19) with
   ``R = H_Lambda^{-1} = I`` and ``Q = e H + Q0 = 3 I + I``; for ``A = -a I`` that Riccati
   equation reads ``p^2 - 2 a p + 4 = 0``, and ``a = 2.8`` gives ``p = 0.8404``. We take
   ``A = -2.8 I`` (reconstructed; configurable).
 * Controller (10.25 + 6.9): ``u = u1 + u*``, ``u1 = [W2 phi(y_hat)]^+ (y*' - A y* -
   W1 sigma(y_hat))`` (:class:`~torchdnn.control.DirectLinearization`) and
-  ``u* = -Rc^{-1} phi(y_hat)^T W2^T P_c D*``, ``D* = y - y*`` (:class:`ColumnLocalOptimal`),
-  ``Rc = 0.05 I``, ``P_c = 0.84 I``.
+  ``u* = -R^{-1} phi(y_hat)^T W2^T P_c D*``, ``D* = y - y*`` (:class:`ColumnLocalOptimal`),
+  ``Rc = 0.05 I``, ``P_c = 0.84 I``. **Which R (decision):** 10.24 bounds
+  ``J <= (1 + eta) |y_hat - y|^2 + (1 + 1/eta) J+`` with
+  ``J+ = |y_hat - y*|^2_Qc + |u|^2_R``, so ``R = Rc / (1 + 1/eta)``, and 10.25
+  minimises J+ with that R; with the book's ``eta = 0.1`` (printed next to Rc)
+  ``R^-1 = 11 Rc^-1``. ``eta=None`` gives ``R = Rc`` (the earlier reading).
+
+Every controller choice not in the book: :data:`CONTROLLER_RECONSTRUCTION`.
 * Baseline: :class:`DecentralisedPI`, the "LV" pairing (R_L -> top x_{1,1}, R_V -> bottom
   x_{15,5}), PI with the controller's own input limits (default 0.5..30 mol/s) and
   back-calculation anti-windup.
 """
 
 from __future__ import annotations
+
+import math
 
 import torch
 from torch import Tensor
@@ -37,6 +48,27 @@ from torchdnn.sim.component import Component, Signals, StateDict
 
 #: Book 10.15 with the ch. 10 constants: sigma(x) = 2 / (1 + e^{-2x}) - 0.5.
 BOOK_SIGMOID = {"a": 2.0, "b": 2.0, "c": 0.5}
+#: book 10.4: eta of 10.24 ("eta = 0.1", printed with Rc = 0.05 I)
+BOOK_ETA = 0.1
+
+#: Controller choices the book leaves open or contradicts (numbered; the plant's are in
+#: :data:`torchdnn.plants.distillation.RECONSTRUCTION`).
+CONTROLLER_RECONSTRUCTION = {
+    "C1 identifier A": "A = -2.8 I: the book gives only P = 0.84 I from 10.19 (R = I, Q = "
+                       "4 I); p^2 - 2 a p + 4 = 0 gives a = 2.8",
+    "C2 W1(0)": "diagonal, y_hat' = 0 at the start (equilibrium_identifier); book: none",
+    "C3 W2(0)": "sign-informed from the open-loop step gains (step_gain_W2); the book's "
+                "I has the wrong signs (W2_init=book stops at t ~ 43 s)",
+    "C4 learning gain": "B = 0.05 I (the book gives none)",
+    "C5 learning law": "the simple law of 10.3 (W1' = -B D sigma^T, W2' = -B D u^T); the "
+                       "10.4 text names 6.45",
+    "C6 controller R": "R = Rc / (1 + 1/eta), eta = 0.1 (10.24): R^-1 = 11 Rc^-1",
+    "C7 input limits": "u saturated to 0.5..30 mol/s (the book's law has none)",
+    "C8 reference": "steps smoothed by sigmoids (200 s; the book's 10.21 suggests it); "
+                    "the reference starts at the measured outputs after a 6000 s open-loop "
+                    "start-up at R_L = R_V = 6 mol/s",
+    "C9 PI baseline": "decentralised LV PI with anti-windup, ours (the book has none)",
+}
 
 
 def column_identifier(y0, *, A: float = -2.8, W1=None, W2=None) -> DNNIdentifier:
@@ -90,7 +122,8 @@ class ColumnLearningLaw(RiccatiLaw):
 
 class ColumnLocalOptimal(Component):
     """Local optimal part of the column controller (book 10.25):
-    ``u* = -Rc^{-1} phi(y_hat)^T W2^T P_c D*``, ``D* = y - y*``.
+    ``u* = -R^{-1} phi(y_hat)^T W2^T P_c D*``, ``D* = y - y*``, ``R = Rc / (1 + 1/eta)``
+    (10.24; module docstring), ``eta > 0`` or ``None`` (``R = Rc``).
 
     ``phi(y_hat) = diag(phi_j(y_hat_j))``, so ``phi^T W2^T = (W2 phi)^T = G^T``: the
     tracking error is fed back through the transpose of the identified input gain.
@@ -100,13 +133,18 @@ class ColumnLocalOptimal(Component):
     input_names = ("x_hat", "W2", "y", "y_ref")
     output_names = ("u_star",)
 
-    def __init__(self, identifier: DNNIdentifier, *, Rc=0.05, P_c=0.84):
+    def __init__(self, identifier: DNNIdentifier, *, Rc=0.05, P_c=0.84,
+                 eta: float | None = BOOK_ETA):
         super().__init__()
         self.identifier = identifier
         Rc_ = as_matrix("Rc", Rc, identifier.m)
         if bool((torch.linalg.eigvalsh(0.5 * (Rc_ + Rc_.T)) <= 0).any()):
             raise ValueError("Rc: expected symmetric positive definite")
-        self.register_buffer("Rc_inv", torch.linalg.inv(Rc_))
+        if eta is not None and not (math.isfinite(eta) and eta > 0):
+            raise ValueError(f"eta: expected > 0 (10.24) or None (R = Rc), got {eta}")
+        scale = 1.0 if eta is None else 1.0 + 1.0 / eta  # R^-1 = (1 + 1/eta) Rc^-1
+        self.eta = eta
+        self.register_buffer("Rc_inv", scale * torch.linalg.inv(Rc_))
         self.register_buffer("P_c", as_matrix("P_c", P_c, identifier.n))
 
     def outputs(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:

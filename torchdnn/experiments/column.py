@@ -22,6 +22,7 @@ import warnings
 import torch
 
 from torchdnn.control.distillation import (
+    CONTROLLER_RECONSTRUCTION,
     ColumnLearningLaw,
     ColumnLocalOptimal,
     DecentralisedPI,
@@ -34,6 +35,7 @@ from torchdnn.control.reference import SetPointReference
 from torchdnn.experiments.base import ExperimentResult, RunContext, experiment
 from torchdnn.experiments.plotting import compare_states, plot_signals
 from torchdnn.plants.distillation import (
+    RECONSTRUCTION,
     BubblePointError,
     ColumnMonitor,
     DistillationColumn,
@@ -180,7 +182,9 @@ COLUMN_KEY_HELP = {
     "regressor": "W2's regressor: u (book 10.20) or phi_u (phi(y_hat) u) (-)",
     "R_L0": "reflux of the open-loop start-up (mol/s)",
     "R_V0": "boil-up of the open-loop start-up (mol/s)",
-    "Rc": "input weight Rc = rc I of 10.25 (-)",
+    "Rc": "input weight Rc = rc I of the cost 10.23 (-)",
+    "eta": "eta of 10.24: 10.25 uses R = Rc / (1 + 1/eta) (book 0.1: R^-1 = 11 Rc^-1); 0: "
+           "R = Rc (the earlier reading) (-)",
     "P_c": "P_c = p I of the controller 10.25 (-)",
     "ref_smooth": "time constant of the sigmoid between set points (s)",
     "t_ref1": "time at which the reference reaches the first set point (s)",
@@ -203,6 +207,11 @@ COLUMN_KEY_HELP = {
     "recovery_band": "band around the pre-step output for the feed-step recovery time "
                      "(mole fraction)",
 }
+
+
+def _reconstruction() -> dict[str, str]:
+    """Every choice not in the book (plant and controller), numbered, for ``config.json``."""
+    return {**RECONSTRUCTION, **CONTROLLER_RECONSTRUCTION}
 
 
 def _column(cfg, u, feed) -> DistillationColumn:
@@ -352,11 +361,12 @@ def column_identification(cfg: dict, ctx: RunContext) -> ExperimentResult:
                                ylabel="mol/s", title="R_L, R_V and feed"),
     }
     return ExperimentResult(a, metrics, figures, status=status, message=message,
-                            notes={**col.notes(), "identifier": "10.14, A = -2.8 I (P = 0.84 I "
+                            notes={**col.notes(), "reconstruction": _reconstruction(),
+                                   "identifier": "10.14, A = -2.8 I (P = 0.84 I "
                                    "from 10.19 with R = I, Q = 4 I), sigma = phi = 2/(1+e^-2y)"
                                    " - 0.5, W1(0) = 0, W2(0) = I",
-                                   "law": f"W1' = -B D sigma^T, W2' = -B D u^T, B = "
-                                          f"{cfg['learning_gain']} I"})
+                                   "law": f"W1' = -B D sigma^T, W2' = -B D u^T (10.3), "
+                                          f"B = {cfg['learning_gain']} I"})
 
 
 # ---------------------------------------------------------------------------- control
@@ -477,7 +487,8 @@ def control_loop(method: str, cfg: dict, col: DistillationColumn, y0: torch.Tens
         ident = equilibrium_identifier(y0, (cfg["R_L0"], cfg["R_V0"]), A=cfg["A"], W2=W2_0)
         law = ColumnLearningLaw(ident, gain=cfg["learning_gain"])
         dl = DirectLinearization(ident)
-        lo = ColumnLocalOptimal(ident, Rc=cfg["Rc"], P_c=cfg["P_c"])
+        lo = ColumnLocalOptimal(ident, Rc=cfg["Rc"], P_c=cfg["P_c"],
+                                eta=cfg["eta"] if cfg["eta"] > 0 else None)
         blocks = {"ref": ref, "dnn": ident, "law": law, "lin": dl, "lo": lo,
                   "ctrl": InputSum(u_min=cfg["neuro_u_min"], u_max=cfg["neuro_u_max"])}
         wiring = {"plant.u": "ctrl.u", "dnn.u": "ctrl.u", "dnn.W1": "law.W1",
@@ -497,7 +508,7 @@ def control_loop(method: str, cfg: dict, col: DistillationColumn, y0: torch.Tens
             help="neuro control (book 10.25) vs decentralised PI: set points and feed step",
             defaults={**COMMON, "solver": "BDF", "pi_solver": "LSODA", "neuro_solver": "BDF",
                       "neuro_max_step": 0.0, "t_end": 40000.0, "R_L0": 6.0, "R_V0": 6.0,
-                      "learning_gain": 0.05, "A": -2.8, "Rc": 0.05, "P_c": 0.84,
+                      "learning_gain": 0.05, "A": -2.8, "Rc": 0.05, "eta": 0.1, "P_c": 0.84,
                       "ref_smooth": 200.0, "t_ref1": 1500.0, "t_pre": 6000.0, "pi_Kp": [4.5, 0.8],
                       "pi_Ki": [0.0075, 0.0013], "pi_u_min": [0.5, 0.5],
                       "pi_u_max": [30.0, 30.0], "neuro_u_min": [0.5, 0.5],
@@ -616,7 +627,7 @@ def column_control(cfg: dict, ctx: RunContext) -> ExperimentResult:
     if curves:
         figures["attainable"] = _attainable_figure(col.z_nominal, curves, y_sp, y_reach)
     return ExperimentResult(traj, metrics, figures, status=status, message=message,
-                            notes={**col.notes(),
+                            notes={**col.notes(), "reconstruction": _reconstruction(),
                                    "start": f"{cfg['t_pre']} s open loop from a uniform "
                                             f"start at R_L = {cfg['R_L0']}, R_V = "
                                             f"{cfg['R_V0']}",

@@ -7,14 +7,18 @@ Numerical choices shared by the arm experiments (all fixed-step RK4):
 * The book's PD gains Kd = diag(60, 80) N m s/rad make the arm's velocity loop fast: the
   eigenvalues of ``M(q)^-1 Kd`` reach about 2300 1/s (``M22 = m2 a2^2 = 0.204 kg m^2``),
   so RK4 needs ``dt < 2.785 / 2300 = 1.2e-3 s`` even without an observer. dt = 1e-3 s.
-* The book gives no observer gains K1, K2. With ``K1 = 2, K2 = 1`` (error poles
-  ``-1 / eps = -333 1/s`` at eps = 0.003) the PD loop closed through ``x2_hat`` is
-  unstable (bursts to 40 rad/s at t ~ 0.45 s in our runs): the observer is slower than
-  the velocity loop it feeds. ``K1 = 10, K2 = 25`` (a double pole at ``-5 / eps =
-  -1667 1/s``) is stable. The linearised closed loop (Jacobian of the whole loop at the
-  start) has poles down to about -3100 1/s: RK4 is unstable there at dt = 1e-3 s
-  (|R| = 1.55) and stable at dt = 5e-4 s, the default of ``robot-pd-observer-rbf``. Both
-  checks run before simulating: the observer's own modes by
+* The book states no observer gains K1, K2, but its printed P and Q of 8.5.3 solve
+  8.49 exactly for ``K1 = K2 = 10`` (:func:`~torchdnn.control.robot.
+  book_observer_matrices`), the default of ``robot-pd-observer-rbf`` (error poles
+  ``-1.13 / eps``, ``-8.87 / eps`` = -376, -2958 1/s at eps = 0.003; stable in the loop).
+  With ``K1 = 2, K2 = 1`` (double pole ``-1 / eps = -333 1/s``) the PD loop closed
+  through ``x2_hat`` is unstable (bursts to 40 rad/s at t ~ 0.45 s in our runs).
+  ``K1 = 10, K2 = 25`` (a double pole at ``-5 / eps = -1667 1/s``, the earlier default
+  and still that of :func:`pd_observer_rbf_loop`) is stable too. The linearised closed
+  loop (Jacobian of the whole loop at the start) has poles down to about -3100 1/s: RK4
+  is unstable there at dt = 1e-3 s (|R| = 1.55) and stable at dt = 5e-4 s, the default
+  of ``robot-pd-observer-rbf``. Both checks run before simulating: the observer's own
+  modes by
   :meth:`HighGainObserver.check_step` (raises :class:`StiffStepError`) and the loop's by
   :func:`loop_step_factor` (raises as well when ``|R(dt lambda)| > 1``).
 * The reference starts at rest at the initial state, ``q_d = a (1 - cos w t)``: a jump of
@@ -296,7 +300,7 @@ def _ablation_errors(cfg: dict, ctx: RunContext, base: dict[str, float]) -> dict
                       "Kw": 200.0, "Kv": 5.0, "width": 1.5, "dead_zone": 0.01, "d": 0.5,
                       "rbf_input": "state", "ref_amplitude": [0.5, 0.4],
                       "ref_frequency": [1.0, 1.3], "dead_zone_rule": "fixed",
-                      "w_taylor": "printed", "l": 1.0, "Lambda3": 1.0, "P21": "book",
+                      "w_taylor": "printed", "l": 0.0, "Lambda3": 1.0, "P21": "book",
                       "ablations": True, **_FRICTION_DEFAULTS},
             key_help={
                 **_OBSERVER_REF_HELP, **_FRICTION_HELP,
@@ -386,11 +390,18 @@ def robot_pd_observer_rbf(cfg: dict, ctx: RunContext) -> ExperimentResult:
                          "rad/s (book: unspecified smooth reference)",
             "observer": f"x1_hat' = x2_hat + K1 e / eps, x2_hat' = K2 e / eps^2, eps = "
                         f"{cfg['eps']}, K1 = {cfg['K1']} I, K2 = {cfg['K2']} I (book: no K "
-                        "values; K1 = 2, K2 = 1 is unstable in the loop, see module doc)",
+                        "values, but its printed P, Q solve 8.49 for K1 = K2 = 10; "
+                        "K1 = 2, K2 = 1 is unstable in the loop, see module doc)",
             "rbf": "N = 10 Gaussian nodes, Sobol centres in [-1.5, 1.5]^4, sigma = width, "
                    "input z = (q, velocity) (book 8.5.3 W Phi(V x)), W(0) = 0.7, V(0) = 0.7 I; "
-                   "law W' = -d_t Kw xi Phi^T, V' = -d_t Kv D^T W^T xi z^T with xi = q'~ "
-                   "(8.30) or psi (8.50, known M); dead zone d_t = [|s| > dead_zone]",
+                   f"law W' = -d_t Kw xi (Phi + c D V z)^T (w_taylor = {cfg['w_taylor']!r}), "
+                   f"V' = -d_t Kv D^T W^T xi z^T + d_t l Kv Lambda3 V z z^T (l = {cfg['l']}) "
+                   "with xi = q'~ (8.30) or psi (8.50, known M, P21 "
+                   f"{cfg['P21']!r}); dead zone d_t = [|s| > band], band = "
+                   f"{dz_info['dead_zone_band']:.4g} ({cfg['dead_zone_rule']})",
+            "friction": f"kappa0 last entry {cfg['kappa0_last']} (ASSUMED: illegible in the "
+                        f"book), viscous entries {cfg['viscous']} (book: kappa0 prints 0.8, "
+                        "the text v1 = v2 = 0.4)",
             "computed_torque": "exact model, Kp = 100, Kd = 20 (1/s^2, 1/s)",
             "integration": f"RK4, dt = {cfg['dt']} s (the linearised loop's fastest pole "
                            "~ -3100 1/s needs dt < ~9e-4 s; checked before the run)",

@@ -35,10 +35,12 @@ Choices the book leaves open (documented in :meth:`DistillationColumn.notes`):
 * ``M_D = M_B = 500`` mol;
 * feed: liquid ``L_f`` of composition ``z`` at its bubble point at ``P_f``, and vapour
   ``V_f`` in equilibrium with it (``y_F = z p(T_F) / P_f``): a flashed two-phase feed;
-  default ``z = (0.15, 0.15, 0.13, 0.12, 0.45)``, chosen so that the three set points of
-  book section 10.4 are reachable by mass balance with comp. 1 leaving only at the top
-  (``x11* D <= z1 F``, ``x155* B <= z5 F``, ``D + B = F``: ``z1 < 0.2``, ``z5 > 0.9 (1 -
-  z1 / 0.3)``);
+  default ``z = (0.15, 0.15, 0.13, 0.12, 0.45)`` (the book gives none), chosen so that
+  the book's second set point (x11, x155) = (0.3, 0.9) is attainable:
+  ``z1 / 0.3 + z5 / 0.9 = 1`` (:func:`sharp_split_outputs`). No feed makes more than
+  one of the three set points attainable: (0.3, 0.8) and (0.3, 0.9) share x11, and the
+  attainable curve ``z1 / x11 + z5 / x155 = 1`` meets the line x11 = 0.3 once (README,
+  "Column control"; tests/test_column_reachable.py);
 * energy balance 10.9 with the book's ``dh_i/dx_ij = T_i C3_j`` (T frozen over the step,
   ``enthalpy="book"``) or the total derivative including ``dT_i/dx_ij`` of the bubble
   point (``enthalpy="exact"``), or constant molar overflow ``V_i = V_{i+1}`` (+ ``V_f``
@@ -49,6 +51,9 @@ Choices the book leaves open (documented in :meth:`DistillationColumn.notes`):
   350 R), so the experiments use ``"equimolar"``;
 * ``vapour_feed="same"``: the vapour feed has the liquid's composition ``z`` (used by the
   experiments: the overall feed composition is then ``z``).
+
+Every choice not in the book, in one place: :data:`RECONSTRUCTION` (numbered; in every
+column experiment's ``config.json`` under ``notes.reconstruction`` and in the README).
 
 Stiffness: a component that is dilute on a hot stage has a large K value (K_1 ~ 10^3 at
 the bottom), which gives modes ``-V K / M`` of order 1-10 1/s, while the compositions
@@ -79,6 +84,34 @@ T2 = (500.0, 660.0, 660.0, 760.0, 880.0)        # R
 #: Our choice (not in Table 1): liquid mass densities, g/cm^3.
 RHO = (0.55, 0.62, 0.70, 0.75, 0.85)
 IN_TO_DM = 0.254  # 1 inch in dm (1 dm^3 = 1 l)
+
+#: Plant choices the book leaves open or contradicts (numbered; the controller's are in
+#: :data:`torchdnn.control.distillation.CONTROLLER_RECONSTRUCTION`).
+RECONSTRUCTION = {
+    "P1 temperature unit": "Table 1 prints T1, T2 in degrees F and the text (10.5) says K; "
+                           "read as degrees R (T1 = normal boiling point: VP1 = 14.7 psia "
+                           "= 1 atm; as F or K the boiling points of comp. 1-5 would be "
+                           "unphysical for the psia/Btu data)",
+    "P2 enthalpy unit": "Table 1 prints HVAP, HCAP in Btu/mol; read per lb (Btu/lb, "
+                        "Btu/(lb R)) and multiplied by MW (C2j = HCAPV_j MW_j, C3j = "
+                        "HCAPL_j MW_j, C1j = (C3j - C2j) T1j + HVAP_j MW_j)",
+    "P3 pressure": "linear from P_top on stage 1 to P_bottom on stage n",
+    "P4 densities": f"liquid densities rho = {RHO} g/cm^3 (not in Table 1)",
+    "P5 tray volume": "CS = tray area (72 in diameter) x weir height (0.75 in) = 50.0 l; "
+                      "the Francis crest over the weir neglected (M_i = CS g(x_i) has no "
+                      "flow term); weir length 48 in unused",
+    "P6 condenser/reboiler holdups": "M_D = M_B = 500 mol, constant",
+    "P7 feed state": "liquid L_f at its bubble point at P_f; vapour V_f of the same "
+                     "composition z in the experiments (vapour_feed='same'; "
+                     "'equilibrium': y_F = z p(T_F) / P_f)",
+    "P8 feed composition": "z = (0.15, 0.15, 0.13, 0.12, 0.45): makes the set point "
+                           "(0.3, 0.9) attainable; no z makes more than one attainable",
+    "P9 energy balance": "experiments: constant molar overflow (enthalpy='equimolar'); the "
+                         "printed 10.9 (enthalpy='book') and its exact form ('exact') are "
+                         "infeasible with Table 1 (see energy_balance_variants)",
+    "P10 Raoult": "y = x p / sum x p (= x p / P at the bubble point): sum y = 1 exactly",
+    "P11 start": "uniform start, every stage at the feed composition",
+}
 
 
 class BubblePointError(RuntimeError):
@@ -481,7 +514,7 @@ class DistillationColumn(Plant):
         """Component holdups ``sum_i M_i x_ij`` (B, 5) mol."""
         return (M.unsqueeze(-1) * x.reshape(*x.shape[:-1], self.stages, 5)).sum(-2)
 
-    def notes(self) -> dict[str, str]:
+    def notes(self) -> dict[str, object]:
         return {
             "units": "T in R, P in psia, h/H in Btu/mol (C*j = HCAP*_j MW_j), flows mol/s, "
                      "holdups mol",
@@ -498,6 +531,7 @@ class DistillationColumn(Plant):
                                       "V_i = V_{i+1} (+ V_f on the feed stage)"}[self.enthalpy],
             "raoult": "y = x p / sum x p (= x p / P at the bubble point): sum y = 1 exactly",
             "flows": "pentadiagonal A Phi = B (10.12), batched LU (torch.linalg.solve_ex)",
+            "reconstruction": dict(RECONSTRUCTION),
         }
 
 
