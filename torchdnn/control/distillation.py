@@ -144,7 +144,7 @@ class ColumnLocalOptimal(Component):
             raise ValueError(f"eta: expected > 0 (10.24) or None (R = Rc), got {eta}")
         scale = 1.0 if eta is None else 1.0 + 1.0 / eta  # R^-1 = (1 + 1/eta) Rc^-1
         self.eta = eta
-        self.register_buffer("Rc_inv", scale * torch.linalg.inv(Rc_))
+        self.register_buffer("R_inv", scale * torch.linalg.inv(Rc_))
         self.register_buffer("P_c", as_matrix("P_c", P_c, identifier.n))
 
     def outputs(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
@@ -154,7 +154,7 @@ class ColumnLocalOptimal(Component):
         G = W2 * self.identifier.phi(y_hat).unsqueeze(-2)  # (B, 2, 2) = W2 diag(phi)
         PD = D @ self.P_c.to(D.dtype).T
         v = (G.transpose(-1, -2) @ PD.unsqueeze(-1)).squeeze(-1)
-        return {"u_star": -(v @ self.Rc_inv.to(D.dtype).T)}
+        return {"u_star": -(v @ self.R_inv.to(D.dtype).T)}
 
 
 class InputSum(Component):
