@@ -25,7 +25,10 @@ Outputs ``y = (x_{15,5}, x_{1,1})``, inputs ``u = (R_L, R_V)`` (book 10.13).
   ``J <= (1 + eta) |y_hat - y|^2 + (1 + 1/eta) J+`` with
   ``J+ = |y_hat - y*|^2_Qc + |u|^2_R``, so ``R = Rc / (1 + 1/eta)``, and 10.25
   minimises J+ with that R; with the book's ``eta = 0.1`` (printed next to Rc)
-  ``R^-1 = 11 Rc^-1``. ``eta=None`` gives ``R = Rc`` (the earlier reading).
+  ``R^-1 = 11 Rc^-1`` (the default here). ``eta=None`` gives ``R = Rc``: what
+  ``column-control`` uses (ours), because with the 11x gain its neuro loop drives the
+  column infeasible (``D = V_2 - R_L < 0``) at the 20000 s set-point change, on the
+  book's and on the reachable schedule (measured; ``--set eta=0.1``).
 
 Every controller choice not in the book: :data:`CONTROLLER_RECONSTRUCTION`.
 * Baseline: :class:`DecentralisedPI`, the "LV" pairing (R_L -> top x_{1,1}, R_V -> bottom
@@ -62,7 +65,10 @@ CONTROLLER_RECONSTRUCTION = {
     "C4 learning gain": "B = 0.05 I (the book gives none)",
     "C5 learning law": "the simple law of 10.3 (W1' = -B D sigma^T, W2' = -B D u^T); the "
                        "10.4 text names 6.45",
-    "C6 controller R": "R = Rc / (1 + 1/eta), eta = 0.1 (10.24): R^-1 = 11 Rc^-1",
+    "C6 controller R": "10.24 defines R = Rc / (1 + 1/eta), eta = 0.1: R^-1 = 11 Rc^-1 "
+                       "(ColumnLocalOptimal's default, column-control --set eta=0.1); with "
+                       "it the neuro loop turns infeasible (D < 0) at the 20000 s set-point "
+                       "change, so column-control uses R = Rc (eta = 0, ours)",
     "C7 input limits": "u saturated to 0.5..30 mol/s (the book's law has none)",
     "C8 reference": "steps smoothed by sigmoids (200 s; the book's 10.21 suggests it); "
                     "the reference starts at the measured outputs after a 6000 s open-loop "

@@ -183,8 +183,9 @@ COLUMN_KEY_HELP = {
     "R_L0": "reflux of the open-loop start-up (mol/s)",
     "R_V0": "boil-up of the open-loop start-up (mol/s)",
     "Rc": "input weight Rc = rc I of the cost 10.23 (-)",
-    "eta": "eta of 10.24: 10.25 uses R = Rc / (1 + 1/eta) (book 0.1: R^-1 = 11 Rc^-1); 0: "
-           "R = Rc (the earlier reading) (-)",
+    "eta": "eta of 10.24: 10.25 uses R = Rc / (1 + 1/eta) (book 0.1: R^-1 = 11 Rc^-1; "
+           "the neuro loop then turns infeasible at the 20000 s set-point change); 0 "
+           "(default, ours): R = Rc (-)",
     "P_c": "P_c = p I of the controller 10.25 (-)",
     "ref_smooth": "time constant of the sigmoid between set points (s)",
     "t_ref1": "time at which the reference reaches the first set point (s)",
@@ -508,7 +509,7 @@ def control_loop(method: str, cfg: dict, col: DistillationColumn, y0: torch.Tens
             help="neuro control (book 10.25) vs decentralised PI: set points and feed step",
             defaults={**COMMON, "solver": "BDF", "pi_solver": "LSODA", "neuro_solver": "BDF",
                       "neuro_max_step": 0.0, "t_end": 40000.0, "R_L0": 6.0, "R_V0": 6.0,
-                      "learning_gain": 0.05, "A": -2.8, "Rc": 0.05, "eta": 0.1, "P_c": 0.84,
+                      "learning_gain": 0.05, "A": -2.8, "Rc": 0.05, "eta": 0.0, "P_c": 0.84,
                       "ref_smooth": 200.0, "t_ref1": 1500.0, "t_pre": 6000.0, "pi_Kp": [4.5, 0.8],
                       "pi_Ki": [0.0075, 0.0013], "pi_u_min": [0.5, 0.5],
                       "pi_u_max": [30.0, 30.0], "neuro_u_min": [0.5, 0.5],
