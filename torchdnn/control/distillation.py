@@ -27,8 +27,9 @@ Outputs ``y = (x_{15,5}, x_{1,1})``, inputs ``u = (R_L, R_V)`` (book 10.13).
   minimises J+ with that R; with the book's ``eta = 0.1`` (printed next to Rc)
   ``R^-1 = 11 Rc^-1`` (the default here). ``eta=None`` gives ``R = Rc``: what
   ``column-control`` uses (ours), because with the 11x gain its neuro loop drives the
-  column infeasible (``D = V_2 - R_L < 0``) at the 20000 s set-point change, on the
-  book's and on the reachable schedule (measured; ``--set eta=0.1``).
+  column infeasible (``D = V_2 - R_L < 0``) at the 20000 s set-point change of the
+  reachable schedule (measured; ``--set eta=0.1``; the book schedule did not finish in
+  600 s wall).
 
 Every controller choice not in the book: :data:`CONTROLLER_RECONSTRUCTION`.
 * Baseline: :class:`DecentralisedPI`, the "LV" pairing (R_L -> top x_{1,1}, R_V -> bottom
@@ -67,8 +68,9 @@ CONTROLLER_RECONSTRUCTION = {
                        "10.4 text names 6.45",
     "C6 controller R": "10.24 defines R = Rc / (1 + 1/eta), eta = 0.1: R^-1 = 11 Rc^-1 "
                        "(ColumnLocalOptimal's default, column-control --set eta=0.1); with "
-                       "it the neuro loop turns infeasible (D < 0) at the 20000 s set-point "
-                       "change, so column-control uses R = Rc (eta = 0, ours)",
+                       "it the neuro loop of the reachable schedule turns infeasible (D < 0) at "
+                       "the 20000 s set-point change, so column-control uses R = Rc (eta = "
+                       "0, ours)",
     "C7 input limits": "u saturated to 0.5..30 mol/s (the book's law has none)",
     "C8 reference": "steps smoothed by sigmoids (200 s; the book's 10.21 suggests it); "
                     "the reference starts at the measured outputs after a 6000 s open-loop "

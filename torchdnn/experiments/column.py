@@ -184,7 +184,7 @@ COLUMN_KEY_HELP = {
     "R_V0": "boil-up of the open-loop start-up (mol/s)",
     "Rc": "input weight Rc = rc I of the cost 10.23 (-)",
     "eta": "eta of 10.24: 10.25 uses R = Rc / (1 + 1/eta) (book 0.1: R^-1 = 11 Rc^-1; "
-           "the neuro loop then turns infeasible at the 20000 s set-point change); 0 "
+           "the reachable schedule's neuro loop then turns infeasible at 20000 s); 0 "
            "(default, ours): R = Rc (-)",
     "P_c": "P_c = p I of the controller 10.25 (-)",
     "ref_smooth": "time constant of the sigmoid between set points (s)",
