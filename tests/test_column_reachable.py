@@ -194,3 +194,24 @@ def test_simulated_steady_state_lies_on_the_sharp_split(u):
     assert torch.allclose(y[-1], pred, atol=1e-6)
     X = tr["plant.x"][-1, 0].reshape(15, 5)
     assert float(X[0, 4]) < 1e-12 and float(X[-1, 0]) < 1e-7  # the leakage
+
+
+def test_reconstruction_block_is_complete_and_agrees_with_the_docs():
+    # every choice not in the book is listed once, numbered P* (plant) / C* (controller),
+    # and recorded in the experiments' config notes; the feed z of the docstring and of
+    # P8 puts exactly the book's second set point on the attainable curve
+    import torchdnn.plants.distillation as dist
+    from torchdnn.control.distillation import BOOK_ETA, CONTROLLER_RECONSTRUCTION
+    from torchdnn.experiments.column import _reconstruction
+
+    rec = _reconstruction()
+    keys = [k.split()[0] for k in rec]
+    assert keys == [f"P{i}" for i in range(1, 12)] + [f"C{i}" for i in range(1, 10)]
+    assert set(CONTROLLER_RECONSTRUCTION) <= set(rec)
+    assert DistillationColumn().notes()["reconstruction"] == dist.RECONSTRUCTION
+    assert "the three set points of\n  book section 10.4 are reachable" not in dist.__doc__
+    assert "No feed makes more than\n  one of the three set points attainable" in dist.__doc__
+    sp = torch.tensor([[0.8, 0.3], [0.9, 0.3], [0.8, 0.2]], dtype=F64)  # (x155, x11)
+    on = sharp_split_residual(DistillationColumn().z_nominal, sp).abs() < 1e-12
+    assert on.tolist() == [False, True, False]
+    assert BOOK_ETA == 0.1 and "eta = 0.1" in rec["C6 controller R"]
