@@ -48,7 +48,11 @@ Choices the book leaves open (documented in :meth:`DistillationColumn.notes`):
   book energy balance is infeasible from uniform starts within 15-150 s (the reflux, at
   the condenser's bubble point hundreds of R below stage 2, condenses the vapour there:
   ``D = V_2 - R_L < 0``; HVAP / HCAPL is only ~167 R while the boiling points span
-  350 R), so the experiments use ``"equimolar"``;
+  350 R), so the experiments use ``"equimolar"``. The nonideal-flow variant that runs:
+  ``enthalpy="exact"`` with ``vapour_feed="same"`` started from the equimolar steady
+  state (20 000 s and on, x11 = 0.273, x155 = 0.9996 at the nominal inputs); every other
+  combination of balance, vapour feed and start we tried fails within 0-110 s
+  (tests/test_distillation_energy.py, README table);
 * ``vapour_feed="same"``: the vapour feed has the liquid's composition ``z`` (used by the
   experiments: the overall feed composition is then ``z``).
 
