@@ -269,16 +269,21 @@ def _ablation_errors(cfg: dict, ctx: RunContext, base: dict[str, float]) -> dict
     ``t >= transient``) of PD, PD + RBF and PD + RBF + observer with the term on and off
     (``effect_<name>_<variant>_with`` / ``_without``; ``_status_<side>`` 1 = ok, the
     dead-zone band ``_band_<side>``). The side equal to ``cfg`` reuses ``base``
-    (variant -> error of the main run)."""
+    (variant -> error of the main run); a configuration is simulated once."""
+    import json
+
     out: dict[str, float] = {}
+    done: dict[str, tuple[dict[str, float], bool]] = {json.dumps(cfg, sort_keys=True):
+                                                      (base, True)}
     for name, (key, on) in RBF_ABLATIONS.items():
         for side, value in (("with", on), ("without", _RBF_OFF[key])):
             c = {**cfg, key: value}
             arm = arm_from_config(c)
             kw, info = _rbf_settings(c, arm)
             out[f"effect_{name}_band_{side}"] = info["dead_zone_band"]
-            if c == cfg:
-                errs, ok = base, True
+            tag = json.dumps(c, sort_keys=True)
+            if tag in done:
+                errs, ok = done[tag]
             else:
                 tr = _simulate(pd_observer_rbf_loop(_ABLATION_VARIANTS, **kw), c["t_end"], c,
                                ctx, batch=len(_ABLATION_VARIANTS))
@@ -286,6 +291,7 @@ def _ablation_errors(cfg: dict, ctx: RunContext, base: dict[str, float]) -> dict
                 errs = {v: float(e[:, b].pow(2).sum(-1).mean().sqrt())
                         for b, v in enumerate(_ABLATION_VARIANTS)}
                 ok = tr.status == "ok"
+                done[tag] = errs, ok
             for v in _ABLATION_VARIANTS:
                 out[f"effect_{name}_{v}_{side}"] = errs[v]
             out[f"effect_{name}_status_{side}"] = float(ok)
