@@ -33,6 +33,7 @@ Numerical choices shared by the arm experiments (all fixed-step RK4):
 from __future__ import annotations
 
 import contextlib
+import json
 import math
 
 import torch
@@ -270,8 +271,6 @@ def _ablation_errors(cfg: dict, ctx: RunContext, base: dict[str, float]) -> dict
     (``effect_<name>_<variant>_with`` / ``_without``; ``_status_<side>`` 1 = ok, the
     dead-zone band ``_band_<side>``). The side equal to ``cfg`` reuses ``base``
     (variant -> error of the main run); a configuration is simulated once."""
-    import json
-
     out: dict[str, float] = {}
     done: dict[str, tuple[dict[str, float], bool]] = {json.dumps(cfg, sort_keys=True):
                                                       (base, True)}
