@@ -434,6 +434,9 @@ def test_robot_neuro_control_experiment(tmp_path):
     # = 0 -> P = 1/3 (book ~0.33) kept; with R = 1/30 the printed 2 R^-1 P = 20
     assert m["riccati_P"] == pytest.approx(1 / 3, rel=1e-9)
     assert m["local_optimal_feedback_gain"] == pytest.approx(20.0, rel=1e-9)
+    # information beyond the book: only the exact compensator reads the true drift
+    assert [m[f"{n}_uses_true_drift"] for n in NEURO_VARIANTS] == [1.0, 0.0, 0.0]
+    assert all(m[f"{n}_uses_known_inertia"] == 1.0 for n in NEURO_VARIANTS)
 
 
 # ---------------------------------------------------------------------------- issue 25

@@ -660,14 +660,22 @@ class NeuroRobotReference(Component):
 
 
 NEURO_VARIANTS = ("exact", "sliding", "local_optimal")
+#: the items of :data:`NEURO_BEYOND_BOOK` (metric ``<compensator>_uses_<item>`` = 1 / 0)
+NEURO_EXTRA_INFORMATION = {
+    "known_inertia": "known M(q) (tau = M v, Remark 8.6)",
+    "measured_velocity": "measured q' (theta = q' + Lambda_s q)",
+    "true_drift": "the plant's true drift theta' at zero input (PlantDrift)",
+    "chosen_gain": "a constant of ours where the book's is unreadable or missing",
+}
+_NEURO_USES = {"exact": ("known_inertia", "measured_velocity", "true_drift"),
+               "sliding": ("known_inertia", "measured_velocity", "chosen_gain"),
+               "local_optimal": ("known_inertia", "measured_velocity", "chosen_gain")}
+_NEURO_DETAIL = {"exact": "", "sliding": " (k = 40)",
+                 "local_optimal": " (Q = 0.5, book: none; R read as 1/30)"}
 #: what each 8.5.2 compensator uses that the book's controller does not have (composite
 #: variable; see :func:`neuro_control_loop`)
-_NEURO_COMMON = "known M(q) (tau = M v, Remark 8.6); measured q' (theta = q' + Lambda_s q)"
-NEURO_BEYOND_BOOK = {
-    "exact": f"{_NEURO_COMMON}; the plant's true drift theta' at zero input (PlantDrift)",
-    "sliding": f"{_NEURO_COMMON}; gain k = 40 of ours (the book's is unreadable)",
-    "local_optimal": f"{_NEURO_COMMON}; Q = 0.5 of ours (book: none), R read as 1/30",
-}
+NEURO_BEYOND_BOOK = {name: "; ".join(NEURO_EXTRA_INFORMATION[k] for k in uses)
+                     + _NEURO_DETAIL[name] for name, uses in _NEURO_USES.items()}
 NEURO_VARIABLES = ("composite", "position")
 
 #: defaults of ``robot-neuro-control`` (also used by :func:`neuro_control_loop`)
@@ -913,6 +921,9 @@ def robot_neuro_control(cfg: dict, ctx: RunContext) -> ExperimentResult:
     metrics["local_optimal_feedback_gain"] = float(cfg["gain"] / cfg["R"] * P_end[0, 0])
     metrics["identification_error_at_switch"] = float(
         (tr["dnn.x_hat"][i_on, 0] - tr["theta.theta"][i_on, 0]).norm())
+    for name in NEURO_VARIANTS:  # information beyond the book (README table column)
+        for item in NEURO_EXTRA_INFORMATION:
+            metrics[f"{name}_uses_{item}"] = float(item in _NEURO_USES[name])
     metrics["tv_ratio_sliding_to_local_optimal"] = (metrics["sliding_input_tv"]
                                                     / metrics["local_optimal_input_tv"])
     figures = {}
