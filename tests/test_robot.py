@@ -252,7 +252,8 @@ def test_pd_rbf_observer_short_run():
 def test_robot_pd_observer_rbf_experiment(tmp_path):
     from torchdnn.experiments import run_experiment
 
-    res, _ = run_experiment("robot-pd-observer-rbf", out=tmp_path, progress=False)
+    res, _ = run_experiment("robot-pd-observer-rbf", out=tmp_path, progress=False,
+                            overrides={"ablations": True})
     m = res.metrics
     assert res.status == "ok"
     # measured at the defaults (printed W term, l = 0, K1 = K2 = 10, P21 from the

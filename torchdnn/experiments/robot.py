@@ -306,7 +306,7 @@ def _ablation_errors(cfg: dict, ctx: RunContext, base: dict[str, float]) -> dict
                       "rbf_input": "state", "ref_amplitude": [0.5, 0.4],
                       "ref_frequency": [1.0, 1.3], "dead_zone_rule": "fixed",
                       "w_taylor": "printed", "l": 0.0, "Lambda3": 1.0, "P21": "book",
-                      "ablations": True, **_FRICTION_DEFAULTS},
+                      "ablations": False, **_FRICTION_DEFAULTS},
             key_help={
                 **_OBSERVER_REF_HELP, **_FRICTION_HELP,
                 "dead_zone_rule": "'fixed' (band = dead_zone) or 'remark-8.7' (band of the "
