@@ -130,6 +130,23 @@ ROWS: dict[str, tuple[str, str]] = {
         '`--set plant=van-der-pol`: book observer '
         '{{v["vdp"]["differential_stable_rms_tracking_error"]|3}}, chain-form observer '
         '{{v["vdp"]["chain_rms_tracking_error"]|3}}'),
+    "robot-identification": (
+        "book 8.5.1",
+        'RMS identification error after 2 s: dead-zone law {{m["dead_zone_rms_error"]|3}}, '
+        'sliding-mode learning {{m["sliding_mode_rms_error"]|3}}'),
+    "robot-pd-observer-rbf": (
+        "book 8.5.3",
+        'steady tracking RMS: PD {{m["pd_rms_error"]|3}} rad, PD + RBF '
+        '{{m["pd_rbf_rms_error"]|3}} rad ({{-m["rbf_error_reduction"]|%}}), PD + RBF + '
+        'high-gain observer {{m["pd_rbf_hgo_rms_error"]|3}} rad, computed torque '
+        '{{m["computed_torque_rms_error"]|1}} rad'),
+    "robot-neuro-control": (
+        "book 8.5.2 (reconstructed)",
+        'tracking RMS after the warm-up + 0.5 s: exact compensation '
+        '{{m["exact_rms_error"]|3}} rad, sliding mode {{m["sliding_rms_error"]|3}} rad, local '
+        'optimal {{m["local_optimal_rms_error"]|3}} rad; torque total variation '
+        '{{m["exact_input_tv"]|int}} / {{m["sliding_input_tv"]|int}} / '
+        '{{m["local_optimal_input_tv"]|int}} N m (the sgn compensator chatters)'),
     "ricalde-tracking": (
         "Ricalde & Sanchez §V",
         'RHONN + bounded inverse-optimal law: RMS error {{m["rms_tracking_error"]}} over the '
