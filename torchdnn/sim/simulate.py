@@ -43,6 +43,8 @@ from torch import Tensor
 
 from torchdnn.sim.history import GridTime, HistoryBuffer, InitialHistory
 from torchdnn.sim.loop import ClosedLoop
+from torchdnn.sim.progress import SimTimeProgress
+from torchdnn.sim.stiff import STIFF_METHODS, simulate_stiff
 
 _log = logging.getLogger("torchdnn.sim")
 
@@ -332,6 +334,7 @@ class _Run:
         self.timings: dict[str, float] = {"compile_s": 0.0, "compiled": 0.0}
         self.progress = progress
         self.step = 0
+        self.sim_time = False  # the adaptive/stiff drivers: progress in simulated time
 
     def time_of(self, step: int) -> float:
         return self.t0 + step * self.dt
@@ -339,7 +342,9 @@ class _Run:
     def drive(self, body: Callable[[_Run, object], Tensor], x: Tensor) -> Trajectory:
         """Run ``body(run, bar) -> final x``; ``body`` records as it goes and raises
         :class:`SimulationDiverged` (already carrying the partial trajectory)."""
-        bar = _progress_bar(self.n_steps, self.progress)
+        bar = SimTimeProgress(self.t0, self.time_of(self.n_steps), self.progress) \
+            if self.sim_time else _progress_bar(self.n_steps, self.progress)
+        self.bar = bar
         start = time.perf_counter()
         status, message = "ok", ""
         self.x = x
@@ -544,8 +549,10 @@ def simulate(
     if not isinstance(method, str):
         raise ValueError(f"method: expected a string, got {method!r}")
     fixed = method in TABLEAUX
-    if not fixed and method not in _torchdiffeq_methods():
-        raise ValueError(f"method: expected one of {sorted(TABLEAUX)} or a torchdiffeq method "
+    stiff = method in STIFF_METHODS
+    if not fixed and not stiff and method not in _torchdiffeq_methods():
+        raise ValueError(f"method: expected one of {sorted(TABLEAUX)}, a stiff scipy method "
+                         f"{sorted(STIFF_METHODS)} or a torchdiffeq method "
                          f"{sorted(_torchdiffeq_methods())}, got {method!r}")
     if not fixed and on_divergence == "freeze":
         raise ValueError("on_divergence='freeze' needs a fixed-step method: an adaptive step "
@@ -592,6 +599,8 @@ def simulate(
     if fixed:
         return _simulate_fixed(run, x, method, record_every, compile, on_divergence,
                                initial_history, interpolation)
+    if stiff:
+        return simulate_stiff(run, x, method, record_every, on_divergence, rtol, atol, options)
     return _simulate_adaptive(run, x, method, record_every, on_divergence, rtol, atol,
                               options)
 
@@ -811,11 +820,16 @@ def _locate_divergence(run: _Run, method, x, step, n, history) -> SimulationDive
 
 # ---------------------------------------------------------------------- adaptive
 class _CountingRHS:
+    """``loop.rhs`` counting its calls and moving ``progress`` (a
+    :class:`SimTimeProgress`) to the simulated time of each call."""
+
     def __init__(self, loop: ClosedLoop):
-        self.loop, self.calls = loop, 0
+        self.loop, self.calls, self.progress = loop, 0, None
 
     def __call__(self, t: Tensor, x: Tensor) -> Tensor:
         self.calls += 1
+        if self.progress is not None:
+            self.progress.to(float(t))
         return self.loop.rhs(t, x)
 
 
@@ -841,9 +855,11 @@ def _simulate_adaptive(run: _Run, x, method, record_every, on_divergence, rtol, 
     grid = torch.tensor([run.time_of(s) for s in rec_steps], dtype=x.dtype, device=x.device)
     func = _CountingRHS(loop)
     run.timings.pop("compiled", None)
+    run.sim_time = True
 
     def body(run: _Run, bar) -> Tensor:
         x = run.x
+        func.progress = bar
         _, outs = loop.evaluate(grid[0], x, need_derivative=False)
         run.rec.add(run.t0, x, outs)
         solver, g = _adaptive_solver(method, func, x, grid, rtol, atol, options)
@@ -872,7 +888,7 @@ def _simulate_adaptive(run: _Run, x, method, record_every, on_divergence, rtol, 
             run.step = rec_steps[k]
             _, outs = loop.evaluate(grid[k], x, need_derivative=False)
             run.rec.add(run.time_of(run.step), x, outs)
-            bar.update(rec_steps[k] - rec_steps[k - 1])
+            bar.to(run.time_of(run.step))
             run.timings["rhs_calls"] = float(func.calls)
         return x
 

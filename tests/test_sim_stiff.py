@@ -1,0 +1,184 @@
+"""The stiff scipy driver (``simulate(method="bdf" | "radau" | "lsoda")``, torchdnn.sim.stiff)
+and simulated-time progress (torchdnn.sim.progress)."""
+
+import io
+
+import numpy as np
+import pytest
+import torch
+from scipy.integrate import solve_ivp
+
+from torchdnn.sim import ClosedLoop, Component, SimulationDiverged, simulate
+from torchdnn.sim.progress import SimTimeProgress
+from torchdnn.sim.stiff import loop_jacobian
+
+
+class Robertson(Component):
+    """Robertson's chemical kinetics (Hairer & Wanner II, IV.1): stiff ratio ~1e11."""
+
+    state_shapes = {"y": (3,)}
+    output_names = ("total",)
+
+    def initial_state(self, batch, dtype, device):
+        return {"y": torch.tensor([1.0, 0.0, 0.0], dtype=dtype, device=device)
+                .expand(batch, 3).clone()}
+
+    def outputs(self, t, state, inputs):
+        return {"total": state["y"].sum(-1, keepdim=True)}
+
+    def derivatives(self, t, state, inputs):
+        y1, y2, y3 = state["y"].unbind(-1)
+        return {"y": torch.stack([-0.04 * y1 + 1e4 * y2 * y3,
+                                  0.04 * y1 - 1e4 * y2 * y3 - 3e7 * y2 ** 2,
+                                  3e7 * y2 ** 2], -1)}
+
+
+def robertson_np(t, y):
+    y1, y2, y3 = y
+    return [-0.04 * y1 + 1e4 * y2 * y3, 0.04 * y1 - 1e4 * y2 * y3 - 3e7 * y2 ** 2,
+            3e7 * y2 ** 2]
+
+
+def robertson_jac(t, y):
+    _, y2, y3 = y
+    return np.array([[-0.04, 1e4 * y3, 1e4 * y2],
+                     [0.04, -1e4 * y3 - 6e7 * y2, -1e4 * y2],
+                     [0.0, 6e7 * y2, 0.0]])
+
+
+@pytest.mark.parametrize("method", ["bdf", "radau", "lsoda"])
+def test_stiff_driver_is_scipy_solve_ivp(method):
+    """Same solver, same Jacobian, same t_eval: the records are scipy's to round-off (the
+    driver steps scipy's own solver class as solve_ivp does)."""
+    loop = ClosedLoop({"r": Robertson()})
+    tr = simulate(loop, (0.0, 40.0), 0.5, method=method, record_every=4, rtol=1e-6,
+                  atol=1e-10)
+    ref = solve_ivp(robertson_np, (0.0, 40.0), [1.0, 0.0, 0.0], method=method.upper()
+                    if method != "radau" else "Radau", t_eval=np.arange(0.0, 40.0 + 1, 2.0),
+                    rtol=1e-6, atol=1e-10, jac=robertson_jac)
+    assert ref.success and tr.status == "ok"
+    got = tr["r.y"][:, 0].numpy()
+    np.testing.assert_allclose(tr.t.numpy(), ref.t, rtol=0, atol=1e-12)
+    # the torch Jacobian and the hand-written one agree to round-off, so the two runs
+    # take the same steps; 1e-9 relative allows the round-off to move a Newton iterate
+    np.testing.assert_allclose(got, ref.y.T, rtol=1e-9, atol=1e-15)
+    assert tr.timings["jac_calls"] >= 1 and tr.timings["rhs_calls"] > 0
+    assert torch.allclose(tr["r.total"][:, 0, 0], torch.ones(len(tr.t), dtype=torch.float64),
+                          atol=1e-9)  # mass conservation
+
+
+def test_jacobian_matches_finite_differences_and_batches():
+    """Forward-mode AD of the batched rhs vs central differences and the analytic
+    Jacobian; B > 1 gives each sample's own block."""
+    loop = ClosedLoop({"r": Robertson()})
+    gen = torch.Generator().manual_seed(0)
+    x = torch.rand(3, 3, generator=gen, dtype=torch.float64) * torch.tensor([1.0, 1e-4, 1.0],
+                                                                            dtype=torch.float64)
+    t = torch.tensor(0.0, dtype=torch.float64)
+    J = loop_jacobian(loop, t, x)
+    assert J.shape == (3, 3, 3)
+    for b in range(3):
+        np.testing.assert_allclose(J[b].numpy(), robertson_jac(0.0, x[b].numpy()),
+                                   rtol=1e-14, atol=1e-12)
+        J1 = loop_jacobian(loop, t, x[b:b + 1])[0]
+        assert torch.equal(J1, J[b])
+        h = 1e-7 * x[b].abs().clamp_min(1e-6)
+        fd = torch.stack([(loop.rhs(t, (x[b] + h[k] * torch.eye(3, dtype=x.dtype)[k])[None])
+                           - loop.rhs(t, (x[b] - h[k] * torch.eye(3, dtype=x.dtype)[k])[None]))
+                          [0] / (2 * h[k]) for k in range(3)], -1)
+        np.testing.assert_allclose(J[b].numpy(), fd.numpy(), rtol=1e-6, atol=1e-6)
+
+
+def test_stiff_batch_matches_single_runs():
+    loop = ClosedLoop({"r": Robertson()})
+    x0 = torch.tensor([[1.0, 0.0, 0.0], [0.5, 0.0, 0.5]], dtype=torch.float64)
+    both = simulate(loop, (0.0, 10.0), 1.0, method="bdf", x0=x0, rtol=1e-8, atol=1e-12)
+    for b in range(2):
+        one = simulate(loop, (0.0, 10.0), 1.0, method="bdf", x0=x0[b:b + 1], rtol=1e-8,
+                       atol=1e-12)
+        # one solve of the stacked system: shared steps, agreement to the tolerance
+        torch.testing.assert_close(both["r.y"][:, b], one["r.y"][:, 0], rtol=1e-6, atol=1e-9)
+
+
+class Blowup(Component):
+    """``y' = y^2``, ``y(0) = 1``: ``y = 1 / (1 - t)`` blows up at t = 1."""
+
+    state_shapes = {"y": (1,)}
+
+    def initial_state(self, batch, dtype, device):
+        return {"y": torch.ones(batch, 1, dtype=dtype, device=device)}
+
+    def derivatives(self, t, state, inputs):
+        return {"y": state["y"] ** 2}
+
+
+@pytest.mark.parametrize("method", ["bdf", "lsoda"])
+def test_stiff_divergence_reports_and_keeps_partial(method):
+    loop = ClosedLoop({"p": Blowup()})
+    with pytest.raises(SimulationDiverged) as err:
+        simulate(loop, (0.0, 2.0), 0.05, method=method, max_abs=1e3)
+    e = err.value
+    assert e.component == "p" and e.variable == "y"
+    assert 0.99 < e.time <= 1.05, e.time  # |y| > 1e3 at t > 0.999
+    part = e.trajectory
+    assert part.status == "diverged" and float(part.t[-1]) < 1.0
+    y = part["p.y"][:, 0, 0]
+    np.testing.assert_allclose(y.numpy(), 1 / (1 - part.t.numpy()), rtol=1e-4)
+    tr = simulate(loop, (0.0, 2.0), 0.05, method=method, max_abs=1e3, on_divergence="return")
+    assert tr.status == "diverged"
+
+
+def test_stiff_ctrl_c_returns_partial_trajectory():
+    class Interrupting(Robertson):
+        def derivatives(self, t, state, inputs):
+            if float(t) > 5.0:
+                raise KeyboardInterrupt
+            return super().derivatives(t, state, inputs)
+
+    loop = ClosedLoop({"r": Interrupting()})
+    tr = simulate(loop, (0.0, 40.0), 1.0, method="radau")
+    assert tr.status == "interrupted"
+    assert 0.0 < float(tr.t[-1]) <= 5.0 and len(tr.t) == len(tr["r.y"])
+
+
+def test_stiff_checks_its_arguments():
+    loop = ClosedLoop({"r": Robertson()})
+    with pytest.raises(ValueError, match="jacobian"):
+        simulate(loop, (0.0, 1.0), 0.5, method="bdf", options={"jacobian": "exact"})
+    with pytest.raises(ValueError, match="freeze"):
+        simulate(loop, (0.0, 1.0), 0.5, method="bdf", on_divergence="freeze")
+    with pytest.raises(ValueError, match="stiff scipy method"):
+        simulate(loop, (0.0, 1.0), 0.5, method="BDFX")
+    # scipy's finite-difference Jacobian: same result within the tolerance
+    a = simulate(loop, (0.0, 10.0), 1.0, method="bdf", rtol=1e-8, atol=1e-12)
+    b = simulate(loop, (0.0, 10.0), 1.0, method="bdf", rtol=1e-8, atol=1e-12,
+                 options={"jacobian": "scipy"})
+    torch.testing.assert_close(a["r.y"], b["r.y"], rtol=1e-5, atol=1e-10)
+
+
+def test_sim_time_progress_follows_time():
+    buf = io.StringIO()
+    bar = SimTimeProgress(10.0, 30.0, True, file=buf)
+    bar.to(15.0)
+    bar.to(12.0)  # never back
+    assert bar.bar.n == pytest.approx(5.0)
+    bar.to(99.0)  # clipped to t1
+    assert bar.bar.n == pytest.approx(20.0)
+    bar.close()
+
+
+@pytest.mark.parametrize("method", ["bdf", "dopri5"])
+def test_adaptive_and_stiff_bars_run_over_simulated_time(method, monkeypatch):
+    """The bar of an adaptive/stiff run ends at t1 - t0 (s), and moves between records."""
+    seen = []
+    orig = SimTimeProgress.to
+
+    def spy(self, t):
+        orig(self, t)
+        seen.append(self.reached)
+
+    monkeypatch.setattr(SimTimeProgress, "to", spy)
+    loop = ClosedLoop({"r": Robertson()})
+    simulate(loop, (0.0, 4.0), 2.0, method=method, progress=True, rtol=1e-6, atol=1e-10)
+    assert seen[-1] == pytest.approx(4.0)
+    assert any(0.0 < s < 2.0 for s in seen)  # before the first record (t = 2)

@@ -1,0 +1,157 @@
+"""Stiff solvers of scipy (``BDF``, ``Radau``, ``LSODA``) stepping a closed loop, with the
+Jacobian of the batched right-hand side from torch.
+
+``simulate(..., method="bdf" | "radau" | "lsoda")`` drives scipy's own solver classes
+(:class:`scipy.integrate.BDF`, ...) step by step, exactly as
+:func:`scipy.integrate.solve_ivp` does with ``t_eval`` = the record grid (the records
+are the solver's dense output at the grid times), so the run shares the simulator's
+recording, simulated-time progress, Ctrl-C and divergence handling.
+
+The Jacobian ``d(dx/dt)/dx`` is forward-mode AD (:mod:`torch.autograd.forward_ad`) of
+:meth:`ClosedLoop.rhs`: for one sample (B = 1) the state is replicated N times in the
+batch with the unit tangents, so one batched right-hand-side call gives all N columns
+(scipy's finite differences cost N calls); for B > 1 the samples are independent and
+the Jacobian is block diagonal, one tangent pass per column. ``options={"jacobian":
+"scipy"}`` leaves it to scipy's finite differences; every other option (``max_step``,
+``first_step``, ...) goes to the scipy solver.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+import torch.autograd.forward_ad as fwAD
+from torch import Tensor
+
+from torchdnn.sim.loop import ClosedLoop
+
+#: ``method`` -> the scipy solver class name.
+STIFF_METHODS = {"bdf": "BDF", "radau": "Radau", "lsoda": "LSODA"}
+
+
+def loop_jacobian(loop: ClosedLoop, t: Tensor, x: Tensor) -> Tensor:
+    """``J[b] = d rhs(t, x)[b] / d x[b]`` (B, N, N) by forward-mode AD (module docstring).
+    Samples are independent: the cross-sample blocks are zero and not returned."""
+    batch, n = x.shape
+    eye = torch.eye(n, dtype=x.dtype, device=x.device)
+    with fwAD.dual_level():
+        if batch == 1:
+            dual = fwAD.make_dual(x.expand(n, n).clone(), eye)  # (N, N)
+            # row k of the tangent: the derivative along e_k, i.e. column k of J
+            tangent = _tangent(fwAD.unpack_dual(loop.rhs(t, dual)).tangent, x)
+            return tangent.T.unsqueeze(0)
+        out = torch.empty(batch, n, n, dtype=x.dtype, device=x.device)
+        for k in range(n):
+            dual = fwAD.make_dual(x, eye[k].expand(batch, n))
+            out[:, :, k] = _tangent(fwAD.unpack_dual(loop.rhs(t, dual)).tangent, x)
+        return out
+
+
+def _tangent(tangent: Tensor | None, x: Tensor) -> Tensor:
+    """A right-hand side that does not depend on the state has no tangent: zeros."""
+    return torch.zeros_like(x) if tangent is None else tangent
+
+
+def solver_class(method: str):
+    import scipy.integrate
+
+    return getattr(scipy.integrate, STIFF_METHODS[method])
+
+
+def simulate_stiff(run, x: Tensor, method: str, record_every: int, on_divergence: str,
+                   rtol: float, atol: float, options: dict | None):
+    """The stiff driver for :func:`torchdnn.sim.simulate` (``run`` is its shared
+    ``_Run``): one scipy solve over ``[t0, t1]``, recording at every ``record_every``-th
+    step of ``dt`` by the solver's dense output."""
+    from torchdnn.sim.simulate import SimulationDiverged, _first_bad
+
+    loop, n_steps = run.loop, run.n_steps
+    opts = dict(options or {})
+    jac_mode = opts.pop("jacobian", "torch")
+    if jac_mode not in ("torch", "scipy"):
+        raise ValueError(f"options['jacobian']: expected 'torch' or 'scipy', got {jac_mode!r}")
+    rec_steps = list(range(0, n_steps, record_every)) + [n_steps]
+    grid = [run.time_of(s) for s in rec_steps]
+    batch, width = x.shape
+    dtype, device = x.dtype, x.device
+    counts = {"rhs_calls": 0.0, "jac_calls": 0.0}
+    run.timings.pop("compiled", None)
+    run.sim_time = True
+
+    def state(y: np.ndarray) -> Tensor:
+        return torch.as_tensor(y, dtype=dtype).reshape(batch, width).to(device)
+
+    def fun(t: float, y: np.ndarray) -> np.ndarray:
+        counts["rhs_calls"] += 1
+        run.bar.to(t)
+        tt = torch.tensor(t, dtype=dtype, device=device)
+        return loop.rhs(tt, state(y)).reshape(-1).cpu().numpy().astype(np.float64)
+
+    def jac(t: float, y: np.ndarray) -> np.ndarray:
+        counts["jac_calls"] += 1
+        tt = torch.tensor(t, dtype=dtype, device=device)
+        blocks = loop_jacobian(loop, tt, state(y)).cpu().numpy().astype(np.float64)
+        return blocks[0] if batch == 1 else _block_diag(blocks)
+
+    def body(run, bar) -> Tensor:
+        x = run.x
+        _, outs = loop.evaluate(torch.tensor(grid[0], dtype=dtype, device=device), x,
+                                need_derivative=False)
+        run.rec.add(run.t0, x, outs)
+        solver = solver_class(method)(
+            fun, grid[0], x.reshape(-1).cpu().numpy().astype(np.float64), grid[-1],
+            rtol=rtol, atol=atol, jac=jac if jac_mode == "torch" else None, **opts)
+        k, t_last = 1, grid[0]
+        while k < len(grid):
+            message = solver.step() if solver.status == "running" else None
+            if solver.status == "failed":
+                y_bad = np.full(batch * width, np.nan)
+            else:
+                y_bad = solver.y
+            bad = _first_bad(state(y_bad), run.max_abs)
+            if bad is not None:
+                sample, col = bad
+                raise run.diverged(
+                    f"simulation diverged between t = {t_last:.6g} s and "
+                    f"{solver.t:.6g} s: {{where}} in sample {sample}"
+                    + (f" ({method}: {message})" if message else ""),
+                    time=float(solver.t), col=col, sample=sample,
+                    value=float(state(y_bad)[sample, col]), x_last=x)
+            dense = None
+            while k < len(grid) and (grid[k] <= solver.t or solver.status == "finished"):
+                if dense is None:
+                    dense = solver.dense_output()
+                x_k = state(dense(grid[k]))
+                bad = _first_bad(x_k, run.max_abs)
+                if bad is not None:
+                    sample, col = bad
+                    raise run.diverged(
+                        f"simulation diverged between t = {t_last:.6g} s and {grid[k]:.6g} "
+                        f"s: {{where}} in sample {sample}", time=grid[k], col=col,
+                        sample=sample, value=float(x_k[sample, col]), x_last=x)
+                x = x_k
+                run.x, run.step, t_last = x, rec_steps[k], grid[k]
+                _, outs = loop.evaluate(torch.tensor(grid[k], dtype=dtype, device=device),
+                                        x, need_derivative=False)
+                run.rec.add(grid[k], x, outs)
+                k += 1
+            bar.to(solver.t)
+            run.timings.update(counts)
+        return x
+
+    try:
+        traj = run.drive(body, x)
+    except SimulationDiverged as err:
+        if on_divergence == "raise":
+            raise
+        return err.trajectory
+    traj.timings.update(counts)
+    return traj
+
+
+def _block_diag(blocks: np.ndarray) -> np.ndarray:
+    b, n, _ = blocks.shape
+    out = np.zeros((b * n, b * n))
+    for i in range(b):
+        out[i * n:(i + 1) * n, i * n:(i + 1) * n] = blocks[i]
+    return out
