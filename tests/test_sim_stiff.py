@@ -67,21 +67,23 @@ def test_stiff_driver_is_scipy_solve_ivp(method):
                           atol=1e-9)  # mass conservation
 
 
-def test_jacobian_matches_finite_differences_and_batches():
-    """Forward-mode AD of the batched rhs vs central differences and the analytic
-    Jacobian; B > 1 gives each sample's own block."""
+@pytest.mark.parametrize("mode", ["fd", "ad"])
+def test_jacobian_matches_finite_differences_and_batches(mode):
+    """The batched-call Jacobian (central differences / forward-mode AD) vs the analytic
+    one and per-column central differences; B > 1 gives each sample's own block."""
     loop = ClosedLoop({"r": Robertson()})
     gen = torch.Generator().manual_seed(0)
     x = torch.rand(3, 3, generator=gen, dtype=torch.float64) * torch.tensor([1.0, 1e-4, 1.0],
                                                                             dtype=torch.float64)
     t = torch.tensor(0.0, dtype=torch.float64)
-    J = loop_jacobian(loop, t, x)
+    J = loop_jacobian(loop, t, x, mode)
     assert J.shape == (3, 3, 3)
     for b in range(3):
+        # Robertson is quadratic: central differences are exact up to round-off
         np.testing.assert_allclose(J[b].numpy(), robertson_jac(0.0, x[b].numpy()),
-                                   rtol=1e-14, atol=1e-12)
-        J1 = loop_jacobian(loop, t, x[b:b + 1])[0]
-        assert torch.equal(J1, J[b])
+                                   rtol=1e-9, atol=1e-7 if mode == "fd" else 1e-12)
+        J1 = loop_jacobian(loop, t, x[b:b + 1], mode)[0]  # the replicated-batch path
+        torch.testing.assert_close(J1, J[b], rtol=1e-12, atol=1e-9)
         h = 1e-7 * x[b].abs().clamp_min(1e-6)
         fd = torch.stack([(loop.rhs(t, (x[b] + h[k] * torch.eye(3, dtype=x.dtype)[k])[None])
                            - loop.rhs(t, (x[b] - h[k] * torch.eye(3, dtype=x.dtype)[k])[None]))
@@ -145,6 +147,8 @@ def test_stiff_checks_its_arguments():
     loop = ClosedLoop({"r": Robertson()})
     with pytest.raises(ValueError, match="jacobian"):
         simulate(loop, (0.0, 1.0), 0.5, method="bdf", options={"jacobian": "exact"})
+    with pytest.raises(ValueError, match="mode"):
+        loop_jacobian(loop, torch.tensor(0.0), torch.ones(1, 3), "exact")
     with pytest.raises(ValueError, match="freeze"):
         simulate(loop, (0.0, 1.0), 0.5, method="bdf", on_divergence="freeze")
     with pytest.raises(ValueError, match="stiff scipy method"):
@@ -178,7 +182,7 @@ def test_adaptive_and_stiff_bars_run_over_simulated_time(method, monkeypatch):
         seen.append(self.reached)
 
     monkeypatch.setattr(SimTimeProgress, "to", spy)
-    loop = ClosedLoop({"r": Robertson()})
-    simulate(loop, (0.0, 4.0), 2.0, method=method, progress=True, rtol=1e-6, atol=1e-10)
-    assert seen[-1] == pytest.approx(4.0)
-    assert any(0.0 < s < 2.0 for s in seen)  # before the first record (t = 2)
+    loop = ClosedLoop({"p": Blowup()})  # y = 1 / (1 - t): smooth on [0, 0.5]
+    simulate(loop, (0.0, 0.5), 0.25, method=method, progress=True, rtol=1e-6, atol=1e-10)
+    assert seen[-1] == pytest.approx(0.5)
+    assert any(0.0 < s < 0.25 for s in seen)  # before the first record

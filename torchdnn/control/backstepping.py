@@ -292,6 +292,7 @@ class AdaptiveBackstepping(Component):
         self._history = plant.initial_history
         self.register_buffer("plant_x0", plant.x0.detach().clone())
         self._cache: tuple | None = None
+        self._nn_on = bool(self.use_nn.any())  # no W^T S term at all when every sample is off
 
     # ------------------------------------------------------------------ assumptions
     @staticmethod
@@ -386,8 +387,10 @@ class AdaptiveBackstepping(Component):
         """All steps 1..n from the signals ``x`` (B, n), ``xd`` (B or 1, >= n+1), ``dx``
         (B, n-1) or None (n = 1), the weights ``Ws`` [(B, l_i)], ``I`` and ``dI = I'``
         (B, n). Returns ``z``, ``p``, ``k``, ``alpha`` (B, n), the weight derivatives
-        ``dW`` [(B, l_i)], the autograd partials ``dalpha_dx[i] = d alpha_{i+1} / d xbar_{i+1}``
-        [(B, i+1)] and ``omega`` (B, n-1) (module docstring), all detached."""
+        ``dW`` [(B, l_i)], the partials ``dalpha_dx[i] = d alpha_{i+1} / d xbar_{i+1}``
+        [(B, i+1)] and ``omega`` (B, n-1) (module docstring). The partials are
+        forward-mode derivatives (:func:`_partials`): no autograd graph, so a step of the
+        loop is one traceable computation."""
         n, B = self.n, x.shape[0]
         if xd.shape[-1] < n + 1:
             raise ValueError(f"xd: expected y_d and its derivatives up to order n = {n} "
@@ -399,78 +402,99 @@ class AdaptiveBackstepping(Component):
         dtype = x.dtype
         if dx is None:
             dx = torch.zeros(B, 0, dtype=dtype, device=x.device)
-        gamma, sigma = self.gamma.to(dtype), self.sigma.to(dtype)
-        eps0, c_z, W0, c_u = (self.eps0.to(dtype), self.c_z.to(dtype), self.W0.to(dtype),
-                              self.c_u.to(dtype))
-        comp, use_nn = self.compensate.to(dtype), self.use_nn.to(dtype)
-        th, thw = self.theta.to(dtype), self.theta_w.to(dtype)
-        grad_on = n >= 2
-        # the simulator may run under torch.inference_mode: step out of it (and of
-        # no_grad) and clone every input into an ordinary tensor the graph can save
-        with torch.inference_mode(False), torch.enable_grad():
-            dx = dx.clone()
-            x = x.detach().clone().requires_grad_(grad_on)
-            xd = xd.detach()[:, :n + 1].expand(B, -1).clone().requires_grad_(grad_on)
-            Ws = [w.detach().clone().requires_grad_(grad_on) for w in Ws]
-            I = I.detach().clone().requires_grad_(grad_on)
-            dI = dI.detach().clone()
-            xd_dot = xd[:, 1:]  # (B, n): the rates of y_d .. y_d^(n-1)
-            alpha_prev, omega_prev = xd[:, 0], xd[:, 1]
-            partials = x[:, :0]
-            coupling = torch.zeros_like(alpha_prev)
-            Uall = self.U(x)
-            Iplus = I.clamp_min(0) * (comp[:, None] * c_u)
-            zs, ps, ks, alphas, dWs, dadx, omegas = [], [], [], [], [], [], []
-            for i in range(n):
-                last = i == n - 1  # alpha_n = u is never differentiated: no graph
-                with torch.set_grad_enabled(not last):
-                    z = x[:, i] - alpha_prev
-                    p = (z.abs() >= c_z[:, i]).to(dtype)
-                    z_safe = torch.where(p > 0, z, torch.ones_like(z))
-                    Z = torch.cat([x[:, :i + 1], dx[:, :i], alpha_prev[:, None], partials,
-                                   omega_prev[:, None]], -1)
-                    S = self.nets[i].basis(Z)
-                    arg = torch.cat([x[:, None, :i].expand(B, th.shape[0], i),
-                                     (th * z[:, None] + alpha_prev[:, None])[..., None]], -1)
-                    gint = self.gbar[i](arg) @ thw
-                    k = (1 + gint) / eps0[:, i] + Iplus[:, i] / z_safe ** 2
-                    bracket = -coupling - k * z - Uall[:, i] / z_safe
-                    pn = p * use_nn
-                    if bool(use_nn.any()):
-                        bracket = bracket - (Ws[i] * S).sum(-1) * use_nn
-                    gbar_i = self.gbar[i](x[:, :i + 1])
-                    alpha = (self.sign[i] * p) * bracket / gbar_i
-                    dW = (pn[:, None] * gamma[:, i:i + 1]) * (
-                        S * z[:, None] - sigma[:, i:i + 1] * (Ws[i] - W0[:, i:i + 1]))
-                zs.append(z)
-                ps.append(p)
-                ks.append(k)
-                alphas.append(alpha)
-                dWs.append(dW)
-                if not last:
-                    create = i < n - 2
-                    leaves = [x, xd, *Ws[:i + 1], I]
-                    gs = torch.autograd.grad(alpha.sum(), leaves, create_graph=create,
-                                             allow_unused=True)
-                    gs = [torch.zeros_like(v) if g is None else g
-                          for g, v in zip(gs, leaves, strict=True)]
-                    gx, gxd, gW, gI = gs[0], gs[1], gs[2:-1], gs[-1]
-                    omega = (gxd[:, :n] * xd_dot).sum(-1) + (gI * dI).sum(-1)
-                    for gj, dWj in zip(gW, dWs, strict=False):
-                        omega = omega + (gj * dWj).sum(-1)
-                    partials = gx[:, :i + 1]
-                    dadx.append(partials.detach())
-                    omegas.append(omega.detach())
-                    if not create:  # the next step is the last one: values only
-                        partials, omega = partials.detach(), omega.detach()
-                    alpha_prev, omega_prev = alpha, omega
-                    coupling = self.sign[i] * gbar_i * z
-                    if not create:
-                        alpha_prev, coupling = alpha_prev.detach(), coupling.detach()
+        per = lambda v: v.to(dtype).expand(B, *v.shape[1:])  # noqa: E731
+        # per-sample constants (leading dimension B, replicated with the leaves)
+        const = {"gamma": per(self.gamma), "sigma": per(self.sigma), "eps0": per(self.eps0),
+                 "c_z": per(self.c_z), "W0": per(self.W0),
+                 "c_u": per(self.c_u) * per(self.compensate)[:, None],
+                 "use_nn": per(self.use_nn), "dx": dx, "dI": dI}
+        # the simulator may run under torch.inference_mode: forward AD needs ordinary
+        # tensors
+        with torch.inference_mode(False):
+            const = {k: v.clone() for k, v in const.items()}
+            leaves = (x.clone(), xd[:, :n + 1].expand(B, -1).clone(),
+                      *(w.clone() for w in Ws), I.clone())
+            c = self._chain(n - 1, leaves, const)
         det = lambda v: torch.stack(v, -1).detach()  # noqa: E731
-        return {"z": det(zs), "p": det(ps), "k": det(ks), "alpha": det(alphas),
-                "dW": [d.detach() for d in dWs], "dalpha_dx": dadx,
-                "omega": torch.stack(omegas, -1) if omegas else x.new_zeros(B, 0).detach()}
+        return {"z": det(c["z"]), "p": det(c["p"]), "k": det(c["k"]),
+                "alpha": det(c["alpha"]), "dW": [d.detach() for d in c["dW"]],
+                "dalpha_dx": [d.detach() for d in c["dalpha_dx"]],
+                "omega": det(c["omega"]) if c["omega"] else x.new_zeros(B, 0)}
+
+    def _chain(self, i: int, leaves: tuple[Tensor, ...], const: dict) -> dict:
+        """Steps 1..i+1 (0-based i) at ``leaves = (x, x_d, W_1..W_n, I)``: lists ``z``,
+        ``p``, ``k``, ``alpha``, ``dW`` (one entry per step), ``dalpha_dx``, ``omega``
+        (per step before i+1), and ``coupling = s_{i+1} gbar_{i+1} z_{i+1}`` of the last
+        step. Pure in the leaves: :func:`_partials` differentiates it forward."""
+        x, xd, Ws, I = leaves[0], leaves[1], leaves[2:-1], leaves[-1]
+        if i == 0:
+            c = {"z": [], "p": [], "k": [], "alpha": [], "dW": [], "dalpha_dx": [],
+                 "omega": []}
+            alpha_prev, omega_prev, partials = xd[:, 0], xd[:, 1], x[:, :0]
+            coupling = torch.zeros_like(alpha_prev)
+        else:
+            c = self._chain(i - 1, leaves, const)
+            partials, omega_prev = self._partials(i - 1, leaves, const, c["dW"])
+            c["dalpha_dx"].append(partials)
+            c["omega"].append(omega_prev)
+            alpha_prev, coupling = c["alpha"][-1], c.pop("coupling")
+        dtype = x.dtype
+        th, thw = self.theta.to(dtype), self.theta_w.to(dtype)
+        gamma, sigma, eps0, c_z = (const[k][:, i] for k in ("gamma", "sigma", "eps0", "c_z"))
+        W0, use_nn = const["W0"][:, i:i + 1], const["use_nn"]
+        B = x.shape[0]
+        z = x[:, i] - alpha_prev
+        p = (z.abs() >= c_z).to(dtype)
+        z_safe = torch.where(p > 0, z, torch.ones_like(z))
+        Z = torch.cat([x[:, :i + 1], const["dx"][:, :i], alpha_prev[:, None], partials,
+                       omega_prev[:, None]], -1)
+        S = self.nets[i].basis(Z)
+        arg = torch.cat([x[:, None, :i].expand(B, th.shape[0], i),
+                         (th * z[:, None] + alpha_prev[:, None])[..., None]], -1)
+        gint = self.gbar[i](arg) @ thw
+        k = (1 + gint) / eps0 + I[:, i].clamp_min(0) * const["c_u"][:, i] / z_safe ** 2
+        bracket = -coupling - k * z - self.U(x)[:, i] / z_safe
+        if self._nn_on:
+            bracket = bracket - (Ws[i] * S).sum(-1) * use_nn
+        gbar_i = self.gbar[i](x[:, :i + 1])
+        alpha = (self.sign[i] * p) * bracket / gbar_i
+        dW = ((p * use_nn)[:, None] * gamma[:, None]) * (
+            S * z[:, None] - sigma[:, None] * (Ws[i] - W0))
+        for key, v in (("z", z), ("p", p), ("k", k), ("alpha", alpha), ("dW", dW)):
+            c[key].append(v)
+        c["coupling"] = self.sign[i] * gbar_i * z
+        return c
+
+    def _partials(self, i: int, leaves: tuple[Tensor, ...], const: dict,
+                  dWs: list[Tensor]) -> tuple[Tensor, Tensor]:
+        """``d alpha_{i+1} / d xbar_{i+1}`` (B, i+1) and ``omega_{i+1}`` (B,) (0-based i) by
+        forward-mode AD (:func:`torch.func.jvp`) of :meth:`_chain`, all i + 2 directions
+        in one call: the leaves are replicated i + 2 times in the batch (the samples are
+        independent), block d with the tangent ``e_{x_d}`` (d <= i) or, last, the omega
+        direction ``(0, x_d', W_1'..W_{i+1}', I')`` (``x_d'`` = the next derivatives of
+        the reference; ``W_j'`` = ``dWs``, evaluated at the leaves: a later step's
+        derivatives see their dependence on the state, as the paper's chain rule does).
+        Nested for n >= 3: the chain of step i+1 contains these partials."""
+        x, xd, Ws, I = leaves[0], leaves[1], leaves[2:-1], leaves[-1]
+        B, m = x.shape[0], i + 2
+        eye = torch.eye(x.shape[1], dtype=x.dtype, device=x.device)
+        tx = torch.cat([eye[d].expand(B, -1) for d in range(i + 1)] + [torch.zeros_like(x)])
+        zero_rows = lambda v: torch.zeros((B * (m - 1), *v.shape[1:]), dtype=v.dtype,  # noqa: E731
+                                          device=v.device)
+        xd_rate = torch.cat([xd[:, 1:], torch.zeros_like(xd[:, :1])], -1)
+        tW = [torch.cat([zero_rows(w), dWs[j] if j < len(dWs) else torch.zeros_like(w)])
+              for j, w in enumerate(Ws)]
+        tangents = (tx, torch.cat([zero_rows(xd), xd_rate]), *tW,
+                    torch.cat([zero_rows(I), const["dI"]]))
+        rep = lambda v: v.repeat(m, *([1] * (v.dim() - 1)))  # noqa: E731
+        rep_const = {k: rep(v) for k, v in const.items()}
+
+        def alpha_of(*lv: Tensor) -> Tensor:
+            return self._chain(i, lv, rep_const)["alpha"][-1]
+
+        _, dot = torch.func.jvp(alpha_of, tuple(rep(v) for v in leaves), tangents)
+        dot = dot.reshape(m, B)
+        return dot[:m - 1].T, dot[m - 1]
 
     def _evaluate(self, t: Tensor, state: StateDict, inputs: Signals):
         """One design per right-hand-side call: ``outputs`` and ``derivatives`` of the same

@@ -5,7 +5,7 @@ Every run records, per recorded time, everything the balances need (see
 :func:`column_arrays`): ``x_stage`` (T, 15, 5), ``T_stage`` (T, 15), ``L``, ``V``, ``M``
 (T, 15), ``D``, ``B_flow`` (T,), the feed ``L_f``, ``V_f`` (T,), ``z_feed`` (T, 5) and the
 feed vapour ``y_feed`` (T, 5), ``u`` (T, 2), ``y`` (T, 2) and ``y_hat`` where an identifier
-runs. Integration: ``method="scipy_solver"`` (scipy through torchdiffeq; LSODA, and in
+runs. Integration: scipy's stiff solvers through :mod:`torchdnn.sim.stiff` (LSODA, and in
 ``column-control`` BDF for the start-up and the neuro loop, LSODA for the PI, Radau
 recommended for tracking schedules, see the comment in :func:`column_control`): the column
 is stiff (see :mod:`torchdnn.plants.distillation`); steps in the schedules are logistic
@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import math
 import time
-import warnings
 
 import torch
 
@@ -97,7 +96,7 @@ def _run(loop, t_end, record_dt, cfg, ctx, x0=None, overrides=None):
     solver = cfg.get("solver", "LSODA")
     if solver not in ("LSODA", "BDF", "Radau"):
         raise ValueError(f"solver: expected 'LSODA', 'BDF' or 'Radau' (scipy), got {solver!r}")
-    opts: dict = {"solver": solver}
+    opts: dict = {}
     max_step = float(cfg.get("max_step", 0.0))
     if max_step < 0:
         raise ValueError(f"max_step: expected >= 0 s (0: no limit), got {max_step}")
@@ -106,14 +105,10 @@ def _run(loop, t_end, record_dt, cfg, ctx, x0=None, overrides=None):
     while t0 < t_end - 1e-9:
         t1 = min(t_end, t0 + seg)
         try:
-            with warnings.catch_warnings():
-                # torchdiffeq always passes min_step, which scipy's BDF/Radau ignore
-                warnings.filterwarnings("ignore", message=".*no effect for a chosen solver")
-                tr = simulate(loop, (t0, t1), record_dt, method="scipy_solver",
-                              rtol=cfg["rtol"], atol=cfg["atol"], progress=ctx.progress,
-                              dtype=ctx.dtype, device=ctx.device, x0=x0,
-                              overrides=overrides if x0 is None else None,
-                              options=opts)
+            tr = simulate(loop, (t0, t1), record_dt, method=solver.lower(),
+                          rtol=cfg["rtol"], atol=cfg["atol"], progress=ctx.progress,
+                          dtype=ctx.dtype, device=ctx.device, x0=x0,
+                          overrides=overrides if x0 is None else None, options=opts)
         except (InfeasibleOperation, BubblePointError) as err:
             status, message = "diverged", str(err)
             break
@@ -217,7 +212,7 @@ def _book_energy_failure(cfg, ctx, u, feed) -> float:
     loop = column_loop(col, {"u": Constant(list(u))}, {"plant.u": "u.value"},
                        feed=Constant(list(feed)), z=Constant(col.z_nominal))
     try:
-        simulate(loop, (0.0, 2000.0), 100.0, method="scipy_solver", rtol=cfg["rtol"],
+        simulate(loop, (0.0, 2000.0), 100.0, method="lsoda", rtol=cfg["rtol"],
                  atol=cfg["atol"], progress=False, dtype=ctx.dtype)
     except InfeasibleOperation as err:
         return err.time
@@ -307,9 +302,9 @@ def column_openloop(cfg: dict, ctx: RunContext) -> ExperimentResult:
                                           names=Y_NAMES, title="step responses")
     return ExperimentResult(trajectory=traj, metrics=metrics, figures=figures, status=status,
                             message=message, notes={**col.notes(),
-                                                    "integrator": "scipy LSODA via "
-                                                                  "torchdiffeq, rtol/atol of "
-                                                                  "the config"})
+                                                    "integrator": "scipy LSODA "
+                                                                  "(torchdnn.sim.stiff), "
+                                                                  "rtol/atol of the config"})
 
 
 # ---------------------------------------------------------------------------- identification
@@ -635,7 +630,7 @@ def column_control(cfg: dict, ctx: RunContext) -> ExperimentResult:
                                                  f"{cfg['pi_solver']} (pi), "
                                                  f"{cfg['neuro_solver']} (neuro, max_step "
                                                  f"{cfg['neuro_max_step']} s, 0 = none) "
-                                                 "via torchdiffeq, "
+                                                 "(torchdnn.sim.stiff), "
                                                  f"rtol {cfg['rtol']}, atol {cfg['atol']}, "
                                                  f"{cfg['segment']} s segments"})
 

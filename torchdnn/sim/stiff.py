@@ -7,12 +7,16 @@ Jacobian of the batched right-hand side from torch.
 are the solver's dense output at the grid times), so the run shares the simulator's
 recording, simulated-time progress, Ctrl-C and divergence handling.
 
-The Jacobian ``d(dx/dt)/dx`` is forward-mode AD (:mod:`torch.autograd.forward_ad`) of
-:meth:`ClosedLoop.rhs`: for one sample (B = 1) the state is replicated N times in the
-batch with the unit tangents, so one batched right-hand-side call gives all N columns
-(scipy's finite differences cost N calls); for B > 1 the samples are independent and
-the Jacobian is block diagonal, one tangent pass per column. ``options={"jacobian":
-"scipy"}`` leaves it to scipy's finite differences; every other option (``max_step``,
+The Jacobian ``d(dx/dt)/dx`` of :meth:`ClosedLoop.rhs` comes from torch in one batched
+call (:func:`loop_jacobian`; scipy's own finite differences cost one call per state):
+``options={"jacobian": "fd"}`` (default) central differences on the state replicated
+2N times in the batch, ``"ad"`` forward-mode AD (:mod:`torch.autograd.forward_ad`) on
+the state replicated N times with unit tangents, ``"scipy"`` scipy's finite
+differences. ``"ad"`` is exact for a right-hand side in closed form, but an inner
+iterative solve that may stop before its first iteration from a warm start (the
+column's bubble point, :mod:`torchdnn.plants.distillation`) has no tangent there, and
+forward AD runs several operations through Python decompositions (~60 ms per column
+Jacobian against ~5 ms for ``"fd"``). Every other option (``max_step``,
 ``first_step``, ...) goes to the scipy solver.
 """
 
@@ -29,16 +33,35 @@ from torchdnn.sim.loop import ClosedLoop
 STIFF_METHODS = {"bdf": "BDF", "radau": "Radau", "lsoda": "LSODA"}
 
 
-def loop_jacobian(loop: ClosedLoop, t: Tensor, x: Tensor) -> Tensor:
-    """``J[b] = d rhs(t, x)[b] / d x[b]`` (B, N, N) by forward-mode AD (module docstring).
-    Samples are independent: the cross-sample blocks are zero and not returned."""
+def loop_jacobian(loop: ClosedLoop, t: Tensor, x: Tensor, mode: str = "fd") -> Tensor:
+    """``J[b] = d rhs(t, x)[b] / d x[b]`` (B, N, N); samples are independent, so the
+    cross-sample blocks are zero and not returned.
+
+    ``mode="fd"``: central differences, step ``h_k = eps^(1/3) max(|x_k|, 1)`` (error
+    ``O(h^2)``, ~1e-10 relative in float64); ``"ad"``: forward-mode AD, exact for a
+    right-hand side in closed form. For one sample both evaluate all columns in one
+    batched right-hand-side call (the state replicated 2N or N times); for B > 1 one call
+    per column (per-sample parameters need the batch as it is)."""
     batch, n = x.shape
     eye = torch.eye(n, dtype=x.dtype, device=x.device)
+    if mode == "fd":
+        h = torch.finfo(x.dtype).eps ** (1 / 3) * x.abs().clamp_min(1.0)  # (B, N)
+        if batch == 1:
+            step = eye * h  # row k: h_k e_k
+            f = loop.rhs(t, torch.cat([x + step, x - step]))  # (2N, N)
+            return ((f[:n] - f[n:]) / (2 * h[0, :, None])).T.unsqueeze(0)
+        out = torch.empty(batch, n, n, dtype=x.dtype, device=x.device)
+        for k in range(n):
+            step = eye[k] * h[:, k:k + 1]
+            out[:, :, k] = (loop.rhs(t, x + step) - loop.rhs(t, x - step)) / (2 * h[:, k:k + 1])
+        return out
+    if mode != "ad":
+        raise ValueError(f"mode: expected 'fd' or 'ad', got {mode!r}")
     with fwAD.dual_level():
         if batch == 1:
             dual = fwAD.make_dual(x.expand(n, n).clone(), eye)  # (N, N)
             # row k of the tangent: the derivative along e_k, i.e. column k of J
-            tangent = _tangent(fwAD.unpack_dual(loop.rhs(t, dual)).tangent, x)
+            tangent = _tangent(fwAD.unpack_dual(loop.rhs(t, dual)).tangent, dual)
             return tangent.T.unsqueeze(0)
         out = torch.empty(batch, n, n, dtype=x.dtype, device=x.device)
         for k in range(n):
@@ -67,9 +90,10 @@ def simulate_stiff(run, x: Tensor, method: str, record_every: int, on_divergence
 
     loop, n_steps = run.loop, run.n_steps
     opts = dict(options or {})
-    jac_mode = opts.pop("jacobian", "torch")
-    if jac_mode not in ("torch", "scipy"):
-        raise ValueError(f"options['jacobian']: expected 'torch' or 'scipy', got {jac_mode!r}")
+    jac_mode = opts.pop("jacobian", "fd")
+    if jac_mode not in ("fd", "ad", "scipy"):
+        raise ValueError(f"options['jacobian']: expected 'fd', 'ad' or 'scipy', got "
+                         f"{jac_mode!r}")
     rec_steps = list(range(0, n_steps, record_every)) + [n_steps]
     grid = [run.time_of(s) for s in rec_steps]
     batch, width = x.shape
@@ -90,7 +114,7 @@ def simulate_stiff(run, x: Tensor, method: str, record_every: int, on_divergence
     def jac(t: float, y: np.ndarray) -> np.ndarray:
         counts["jac_calls"] += 1
         tt = torch.tensor(t, dtype=dtype, device=device)
-        blocks = loop_jacobian(loop, tt, state(y)).cpu().numpy().astype(np.float64)
+        blocks = loop_jacobian(loop, tt, state(y), jac_mode).cpu().numpy().astype(np.float64)
         return blocks[0] if batch == 1 else _block_diag(blocks)
 
     def body(run, bar) -> Tensor:
@@ -100,14 +124,12 @@ def simulate_stiff(run, x: Tensor, method: str, record_every: int, on_divergence
         run.rec.add(run.t0, x, outs)
         solver = solver_class(method)(
             fun, grid[0], x.reshape(-1).cpu().numpy().astype(np.float64), grid[-1],
-            rtol=rtol, atol=atol, jac=jac if jac_mode == "torch" else None, **opts)
+            rtol=rtol, atol=atol, jac=None if jac_mode == "scipy" else jac, **opts)
         k, t_last = 1, grid[0]
         while k < len(grid):
             message = solver.step() if solver.status == "running" else None
-            if solver.status == "failed":
-                y_bad = np.full(batch * width, np.nan)
-            else:
-                y_bad = solver.y
+            failed = solver.status == "failed"  # e.g. the step size fell below round-off
+            y_bad = np.full(batch * width, np.nan) if failed else solver.y
             bad = _first_bad(state(y_bad), run.max_abs)
             if bad is not None:
                 sample, col = bad
