@@ -284,6 +284,7 @@ class AdaptiveBackstepping(Component):
         nodes, weights = np.polynomial.legendre.leggauss(quadrature)
         self.register_buffer("theta", torch.as_tensor((nodes + 1) / 2, dtype=torch.float64))
         self.register_buffer("theta_w", torch.as_tensor(weights / 2, dtype=torch.float64))
+        self._nodes = quadrature
         self.state_shapes = {**{f"W{i + 1}": (self.nets[i].N,) for i in range(n)},
                              "I": (n,)}
         self.input_names = ("x", "xd", "dx", "x_lag") if n >= 2 else ("x", "xd", "x_lag")
@@ -392,13 +393,8 @@ class AdaptiveBackstepping(Component):
         forward-mode derivatives (:func:`_partials`): no autograd graph, so a step of the
         loop is one traceable computation."""
         n, B = self.n, x.shape[0]
-        if xd.shape[-1] < n + 1:
-            raise ValueError(f"xd: expected y_d and its derivatives up to order n = {n} "
-                             f"({n + 1} columns, A2.3), got {xd.shape[-1]}")
-        for name in ("gamma", "sigma", "eps0", "c_z", "compensate", "use_nn"):
-            bp = getattr(self, name).shape[0]
-            if bp not in (1, B):
-                raise ValueError(f"{name}: given for {bp} samples, the batch has {B}")
+        if not torch.jit.is_tracing():  # a traced step is checked against the eager one
+            self._check_signals(xd, B)
         dtype = x.dtype
         if dx is None:
             dx = torch.zeros(B, 0, dtype=dtype, device=x.device)
@@ -407,25 +403,37 @@ class AdaptiveBackstepping(Component):
         const = {"gamma": per(self.gamma), "sigma": per(self.sigma), "eps0": per(self.eps0),
                  "c_z": per(self.c_z), "W0": per(self.W0),
                  "c_u": per(self.c_u) * per(self.compensate)[:, None],
-                 "use_nn": per(self.use_nn), "dx": dx, "dI": dI}
+                 "use_nn": per(self.use_nn)[:, None], "dx": dx, "dI": dI}
         # the simulator may run under torch.inference_mode: forward AD needs ordinary
         # tensors
         with torch.inference_mode(False):
             const = {k: v.clone() for k, v in const.items()}
             leaves = (x.clone(), xd[:, :n + 1].expand(B, -1).clone(),
                       *(w.clone() for w in Ws), I.clone())
-            c = self._chain(n - 1, leaves, const)
+            c = self._chain(n - 1, leaves, const, B)
         det = lambda v: torch.stack(v, -1).detach()  # noqa: E731
         return {"z": det(c["z"]), "p": det(c["p"]), "k": det(c["k"]),
                 "alpha": det(c["alpha"]), "dW": [d.detach() for d in c["dW"]],
                 "dalpha_dx": [d.detach() for d in c["dalpha_dx"]],
                 "omega": det(c["omega"]) if c["omega"] else x.new_zeros(B, 0)}
 
-    def _chain(self, i: int, leaves: tuple[Tensor, ...], const: dict) -> dict:
-        """Steps 1..i+1 (0-based i) at ``leaves = (x, x_d, W_1..W_n, I)``: lists ``z``,
-        ``p``, ``k``, ``alpha``, ``dW`` (one entry per step), ``dalpha_dx``, ``omega``
-        (per step before i+1), and ``coupling = s_{i+1} gbar_{i+1} z_{i+1}`` of the last
-        step. Pure in the leaves: :func:`_partials` differentiates it forward."""
+    def _check_signals(self, xd: Tensor, B: int) -> None:
+        n = self.n
+        if xd.shape[-1] < n + 1:
+            raise ValueError(f"xd: expected y_d and its derivatives up to order n = {n} "
+                             f"({n + 1} columns, A2.3), got {xd.shape[-1]}")
+        for name in ("gamma", "sigma", "eps0", "c_z", "compensate", "use_nn"):
+            bp = getattr(self, name).shape[0]
+            if bp not in (1, B):
+                raise ValueError(f"{name}: given for {bp} samples, the batch has {B}")
+
+    def _chain(self, i: int, leaves: tuple[Tensor, ...], const: dict, rows: int) -> dict:
+        """Steps 1..i+1 (0-based i) at ``leaves = (x, x_d, W_1..W_n, I)`` (``rows``
+        samples): lists ``z``, ``p``, ``k``, ``alpha``, ``dW`` (one entry per step),
+        ``dalpha_dx``, ``omega`` (per step before i+1), and ``coupling = s_{i+1} gbar_{i+1}
+        z_{i+1}`` of the last step. Pure in the leaves: :func:`_partials` differentiates
+        it forward. No tensor sizes are read here (a traced forward-mode tensor has none
+        to give): they come in as ``rows``, ``self.n`` and the quadrature size."""
         x, xd, Ws, I = leaves[0], leaves[1], leaves[2:-1], leaves[-1]
         if i == 0:
             c = {"z": [], "p": [], "k": [], "alpha": [], "dW": [], "dalpha_dx": [],
@@ -433,23 +441,23 @@ class AdaptiveBackstepping(Component):
             alpha_prev, omega_prev, partials = xd[:, 0], xd[:, 1], x[:, :0]
             coupling = torch.zeros_like(alpha_prev)
         else:
-            c = self._chain(i - 1, leaves, const)
-            partials, omega_prev = self._partials(i - 1, leaves, const, c["dW"])
+            c = self._chain(i - 1, leaves, const, rows)
+            partials, omega_prev = self._partials(i - 1, leaves, const, c["dW"], rows)
             c["dalpha_dx"].append(partials)
             c["omega"].append(omega_prev)
             alpha_prev, coupling = c["alpha"][-1], c.pop("coupling")
         dtype = x.dtype
         th, thw = self.theta.to(dtype), self.theta_w.to(dtype)
         gamma, sigma, eps0, c_z = (const[k][:, i] for k in ("gamma", "sigma", "eps0", "c_z"))
-        W0, use_nn = const["W0"][:, i:i + 1], const["use_nn"]
-        B = x.shape[0]
+        W0, use_nn = const["W0"][:, i:i + 1], const["use_nn"][:, 0]
         z = x[:, i] - alpha_prev
         p = (z.abs() >= c_z).to(dtype)
-        z_safe = torch.where(p > 0, z, torch.ones_like(z))
+        z_safe = z * p + (1 - p)  # z where the switch is on, else 1 (a where() would
+        # give forward AD a zero tangent to materialise)
         Z = torch.cat([x[:, :i + 1], const["dx"][:, :i], alpha_prev[:, None], partials,
                        omega_prev[:, None]], -1)
         S = self.nets[i].basis(Z)
-        arg = torch.cat([x[:, None, :i].expand(B, th.shape[0], i),
+        arg = torch.cat([x[:, None, :i].expand(-1, self._nodes, -1),
                          (th * z[:, None] + alpha_prev[:, None])[..., None]], -1)
         gint = self.gbar[i](arg) @ thw
         k = (1 + gint) / eps0 + I[:, i].clamp_min(0) * const["c_u"][:, i] / z_safe ** 2
@@ -466,7 +474,7 @@ class AdaptiveBackstepping(Component):
         return c
 
     def _partials(self, i: int, leaves: tuple[Tensor, ...], const: dict,
-                  dWs: list[Tensor]) -> tuple[Tensor, Tensor]:
+                  dWs: list[Tensor], rows: int) -> tuple[Tensor, Tensor]:
         """``d alpha_{i+1} / d xbar_{i+1}`` (B, i+1) and ``omega_{i+1}`` (B,) (0-based i) by
         forward-mode AD (:func:`torch.func.jvp`) of :meth:`_chain`, all i + 2 directions
         in one call: the leaves are replicated i + 2 times in the batch (the samples are
@@ -476,23 +484,28 @@ class AdaptiveBackstepping(Component):
         derivatives see their dependence on the state, as the paper's chain rule does).
         Nested for n >= 3: the chain of step i+1 contains these partials."""
         x, xd, Ws, I = leaves[0], leaves[1], leaves[2:-1], leaves[-1]
-        B, m = x.shape[0], i + 2
-        eye = torch.eye(x.shape[1], dtype=x.dtype, device=x.device)
-        tx = torch.cat([eye[d].expand(B, -1) for d in range(i + 1)] + [torch.zeros_like(x)])
-        zero_rows = lambda v: torch.zeros((B * (m - 1), *v.shape[1:]), dtype=v.dtype,  # noqa: E731
-                                          device=v.device)
-        xd_rate = torch.cat([xd[:, 1:], torch.zeros_like(xd[:, :1])], -1)
-        tW = [torch.cat([zero_rows(w), dWs[j] if j < len(dWs) else torch.zeros_like(w)])
+        B, m = rows, i + 2
+        rep = lambda v: v.repeat(m, 1)  # noqa: E731 - every leaf and constant is (rows, .)
+        # every tangent and every constant is made from the leaves (``v * 0``: zero, with
+        # the tangents of an enclosing jvp): forward AD then never materialises zero
+        # tangents, whose arithmetic runs through slow Python decompositions
+        zero_rows = lambda v: v.repeat(m - 1, 1) * 0  # noqa: E731
+        eye = torch.eye(self.n, dtype=x.dtype, device=x.device)
+        tx = torch.cat([eye[d].expand(B, -1) for d in range(i + 1)]
+                       + [eye[:1].expand(B, -1) * 0]) + rep(x) * 0
+        xd_rate = torch.cat([xd[:, 1:], xd[:, :1] * 0], -1)
+        tW = [torch.cat([zero_rows(w), dWs[j] if j < len(dWs) else w * 0])
               for j, w in enumerate(Ws)]
+        names = list(const)
+        primals = (*(rep(v) for v in leaves), *(rep(const[k]) for k in names))
         tangents = (tx, torch.cat([zero_rows(xd), xd_rate]), *tW,
-                    torch.cat([zero_rows(I), const["dI"]]))
-        rep = lambda v: v.repeat(m, *([1] * (v.dim() - 1)))  # noqa: E731
-        rep_const = {k: rep(v) for k, v in const.items()}
+                    torch.cat([zero_rows(I), const["dI"]]), *(v * 0 for v in primals[len(leaves):]))
 
-        def alpha_of(*lv: Tensor) -> Tensor:
-            return self._chain(i, lv, rep_const)["alpha"][-1]
+        def alpha_of(*args: Tensor) -> Tensor:
+            cv = dict(zip(names, args[len(leaves):], strict=True))
+            return self._chain(i, args[:len(leaves)], cv, B * m)["alpha"][-1]
 
-        _, dot = torch.func.jvp(alpha_of, tuple(rep(v) for v in leaves), tangents)
+        _, dot = torch.func.jvp(alpha_of, primals, tangents)
         dot = dot.reshape(m, B)
         return dot[:m - 1].T, dot[m - 1]
 

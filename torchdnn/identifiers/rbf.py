@@ -92,7 +92,9 @@ class RBFNetwork(nn.Module):
 
     def basis(self, Z: Tensor) -> Tensor:
         """``S(Z)`` (B, N), ``s_i = exp(-|Z - mu_i|^2 / eta_i^2)``."""
-        if Z.shape[-1] != self.d:
+        # a traced forward-mode tensor has no sizes to give (backstepping partials); the
+        # trace is checked against the eager step, which checks the shape
+        if not torch.jit.is_tracing() and Z.shape[-1] != self.d:
             raise ValueError(f"Z: expected last dimension {self.d}, got {tuple(Z.shape)}")
         c = self.centres.to(Z.dtype)
         d2 = ((Z.unsqueeze(-2) - c) ** 2).sum(-1)

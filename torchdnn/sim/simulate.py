@@ -45,6 +45,7 @@ from torchdnn.sim.history import GridTime, HistoryBuffer, InitialHistory
 from torchdnn.sim.loop import ClosedLoop
 from torchdnn.sim.progress import SimTimeProgress
 from torchdnn.sim.stiff import STIFF_METHODS, simulate_stiff
+from torchdnn.sim.zero_tangents import materialise_zero_tangents
 
 _log = logging.getLogger("torchdnn.sim")
 
@@ -214,6 +215,7 @@ def _trace(loop: ClosedLoop, fn, args: tuple, eager: Callable[[], Tensor | tuple
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", torch.jit.TracerWarning)
             graph = torch.jit.trace(fn, args, check_trace=False)
+            materialise_zero_tangents(graph.graph)
         frozen = [w for w in caught if issubclass(w.category, torch.jit.TracerWarning)]
         if frozen:
             w = frozen[0]
