@@ -410,7 +410,7 @@ class AdaptiveBackstepping(Component):
             const = {k: v.clone() for k, v in const.items()}
             leaves = (x.clone(), xd[:, :n + 1].expand(B, -1).clone(),
                       *(w.clone() for w in Ws), I.clone())
-            c = self._chain(n - 1, leaves, const, B)
+            c = self._chain(n - 1, leaves, const)
         det = lambda v: torch.stack(v, -1).detach()  # noqa: E731
         return {"z": det(c["z"]), "p": det(c["p"]), "k": det(c["k"]),
                 "alpha": det(c["alpha"]), "dW": [d.detach() for d in c["dW"]],
@@ -427,13 +427,12 @@ class AdaptiveBackstepping(Component):
             if bp not in (1, B):
                 raise ValueError(f"{name}: given for {bp} samples, the batch has {B}")
 
-    def _chain(self, i: int, leaves: tuple[Tensor, ...], const: dict, rows: int) -> dict:
-        """Steps 1..i+1 (0-based i) at ``leaves = (x, x_d, W_1..W_n, I)`` (``rows``
-        samples): lists ``z``, ``p``, ``k``, ``alpha``, ``dW`` (one entry per step),
-        ``dalpha_dx``, ``omega`` (per step before i+1), and ``coupling = s_{i+1} gbar_{i+1}
-        z_{i+1}`` of the last step. Pure in the leaves: :func:`_partials` differentiates
-        it forward. No tensor sizes are read here (a traced forward-mode tensor has none
-        to give): they come in as ``rows``, ``self.n`` and the quadrature size."""
+    def _chain(self, i: int, leaves: tuple[Tensor, ...], const: dict) -> dict:
+        """Steps 1..i+1 (0-based i) at ``leaves = (x, x_d, W_1..W_n, I)``: lists ``z``,
+        ``p``, ``k``, ``alpha``, ``dW`` (one entry per step), ``dalpha_dx``, ``omega``
+        (per step before i+1), and ``coupling = s_{i+1} gbar_{i+1} z_{i+1}`` of the last
+        step. Pure in the leaves: :func:`_partials` differentiates it forward. No tensor
+        size is read here or there (a traced forward-mode tensor has none to give)."""
         x, xd, Ws, I = leaves[0], leaves[1], leaves[2:-1], leaves[-1]
         if i == 0:
             c = {"z": [], "p": [], "k": [], "alpha": [], "dW": [], "dalpha_dx": [],
@@ -441,8 +440,8 @@ class AdaptiveBackstepping(Component):
             alpha_prev, omega_prev, partials = xd[:, 0], xd[:, 1], x[:, :0]
             coupling = torch.zeros_like(alpha_prev)
         else:
-            c = self._chain(i - 1, leaves, const, rows)
-            partials, omega_prev = self._partials(i - 1, leaves, const, c["dW"], rows)
+            c = self._chain(i - 1, leaves, const)
+            partials, omega_prev = self._partials(i - 1, leaves, const, c["dW"])
             c["dalpha_dx"].append(partials)
             c["omega"].append(omega_prev)
             alpha_prev, coupling = c["alpha"][-1], c.pop("coupling")
@@ -474,7 +473,7 @@ class AdaptiveBackstepping(Component):
         return c
 
     def _partials(self, i: int, leaves: tuple[Tensor, ...], const: dict,
-                  dWs: list[Tensor], rows: int) -> tuple[Tensor, Tensor]:
+                  dWs: list[Tensor]) -> tuple[Tensor, Tensor]:
         """``d alpha_{i+1} / d xbar_{i+1}`` (B, i+1) and ``omega_{i+1}`` (B,) (0-based i) by
         forward-mode AD (:func:`torch.func.jvp`) of :meth:`_chain`, all i + 2 directions
         in one call: the leaves are replicated i + 2 times in the batch (the samples are
@@ -484,15 +483,14 @@ class AdaptiveBackstepping(Component):
         derivatives see their dependence on the state, as the paper's chain rule does).
         Nested for n >= 3: the chain of step i+1 contains these partials."""
         x, xd, Ws, I = leaves[0], leaves[1], leaves[2:-1], leaves[-1]
-        B, m = rows, i + 2
+        m = i + 2
         rep = lambda v: v.repeat(m, 1)  # noqa: E731 - every leaf and constant is (rows, .)
         # every tangent and every constant is made from the leaves (``v * 0``: zero, with
         # the tangents of an enclosing jvp): forward AD then never materialises zero
         # tangents, whose arithmetic runs through slow Python decompositions
         zero_rows = lambda v: v.repeat(m - 1, 1) * 0  # noqa: E731
         eye = torch.eye(self.n, dtype=x.dtype, device=x.device)
-        tx = torch.cat([eye[d].expand(B, -1) for d in range(i + 1)]
-                       + [eye[:1].expand(B, -1) * 0]) + rep(x) * 0
+        tx = torch.cat([x * 0 + eye[d] for d in range(i + 1)] + [x * 0])
         xd_rate = torch.cat([xd[:, 1:], xd[:, :1] * 0], -1)
         tW = [torch.cat([zero_rows(w), dWs[j] if j < len(dWs) else w * 0])
               for j, w in enumerate(Ws)]
@@ -503,10 +501,10 @@ class AdaptiveBackstepping(Component):
 
         def alpha_of(*args: Tensor) -> Tensor:
             cv = dict(zip(names, args[len(leaves):], strict=True))
-            return self._chain(i, args[:len(leaves)], cv, B * m)["alpha"][-1]
+            return self._chain(i, args[:len(leaves)], cv)["alpha"][-1]
 
         _, dot = torch.func.jvp(alpha_of, primals, tangents)
-        dot = dot.reshape(m, B)
+        dot = dot.reshape(m, -1)
         return dot[:m - 1].T, dot[m - 1]
 
     def _evaluate(self, t: Tensor, state: StateDict, inputs: Signals):
