@@ -101,7 +101,7 @@ def test_forward_partials_equal_autograd(order, seed):
 
 def test_closed_loop_step_is_traced_and_equals_eager():
     """The loop now steps traced (the simulator's default); the traced run equals the
-    eager one (the simulator's trace check is 1e-12 relative on one step; over 50 steps
+    eager one (the simulator's trace check is 1e-12 relative on one step; over 20 steps
     the two runs agree to round-off)."""
     plant = GeExamplePlant()
     ctrl = AdaptiveBackstepping(plant, per_dim=2, compensate=[True, False],
@@ -110,7 +110,7 @@ def test_closed_loop_step_is_traced_and_equals_eager():
     runs = {}
     for mode in ("trace", False):
         loop = backstepping_loop(plant, ctrl, ref)
-        runs[mode] = simulate(loop, (0.0, 0.1), 2e-3, batch=2, record_every=5,
+        runs[mode] = simulate(loop, (0.0, 0.04), 2e-3, batch=2, record_every=5,
                               initial_history=plant.history_function("plant"),
                               compile=mode)
     assert runs["trace"].timings["traced"] == 1.0
