@@ -23,8 +23,12 @@ the whole record grid: the solver is advanced from record time to record time (i
 size carries over), so it costs the same right-hand-side calls as one
 ``torchdiffeq.odeint`` call on that grid.
 
-Both drivers share one :class:`_Run`: recording, the progress bar, Ctrl-C (the partial
-trajectory comes back with ``status="interrupted"``) and divergence reports.
+``method="bdf"``, ``"radau"`` or ``"lsoda"`` is scipy's stiff solver stepped by
+:mod:`torchdnn.sim.stiff`, with the Jacobian of the batched right-hand side from torch.
+
+The drivers share one :class:`_Run`: recording, the progress bar (steps for the fixed
+step methods, simulated time for the others, :mod:`torchdnn.sim.progress`), Ctrl-C (the
+partial trajectory comes back with ``status="interrupted"``) and divergence reports.
 """
 
 from __future__ import annotations
@@ -514,8 +518,9 @@ def simulate(
     its good scenarios; see ``Trajectory.diverged_at``). ``max_abs``: a finite bound on
     ``|x|`` beyond which the run counts as diverged (non-finite values always do).
     ``rtol``, ``atol`` and ``options`` (adaptive methods only) go to the torchdiffeq
-    solver as in ``odeint(..., options=options)``; e.g. ``method="scipy_solver",
-    options={"solver": "BDF"}``.
+    solver as in ``odeint(..., options=options)``, or to the scipy solver of
+    ``method="bdf" | "radau" | "lsoda"`` (e.g. ``{"max_step": 50.0}``; ``"jacobian"``:
+    ``"fd"``, ``"ad"`` or ``"scipy"``, see :mod:`torchdnn.sim.stiff`).
     Ctrl-C returns the partial trajectory with ``status="interrupted"``. The loop's
     parameters and buffers are moved to ``dtype``/``device`` in place, as
     :meth:`torch.nn.Module.to` does. Every argument is checked first; a bad one raises
