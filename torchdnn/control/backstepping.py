@@ -53,13 +53,17 @@ reads would need reads at every ``s in (0, tau_max]``: a declared delay range st
 stage; the state costs one read, and its RK4 error does not accumulate faster than the
 plant's. ``I_i`` is clamped at 0 in ``k_i`` (it is >= 0 exactly).
 
-**Partial derivatives by autograd.** ``alpha_i`` is built as a torch graph of the leaf
-tensors ``x`` (B, n), ``x_d = (y_d, ..., y_d^(n))`` (B, n+1), ``W_1..W_n`` and
-``I`` (B, n); ``torch.autograd.grad`` of ``alpha_i.sum()`` (samples are independent) gives
-the per-sample partials, with ``create_graph`` while a later ``alpha`` must be
-differentiated through them (steps i <= n-2). ``omega_i = sum_j d alpha_i/d x_dj x_dj'
-+ sum_j d alpha_i/d W_j W_j' + sum_j d alpha_i/d I_j I_j'``. Choices beyond the paper:
-the last sum (``k_i(t)`` varies through ``I_i``, a known derivative the paper's omega
+**Partial derivatives by forward-mode AD** (the spec asks for torch AD, not hand
+derivatives). ``alpha_i`` is a pure function (:meth:`_chain`) of the leaves ``x``
+(B, n), ``x_d = (y_d, ..., y_d^(n))`` (B, n+1), ``W_1..W_n`` and ``I`` (B, n);
+:func:`torch.func.jvp` along ``e_{x_1}..e_{x_i}`` gives ``d alpha_i / d xbar_i`` and along
+``(0, x_d', W', I')`` gives ``omega_i = sum_j d alpha_i/d x_dj x_dj' + sum_j d alpha_i/d W_j
+W_j' + sum_j d alpha_i/d I_j I_j'``, all directions in one call on the leaves replicated in
+the batch (samples are independent), nested for n >= 3 (step i+1 differentiates through
+step i's partials). Unlike reverse-mode autograd this needs no graph, so the closed-loop
+step is traced by the simulator (equal to the autograd partials to 1e-12,
+``tests/test_backstepping_partials.py``). Choices beyond the paper: the last sum
+(``k_i(t)`` varies through ``I_i``, a known derivative the paper's omega
 leaves out); ``alpha_i`` also depends on the measured ``xbar_{i-1}'`` through ``Z_i``
 (i >= 2) and the term ``d alpha_i/d x' x''`` is left out, as in the paper (``x''`` is not
 available). ``xbar_{n-1}'`` is measured (A2.1): :class:`StateDerivativeSensor` stands for
