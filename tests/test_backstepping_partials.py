@@ -29,14 +29,12 @@ def autograd_design(ctrl, x, xd, dx, Ws, I, dI):
         I = I.clone().requires_grad_(True)
         alpha_prev, omega_prev, partials = xd[:, 0], xd[:, 1], x[:, :0]
         coupling = torch.zeros_like(alpha_prev)
-        out = {"alpha": [], "k": [], "dalpha_dx": [], "omega": [], "p": []}
+        out = {"alpha": [], "k": [], "dalpha_dx": [], "omega": []}
         dWs = []
         for i in range(n):
             z = x[:, i] - alpha_prev
-            on = (z.abs() >= c_z[:, i]).to(DT)
-            z_safe = torch.where(on > 0, z, torch.ones_like(z))
-            p = on if ctrl.boundary_layer == 0 else \
-                ((z.abs() - c_z[:, i]) / (ctrl.boundary_layer * c_z[:, i])).clamp(0, 1)
+            p = (z.abs() >= c_z[:, i]).to(DT)
+            z_safe = torch.where(p > 0, z, torch.ones_like(z))
             Z = torch.cat([x[:, :i + 1], dx[:, :i], alpha_prev[:, None], partials,
                            omega_prev[:, None]], -1)
             S = ctrl.nets[i].basis(Z)
@@ -52,7 +50,6 @@ def autograd_design(ctrl, x, xd, dx, Ws, I, dI):
                        * (S * z[:, None] - sigma[:, i:i + 1] * (Ws[i] - W0[:, i:i + 1])))
             out["alpha"].append(alpha)
             out["k"].append(k)
-            out["p"].append(p)
             if i == n - 1:
                 break
             leaves = [x, xd, *Ws[:i + 1], I]
@@ -67,7 +64,7 @@ def autograd_design(ctrl, x, xd, dx, Ws, I, dI):
             alpha_prev, omega_prev = alpha, omega
             coupling = ctrl.sign[i] * gbar_i * z
     return {"alpha": torch.stack(out["alpha"], -1).detach(),
-            "k": torch.stack(out["k"], -1).detach(), "p": torch.stack(out["p"], -1).detach(),
+            "k": torch.stack(out["k"], -1).detach(),
             "dalpha_dx": [d.detach() for d in out["dalpha_dx"]],
             "omega": torch.stack(out["omega"], -1).detach(), "dW": [d.detach() for d in dWs]}
 
@@ -84,26 +81,22 @@ def _random_signals(ctrl, seed, batch=5):
 
 @pytest.mark.parametrize("order", [2, 3])
 @pytest.mark.parametrize("seed", [0, 1, 2])
-@pytest.mark.parametrize(("c_z", "layer"), [(0.05, 0.0), (0.3, 1.0)])
-def test_forward_partials_equal_autograd(order, seed, c_z, layer):
-    """Same maths, other AD mode: equal to round-off (1e-12 relative, float64); with the
-    paper's switch and with the boundary layer (ours), whose ramp is differentiated."""
+def test_forward_partials_equal_autograd(order, seed):
+    """Same maths, other AD mode: equal to round-off (1e-12 relative, float64)."""
     plant = GeExamplePlant() if order == 2 else GeThirdOrderPlant()
-    ctrl = AdaptiveBackstepping(plant, per_dim=2, box=1.0, c_z=c_z, boundary_layer=layer,
+    ctrl = AdaptiveBackstepping(plant, per_dim=2, box=1.0, c_z=0.05,
                                 compensate=[True, False, True, True, False],
                                 use_nn=[True, True, False, True, True])
     sig = _random_signals(ctrl, seed)
     got = ctrl.design(*sig[:3], sig[3], *sig[4:])
     want = autograd_design(ctrl, *sig[:3], sig[3], *sig[4:])
-    for key in ("alpha", "k", "omega", "p"):
+    for key in ("alpha", "k", "omega"):
         torch.testing.assert_close(got[key], want[key], rtol=1e-12, atol=1e-12)
     for a, b in zip(got["dalpha_dx"], want["dalpha_dx"], strict=True):
         torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
     for a, b in zip(got["dW"], want["dW"], strict=True):
         torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
     assert float(got["omega"].abs().max()) > 1e-3  # a non-trivial check
-    if layer > 0 and seed == 0:  # some samples inside the ramp (fixed by the seed)
-        assert bool(((got["p"] > 0) & (got["p"] < 1)).any()), got["p"]
 
 
 def test_closed_loop_step_is_traced_and_equals_eager():
@@ -124,9 +117,3 @@ def test_closed_loop_step_is_traced_and_equals_eager():
     for name in ("plant.x", "ctrl.u", "ctrl.W2", "ctrl.I"):
         torch.testing.assert_close(runs["trace"][name], runs[False][name], rtol=1e-10,
                                    atol=1e-12)
-
-
-@pytest.mark.parametrize("bad", [-0.1, float("nan"), float("inf")])
-def test_bad_boundary_layer_is_refused(bad):
-    with pytest.raises(ValueError, match="boundary_layer"):
-        AdaptiveBackstepping(GeExamplePlant(), boundary_layer=bad)

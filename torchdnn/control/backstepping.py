@@ -10,9 +10,6 @@ Plant (Ge eq. 1, :class:`~torchdnn.plants.delay.StrictFeedbackDelayPlant`)
 Step i (1-based, ``alpha_0 = y_d``, ``omega_0 = y_d'``, ``s_i = sign g_i``):
 
 * ``z_i = x_i - alpha_{i-1}``, practical switch ``p(z) = 1 if |z| >= c_z else 0`` (eq. 4);
-  ours, optional (``boundary_layer = delta > 0``): the continuous ramp
-  ``p(z) = clamp((|z| - c_z) / (delta c_z), 0, 1)``, equal to the paper's switch outside
-  ``c_z <= |z| <= (1 + delta) c_z``, so that ``alpha_i`` does not jump at the band edge;
 * NN input (eqs. 21, 33, 39; ``Z_i`` in R^{3i}):
   ``Z_i = (xbar_i, xbar_{i-1}', alpha_{i-1}, d alpha_{i-1}/d x_1..x_{i-1}, omega_{i-1})``,
   ``Z_1 = (x1, y_d, y_d')``;
@@ -247,7 +244,7 @@ class AdaptiveBackstepping(Component):
                  use_nn: bool | Sequence[bool] | Tensor = True,
                  per_dim: int | Sequence[int] = 3, box: float | Sequence[float] = 1.0,
                  width: float = 2.0, quadrature: int = 8, check_box: float = 2.0,
-                 check_points: int = 4096, boundary_layer: float = 0.0):
+                 check_points: int = 4096):
         super().__init__()
         if not isinstance(plant, StrictFeedbackDelayPlant):
             raise TypeError(f"plant: expected a StrictFeedbackDelayPlant, got {type(plant)}")
@@ -292,10 +289,6 @@ class AdaptiveBackstepping(Component):
         self.register_buffer("theta", torch.as_tensor((nodes + 1) / 2, dtype=torch.float64))
         self.register_buffer("theta_w", torch.as_tensor(weights / 2, dtype=torch.float64))
         self._nodes = quadrature
-        if not (math.isfinite(boundary_layer) and boundary_layer >= 0):
-            raise ValueError(f"boundary_layer: expected a finite width >= 0 (a fraction of "
-                             f"c_z), got {boundary_layer}")
-        self.boundary_layer = float(boundary_layer)
         self.state_shapes = {**{f"W{i + 1}": (self.nets[i].N,) for i in range(n)},
                              "I": (n,)}
         self.input_names = ("x", "xd", "dx", "x_lag") if n >= 2 else ("x", "xd", "x_lag")
@@ -461,11 +454,9 @@ class AdaptiveBackstepping(Component):
         gamma, sigma, eps0, c_z = (const[k][:, i] for k in ("gamma", "sigma", "eps0", "c_z"))
         W0, use_nn = const["W0"][:, i:i + 1], const["use_nn"][:, 0]
         z = x[:, i] - alpha_prev
-        on = (z.abs() >= c_z).to(dtype)
-        z_safe = z * on + (1 - on)  # z outside the band, else 1 (a where() would give
-        # forward AD a zero tangent to materialise)
-        p = on if self.boundary_layer == 0 else \
-            ((z.abs() - c_z) / (self.boundary_layer * c_z)).clamp(0.0, 1.0)
+        p = (z.abs() >= c_z).to(dtype)
+        z_safe = z * p + (1 - p)  # z where the switch is on, else 1 (a where() would
+        # give forward AD a zero tangent to materialise)
         Z = torch.cat([x[:, :i + 1], const["dx"][:, :i], alpha_prev[:, None], partials,
                        omega_prev[:, None]], -1)
         S = self.nets[i].basis(Z)

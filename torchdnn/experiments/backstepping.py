@@ -66,7 +66,7 @@ def _variant_run(plant, cfg: dict, ctx: RunContext, per_dim, box) -> tuple:
         plant, gamma=cfg["gamma"], sigma=cfg["sigma"], eps0=cfg["eps0"], c_z=cfg["c_z"],
         compensate=[True, False, True], use_nn=[True, True, False], per_dim=per_dim,
         box=box, width=cfg["width"],
-        integral_gain=cfg["integral_gain"], boundary_layer=cfg["boundary_layer"])
+        integral_gain=cfg["integral_gain"])
     ref = SineReference(cfg["ref_amplitude"], cfg["ref_omega"], order=n)
     tr = _run(plant, ctrl, ref, cfg, ctx, batch=len(VARIANTS))
     metrics: dict[str, float] = {}
@@ -96,7 +96,7 @@ def _variant_run(plant, cfg: dict, ctx: RunContext, per_dim, box) -> tuple:
 
 _COMMON = {"dt": 2e-3, "method": "rk4", "record_dt": 0.01, "transient": 10.0,
            "gamma": 2.0, "sigma": 0.2, "eps0": 1.0, "c_z": 0.02, "width": 2.0,
-           "integral_gain": None, "boundary_layer": 0.0,
+           "integral_gain": None,
            "ref_amplitude": [0.5, 0.5], "ref_omega": [1.0, 0.5]}
 
 # --show-config: one line per key, with its unit (see ``experiment(key_help=...)``);
@@ -115,8 +115,6 @@ BACKSTEPPING_HELP = {
     "width": "width eta of the Gaussian RBF nodes, same for every step (state units)",
     "integral_gain": "c_Ui weighting I_i / z_i^2 in k_i; null: 1/eps_i0 as in the proof "
                      "(-)",
-    "boundary_layer": "ours: width delta of a continuous ramp of p(z_i) from |z_i| = c_z to "
-                      "(1 + delta) c_z; 0 = the paper's switch, eq. 4 (fraction of c_z)",
     "ref_amplitude": "amplitudes a_k of y_d = sum_k a_k sin(w_k t), per tone (state units)",
     "ref_omega": "angular frequencies w_k of the reference tones, per tone (rad/s)",
 }
@@ -211,8 +209,7 @@ def delay_backstepping_sweep(cfg: dict, ctx: RunContext) -> ExperimentResult:
     col = lambda k: torch.tensor([[p[k]] for p in pts], dtype=torch.float64)  # noqa: E731
     ctrl = AdaptiveBackstepping(plant, gamma=col("gamma"), sigma=col("sigma"),
                                 eps0=col("eps0"), c_z=col("c_z"), width=cfg["width"],
-                                integral_gain=cfg["integral_gain"],
-                                boundary_layer=cfg["boundary_layer"])
+                                integral_gain=cfg["integral_gain"])
     ref = SineReference(cfg["ref_amplitude"], cfg["ref_omega"], order=plant.n)
     tr = _run(plant, ctrl, ref, cfg, ctx, batch=len(pts))
     metrics: dict[str, float] = {}
