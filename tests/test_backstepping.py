@@ -244,3 +244,26 @@ def test_batched_variants_are_independent_samples():
                                    rtol=0, atol=1e-10)
         torch.testing.assert_close(batched["ctrl.I"][:, b], single["ctrl.I"][:, 0],
                                    rtol=0, atol=1e-12)
+
+
+def test_sweep_figure_names_the_points_and_marks_a_cut_run():
+    """delay-backstepping-sweep's z1.png: legend entries are design points in words
+    (``eps_i0 = 0.25``, not ``eps00.25``) and a diverged run says where it was cut."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from torchdnn.experiments.backstepping import sweep_z1_figure
+
+    t = torch.linspace(0.0, 2.0, 21)
+    z1 = torch.stack([0.1 * torch.ones(21), torch.ones(21)], dim=1)
+    z1[15:, 1] = float("nan")  # the second run diverged at t = 1.5 s
+    fig = sweep_z1_figure(t, z1, ["nominal", "eps_i0 = 0.25"], [math.nan, 1.5])
+    ax = fig.axes[0]
+    legend = [tx.get_text() for tx in ax.get_legend().get_texts()]
+    assert legend == ["nominal", "eps_i0 = 0.25 (diverged at t = 1.50 s)"]
+    marks = [ln for ln in ax.get_lines() if ln.get_marker() == "x"]
+    assert len(marks) == 1 and float(marks[0].get_xdata()[0]) == pytest.approx(1.4)
+    assert marks[0].get_color() == ax.get_lines()[1].get_color()
+    plt.close(fig)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 
 from torchdnn.control.backstepping import AdaptiveBackstepping, SineReference, backstepping_loop
@@ -21,6 +22,8 @@ from torchdnn.plants.delay import GeExamplePlant, GeThirdOrderPlant
 from torchdnn.sim import simulate
 
 VARIANTS = ("backstepping", "nocomp", "nonn")
+#: display names of the swept design parameters (plot legends)
+SYMBOLS = {"gamma": "Gamma", "sigma": "sigma", "eps0": "eps_i0", "c_z": "c_z"}
 
 
 def _run(plant, ctrl, ref, cfg: dict, ctx: RunContext, batch: int):
@@ -202,6 +205,24 @@ def sweep_points(cfg: dict) -> list[dict[str, float]]:
     return points
 
 
+def sweep_z1_figure(t, z1, names: list[str], cut: list[float]):
+    """|z1| of each design point (``z1``: (T, B)) on a log axis, legend ``names``; a run
+    cut at its divergence time (``cut[b]`` finite, else NaN) says so in its legend entry
+    and ends with an ``x`` at its last finite sample."""
+    fig = plot_signals(
+        t, {name + (f" (diverged at t = {c:.2f} s)" if math.isfinite(c) else ""):
+            z1[:, b].abs() for b, (name, c) in enumerate(zip(names, cut, strict=True))},
+        ylabel="|z1|", logy=True,
+        title="tracking error over the sweep; x: a diverged run ends there")
+    ax = fig.axes[0]
+    for line, c in zip(ax.get_lines(), cut, strict=True):
+        x, y = np.asarray(line.get_xdata()), np.asarray(line.get_ydata())
+        ok = np.isfinite(y)
+        if math.isfinite(c) and ok.any():
+            ax.plot(x[ok][-1], y[ok][-1], "x", ms=8, mew=2, color=line.get_color())
+    return fig
+
+
 @experiment("delay-backstepping-sweep",
             help="batched sweep of Gamma, sigma, eps_i0 and c_z (Remark 3.2) in one "
                  "simulation of the second-order example",
@@ -218,18 +239,17 @@ def delay_backstepping_sweep(cfg: dict, ctx: RunContext) -> ExperimentResult:
     ref = SineReference(cfg["ref_amplitude"], cfg["ref_omega"], order=plant.n)
     tr = _run(plant, ctrl, ref, cfg, ctx, batch=len(pts))
     metrics: dict[str, float] = {}
-    labels = []
+    labels, names = [], []
     for b, p in enumerate(pts):
-        label = "nominal" if b == 0 else "_".join(
-            f"{k}{p[k]:g}" for k in p if p[k] != pts[0][k])
-        labels.append(label)
+        changed = [k for k in p if p[k] != pts[0][k]]
+        labels.append("nominal" if b == 0 else "_".join(f"{k}{p[k]:g}" for k in changed))
+        names.append("nominal" if b == 0 else ", ".join(f"{SYMBOLS[k]} = {p[k]:g}"
+                                                        for k in changed))
         for k, v in _sample_metrics(tr, b, plant.n, cfg["transient"]).items():
-            metrics[f"{label}_{k}"] = v
+            metrics[f"{labels[-1]}_{k}"] = v
     metrics["run_s"] = float(tr.timings.get("run_s", float("nan")))
-    figs = {"z1": plot_signals(tr.t, {lab: tr["ctrl.z"][:, b, 0].abs()
-                                      for b, lab in enumerate(labels)},
-                               ylabel="|z1|", logy=True,
-                               title="tracking error over the sweep")}
+    cut = [metrics[f"{lab}_divergence_time"] for lab in labels]
+    figs = {"z1": sweep_z1_figure(tr.t, tr["ctrl.z"][:, :, 0], names, cut)}
     return ExperimentResult(trajectory=_traj(tr, plant.n), metrics=metrics, figures=figs,
                             status=tr.status, message=tr.message,
                             notes={**_NOTES, "sweep": {"points": pts, "labels": labels}})
