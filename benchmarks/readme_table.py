@@ -147,6 +147,53 @@ ROWS: dict[str, tuple[str, str]] = {
         'optimal {{m["local_optimal_rms_error"]|3}} rad; torque total variation '
         '{{m["exact_input_tv"]|int}} / {{m["sliding_input_tv"]|int}} / '
         '{{m["local_optimal_input_tv"]|int}} N m (the sgn compensator chatters)'),
+    "column-openloop": (
+        "book 10.1-10.12",
+        'uniform start -> steady state x11 = {{m["x11_settle"]|.3f}}, x155 = '
+        '{{m["x155_settle"]|.3f}}, D = {{m["D_settle"]|.1f}}, B = {{m["B_settle"]|.1f}} mol/s;'
+        ' +0.2 mol/s R_L: dx11 = {{m["RL_step_dx11"]|+.3f}}, dx155 = '
+        '{{m["RL_step_dx155"]|+.3f}}; +0.2 R_V: dx11 = {{m["RV_step_dx11"]|+.3f}}, dx155 = '
+        '{{m["RV_step_dx155"]|+.3f}}; the book energy balance (10.9) is infeasible at t = '
+        '{{m["book_energy_infeasible_at_s"]|.1f}} s (hence constant molar overflow, see '
+        'below)'),
+    "column-identification": (
+        "book 10.14-10.20",
+        'RMS identification error x155 {{m["rms_error_x155"]|.4f}}, x11 {{m["rms_error_x11"]|.4f}} '
+        'after 1000 s (max {{m["max_error_after_10pct"]|.3f}})'),
+    "column-control": (
+        "book 10.21-10.25",
+        "the book's set points (0.3, 0.8) and (0.2, 0.8) are "
+        '{{"unreachable" if min(m["sp1_unreachable_by"], m["sp3_unreachable_by"]) > 1e-3 '
+        'else "REACHABLE (check the proof)"}} for this column with any controller (comp. 5 '
+        "is non-volatile, so z1/x11 + z5/x155 = 1; proof and check in Distillation); neuro "
+        "(sign-informed W2(0), input limits) holds (0.3, 0.9) to "
+        '{{m["neuro_sp2_mean_abs_err_x11"]}} / {{m["neuro_sp2_mean_abs_err_x155"]}} (PI '
+        '{{m["pi_sp2_mean_abs_err_x11"]}} / {{m["pi_sp2_mean_abs_err_x155"]}}) and rejects '
+        'the feed step (max {{m["neuro_feed_max_dev_x155"]|.3f}}, back within 0.005 in '
+        '{{m["neuro_feed_recovery_s_x155"]|.0f}} s); on the reachable projection both '
+        "controllers reach every set point"),
+    "delay-backstepping": (
+        "Ge, Hong & Lee §3-4",
+        'RMS \\|z1\\| after 10 s: full controller {{m["backstepping_rms_z1"]}} (max '
+        '{{m["backstepping_max_z1"]}}, max \\|u\\| {{m["backstepping_max_u"]|3}}); without '
+        'delay compensation {{"diverges at t = %.2f s" % m["nocomp_divergence_time"] '
+        'if m["nocomp_diverged"] else "bounded"}}; without networks '
+        '{{m["nonn_rms_z1"]|3}}'),
+    "delay-backstepping-sweep": (
+        "Ge Remark 3.2",
+        '{{sum(k.endswith("_diverged") for k in m)}} design points in one batch: eps_i0 = '
+        '0.25 / 0.5 / 1: RMS \\|z1\\| {{m["eps00.25_rms_z1"]}} / {{m["eps00.5_rms_z1"]}} / '
+        '{{m["nominal_rms_z1"]}}; {{", ".join(name for key, name in [("gamma0.5", "Gamma = '
+        '0.5"), ("gamma8", "Gamma = 8"), ("sigma0.05", "sigma = 0.05"), ("sigma0.8", "sigma = '
+        '0.8"), ("eps02", "eps_i0 = 2"), ("c_z0.005", "c_z = 0.005"), ("c_z0.08", "c_z = '
+        '0.08")] if m[key + "_diverged"]) or "none"}} diverge'),
+    "delay-backstepping-order3": (
+        "own 3rd-order example",
+        'order-n construction with a negative g_2: '
+        '{{"diverged" if m["backstepping_diverged"] else "bounded"}}, RMS \\|z1\\| '
+        '{{m["backstepping_rms_z1"]}} (no networks {{m["nonn_rms_z1"]}}: the networks '
+        '{{"do not help" if m["nonn_rms_z1"] <= m["backstepping_rms_z1"] else "help"}} at '
+        "this tuning)"),
     "ricalde-tracking": (
         "Ricalde & Sanchez §V",
         'RHONN + bounded inverse-optimal law: RMS error {{m["rms_tracking_error"]}} over the '
@@ -237,7 +284,7 @@ def render(template: str, m: Mapping[str, float], v: Mapping[str, Mapping[str, f
         expr, _, spec = match.group(1).rpartition("|") if "|" in match.group(1) else \
             (match.group(1), "", "")
         try:
-            value = eval(expr, {"math": math}, {"m": m, "v": v})  # noqa: S307 - our templates
+            value = eval(expr, {"math": math, "m": m, "v": v})  # noqa: S307 - our templates
         except KeyError as exc:
             raise KeyError(f"template field {{{{{match.group(1)}}}}}: no metric {exc}") \
                 from None
