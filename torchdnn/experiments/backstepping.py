@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 
 from torchdnn.control.backstepping import AdaptiveBackstepping, SineReference, backstepping_loop
@@ -21,6 +22,8 @@ from torchdnn.plants.delay import GeExamplePlant, GeThirdOrderPlant
 from torchdnn.sim import simulate
 
 VARIANTS = ("backstepping", "nocomp", "nonn")
+#: display names of the swept design parameters (plot legends)
+SYMBOLS = {"gamma": "Gamma", "sigma": "sigma", "eps0": "eps_i0", "c_z": "c_z"}
 
 
 def _run(plant, ctrl, ref, cfg: dict, ctx: RunContext, batch: int):
@@ -155,7 +158,12 @@ def delay_backstepping(cfg: dict, ctx: RunContext) -> ExperimentResult:
     """``y_d = 0.5 (sin t + sin 0.5 t)``, GeExamplePlant (tau = 1, 2 s, tau_max = 3 s,
     history 0.1), RBF grids of 3 centres per input on [-1, 1] (27 and 729 nodes).
     dt = 1e-3 as in ``backstepping.md``: the loop chatters at the band edge and at
-    dt = 2e-3 the full controller diverged at t = 24.35 s (bounded over 40 s at 1e-3)."""
+    dt = 2e-3 the full controller diverges (t = 24.35 s with the autograd partials,
+    36.0 s with the forward-mode ones; a ramp of p over [c_z, 2 c_z] diverges at 8.8 s).
+    The chattering amplifies round-off (two runs equal to 1e-12 until t = 3 s part by
+    1e-6 at 3.9 s): at 1e-3 too, whether the full controller stays bounded over 40 s
+    depends on round-off (bounded here; 34.1 s with the autograd partials and one
+    thread), so metrics after ~3 s reproduce only to their chaotic spread."""
     plant = GeExamplePlant()
     tr, metrics, figs, status, message = _variant_run(plant, cfg, ctx, 3, 1.0)
     return ExperimentResult(trajectory=_traj(tr, plant.n), metrics=metrics, figures=figs,
@@ -197,6 +205,24 @@ def sweep_points(cfg: dict) -> list[dict[str, float]]:
     return points
 
 
+def sweep_z1_figure(t, z1, names: list[str], cut: list[float]):
+    """|z1| of each design point (``z1``: (T, B)) on a log axis, legend ``names``; a run
+    cut at its divergence time (``cut[b]`` finite, else NaN) says so in its legend entry
+    and ends with an ``x`` at its last finite sample."""
+    fig = plot_signals(
+        t, {name + (f" (diverged at t = {c:.2f} s)" if math.isfinite(c) else ""):
+            z1[:, b].abs() for b, (name, c) in enumerate(zip(names, cut, strict=True))},
+        ylabel="|z1|", logy=True,
+        title="tracking error over the sweep; x: a diverged run ends there")
+    ax = fig.axes[0]
+    for line, c in zip(ax.get_lines(), cut, strict=True):
+        x, y = np.asarray(line.get_xdata()), np.asarray(line.get_ydata())
+        ok = np.isfinite(y)
+        if math.isfinite(c) and ok.any():
+            ax.plot(x[ok][-1], y[ok][-1], "x", ms=8, mew=2, color=line.get_color())
+    return fig
+
+
 @experiment("delay-backstepping-sweep",
             help="batched sweep of Gamma, sigma, eps_i0 and c_z (Remark 3.2) in one "
                  "simulation of the second-order example",
@@ -213,18 +239,17 @@ def delay_backstepping_sweep(cfg: dict, ctx: RunContext) -> ExperimentResult:
     ref = SineReference(cfg["ref_amplitude"], cfg["ref_omega"], order=plant.n)
     tr = _run(plant, ctrl, ref, cfg, ctx, batch=len(pts))
     metrics: dict[str, float] = {}
-    labels = []
+    labels, names = [], []
     for b, p in enumerate(pts):
-        label = "nominal" if b == 0 else "_".join(
-            f"{k}{p[k]:g}" for k in p if p[k] != pts[0][k])
-        labels.append(label)
+        changed = [k for k in p if p[k] != pts[0][k]]
+        labels.append("nominal" if b == 0 else "_".join(f"{k}{p[k]:g}" for k in changed))
+        names.append("nominal" if b == 0 else ", ".join(f"{SYMBOLS[k]} = {p[k]:g}"
+                                                        for k in changed))
         for k, v in _sample_metrics(tr, b, plant.n, cfg["transient"]).items():
-            metrics[f"{label}_{k}"] = v
+            metrics[f"{labels[-1]}_{k}"] = v
     metrics["run_s"] = float(tr.timings.get("run_s", float("nan")))
-    figs = {"z1": plot_signals(tr.t, {lab: tr["ctrl.z"][:, b, 0].abs()
-                                      for b, lab in enumerate(labels)},
-                               ylabel="|z1|", logy=True,
-                               title="tracking error over the sweep")}
+    cut = [metrics[f"{lab}_divergence_time"] for lab in labels]
+    figs = {"z1": sweep_z1_figure(tr.t, tr["ctrl.z"][:, :, 0], names, cut)}
     return ExperimentResult(trajectory=_traj(tr, plant.n), metrics=metrics, figures=figs,
                             status=tr.status, message=tr.message,
                             notes={**_NOTES, "sweep": {"points": pts, "labels": labels}})

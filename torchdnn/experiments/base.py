@@ -8,7 +8,9 @@ output directory:
 * ``trajectory.npz``: ``t`` (T,), ``x`` (T, n), ``u`` (T, m), and where they exist ``y``,
   ``x_hat``, ``x_ref``, weight histories ``W1``...; a batch run keeps a batch axis after
   time (T, B, ...);
-* ``metrics.json``: flat JSON of named floats;
+* ``metrics.json``: flat JSON of named floats; for an interrupted run (Ctrl-C) the
+  metrics computed so far are nested as ``{"status": "interrupted", "partial": true,
+  "message": ..., "partial_metrics": {...}}``, so that nothing reads them as a result;
 * ``config.json``: every parameter used, the seed, dtype/device, library version and the
   reconstruction choices (``notes``);
 * PNG plots (``ExperimentResult.figures``) and TensorBoard event files (``tb/``) with the
@@ -30,8 +32,8 @@ from typing import Any
 
 import numpy as np
 import torch
-import yaml
 
+from torchdnn import yaml_loader
 from torchdnn.io import (
     atomic_save_figure,
     atomic_save_npz,
@@ -83,6 +85,19 @@ class Experiment:
     help: str
     defaults: dict[str, Any]
     key_help: dict[str, str] = field(default_factory=dict)
+    metric_units: dict[str, str] = field(default_factory=dict)
+
+    def unit(self, metric: str) -> str | None:
+        """Unit of metric ``metric``: the first ``metric_units`` pattern (``fnmatch``, e.g.
+        ``"rms_*"``) that matches it, else the shared :data:`COMMON_METRIC_UNITS`, else
+        None (unknown)."""
+        from fnmatch import fnmatchcase
+
+        for table in (self.metric_units, COMMON_METRIC_UNITS):
+            for pattern, unit in table.items():
+                if fnmatchcase(metric, pattern):
+                    return unit
+        return None
 
     def describe(self, key: str) -> str:
         """One line on config key ``key`` with its unit: the experiment's own ``key_help``,
@@ -108,18 +123,29 @@ COMMON_KEY_HELP: dict[str, str] = {
 }
 
 
+#: units of metric names that mean the same everywhere (``fnmatch`` patterns)
+COMMON_METRIC_UNITS: dict[str, str] = {
+    "*wall_s": "s", "run_s": "s", "*_time": "s", "*_time_s": "s", "*_fraction": "-",
+    "fraction_*": "-",
+}
+
+
 def experiment(name: str, *, help: str, defaults: Mapping[str, Any],
-               key_help: Mapping[str, str] | None = None):
+               key_help: Mapping[str, str] | None = None,
+               metric_units: Mapping[str, str] | None = None):
     """Register ``fn(cfg, ctx) -> ExperimentResult`` as experiment ``name``.
 
     ``key_help`` (optional): ``{key: "one line (unit)"}`` shown by ``--show-config``;
     keys without one fall back to :data:`COMMON_KEY_HELP` (``tests/test_cli_polish.py``
-    checks that every key has a description and no entry names a missing key)."""
+    checks that every key has a description and no entry names a missing key).
+    ``metric_units`` (optional): ``{pattern: unit}`` of the metrics (``fnmatch``
+    patterns, first match wins), shown on sweep plots."""
 
     def deco(fn):
         if name in EXPERIMENTS:
             raise ValueError(f"experiment {name!r} registered twice")
-        EXPERIMENTS[name] = Experiment(name, fn, help, dict(defaults), dict(key_help or {}))
+        EXPERIMENTS[name] = Experiment(name, fn, help, dict(defaults), dict(key_help or {}),
+                                       dict(metric_units or {}))
         return fn
 
     return deco
@@ -162,8 +188,8 @@ def parse_overrides(exp: Experiment, items: list[str] | None) -> dict[str, Any]:
         if key not in cfg:
             raise ValueError(f"--set {key}: unknown key for {exp.name!r}; valid keys: {valid}")
         try:
-            value = yaml.safe_load(raw)
-        except yaml.YAMLError as exc:
+            value = yaml_loader.safe_load(raw)
+        except yaml_loader.YAMLError as exc:
             raise ValueError(f"--set {key}: cannot parse {raw!r}: {exc}") from None
         cfg[key] = _coerce(key, value, exp.defaults[key], valid)
     return cfg
@@ -180,11 +206,6 @@ def _coerce(key: str, value: Any, default: Any, valid: str) -> Any:
     kind = type(default)
     if kind is float and isinstance(value, int) and not isinstance(value, bool):
         return float(value)
-    if kind is float and isinstance(value, str):  # YAML 1.1 reads "1e-5" as a string
-        try:
-            return float(value)
-        except ValueError:
-            pass
     if kind is list and isinstance(value, (list, tuple)):
         return list(value)
     if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
@@ -290,7 +311,9 @@ def _check_destination(out: Path, force: bool) -> None:
 def _write_contract(out_dir: Path, result: ExperimentResult, metrics: Mapping[str, float],
                     config: Mapping[str, Any], tensorboard: bool = True) -> None:
     atomic_save_npz(out_dir / "trajectory.npz", result.trajectory)
-    atomic_write_json(out_dir / "metrics.json", metrics)
+    atomic_write_json(out_dir / "metrics.json", metrics if result.status != "interrupted" else
+                      {"status": "interrupted", "partial": True, "message": result.message,
+                       "partial_metrics": dict(metrics)})
     atomic_write_json(out_dir / "config.json", config)
     for fname, fig in result.figures.items():
         atomic_save_figure(out_dir / f"{fname}.png", fig)
@@ -314,6 +337,24 @@ def _save_elsewhere(name: str, result: ExperimentResult, metrics, config) -> Pat
         return tmp
     except Exception:  # noqa: BLE001 - best effort; the caller reports the first failure
         return None
+
+
+def resolve_seed(cfg: dict[str, Any], seed: int | None,
+                  overrides: list[str] | Mapping[str, Any] | None) -> tuple[dict, int]:
+    """The run's seed: ``--seed`` wins and is also the config's ``seed`` key (the one the
+    experiments read for their noise and initial states); ``--seed`` and a different
+    ``--set seed=`` are refused."""
+    if seed is None:
+        return cfg, int(cfg.get("seed", 0))
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"--seed: expected an integer >= 0, got {seed!r}")
+    given = overrides.keys() if isinstance(overrides, Mapping) else \
+        [item.partition("=")[0].strip() for item in overrides or []]
+    if "seed" in given and cfg.get("seed") != seed:
+        raise ValueError(f"--seed {seed} and --set seed={cfg['seed']} disagree; give one")
+    if "seed" in cfg:
+        cfg = {**cfg, "seed": seed}
+    return cfg, seed
 
 
 def run_experiment(name: str, *, out: str | Path | None = None,
@@ -342,7 +383,7 @@ def run_experiment(name: str, *, out: str | Path | None = None,
     dev = torch.device(device)
     if dev.type == "cuda" and not torch.cuda.is_available():
         raise ValueError("--device cuda: CUDA is not available on this machine")
-    seed = int(cfg.get("seed", 0) if seed is None else seed)
+    cfg, seed = resolve_seed(cfg, seed, overrides)
     out_dir = Path(out) if out is not None else default_out_dir(name)
     created = not out_dir.exists()
     _check_destination(out_dir, force)

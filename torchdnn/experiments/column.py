@@ -5,7 +5,7 @@ Every run records, per recorded time, everything the balances need (see
 :func:`column_arrays`): ``x_stage`` (T, 15, 5), ``T_stage`` (T, 15), ``L``, ``V``, ``M``
 (T, 15), ``D``, ``B_flow`` (T,), the feed ``L_f``, ``V_f`` (T,), ``z_feed`` (T, 5) and the
 feed vapour ``y_feed`` (T, 5), ``u`` (T, 2), ``y`` (T, 2) and ``y_hat`` where an identifier
-runs. Integration: ``method="scipy_solver"`` (scipy through torchdiffeq; LSODA, and in
+runs. Integration: scipy's stiff solvers through :mod:`torchdnn.sim.stiff` (LSODA, and in
 ``column-control`` BDF for the start-up and the neuro loop, LSODA for the PI, Radau
 recommended for tracking schedules, see the comment in :func:`column_control`): the column
 is stiff (see :mod:`torchdnn.plants.distillation`); steps in the schedules are logistic
@@ -17,11 +17,11 @@ from __future__ import annotations
 
 import math
 import time
-import warnings
 
 import torch
 
 from torchdnn.control.distillation import (
+    CONTROLLER_RECONSTRUCTION,
     ColumnLearningLaw,
     ColumnLocalOptimal,
     DecentralisedPI,
@@ -34,6 +34,7 @@ from torchdnn.control.reference import SetPointReference
 from torchdnn.experiments.base import ExperimentResult, RunContext, experiment
 from torchdnn.experiments.plotting import compare_states, plot_signals
 from torchdnn.plants.distillation import (
+    RECONSTRUCTION,
     BubblePointError,
     ColumnMonitor,
     DistillationColumn,
@@ -97,7 +98,7 @@ def _run(loop, t_end, record_dt, cfg, ctx, x0=None, overrides=None):
     solver = cfg.get("solver", "LSODA")
     if solver not in ("LSODA", "BDF", "Radau"):
         raise ValueError(f"solver: expected 'LSODA', 'BDF' or 'Radau' (scipy), got {solver!r}")
-    opts: dict = {"solver": solver}
+    opts: dict = {}
     max_step = float(cfg.get("max_step", 0.0))
     if max_step < 0:
         raise ValueError(f"max_step: expected >= 0 s (0: no limit), got {max_step}")
@@ -106,14 +107,10 @@ def _run(loop, t_end, record_dt, cfg, ctx, x0=None, overrides=None):
     while t0 < t_end - 1e-9:
         t1 = min(t_end, t0 + seg)
         try:
-            with warnings.catch_warnings():
-                # torchdiffeq always passes min_step, which scipy's BDF/Radau ignore
-                warnings.filterwarnings("ignore", message=".*no effect for a chosen solver")
-                tr = simulate(loop, (t0, t1), record_dt, method="scipy_solver",
-                              rtol=cfg["rtol"], atol=cfg["atol"], progress=ctx.progress,
-                              dtype=ctx.dtype, device=ctx.device, x0=x0,
-                              overrides=overrides if x0 is None else None,
-                              options=opts)
+            tr = simulate(loop, (t0, t1), record_dt, method=solver.lower(),
+                          rtol=cfg["rtol"], atol=cfg["atol"], progress=ctx.progress,
+                          dtype=ctx.dtype, device=ctx.device, x0=x0,
+                          overrides=overrides if x0 is None else None, options=opts)
         except (InfeasibleOperation, BubblePointError) as err:
             status, message = "diverged", str(err)
             break
@@ -180,7 +177,10 @@ COLUMN_KEY_HELP = {
     "regressor": "W2's regressor: u (book 10.20) or phi_u (phi(y_hat) u) (-)",
     "R_L0": "reflux of the open-loop start-up (mol/s)",
     "R_V0": "boil-up of the open-loop start-up (mol/s)",
-    "Rc": "input weight Rc = rc I of 10.25 (-)",
+    "Rc": "input weight Rc = rc I of the cost 10.23 (-)",
+    "eta": "eta of 10.24: 10.25 uses R = Rc / (1 + 1/eta) (book 0.1: R^-1 = 11 Rc^-1; "
+           "the reachable schedule's neuro loop then turns infeasible at 20000 s); 0 "
+           "(default, ours): R = Rc (-)",
     "P_c": "P_c = p I of the controller 10.25 (-)",
     "ref_smooth": "time constant of the sigmoid between set points (s)",
     "t_ref1": "time at which the reference reaches the first set point (s)",
@@ -205,6 +205,11 @@ COLUMN_KEY_HELP = {
 }
 
 
+def _reconstruction() -> dict[str, str]:
+    """Every choice not in the book (plant and controller), numbered, for ``config.json``."""
+    return {**RECONSTRUCTION, **CONTROLLER_RECONSTRUCTION}
+
+
 def _column(cfg, u, feed) -> DistillationColumn:
     return DistillationColumn(u_nominal=u, feed_nominal=feed, enthalpy=cfg["enthalpy"],
                               vapour_feed=cfg["vapour_feed"])
@@ -217,7 +222,7 @@ def _book_energy_failure(cfg, ctx, u, feed) -> float:
     loop = column_loop(col, {"u": Constant(list(u))}, {"plant.u": "u.value"},
                        feed=Constant(list(feed)), z=Constant(col.z_nominal))
     try:
-        simulate(loop, (0.0, 2000.0), 100.0, method="scipy_solver", rtol=cfg["rtol"],
+        simulate(loop, (0.0, 2000.0), 100.0, method="lsoda", rtol=cfg["rtol"],
                  atol=cfg["atol"], progress=False, dtype=ctx.dtype)
     except InfeasibleOperation as err:
         return err.time
@@ -307,9 +312,9 @@ def column_openloop(cfg: dict, ctx: RunContext) -> ExperimentResult:
                                           names=Y_NAMES, title="step responses")
     return ExperimentResult(trajectory=traj, metrics=metrics, figures=figures, status=status,
                             message=message, notes={**col.notes(),
-                                                    "integrator": "scipy LSODA via "
-                                                                  "torchdiffeq, rtol/atol of "
-                                                                  "the config"})
+                                                    "integrator": "scipy LSODA "
+                                                                  "(torchdnn.sim.stiff), "
+                                                                  "rtol/atol of the config"})
 
 
 # ---------------------------------------------------------------------------- identification
@@ -352,11 +357,12 @@ def column_identification(cfg: dict, ctx: RunContext) -> ExperimentResult:
                                ylabel="mol/s", title="R_L, R_V and feed"),
     }
     return ExperimentResult(a, metrics, figures, status=status, message=message,
-                            notes={**col.notes(), "identifier": "10.14, A = -2.8 I (P = 0.84 I "
+                            notes={**col.notes(), "reconstruction": _reconstruction(),
+                                   "identifier": "10.14, A = -2.8 I (P = 0.84 I "
                                    "from 10.19 with R = I, Q = 4 I), sigma = phi = 2/(1+e^-2y)"
                                    " - 0.5, W1(0) = 0, W2(0) = I",
-                                   "law": f"W1' = -B D sigma^T, W2' = -B D u^T, B = "
-                                          f"{cfg['learning_gain']} I"})
+                                   "law": f"W1' = -B D sigma^T, W2' = -B D u^T (10.3), "
+                                          f"B = {cfg['learning_gain']} I"})
 
 
 # ---------------------------------------------------------------------------- control
@@ -477,7 +483,8 @@ def control_loop(method: str, cfg: dict, col: DistillationColumn, y0: torch.Tens
         ident = equilibrium_identifier(y0, (cfg["R_L0"], cfg["R_V0"]), A=cfg["A"], W2=W2_0)
         law = ColumnLearningLaw(ident, gain=cfg["learning_gain"])
         dl = DirectLinearization(ident)
-        lo = ColumnLocalOptimal(ident, Rc=cfg["Rc"], P_c=cfg["P_c"])
+        lo = ColumnLocalOptimal(ident, Rc=cfg["Rc"], P_c=cfg["P_c"],
+                                eta=cfg["eta"] if cfg["eta"] > 0 else None)
         blocks = {"ref": ref, "dnn": ident, "law": law, "lin": dl, "lo": lo,
                   "ctrl": InputSum(u_min=cfg["neuro_u_min"], u_max=cfg["neuro_u_max"])}
         wiring = {"plant.u": "ctrl.u", "dnn.u": "ctrl.u", "dnn.W1": "law.W1",
@@ -497,7 +504,7 @@ def control_loop(method: str, cfg: dict, col: DistillationColumn, y0: torch.Tens
             help="neuro control (book 10.25) vs decentralised PI: set points and feed step",
             defaults={**COMMON, "solver": "BDF", "pi_solver": "LSODA", "neuro_solver": "BDF",
                       "neuro_max_step": 0.0, "t_end": 40000.0, "R_L0": 6.0, "R_V0": 6.0,
-                      "learning_gain": 0.05, "A": -2.8, "Rc": 0.05, "P_c": 0.84,
+                      "learning_gain": 0.05, "A": -2.8, "Rc": 0.05, "eta": 0.0, "P_c": 0.84,
                       "ref_smooth": 200.0, "t_ref1": 1500.0, "t_pre": 6000.0, "pi_Kp": [4.5, 0.8],
                       "pi_Ki": [0.0075, 0.0013], "pi_u_min": [0.5, 0.5],
                       "pi_u_max": [30.0, 30.0], "neuro_u_min": [0.5, 0.5],
@@ -616,7 +623,7 @@ def column_control(cfg: dict, ctx: RunContext) -> ExperimentResult:
     if curves:
         figures["attainable"] = _attainable_figure(col.z_nominal, curves, y_sp, y_reach)
     return ExperimentResult(traj, metrics, figures, status=status, message=message,
-                            notes={**col.notes(),
+                            notes={**col.notes(), "reconstruction": _reconstruction(),
                                    "start": f"{cfg['t_pre']} s open loop from a uniform "
                                             f"start at R_L = {cfg['R_L0']}, R_V = "
                                             f"{cfg['R_V0']}",
@@ -635,7 +642,7 @@ def column_control(cfg: dict, ctx: RunContext) -> ExperimentResult:
                                                  f"{cfg['pi_solver']} (pi), "
                                                  f"{cfg['neuro_solver']} (neuro, max_step "
                                                  f"{cfg['neuro_max_step']} s, 0 = none) "
-                                                 "via torchdiffeq, "
+                                                 "(torchdnn.sim.stiff), "
                                                  f"rtol {cfg['rtol']}, atol {cfg['atol']}, "
                                                  f"{cfg['segment']} s segments"})
 

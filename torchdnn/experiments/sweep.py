@@ -37,6 +37,7 @@ from torchdnn.experiments.base import (
     default_out_dir,
     get_experiment,
     parse_overrides,
+    resolve_seed,
     run_experiment,
 )
 from torchdnn.io import (
@@ -89,7 +90,7 @@ def parse_grid(exp: Experiment, items: Sequence[str]) -> dict[str, list[Any]]:
     """``["key=v1,v2,...", ...]`` -> ``{key: [v1, v2, ...]}``. Each value is parsed and
     type-checked as ``--set key=value`` would; a value that is itself a list is written
     as a YAML list of values, ``key=[[1,0],[0,1]]``."""
-    import yaml
+    from torchdnn import yaml_loader
 
     if not items:
         raise ValueError(f"--grid: expected at least one KEY=V1,V2,... for {exp.name!r}; "
@@ -107,8 +108,8 @@ def parse_grid(exp: Experiment, items: Sequence[str]) -> dict[str, list[Any]]:
                              f"{', '.join(exp.defaults)}")
         if isinstance(exp.defaults[key], list):  # list-valued key: a YAML list of lists
             try:
-                values = yaml.safe_load(raw)
-            except yaml.YAMLError as exc:
+                values = yaml_loader.safe_load(raw)
+            except yaml_loader.YAMLError as exc:
                 raise ValueError(f"--grid {key}: cannot parse {raw!r}: {exc}") from None
             if not (isinstance(values, list) and values and all(isinstance(v, list)
                                                                  for v in values)):
@@ -165,8 +166,9 @@ def run_sweep(name: str, grid_items: Sequence[str], *, overrides: Sequence[str] 
     rows: list[dict[str, Any]] = []
     if use_batch:
         assert spec is not None
-        ctx = RunContext(out_dir, getattr(torch, dtype), torch.device(device),
-                         int(base.get("seed", 0) if seed is None else seed), progress)
+        base, run_seed = resolve_seed(base, seed, overrides)
+        ctx = RunContext(out_dir, getattr(torch, dtype), torch.device(device), run_seed,
+                         progress)
         torch.manual_seed(ctx.seed)
         metrics, statuses = spec.fn(base, variants, ctx)
         for i, (v, m, s) in enumerate(zip(variants, metrics, statuses, strict=True)):
@@ -218,17 +220,19 @@ def sweep_figure(res: SweepResult, metrics: Sequence[str] | None = None, limit: 
     numeric = len(keys) == 1 and all(isinstance(v, (int, float)) and not isinstance(v, bool)
                                      for v in res.grid[keys[0]])
     xs = [r[keys[0]] for r in res.rows] if numeric else [r["variant"] for r in res.rows]
+    exp = get_experiment(res.name)
     for ax, m in zip(axes[:, 0], shown, strict=False):
         ys = [float(r.get(m, math.nan)) for r in res.rows]
         ax.plot(xs, ys, "o-", lw=1.0)
-        ax.set_ylabel(m, fontsize=8)
+        unit = exp.unit(m)
+        ax.set_ylabel(f"{m}\n[{unit}]" if unit else f"{m}\n[unit: see metrics]", fontsize=8)
         ax.grid(alpha=0.3)
         positive = [y for y in ys if math.isfinite(y)]
         if positive and min(positive) > 0 and max(positive) / min(positive) > 100:
             ax.set_yscale("log")
     if numeric and min(xs) > 0 and max(xs) / min(xs) > 50:
         axes[-1, 0].set_xscale("log")
-    axes[-1, 0].set_xlabel(keys[0] if numeric else
+    axes[-1, 0].set_xlabel(f"{keys[0]}: {exp.describe(keys[0])}" if numeric else
                            "variant (" + ", ".join(keys) + ": see sweep.md)")
     fig.suptitle(f"{res.name}: sweep over {', '.join(keys)} ({res.mode}, "
                  f"{len(res.rows)} variants)")
@@ -315,63 +319,3 @@ def _identification_batch(plant_cls: str):
 for _name, _plant in (("lorenz-identification", "Lorenz"),
                       ("duffing-identification", "Duffing"), ("chua-identification", "Chua")):
     batched_sweep(_name, keys=("x_hat0",))(_identification_batch(_plant))
-
-
-# ---------------------------------------------------------------------- command line
-def _cmd_sweep(args) -> int:
-    import sys
-
-    from torchdnn.io import OutputExistsError
-
-    try:
-        res = run_sweep(args.name, args.grid, overrides=args.set, out=args.out,
-                        dtype=args.dtype, device=args.device, seed=args.seed,
-                        progress=not args.quiet, force=args.force,
-                        batched=False if args.sequential else None)
-    except KeyboardInterrupt:
-        print("torchdnn sweep: interrupted", file=sys.stderr)
-        return 130
-    except (ValueError, OutputExistsError, NotADirectoryError) as exc:
-        print(f"torchdnn sweep: error: {exc}", file=sys.stderr)
-        return 2
-    metrics = [m.strip() for m in args.metrics.split(",")] if args.metrics else None
-    unknown = set(metrics or []) - set(res.metric_names)
-    if unknown:
-        print(f"torchdnn sweep: --metrics {sorted(unknown)} unknown; metrics: "
-              f"{res.metric_names}", file=sys.stderr)
-        metrics = None
-    print(format_table(res, metrics))
-    print(f"\n{len(res.rows)} variants, {res.mode}, {res.wall_s:.1f} s; wrote {res.out}")
-    bad = [r["variant"] for r in res.rows if r["status"] != "ok"]
-    if bad:
-        print(f"variants not ok: {bad}", file=sys.stderr)
-    return 0
-
-
-def register(subparsers) -> None:
-    """The ``sweep`` sub-command (see :mod:`torchdnn.cli`)."""
-    from torchdnn.cli import add_threads_argument
-
-    s = subparsers.add_parser(
-        "sweep", help="run an experiment over a grid of config values (batched when the "
-        "loop allows)",
-        description="Run experiment NAME for every combination of the --grid values; "
-        "write sweep.json, sweep.md and sweep.png into --out. Batched sweeps (one "
-        "simulate call): ricalde-tracking over chi, phi, umax; *-identification over "
-        "x_hat0. Other keys run the variants one after the other.")
-    s.add_argument("name", metavar="NAME", help="experiment name (see `torchdnn list`)")
-    s.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...",
-                   help="values of one config key (repeatable: the Cartesian product)")
-    s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="fix a config key for all variants (repeatable)")
-    s.add_argument("--out", default=None, help="output folder (default runs/NAME-sweep-TIME)")
-    s.add_argument("--force", action="store_true", help="write into a non-empty --out")
-    s.add_argument("--sequential", action="store_true",
-                   help="run the variants one by one even where a batch is possible")
-    s.add_argument("--metrics", default=None, help="comma-separated metrics for the table")
-    s.add_argument("--dtype", default="float64", choices=["float32", "float64"])
-    s.add_argument("--device", default="cpu", help="cpu or cuda")
-    s.add_argument("--seed", type=int, default=None)
-    s.add_argument("--quiet", action="store_true", help="no progress bar")
-    add_threads_argument(s)
-    s.set_defaults(func=_cmd_sweep)

@@ -22,6 +22,10 @@ inequality ``X^T Y + Y^T X <= X^T Lam X + Y^T Lam^-1 Y`` (6.53) of the proof:
               + Lh Lam_xi2^-1 Lh^T + h^-1 L2 (Lam_xi2^-1 + Lam_d^-1) L2^T,
          Q1 = Lam_sigma + ubar Lam_phi + n_w delta Lam3^-1 + Lam4 + P1 + Q0,
          P1 = (2 / h) C^T Lam_d C      (the Krasovskii weight; 0 when L2 = 0),
+         (with the ``+ Ly y`` term of the chain form, ours, ``Lh + Ly`` in place of
+         ``Lh`` in the noise term ``Lh Lam_xi2^-1 Lh^T`` of R1: the noise enters through
+         both; the x_hat part of the proof (P2) would need ``A + Ly C``, which is not
+         Hurwitz in the chain form, so the P2 term has no support there),
     P2 : A^T P2 + P2 A + P2 R2 P2 + Q2 = 0,
          R2 = W1* Lam1^-1 W1*^T + W2* Lam2^-1 W2*^T
               + Lh (C Lam4^-1 C^T + Lam_xi2^-1) Lh^T + h^-1 L2 (Lam_xi2^-1 + Lam_d^-1) L2^T,
@@ -63,6 +67,33 @@ Learning law (6.45), from ``tr{L_W W~} + tr{(2 sigma x_hat^T P2) W~} = 0`` etc.
 kept away from 0 by its input this term biases the weights; ``state_term=False`` drops it
 (then ``x_hat^T P2 x_hat`` is not part of V). Note that ``e`` (not ``Delta``) drives the
 law: the plant state ``x`` is read only to *monitor* V.
+
+Remark 6.6's second term ``K1 P C+ e x_hat^T V1~^T D_sigma`` (printed ``V1``) is not part of
+6.45 as implemented, by this derivation. The proof needs the weight error of the output
+layer split into one term per learned matrix. Two exact splits exist (``nu`` the
+second-order residual, ``sigma(V1 x) - sigma(V1* x) = D_sigma V1~ x + nu``):
+
+    (a)  W1 sigma(V1 x) - W1* sigma(V1* x) = W1~ sigma(V1 x) + W1* D_sigma V1~ x + W1* nu,
+    (b)  ...                               = W1~ (sigma(V1 x) - D_sigma V1~ x)
+                                             + W1 D_sigma V1~ x + W1 nu - W1~ nu.
+
+(a) puts the nominal ``W1*`` in front of ``V1~``: the cross terms are cancelled by
+``W1' = -K1 P C+ e sigma^T`` and ``V1' = -K3 D_sigma W1*^T P C+ e x^T``; this is the split
+behind the printed ``L_V1`` (it carries ``(W1*)^T``) and what this module implements.
+(b) puts the current ``W1`` there: then ``W1~`` multiplies ``sigma - D_sigma V1~ x`` and
+the W1 law gains exactly Remark 6.6's ``+K1 P C+ e x^T V1~^T D_sigma``, with ``W1`` (not
+``W1*``) in the V1 law (Yu & Poznyak's multilayer identifier). Mixing the two (the
+Remark's term with the printed ``W1*`` V1 law) leaves an uncancelled
+``+2 Delta^T P W1~ D_sigma V1~ x`` in V'. So the term belongs to split (b), not to 6.45 as
+printed; the single layer (``V1 = I``, ``V1~ = 0``) has it identically zero.
+
+Ours, not the book's (used by the chain-form observer of ``observer-estimation``):
+``DNNObserver(network_rows=...)`` masks the output-layer laws to the rows the network
+drives (the others keep ``W*``), and ``ObserverLaw(error_map="quasi_static")`` replaces
+``C+`` by :func:`quasi_static_inverse` (``C_qs e`` is the state error that a slowly varying
+residual of those rows produces; ``C+ e`` assumes the error of the unmeasured states is
+zero, and with ``P21 < 0``, as the Riccati solutions of both designs here have, it moves
+the unmeasured row's weights against their error). ``M`` keeps ``C+`` in both maps.
 """
 
 from __future__ import annotations
@@ -212,12 +243,14 @@ def observer_riccati(observer: DNNObserver, *, delta: float = 0.01, Q0=0.1, Lamb
     L2term = (L2 @ (inv(Lam_xi2) + inv(Lam_d)) @ L2.T / h) if delay else torch.zeros(n, n).double()
     P1 = (2.0 / h) * C.T @ Lam_d @ C if delay else torch.zeros(n, n, dtype=torch.float64)
     A1 = observer.A - Lh @ C
-    R1 = c * Wbar + c * Wbar2 + inv(Lam_f) + inv(Lam_xi1) + Lh @ inv(Lam_xi2) @ Lh.T + L2term
+    Lxi = Lh + observer.Ly  # the output noise enters through every output gain
+    R1 = c * Wbar + c * Wbar2 + inv(Lam_f) + inv(Lam_xi1) + Lxi @ inv(Lam_xi2) @ Lxi.T + L2term
     n_w = len(observer.weight_names)
     Q1 = Lam_sigma + ubar * Lam_phi + n_w * delta * inv(Lam3) + Lam4 + P1 + Q0_
     R2 = Wbar + Wbar2 + Lh @ (C @ inv(Lam4) @ C.T + inv(Lam_xi2)) @ Lh.T + L2term
     lam2max = float(torch.linalg.eigvalsh(Lam2).max()) if Lam2 is not None else 0.0
-    Q2 = c * V1s.T @ Lam_sigma[:k, :k] @ V1s if observer.multilayer else c * Lam_sigma
+    # hidden-space bound |sigma(V1* a) - sigma(V1* b)|^2_{Lam1} <= |V1* (a - b)|^2_{l^2 Lam1}
+    Q2 = c * V1s.T @ (l_sigma**2 * Lam1) @ V1s if observer.multilayer else c * Lam_sigma
     Q2 = Q2 + lam2max * float(phibar_v1) * torch.eye(n, dtype=torch.float64) + Q0_
     if not R_floor >= 0:
         raise ValueError(f"R_floor: expected >= 0, got {R_floor}")
@@ -241,6 +274,29 @@ def observer_riccati(observer: DNNObserver, *, delta: float = 0.01, Q0=0.1, Lamb
                           Lambda2=Lam2, delta=float(delta))
 
 
+#: how the law maps the output error e to a state-error estimate: the book's C+ e (6.39)
+#: or the quasi-static error direction (ours, :func:`quasi_static_inverse`)
+ERROR_MAPS = ("pseudo_inverse", "quasi_static")
+
+
+def quasi_static_inverse(A1: Tensor, C: Tensor, row_mask: Tensor) -> Tensor:
+    """``C_qs = A1^-1 B_w (C A1^-1 B_w)^+`` (n, p), ours: the state error that a slowly
+    varying residual ``B_w d`` of the network rows produces, per unit output error.
+
+    ``B_w`` (n, r) selects the rows the network drives (``row_mask``). With the weights
+    frozen, ``Delta' = A1 Delta - B_w d`` settles at ``Delta = A1^-1 B_w d`` and
+    ``e = C Delta``, so ``Delta = C_qs e`` on that manifold (``C C_qs = I`` when
+    ``C A1^-1 B_w`` has full row rank). Replacing ``C+ e`` by ``C_qs e`` in 6.45 gives the
+    gradient direction ``B_w^T P Delta`` of the cross term ``2 Delta^T P W~ sigma`` of the
+    proof (6.52) on that manifold. ``C+`` assumes ``Delta`` orthogonal to ker C, which the
+    unmeasured state's error is not: for the chain form ``A1 = [[-l1, 1], [-l2, 0]]``,
+    ``C = (1, 0)``, ``B_w = (0, 1)^T``, ``C_qs = (1, l1)^T`` while ``C+ ~ (1, 0)^T``.
+    """
+    Bw = torch.eye(A1.shape[0], dtype=A1.dtype)[:, row_mask[:, 0] > 0]
+    X = torch.linalg.solve(A1, Bw)  # A1^-1 B_w (n, r)
+    return X @ torch.linalg.pinv(C.to(A1.dtype) @ X)
+
+
 def _gain(name: str, value, size: int) -> Tensor:
     G = as_matrix(name, value, size)
     if bool((torch.linalg.eigvalsh(0.5 * (G + G.T)) <= 0).any()):
@@ -262,12 +318,18 @@ class ObserverLaw(Component):
     ``l1``, ``l2 >= 0``: the Lipschitz constants of the second-order residuals
     ``|nu_sigma|^2_{Lam1} <= l1 |V1~ x_hat|^2`` (6.40). ``robust``/``state_term`` switch the
     robustness and the ``P2`` terms (both on: the law as printed). ``learn_hidden=False``
-    keeps ``V1, V2`` fixed.
+    keeps ``V1, V2`` fixed. ``error_map``: ``"pseudo_inverse"`` (the book's ``C+ e``) or
+    ``"quasi_static"`` (ours, :func:`quasi_static_inverse`); the output-layer updates are
+    masked to the observer's ``network_rows``. ``t_on`` (s, ours): the weights stay at
+    ``W*`` before ``t_on`` (the quasi-static map holds only after the observer's own
+    transient from ``x_hat(0)``, ~4 / bandwidth; learning on that transient's error
+    overshoots the weights).
     """
 
     def __init__(self, observer: DNNObserver, design: ObserverDesign, *, K1=1.0, K2=1.0,
                  K3=1.0, K4=1.0, l1: float = 0.0, l2: float = 0.0, robust: bool = True,
-                 state_term: bool = True, learn_hidden: bool = True):
+                 state_term: bool = True, learn_hidden: bool = True,
+                 error_map: str = "pseudo_inverse", t_on: float = 0.0):
         super().__init__()
         if not isinstance(observer, DNNObserver):
             raise TypeError(f"observer: expected a DNNObserver, got {type(observer)}")
@@ -275,6 +337,14 @@ class ObserverLaw(Component):
         n, k, m = observer.n, observer.k, observer.m
         for name in ("P", "P2", "P1", "C_plus", "M", "Lambda1"):
             self.register_buffer(name, getattr(design, name).clone())
+        if error_map not in ERROR_MAPS:
+            raise ValueError(f"error_map: expected one of {ERROR_MAPS}, got {error_map!r}")
+        self.error_map = error_map
+        if not (isinstance(t_on, (int, float)) and t_on >= 0):
+            raise ValueError(f"t_on: expected a switch-on time >= 0 (s), got {t_on!r}")
+        self.t_on = float(t_on)
+        if error_map == "quasi_static":
+            self.C_plus = quasi_static_inverse(design.A1, observer.C, observer.row_mask)
         if design.Lambda2 is not None:
             self.register_buffer("Lambda2", design.Lambda2.clone())
         self.gains = {"W1": _gain("K1", K1, n)}
@@ -338,7 +408,7 @@ class ObserverLaw(Component):
                 G = G + 0.5 * PMP @ (matvec(Wt, feat).unsqueeze(-1) * feat.unsqueeze(-2))
             if self.state_term:
                 G = G + P2x.unsqueeze(-1) * feat.unsqueeze(-2)
-            return -getattr(self, f"K_{name}").to(dt) @ G
+            return -self.observer.row_mask.to(dt) * (getattr(self, f"K_{name}").to(dt) @ G)
 
         out["W1"] = output_layer("W1", s)
         pu = None
@@ -372,6 +442,9 @@ class ObserverLaw(Component):
             Dp = act_grad(obs.phi, obs.input_hidden(x_hat, state["V2"])) * inputs["u"]
             out["V2"] = hidden_layer("V2", self.W2_star.to(dt), Dp, self.Lambda2.to(dt),
                                      self.l2, False)
+        if self.t_on > 0:  # no learning before t_on (the observer's own transient)
+            on = (t >= self.t_on).to(dt)
+            out = {k: on * v for k, v in out.items()}
         D = x_hat - inputs["x"]
         out["Z"] = (matvec(self.P1.to(dt), D) * D).sum(-1)
         return out
@@ -392,4 +465,4 @@ class ObserverLaw(Component):
 
 
 __all__ = ["ObserverDesign", "ObserverLaw", "observer_riccati", "pseudo_inverse",
-           "activation_slope"]
+           "activation_slope", "quasi_static_inverse", "ERROR_MAPS"]

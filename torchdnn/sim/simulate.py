@@ -23,8 +23,12 @@ the whole record grid: the solver is advanced from record time to record time (i
 size carries over), so it costs the same right-hand-side calls as one
 ``torchdiffeq.odeint`` call on that grid.
 
-Both drivers share one :class:`_Run`: recording, the progress bar, Ctrl-C (the partial
-trajectory comes back with ``status="interrupted"``) and divergence reports.
+``method="bdf"``, ``"radau"`` or ``"lsoda"`` is scipy's stiff solver stepped by
+:mod:`torchdnn.sim.stiff`, with the Jacobian of the batched right-hand side from torch.
+
+The drivers share one :class:`_Run`: recording, the progress bar (steps for the fixed
+step methods, simulated time for the others, :mod:`torchdnn.sim.progress`), Ctrl-C (the
+partial trajectory comes back with ``status="interrupted"``) and divergence reports.
 """
 
 from __future__ import annotations
@@ -43,6 +47,9 @@ from torch import Tensor
 
 from torchdnn.sim.history import GridTime, HistoryBuffer, InitialHistory
 from torchdnn.sim.loop import ClosedLoop
+from torchdnn.sim.progress import SimTimeProgress
+from torchdnn.sim.stiff import STIFF_METHODS, simulate_stiff
+from torchdnn.sim.zero_tangents import materialise_zero_tangents
 
 _log = logging.getLogger("torchdnn.sim")
 
@@ -212,6 +219,7 @@ def _trace(loop: ClosedLoop, fn, args: tuple, eager: Callable[[], Tensor | tuple
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", torch.jit.TracerWarning)
             graph = torch.jit.trace(fn, args, check_trace=False)
+            materialise_zero_tangents(graph.graph)
         frozen = [w for w in caught if issubclass(w.category, torch.jit.TracerWarning)]
         if frozen:
             w = frozen[0]
@@ -332,6 +340,7 @@ class _Run:
         self.timings: dict[str, float] = {"compile_s": 0.0, "compiled": 0.0}
         self.progress = progress
         self.step = 0
+        self.sim_time = False  # the adaptive/stiff drivers: progress in simulated time
 
     def time_of(self, step: int) -> float:
         return self.t0 + step * self.dt
@@ -339,7 +348,9 @@ class _Run:
     def drive(self, body: Callable[[_Run, object], Tensor], x: Tensor) -> Trajectory:
         """Run ``body(run, bar) -> final x``; ``body`` records as it goes and raises
         :class:`SimulationDiverged` (already carrying the partial trajectory)."""
-        bar = _progress_bar(self.n_steps, self.progress)
+        bar = SimTimeProgress(self.t0, self.time_of(self.n_steps), self.progress) \
+            if self.sim_time else _progress_bar(self.n_steps, self.progress)
+        self.bar = bar
         start = time.perf_counter()
         status, message = "ok", ""
         self.x = x
@@ -507,8 +518,9 @@ def simulate(
     its good scenarios; see ``Trajectory.diverged_at``). ``max_abs``: a finite bound on
     ``|x|`` beyond which the run counts as diverged (non-finite values always do).
     ``rtol``, ``atol`` and ``options`` (adaptive methods only) go to the torchdiffeq
-    solver as in ``odeint(..., options=options)``; e.g. ``method="scipy_solver",
-    options={"solver": "BDF"}``.
+    solver as in ``odeint(..., options=options)``, or to the scipy solver of
+    ``method="bdf" | "radau" | "lsoda"`` (e.g. ``{"max_step": 50.0}``; ``"jacobian"``:
+    ``"fd"``, ``"ad"`` or ``"scipy"``, see :mod:`torchdnn.sim.stiff`).
     Ctrl-C returns the partial trajectory with ``status="interrupted"``. The loop's
     parameters and buffers are moved to ``dtype``/``device`` in place, as
     :meth:`torch.nn.Module.to` does. Every argument is checked first; a bad one raises
@@ -544,8 +556,10 @@ def simulate(
     if not isinstance(method, str):
         raise ValueError(f"method: expected a string, got {method!r}")
     fixed = method in TABLEAUX
-    if not fixed and method not in _torchdiffeq_methods():
-        raise ValueError(f"method: expected one of {sorted(TABLEAUX)} or a torchdiffeq method "
+    stiff = method in STIFF_METHODS
+    if not fixed and not stiff and method not in _torchdiffeq_methods():
+        raise ValueError(f"method: expected one of {sorted(TABLEAUX)}, a stiff scipy method "
+                         f"{sorted(STIFF_METHODS)} or a torchdiffeq method "
                          f"{sorted(_torchdiffeq_methods())}, got {method!r}")
     if not fixed and on_divergence == "freeze":
         raise ValueError("on_divergence='freeze' needs a fixed-step method: an adaptive step "
@@ -592,6 +606,8 @@ def simulate(
     if fixed:
         return _simulate_fixed(run, x, method, record_every, compile, on_divergence,
                                initial_history, interpolation)
+    if stiff:
+        return simulate_stiff(run, x, method, record_every, on_divergence, rtol, atol, options)
     return _simulate_adaptive(run, x, method, record_every, on_divergence, rtol, atol,
                               options)
 
@@ -811,11 +827,16 @@ def _locate_divergence(run: _Run, method, x, step, n, history) -> SimulationDive
 
 # ---------------------------------------------------------------------- adaptive
 class _CountingRHS:
+    """``loop.rhs`` counting its calls and moving ``progress`` (a
+    :class:`SimTimeProgress`) to the simulated time of each call."""
+
     def __init__(self, loop: ClosedLoop):
-        self.loop, self.calls = loop, 0
+        self.loop, self.calls, self.progress = loop, 0, None
 
     def __call__(self, t: Tensor, x: Tensor) -> Tensor:
         self.calls += 1
+        if self.progress is not None:
+            self.progress.to(float(t))
         return self.loop.rhs(t, x)
 
 
@@ -841,9 +862,11 @@ def _simulate_adaptive(run: _Run, x, method, record_every, on_divergence, rtol, 
     grid = torch.tensor([run.time_of(s) for s in rec_steps], dtype=x.dtype, device=x.device)
     func = _CountingRHS(loop)
     run.timings.pop("compiled", None)
+    run.sim_time = True
 
     def body(run: _Run, bar) -> Tensor:
         x = run.x
+        func.progress = bar
         _, outs = loop.evaluate(grid[0], x, need_derivative=False)
         run.rec.add(run.t0, x, outs)
         solver, g = _adaptive_solver(method, func, x, grid, rtol, atol, options)
@@ -872,7 +895,7 @@ def _simulate_adaptive(run: _Run, x, method, record_every, on_divergence, rtol, 
             run.step = rec_steps[k]
             _, outs = loop.evaluate(grid[k], x, need_derivative=False)
             run.rec.add(run.time_of(run.step), x, outs)
-            bar.update(rec_steps[k] - rec_steps[k - 1])
+            bar.to(run.time_of(run.step))
             run.timings["rhs_calls"] = float(func.calls)
         return x
 
