@@ -51,7 +51,7 @@ def test_pipeline_tiny(tmp_path, capsys):
     assert f"4/{TINY['max_epochs']} epochs" in said
     # the adaptation ratio with 3 significant digits (the default run's 0.00176 read x0.00)
     r = m["adapt_error_ratio"]
-    assert f"(x{r:.3g})" in said and "partial" not in m
+    assert f"(x{r:.3g})" in said and "stages_completed" not in m
 
 
 def check_figure_styles(figs):
@@ -183,7 +183,7 @@ def test_ctrl_c_in_the_pipeline_exits_130_with_status_interrupted(tmp_path, monk
     assert cfg["status"] == "interrupted" and "training stage" in cfg["message"]
     # the partial metrics say so, in metrics.json and on screen before any number
     metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
-    assert metrics == {"partial": 1.0, "stages_completed": 1.0}
+    assert metrics["partial"] is True and metrics["partial_metrics"] == {"stages_completed": 1.0}
     said = capsys.readouterr().out
     assert said.index("PARTIAL results") < said.index("Summary (PARTIAL)")
     assert "1 of 5 stages completed" in said

@@ -523,9 +523,9 @@ def run_pipeline(cfg: dict, ctx: RunContext, name: str = "pipeline",
                else (str(exc) or "Ctrl-C"))
         status, message = "interrupted", f"interrupted during the {talk.stage} stage ({why})"
         done = len(talk.durations)
-        metrics |= {"partial": 1.0, "stages_completed": float(done)}
+        metrics["stages_completed"] = float(done)
         partial = (f"PARTIAL results: {message}; {done} of {talk.total} stages completed, the "
-                   "metrics below (and metrics.json, partial = 1) cover only those")
+                   "metrics below (and metrics.json's partial_metrics) cover only those")
         hint = resume_hint(cfg, ctx, out, name, DEFAULTS if defaults is None else defaults)
         message += f"; {hint}"
         if not talk.quiet:
