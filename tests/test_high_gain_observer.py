@@ -8,11 +8,12 @@ import pytest
 import torch
 
 from torchdnn.control.robot import JointReference, PDController
-from torchdnn.experiments.robot import arm_reference, single_thread
+from torchdnn.experiments.robot import arm_reference
 from torchdnn.observers import HighGainObserver, StiffStepError
 from torchdnn.observers.high_gain import stability_factor
 from torchdnn.plants.arm import TwoLinkArm
 from torchdnn.sim import ClosedLoop, simulate
+from torchdnn.threads import policy_threads
 
 EPS = (0.012, 0.006, 0.003)
 
@@ -20,7 +21,7 @@ EPS = (0.012, 0.006, 0.003)
 @pytest.fixture(autouse=True)
 def _one_thread():
     # tiny tensors: torch's thread pool only adds overhead (5x CPU here); restored after
-    with single_thread():
+    with policy_threads():
         yield
 
 

@@ -25,13 +25,13 @@ from torchdnn.experiments.robot import (
     loop_step_factor,
     neuro_control_loop,
     pd_observer_rbf_loop,
-    single_thread,
 )
 from torchdnn.linalg import solve_lyapunov
 from torchdnn.observers import StiffStepError
 from torchdnn.plants.arm import TwoLinkArm
 from torchdnn.sim import ClosedLoop, simulate
 from torchdnn.sim.component import Signals
+from torchdnn.threads import policy_threads
 
 DT = torch.float64
 T0 = torch.tensor(0.0, dtype=DT)
@@ -40,7 +40,7 @@ T0 = torch.tensor(0.0, dtype=DT)
 @pytest.fixture(autouse=True)
 def _one_thread():
     # tiny tensors: torch's thread pool only adds overhead (5x CPU here); restored after
-    with single_thread():
+    with policy_threads():
         yield
 
 

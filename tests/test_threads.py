@@ -44,12 +44,10 @@ def test_apply_sets_torch_and_the_block_policy_restores():
     assert threads.apply(0) == before  # 0: torch's own default is left alone
 
 
-def test_robot_loops_use_the_policy():
-    from torchdnn.experiments.robot import single_thread
-
+def test_policy_block_uses_the_applied_count():
     threads.apply(2)
     torch.set_num_threads(1)
-    with single_thread():
+    with threads.policy_threads():
         assert torch.get_num_threads() == 2  # the policy's count, not a hard-coded 1
     assert torch.get_num_threads() == 1
 

@@ -94,18 +94,10 @@ def arm_from_config(cfg: dict) -> TwoLinkArm:
     return TwoLinkArm(kappa0=k0, viscous=cfg["viscous"])
 
 
-def single_thread():
-    """The library's thread policy (:func:`torchdnn.threads.policy_threads`: one intra-op
-    thread unless ``--threads`` / ``$TORCHDNN_THREADS`` say otherwise), then restore:
-    these loops work on tensors of a few dozen numbers, where torch's thread pool only
-    adds overhead (measured: 25 s vs 4.5 s CPU for 0.4 s of the 8.5.3 batch)."""
-    return policy_threads()
-
-
 def _simulate(loop: ClosedLoop, t_end: float, cfg: dict, ctx: RunContext, batch: int = 1):
     """``simulate`` over ``(0, t_end)`` with the experiment's ``dt``, ``method`` and
     ``record_every``, one intra-op thread, a divergence kept as a result."""
-    with single_thread():
+    with policy_threads():  # tensors of a few dozen numbers: one thread by default
         return simulate(loop, (0.0, t_end), cfg["dt"], method=cfg["method"], batch=batch,
                         record_every=cfg["record_every"], progress=ctx.progress,
                         dtype=ctx.dtype, device=ctx.device, on_divergence="return")

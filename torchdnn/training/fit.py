@@ -137,9 +137,9 @@ def fit_dataset(data_dir: str | Path, out: str | Path, *, model: str = "all",
     Runs with one intra-op thread (batches of a few thousand numbers: torch's thread pool
     only adds overhead, and on a loaded machine it stalls: 8 min instead of 1 at load 8
     on 2 cores), restored afterwards."""
-    from torchdnn.experiments.robot import single_thread
+    from torchdnn.threads import policy_threads
 
-    with single_thread():
+    with policy_threads():
         return _fit(data_dir, out, model=model, hidden=hidden, epochs=epochs, online=online,
                     seed=seed, force=force, progress=progress)
 
