@@ -3,8 +3,9 @@
 Each row of the table (``| `name` | source | what it shows (defaults) |``) is made from a
 template in :data:`ROWS`: the text between ``{{`` and ``}}`` is a Python expression over
 the metrics of the experiment's default run (``m["metric"]``) and of its named variant
-runs (``v["variant"]["metric"]``, with the ``--set`` overrides of :data:`VARIANTS`),
-followed by an optional ``|format`` (see :func:`fmt`). So every number of the table comes
+runs (``v["variant"]["metric"]``, with the ``--set`` overrides of :data:`VARIANTS`;
+``runs`` is the list of all of them, default first, for :func:`spread` in multi-seed
+rows), followed by an optional ``|format`` (see :func:`fmt`). So every number of the table comes
 from a run of the command that the row names.
 
 Usage::
@@ -28,6 +29,7 @@ import difflib
 import json
 import math
 import re
+import statistics
 import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -46,6 +48,7 @@ VARIANTS: dict[str, dict[str, list[str]]] = {
         "p972_noisy": ["preset=9.7.2", "noise=0.01"], "book": ["observer=book"],
         "book_p972": ["observer=book", "preset=9.7.2"]},
     "observer-tracking": {"vdp": ["plant=van-der-pol"]},
+    "pipeline": {"seed1": ["seed=1"], "seed2": ["seed=2"]},
 }
 
 #: experiment -> (source column, template of the "what it shows" column)
@@ -234,9 +237,21 @@ ROWS: dict[str, tuple[str, str]] = {
         '{{100 * v["book"]["k1_rel_error"]|.0f}} % / {{100 * v["book"]["k2_rel_error"]|.0f}}'
         ' % (9.7.1), {{100 * v["book_p972"]["k1_rel_error"]|.0f}} % / '
         '{{100 * v["book_p972"]["k2_rel_error"]|.0f}} % (9.7.2)'),
+    "pipeline": (
+        "design card",
+        "3 seeds, mean ± sd (default run, seed 0, in brackets): test-split free-run fit DNN "
+        '(k = 320, {{m["dnn_parameters"]|.0f}} parameters) '
+        '{{spread(runs, "dnn_fit_mean", ".1f", " %")}}, MLP ODE '
+        '({{m["mlp_parameters"]|.0f}} parameters) {{spread(runs, "mlp_fit_mean", ".1f", " %")}},'
+        ' linear LS {{spread(runs, "linear_fit_mean", ".1f", " %")}}; tracking RMS after 5 s'
+        ': trained + adapting {{spread(runs, "track_rms_error_trained", "3")}}, untrained + '
+        'adapting {{spread(runs, "track_rms_error_untrained", "3")}} (pre-training gain '
+        '{{spread(runs, "track_pretraining_gain", "3", "x")}}), PID '
+        '{{spread(runs, "track_rms_error_pid")}}'),
     "gradient-identification": (
         "experiments.md",
-        'the pipeline with a small budget: fit DNN {{m["dnn_fit_mean"]|.1f}} %, linear '
+        'the pipeline with a small budget (6 epochs each, 24 trajectories, 20 s adaptation, '
+        '10 s tracking): fit DNN {{m["dnn_fit_mean"]|.1f}} %, linear '
         '{{m["linear_fit_mean"]|.1f}} %, MLP {{m["mlp_fit_mean"]|.1f}} % at that budget; '
         'pre-training gain {{m["track_pretraining_gain"]|.1f}}x'),
 }
@@ -277,6 +292,15 @@ def fmt(x: float, spec: str = "") -> str:
     return f"{mant}e{int(e)}"
 
 
+def spread(runs: Sequence[Mapping[str, float]], key: str, spec: str = "",
+           unit: str = "") -> str:
+    """``mean ± sd (first)`` of metric ``key`` over ``runs`` (sample standard deviation;
+    the first run, the default seed, in brackets), each number by :func:`fmt`."""
+    xs = [float(r[key]) for r in runs]
+    return (f"{fmt(statistics.mean(xs), spec)} ± {fmt(statistics.stdev(xs), spec)}{unit} "
+            f"({fmt(xs[0], spec)}{unit})")
+
+
 def render(template: str, m: Mapping[str, float], v: Mapping[str, Mapping[str, float]]) -> str:
     """The template with each ``{{expression|format}}`` replaced by its value."""
 
@@ -284,7 +308,8 @@ def render(template: str, m: Mapping[str, float], v: Mapping[str, Mapping[str, f
         expr, _, spec = match.group(1).rpartition("|") if "|" in match.group(1) else \
             (match.group(1), "", "")
         try:
-            value = eval(expr, {"math": math, "m": m, "v": v})  # noqa: S307 - our templates
+            value = eval(expr, {"math": math, "m": m, "v": v, "runs": [m, *v.values()],
+                                "spread": spread})  # noqa: S307 - our own templates
         except KeyError as exc:
             raise KeyError(f"template field {{{{{match.group(1)}}}}}: no metric {exc}") \
                 from None
