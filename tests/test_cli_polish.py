@@ -140,10 +140,39 @@ def test_controller_style_is_the_same_everywhere():
     a, b = controller_style("pid"), controller_style("pid")
     assert a == b and a["label"] == "PID"
     names = ["neuro", "pid", "lqr", "none", "exact", "sliding", "sliding-bl", "derivative",
-             "local-optimal", "local-optimal-constrained"]
+             "local-optimal", "local-optimal-constrained", "pd", "pd-rbf", "pd-rbf-hgo",
+             "computed-torque"]
     colours = [controller_style(n)["color"] for n in names]
     assert len(set(colours)) == len(colours)  # one colour per controller
     assert controller_style("something-new")["label"] == "something-new"
+
+
+def test_robot_figures_use_human_labels_and_keep_every_curve_visible():
+    """The robot experiments' keys (``pd_rbf_hgo``, ``local_optimal``) become display
+    names, one colour each; the observer-based PD + RBF, which lies on the measured one,
+    is dashed so that both stay visible."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from torchdnn.experiments.plotting import plot_signals
+    from torchdnn.experiments.robot import NEURO_VARIANTS, PD_VARIANTS
+
+    t = np.linspace(0.0, 1.0, 5)
+    for keys in (PD_VARIANTS, NEURO_VARIANTS):
+        fig = plot_signals(t, {k: np.sin(t) for k in keys})
+        ax = fig.axes[0]
+        texts = [tx.get_text() for tx in ax.get_legend().get_texts()]
+        assert not any("_" in tx for tx in texts), texts
+        assert len({ln.get_color() for ln in ax.get_lines()}) == len(keys)
+        plt.close(fig)
+    fig = plot_signals(t, {k: np.sin(t) for k in PD_VARIANTS})
+    styles = {tx.get_text(): ln.get_linestyle()
+              for tx, ln in zip(fig.axes[0].get_legend().get_texts(), fig.axes[0].get_lines(),
+                                strict=True)}
+    assert styles["PD + RBF"] == "-" and styles["PD + RBF + high-gain observer"] == "--"
+    plt.close(fig)
 
 
 def test_legend_is_outside_the_axes():

@@ -26,7 +26,14 @@ CONTROLLERS: dict[str, tuple[str, str]] = {
     "derivative": ("derivative estimate", "tab:olive"),
     "local-optimal": ("local optimal", "tab:cyan"),
     "local-optimal-constrained": ("local optimal, |u| bounded", "tab:pink"),
+    "pd": ("PD", "firebrick"),
+    "pd-rbf": ("PD + RBF", "royalblue"),
+    "pd-rbf-hgo": ("PD + RBF + high-gain observer", "mediumseagreen"),
+    "computed-torque": ("computed torque (model-based)", "dimgray"),
 }
+#: controllers drawn dashed in line plots: they lie on top of another one's curve (the
+#: observer-based PD + RBF on the measured-velocity one)
+DASHED = frozenset({"pd-rbf-hgo"})
 _BY_NAME = {v[0].lower(): k for k, v in CONTROLLERS.items()}
 
 # colours of names not in CONTROLLERS (bar charts): none of the controllers' colours
@@ -39,11 +46,18 @@ LOG_SPREAD = 1e3
 def controller_style(key: str) -> dict[str, str | None]:
     """``{"label", "color"}`` of a controller key or display name; unknown keys keep their
     own name and get no fixed colour (``color`` None: matplotlib's cycle)."""
-    k = key if key in CONTROLLERS else _BY_NAME.get(str(key).lower())
+    k = _controller_key(key)
     if k is None:
         return {"label": str(key), "color": None}
     label, color = CONTROLLERS[k]
     return {"label": label, "color": color}
+
+
+def _controller_key(key: str) -> str | None:
+    """The :data:`CONTROLLERS` key of a key (``_`` and ``-`` alike: ``pd_rbf_hgo``) or of a
+    display name; None when unknown."""
+    k = str(key).replace("_", "-")
+    return k if k in CONTROLLERS else _BY_NAME.get(str(key).lower())
 
 
 def legend_outside(ax, **kw):
@@ -92,8 +106,9 @@ def plot_signals(t, signals: Mapping[str, object], *, title: str = "", ylabel: s
     for label, v in signals.items():
         a = _np(v).reshape(len(t), -1)
         style = controller_style(label)
+        ls = "--" if _controller_key(label) in DASHED else "-"
         for j in range(a.shape[1]):
-            ax.plot(t, a[:, j], lw=0.9, color=style["color"] if a.shape[1] == 1 else None,
+            ax.plot(t, a[:, j], ls, lw=0.9, color=style["color"] if a.shape[1] == 1 else None,
                     label=f"{style['label']}[{j}]" if a.shape[1] > 1 else style["label"])
     if logy:
         ax.set_yscale("log")

@@ -365,8 +365,8 @@ def robot_pd_observer_rbf(cfg: dict, ctx: RunContext) -> ExperimentResult:
         t, {"q'": x[:, b_hgo, 2:], "q'_hat": x_hat[:, b_hgo, 2:]}, ylabel="[rad/s]",
         title=f"high-gain observer, eps = {cfg['eps']:g} (book fig. 8.22)")
     figures["rbf_weights"] = plot_signals(
-        t, {"W (pd_rbf_hgo)": tr["rbf.W"][:, b_hgo].reshape(len(t), -1)}, ylabel="W [N m]",
-        title="RBF output weights")
+        t, {"W (PD + RBF + high-gain observer)": tr["rbf.W"][:, b_hgo].reshape(len(t), -1)},
+        ylabel="W [N m]", title="RBF output weights")
     figures["inputs"] = plot_signals(t, {n: u[:, b] for b, n in enumerate(PD_VARIANTS)},
                                      ylabel="tau [N m]", title="joint torques")
     status = tr.status
