@@ -86,7 +86,9 @@ def test_interrupted_regeneration_keeps_the_old_dataset(tmp_path, monkeypatch):
 
 def test_real_sigint_during_generate(tmp_path):
     """Ctrl-C (SIGINT) to a running `torchdnn generate`: exit 130, nothing that loads."""
-    big = TINY | {"horizon": 600.0, "dt": 0.005, "n_trajectories": 64, "noise_std": 0.0}
+    # 1.2 million steps: far longer than the 0.5 s before the signal even on a quiet machine
+    # (a 120 000-step recipe finished before it once the stepping became faster)
+    big = TINY | {"horizon": 600.0, "dt": 0.0005, "n_trajectories": 64, "noise_std": 0.0}
     out = tmp_path / "ds"
     proc = subprocess.Popen([sys.executable, "-m", "torchdnn.cli", "generate",
                              str(_recipe_file(tmp_path, big)), "--out", str(out), "--quiet"],
