@@ -90,9 +90,12 @@ def test_real_sigint_during_generate(tmp_path):
     # (a 120 000-step recipe finished before it once the stepping became faster)
     big = TINY | {"horizon": 600.0, "dt": 0.0005, "n_trajectories": 64, "noise_std": 0.0}
     out = tmp_path / "ds"
+    # SIGINT back to its default in the child: a test runner started in the background
+    # of a non-interactive shell ignores SIGINT, the child would inherit that and run on
     proc = subprocess.Popen([sys.executable, "-m", "torchdnn.cli", "generate",
                              str(_recipe_file(tmp_path, big)), "--out", str(out), "--quiet"],
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 60  # wait until the run has begun simulating (staging exists)
     while time.time() < deadline and not (out.is_dir() and any(out.iterdir())):
         time.sleep(0.1)
