@@ -345,9 +345,21 @@ class _Run:
     def time_of(self, step: int) -> float:
         return self.t0 + step * self.dt
 
-    def drive(self, body: Callable[[_Run, object], Tensor], x: Tensor) -> Trajectory:
+    def drive(self, body: Callable[[_Run, object], Tensor], x: Tensor,
+              on_divergence: str) -> tuple[Trajectory, bool]:
         """Run ``body(run, bar) -> final x``; ``body`` records as it goes and raises
-        :class:`SimulationDiverged` (already carrying the partial trajectory)."""
+        :class:`SimulationDiverged` (already carrying the partial trajectory), which is
+        re-raised for ``on_divergence="raise"``. Returns ``(trajectory, stopped)``:
+        ``stopped`` when the run ended on a divergence and the trajectory is the partial
+        one (the driver returns it as it is)."""
+        try:
+            return self._drive(body, x), False
+        except SimulationDiverged as err:
+            if on_divergence == "raise":
+                raise
+            return err.trajectory, True
+
+    def _drive(self, body: Callable[[_Run, object], Tensor], x: Tensor) -> Trajectory:
         bar = SimTimeProgress(self.t0, self.time_of(self.n_steps), self.progress) \
             if self.sim_time else _progress_bar(self.n_steps, self.progress)
         self.bar = bar
@@ -768,12 +780,9 @@ def _simulate_fixed(run: _Run, x, method, record_every, compile, on_divergence,
         return x
 
     run.diverged_at = torch.full((x.shape[0],), float("nan"), dtype=x.dtype)
-    try:
-        traj = run.drive(body, x)
-    except SimulationDiverged as err:
-        if on_divergence == "raise":
-            raise
-        return err.trajectory
+    traj, stopped = run.drive(body, x, on_divergence)
+    if stopped:
+        return traj
     alive = getattr(run, "alive", None)
     if on_divergence == "freeze" and alive is not None and not bool(alive.all()) \
             and traj.status == "ok":
@@ -899,12 +908,9 @@ def _simulate_adaptive(run: _Run, x, method, record_every, on_divergence, rtol, 
             run.timings["rhs_calls"] = float(func.calls)
         return x
 
-    try:
-        traj = run.drive(body, x)
-    except SimulationDiverged as err:
-        if on_divergence == "raise":
-            raise
-        return err.trajectory
+    traj, stopped = run.drive(body, x, on_divergence)
+    if stopped:
+        return traj
     traj.timings["rhs_calls"] = float(func.calls)
     return traj
 

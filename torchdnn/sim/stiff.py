@@ -86,7 +86,7 @@ def simulate_stiff(run, x: Tensor, method: str, record_every: int, on_divergence
     """The stiff driver for :func:`torchdnn.sim.simulate` (``run`` is its shared
     ``_Run``): one scipy solve over ``[t0, t1]``, recording at every ``record_every``-th
     step of ``dt`` by the solver's dense output."""
-    from torchdnn.sim.simulate import SimulationDiverged, _first_bad
+    from torchdnn.sim.simulate import _first_bad
 
     loop, n_steps = run.loop, run.n_steps
     opts = dict(options or {})
@@ -161,12 +161,9 @@ def simulate_stiff(run, x: Tensor, method: str, record_every: int, on_divergence
             run.timings.update(counts)
         return x
 
-    try:
-        traj = run.drive(body, x)
-    except SimulationDiverged as err:
-        if on_divergence == "raise":
-            raise
-        return err.trajectory
+    traj, stopped = run.drive(body, x, on_divergence)
+    if stopped:
+        return traj
     traj.timings.update(counts)
     return traj
 
