@@ -17,7 +17,8 @@ Usage::
 
 Runs go to ``--runs DIR`` (default ``runs/readme-table``), one folder per run
 (``NAME`` or ``NAME@VARIANT``); ``--reuse`` takes a folder's ``metrics.json`` again when its
-``config.json`` says the run finished with the same overrides. The slow experiments
+``config.json`` says the run finished with the configuration the row's overrides resolve
+to today. The slow experiments
 (column, backstepping, pipeline) take minutes each: see the README's experiment times.
 ``tests/test_readme_table.py`` runs the check on fast experiments.
 """
@@ -334,25 +335,21 @@ def row_line(name: str, source: str, shows: str) -> str:
 
 def run_metrics(name: str, variant: str | None, runs: Path, reuse: bool) -> dict[str, float]:
     """Metrics of experiment ``name`` at its defaults (or with ``VARIANTS[name][variant]``),
-    run now or, with ``reuse``, read back from a finished earlier run of the same
-    overrides."""
+    run now or, with ``reuse``, read back from a finished earlier run whose recorded
+    configuration equals the one these overrides resolve to today."""
     from torchdnn.experiments import run_experiment
+    from torchdnn.experiments.base import get_experiment, parse_overrides
 
     overrides = VARIANTS.get(name, {}).get(variant, []) if variant else []
     out = runs / (f"{name}@{variant}" if variant else name)
     if reuse and (out / "config.json").is_file():
-        cfg = json.loads((out / "config.json").read_text())
-        if cfg.get("status") in ("ok", "diverged") and cfg.get("overrides") == overrides:
+        saved = json.loads((out / "config.json").read_text())
+        want = json.loads(json.dumps(parse_overrides(get_experiment(name), overrides)))
+        if saved.get("status") in ("ok", "diverged") and saved.get("config") == want:
             return json.loads((out / "metrics.json").read_text())
     result, _ = run_experiment(name, out=out, overrides=overrides, progress=False, force=True)
     if result.status == "interrupted":
         raise KeyboardInterrupt
-    cfg_path = out / "config.json"
-    cfg = json.loads(cfg_path.read_text())
-    cfg["overrides"] = overrides
-    from torchdnn.io import atomic_write_json
-
-    atomic_write_json(cfg_path, cfg)
     return {k: float(x) for k, x in result.metrics.items()}
 
 
@@ -401,7 +398,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--only", nargs="+", default=None, metavar="NAME")
     p.add_argument("--runs", type=Path, default=Path("runs/readme-table"))
     p.add_argument("--reuse", action="store_true",
-                   help="reuse finished runs of an earlier call (same overrides)")
+                   help="reuse finished runs of an earlier call (same resolved config)")
     args = p.parse_args(argv)
     names = args.only or list(ROWS)
     unknown = sorted(set(names) - set(ROWS))
