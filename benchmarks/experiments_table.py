@@ -4,7 +4,7 @@ metrics and of where the time goes (the README's experiment tables are made with
 Times per experiment (import excluded): ``wall`` and ``cpu`` (this process's CPU time,
 which a machine shared with other jobs inflates much less than the wall), and, in CPU
 seconds, ``sim`` (inside ``simulate``), ``plots`` (building figures with
-``torchdnn.experiments.plotting`` plus writing the PNG files and TensorBoard events,
+``torchdnn.plotting`` plus writing the PNG files and TensorBoard events,
 its import included) and ``files`` (all contract files).
 With ``--repeats N`` every experiment runs N times, interleaved (round by round), and
 each time is the median [min, max].
@@ -24,7 +24,7 @@ import time
 from pathlib import Path
 
 import torchdnn.experiments.base as base
-import torchdnn.experiments.plotting as plotting
+import torchdnn.plotting as plotting
 import torchdnn.sim as sim
 from torchdnn.io import atomic_write_json
 

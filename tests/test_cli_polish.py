@@ -135,7 +135,7 @@ def test_every_registered_experiment_shows_its_config(capsys):
 # ----------------------------------------------------------------------------- plots
 
 def test_controller_style_is_the_same_everywhere():
-    from torchdnn.experiments.plotting import controller_style
+    from torchdnn.plotting import controller_style
 
     a, b = controller_style("pid"), controller_style("pid")
     assert a == b and a["label"] == "PID"
@@ -156,8 +156,8 @@ def test_robot_figures_use_human_labels_and_keep_every_curve_visible():
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from torchdnn.experiments.plotting import plot_signals
     from torchdnn.experiments.robot import NEURO_VARIANTS, PD_VARIANTS
+    from torchdnn.plotting import plot_signals
 
     t = np.linspace(0.0, 1.0, 5)
     for keys in (PD_VARIANTS, NEURO_VARIANTS):
@@ -181,7 +181,7 @@ def test_legend_is_outside_the_axes():
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from torchdnn.experiments.plotting import compare_states, phase_portrait, plot_signals
+    from torchdnn.plotting import compare_states, phase_portrait, plot_signals
 
     t = np.linspace(0, 1, 50)
     x = np.stack([np.sin(t), np.cos(t)], -1)
@@ -210,7 +210,7 @@ def test_metric_bars_linear_from_zero_unless_spread_needs_log(values, log):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from torchdnn.experiments.plotting import metric_bars
+    from torchdnn.plotting import metric_bars
 
     fig = metric_bars(values, ylabel="RMS error [state units]", title="t")
     ax = fig.axes[0]

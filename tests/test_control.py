@@ -7,12 +7,12 @@ import torch
 
 from torchdnn.control.compensators import (
     DerivativeEstimateCompensator,
-    DifferentialRiccati,
     ExactCompensator,
     LocalOptimalCompensator,
     PlantDrift,
     SlidingModeCompensator,
 )
+from torchdnn.control.differential_riccati import DifferentialRiccati
 from torchdnn.control.linearization import (
     CompensatedInput,
     DirectLinearization,

@@ -373,7 +373,7 @@ def test_differential_riccati_component_matches_scipy():
     """The loop component integrates -P' = A^T P + P A + P R P + Q like solve_ivp does."""
     from scipy.integrate import solve_ivp
 
-    from torchdnn.linalg import DifferentialRiccati
+    from torchdnn.control.differential_riccati import DifferentialRiccati
     from torchdnn.sim import ClosedLoop, simulate
 
     A = torch.tensor([[-2.0, 0.5], [0.0, -3.0]], dtype=torch.float64)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import pytest
 import torch
 
+from torchdnn.control.differential_riccati import DifferentialRiccati
 from torchdnn.control.observer_tracking import (
     ObserverTracker,
     StableDifferentialRiccati,
@@ -14,7 +15,7 @@ from torchdnn.control.observer_tracking import (
     spd_report,
 )
 from torchdnn.experiments.observers import TRACKING_DEFAULTS, observer_tracking_loop
-from torchdnn.linalg import DifferentialRiccati, riccati_residual, solve_riccati
+from torchdnn.linalg import riccati_residual, solve_riccati
 from torchdnn.observers import DNNObserver
 from torchdnn.sim import ClosedLoop, simulate
 

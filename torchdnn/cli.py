@@ -12,6 +12,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from torchdnn.arguments import add_threads_argument
+
 
 def _cmd_list(args: argparse.Namespace) -> int:
     from torchdnn.experiments import load_all
@@ -140,13 +142,6 @@ def _extra_commands():
             if exc.name != mod:
                 raise
     return out
-
-
-def add_threads_argument(parser: argparse.ArgumentParser) -> None:
-    """``--threads N``: torch's intra-op threads (the policy of :mod:`torchdnn.threads`)."""
-    parser.add_argument("--threads", type=int, default=None, metavar="N",
-                        help="intra-op threads of torch (default 1, or $TORCHDNN_THREADS; "
-                        "0 = torch's default of one per core)")
 
 
 def main(argv: list[str] | None = None) -> int:

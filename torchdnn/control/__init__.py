@@ -17,6 +17,7 @@ from torchdnn.control.compensators import (
     PlantDrift,
     SlidingModeCompensator,
 )
+from torchdnn.control.differential_riccati import DifferentialRiccati
 from torchdnn.control.distillation import (
     ColumnLearningLaw,
     ColumnLocalOptimal,
@@ -67,6 +68,6 @@ __all__ = ["AdaptiveBackstepping", "DelayBounds", "SineReference",
            "SetPointReference", "circle_reference", "Saturation", "ColumnLearningLaw",
            "ColumnLocalOptimal", "DecentralisedPI", "column_identifier", "ComputedTorque",
            "PDController", "RBFCompensator", "observer_eps_bound", "CompositeVariable",
-           "InertiaMap", "ObserverTracker",
+           "InertiaMap", "ObserverTracker", "DifferentialRiccati",
            "StableDifferentialRiccati", "WeightedRiccatiTerms", "WeightRiccatiTerms",
            "weight_riccati"]

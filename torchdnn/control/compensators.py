@@ -18,11 +18,7 @@ from torch import Tensor
 
 from torchdnn.control.qp import project_polyhedron, solve_local_optimal_qp
 from torchdnn.identifiers.dnn import DNNIdentifier
-from torchdnn.linalg import (
-    DifferentialRiccati,  # noqa: F401  (re-exported)
-    solve_lyapunov,
-    solve_riccati,
-)
+from torchdnn.linalg import solve_lyapunov, solve_riccati
 from torchdnn.linalg.matrices import as_matrix
 from torchdnn.plants.base import Plant
 from torchdnn.sim.component import Component, Signals, StateDict

@@ -37,9 +37,9 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from torchdnn.control.differential_riccati import DifferentialRiccati
 from torchdnn.control.linearization import regularized_pinv
 from torchdnn.control.qp import box_constraints, solve_local_optimal_qp
-from torchdnn.linalg import DifferentialRiccati
 from torchdnn.linalg.matrices import as_matrix, matvec
 from torchdnn.observers.dnn_observer import DNNObserver
 from torchdnn.observers.law import activation_slope
@@ -57,7 +57,7 @@ class WeightRiccatiTerms(Component):
     Inputs ``W1`` (n, k) (and ``W2`` (n, m) for ``input_mode="phi"``; a known ``B`` is
     used otherwise). ``Lambda`` (n) SPD, ``Q`` (n), ``Lambda_sigma`` (n; default
     ``l_sigma^2 I``, ``l_sigma`` the slope bound of ``sigma``). Outputs ``R`` and ``Q``
-    (B, n, n), symmetric; wire them to a :class:`~torchdnn.linalg.DifferentialRiccati`.
+    (B, n, n), symmetric; wire them to a :class:`~torchdnn.control.DifferentialRiccati`.
     """
 
     output_names = ("R", "Q")
@@ -165,7 +165,7 @@ class ObserverTracker(Component):
 
     Inputs ``x_hat`` (n,), ``W1`` (n, k) (``W2`` for ``input_mode="phi"``), ``x_ref``,
     ``dx_ref`` (n,) (``x_m`` and ``f_m(x_m, t)``) and ``P`` (n, n) (wire to a
-    :class:`~torchdnn.linalg.DifferentialRiccati` output; unwired: the constant ``P``
+    :class:`~torchdnn.control.DifferentialRiccati` output; unwired: the constant ``P``
     given or solved here). ``Rc`` (m) SPD. ``u_bounds = (lo, hi)`` switches on the
     constrained local optimal control by the gradient scheme 6.77-6.79 (``qp_iters``
     iterations, ``tau_k = tau0 / (1 + k)``, ``tau0 = 1 / (2 lambda_max(Rc))``).

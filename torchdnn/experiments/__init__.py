@@ -16,7 +16,7 @@ _BASE_NAMES = ("EXPERIMENTS", "ExperimentResult", "RunContext", "experiment",
                "get_experiment", "run_experiment")
 __all__ = [*_BASE_NAMES, "load_all"]
 
-_SKIP = {"base", "plotting", "sweep_cli"}
+_SKIP = {"base", "sweep_cli"}
 
 
 def __getattr__(name: str) -> Any:

@@ -17,8 +17,8 @@ import torch
 
 from torchdnn.control.backstepping import AdaptiveBackstepping, SineReference, backstepping_loop
 from torchdnn.experiments.base import ExperimentResult, RunContext, experiment
-from torchdnn.experiments.plotting import plot_signals
 from torchdnn.plants.delay import GeExamplePlant, GeThirdOrderPlant
+from torchdnn.plotting import plot_signals
 from torchdnn.sim import simulate
 
 VARIANTS = ("backstepping", "nocomp", "nonn")

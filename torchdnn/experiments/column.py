@@ -32,7 +32,6 @@ from torchdnn.control.distillation import (
 from torchdnn.control.linearization import DirectLinearization
 from torchdnn.control.reference import SetPointReference
 from torchdnn.experiments.base import ExperimentResult, RunContext, experiment
-from torchdnn.experiments.plotting import compare_states, plot_signals
 from torchdnn.plants.distillation import (
     RECONSTRUCTION,
     BubblePointError,
@@ -42,6 +41,7 @@ from torchdnn.plants.distillation import (
     nearest_sharp_split,
     sharp_split_outputs,
 )
+from torchdnn.plotting import compare_states, plot_signals
 from torchdnn.sim import ClosedLoop, SimulationDiverged, simulate
 from torchdnn.sim.signals import Constant, Piecewise
 

@@ -15,13 +15,13 @@ from __future__ import annotations
 import torch
 
 from torchdnn.experiments.base import ExperimentResult, RunContext, experiment
-from torchdnn.experiments.plotting import compare_states, phase_portrait, plot_signals
 from torchdnn.identifiers.dnn import DNNIdentifier
 from torchdnn.laws.dead_zone import DeadZoneRiccatiLaw
 from torchdnn.laws.riccati import RiccatiLaw
 from torchdnn.laws.sliding_mode import SlidingModeLaw
 from torchdnn.plants import Chua, Duffing, Lorenz
 from torchdnn.plants.base import Plant
+from torchdnn.plotting import compare_states, phase_portrait, plot_signals
 from torchdnn.sim import ClosedLoop, simulate
 
 LAWS = ("riccati", "dead_zone", "sliding_mode")

@@ -22,7 +22,6 @@ import time
 import torch
 
 from torchdnn.experiments.base import ExperimentResult, RunContext, experiment
-from torchdnn.experiments.plotting import compare_states, plot_signals
 from torchdnn.identifiers.activations import Sigmoid
 from torchdnn.laws.monitoring import rise_fraction
 from torchdnn.observers.chain import chain_gains, output_bandwidth
@@ -32,6 +31,7 @@ from torchdnn.observers.high_gain import HighGainObserver
 from torchdnn.observers.law import ObserverLaw, observer_riccati
 from torchdnn.plants.base import Plant
 from torchdnn.plants.chaotic import ModifiedVanDerPol
+from torchdnn.plotting import compare_states, plot_signals
 from torchdnn.sim import ClosedLoop, simulate
 from torchdnn.sim.signals import RandomSteps, SumOfSines
 
@@ -220,7 +220,7 @@ def _variant_figure(t, errs: dict[str, torch.Tensor], title: str):
     and one display name per variant (:data:`VARIANTS`)."""
     import matplotlib.pyplot as plt
 
-    from torchdnn.experiments.plotting import legend_outside
+    from torchdnn.plotting import legend_outside
 
     cols = [s for s in ("", "_noisy") if any(k.endswith("_noisy") == bool(s) for k in errs)]
     fig, axes = plt.subplots(1, len(cols), figsize=(6 * len(cols) + 3, 3.8), squeeze=False)

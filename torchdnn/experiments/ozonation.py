@@ -31,7 +31,6 @@ import sys
 import torch
 
 from torchdnn.experiments.base import ExperimentResult, RunContext, experiment
-from torchdnn.experiments.plotting import compare_states, plot_signals
 from torchdnn.laws.least_squares import LeastSquaresLaw
 from torchdnn.observers.ozonation import (
     OracleConcentrations,
@@ -46,6 +45,7 @@ from torchdnn.observers.rate_estimation import (
     rate_order,
 )
 from torchdnn.plants.ozonation import OzonationMeasurement, OzonationReactor
+from torchdnn.plotting import compare_states, plot_signals
 from torchdnn.sim import ClosedLoop, simulate
 from torchdnn.sim.signals import RandomSteps
 from torchdnn.validation import positive
@@ -264,7 +264,7 @@ def _rate_figure(t, k_hat, rel_std, k, preset: str):
     """``k_hat_i(t)`` with its 2-sigma band (gaps: not identifiable) and the true k_i."""
     import matplotlib.pyplot as plt
 
-    from torchdnn.experiments.plotting import legend_outside
+    from torchdnn.plotting import legend_outside
 
     fig, ax = plt.subplots(figsize=(8, 3.4))
     tn = t.numpy()

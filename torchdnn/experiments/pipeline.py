@@ -35,7 +35,7 @@ from pathlib import Path
 import torch
 
 from torchdnn.experiments.base import ExperimentResult, RunContext, experiment
-from torchdnn.experiments.plotting import compare_states, plot_signals
+from torchdnn.plotting import compare_states, plot_signals
 
 DEFAULTS = {
     "recipe": "datasets/van_der_pol.yaml", "n_trajectories": 48, "horizon": 10.0,
@@ -363,7 +363,7 @@ TRACK_LABELS = {"trained": "neuro, trained + adapt", "untrained": "neuro, untrai
                 "untrained_frozen": "neuro, untrained frozen", "pid": "PID"}
 
 #: one colour per curve name in every figure of the pipeline (the PID's and the
-#: reference's as in :data:`~torchdnn.experiments.plotting.CONTROLLERS`)
+#: reference's as in :data:`~torchdnn.plotting.CONTROLLERS`)
 STYLES = {"reference": "black", "plant": "black", "frozen DNN": "tab:gray",
           "adapted DNN": "tab:blue", "neuro, trained + adapt": "tab:blue",
           "neuro, untrained + adapt": "tab:orange", "neuro, trained frozen": "tab:green",
@@ -373,7 +373,7 @@ STYLES = {"reference": "black", "plant": "black", "frozen DNN": "tab:gray",
 def styled(fig):
     """``fig`` with every line named in :data:`STYLES` in its colour (the columns of a
     multi-column signal, ``name[j]``, told apart by line style) and its legends redrawn."""
-    from torchdnn.experiments.plotting import legend_outside
+    from torchdnn.plotting import legend_outside
 
     for ax in fig.axes:
         for line in ax.get_lines():

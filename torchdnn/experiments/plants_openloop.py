@@ -9,7 +9,6 @@ import numpy as np
 import torch
 
 from torchdnn.experiments.base import ExperimentResult, RunContext, experiment
-from torchdnn.experiments.plotting import compare_states, phase_portrait, plot_signals
 from torchdnn.plants.arm import TwoLinkArm
 from torchdnn.plants.delay import GeExamplePlant, delay_loop, method_of_steps
 from torchdnn.plants.ozonation import (
@@ -18,6 +17,7 @@ from torchdnn.plants.ozonation import (
     OzonationReactor,
     OzoneFeedIntegral,
 )
+from torchdnn.plotting import compare_states, phase_portrait, plot_signals
 from torchdnn.sim import ClosedLoop, SimulationDiverged, simulate
 from torchdnn.sim.signals import SumOfSines
 

@@ -14,15 +14,15 @@ from torch import Tensor
 
 from torchdnn.control.inverse_optimal import BoundedInverseOptimalControl, ultimate_bound_beta
 from torchdnn.experiments.base import ExperimentResult, RunContext, experiment
-from torchdnn.experiments.plotting import (
+from torchdnn.identifiers.rhonn import RHONN
+from torchdnn.laws.projection import SigmaModificationLaw
+from torchdnn.plants.chaotic import DuffingReference, ModifiedVanDerPol
+from torchdnn.plotting import (
     compare_states,
     legend_outside,
     phase_portrait,
     plot_signals,
 )
-from torchdnn.identifiers.rhonn import RHONN
-from torchdnn.laws.projection import SigmaModificationLaw
-from torchdnn.plants.chaotic import DuffingReference, ModifiedVanDerPol
 from torchdnn.sim import ClosedLoop, simulate
 
 NOTES = {

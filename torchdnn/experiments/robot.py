@@ -50,7 +50,6 @@ from torchdnn.control.robot import (
     remark87_dead_zone,
 )
 from torchdnn.experiments.base import ExperimentResult, RunContext, experiment
-from torchdnn.experiments.plotting import compare_states, plot_signals
 from torchdnn.identifiers.activations import Sigmoid
 from torchdnn.identifiers.dnn import DNNIdentifier
 from torchdnn.laws.dead_zone import DeadZoneRiccatiLaw
@@ -62,6 +61,7 @@ from torchdnn.observers.high_gain import (
     stability_factor,
 )
 from torchdnn.plants.arm import KAPPA0, TwoLinkArm
+from torchdnn.plotting import compare_states, plot_signals
 from torchdnn.sim import ClosedLoop, simulate
 from torchdnn.sim.component import Component
 from torchdnn.sim.signals import SumOfSines
@@ -760,10 +760,10 @@ def neuro_control_loop(cfg: dict | None = None, variants=NEURO_VARIANTS) -> Clos
         PlantDrift,
         SlidingModeCompensator,
     )
+    from torchdnn.control.differential_riccati import DifferentialRiccati
     from torchdnn.control.linearization import CompensatedInput, DirectLinearization
     from torchdnn.control.robot import CompositeVariable, InertiaMap
     from torchdnn.laws.riccati import RiccatiLaw
-    from torchdnn.linalg import DifferentialRiccati
     from torchdnn.sim.signals import Switch
 
     cfg = {**NEURO_DEFAULTS, **(cfg or {})}

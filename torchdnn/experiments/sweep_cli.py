@@ -39,7 +39,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 def register(subparsers) -> None:
     """The ``sweep`` sub-command (see :mod:`torchdnn.cli`)."""
-    from torchdnn.cli import add_threads_argument
+    from torchdnn.arguments import add_threads_argument
 
     s = subparsers.add_parser(
         "sweep", help="run an experiment over a grid of config values (batched when the "

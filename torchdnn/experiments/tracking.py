@@ -33,15 +33,15 @@ from torchdnn.control.reference import (
 )
 from torchdnn.control.saturation import Saturation
 from torchdnn.experiments.base import ExperimentResult, RunContext, experiment
-from torchdnn.experiments.plotting import (
+from torchdnn.identifiers.dnn import DNNIdentifier
+from torchdnn.laws.riccati import RiccatiLaw
+from torchdnn.plants import Chua, Duffing, Lorenz
+from torchdnn.plotting import (
     compare_states,
     metric_bars,
     phase_portrait,
     plot_signals,
 )
-from torchdnn.identifiers.dnn import DNNIdentifier
-from torchdnn.laws.riccati import RiccatiLaw
-from torchdnn.plants import Chua, Duffing, Lorenz
 from torchdnn.sim import ClosedLoop, simulate
 
 LAMBDA_CH7 = (0.84, 0.74, 0.84)  # book ch. 7 (as printed)
@@ -141,11 +141,11 @@ def neuro_tracking_loop(plant, ref, *, A: float = -8.0, x_hat0=None, law: str = 
         comps["comp"] = LocalOptimalCompensator(R=R, A=Am, Lambda=lam, Q=Q, gain=gain, **kw)
         w |= {"comp.x": "plant.x", "comp.x_ref": rx}
         if riccati != "algebraic":
+            from torchdnn.control.differential_riccati import DifferentialRiccati
             from torchdnn.control.observer_tracking import (
                 StableDifferentialRiccati,
                 WeightedRiccatiTerms,
             )
-            from torchdnn.linalg import DifferentialRiccati
 
             if riccati not in ("differential", "differential_stable"):
                 raise ValueError("riccati: expected 'algebraic', 'differential' or "

@@ -1,6 +1,5 @@
 """Riccati and Lyapunov equations in the source's sign convention (see ``riccati.md``)."""
 
-from .differential import DifferentialRiccati
 from .lyapunov import solve_lyapunov
 from .riccati import (
     RiccatiError,
@@ -11,7 +10,6 @@ from .riccati import (
 )
 
 __all__ = [
-    "DifferentialRiccati",
     "RiccatiError",
     "check_riccati_conditions",
     "riccati_residual",

@@ -141,7 +141,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
 
 def register(subparsers) -> None:
-    from torchdnn.cli import add_threads_argument
+    from torchdnn.arguments import add_threads_argument
 
     t = subparsers.add_parser("train", help="train an identifier from a YAML config")
     t.add_argument("config")

@@ -99,7 +99,7 @@ def prediction_figure(t, y: Tensor, preds: Mapping[str, Tensor], sample: int = 0
                       report: Mapping[str, Mapping[str, float]] | None = None):
     """Measured vs each model's free run for one test trajectory; with ``report`` each
     model's label carries its test-split fit (mean over outputs, %)."""
-    from torchdnn.experiments.plotting import compare_states
+    from torchdnn.plotting import compare_states
 
     def label(k: str) -> str:
         if report is None or k not in report:

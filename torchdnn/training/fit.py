@@ -232,11 +232,11 @@ def online_identification(ds, law: str, out: Path, cfg: dict[str, Any], *,
     rk4 at a tenth of the sampling period (and <= the sliding law's tau). Returns the
     RMS of ``x_hat - x`` (pooled over runs and states) in ``bins`` equal time bins;
     writes ``OUT/online.json`` and ``OUT/online.png``."""
-    from torchdnn.experiments.plotting import plot_signals
     from torchdnn.identifiers.dnn import DNNIdentifier
     from torchdnn.io import atomic_save_figure, atomic_write_json
     from torchdnn.laws.riccati import RiccatiLaw
     from torchdnn.laws.sliding_mode import SlidingModeLaw
+    from torchdnn.plotting import plot_signals
     from torchdnn.sim import ClosedLoop, simulate
     from torchdnn.sim.playback import Playback
 

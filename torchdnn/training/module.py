@@ -333,7 +333,7 @@ class IdentifierModule(L.LightningModule):
         import matplotlib
 
         matplotlib.use("Agg")
-        from torchdnn.experiments.plotting import compare_states
+        from torchdnn.plotting import compare_states
 
         b = self._fig_batch
         fig = compare_states(b["t"], {"measured": b["y"], "predicted": b["y_hat"]},

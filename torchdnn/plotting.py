@@ -1,4 +1,4 @@
-"""Figures shared by the experiments (matplotlib, Agg backend).
+"""Figures shared by the experiments and the training reports (matplotlib, Agg backend).
 
 Conventions: every controller has one display name and one colour in every figure
 (:data:`CONTROLLERS`, looked up by :func:`controller_style` from the curve's key, e.g.
