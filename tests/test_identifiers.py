@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from torchdnn.identifiers.config import build_identifier, build_law
+from torchdnn.factory import build_identifier, build_law
 from torchdnn.identifiers.dnn import DNNIdentifier
 from torchdnn.identifiers.multilayer import MultilayerDNN
 from torchdnn.identifiers.rbf import RBFNetwork, grid_centres

@@ -15,10 +15,9 @@ from __future__ import annotations
 import torch
 
 from torchdnn.experiments.base import ExperimentResult, RunContext, experiment
+from torchdnn.factory import build_law
 from torchdnn.identifiers.dnn import DNNIdentifier
-from torchdnn.laws.dead_zone import DeadZoneRiccatiLaw
 from torchdnn.laws.riccati import RiccatiLaw
-from torchdnn.laws.sliding_mode import SlidingModeLaw
 from torchdnn.plants import Chua, Duffing, Lorenz
 from torchdnn.plants.base import Plant
 from torchdnn.plotting import compare_states, phase_portrait, plot_signals
@@ -68,16 +67,14 @@ def identification_loop(plant: Plant, cfg: dict) -> ClosedLoop:
     dnn = DNNIdentifier(n, m, A=cfg["A"], x_hat0=cfg["x_hat0"], input_matrix=B,
                         series_parallel=cfg["series_parallel"])
     law_name = cfg["law"]
-    if law_name == "sliding_mode":
-        law = SlidingModeLaw(dnn, P=cfg["P"], tau=cfg["tau"],
-                             boundary_layer=cfg["boundary_layer"])
-    elif law_name == "riccati":
-        law = RiccatiLaw(dnn, K1=cfg["K1"], R=cfg["R"], Q=cfg["Q"])
-    elif law_name == "dead_zone":
-        zone = {"mu": cfg["mu"]} if cfg["mu"] > 0 else {"d0": cfg["d0"]}
-        law = DeadZoneRiccatiLaw(dnn, K1=cfg["K1"], R=cfg["R"], Q=cfg["Q"], **zone)
-    else:
+    if law_name not in LAWS:
         raise ValueError(f"law: expected one of {LAWS}, got {law_name!r}")
+    riccati = {"K1": cfg["K1"], "R": cfg["R"], "Q": cfg["Q"]}
+    gains = {"sliding_mode": {"P": cfg["P"], "tau": cfg["tau"],
+                              "boundary_layer": cfg["boundary_layer"]},
+             "riccati": riccati,
+             "dead_zone": riccati | ({"mu": cfg["mu"]} if cfg["mu"] > 0 else {"d0": cfg["d0"]})}
+    law = build_law({"type": law_name, **gains[law_name]}, dnn)
     wiring = {"dnn.W1": "law.W1", "law.x_hat": "dnn.x_hat", "law.x": "plant.x"}
     if cfg["series_parallel"]:
         wiring["dnn.x"] = "plant.x"

@@ -6,12 +6,11 @@ from torchdnn.identifiers.activations import (
     TanhPower,
     make_activation,
 )
-from torchdnn.identifiers.config import build_identifier, build_law
 from torchdnn.identifiers.dnn import DNNIdentifier
 from torchdnn.identifiers.multilayer import MultilayerDNN
 from torchdnn.identifiers.rbf import RBFNetwork, grid_centres
 from torchdnn.identifiers.rhonn import RHONN, HighOrderTerms, first_order_terms, ricalde_terms
 
 __all__ = ["DNNIdentifier", "MultilayerDNN", "RHONN", "HighOrderTerms", "RBFNetwork",
-           "Sigmoid", "ShiftedLogistic", "TanhPower", "make_activation", "build_identifier",
-           "build_law", "grid_centres", "first_order_terms", "ricalde_terms"]
+           "Sigmoid", "ShiftedLogistic", "TanhPower", "make_activation",
+           "grid_centres", "first_order_terms", "ricalde_terms"]

@@ -43,6 +43,7 @@ from torch import nn
 from torchdnn import yaml_loader
 from torchdnn.data.generate import LoadedDataset, ensure_dataset, load_dataset
 from torchdnn.data.windows import Normalization, WindowDataModule
+from torchdnn.factory import build_identifier
 
 #: the MLP baseline's own optimiser and size (measured on the Van der Pol split: lr 0.01
 #: and ~45 epochs reach 80-88 % fit; the DNN's lr 0.05 gave 74.5 %)
@@ -267,16 +268,13 @@ def build_model(mcfg: Mapping[str, Any], n: int, m: int, norm: Normalization | N
     kind = mcfg["kind"]
     kw = {k: mcfg[k] for k in ("sigma", "phi", "input_matrix") if mcfg[k] is not None}
     if kind == "dnn":
-        from torchdnn.identifiers.dnn import DNNIdentifier
-
         if mcfg["k"] not in (None, n):
             raise ValueError(f"model.k: the single-layer dnn has k = n = {n}; use "
                              "kind: multilayer for another hidden width")
-        return DNNIdentifier(n, m, A=mcfg["A"], input_mode=mcfg["input_mode"],
-                             series_parallel=sp, **kw, **mcfg["kwargs"])
+        return build_identifier(dict(type="dnn", n=n, m=m, A=mcfg["A"],
+                                     input_mode=mcfg["input_mode"], series_parallel=sp,
+                                     **kw, **mcfg["kwargs"]))
     if kind == "multilayer":
-        from torchdnn.identifiers.multilayer import MultilayerDNN
-
         k = n if mcfg["k"] is None else int(mcfg["k"])
         extra = dict(mcfg["kwargs"])
         if "V1" not in extra and mcfg["V_init"] == "random":
@@ -285,8 +283,9 @@ def build_model(mcfg: Mapping[str, Any], n: int, m: int, norm: Normalization | N
                 torch.ones(n, dtype=torch.float64)
             extra["V1"] = (float(mcfg["V_scale"]) / math.sqrt(n)) * torch.randn(
                 k, n, generator=g, dtype=torch.float64) / s
-        return MultilayerDNN(n, m, k=k, A=mcfg["A"], input_mode=mcfg["input_mode"],
-                             series_parallel=sp, **kw, **extra)
+        return build_identifier(dict(type="multilayer", n=n, m=m, k=k, A=mcfg["A"],
+                                     input_mode=mcfg["input_mode"], series_parallel=sp,
+                                     **kw, **extra))
     if kind == "mlp":
         from torchdnn.training.baselines import MLPODE
 

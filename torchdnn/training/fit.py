@@ -44,6 +44,8 @@ DEFAULTS: dict[str, Any] = {"hidden": 64, "epochs": 20, "lr": 1e-3, "A": -2.0, "
                             "mlp_hidden": 32, "mlp_lr": 0.01, "stride": 10,
                             "batch_size": 32}
 ONLINE = {"riccati": {"K1": 20.0}, "sliding": {"P": 5.0, "tau": 0.01}}
+#: on-line law name -> the factory's law type
+ONLINE_TYPES = {"riccati": "riccati", "sliding": "sliding_mode"}
 
 
 def continuous_linear_model(Ad: np.ndarray, Bd: np.ndarray, c: np.ndarray, period: float
@@ -232,10 +234,9 @@ def online_identification(ds, law: str, out: Path, cfg: dict[str, Any], *,
     rk4 at a tenth of the sampling period (and <= the sliding law's tau). Returns the
     RMS of ``x_hat - x`` (pooled over runs and states) in ``bins`` equal time bins;
     writes ``OUT/online.json`` and ``OUT/online.png``."""
+    from torchdnn.factory import build_law
     from torchdnn.identifiers.dnn import DNNIdentifier
     from torchdnn.io import atomic_save_figure, atomic_write_json
-    from torchdnn.laws.riccati import RiccatiLaw
-    from torchdnn.laws.sliding_mode import SlidingModeLaw
     from torchdnn.plotting import plot_signals
     from torchdnn.sim import ClosedLoop, simulate
     from torchdnn.sim.playback import Playback
@@ -248,7 +249,7 @@ def online_identification(ds, law: str, out: Path, cfg: dict[str, Any], *,
     dnn = DNNIdentifier(n, m, A=DEFAULTS["A"], input_mode="direct" if m else "none",
                         input_matrix=cfg["model"].get("input_matrix"))
     gains = ONLINE[law]
-    rule = RiccatiLaw(dnn, **gains) if law == "riccati" else SlidingModeLaw(dnn, **gains)
+    rule = build_law({"type": ONLINE_TYPES[law], **gains}, dnn)
     wiring = {"dnn.W1": "law.W1", "law.x_hat": "dnn.x_hat", "law.x": "plant.x"}
     if m:
         wiring |= {"dnn.u": "plant.u", "law.u": "plant.u"}
