@@ -36,6 +36,7 @@ from pathlib import Path
 from typing import Any
 
 from torchdnn import yaml_loader
+from torchdnn.validation import real
 
 KINDS = {"sines": {"amplitude", "n_sines", "freq"},
          "prbs": {"amplitude", "hold", "binary"},
@@ -81,13 +82,8 @@ class Recipe:
 
 
 def _num(key: str, v: Any, *, positive: bool = False, nonneg: bool = False) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise RecipeError(f"{key}: expected a finite number, got {v!r}")
-    if positive and v <= 0:
-        raise RecipeError(f"{key}: expected > 0, got {v!r}")
-    if nonneg and v < 0:
-        raise RecipeError(f"{key}: expected >= 0, got {v!r}")
-    return float(v)
+    """:func:`~torchdnn.validation.real` raising :class:`RecipeError`."""
+    return real(key, v, positive=positive or nonneg, allow_zero=nonneg, error=RecipeError)
 
 
 def _vec(key: str, v: Any, size: int, *, nonneg: bool = False) -> list[float]:

@@ -24,6 +24,7 @@ import torch
 from torchdnn.experiments.base import ExperimentResult, RunContext, experiment
 from torchdnn.identifiers.activations import Sigmoid
 from torchdnn.laws.monitoring import rise_fraction
+from torchdnn.metrics import rms_after
 from torchdnn.observers.chain import chain_gains, output_bandwidth
 from torchdnn.observers.dnn_observer import DNNObserver, MeasurementNoise, observer_wiring
 from torchdnn.observers.ekf import ExtendedKalmanFilter
@@ -141,11 +142,6 @@ def estimation_loop(cfg, bandwidth: float) -> tuple[ClosedLoop, dict[str, str]]:
     return ClosedLoop(comps, wiring), x_hat
 
 
-def _rms(t, v, t0):
-    """RMS of ``v`` over ``t >= t0`` (NaN when a diverged run stopped before ``t0``)."""
-    return float(v[t >= t0].pow(2).mean().sqrt())
-
-
 def _max_abs(t, v, t0) -> float:
     sel = v[t >= t0]
     return float(sel.abs().max()) if sel.numel() else float("nan")
@@ -255,7 +251,7 @@ def observer_estimation(cfg: dict, ctx: RunContext) -> ExperimentResult:
     t = tr.t
     x = tr["plant.x"][:, 0]
     t0s = cfg["transient"]
-    x2_rms = _rms(t, x[:, 1], t0s)
+    x2_rms = rms_after(t, x[:, 1], t0s)
     metrics: dict[str, float] = {"wall_time_s": wall, "measured_bandwidth": measured,
                                  "bandwidth": bandwidth, "x2_rms": x2_rms}
     x_hats, errs, Vs = {}, {}, {}
@@ -263,8 +259,8 @@ def observer_estimation(cfg: dict, ctx: RunContext) -> ExperimentResult:
         xh = tr[sig][:, 0]
         err = xh - x
         x_hats[name], errs[name] = xh, err
-        metrics[f"{name}_rms_x2_error"] = _rms(t, err[:, 1], t0s)
-        metrics[f"{name}_rms_x1_error"] = _rms(t, err[:, 0], t0s)
+        metrics[f"{name}_rms_x2_error"] = rms_after(t, err[:, 1], t0s)
+        metrics[f"{name}_rms_x1_error"] = rms_after(t, err[:, 0], t0s)
         metrics[f"{name}_x2_error_ratio"] = metrics[f"{name}_rms_x2_error"] / x2_rms
         metrics[f"{name}_max_x2_error"] = _max_abs(t, err[:, 1], t0s)
         if f"law_{name}.V" in tr.signals:

@@ -54,6 +54,7 @@ from torchdnn.identifiers.activations import Sigmoid
 from torchdnn.identifiers.dnn import DNNIdentifier
 from torchdnn.laws.dead_zone import DeadZoneRiccatiLaw
 from torchdnn.laws.sliding_mode import SlidingModeLaw
+from torchdnn.metrics import rms
 from torchdnn.observers.high_gain import (
     STABILITY_POLYNOMIALS,
     HighGainObserver,
@@ -158,11 +159,6 @@ def pd_observer_rbf_loop(variants=PD_VARIANTS, *, eps: float = 0.003, K1=10.0, K
         "ctl.a": "ct.u", "ctl.b": "pd.u", "plant.u": "ctl.value",
     }
     return ClosedLoop(comps, wiring)
-
-
-def _rms(v, sel) -> torch.Tensor:
-    """RMS over the selected times of (T, B, k) -> (B, k)."""
-    return v[sel].pow(2).mean(0).sqrt()
 
 
 def loop_step_factor(loop: ClosedLoop, dt: float, method: str, *, batch: int = 1,
@@ -329,11 +325,11 @@ def robot_pd_observer_rbf(cfg: dict, ctx: RunContext) -> ExperimentResult:
     u, x_hat = tr["ctl.value"], tr["hgo.x_hat"]
     e = (x - xr)[..., :2]
     sel = t >= cfg["transient"]
-    rms = _rms(e, sel)  # (B, 2)
+    rms_q = rms(e[sel], 0)  # (B, 2)
     metrics: dict[str, float] = {}
     for b, name in enumerate(PD_VARIANTS):
-        metrics[f"{name}_rms_error_q1"] = float(rms[b, 0])
-        metrics[f"{name}_rms_error_q2"] = float(rms[b, 1])
+        metrics[f"{name}_rms_error_q1"] = float(rms_q[b, 0])
+        metrics[f"{name}_rms_error_q2"] = float(rms_q[b, 1])
         metrics[f"{name}_rms_error"] = float(e[sel][:, b].pow(2).sum(-1).mean().sqrt())
         metrics[f"{name}_max_error"] = float(e[sel][:, b].norm(dim=-1).max())
         metrics[f"{name}_input_rms"] = float(u[sel][:, b].pow(2).sum(-1).mean().sqrt())

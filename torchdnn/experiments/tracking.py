@@ -35,6 +35,7 @@ from torchdnn.control.saturation import Saturation
 from torchdnn.experiments.base import ExperimentResult, RunContext, experiment
 from torchdnn.identifiers.dnn import DNNIdentifier
 from torchdnn.laws.riccati import RiccatiLaw
+from torchdnn.metrics import rms_after
 from torchdnn.plants import Chua, Duffing, Lorenz
 from torchdnn.plotting import (
     compare_states,
@@ -217,10 +218,6 @@ def _window_error(t, x, xr, t0, t1):
     return float((x - xr)[sel].norm(dim=-1).max())
 
 
-def _rms(t, v, t0):
-    return float(v[t >= t0].pow(2).sum(-1).mean().sqrt())
-
-
 def _tv(u):
     return float(u.diff(dim=0).abs().sum())
 
@@ -393,11 +390,11 @@ def _tracking_experiment(cfg, ctx, make_plant, ref_fn, title, names=None, neuro_
         t = tr.t
         x, xr, u = _signals(tr)
         e = x - xr
-        metrics[f"{name}_rms_error_after_transient"] = _rms(t, e, cfg["transient"])
+        metrics[f"{name}_rms_error_after_transient"] = rms_after(t, e, cfg["transient"], norm=True)
         late = e[t >= cfg["transient"]]  # empty when the run diverged before `transient`
         metrics[f"{name}_max_error_after_transient"] = float(
             late.norm(dim=-1).max()) if len(late) else float("nan")
-        metrics[f"{name}_input_rms"] = _rms(t, u, cfg["transient"])
+        metrics[f"{name}_input_rms"] = rms_after(t, u, cfg["transient"], norm=True)
         metrics[f"{name}_peak_input"] = float(u.abs().max())
         metrics[f"{name}_input_tv"] = _tv(u)
         metrics[f"{name}_J_D"] = float(tr["perf.J_D"][-1, 0])
@@ -484,7 +481,7 @@ def tracking_compensators(cfg: dict, ctx: RunContext) -> ExperimentResult:
         t = tr.t
         x, xr, u = _signals(tr)
         e = x - xr
-        metrics[f"{name}_rms_error_after_transient"] = _rms(t, e, cfg["transient"])
+        metrics[f"{name}_rms_error_after_transient"] = rms_after(t, e, cfg["transient"], norm=True)
         metrics[f"{name}_input_energy"] = float(tr["perf.int_u"][-1, 0] / 0.3)  # int |u|^2
         metrics[f"{name}_chattering_tv"] = _tv(u[t >= cfg["transient"]])
         metrics[f"{name}_peak_input"] = float(u.abs().max())

@@ -29,15 +29,9 @@ import torch
 from torch import Tensor, nn
 
 from torchdnn.sim.component import Component, Signals, StateDict
+from torchdnn.validation import nonnegative, positive
 
 MODES = ("switching", "continuous", "projection")
-
-
-def _nonneg(name: str, value: float, strict: bool = False) -> float:
-    value = float(value)
-    if not (value > 0 if strict else value >= 0):
-        raise ValueError(f"{name}: expected {'> 0' if strict else '>= 0'}, got {value}")
-    return value
 
 
 def sigma_modification(W: Tensor, G: Tensor, *, gamma: float, w_max: float, sigma: float,
@@ -91,10 +85,10 @@ class SigmaModificationLaw(Component):
         if not hasattr(identifier, "features"):
             raise ValueError("identifier: needs a features(x_hat, x) regressor")
         self.identifier, self.weight, self.mode = identifier, weight, mode
-        self.gamma = _nonneg("gamma", gamma, strict=True)
-        self.w_max = _nonneg("w_max", w_max, strict=True)
-        self.sigma = _nonneg("sigma", sigma)
-        self.delta = _nonneg("delta", delta, strict=True)
+        self.gamma = positive("gamma", gamma)
+        self.w_max = positive("w_max", w_max)
+        self.sigma = nonnegative("sigma", sigma)
+        self.delta = positive("delta", delta)
         self.state_shapes = {weight: tuple(param.shape)}
         self.output_names = ("V_e",) + (("V",) if W_star is not None else ())
         self.W_star = None if W_star is None else torch.as_tensor(W_star, dtype=torch.float64)

@@ -44,6 +44,7 @@ from torchdnn import yaml_loader
 from torchdnn.data.generate import LoadedDataset, ensure_dataset, load_dataset
 from torchdnn.data.windows import Normalization, WindowDataModule
 from torchdnn.factory import build_identifier
+from torchdnn.validation import integer, nonnegative, real
 
 #: the MLP baseline's own optimiser and size (measured on the Van der Pol split: lr 0.01
 #: and ~45 epochs reach 80-88 % fit; the DNN's lr 0.05 gave 74.5 %)
@@ -102,33 +103,15 @@ def merge_config(user: Mapping[str, Any] | None, defaults: Mapping[str, Any] = D
     return out
 
 
-def _int(name: str, v: Any, lo: int, allow: tuple = ()) -> int:
-    if v in allow and not isinstance(v, bool):
-        return v
-    if isinstance(v, bool) or not isinstance(v, int) or v < lo:
-        extra = f" (or {', '.join(map(str, allow))})" if allow else ""
-        raise ValueError(f"{name}: expected an integer >= {lo}{extra}, got {v!r}")
-    return v
-
-
-def _num(name: str, v: Any, *, positive: bool = False, allow_none: bool = False) -> Any:
-    if v is None and allow_none:
-        return v
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
-            or (v <= 0 if positive else v < 0):
-        what = "a finite number > 0" if positive else "a finite number >= 0"
-        raise ValueError(f"{name}: expected {what}, got {v!r}")
-    return v
-
-
 def validate_optimiser(sec: Mapping[str, Any], prefix: str) -> None:
     """Learning rate, decay, epochs, steps, patience, clipping of one model's settings."""
-    _num(f"{prefix}lr", sec["lr"], positive=True)
-    _num(f"{prefix}weight_decay", sec["weight_decay"])
-    _int(f"{prefix}max_epochs", sec["max_epochs"], 1)
-    _int(f"{prefix}max_steps", sec["max_steps"], 1, allow=(-1,))
-    _int(f"{prefix}patience", sec["patience"], 0)
-    _num(f"{prefix}gradient_clip_val", sec["gradient_clip_val"], allow_none=True)
+    real(f"{prefix}lr", sec["lr"], positive=True)
+    nonnegative(f"{prefix}weight_decay", sec["weight_decay"])
+    integer(f"{prefix}max_epochs", sec["max_epochs"], 1)
+    integer(f"{prefix}max_steps", sec["max_steps"], 1, allow=(-1,))
+    integer(f"{prefix}patience", sec["patience"], 0)
+    if sec["gradient_clip_val"] is not None:
+        nonnegative(f"{prefix}gradient_clip_val", sec["gradient_clip_val"])
     if sec["scheduler"] not in ("none", "cosine", "plateau"):
         raise ValueError(f"{prefix}scheduler: expected none, cosine or plateau, "
                          f"got {sec['scheduler']!r}")
@@ -138,14 +121,14 @@ def validate_config(cfg: Mapping[str, Any]) -> None:
     """Check every training hyperparameter up front (errors name the key)."""
     tc, w, mc = cfg["train"], cfg["windows"], cfg["model"]
     validate_optimiser(tc, "train.")
-    _int("train.substeps", tc["substeps"], 1)
-    _int("train.seed", tc["seed"], 0)
-    _int("train.figure_every", tc["figure_every"], 0)
-    _int("train.num_nodes", tc["num_nodes"], 1)
+    integer("train.substeps", tc["substeps"], 1)
+    integer("train.seed", tc["seed"], 0)
+    integer("train.figure_every", tc["figure_every"], 0)
+    integer("train.num_nodes", tc["num_nodes"], 1)
     if tc["devices"] != "auto":
-        _int("train.devices", tc["devices"], 1)
+        integer("train.devices", tc["devices"], 1)
     if tc["limit_train_batches"] is not None:
-        _num("train.limit_train_batches", tc["limit_train_batches"], positive=True)
+        real("train.limit_train_batches", tc["limit_train_batches"], positive=True)
     if str(tc["precision"]) not in PRECISIONS:
         raise ValueError(f"train.precision: expected 64 or 32, got {tc['precision']!r}")
     acc = tc["accelerator"]
@@ -164,23 +147,23 @@ def validate_config(cfg: Mapping[str, Any]) -> None:
             raise ValueError(f"train.{key}: expected a list, got {tc[key]!r}")
     if tc["mode"] not in ("free-run", "series-parallel"):
         raise ValueError(f"train.mode: expected free-run or series-parallel, got {tc['mode']!r}")
-    _int("windows.length", w["length"], 1)
-    _int("windows.batch_size", w["batch_size"], 1)
+    integer("windows.length", w["length"], 1)
+    integer("windows.batch_size", w["batch_size"], 1)
     if w["stride"] is not None:
-        _int("windows.stride", w["stride"], 1)
+        integer("windows.stride", w["stride"], 1)
     if mc["k"] is not None:
-        _int("model.k", mc["k"], 1)
-    _num("model.V_scale", mc["V_scale"])
+        integer("model.k", mc["k"], 1)
+    nonnegative("model.V_scale", mc["V_scale"])
     if mc["V_init"] not in ("random", "identity"):
         raise ValueError(f"model.V_init: expected random or identity, got {mc['V_init']!r}")
     mlp = cfg["eval"]["mlp"]
     validate_optimiser(mlp, "eval.mlp.")
-    _int("eval.mlp.hidden", mlp["hidden"], 1)
+    integer("eval.mlp.hidden", mlp["hidden"], 1)
     if mlp["batch_size"] is not None:
-        _int("eval.mlp.batch_size", mlp["batch_size"], 1)
-    _int("eval.mlp.depth", mlp["depth"], 1)
+        integer("eval.mlp.batch_size", mlp["batch_size"], 1)
+    integer("eval.mlp.depth", mlp["depth"], 1)
     ob = cfg["observe"]
-    _int("observe.samples", ob["samples"], 1)
+    integer("observe.samples", ob["samples"], 1)
     if ob["C"] is not None and ob["samples"] > w["length"]:
         raise ValueError(f"observe.samples: the encoder reads {ob['samples']} samples, "
                          f"more than a window's {w['length']} + 1")

@@ -154,20 +154,16 @@ def _fit(data_dir, out, *, model, hidden, epochs, online, seed, force, progress
     from torchdnn.data.generate import load_dataset
     from torchdnn.io import atomic_save_figure, atomic_write_json, prepare_output_dir
     from torchdnn.training.baselines import LinearStateSpace
-    from torchdnn.training.config import (
-        _int,
-        evaluate_from_config,
-        mlp_config,
-        train_from_config,
-    )
+    from torchdnn.training.config import evaluate_from_config, mlp_config, train_from_config
     from torchdnn.training.evaluate import prediction_figure
+    from torchdnn.validation import integer
 
     t_start = time.perf_counter()
     names = list(MODELS) if model == "all" else [model]
     if model != "all" and model not in MODELS:
         raise ValueError(f"--model: expected dnn, mlp, linear or all, got {model!r}")
-    hidden = _int("--hidden", DEFAULTS["hidden"] if hidden is None else hidden, 1)
-    epochs = _int("--epochs", DEFAULTS["epochs"] if epochs is None else epochs, 1)
+    hidden = integer("--hidden", DEFAULTS["hidden"] if hidden is None else hidden, 1)
+    epochs = integer("--epochs", DEFAULTS["epochs"] if epochs is None else epochs, 1)
     if online not in (None, *ONLINE):
         raise ValueError(f"--online: expected riccati or sliding, got {online!r}")
     ds = load_dataset(data_dir)
