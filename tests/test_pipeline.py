@@ -215,7 +215,7 @@ def test_ctrl_c_hint_resumes_the_pipeline(tmp_path, monkeypatch, capsys, stage, 
     import shlex
 
     import torchdnn.experiments.pipeline as pl
-    import torchdnn.training.config as tc
+    import torchdnn.training.trainer as tt
     from torchdnn.cli import main
 
     over = ["n_trajectories=8", "horizon=2.0", "max_epochs=3", "batch_size=4",
@@ -223,7 +223,7 @@ def test_ctrl_c_hint_resumes_the_pipeline(tmp_path, monkeypatch, capsys, stage, 
     args = [x for kv in over for x in ("--set", kv)]
     if stage == "training":
         ctrl_c = CtrlCAtStep(2)
-        monkeypatch.setattr(tc, "_user_callbacks", lambda _tc: [ctrl_c.callback])
+        monkeypatch.setattr(tt, "_user_callbacks", lambda _tc: [ctrl_c.callback])
     else:
         def ctrl_c(*a, **k):
             raise KeyboardInterrupt

@@ -62,12 +62,13 @@ from torch import Tensor
 
 from torchdnn.identifiers.activations import activation_derivative as act_grad
 from torchdnn.identifiers.multilayer import MultilayerDNN
+from torchdnn.laws.base import LearningLaw
 from torchdnn.linalg.matrices import as_matrix
-from torchdnn.sim.component import Component, Signals, StateDict
+from torchdnn.sim.component import Signals, StateDict
 from torchdnn.validation import positive
 
 
-class MultilayerLaw(Component):
+class MultilayerLaw(LearningLaw):
     """On-line law for a :class:`MultilayerDNN` (module docstring: derivation).
 
     ``P`` given (n, n) SPD, or solved from ``R``, ``Q`` by ``solve_riccati``.
@@ -92,7 +93,7 @@ class MultilayerLaw(Component):
         self.l1, self.l2 = float(l1), float(l2)
         if not isinstance(identifier, MultilayerDNN):
             raise TypeError(f"identifier: expected a MultilayerDNN, got {type(identifier)}")
-        self.identifier = identifier
+        self.declare_weights(identifier, identifier.weight_names)
         n = identifier.n
         self.gains = {"W1": positive("K1", K1), "V1": positive("L1", L1),
                       "W2": positive("K2", K2), "V2": positive("L2", L2)}
@@ -108,32 +109,19 @@ class MultilayerLaw(Component):
         self.register_buffer("P", P_)
         M_ = as_matrix("M", (1.0 + self.delta) / (1.0 + self.delta) ** 2 if M is None else M, n)
         self.register_buffer("M", M_)
-        self.names = identifier.weight_names
-        for k in self.names:  # nominal weights W(0) of the robust form
+        for k in self.weight_names:  # nominal weights W(0) of the robust form
             self.register_buffer(f"{k}_0", getattr(identifier, k).detach().clone())
-        self.state_shapes = identifier.weight_shapes()
-        self.input_names = ("x_hat", "x", "u") if identifier.m else ("x_hat", "x")
         self.feedthrough = ("x_hat", "x")
         self.W_star = {}
         for k, v in (W_star or {}).items():
             if k not in self.state_shapes:
-                raise ValueError(f"W_star: {k!r} is not a weight; weights are {self.names}")
+                raise ValueError(f"W_star: {k!r} is not a weight; weights are {self.weight_names}")
             v = torch.as_tensor(v, dtype=torch.float64)
             if tuple(v.shape) != self.state_shapes[k]:
                 raise ValueError(f"W_star[{k!r}]: expected shape {self.state_shapes[k]}, "
                                  f"got {tuple(v.shape)}")
             self.W_star[k] = v
         self.output_names = ("V_D",) + (("V",) if self.W_star else ())
-
-    def initial_state(self, batch, dtype, device) -> StateDict:
-        return {k: getattr(self.identifier, k).detach().to(dtype=dtype, device=device)
-                .expand(batch, *self.state_shapes[k]).clone() for k in self.names}
-
-    def has_default_input(self, name: str) -> bool:
-        return name == "u"
-
-    def default_input(self, name, batch, dtype, device):
-        return torch.zeros(batch, self.identifier.m, dtype=dtype, device=device)
 
     def derivatives(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
         if self.form == "robust":
@@ -148,7 +136,7 @@ class MultilayerLaw(Component):
         back1 = act_grad(ident.sigma, h1) * (W1.transpose(-1, -2) @ PD.unsqueeze(-1))[..., 0]
         out = {"W1": -self.gains["W1"] * PD.unsqueeze(-1) * s.unsqueeze(-2),
                "V1": -self.gains["V1"] * back1.unsqueeze(-1) * z.unsqueeze(-2)}
-        if "W2" in self.names:
+        if "W2" in self.weight_names:
             u = inputs["u"]
             W2, V2 = state["W2"], state["V2"]
             h2 = ident.input_hidden(x_hat, x, V2)
@@ -171,7 +159,7 @@ class MultilayerLaw(Component):
         zz = z.unsqueeze(-1) * z.unsqueeze(-2)
         out: StateDict = {}
         layers = [("W1", "V1", ident.hidden, ident.sigma, None, self.l1)]
-        if "W2" in self.names:
+        if "W2" in self.weight_names:
             layers.append(("W2", "V2", ident.input_hidden, ident.phi, inputs["u"], self.l2))
         for wn, vn, hidden, act, u, lip in layers:
             h = hidden(x_hat, x, state[vn])

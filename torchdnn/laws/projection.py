@@ -28,7 +28,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from torchdnn.sim.component import Component, Signals, StateDict
+from torchdnn.laws.base import LearningLaw
+from torchdnn.sim.component import Signals, StateDict
 from torchdnn.validation import nonnegative, positive
 
 MODES = ("switching", "continuous", "projection")
@@ -56,7 +57,7 @@ def sigma_modification(W: Tensor, G: Tensor, *, gamma: float, w_max: float, sigm
     raise ValueError(f"mode: expected one of {MODES}, got {mode!r}")
 
 
-class SigmaModificationLaw(Component):
+class SigmaModificationLaw(LearningLaw):
     """On-line robust law (Ricalde eq. 13) for the weight ``weight`` of ``identifier``.
 
     Parameters: ``gamma`` > 0 (Ricalde §V: 25), ``w_max`` > 0 (5), ``sigma`` >= 0 (5),
@@ -84,18 +85,14 @@ class SigmaModificationLaw(Component):
             raise ValueError(f"weight: the identifier has no weight parameter {weight!r}")
         if not hasattr(identifier, "features"):
             raise ValueError("identifier: needs a features(x_hat, x) regressor")
-        self.identifier, self.weight, self.mode = identifier, weight, mode
+        self.declare_weights(identifier, (weight,), reads_u=False)
+        self.weight, self.mode = weight, mode
         self.gamma = positive("gamma", gamma)
         self.w_max = positive("w_max", w_max)
         self.sigma = nonnegative("sigma", sigma)
         self.delta = positive("delta", delta)
-        self.state_shapes = {weight: tuple(param.shape)}
         self.output_names = ("V_e",) + (("V",) if W_star is not None else ())
         self.W_star = None if W_star is None else torch.as_tensor(W_star, dtype=torch.float64)
-
-    def initial_state(self, batch, dtype, device) -> StateDict:
-        p = getattr(self.identifier, self.weight).detach().to(dtype=dtype, device=device)
-        return {self.weight: p.expand(batch, *p.shape).clone()}
 
     def derivatives(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
         x_hat, x = inputs["x_hat"], inputs["x"]

@@ -11,12 +11,13 @@ import torch
 from torch import Tensor
 
 from torchdnn.identifiers.dnn import DNNIdentifier
+from torchdnn.laws.base import LearningLaw
 from torchdnn.linalg.matrices import as_matrix, matvec
-from torchdnn.sim.component import Component, Signals, StateDict
+from torchdnn.sim.component import Signals, StateDict
 from torchdnn.validation import positive
 
 
-class RiccatiLaw(Component):
+class RiccatiLaw(LearningLaw):
     """On-line gradient law for a :class:`DNNIdentifier` (book ch. 2, eq. 2.26 form).
 
     ``P``: given (n, n) SPD, or solved from ``R``, ``Q`` with
@@ -31,7 +32,9 @@ class RiccatiLaw(Component):
     def __init__(self, identifier: DNNIdentifier, *, K1: float = 1.0, K2: float = 1.0,
                  P=None, R=None, Q=None, W_star: dict[str, Tensor] | None = None):
         super().__init__()
-        self.identifier = identifier
+        self.has_W2 = identifier.W2 is not None
+        # W1 (n, k): k = n for DNNIdentifier; a MultilayerDNN's hidden width k (V1 fixed)
+        self.declare_weights(identifier, ("W1", "W2") if self.has_W2 else ("W1",))
         n = identifier.n
         self.K1, self.K2 = positive("K1", K1), positive("K2", K2)
         if P is None:
@@ -45,30 +48,11 @@ class RiccatiLaw(Component):
             if not torch.allclose(P_, P_.T) or bool((torch.linalg.eigvalsh(P_) <= 0).any()):
                 raise ValueError("P: expected a symmetric positive definite matrix")
         self.register_buffer("P", P_)
-        self.has_W2 = identifier.W2 is not None
-        # W1 (n, k): k = n for DNNIdentifier; a MultilayerDNN's hidden width k (V1 fixed)
-        self.state_shapes = {"W1": tuple(identifier.W1.shape)} | (
-            {"W2": tuple(identifier.W2.shape)} if self.has_W2 else {})
-        self.input_names = ("x_hat", "x", "u") if identifier.m else ("x_hat", "x")
         self.input_shapes = {"x_hat": (n,), "x": (n,), "u": (identifier.m,)}
         self.output_names = ("V_D",) + (("V",) if W_star is not None else ())
         self.feedthrough = ("x_hat", "x")
         self.W_star = {k: torch.as_tensor(v, dtype=torch.float64) for k, v in
                        (W_star or {}).items()}
-
-    def initial_state(self, batch, dtype, device) -> StateDict:
-        out = {"W1": self.identifier.W1.detach().to(dtype=dtype, device=device)
-               .expand(batch, *self.identifier.W1.shape).clone()}
-        if self.has_W2:
-            out["W2"] = self.identifier.W2.detach().to(dtype=dtype, device=device) \
-                .expand(batch, *self.identifier.W2.shape).clone()
-        return out
-
-    def has_default_input(self, name: str) -> bool:
-        return name == "u"
-
-    def default_input(self, name, batch, dtype, device):
-        return torch.zeros(batch, self.identifier.m, dtype=dtype, device=device)
 
     def gain(self, D: Tensor) -> Tensor | None:
         """Scalar factor ``s_t`` (B, 1, 1) multiplying the law; ``None`` (= 1) here, dead

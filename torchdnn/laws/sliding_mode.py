@@ -24,11 +24,12 @@ import torch
 from torch import Tensor
 
 from torchdnn.identifiers.dnn import DNNIdentifier
+from torchdnn.laws.base import LearningLaw
 from torchdnn.linalg.matrices import as_matrix, matvec
-from torchdnn.sim.component import Component, Signals, StateDict
+from torchdnn.sim.component import Signals, StateDict
 
 
-class SlidingModeLaw(Component):
+class SlidingModeLaw(LearningLaw):
     """Output-only component producing ``W1`` (B, n, n) for a :class:`DNNIdentifier`.
 
     Inputs: ``x_hat`` (identifier state), ``x`` (plant state, a *state* signal: its past
@@ -51,7 +52,7 @@ class SlidingModeLaw(Component):
         if not isinstance(identifier, DNNIdentifier):
             raise TypeError(f"identifier: expected a DNNIdentifier, got {type(identifier)}")
         n = identifier.n
-        self.identifier = identifier
+        self.declare_weights(identifier, ("W1",), states=False)
         P_ = as_matrix("P", P, n)
         if bool((torch.linalg.eigvals(P_).real <= 0).any()):
             raise ValueError(f"P: expected a positive (definite) gain, got {P_.tolist()}")
@@ -64,17 +65,10 @@ class SlidingModeLaw(Component):
         if not eps > 0:
             raise ValueError(f"eps: expected > 0, got {eps}")
         self.tau, self.boundary_layer, self.eps = tau, float(boundary_layer), float(eps)
-        self.input_names = ("x_hat", "x", "u") if identifier.m else ("x_hat", "x")
         self.input_shapes = {"x_hat": (n,), "x": (n,), "u": (identifier.m,)}
         self.output_shapes = {"W1": (n, n), "V": ()}
         self.feedthrough = None
         self.delays = {"x": tau}
-
-    def has_default_input(self, name: str) -> bool:
-        return name == "u"
-
-    def default_input(self, name, batch, dtype, device):
-        return torch.zeros(batch, self.identifier.m, dtype=dtype, device=device)
 
     def switching(self, D: Tensor) -> Tensor:
         """``sgn(D)`` or ``sat(D / phi)`` (B, n)."""

@@ -104,10 +104,11 @@ import torch
 from torch import Tensor
 
 from torchdnn.identifiers.activations import activation_derivative as act_grad
+from torchdnn.laws.base import LearningLaw
 from torchdnn.linalg import RiccatiError, solve_riccati
 from torchdnn.linalg.matrices import as_matrix, matvec
 from torchdnn.observers.dnn_observer import DNNObserver
-from torchdnn.sim.component import Component, Signals, StateDict
+from torchdnn.sim.component import Signals, StateDict
 
 
 def pseudo_inverse(C: Tensor, delta: float) -> tuple[Tensor, Tensor]:
@@ -304,7 +305,7 @@ def _gain(name: str, value, size: int) -> Tensor:
     return G
 
 
-class ObserverLaw(Component):
+class ObserverLaw(LearningLaw):
     """The learning law 6.45 of a :class:`DNNObserver` (module docstring).
 
     States: the weights ``W1`` (``W2``, ``V1``, ``V2`` as the observer has them),
@@ -326,6 +327,8 @@ class ObserverLaw(Component):
     overshoots the weights).
     """
 
+    model_attr = "observer"
+
     def __init__(self, observer: DNNObserver, design: ObserverDesign, *, K1=1.0, K2=1.0,
                  K3=1.0, K4=1.0, l1: float = 0.0, l2: float = 0.0, robust: bool = True,
                  state_term: bool = True, learn_hidden: bool = True,
@@ -333,7 +336,7 @@ class ObserverLaw(Component):
         super().__init__()
         if not isinstance(observer, DNNObserver):
             raise TypeError(f"observer: expected a DNNObserver, got {type(observer)}")
-        self.observer = observer
+        self.declare_weights(observer, observer.weight_names, reads_u=False)
         n, k, m = observer.n, observer.k, observer.m
         for name in ("P", "P2", "P1", "C_plus", "M", "Lambda1"):
             self.register_buffer(name, getattr(design, name).clone())
@@ -364,25 +367,20 @@ class ObserverLaw(Component):
         self.l1, self.l2 = float(l1), float(l2)
         self.robust, self.state_term = bool(robust), bool(state_term)
         self.learn_hidden = bool(learn_hidden)
-        self.names = observer.weight_names
-        self.state_shapes = {k_: tuple(getattr(observer, k_).shape) for k_ in self.names}
         self.state_shapes["Z"] = ()
         self.input_names = ("x_hat", "e", "x", "Z") + (("u",) if observer.m else ())
         self.output_names = ("V", "V_D")
         self.feedthrough = ("x_hat", "x", "Z")
         self.delays = {"Z": observer.h} if observer.delay_term else {}
 
+    def initial_weight(self, name: str) -> Tensor:
+        """The nominal ``W*``: the observer's parameter when the law was built."""
+        return getattr(self, f"{name}_star")
+
     def initial_state(self, batch, dtype, device) -> StateDict:
-        out = {k: getattr(self, f"{k}_star").to(dtype=dtype, device=device)
-               .expand(batch, *self.state_shapes[k]).clone() for k in self.names}
+        out = super().initial_state(batch, dtype, device)
         out["Z"] = torch.zeros(batch, dtype=dtype, device=device)
         return out
-
-    def has_default_input(self, name: str) -> bool:
-        return name == "u"
-
-    def default_input(self, name, batch, dtype, device):
-        return torch.zeros(batch, self.observer.m, dtype=dtype, device=device)
 
     def _tilde(self, state: StateDict, name: str) -> Tensor:
         return state[name] - getattr(self, f"{name}_star").to(state[name].dtype)
@@ -412,7 +410,7 @@ class ObserverLaw(Component):
 
         out["W1"] = output_layer("W1", s)
         pu = None
-        if "W2" in self.names:
+        if "W2" in self.weight_names:
             u = inputs["u"]
             h2 = obs.input_hidden(x_hat, state.get("V2"))
             pu = obs.phi(h2) * u
@@ -434,11 +432,11 @@ class ObserverLaw(Component):
                 return torch.zeros_like(Vt)
             return -getattr(self, f"K_{name}").to(dt) @ G
 
-        if "V1" in self.names:
+        if "V1" in self.weight_names:
             Ds = act_grad(obs.sigma, h1)
             out["V1"] = hidden_layer("V1", self.W1_star.to(dt), Ds, self.Lambda1.to(dt),
                                      self.l1, True)
-        if "V2" in self.names:
+        if "V2" in self.weight_names:
             Dp = act_grad(obs.phi, obs.input_hidden(x_hat, state["V2"])) * inputs["u"]
             out["V2"] = hidden_layer("V2", self.W2_star.to(dt), Dp, self.Lambda2.to(dt),
                                      self.l2, False)
@@ -454,7 +452,7 @@ class ObserverLaw(Component):
         D = x_hat - inputs["x"]
         VD = (matvec(self.P.to(D.dtype), D) * D).sum(-1)
         V = VD
-        for name in self.names:
+        for name in self.weight_names:
             Wt = self._tilde(state, name)
             V = V + (Wt * (getattr(self, f"Kinv_{name}").to(D.dtype) @ Wt)).sum((-2, -1))
         if self.state_term:
