@@ -12,13 +12,12 @@ import scipy.optimize
 import torch
 
 from torchdnn.plants import make_plant
+from torchdnn.plants.column_monitor import ColumnMonitor, ComponentBalance
 from torchdnn.plants.distillation import (
     T1,
     T2,
     VP2,
     BubblePointError,
-    ColumnMonitor,
-    ComponentBalance,
     DistillationColumn,
     InfeasibleOperation,
 )

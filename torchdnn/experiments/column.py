@@ -32,10 +32,10 @@ from torchdnn.control.distillation import (
 from torchdnn.control.linearization import DirectLinearization
 from torchdnn.control.reference import SetPointReference
 from torchdnn.experiments.base import ExperimentResult, RunContext, experiment
+from torchdnn.plants.column_monitor import ColumnMonitor
 from torchdnn.plants.distillation import (
     RECONSTRUCTION,
     BubblePointError,
-    ColumnMonitor,
     DistillationColumn,
     InfeasibleOperation,
     nearest_sharp_split,

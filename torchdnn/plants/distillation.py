@@ -74,65 +74,29 @@ import torch
 from torch import Tensor
 
 from torchdnn.plants.base import Plant, register_plant
-from torchdnn.sim.component import Component, Signals, StateDict
-
-#: Table 1 of book ch. 10 (per component j = 1..5).
-MW = (30.0, 50.0, 90.0, 130.0, 300.0)
-HVAP = (100.0, 90.0, 70.0, 80.0, 80.0)          # Btu/lb at the normal boiling point
-HCAPV = (0.2, 0.4, 0.3, 0.3, 0.3)               # Btu/(lb R)
-HCAPL = (0.6, 0.6, 0.5, 0.4, 0.4)               # Btu/(lb R)
-VP1 = (14.7, 14.7, 14.7, 14.7, 14.7)            # psia at T1
-VP2 = (50.0, 500.0, 150.0, 150.0, 150.0)        # psia at T2
-T1 = (470.0, 550.0, 610.0, 670.0, 820.0)        # R (normal boiling points)
-T2 = (500.0, 660.0, 660.0, 760.0, 880.0)        # R
-#: Our choice (not in Table 1): liquid mass densities, g/cm^3.
-RHO = (0.55, 0.62, 0.70, 0.75, 0.85)
-IN_TO_DM = 0.254  # 1 inch in dm (1 dm^3 = 1 l)
-
-#: Plant choices the book leaves open or contradicts (numbered; the controller's are in
-#: :data:`torchdnn.control.distillation.CONTROLLER_RECONSTRUCTION`).
-RECONSTRUCTION = {
-    "P1 temperature unit": "Table 1 prints T1, T2 in degrees F and the text (10.5) says K; "
-                           "read as degrees R (T1 = normal boiling point: VP1 = 14.7 psia "
-                           "= 1 atm; as F or K the boiling points of comp. 1-5 would be "
-                           "unphysical for the psia/Btu data)",
-    "P2 enthalpy unit": "Table 1 prints HVAP, HCAP in Btu/mol; read per lb (Btu/lb, "
-                        "Btu/(lb R)) and multiplied by MW (C2j = HCAPV_j MW_j, C3j = "
-                        "HCAPL_j MW_j, C1j = (C3j - C2j) T1j + HVAP_j MW_j)",
-    "P3 pressure": "linear from P_top on stage 1 to P_bottom on stage n",
-    "P4 densities": f"liquid densities rho = {RHO} g/cm^3 (not in Table 1)",
-    "P5 tray volume": "CS = tray area (72 in diameter) x weir height (0.75 in) = 50.0 l; "
-                      "the Francis crest over the weir neglected (M_i = CS g(x_i) has no "
-                      "flow term); weir length 48 in unused",
-    "P6 condenser/reboiler holdups": "M_D = M_B = 500 mol, constant",
-    "P7 feed state": "liquid L_f at its bubble point at P_f; vapour V_f of the same "
-                     "composition z in the experiments (vapour_feed='same'; "
-                     "'equilibrium': y_F = z p(T_F) / P_f)",
-    "P8 feed composition": "z = (0.15, 0.15, 0.13, 0.12, 0.45): makes the set point "
-                           "(0.3, 0.9) attainable; no z makes more than one attainable",
-    "P9 energy balance": "experiments: constant molar overflow (enthalpy='equimolar'); the "
-                         "printed 10.9 (enthalpy='book') and its exact form ('exact') are "
-                         "infeasible with Table 1 (see energy_balance_variants)",
-    "P10 Raoult": "y = x p / sum x p (= x p / P at the bubble point): sum y = 1 exactly",
-    "P11 start": "uniform start, every stage at the feed composition",
-}
-
-
-class BubblePointError(RuntimeError):
-    """Newton did not solve the bubble-point equation (10.6) to ``newton_tol``."""
-
-    def __init__(self, message: str, *, stage: int, time: float, sample: int):
-        super().__init__(message)
-        self.stage, self.time, self.sample = stage, time, sample
-
-
-class InfeasibleOperation(RuntimeError):
-    """A product or internal flow is not positive: the operating point has no solution
-    with the given reflux/boil-up (``balance`` names the equation, ``time`` in s)."""
-
-    def __init__(self, message: str, *, balance: str, time: float, sample: int, value: float):
-        super().__init__(message)
-        self.balance, self.time, self.sample, self.value = balance, time, sample, value
+from torchdnn.plants.column_data import (
+    HCAPL,
+    HCAPV,
+    HVAP,
+    IN_TO_DM,
+    MW,
+    RECONSTRUCTION,
+    RHO,
+    T1,
+    T2,
+    VP1,
+    VP2,
+    BubblePointError,
+    InfeasibleOperation,
+)
+from torchdnn.plants.sharp_split import (
+    nearest_sharp_split,
+    sharp_split_cut,
+    sharp_split_outputs,
+    sharp_split_residual,
+)
+from torchdnn.sim.component import Signals, StateDict
+from torchdnn.validation import positive
 
 
 def _t(values, dtype=torch.float64) -> Tensor:
@@ -173,8 +137,7 @@ class DistillationColumn(Plant):
         for name, v in (("P_top", P_top), ("P_bottom", P_bottom), ("weir_height", weir_height),
                         ("column_diameter", column_diameter), ("M_D", M_D), ("M_B", M_B),
                         ("newton_tol", newton_tol)):
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name}: expected a finite positive number, got {v}")
+            positive(name, v)
         if vapour_feed not in ("equilibrium", "same"):
             raise ValueError(f"vapour_feed: expected 'equilibrium' or 'same', got {vapour_feed!r}")
         self.vapour_feed = vapour_feed
@@ -245,7 +208,7 @@ class DistillationColumn(Plant):
 
     def derivatives(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
         x = state["x"]
-        u, feed, z = (_batch(inputs[k], x.shape[0], k, s)
+        u, feed, z = (batch_input(inputs[k], x.shape[0], k, s)
                       for k, s in (("u", 2), ("feed", 2), ("z_feed", 5)))
         return {"x": self.solve(t, x, u, feed, z)["dx"]}
 
@@ -539,7 +502,8 @@ class DistillationColumn(Plant):
         }
 
 
-def _batch(v: Tensor, b: int, name: str, width: int) -> Tensor:
+def batch_input(v: Tensor, b: int, name: str, width: int) -> Tensor:
+    """Input ``name`` (width,) or (B, width) expanded to (b, width)."""
     if v.dim() == 1:
         v = v.unsqueeze(0)
     if v.shape[-1] != width:
@@ -548,137 +512,7 @@ def _batch(v: Tensor, b: int, name: str, width: int) -> Tensor:
     return v.expand(b, width)
 
 
-# ---------------------------------------------------------------------------- sharp split
-def _z5(z) -> Tensor:
-    z = _t(z)
-    if z.shape != (5,) or (z < 0).any() or abs(float(z.sum()) - 1) > 1e-12:
-        raise ValueError(f"z: expected 5 feed fractions >= 0 summing to 1, got {z.tolist()}")
-    return z
-
-
-def sharp_split_outputs(z, cut) -> Tensor:
-    """Outputs ``y = (x_{15,5}, x_{1,1})`` of the column at steady state when component 1
-    leaves only with the distillate and component 5 only with the bottoms (component
-    balances of the whole column, book 10.1 summed over the stages at steady state).
-
-    With Table 1 this is what the column does for any internal flows >= 0.5 mol/s:
-    ``K_5 = p_5 / P ~ 3e-6`` at 600 R and ``3e-4`` at the reboiler (670 R), ``K_1 ~ 60``
-    at 600 R and ``300`` at the reboiler, so the rectifying section washes comp. 5 down
-    and the stripping section boils comp. 1 up (measured leakage at R_L, R_V >= 0.5:
-    ``x_{1,5} < 1e-20``, ``x_{15,1} < 1e-8``; tests/test_column_reachable.py). Then
-    ``D x_{1,1} = z_1 F`` and ``B x_{15,5} = z_5 F``, i.e. with the cut ``d = D / F``::
-
-        x_{1,1} = min(1, z_1 / d),   x_{15,5} = min(1, z_5 / (1 - d))
-
-    so that ``z_1 / x_{1,1} + z_5 / x_{15,5} = 1`` where neither is pure: both outputs are
-    functions of the ONE variable ``d``; (R_L, R_V) move along this curve only.
-    (Where ``d < z_1`` the top is pure comp. 1 and the surplus leaves at the bottom; there
-    ``x_{15,5}`` is still ``z_5 / (1 - d)``; likewise for ``d > 1 - z_5``.)
-
-    ``z`` (5,) overall feed composition (for ``vapour_feed="equilibrium"`` use the mixed
-    feed ``(L_f z + V_f y_F) / F``); ``cut`` D/F, any shape, in (0, 1).
-    Returns (..., 2) in the plant's output order (x_{15,5}, x_{1,1})."""
-    zt = _z5(z)
-    d = torch.as_tensor(cut, dtype=torch.float64)
-    if not bool(((d > 0) & (d < 1)).all()):
-        raise ValueError(f"cut: expected D/F in (0, 1), got {cut}")
-    x11 = torch.clamp(zt[0] / d, max=1.0)
-    x155 = torch.clamp(zt[4] / (1 - d), max=1.0)
-    return torch.stack([x155, x11], -1)
-
-
-def sharp_split_cut(u, feed) -> Tensor:
-    """Cut ``D / F`` at steady state under constant molar overflow (``enthalpy="equimolar"``):
-    ``V_2 = R_V + V_f`` (vapour constant, plus the vapour feed on the feed stage), so
-    ``D = V_2 - R_L = R_V + V_f - R_L`` and ``F = L_f + V_f``. ``u`` (..., 2) = (R_L, R_V),
-    ``feed`` (..., 2) = (L_f, V_f), mol/s."""
-    u, feed = torch.as_tensor(u, dtype=torch.float64), torch.as_tensor(feed, dtype=torch.float64)
-    if u.shape[-1] != 2 or feed.shape[-1] != 2:
-        raise ValueError(f"u, feed: expected (..., 2), got {tuple(u.shape)}, {tuple(feed.shape)}")
-    return (u[..., 1] + feed[..., 1] - u[..., 0]) / (feed[..., 0] + feed[..., 1])
-
-
-def nearest_sharp_split(z, y_ref, *, points: int = 200001) -> tuple[Tensor, Tensor]:
-    """The attainable output closest (Euclidean, mole fractions) to the set point
-    ``y_ref`` (..., 2) = (x_{15,5}*, x_{1,1}*): the point of :func:`sharp_split_outputs`
-    over ``d`` in (0, 1) nearest to it. A dense grid of ``points`` cuts (spacing 5e-6,
-    so the distance is exact to ~1e-10) refined by one parabolic step.
-
-    Returns ``(y_reach (..., 2), cut (...))``. ``y_ref`` on the curve returns itself."""
-    if points < 101:
-        raise ValueError(f"points: expected >= 101, got {points}")
-    yr = torch.as_tensor(y_ref, dtype=torch.float64)
-    if yr.shape[-1] != 2:
-        raise ValueError(f"y_ref: expected (..., 2) = (x155*, x11*), got {tuple(yr.shape)}")
-    d = torch.linspace(0.0, 1.0, points + 2, dtype=torch.float64)[1:-1]
-    curve = sharp_split_outputs(z, d)                              # (K, 2)
-    dist2 = ((curve - yr.unsqueeze(-2)) ** 2).sum(-1)              # (..., K)
-    k = dist2.argmin(-1).clamp(1, points - 2)
-    h = float(d[1] - d[0])
-    f0, f1, f2 = (dist2.gather(-1, (k + j).unsqueeze(-1)).squeeze(-1) for j in (-1, 0, 1))
-    den = f0 - 2 * f1 + f2
-    shift = torch.where(den > 0, 0.5 * (f0 - f2) / den.clamp_min(1e-300), torch.zeros_like(den))
-    best = d[k] + h * shift.clamp(-1, 1)
-    return sharp_split_outputs(z, best), best
-
-
-def sharp_split_residual(z, y) -> Tensor:
-    """``z_1 / x_{1,1} + z_5 / x_{15,5} - 1`` for outputs ``y`` (..., 2) = (x_{15,5},
-    x_{1,1}): 0 on the sharp-split curve; > 0 needs comp. 1 in the bottoms or comp. 5 in
-    the distillate (leakage, which Table 1 allows only at near-zero internal flows);
-    < 0 violates the component balances (more of a component out than in)."""
-    zt = _z5(z)
-    y = torch.as_tensor(y, dtype=torch.float64)
-    return zt[0] / y[..., 1] + zt[4] / y[..., 0] - 1
-
-
-class ColumnMonitor(Component):
-    """Output-only companion of a :class:`DistillationColumn`: the algebraic quantities
-    (temperatures, flows, holdups, products, feed vapour) for recording.
-
-    Wire ``x``, ``u``, ``feed``, ``z_feed`` like the column's. Not consumed by other
-    components, so the loop evaluates it only when it records. Outputs ``T`` (15,), ``L``,
-    ``V``, ``M`` (15,), ``D``, ``B`` (1,), ``y_feed`` (5,), ``T_feed`` (1,),
-    ``bubble_residual`` (16,) and ``inventory`` (5,) = ``sum_i M_i x_ij``.
-    """
-
-    input_names = ("x", "u", "feed", "z_feed")
-    output_names = ("T", "L", "V", "M", "D", "B", "y_feed", "T_feed", "bubble_residual",
-                    "inventory", "product_flow")
-
-    def __init__(self, column: DistillationColumn):
-        super().__init__()
-        self.column = column
-
-    def has_default_input(self, name: str) -> bool:
-        return name in ("u", "feed", "z_feed")
-
-    def default_input(self, name, batch, dtype, device) -> Tensor:
-        return self.column.default_input(name, batch, dtype, device)
-
-    def outputs(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
-        col = self.column
-        x = inputs["x"]
-        b = x.shape[0]
-        u, feed, z = (_batch(inputs[k], b, k, s) for k, s in (("u", 2), ("feed", 2),
-                                                              ("z_feed", 5)))
-        r = col.solve(t, x, u, feed, z, check=False)
-        X = x.reshape(b, col.stages, 5)
-        flow = (feed[:, :1] * z + feed[:, 1:] * r["y_feed"] - r["D"][:, None] * X[:, 0]
-                - r["B"][:, None] * X[:, -1])
-        return {"T": r["T"], "L": r["L"], "V": r["V"], "M": r["M"], "D": r["D"][:, None],
-                "B": r["B"][:, None], "y_feed": r["y_feed"], "T_feed": r["T_feed"][:, None],
-                "bubble_residual": r["bubble_residual"],
-                "inventory": col.inventory(x, r["M"]), "product_flow": flow}
-
-
-class ComponentBalance(Component):
-    """Integral of the component flows into the column, ``int (L_f z + V_f y_F - D x_D -
-    B x_B) dt`` (5,) mol, as a state: the check of ``d/dt sum_i M_i x_ij`` to ODE accuracy.
-    Input ``flow`` (wire ``monitor.product_flow``)."""
-
-    input_names = ("flow",)
-    state_shapes = {"N": (5,)}
-
-    def derivatives(self, t, state, inputs):
-        return {"N": inputs["flow"].expand_as(state["N"])}
+__all__ = ["DistillationColumn", "batch_input", "BubblePointError", "InfeasibleOperation",
+           "RECONSTRUCTION", "HCAPL", "HCAPV", "HVAP", "IN_TO_DM", "MW", "RHO", "T1", "T2",
+           "VP1", "VP2", "nearest_sharp_split", "sharp_split_cut", "sharp_split_outputs",
+           "sharp_split_residual"]
