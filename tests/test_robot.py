@@ -12,7 +12,6 @@ from torchdnn.control.robot import (
     InertiaMap,
     PDController,
     RBFCompensator,
-    SampleSelect,
     observer_eps_bound,
     observer_gain_polynomial,
 )
@@ -30,6 +29,7 @@ from torchdnn.linalg import solve_lyapunov
 from torchdnn.observers import StiffStepError
 from torchdnn.plants.arm import TwoLinkArm
 from torchdnn.sim import ClosedLoop, simulate
+from torchdnn.sim.blocks import SampleSelect
 from torchdnn.sim.component import Signals
 from torchdnn.threads import policy_threads
 

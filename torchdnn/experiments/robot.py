@@ -45,7 +45,6 @@ from torchdnn.control.robot import (
     JointReference,
     PDController,
     RBFCompensator,
-    SampleSelect,
     observer_eps_bound,
     remark87_dead_zone,
 )
@@ -64,6 +63,7 @@ from torchdnn.observers.high_gain import (
 from torchdnn.plants.arm import KAPPA0, TwoLinkArm
 from torchdnn.plotting import compare_states, plot_signals
 from torchdnn.sim import ClosedLoop, simulate
+from torchdnn.sim.blocks import SampleSelect
 from torchdnn.sim.component import Component
 from torchdnn.sim.signals import SumOfSines
 from torchdnn.threads import policy_threads

@@ -1,0 +1,47 @@
+"""What the joint-space controllers of the two-link arm share (book ch. 8): the split of a
+(2n,) signal into positions and velocities, SPD gains, and the tracking error ``s``."""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from torchdnn.linalg.matrices import as_matrix
+from torchdnn.sim.component import Component, Signals
+
+
+def split_joints(v: Tensor, n: int) -> tuple[Tensor, Tensor]:
+    """``(v[..., :n], v[..., n:])``: positions and velocities of a (..., 2n) signal."""
+    # the shape check runs eagerly (a traced step, sim compile='trace', sees sizes as
+    # tensors; the loop's shapes were checked by the eager step it is compared with)
+    if not torch.jit.is_tracing() and v.shape[-1] != 2 * n:
+        raise ValueError(f"expected a (2n,) = ({2 * n},) signal (positions, velocities), got "
+                         f"{tuple(v.shape)}")
+    return v[..., :n], v[..., n:]
+
+
+def joint_gain(name: str, value, n: int) -> Tensor:
+    """A symmetric positive definite (n, n) gain from a scalar, vector or matrix."""
+    K = as_matrix(name, value, n)
+    if not torch.allclose(K, K.T) or bool((torch.linalg.eigvalsh(K) <= 0).any()):
+        raise ValueError(f"{name}: expected a symmetric positive definite ({n}, {n}) gain "
+                         f"(scalar, vector or matrix), got {K.tolist()}")
+    return K
+
+
+class JointTracking(Component):
+    """Base of the joint-space controllers: inputs ``x`` (positions from ``x[:n]``), ``v``
+    (velocities from ``v[n:]``), ``x_ref`` (2n,). ``tracking_error`` gives
+    ``s = (x1 - x1d, v2 - x2d)`` (2n,)."""
+
+    def __init__(self, n: int):
+        super().__init__()
+        if not (isinstance(n, int) and n >= 1):
+            raise ValueError(f"n: expected an int >= 1 joints, got {n!r}")
+        self.n = n
+
+    def tracking_error(self, inputs: Signals) -> Tensor:
+        x1, _ = split_joints(inputs["x"], self.n)
+        _, v2 = split_joints(inputs["v"], self.n)
+        r1, r2 = split_joints(inputs["x_ref"], self.n)
+        return torch.cat([x1 - r1, v2 - r2], -1)
