@@ -10,19 +10,6 @@ from torchdnn.data.generate import DatasetError, generate_dataset, load_dataset
 from torchdnn.data.recipe import RecipeError, load_recipe, validate_recipe
 from torchdnn.data.windows import Normalization, TrajectoryWindows, WindowDataModule
 
-TINY = {"name": "tiny", "plant": "van-der-pol", "params": {"a": 0.0},
-        "x0": {"low": [-1.0, -1.0], "high": [1.0, 1.0]}, "horizon": 2.0, "dt": 0.02,
-        "sample_period": 0.1, "noise_std": 0.01,
-        "excitation": [{"kind": "sines", "amplitude": 0.5, "n_sines": 2, "freq": [0.1, 1.0]},
-                       {"kind": "prbs", "amplitude": [0.2, 0.1], "hold": 0.3},
-                       {"kind": "chirp", "amplitude": 0.3, "f0": 0.1, "f1": 2.0}],
-        "n_trajectories": 8, "split": {"train": 0.5, "val": 0.25, "test": 0.25}, "seed": 3}
-
-
-@pytest.fixture(scope="module")
-def tiny_dir(tmp_path_factory):
-    return generate_dataset(TINY, tmp_path_factory.mktemp("ds") / "tiny")
-
 
 def test_generate_shapes_and_bounds(tiny_dir):
     ds = load_dataset(tiny_dir)
@@ -38,11 +25,11 @@ def test_generate_shapes_and_bounds(tiny_dir):
     assert ds.manifest["torchdnn_version"]
 
 
-def test_regeneration_identical_bytes(tiny_dir, tmp_path):
-    again = generate_dataset(TINY, tmp_path / "again")
+def test_regeneration_identical_bytes(tiny_dir, tmp_path, tiny):
+    again = generate_dataset(tiny, tmp_path / "again")
     for f in ("train.npz", "val.npz", "test.npz", "manifest.json"):
         assert (tiny_dir / f).read_bytes() == (again / f).read_bytes(), f
-    other = generate_dataset(TINY | {"seed": 4}, tmp_path / "other")
+    other = generate_dataset(tiny | {"seed": 4}, tmp_path / "other")
     assert (other / "train.npz").read_bytes() != (tiny_dir / "train.npz").read_bytes()
 
 
@@ -70,21 +57,21 @@ def test_corrupted_dataset_rejected(tiny_dir, tmp_path):
         load_dataset(tmp_path)
 
 
-def test_recipe_errors_name_the_key():
-    r = dict(TINY)
+def test_recipe_errors_name_the_key(tiny):
+    r = dict(tiny)
     del r["dt"]
     with pytest.raises(RecipeError, match="^dt: missing"):
         validate_recipe(r)
     with pytest.raises(RecipeError, match="^sample_period: expected a whole multiple"):
-        validate_recipe(TINY | {"sample_period": 0.03})
+        validate_recipe(tiny | {"sample_period": 0.03})
     with pytest.raises(RecipeError, match=r"^excitation\[0\]\.kind"):
-        validate_recipe(TINY | {"excitation": [{"kind": "noise"}]})
+        validate_recipe(tiny | {"excitation": [{"kind": "noise"}]})
     with pytest.raises(RecipeError, match=r"^x0\.low: expected a number or a list of 2"):
-        validate_recipe(TINY | {"x0": {"low": [0, 0, 0], "high": [1, 1]}})
+        validate_recipe(tiny | {"x0": {"low": [0, 0, 0], "high": [1, 1]}})
     with pytest.raises(RecipeError, match="^plant/params"):
-        validate_recipe(TINY | {"plant": "nope"})
+        validate_recipe(tiny | {"plant": "nope"})
     with pytest.raises(RecipeError, match="^colour: unknown recipe key"):
-        validate_recipe(TINY | {"colour": 1})
+        validate_recipe(tiny | {"colour": 1})
 
 
 @pytest.mark.parametrize("name", ["lorenz", "duffing", "van_der_pol"])
@@ -120,15 +107,15 @@ def test_windows_carry_input(tiny_dir):
     np.testing.assert_allclose(item["t"].numpy(), ds["train"]["t"][3:9])
 
 
-def test_generate_cli(tmp_path):
+def test_generate_cli(tmp_path, tiny):
     import yaml
 
     from torchdnn.cli import main
 
     path = tmp_path / "r.yaml"
-    path.write_text(yaml.safe_dump(TINY))
+    path.write_text(yaml.safe_dump(tiny))
     assert main(["generate", str(path), "--out", str(tmp_path / "o"), "--quiet"]) == 0
     assert load_dataset(tmp_path / "o").manifest["name"] == "tiny"
     bad = tmp_path / "bad.yaml"
-    bad.write_text(yaml.safe_dump(TINY | {"horizon": -1}))
+    bad.write_text(yaml.safe_dump(tiny | {"horizon": -1}))
     assert main(["generate", str(bad), "--quiet"]) == 2

@@ -19,13 +19,6 @@ import torchdnn.data.generate as gen_mod
 from torchdnn.cli import main
 from torchdnn.data.generate import DatasetError, ensure_dataset, generate_dataset, load_dataset
 
-TINY = {"name": "tiny", "plant": "van-der-pol", "params": {"a": 0.0},
-        "x0": {"low": [-1.0, -1.0], "high": [1.0, 1.0]}, "horizon": 2.0, "dt": 0.02,
-        "sample_period": 0.1, "noise_std": 0.01,
-        "excitation": [{"kind": "sines", "amplitude": 0.5, "n_sines": 2, "freq": [0.1, 1.0]},
-                       {"kind": "prbs", "amplitude": [0.2, 0.1], "hold": 0.3},
-                       {"kind": "chirp", "amplitude": 0.3, "f0": 0.1, "f1": 2.0}],
-        "n_trajectories": 8, "split": {"train": 0.5, "val": 0.25, "test": 0.25}, "seed": 3}
 # softening Duffing spring from x1 = 2: x1'' ~ x1^3 escapes to infinity in well under 5 s
 DIVERGING = {"name": "boom", "plant": "duffing", "params": {"p2": -1.0, "q": 0.0},
              "x0": {"value": [2.0, 0.0]}, "horizon": 5.0, "dt": 0.01, "sample_period": 0.1,
@@ -63,10 +56,10 @@ def _interrupt_after(monkeypatch, t_stop: float):
     monkeypatch.setattr(torchdnn.plants, "make_plant", make)
 
 
-def test_interrupted_generate_writes_nothing_and_exits_130(tmp_path, monkeypatch, capsys):
+def test_interrupted_generate_writes_nothing_and_exits_130(tmp_path, monkeypatch, capsys, tiny):
     _interrupt_after(monkeypatch, 1.0)  # the horizon is 2 s
     out = tmp_path / "ds"
-    code = main(["generate", str(_recipe_file(tmp_path, TINY)), "--out", str(out), "--quiet"])
+    code = main(["generate", str(_recipe_file(tmp_path, tiny)), "--out", str(out), "--quiet"])
     assert code == 130
     assert "interrupted" in capsys.readouterr().err
     assert not out.exists()  # created by the run, removed again: nothing loads
@@ -74,21 +67,21 @@ def test_interrupted_generate_writes_nothing_and_exits_130(tmp_path, monkeypatch
         load_dataset(out)
 
 
-def test_interrupted_regeneration_keeps_the_old_dataset(tmp_path, monkeypatch):
-    out = generate_dataset(TINY, tmp_path / "ds")
+def test_interrupted_regeneration_keeps_the_old_dataset(tmp_path, monkeypatch, tiny):
+    out = generate_dataset(tiny, tmp_path / "ds")
     before = {p.name: p.read_bytes() for p in out.iterdir()}
     _interrupt_after(monkeypatch, 1.0)
     with pytest.raises(KeyboardInterrupt):
-        generate_dataset(TINY | {"seed": 9}, out, force=True)
+        generate_dataset(tiny | {"seed": 9}, out, force=True)
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # no staging left
     load_dataset(out)
 
 
-def test_real_sigint_during_generate(tmp_path):
+def test_real_sigint_during_generate(tmp_path, tiny):
     """Ctrl-C (SIGINT) to a running `torchdnn generate`: exit 130, nothing that loads."""
     # 1.2 million steps: far longer than the 0.5 s before the signal even on a quiet machine
     # (a 120 000-step recipe finished before it once the stepping became faster)
-    big = TINY | {"horizon": 600.0, "dt": 0.0005, "n_trajectories": 64, "noise_std": 0.0}
+    big = tiny | {"horizon": 600.0, "dt": 0.0005, "n_trajectories": 64, "noise_std": 0.0}
     out = tmp_path / "ds"
     # SIGINT back to its default in the child: a test runner started in the background
     # of a non-interactive shell ignores SIGINT, the child would inherit that and run on
@@ -119,8 +112,8 @@ def test_diverged_generate_exits_1_and_writes_nothing(tmp_path, capsys):
     assert not out.exists()
 
 
-def test_generate_refuses_non_empty_folder_unless_force(tmp_path, capsys):
-    recipe = _recipe_file(tmp_path, TINY)
+def test_generate_refuses_non_empty_folder_unless_force(tmp_path, capsys, tiny):
+    recipe = _recipe_file(tmp_path, tiny)
     out = tmp_path / "ds"
     out.mkdir()
     (out / "notes.txt").write_text("mine")
@@ -135,49 +128,49 @@ def test_generate_refuses_non_empty_folder_unless_force(tmp_path, capsys):
                                                      "test.npz", "train.npz", "val.npz"]
 
 
-def test_generate_refuses_a_file_as_out(tmp_path, capsys):
+def test_generate_refuses_a_file_as_out(tmp_path, capsys, tiny):
     f = tmp_path / "file"
     f.write_text("x")
-    assert main(["generate", str(_recipe_file(tmp_path, TINY)), "--out", str(f),
+    assert main(["generate", str(_recipe_file(tmp_path, tiny)), "--out", str(f),
                  "--quiet"]) == 2
     assert "not a folder" in capsys.readouterr().err
     assert f.read_text() == "x"
 
 
-def test_ensure_dataset_never_regenerates_over_another_dataset(tmp_path):
-    out = generate_dataset(TINY, tmp_path / "ds")
+def test_ensure_dataset_never_regenerates_over_another_dataset(tmp_path, tiny):
+    out = generate_dataset(tiny, tmp_path / "ds")
     digests = {p.name: sha256_file(p) for p in out.iterdir()}
     with pytest.raises(DatasetError, match=r"another dataset.*seed"):
-        ensure_dataset(TINY | {"seed": 4}, out)
+        ensure_dataset(tiny | {"seed": 4}, out)
     assert {p.name: sha256_file(p) for p in out.iterdir()} == digests
     # the same recipe loads without regenerating
     mtimes = {p.name: p.stat().st_mtime_ns for p in out.iterdir()}
-    assert ensure_dataset(TINY, out).manifest["recipe"]["seed"] == 3
+    assert ensure_dataset(tiny, out).manifest["recipe"]["seed"] == 3
     assert {p.name: p.stat().st_mtime_ns for p in out.iterdir()} == mtimes
     # a corrupted copy of this recipe's dataset is repaired
     data = bytearray((out / "val.npz").read_bytes())
     data[len(data) // 2] ^= 0xFF
     (out / "val.npz").write_bytes(bytes(data))
-    ensure_dataset(TINY, out)
+    ensure_dataset(tiny, out)
     assert sha256_file(out / "val.npz") == digests["val.npz"]  # same recipe, same bytes
     # force=True replaces the other dataset
-    assert ensure_dataset(TINY | {"seed": 4}, out, force=True).manifest["recipe"]["seed"] == 4
+    assert ensure_dataset(tiny | {"seed": 4}, out, force=True).manifest["recipe"]["seed"] == 4
 
 
-def test_ensure_dataset_refuses_foreign_folder(tmp_path):
+def test_ensure_dataset_refuses_foreign_folder(tmp_path, tiny):
     (tmp_path / "results.csv").write_text("1,2")
     with pytest.raises(DatasetError, match="not a dataset folder"):
-        ensure_dataset(TINY, tmp_path)
+        ensure_dataset(tiny, tmp_path)
     (tmp_path / "manifest.json").write_text("{not json")
     with pytest.raises(DatasetError, match="unreadable manifest"):
-        ensure_dataset(TINY, tmp_path)
+        ensure_dataset(tiny, tmp_path)
     assert (tmp_path / "results.csv").read_text() == "1,2"
 
 
-def test_large_recipes_are_simulated_in_bounded_chunks(tmp_path, monkeypatch):
+def test_large_recipes_are_simulated_in_bounded_chunks(tmp_path, monkeypatch, tiny):
     import torchdnn.sim
 
-    whole = load_dataset(generate_dataset(TINY, tmp_path / "whole"))
+    whole = load_dataset(generate_dataset(tiny, tmp_path / "whole"))
     batches = []
     real = torchdnn.sim.simulate
 
@@ -189,9 +182,9 @@ def test_large_recipes_are_simulated_in_bounded_chunks(tmp_path, monkeypatch):
     T, n, m = 21, 2, 2
     # a budget of 3 trajectories' worth of recorded signals
     monkeypatch.setattr(gen_mod, "CHUNK_BYTES", 3 * 8 * 4 * (2 * n + m + n + 1) * T)
-    a = load_dataset(generate_dataset(TINY, tmp_path / "a"))
+    a = load_dataset(generate_dataset(tiny, tmp_path / "a"))
     assert batches == [3, 3, 2]
-    b = generate_dataset(TINY, tmp_path / "b")
+    b = generate_dataset(tiny, tmp_path / "b")
     for f in ("train.npz", "val.npz", "test.npz"):  # chunked output is reproducible
         assert (b / f).read_bytes() == (a.path / f).read_bytes()
     for split in ("train", "val", "test"):
@@ -204,10 +197,10 @@ def test_large_recipes_are_simulated_in_bounded_chunks(tmp_path, monkeypatch):
         assert 0.005 < resid.std() < 0.02
 
 
-def test_generated_files_follow_umask(tmp_path):
+def test_generated_files_follow_umask(tmp_path, tiny):
     old = os.umask(0o027)
     try:
-        out = generate_dataset(TINY, tmp_path / "ds")
+        out = generate_dataset(tiny, tmp_path / "ds")
     finally:
         os.umask(old)
     assert out.stat().st_mode & 0o777 == 0o750
@@ -215,8 +208,8 @@ def test_generated_files_follow_umask(tmp_path):
         assert p.stat().st_mode & 0o777 == 0o640, p.name
 
 
-def test_manifest_written_last_and_matches_files(tmp_path):
-    out = generate_dataset(TINY, tmp_path / "ds")
+def test_manifest_written_last_and_matches_files(tmp_path, tiny):
+    out = generate_dataset(tiny, tmp_path / "ds")
     man = json.loads((out / "manifest.json").read_text())
     for fname, info in man["files"].items():
         assert sha256_file(out / fname) == info["sha256"]
@@ -224,15 +217,15 @@ def test_manifest_written_last_and_matches_files(tmp_path):
     assert not [p for p in out.iterdir() if p.name.startswith(".")]
 
 
-def test_empty_split_is_written_and_loads(tmp_path):
-    ds = load_dataset(generate_dataset(TINY | {"n_trajectories": 3}, tmp_path / "ds"))
+def test_empty_split_is_written_and_loads(tmp_path, tiny):
+    ds = load_dataset(generate_dataset(tiny | {"n_trajectories": 3}, tmp_path / "ds"))
     assert ds.manifest["splits"] == {"train": 3, "val": 0, "test": 0}
     assert ds["val"]["y"].shape == (0, 21, 2) and ds["train"]["y"].shape == (3, 21, 2)
 
 
-def test_generate_out_below_a_file_is_refused_before_simulating(tmp_path, capsys):
+def test_generate_out_below_a_file_is_refused_before_simulating(tmp_path, capsys, tiny):
     (tmp_path / "afile").write_text("x")
-    code = main(["generate", str(_recipe_file(tmp_path, TINY)), "--out",
+    code = main(["generate", str(_recipe_file(tmp_path, tiny)), "--out",
                  str(tmp_path / "afile" / "sub"), "--quiet"])
     assert code == 2
     assert "cannot write there" in capsys.readouterr().err

@@ -13,16 +13,11 @@ from torchdnn.observers import HighGainObserver, StiffStepError
 from torchdnn.observers.high_gain import stability_factor
 from torchdnn.plants.arm import TwoLinkArm
 from torchdnn.sim import ClosedLoop, simulate
-from torchdnn.threads import policy_threads
 
 EPS = (0.012, 0.006, 0.003)
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    # tiny tensors: torch's thread pool only adds overhead (5x CPU here); restored after
-    with policy_threads():
-        yield
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _observers(K1=2.0, K2=1.0):

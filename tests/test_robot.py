@@ -31,17 +31,12 @@ from torchdnn.plants.arm import TwoLinkArm
 from torchdnn.sim import ClosedLoop, simulate
 from torchdnn.sim.blocks import SampleSelect
 from torchdnn.sim.component import Signals
-from torchdnn.threads import policy_threads
 
 DT = torch.float64
 T0 = torch.tensor(0.0, dtype=DT)
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    # tiny tensors: torch's thread pool only adds overhead (5x CPU here); restored after
-    with policy_threads():
-        yield
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _inputs(B=3, seed=0, **extra):

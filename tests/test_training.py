@@ -6,22 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from torchdnn.data.generate import generate_dataset, load_dataset
 from torchdnn.training.baselines import MLPODE, LinearStateSpace
 from torchdnn.training.config import evaluate_from_config, load_trained, train_from_config
 from torchdnn.training.evaluate import fit_metrics
 from torchdnn.training.module import IdentifierModule, integrate, interp_linear
-
-RECIPE = {"name": "tiny_vdp", "plant": "van-der-pol", "params": {"a": 0.0},
-          "x0": {"low": [-1.5, -1.5], "high": [1.5, 1.5]}, "horizon": 3.0, "dt": 0.02,
-          "sample_period": 0.1, "noise_std": 0.0,
-          "excitation": [{"kind": "sines", "amplitude": 0.5, "n_sines": 2, "freq": [0.1, 0.5]}],
-          "n_trajectories": 8, "split": {"train": 0.5, "val": 0.25, "test": 0.25}, "seed": 1}
-
-
-@pytest.fixture(scope="module")
-def ds(tmp_path_factory):
-    return load_dataset(generate_dataset(RECIPE, tmp_path_factory.mktemp("ds") / "vdp"))
 
 
 def _cfg(out, **train):

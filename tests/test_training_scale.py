@@ -13,7 +13,6 @@ import torch
 import yaml
 
 from torchdnn.cli import main
-from torchdnn.data.generate import generate_dataset, load_dataset
 from torchdnn.training.config import (
     count_parameters,
     evaluate_from_config,
@@ -22,22 +21,6 @@ from torchdnn.training.config import (
     mlp_config,
     train_from_config,
 )
-
-RECIPE = {"name": "tiny_vdp", "plant": "van-der-pol", "params": {"a": 0.0},
-          "x0": {"low": [-1.5, -1.5], "high": [1.5, 1.5]}, "horizon": 3.0, "dt": 0.02,
-          "sample_period": 0.1, "noise_std": 0.0,
-          "excitation": [{"kind": "sines", "amplitude": 0.5, "n_sines": 2, "freq": [0.1, 0.5]}],
-          "n_trajectories": 8, "split": {"train": 0.5, "val": 0.25, "test": 0.25}, "seed": 1}
-
-
-@pytest.fixture(scope="module")
-def ds_dir(tmp_path_factory):
-    return generate_dataset(RECIPE, tmp_path_factory.mktemp("ds") / "vdp")
-
-
-@pytest.fixture(scope="module")
-def ds(ds_dir):
-    return load_dataset(ds_dir)
 
 
 def _cfg(out, model=None, **train):
