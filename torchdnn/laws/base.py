@@ -33,6 +33,9 @@ class LearningLaw(Component):
     sliding-mode law). It reads ``x_hat``, ``x`` and, when the model has inputs, ``u``
     (zero when unwired). :meth:`wiring` gives its wires, :meth:`load_learned` copies what
     a run learned back into the model's parameters (e.g. for a later run or training).
+
+    :class:`~torchdnn.laws.least_squares.LeastSquaresLaw` is no learning law of this kind:
+    it estimates the parameter vector of a linear regression, not a model's weights.
     """
 
     model_attr: ClassVar[str] = "identifier"

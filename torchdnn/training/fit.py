@@ -246,10 +246,8 @@ def online_identification(ds, law: str, out: Path, cfg: dict[str, Any], *,
                         input_matrix=cfg["model"].get("input_matrix"))
     gains = ONLINE[law]
     rule = build_law({"type": ONLINE_TYPES[law], **gains}, dnn)
-    wiring = {"dnn.W1": "law.W1", "law.x_hat": "dnn.x_hat", "law.x": "plant.x"}
-    if m:
-        wiring |= {"dnn.u": "plant.u", "law.u": "plant.u"}
-    loop = ClosedLoop({"plant": Playback(t, x, u), "dnn": dnn, "law": rule}, wiring)
+    loop = ClosedLoop({"plant": Playback(t, x, u), "dnn": dnn, "law": rule},
+                      rule.wiring(u="plant.u" if m else None))
     period = ds.sample_period
     dt = period / 10 if law == "riccati" else min(period / 10, gains["tau"])
     steps = max(1, round(period / dt))
