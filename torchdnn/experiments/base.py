@@ -99,6 +99,14 @@ class Experiment:
                     return unit
         return None
 
+    def check(self, cfg: Mapping[str, Any]) -> None:
+        """Validate ``cfg`` as a whole against the schema (types, ranges, choices,
+        cross-key rules; :mod:`torchdnn.experiments.schema`): one ``ValueError`` lists
+        every violation."""
+        from torchdnn.experiments.schema import check_config
+
+        check_config(self.name, self.defaults, cfg)
+
     def describe(self, key: str) -> str:
         """One line on config key ``key`` with its unit: the experiment's own ``key_help``,
         else the shared :data:`COMMON_KEY_HELP`, else a placeholder (never an error)."""
@@ -166,12 +174,17 @@ def get_experiment(name: str) -> Experiment:
 
 
 def format_config(exp: Experiment) -> str:
-    """``--show-config``: one line per key, ``key = default  # what it is (unit)``."""
+    """``--show-config``: one line per key, ``key = default  # what it is (unit)
+    [accepted range or choices]``."""
+    from torchdnn.experiments.schema import describe
+
     rows = [(k, json.dumps(v, default=str)) for k, v in exp.defaults.items()]
     width = max((len(k) + len(v) for k, v in rows), default=0) + 3
     lines = [f"{exp.name}: {exp.help}", "(change a key with --set KEY=VALUE)"]
     for k, v in rows:
-        lines.append(f"{f'{k} = {v}':<{width}}  # {exp.describe(k)}")
+        accepted = describe(exp.name, exp.defaults, k)
+        lines.append(f"{f'{k} = {v}':<{width}}  # {exp.describe(k)}"
+                     + (f" [{accepted}]" if accepted else ""))
     return "\n".join(lines)
 
 
@@ -378,6 +391,7 @@ def run_experiment(name: str, *, out: str | Path | None = None,
         cfg = parse_overrides(exp, [f"{k}={json.dumps(v)}" for k, v in overrides.items()])
     else:
         cfg = parse_overrides(exp, overrides)
+    exp.check(cfg)
     if dtype not in ("float32", "float64"):
         raise ValueError(f"--dtype: expected float32 or float64, got {dtype!r}")
     dev = torch.device(device)
