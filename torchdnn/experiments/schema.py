@@ -59,10 +59,13 @@ def fixed_step_methods() -> tuple[str, ...]:
 
 @functools.cache
 def integration_methods() -> tuple[str, ...]:
-    """Every non-stiff method ``simulate`` takes: the fixed-step ones, then torchdiffeq's."""
+    """Every non-stiff method ``simulate`` takes from an experiment: the fixed-step ones,
+    then torchdiffeq's (but ``scipy_solver``, which needs solver options no experiment
+    passes)."""
     from torchdiffeq._impl.odeint import SOLVERS
 
-    return (*fixed_step_methods(), *sorted(set(SOLVERS) - set(fixed_step_methods())))
+    return (*fixed_step_methods(),
+            *sorted(set(SOLVERS) - set(fixed_step_methods()) - {"scipy_solver"}))
 
 
 @dataclass(frozen=True)
@@ -164,7 +167,7 @@ COMMON_CROSS: tuple[Cross, ...] = (
     Cross(("dt", "record_dt"), lambda c: c["dt"] <= c["record_dt"], "dt <= record_dt"),
     Cross(("t_on", "t_end"), lambda c: c["t_on"] is None or c["t_on"] < c["t_end"],
           "t_on < t_end"),
-    *(Cross((lo, hi), lambda c, lo=lo, hi=hi: all(a < b for a, b in zip(c[lo], c[hi])),
+    *(Cross((lo, hi), lambda c, lo=lo, hi=hi: all(a < b for a, b in zip(c[lo], c[hi], strict=True)),
             f"{lo} < {hi} entry by entry") for lo, hi in _LIMIT_PAIRS),
 )
 
@@ -276,7 +279,8 @@ EXPERIMENT_RULES: dict[str, dict[str, Rule]] = {
         "w_taylor": Rule(choices=("none", "printed", "derived")), "l": GE0,
         "P21": Rule(choices=("lyapunov", "book"))},
     "highgain-observer": {
-        "method": Rule(choices=fixed_step_methods), "eps": Rule(free_shape=True, min_length=1, gt=0.0),
+        "method": Rule(choices=fixed_step_methods),
+        "eps": Rule(free_shape=True, min_length=1, gt=0.0),
         "feedback": Rule(choices=("measured", "observer")), "ref_frequency": GT0},
     "robot-identification": {"sliding_P": GT0, "sliding_tau": GT0, "sliding_boundary": GE0},
     "robot-neuro-control": {
@@ -416,41 +420,42 @@ def _range_ok(rule: Rule, x: float) -> bool:
 def _check_key(key: str, value: Any, default: Any, rule: Rule | None) -> str | None:
     """The violation of ``key`` (one line) or None."""
     rule = rule or Rule()
-    got = f", got {_text(value)}"
+    accepted = rule.describe()
+
+    def expected(what: str = "") -> str:
+        what = ", ".join(w for w in (what, accepted) if w) or "a value"
+        return f"{key}: expected {what}, got {_text(value)}"
+
     if value is None:
-        if rule.nullable or (default is None and rule.type is None):
-            return None
-        return f"{key}: expected {rule.describe() or 'a value'} (not null){got}"
+        return None if rule.nullable or (default is None and rule.type is None) else \
+            expected("not null")
     kind = rule.type
     if kind is not None and not (isinstance(value, kind) or (
             kind is float and isinstance(value, int) and not isinstance(value, bool))):
-        what = {float: "a number", str: "a string", list: "a list"}.get(kind, kind.__name__)
-        return f"{key}: expected {what}{', ' + rule.describe() if rule.describe() else ''}{got}"
+        return expected({float: "a number", str: "a string"}.get(kind, kind.__name__))
     nums = _numbers(value)
     if rule.finite and any(isinstance(x, float) and not math.isfinite(x) for x in nums):
-        return f"{key}: expected finite numbers{', ' + rule.describe() if rule.describe() else ''}{got}"
+        return expected("finite numbers")
     if isinstance(value, list):
-        if rule.length is not None and len(value) != rule.length:
-            return f"{key}: expected {rule.length} entries{got}"
-        if len(value) < rule.min_length:
-            return f"{key}: expected {rule.describe()}{got}"
+        if (rule.length is not None and len(value) != rule.length) \
+                or len(value) < rule.min_length:
+            return expected()
         if not rule.free_shape and _is_numeric_list(default) and _shape(value) != _shape(default):
             shape = " x ".join(map(str, _shape(default)))
-            return f"{key}: expected a list of shape {shape} like the default " \
-                   f"{_text(default)}{got}"
+            return expected(f"a list of shape {shape} like the default {_text(default)}")
         if rule.unique and len({_text(v) for v in value}) != len(value):
-            return f"{key}: expected no repeated entries{got}"
+            return expected("no repeated entries")
     allowed = rule.allowed()
     if allowed is not None:
         items = value if isinstance(value, list) else [value]
         # bools are compared as bools (True == 1 in Python)
         if any(not any(v == c and isinstance(v, bool) == isinstance(c, bool) for c in allowed)
                for v in items):
-            return f"{key}: expected {rule.describe()}{got}"
-    if rule.integer and any(float(x) != int(x) for x in nums if math.isfinite(x)):
-        return f"{key}: expected {rule.describe()}{got}"
+            return expected()
+    if rule.integer and any(float(x) != int(x) for x in nums):
+        return expected()
     if any(not _range_ok(rule, x) for x in nums):
-        return f"{key}: expected {rule.describe()}{got}"
+        return expected()
     return None
 
 

@@ -134,6 +134,22 @@ def grid_variants(grid: Mapping[str, Sequence[Any]]) -> list[dict[str, Any]]:
             for combo in itertools.product(*(grid[k] for k in keys))]
 
 
+def check_variants(exp: Experiment, base: Mapping[str, Any],
+                   variants: Sequence[Mapping[str, Any]]) -> None:
+    """Validate every variant's whole config (``base`` + its swept values) against the
+    schema before the first one runs; one ``ValueError`` names each failing variant."""
+    from torchdnn.experiments.schema import ConfigError, problems
+
+    bad = []
+    for i, v in enumerate(variants):
+        found = problems(exp.name, exp.defaults, {**base, **v})
+        if found:
+            values = ", ".join(f"{k}={json.dumps(x)}" for k, x in v.items())
+            bad += [f"variant {i} ({values}): {p}" for p in found]
+    if bad:
+        raise ConfigError(exp.name, bad)
+
+
 def run_sweep(name: str, grid_items: Sequence[str], *, overrides: Sequence[str] = (),
               out: str | Path | None = None, dtype: str = "float64", device: str = "cpu",
               seed: int | None = None, progress: bool = False, force: bool = False,
@@ -151,6 +167,7 @@ def run_sweep(name: str, grid_items: Sequence[str], *, overrides: Sequence[str] 
     if len(variants) > max_variants:
         raise ValueError(f"--grid: {len(variants)} variants exceed max_variants="
                          f"{max_variants}")
+    check_variants(exp, base, variants)
     spec = BATCHED.get(name)
     can_batch = spec is not None and set(grid) <= spec.keys
     if batched and not can_batch:
