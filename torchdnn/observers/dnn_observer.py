@@ -37,11 +37,12 @@ from torchdnn.identifiers.base import (
 )
 from torchdnn.linalg.matrices import matvec
 from torchdnn.sim.component import Component, Signals, StateDict
+from torchdnn.validation import finite_tensor
 
 
 def output_matrix(C, n: int) -> Tensor:
     """``C`` as a (p, n) float64 matrix (a (n,) vector is one output row)."""
-    C_ = torch.as_tensor(C, dtype=torch.float64)
+    C_ = finite_tensor("C", torch.as_tensor(C, dtype=torch.float64))
     if C_.dim() == 1:
         C_ = C_.unsqueeze(0)
     if C_.dim() != 2 or C_.shape[1] != n or C_.shape[0] < 1:

@@ -73,6 +73,8 @@ DEFAULTS: dict[str, Any] = {
 #: mappings that are values, not sections (not merged key by key)
 _LEAVES = ("kwargs",)
 PRECISIONS = {"64": torch.float64, "32": torch.float32}
+MODEL_KINDS = ("dnn", "multilayer", "mlp", "custom")  # model.kind (build_model)
+BASELINES = ("linear", "mlp")  # eval.baselines (evaluate_from_config)
 ACCELERATORS = ("auto", "cpu", "gpu", "cuda", "mps")
 
 
@@ -172,6 +174,13 @@ def validate_config(cfg: Mapping[str, Any]) -> None:
     _num("model.V_scale", mc["V_scale"])
     if mc["V_init"] not in ("random", "identity"):
         raise ValueError(f"model.V_init: expected random or identity, got {mc['V_init']!r}")
+    if mc["kind"] not in MODEL_KINDS:
+        raise ValueError(f"model.kind: expected one of {', '.join(MODEL_KINDS)}, "
+                         f"got {mc['kind']!r}")
+    unknown = [b for b in cfg["eval"]["baselines"] if b not in BASELINES]
+    if unknown:  # before training, not when the evaluation after it reaches them
+        raise ValueError(f"eval.baselines: unknown baseline {unknown[0]!r}; valid: "
+                         f"{', '.join(BASELINES)}")
     mlp = cfg["eval"]["mlp"]
     validate_optimiser(mlp, "eval.mlp.")
     _int("eval.mlp.hidden", mlp["hidden"], 1)
