@@ -174,17 +174,18 @@ def get_experiment(name: str) -> Experiment:
 
 
 def format_config(exp: Experiment) -> str:
-    """``--show-config``: one line per key, ``key = default  # what it is (unit)
-    [accepted range or choices]``."""
+    """``--show-config``: one line per key, ``key = default  [accepted]  # what it is
+    (unit)``, ``accepted`` being the key's range or choices in the schema."""
     from torchdnn.experiments.schema import describe
 
-    rows = [(k, json.dumps(v, default=str)) for k, v in exp.defaults.items()]
-    width = max((len(k) + len(v) for k, v in rows), default=0) + 3
+    rows = [(f"{k} = {json.dumps(v, default=str)}",
+             f"[{describe(exp.name, exp.defaults, k)}]".replace("[]", ""), exp.describe(k))
+            for k, v in exp.defaults.items()]
+    width = max((len(a) for a, _, _ in rows), default=0) + 2
+    ranges = min(max((len(b) for _, b, _ in rows), default=0), 30)  # long lists overflow
     lines = [f"{exp.name}: {exp.help}", "(change a key with --set KEY=VALUE)"]
-    for k, v in rows:
-        accepted = describe(exp.name, exp.defaults, k)
-        lines.append(f"{f'{k} = {v}':<{width}}  # {exp.describe(k)}"
-                     + (f" [{accepted}]" if accepted else ""))
+    for assign, accepted, text in rows:
+        lines.append(f"{assign:<{width}}{accepted.ljust(ranges)}  # {text}")
     return "\n".join(lines)
 
 

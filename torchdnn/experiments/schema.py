@@ -131,7 +131,14 @@ class Cross:
 
 
 def _text(v: Any) -> str:
-    return v if isinstance(v, str) else json.dumps(v)
+    """``v`` as the user types it: YAML-like, ``inf``/``nan`` for non-finite numbers."""
+    if isinstance(v, str):
+        return v
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_text(x) for x in v) + "]"
+    if isinstance(v, float):
+        return repr(v)
+    return json.dumps(v)
 
 
 GT0, GE0 = Rule(gt=0.0), Rule(ge=0.0)
@@ -435,7 +442,7 @@ def _check_key(key: str, value: Any, default: Any, rule: Rule | None) -> str | N
         return expected({float: "a number", str: "a string"}.get(kind, kind.__name__))
     nums = _numbers(value)
     if rule.finite and any(isinstance(x, float) and not math.isfinite(x) for x in nums):
-        return expected("finite numbers")
+        return f"{key}: expected finite entries, got {_text(value)}"
     if isinstance(value, list):
         if (rule.length is not None and len(value) != rule.length) \
                 or len(value) < rule.min_length:
