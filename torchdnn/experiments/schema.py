@@ -326,6 +326,8 @@ EXPERIMENT_CROSS: dict[str, tuple[Cross, ...]] = {
     "observer-tracking": (
         Cross(("L2", "L1"), lambda c: len(c["L2"]) in (0, len(c["L1"])),
               "L2 = [] (no delay term) or as long as L1"),),
+    "pipeline": _PIPELINE_CROSS,
+    "gradient-identification": _PIPELINE_CROSS,
     "ozonation-estimation": (
         Cross(("h", "t_end"), lambda c: c["h"] < c["t_end"], "h < t_end"),),
     "ozonation-openloop": (
