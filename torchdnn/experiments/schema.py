@@ -436,8 +436,10 @@ def _check_key(key: str, value: Any, default: Any, rule: Rule | None) -> str | N
         return f"{key}: expected {what}, got {_text(value)}"
 
     if value is None:
-        return None if rule.nullable or (default is None and rule.type is None) else \
-            expected("not null")
+        if rule.nullable or (default is None and rule.type is None):
+            return None
+        kind = "a list" if isinstance(default, list) else f"a {type(default).__name__}"
+        return f"{key}: expected {accepted or kind} (not null), got null"
     kind = rule.type
     if kind is not None and not (isinstance(value, kind) or (
             kind is float and isinstance(value, int) and not isinstance(value, bool))):
