@@ -20,7 +20,7 @@ from torchdnn.experiments.schema import (
 )
 
 REGISTRY = load_all()
-NAMES = sorted(REGISTRY)
+NAMES = sorted(n for n in REGISTRY if not n.startswith("_"))  # not the tests' toys
 #: string keys that are paths (free text), not choices
 PATH_KEYS = {"recipe", "resume"}
 
@@ -55,7 +55,7 @@ def test_every_text_key_has_choices_and_defaults_are_among_them(name):
 
 
 def test_no_experiment_table_outside_the_registry():
-    assert set(EXPERIMENT_RULES) <= set(REGISTRY) and set(EXPERIMENT_CROSS) <= set(REGISTRY)
+    assert set(EXPERIMENT_RULES) <= set(NAMES) and set(EXPERIMENT_CROSS) <= set(NAMES)
 
 
 # ------------------------------------------------------------------------ each rule kind

@@ -178,7 +178,7 @@ COMMON_CROSS: tuple[Cross, ...] = (
             f"{lo} < {hi} entry by entry") for lo, hi in _LIMIT_PAIRS),
 )
 
-_BACKSTEPPING = {"eps0": Rule(gt=0.0, le=2.0), "c_z": GT0,
+_BACKSTEPPING = {"eps0": Rule(gt=0.0, le=2.0), "c_z": GE0,  # c_z = 0: no dead zone
                  "integral_gain": Rule(nullable=True, type=float, gt=0.0),
                  "ref_amplitude": Rule(free_shape=True, min_length=1),
                  "ref_omega": Rule(free_shape=True, min_length=1, gt=0.0),
