@@ -91,7 +91,9 @@ def _problems(**changes):
     ({"W": [[1.0, 0.0]]}, "W: expected a list of shape 2 x 2 like the default"),
     ({"tones": []}, "tones: expected at least 1 entry, got []"),
     ({"names": []}, "names: expected one of p, q, at least 1 entry"),
-    ({"names": ["p", "p"]}, "names: expected no repeated entries"),
+    ({"names": ["p", "p"]}, "names: expected one of p, q, at least 1 entry, no repeats, got "
+                            "[p, p]"),
+    ({"x0": [1.0, "a"]}, "x0: expected numbers, got [1.0, a]"),
     ({"names": ["p", "x"]}, "names: expected one of p, q"),
     ({"off": -1.0}, "off: expected >= 0, or null, got -1.0"),
     ({"off": "zero"}, "off: expected a number, >= 0, or null, got zero"),

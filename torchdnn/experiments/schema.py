@@ -77,7 +77,8 @@ class Rule:
     ``integer``: whole numbers; ``length``/``min_length``: list length; ``free_shape``: a
     list of numbers may differ from its default's shape; ``unique``: no repeated entries;
     ``nullable``: ``null`` is allowed (and ``type``: what else, for a ``None`` default);
-    ``finite``: numbers must be finite (default True)."""
+    ``finite``: numbers must be finite (default True); ``numeric``: a list of numbers
+    (implied when the default is one)."""
 
     gt: float | None = None
     ge: float | None = None
@@ -92,6 +93,7 @@ class Rule:
     nullable: bool = False
     type: type | None = None
     finite: bool = True
+    numeric: bool = False
 
     def allowed(self) -> tuple | None:
         return self.choices() if callable(self.choices) else self.choices
@@ -256,7 +258,8 @@ EXPERIMENT_RULES: dict[str, dict[str, Rule]] = {
     "observer-tracking": {
         **_OBSERVER,
         # L2 = [] is the explicit "no delay term"; otherwise one gain per state
-        "L2": Rule(free_shape=True), "plant": Rule(choices=("matched", "van-der-pol")),
+        "L2": Rule(free_shape=True, numeric=True),
+        "plant": Rule(choices=("matched", "van-der-pol")),
         "W_nominal_scale": GE0, "u_max": GE0, "qp_iters": INT_GE1,
         "riccati": Rule(choices=("algebraic", "differential", "differential_stable", "all")),
         "observer": Rule(choices=("book", "both")), "bandwidth": GT0},
@@ -292,7 +295,8 @@ EXPERIMENT_RULES: dict[str, dict[str, Rule]] = {
     "robot-identification": {"sliding_P": GT0, "sliding_tau": GT0, "sliding_boundary": GE0},
     "robot-neuro-control": {
         **_ROBOT, "step_time": GT0, "warmup_steps": INT_GE0,
-        "switch_steps": Rule(free_shape=True, integer=True, gt=0), "end_steps": INT_GE1,
+        "switch_steps": Rule(free_shape=True, min_length=1, integer=True, gt=0),
+        "end_steps": INT_GE1,
         "variable": Rule(choices=("composite", "position")), "Lambda_s": GT0, "K_law": GT0,
         "Kp_warmup": GE0, "Kd_warmup": GE0, "k_sliding": GE0, "Q": Rule(gt=0.0, le=0.5),
         "transient_steps": INT_GE0},
@@ -448,6 +452,8 @@ def _check_key(key: str, value: Any, default: Any, rule: Rule | None) -> str | N
     if rule.finite and any(isinstance(x, float) and not math.isfinite(x) for x in nums):
         return f"{key}: expected finite entries, got {_text(value)}"
     if isinstance(value, list):
+        if (rule.numeric or _is_numeric_list(default)) and len(nums) != len(list(_leaves(value))):
+            return expected("numbers")
         if (rule.length is not None and len(value) != rule.length) \
                 or len(value) < rule.min_length:
             return expected()
@@ -455,7 +461,7 @@ def _check_key(key: str, value: Any, default: Any, rule: Rule | None) -> str | N
             shape = " x ".join(map(str, _shape(default)))
             return expected(f"a list of shape {shape} like the default {_text(default)}")
         if rule.unique and len({_text(v) for v in value}) != len(value):
-            return expected("no repeated entries")
+            return expected()
     allowed = rule.allowed()
     if allowed is not None:
         items = value if isinstance(value, list) else [value]
