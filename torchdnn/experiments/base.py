@@ -147,7 +147,9 @@ def experiment(name: str, *, help: str, defaults: Mapping[str, Any],
     keys without one fall back to :data:`COMMON_KEY_HELP` (``tests/test_cli_polish.py``
     checks that every key has a description and no entry names a missing key).
     ``metric_units`` (optional): ``{pattern: unit}`` of the metrics (``fnmatch``
-    patterns, first match wins), shown on sweep plots."""
+    patterns, first match wins), shown on sweep plots. The keys' ranges, choices and
+    cross-key rules: the experiment's table in :mod:`torchdnn.experiments.schema`
+    (``tests/test_config_schema.py`` checks that every experiment has one)."""
 
     def deco(fn):
         if name in EXPERIMENTS:
