@@ -10,16 +10,18 @@ parsing). On top of the types, :func:`check_config` applies
   3 long) unless its :class:`Rule` says ``free_shape``;
 * the :class:`Rule` of the key: ranges (``gt``/``ge``/``lt``/``le``, applied to every
   number of a list), ``choices`` (of a value or of every entry of a list), ``integer``,
-  list lengths, ``unique`` entries, ``nullable`` (``null`` allowed: an explicit "use the
+  shortest list lengths, ``unique`` entries, ``nullable`` (``null`` allowed: an explicit "use the
   preset's" or "off"). A key's rule is the experiment's own (:data:`EXPERIMENT_RULES`)
   else the one of its name shared by every experiment (:data:`COMMON_RULES`);
 * cross-key rules (:class:`Cross`, e.g. ``transient < t_end``): the shared ones
   (:data:`COMMON_CROSS`) for every experiment that has all their keys, and the
   experiment's own (:data:`EXPERIMENT_CROSS`).
 
-No value silently means "off": where a key has an "off", it is one explicit value
-(``0`` for ``noise``, ``u_max``, ``eta``...; ``null`` for ``integral_gain``...), named in
-the key's description; a negative number or an empty list is refused.
+No value silently means "off": where a key has an "off", it is one explicit value named
+in the key's description (``0`` for ``noise``, ``u_max``, ``eta``, ``mu``...; ``null`` for
+``integral_gain``, ``t_on``...; ``[]`` for the pipeline's ``baselines`` and
+observer-tracking's ``L2``); a negative number, or an empty list where nothing would be
+left to run (``methods``, ``eps``), is refused.
 
 Every violation is collected; one :class:`ConfigError` (a ``ValueError``) lists them,
 one line each, ``KEY: expected RANGE, got VALUE``, with the key as the user types it.
@@ -74,7 +76,7 @@ class Rule:
 
     ``gt``/``ge``/``lt``/``le``: bounds of the value, or of every number of a list;
     ``choices``: allowed values (of every entry of a list), or a function giving them;
-    ``integer``: whole numbers; ``length``/``min_length``: list length; ``free_shape``: a
+    ``integer``: whole numbers; ``min_length``: shortest list; ``free_shape``: a
     list of numbers may differ from its default's shape; ``unique``: no repeated entries;
     ``nullable``: ``null`` is allowed (and ``type``: what else, for a ``None`` default);
     ``finite``: numbers must be finite (default True); ``numeric``: a list of numbers
@@ -86,7 +88,6 @@ class Rule:
     le: float | None = None
     choices: tuple | Callable[[], tuple] | None = None
     integer: bool = False
-    length: int | None = None
     min_length: int = 0
     free_shape: bool = False
     unique: bool = False
@@ -110,9 +111,7 @@ class Rule:
         allowed = self.allowed()
         if allowed is not None:
             parts.append("one of " + ", ".join(_text(c) for c in allowed))
-        if self.length is not None:
-            parts.append(f"{self.length} entries")
-        elif self.min_length:
+        if self.min_length:
             parts.append(f"at least {self.min_length} entr{'y' if self.min_length == 1 else 'ies'}")
         if self.unique:
             parts.append("no repeats")
@@ -454,8 +453,7 @@ def _check_key(key: str, value: Any, default: Any, rule: Rule | None) -> str | N
     if isinstance(value, list):
         if (rule.numeric or _is_numeric_list(default)) and len(nums) != len(list(_leaves(value))):
             return expected("numbers")
-        if (rule.length is not None and len(value) != rule.length) \
-                or len(value) < rule.min_length:
+        if len(value) < rule.min_length:
             return expected()
         if not rule.free_shape and _is_numeric_list(default) and _shape(value) != _shape(default):
             shape = " x ".join(map(str, _shape(default)))
