@@ -100,6 +100,8 @@ def _problems(**changes):
     ({"transient": 10.0}, "transient, t_end: expected transient < t_end, got transient=10.0, "
                           "t_end=10.0"),
     ({"dt": 20.0}, "dt, t_end: expected dt <= t_end"),
+    ({"dt": 0.3}, "t_end, dt: expected t_end a whole number of steps dt, got t_end=10.0, "
+                  "dt=0.3"),
     ({"gain": 4.0, "n": 5}, "gain, n: expected gain * n < 20, got gain=4.0, n=5"),
 ])
 def test_each_rule_kind_names_the_key_value_and_range(toy_schema, changes, line):

@@ -165,8 +165,17 @@ COMMON_RULES: dict[str, Rule] = {
 
 _LIMIT_PAIRS = (("pi_u_min", "pi_u_max"), ("neuro_u_min", "neuro_u_max"))
 
+def whole_steps(horizon: float, dt: float) -> bool:
+    """``horizon`` is a whole number of steps ``dt``, to simulate's tolerance (a step
+    longer than the horizon is the ``dt <= t_end`` rule's to report)."""
+    n = round(horizon / dt)
+    return dt > horizon or abs(n * dt - horizon) <= 1e-9 * max(1.0, abs(horizon))
+
+
 #: rules between keys, for every experiment that has all their keys
 COMMON_CROSS: tuple[Cross, ...] = (
+    Cross(("t_end", "dt"), lambda c: whole_steps(c["t_end"], c["dt"]),
+          "t_end a whole number of steps dt"),
     Cross(("transient", "t_end"), lambda c: c["transient"] < c["t_end"], "transient < t_end"),
     Cross(("dt", "t_end"), lambda c: c["dt"] <= c["t_end"], "dt <= t_end"),
     Cross(("dt", "record_every", "t_end"), lambda c: c["dt"] * c["record_every"] <= c["t_end"],
@@ -213,6 +222,10 @@ _PIPELINE = {
     "recipe": Rule(type=str),
 }
 _PIPELINE_CROSS = (
+    Cross(("adapt_t_end", "adapt_dt"), lambda c: whole_steps(c["adapt_t_end"], c["adapt_dt"]),
+          "adapt_t_end a whole number of steps adapt_dt"),
+    Cross(("track_t_end", "track_dt"), lambda c: whole_steps(c["track_t_end"], c["track_dt"]),
+          "track_t_end a whole number of steps track_dt"),
     Cross(("adapt_dt", "adapt_t_end"), lambda c: c["adapt_dt"] <= c["adapt_t_end"],
           "adapt_dt <= adapt_t_end"),
     Cross(("track_dt", "track_t_end"), lambda c: c["track_dt"] <= c["track_t_end"],
