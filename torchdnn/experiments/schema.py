@@ -30,6 +30,7 @@ one line each, ``KEY: expected RANGE, got VALUE``, with the key as the user type
 from __future__ import annotations
 
 import functools
+import importlib
 import json
 import math
 from collections.abc import Callable, Mapping, Sequence
@@ -68,6 +69,17 @@ def integration_methods() -> tuple[str, ...]:
 
     return (*fixed_step_methods(),
             *sorted(set(SOLVERS) - set(fixed_step_methods()) - {"scipy_solver"}))
+
+
+def choices_of(module: str, name: str) -> Callable[[], tuple]:
+    """The choices a component defines (``module.name``: a tuple, or a dict's keys),
+    imported when first needed, so that the schema and the component cannot drift."""
+
+    @functools.cache
+    def get() -> tuple:
+        return tuple(getattr(importlib.import_module(module), name))
+
+    return get
 
 
 @dataclass(frozen=True)
@@ -211,10 +223,10 @@ _PIPELINE = {
     "mlp_scheduler": Rule(choices=("none", "cosine", "plateau")), "mlp_hidden": INT_GE1,
     "mlp_batch_size": INT_GE1, "mlp_depth": INT_GE1, "window": INT_GE1, "stride": INT_GE1,
     "batch_size": INT_GE1, "sigma_b": GT0, "mode": Rule(choices=("free-run", "series-parallel")),
-    "precision": Rule(choices=("64", "32")),
-    "accelerator": Rule(choices=("auto", "cpu", "gpu", "cuda", "mps")),
+    "precision": Rule(choices=choices_of("torchdnn.training.config", "PRECISIONS")),
+    "accelerator": Rule(choices=choices_of("torchdnn.training.config", "ACCELERATORS")),
     # [] = no baselines: an explicit, visible choice (not a silent default)
-    "baselines": Rule(choices=("linear", "mlp"), unique=True),
+    "baselines": Rule(choices=choices_of("torchdnn.training.config", "BASELINES"), unique=True),
     "adapt_t_end": GT0, "adapt_dt": GT0, "track_t_end": GT0, "track_dt": GT0,
     "track_transient": GE0, "track_radius": GT0, "track_x0": Rule(free_shape=True),
     "track_K1": GT0, "track_R": GT0, "track_Lambda": GT0, "track_Q": GT0,
@@ -285,11 +297,13 @@ EXPERIMENT_RULES: dict[str, dict[str, Rule]] = {
     "gradient-identification": _PIPELINE,
     "arm-openloop": {"friction": Rule(choices=("exact", "tanh", "none")),
                      "frequency": GE0},
-    "ozonation-openloop": {"preset": Rule(choices=("9.7.1", "9.7.1-literal", "9.7.2")),
+    "ozonation-openloop": {"preset": Rule(choices=choices_of("torchdnn.plants.ozonation",
+                                                             "PRESETS")),
                            "w_gas": Rule(nullable=True, type=float, gt=0.0)},
     "delay-openloop": {"tau1": GT0, "tau2": GT0, "tau_max": GT0},
     "ricalde-tracking": {**_RICALDE, "w_max": GT0,
-                         "law_mode": Rule(choices=("switching", "continuous", "projection")),
+                         "law_mode": Rule(choices=choices_of("torchdnn.laws.projection",
+                                                             "MODES")),
                          "lam": GT0},
     "ricalde-sweep": {**_RICALDE, "phis": Rule(free_shape=True, gt=0.0),
                       "chis": Rule(free_shape=True, gt=1.0),
@@ -298,7 +312,7 @@ EXPERIMENT_RULES: dict[str, dict[str, Rule]] = {
         **_ROBOT, "method": Rule(choices=fixed_step_methods), "Kw": GT0, "Kv": GT0,
         "dead_zone": GE0, "d": Rule(gt=0.0, lt=1.0), "rbf_input": Rule(choices=("state", "error")),
         "ref_frequency": GT0, "dead_zone_rule": Rule(choices=("fixed", "remark-8.7")),
-        "w_taylor": Rule(choices=("none", "printed", "derived")), "l": GE0,
+        "w_taylor": Rule(choices=choices_of("torchdnn.control.robot", "W_TAYLOR")), "l": GE0,
         "P21": Rule(choices=("lyapunov", "book"))},
     "highgain-observer": {
         "method": Rule(choices=fixed_step_methods),
