@@ -99,6 +99,14 @@ class Experiment:
                     return unit
         return None
 
+    def check(self, cfg: Mapping[str, Any]) -> None:
+        """Validate ``cfg`` as a whole against the schema (types, ranges, choices,
+        cross-key rules; :mod:`torchdnn.experiments.schema`): one ``ValueError`` lists
+        every violation."""
+        from torchdnn.experiments.schema import check_config
+
+        check_config(self.name, self.defaults, cfg)
+
     def describe(self, key: str) -> str:
         """One line on config key ``key`` with its unit: the experiment's own ``key_help``,
         else the shared :data:`COMMON_KEY_HELP`, else a placeholder (never an error)."""
@@ -139,7 +147,9 @@ def experiment(name: str, *, help: str, defaults: Mapping[str, Any],
     keys without one fall back to :data:`COMMON_KEY_HELP` (``tests/test_cli_polish.py``
     checks that every key has a description and no entry names a missing key).
     ``metric_units`` (optional): ``{pattern: unit}`` of the metrics (``fnmatch``
-    patterns, first match wins), shown on sweep plots."""
+    patterns, first match wins), shown on sweep plots. The keys' ranges, choices and
+    cross-key rules: the experiment's table in :mod:`torchdnn.experiments.schema`
+    (``tests/test_config_schema.py`` checks that every experiment has one)."""
 
     def deco(fn):
         if name in EXPERIMENTS:
@@ -166,12 +176,18 @@ def get_experiment(name: str) -> Experiment:
 
 
 def format_config(exp: Experiment) -> str:
-    """``--show-config``: one line per key, ``key = default  # what it is (unit)``."""
-    rows = [(k, json.dumps(v, default=str)) for k, v in exp.defaults.items()]
-    width = max((len(k) + len(v) for k, v in rows), default=0) + 3
+    """``--show-config``: one line per key, ``key = default  [accepted]  # what it is
+    (unit)``, ``accepted`` being the key's range or choices in the schema."""
+    from torchdnn.experiments.schema import describe
+
+    rows = [(f"{k} = {json.dumps(v, default=str)}",
+             f"[{describe(exp.name, exp.defaults, k)}]".replace("[]", ""), exp.describe(k))
+            for k, v in exp.defaults.items()]
+    width = max((len(a) for a, _, _ in rows), default=0) + 2
+    ranges = min(max((len(b) for _, b, _ in rows), default=0), 30)  # long lists overflow
     lines = [f"{exp.name}: {exp.help}", "(change a key with --set KEY=VALUE)"]
-    for k, v in rows:
-        lines.append(f"{f'{k} = {v}':<{width}}  # {exp.describe(k)}")
+    for assign, accepted, text in rows:
+        lines.append(f"{assign:<{width}}{accepted.ljust(ranges)}  # {text}")
     return "\n".join(lines)
 
 
@@ -378,6 +394,7 @@ def run_experiment(name: str, *, out: str | Path | None = None,
         cfg = parse_overrides(exp, [f"{k}={json.dumps(v)}" for k, v in overrides.items()])
     else:
         cfg = parse_overrides(exp, overrides)
+    exp.check(cfg)
     if dtype not in ("float32", "float64"):
         raise ValueError(f"--dtype: expected float32 or float64, got {dtype!r}")
     dev = torch.device(device)

@@ -46,8 +46,10 @@ from torchdnn.training.models import (
 )
 from torchdnn.training.settings import (
     ACCELERATORS,
+    BASELINES,
     DEFAULTS,
     MLP_DEFAULTS,
+    MODEL_KINDS,
     PRECISIONS,
     load_config,
     merge_config,
@@ -126,7 +128,8 @@ def evaluate_from_config(cfg: Mapping[str, Any], *, out: str | Path | None = Non
             "figures": ["eval_test"], "report_dir": rdir}
 
 
-__all__ = ["ACCELERATORS", "DEFAULTS", "MLP_DEFAULTS", "PRECISIONS", "TrainingInterrupted",
+__all__ = ["ACCELERATORS", "BASELINES", "DEFAULTS", "MLP_DEFAULTS", "MODEL_KINDS", "PRECISIONS",
+           "TrainingInterrupted",
            "build_model", "build_model_for", "count_parameters", "describe_weights",
            "evaluate_from_config", "get_dataset", "load_config", "load_trained",
            "merge_config", "mlp_config", "observation_matrix", "observed_dataset",
