@@ -19,7 +19,6 @@ from torchdnn.control.backstepping import AdaptiveBackstepping, SineReference, b
 from torchdnn.experiments.base import ExperimentResult, RunContext, experiment
 from torchdnn.plants.delay import GeExamplePlant, GeThirdOrderPlant
 from torchdnn.plotting import plot_signals
-from torchdnn.sim import simulate
 
 VARIANTS = ("backstepping", "nocomp", "nonn")
 #: display names of the swept design parameters (plot legends)
@@ -29,11 +28,9 @@ SYMBOLS = {"gamma": "Gamma", "sigma": "sigma", "eps0": "eps_i0", "c_z": "c_z"}
 def _run(plant, ctrl, ref, cfg: dict, ctx: RunContext, batch: int):
     loop = backstepping_loop(plant, ctrl, ref).to(ctx.dtype)
     record = max(1, int(round(cfg["record_dt"] / cfg["dt"])))
-    return simulate(loop, (0.0, cfg["t_end"]), cfg["dt"], method=cfg["method"], batch=batch,
-                    record_every=record,
-                    progress=ctx.progress, dtype=ctx.dtype, device=ctx.device,
-                    initial_history=plant.history_function("plant"),
-                    on_divergence="freeze")
+    return ctx.simulate(loop, cfg, batch=batch, record_every=record,
+                        initial_history=plant.history_function("plant"),
+                        on_divergence="freeze")
 
 
 def _sample_metrics(tr, b: int, n: int, transient: float) -> dict[str, float]:
@@ -97,7 +94,7 @@ def _variant_run(plant, cfg: dict, ctx: RunContext, per_dim, box) -> tuple:
     return tr, metrics, figs, status, message
 
 
-_COMMON = {"dt": 2e-3, "method": "rk4", "record_dt": 0.01, "transient": 10.0,
+_COMMON = {"dt": 2e-3, "method": "rk4", "compile": "trace", "record_dt": 0.01, "transient": 10.0,
            "gamma": 2.0, "sigma": 0.2, "eps0": 1.0, "c_z": 0.02, "width": 2.0,
            "integral_gain": None,
            "ref_amplitude": [0.5, 0.5], "ref_omega": [1.0, 0.5]}

@@ -25,7 +25,7 @@ import json
 import math
 import os
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -58,6 +58,30 @@ class RunContext:
     seed: int = 0
     progress: bool = True
     force: bool = False
+
+    def simulate(self, loop, cfg: Mapping[str, Any], **overrides: Any):
+        """:func:`torchdnn.sim.simulate` with the simulator keys every experiment shares:
+        ``t_span = (0, cfg["t_end"])``, ``dt = cfg["dt"]`` and, where ``cfg`` has them,
+        ``method``, ``compile`` and ``record_every``; the context's ``progress``,
+        ``dtype`` and ``device``; a divergence returned as a result
+        (``on_divergence="return"``). ``overrides`` (any :func:`simulate` argument,
+        ``t_span`` and ``dt`` included) win over all of these; a key given there is not
+        read from ``cfg``."""
+        from torchdnn.sim import simulate
+
+        kw: dict[str, Any] = {"progress": self.progress, "dtype": self.dtype,
+                              "device": self.device, "on_divergence": "return"}
+        for key in SIMULATOR_KEYS:
+            if key not in overrides and key in cfg:
+                kw[key] = cfg[key]
+        kw |= overrides
+        t_span = kw.pop("t_span") if "t_span" in kw else (0.0, cfg["t_end"])
+        dt = kw.pop("dt") if "dt" in kw else cfg["dt"]
+        return simulate(loop, t_span, dt, **kw)
+
+
+#: config keys :meth:`RunContext.simulate` passes on to the simulator when present
+SIMULATOR_KEYS = ("method", "compile", "record_every")
 
 
 @dataclass
@@ -348,13 +372,81 @@ def resolve_seed(cfg: dict[str, Any], seed: int | None,
         return cfg, int(cfg.get("seed", 0))
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ValueError(f"--seed: expected an integer >= 0, got {seed!r}")
-    given = overrides.keys() if isinstance(overrides, Mapping) else \
-        [item.partition("=")[0].strip() for item in overrides or []]
+    given = _given_keys(overrides)
     if "seed" in given and cfg.get("seed") != seed:
         raise ValueError(f"--seed {seed} and --set seed={cfg['seed']} disagree; give one")
     if "seed" in cfg:
         cfg = {**cfg, "seed": seed}
     return cfg, seed
+
+
+class RecordedConfig(dict):
+    """A run's configuration that records which keys the experiment reads: ``cfg[key]``
+    and ``cfg.get(key)`` mark ``key`` read, ``items()`` / ``values()`` mark every key
+    (the whole config handed on). ``cfg | other``, ``other | cfg`` and ``cfg.copy()``
+    give configurations that share the record (use them, not ``{**cfg}`` or
+    ``dict(cfg)``, whose plain copies record nothing). ``key in cfg`` is no read."""
+
+    def __init__(self, *args: Any, reads: set[str] | None = None, **kwargs: Any):
+        super().__init__(*args, **kwargs)
+        self.reads: set[str] = set() if reads is None else reads
+
+    def __getitem__(self, key: str) -> Any:
+        self.reads.add(key)
+        return super().__getitem__(key)
+
+    def get(self, key: str, default: Any = None) -> Any:
+        self.reads.add(key)
+        return super().get(key, default)
+
+    def items(self):
+        self.reads.update(self.keys())
+        return super().items()
+
+    def values(self):
+        self.reads.update(self.keys())
+        return super().values()
+
+    def copy(self) -> RecordedConfig:
+        return RecordedConfig(self, reads=self.reads)
+
+    def __or__(self, other: Mapping[str, Any]) -> RecordedConfig:
+        out = self.copy()
+        dict.update(out, other)
+        return out
+
+    def __ror__(self, other: Mapping[str, Any]) -> RecordedConfig:
+        out = RecordedConfig(other, reads=self.reads)
+        dict.update(out, self)
+        return out
+
+    def unread(self) -> list[str]:
+        """The keys never read, in the config's order."""
+        return [k for k in self.keys() if k not in self.reads]
+
+
+class UnreadConfigWarning(UserWarning):
+    """A key the user set (``--set``) was not read by the run: it had no effect."""
+
+
+def _given_keys(overrides: list[str] | Mapping[str, Any] | None) -> list[str]:
+    """The config keys the user set, from ``--set`` items or a mapping."""
+    if isinstance(overrides, Mapping):
+        return list(overrides)
+    return [item.partition("=")[0].strip() for item in overrides or []]
+
+
+def _report_unread(cfg: RecordedConfig, given: Sequence[str]) -> list[str]:
+    """The never-read keys of a finished run; warns (:class:`UnreadConfigWarning`) for
+    each of them the user set."""
+    import warnings
+
+    unread = cfg.unread()
+    for key in given:
+        if key in unread:
+            warnings.warn(f"--set {key} had no effect with these settings (the run never "
+                          f"read it)", UnreadConfigWarning, stacklevel=3)
+    return unread
 
 
 def run_experiment(name: str, *, out: str | Path | None = None,
@@ -367,7 +459,10 @@ def run_experiment(name: str, *, out: str | Path | None = None,
     folder, empty unless ``force`` (then files of the same names are replaced), with no
     contract file name taken by a folder. When writing fails after computing, the
     result is written into a temporary folder and a :class:`RunWriteError` says where.
-    A diverged run is a result (``status="diverged"``), not an exception."""
+    A diverged run is a result (``status="diverged"``), not an exception.
+    ``config.json`` lists the config keys the run never read (``unread_keys``, see
+    :class:`RecordedConfig`); a key among them that the user set warns
+    (:class:`UnreadConfigWarning`)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -388,6 +483,9 @@ def run_experiment(name: str, *, out: str | Path | None = None,
     created = not out_dir.exists()
     _check_destination(out_dir, force)
     ctx = RunContext(out_dir, getattr(torch, dtype), dev, seed, progress, force)
+    # "seed" seeds the global generators below: in effect whether or not the experiment
+    # reads it itself
+    cfg = RecordedConfig(cfg, reads={"seed"})
     torch.manual_seed(seed)
     np.random.seed(seed % 2**32)
     start = time.perf_counter()
@@ -400,7 +498,10 @@ def run_experiment(name: str, *, out: str | Path | None = None,
     wall = time.perf_counter() - start
     from torchdnn import __version__
 
-    config = {"experiment": name, "config": cfg, "seed": seed, "dtype": dtype,
+    # a run stopped early (diverged, interrupted) may not have reached a key's use
+    unread = _report_unread(cfg, _given_keys(overrides) if result.status == "ok" else [])
+    config = {"experiment": name, "config": dict(cfg), "unread_keys": unread,
+              "seed": seed, "dtype": dtype,
               "device": str(dev), "torchdnn_version": __version__,
               "torch_version": torch.__version__, "notes": result.notes,
               "status": result.status, "message": result.message, "wall_time_s": wall}

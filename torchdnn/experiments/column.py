@@ -32,6 +32,7 @@ from torchdnn.control.distillation import (
 from torchdnn.control.linearization import DirectLinearization
 from torchdnn.control.reference import SetPointReference
 from torchdnn.experiments.base import ExperimentResult, RunContext, experiment
+from torchdnn.identifiers.wiring import identifier_wiring
 from torchdnn.plants.distillation import (
     RECONSTRUCTION,
     BubblePointError,
@@ -43,6 +44,7 @@ from torchdnn.plants.distillation import (
 )
 from torchdnn.plotting import compare_states, plot_signals
 from torchdnn.sim import ClosedLoop, SimulationDiverged, simulate
+from torchdnn.sim.segments import concat
 from torchdnn.sim.signals import Constant, Piecewise
 
 Y_NAMES = ["x_15,5 (bottom, heavy)", "x_1,1 (top, light)"]
@@ -72,26 +74,14 @@ def column_arrays(tr, u_signal: str, y_hat: str | None = None) -> dict[str, torc
     return out
 
 
-class _Joined:
-    """Trajectory segments joined in time (``t``, ``[name]``, ``final``)."""
-
-    def __init__(self, parts):
-        self.t = torch.cat([parts[0].t] + [p.t[1:] for p in parts[1:]])
-        self.signals = {k: torch.cat([parts[0].signals[k]] + [p.signals[k][1:]
-                                                             for p in parts[1:]])
-                        for k in parts[0].signals}
-        self.final = parts[-1].final
-        self.rhs_calls = sum(float(p.timings.get("rhs_calls", 0.0)) for p in parts)
-
-    def __getitem__(self, name):
-        return self.signals[name]
-
-
 def _run(loop, t_end, record_dt, cfg, ctx, x0=None, overrides=None):
     """simulate with the stiff solver in segments of ``segment`` s (each continues from
-    the last state; the schedules use absolute time). An infeasible operating point or a
-    failed bubble point stops the run (status "diverged", with the message, which names
-    the balance and the time); the segments before it are kept."""
+    the last state; the schedules use absolute time), joined by
+    :func:`~torchdnn.sim.segments.concat`. An infeasible operating point or a failed
+    bubble point stops the run (status "diverged", with the message, which names the
+    balance and the time); the segments before it are kept. The fixed-step simulator keys
+    (``method``, ``dt``, ``compile``) do not apply: ``solver`` (scipy's stiff methods),
+    ``rtol``, ``atol`` and ``record_dt`` take their place."""
     parts, t0 = [], 0.0
     seg = float(cfg.get("segment", t_end))
     status, message = "ok", ""
@@ -107,10 +97,10 @@ def _run(loop, t_end, record_dt, cfg, ctx, x0=None, overrides=None):
     while t0 < t_end - 1e-9:
         t1 = min(t_end, t0 + seg)
         try:
-            tr = simulate(loop, (t0, t1), record_dt, method=solver.lower(),
-                          rtol=cfg["rtol"], atol=cfg["atol"], progress=ctx.progress,
-                          dtype=ctx.dtype, device=ctx.device, x0=x0,
-                          overrides=overrides if x0 is None else None, options=opts)
+            tr = ctx.simulate(loop, cfg, t_span=(t0, t1), dt=record_dt,
+                              method=solver.lower(), rtol=cfg["rtol"], atol=cfg["atol"],
+                              x0=x0, overrides=overrides if x0 is None else None,
+                              options=opts, on_divergence="raise")
         except (InfeasibleOperation, BubblePointError) as err:
             status, message = "diverged", str(err)
             break
@@ -120,7 +110,7 @@ def _run(loop, t_end, record_dt, cfg, ctx, x0=None, overrides=None):
             break
         parts.append(tr)
         x0, t0 = tr.final, t1
-    return (_Joined(parts) if parts else None), status, message
+    return (concat(parts) if parts else None), status, message
 
 
 def _balance_metrics(a: dict, prefix: str = "") -> dict[str, float]:
@@ -333,9 +323,9 @@ def column_identification(cfg: dict, ctx: RunContext) -> ExperimentResult:
     u = _ramp([0.0, 2800.0, 5100.0], [[5.0, 4.5], [3.5, 4.5], [3.5, 2.5]], cfg["ramp"])
     feed = _ramp([0.0, 7800.0], [[1.5, 1.5], [2.0, 2.0]], cfg["ramp"])
     loop = column_loop(col, {"u": u, "dnn": ident, "law": law},
-                       {"plant.u": "u.value", "dnn.u": "u.value", "dnn.W1": "law.W1",
-                        "dnn.W2": "law.W2", "law.x_hat": "dnn.x_hat", "law.x": "plant.y",
-                        "law.u": "u.value"}, feed=feed, z=Constant(col.z_nominal))
+                       {"plant.u": "u.value"} | identifier_wiring(
+                           x="plant.y", u="u.value", weights=ident.weight_names),
+                       feed=feed, z=Constant(col.z_nominal))
     tr, status, message = _run(loop, cfg["t_end"], cfg["record_dt"], cfg, ctx)
     if tr is None:
         return ExperimentResult({}, {}, status=status, message=message, notes=col.notes())
@@ -487,9 +477,9 @@ def control_loop(method: str, cfg: dict, col: DistillationColumn, y0: torch.Tens
                                 eta=cfg["eta"] if cfg["eta"] > 0 else None)
         blocks = {"ref": ref, "dnn": ident, "law": law, "lin": dl, "lo": lo,
                   "ctrl": InputSum(u_min=cfg["neuro_u_min"], u_max=cfg["neuro_u_max"])}
-        wiring = {"plant.u": "ctrl.u", "dnn.u": "ctrl.u", "dnn.W1": "law.W1",
-                  "dnn.W2": "law.W2", "law.x_hat": "dnn.x_hat", "law.x": "plant.y",
-                  "law.u": "ctrl.u", "lin.x_hat": "dnn.x_hat", "lin.W1": "law.W1",
+        wiring = {"plant.u": "ctrl.u", **identifier_wiring(
+                      x="plant.y", u="ctrl.u", weights=ident.weight_names),
+                  "lin.x_hat": "dnn.x_hat", "lin.W1": "law.W1",
                   "lin.W2": "law.W2", "lin.x_ref": "ref.x", "lin.dx_ref": "ref.dx",
                   "lo.x_hat": "dnn.x_hat", "lo.W2": "law.W2", "lo.y": "plant.y",
                   "lo.y_ref": "ref.x", "ctrl.u1": "lin.u1", "ctrl.u_star": "lo.u_star"}
@@ -573,14 +563,14 @@ def column_control(cfg: dict, ctx: RunContext) -> ExperimentResult:
         # IIA does not (36 s for the reachable schedule); where the saturation is active
         # (book set points) Radau crawls on its kinks and BDF takes 30 s: default BDF,
         # use neuro_solver=Radau for tracking schedules
-        mcfg = {**cfg, "solver": cfg[f"{method}_solver"],
-                "max_step": cfg["neuro_max_step"] if method == "neuro" else 0.0}
+        mcfg = cfg | {"solver": cfg[f"{method}_solver"],
+                      "max_step": cfg["neuro_max_step"] if method == "neuro" else 0.0}
         tr, st, msg = _run(loop, T, cfg["record_dt"], mcfg, ctx,
                            overrides={"plant.x": x_start})
         wall = time.perf_counter() - start
         metrics[f"{method}_wall_s"] = wall
         if tr is not None:
-            metrics[f"{method}_rhs_calls"] = tr.rhs_calls
+            metrics[f"{method}_rhs_calls"] = tr.timings.get("rhs_calls", 0.0)
         metrics[f"{method}_ok"] = float(st == "ok")
         if st != "ok":
             status, message = st, f"{method}: {msg}"

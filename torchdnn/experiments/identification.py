@@ -17,11 +17,12 @@ import torch
 from torchdnn.experiments.base import ExperimentResult, RunContext, experiment
 from torchdnn.factory import build_law
 from torchdnn.identifiers.dnn import DNNIdentifier
+from torchdnn.identifiers.wiring import identifier_wiring
 from torchdnn.laws.riccati import RiccatiLaw
 from torchdnn.plants import Chua, Duffing, Lorenz
 from torchdnn.plants.base import Plant
 from torchdnn.plotting import compare_states, phase_portrait, plot_signals
-from torchdnn.sim import ClosedLoop, simulate
+from torchdnn.sim import ClosedLoop
 
 LAWS = ("riccati", "dead_zone", "sliding_mode")
 
@@ -52,9 +53,7 @@ def lorenz_identification_loop(*, A: float = -8.0, K1: float = 20000.0, R: float
     (book ch. 7 identifier with A = -8 I, x_hat(0) = (1, -5, 0); P solves 6.25 with R, Q)."""
     dnn = DNNIdentifier(3, 3, A=A, x_hat0=x_hat0, series_parallel=series_parallel)
     law = RiccatiLaw(dnn, K1=K1, R=R, Q=Q)
-    wiring = {"dnn.W1": "law.W1", "law.x_hat": "dnn.x_hat", "law.x": "plant.x"}
-    if series_parallel:
-        wiring["dnn.x"] = "plant.x"
+    wiring = identifier_wiring(series_parallel=series_parallel)
     return ClosedLoop({"plant": Lorenz(), "dnn": dnn, "law": law}, wiring)
 
 
@@ -75,9 +74,7 @@ def identification_loop(plant: Plant, cfg: dict) -> ClosedLoop:
              "riccati": riccati,
              "dead_zone": riccati | ({"mu": cfg["mu"]} if cfg["mu"] > 0 else {"d0": cfg["d0"]})}
     law = build_law({"type": law_name, **gains[law_name]}, dnn)
-    wiring = {"dnn.W1": "law.W1", "law.x_hat": "dnn.x_hat", "law.x": "plant.x"}
-    if cfg["series_parallel"]:
-        wiring["dnn.x"] = "plant.x"
+    wiring = identifier_wiring(series_parallel=cfg["series_parallel"])
     return ClosedLoop({"plant": plant, "dnn": dnn, "law": law}, wiring)
 
 
@@ -124,10 +121,7 @@ def _run(plant: Plant, name: str, cfg: dict, ctx: RunContext, figs: dict[str, st
         raise ValueError(f"transient: expected 0 <= transient < t_end={cfg['t_end']} s, got "
                          f"{cfg['transient']}")
     loop = identification_loop(plant, cfg).to(ctx.dtype)
-    tr = simulate(loop, (0.0, cfg["t_end"]), cfg["dt"], method=cfg["method"],
-                  record_every=cfg["record_every"], compile=cfg["compile"],
-                  progress=ctx.progress, dtype=ctx.dtype, device=ctx.device,
-                  on_divergence="return")
+    tr = ctx.simulate(loop, cfg)
     t, x, x_hat, W1 = tr.t, tr["plant.x"][:, 0], tr["dnn.x_hat"][:, 0], tr["law.W1"][:, 0]
     metrics = identification_metrics(t, x, x_hat, W1, cfg["transient"])
     V = tr["law.V"][:, 0] if cfg["law"] == "sliding_mode" else tr["law.V_D"][:, 0]

@@ -69,7 +69,7 @@ def measured_bandwidth(cfg) -> float:
     loop = ClosedLoop({"plant": ModifiedVanDerPol(), "u": _input_signal(cfg)},
                       {"plant.u": "u.value"})
     tr = simulate(loop, (0.0, cfg["calibration"]), cfg["dt"], method=cfg["method"],
-                  progress=False)
+                  compile=cfg["compile"], progress=False)
     return output_bandwidth(tr.t, tr["plant.x"][:, 0, 0])
 
 
@@ -148,7 +148,8 @@ def _max_abs(t, v, t0) -> float:
 
 
 ESTIMATION_DEFAULTS = {
-    "t_end": 20.0, "dt": 0.02, "method": "heun", "record_every": 2, "transient": 10.0,
+    "t_end": 20.0, "dt": 0.02, "method": "heun", "compile": "trace", "record_every": 2,
+    "transient": 10.0,
     "calibration": 10.0, "bandwidth": 0.0, "bandwidth_factor": 12.0,
     "dnn_k": 20, "dnn_V1_scale": 0.5, "dnn_seed": 0, "dnn_K1": 2.0, "dnn_t_on": 1.0,
     "dnn_robust": False, "dnn_state_term": False,
@@ -244,9 +245,7 @@ def observer_estimation(cfg: dict, ctx: RunContext) -> ExperimentResult:
     loop, x_hat_of = estimation_loop(cfg, bandwidth)
     loop = loop.to(ctx.dtype)
     t0 = time.perf_counter()
-    tr = simulate(loop, (0.0, cfg["t_end"]), cfg["dt"], method=cfg["method"],
-                  record_every=cfg["record_every"], progress=ctx.progress, dtype=ctx.dtype,
-                  device=ctx.device, on_divergence="return")
+    tr = ctx.simulate(loop, cfg)
     wall = time.perf_counter() - t0
     t = tr.t
     x = tr["plant.x"][:, 0]
@@ -370,7 +369,7 @@ def observer_tracking_loop(cfg, *, riccati: str = "differential",
                  "Lambda_d": cfg["Lambda_d"], "Lambda_xi2": cfg["Lambda_xi2"],
                  "Lambda3": cfg["Lambda3"]}
     if observer == "chain":
-        obs = chain_observer(dict(cfg, x_hat0=cfg["x_hat0"]), cfg["bandwidth"], noise=False)
+        obs = chain_observer(cfg, cfg["bandwidth"], noise=False)
         law = ObserverLaw(obs, observer_riccati(obs, **design_kw), K1=cfg["dnn_K1"],
                           state_term=False, robust=False, learn_hidden=False,
                           error_map="quasi_static", t_on=cfg["dnn_t_on"])
@@ -413,7 +412,8 @@ TRACKING_DEFAULTS = {
     **{k: v for k, v in ESTIMATION_DEFAULTS.items()
        if k not in ("noise", "noise_hold", "noise_tf", "u_amplitude", "u_frequency",
                     "calibration", "bandwidth", "bandwidth_factor", "hg_K1", "hg_K2",
-                    "ekf_Q", "ekf_R", "ekf_P0", "dnn_robust", "dnn_state_term")},
+                    "ekf_Q", "ekf_R", "ekf_P0", "dnn_robust", "dnn_state_term",
+                    "Lambda_f", "seed")},
     "A": [[-3.0, 1.0], [-1.0, -3.0]], "Lambda4": 3.0, "Lambda_d": 1.0, "L2": [],
     "x0": [0.5, 0.5], "x_hat0": [0.0, 0.0], "t_end": 12.0, "transient": 4.0,
     "plant": "matched", "W_plant": [[1.0, 0.5], [-0.75, 1.0]], "W_nominal_scale": 0.8,
@@ -426,14 +426,12 @@ TRACKING_HELP = {
     **{k: v for k, v in ESTIMATION_HELP.items() if k in TRACKING_DEFAULTS},
     "L2": "gain of the observer's delay term L2/h, (2,); [] = no delay term (-)",
     "h": "delay of the observer's delay term; used only when L2 is given (s)",
-    "Lambda_f": "not used by observer-tracking (kept from observer-estimation) (-)",
     "state_term": "include the P2 x_hat sigma^T term of law 6.45 in the book observer "
                   "(bool)",
     "observer": "'book': the printed observer design in every run; 'both': also one run "
                 "(named chain) with the chain-form DNN observer of observer-estimation "
                 "(ours), riccati = differential_stable (-)",
     "bandwidth": "poles of the chain-form observer, all at -bandwidth (rad/s)",
-    "seed": "not used by observer-tracking: no random signals (-)",
     "x0": "initial plant state, (2,) (state units)",
     "plant": "'matched' (x' = A x + W* sigma(x) + sat(u)) or 'van-der-pol' (-)",
     "W_plant": "W* of the matched plant, 2 x 2 (1/s)",
@@ -470,9 +468,7 @@ def observer_tracking(cfg: dict, ctx: RunContext) -> ExperimentResult:
     for name, kw in runs.items():
         loop = observer_tracking_loop(cfg, **kw).to(ctx.dtype)
         t0 = time.perf_counter()
-        tr = simulate(loop, (0.0, cfg["t_end"]), cfg["dt"], method=cfg["method"],
-                      record_every=cfg["record_every"], progress=ctx.progress,
-                      dtype=ctx.dtype, device=ctx.device, on_divergence="return")
+        tr = ctx.simulate(loop, cfg)
         metrics[f"{name}_wall_time_s"] = time.perf_counter() - t0
         trs[name] = tr
         t = tr.t

@@ -46,7 +46,7 @@ from torchdnn.observers.rate_estimation import (
 )
 from torchdnn.plants.ozonation import OzonationMeasurement, OzonationReactor
 from torchdnn.plotting import compare_states, plot_signals
-from torchdnn.sim import ClosedLoop, simulate
+from torchdnn.sim import ClosedLoop
 from torchdnn.sim.signals import RandomSteps
 from torchdnn.validation import positive
 
@@ -132,7 +132,8 @@ def estimation_loop(preset: str = "9.7.1", *, observer: str = "book", eta: float
                  "exponential fit (default) or the book's neuro-observer + LS (9.5-9.7; "
                  "preset 9.7.1 or 9.7.2)",
             defaults={"preset": "9.7.1", "observer": "fit", "k": None, "q_source": "qbar",
-                      "t_end": 150.0, "dt": 0.1, "record_every": 1, "h": 1.0, "t_on": None,
+                      "t_end": 150.0, "dt": 0.1, "method": "rk4", "compile": "trace",
+                      "record_every": 1, "h": 1.0, "t_on": None,
                       "eta": 1e-3, "K0": [0.1, 0.1], "noise": 0.0, "noise_hold": 0.5,
                       "c_plus": "pinv", "transient": 5.0, "fit_every": 1.0,
                       "resolution": 1e-3, "max_rel_std": 0.1},
@@ -185,9 +186,7 @@ def _fit_run(cfg: dict, ctx: RunContext) -> ExperimentResult:
                                  noise_hold=cfg["noise_hold"], t_end=cfg["t_end"],
                                  seed=ctx.seed, **over)
     loop = loop.to(ctx.dtype)
-    tr = simulate(loop, (0.0, cfg["t_end"]), cfg["dt"], record_every=cfg["record_every"],
-                  progress=ctx.progress, dtype=ctx.dtype, device=ctx.device,
-                  on_divergence="return")
+    tr = ctx.simulate(loop, cfg)
     t, x = tr.t.to(torch.float64), tr["plant.x"][:, 0].to(torch.float64)
     if len(t) < r.N + 2:
         raise ValueError(f"t_end: the fit needs at least {r.N + 2} recorded samples, got "
@@ -296,9 +295,7 @@ def _book_run(cfg: dict, ctx: RunContext) -> ExperimentResult:
                                    seed=ctx.seed, c_plus=cfg["c_plus"], t_on=cfg["t_on"],
                                    q_source=cfg["q_source"])
     loop = loop.to(ctx.dtype)
-    tr = simulate(loop, (0.0, cfg["t_end"]), cfg["dt"], record_every=cfg["record_every"],
-                  progress=ctx.progress, dtype=ctx.dtype, device=ctx.device,
-                  on_divergence="return")
+    tr = ctx.simulate(loop, cfg)
     t, x = tr.t, tr["plant.x"][:, 0]
     p = r.physical(x)
     c, Q = p["c"], p["Q"]

@@ -45,7 +45,8 @@ DEFAULTS = {
     "mlp_depth": 2, "window": 20, "stride": 10, "batch_size": 32, "A": -2.0, "sigma_b": 1.0,
     "mode": "free-run", "adjoint": False, "precision": "64", "accelerator": "auto",
     "baselines": ["linear", "mlp"], "adapt_t_end": 40.0, "adapt_dt": 0.01, "K1": 20.0,
-    "adapt_seed": 12345, "record_every": 5, "progress_bar": True, "seed": 0,
+    "adapt_seed": 12345, "method": "rk4", "compile": "trace", "record_every": 5,
+    "progress_bar": True, "seed": 0,
     "tracking": True, "track_t_end": 20.0, "track_dt": 0.02, "track_transient": 5.0,
     "track_radius": 1.0, "track_x0": [0.0, 0.5], "track_K1": 20.0, "track_R": 0.3,
     "track_Lambda": 1.0, "track_Q": 1.0, "track_pid_Kp": 20.0, "track_pid_Ki": 50.0,
@@ -82,12 +83,16 @@ PIPELINE_HELP = {
     "accelerator": "Lightning accelerator: auto, cpu or cuda (-)",
     "baselines": "baseline models evaluated next to the DNN: linear, mlp (-)",
     "adapt_t_end": "horizon of the on-line adaptation stage (s)",
-    "adapt_dt": "integration step of the adaptation stage (s)",
+    "adapt_dt": "integration step of the adaptation stage (this experiment's dt: one per "
+                "simulated stage) (s)",
+    "method": "integration method of the adaptation and tracking stages (the training "
+              "integrates with torchdiffeq's rk4) (-)",
     "K1": "learning gain of the adaptation's Riccati law (-)",
     "adapt_seed": "seed of the adaptation stage's fresh excitation (-)",
     "tracking": "run the final neuro-tracking stage (bool)",
     "track_t_end": "horizon of the tracking stage (s)",
-    "track_dt": "integration step of the tracking stage (s)",
+    "track_dt": "integration step of the tracking stage (this experiment's dt: one per "
+                "simulated stage) (s)",
     "track_transient": "initial interval left out of the tracking errors (s)",
     "track_radius": "radius r of the circle reference, x*(0) = (r, 0) (state units)",
     "track_x0": "initial plant state of the tracking stage (state units)",
@@ -209,6 +214,7 @@ def adaptation_loop(recipe, model, K1: float, seed: int, horizon: float):
     """Plant + fresh excitation + frozen trained DNN + adapted DNN with its Riccati law
     (``W1`` initialised from the trained parameters, book ch. 2 law)."""
     from torchdnn.data.generate import build_excitation
+    from torchdnn.identifiers.wiring import identifier_wiring
     from torchdnn.laws.riccati import RiccatiLaw
     from torchdnn.plants import make_plant
     from torchdnn.sim import ClosedLoop
@@ -221,9 +227,7 @@ def adaptation_loop(recipe, model, K1: float, seed: int, horizon: float):
     exc = build_excitation(validate_recipe(r), 1, torch.Generator().manual_seed(seed), plant.m)
     frozen, adapted = copy.deepcopy(model), copy.deepcopy(model)
     law = RiccatiLaw(adapted, K1=K1)
-    wiring = {"plant.u": "exc.value", "frozen.u": "exc.value", "dnn.u": "exc.value",
-              "dnn.W1": "law.W1", "law.x_hat": "dnn.x_hat", "law.x": "plant.x",
-              "law.u": "exc.value"}
+    wiring = {"plant.u": "exc.value", "frozen.u": "exc.value"} | identifier_wiring(u="exc.value")
     return ClosedLoop({"plant": plant, "exc": exc, "frozen": frozen, "dnn": adapted,
                        "law": law}, wiring)
 
@@ -249,6 +253,7 @@ def tracking_loop(plant, ref, identifier, *, umax: float, K1: float | None, R: f
     from torchdnn.control.compensators import LocalOptimalCompensator
     from torchdnn.control.linearization import CompensatedInput, DirectLinearization
     from torchdnn.control.saturation import Saturation
+    from torchdnn.identifiers.wiring import identifier_wiring
     from torchdnn.laws.riccati import RiccatiLaw
     from torchdnn.sim import ClosedLoop
 
@@ -262,8 +267,7 @@ def tracking_loop(plant, ref, identifier, *, umax: float, K1: float | None, R: f
          "ctl.G_pinv": "lin.G_pinv", "sat.u": "ctl.u", "plant.u": "sat.u"}
     if K1 is not None:
         comps["law"] = RiccatiLaw(identifier, K1=K1)
-        w |= {"dnn.W1": "law.W1", "lin.W1": "law.W1", "law.x_hat": "dnn.x_hat",
-              "law.x": "plant.x", "law.u": "sat.u"}
+        w |= identifier_wiring(u="sat.u") | {"lin.W1": "law.W1"}
     return ClosedLoop(comps, w)
 
 
@@ -283,7 +287,6 @@ def tracking_stage(cfg: dict, ctx: RunContext, recipe, model_dir: Path):
     """Stage ``tracking``: returns (metrics, trajectory arrays, figures, status, message)."""
     from torchdnn.control.reference import circle_reference
     from torchdnn.plants import make_plant
-    from torchdnn.sim import simulate
     from torchdnn.training.config import load_trained
 
     loaded, meta = load_trained(model_dir)
@@ -306,9 +309,8 @@ def tracking_stage(cfg: dict, ctx: RunContext, recipe, model_dir: Path):
     metrics, traj, status, msg, res = {"track_umax": umax}, {}, "ok", "", {}
     for name, loop in runs.items():
         ov = {"plant.x": x0} | ({} if name == "pid" else {"dnn.x_hat": x0})
-        tr = simulate(loop.to(ctx.dtype), (0.0, cfg["track_t_end"]), cfg["track_dt"],
-                      batch=1, overrides=ov, record_every=rec, progress=ctx.progress,
-                      dtype=ctx.dtype, device=ctx.device, on_divergence="return")
+        tr = ctx.simulate(loop.to(ctx.dtype), cfg, t_span=(0.0, cfg["track_t_end"]),
+                          dt=cfg["track_dt"], batch=1, overrides=ov, record_every=rec)
         _interrupted(tr)
         t, x, xr = tr.t, tr["plant.x"][:, 0], tr["ref.x"][:, 0]
         u, u_req = tr["sat.u"][:, 0], tr["ctl.u"][:, 0]
@@ -542,7 +544,6 @@ def run_pipeline(cfg: dict, ctx: RunContext, name: str = "pipeline",
 def _stages(cfg, ctx, out, recipe, talk, metrics, traj, figs, notes):
     # the training stack (Lightning) takes seconds to import: only after the first header
     from torchdnn.data.generate import ensure_dataset, generate_dataset
-    from torchdnn.sim import simulate
 
     progress = ctx.progress and bool(cfg["progress_bar"])
     tcfg = _train_config(cfg, out, recipe.raw)
@@ -604,10 +605,8 @@ def _stages(cfg, ctx, out, recipe, talk, metrics, traj, figs, notes):
     lo, hi = (torch.tensor(recipe["x0"].get(key, recipe["x0"].get("value")), dtype=ctx.dtype)
               for key in ("low", "high"))
     x0 = (lo + (hi - lo) * torch.rand(1, len(lo), generator=g, dtype=ctx.dtype))
-    tr = simulate(loop, (0.0, cfg["adapt_t_end"]), cfg["adapt_dt"], batch=1,
-                  overrides={"plant.x": x0, "frozen.x_hat": x0, "dnn.x_hat": x0},
-                  record_every=cfg["record_every"], progress=ctx.progress, dtype=ctx.dtype,
-                  device=ctx.device, on_divergence="return")
+    tr = ctx.simulate(loop, cfg, t_span=(0.0, cfg["adapt_t_end"]), dt=cfg["adapt_dt"],
+                      batch=1, overrides={"plant.x": x0, "frozen.x_hat": x0, "dnn.x_hat": x0})
     _interrupted(tr)
     t = tr.t
     x, u = tr["plant.x"][:, 0], tr["exc.value"][:, 0]

@@ -18,14 +18,15 @@ from torchdnn.plants.ozonation import (
     OzoneFeedIntegral,
 )
 from torchdnn.plotting import compare_states, phase_portrait, plot_signals
-from torchdnn.sim import ClosedLoop, SimulationDiverged, simulate
+from torchdnn.sim import ClosedLoop, SimulationDiverged
 from torchdnn.sim.signals import SumOfSines
 
 
 # ---------------------------------------------------------------------------- arm
 @experiment("arm-openloop",
             help="two-link arm with time-varying friction excited by sums of sines (book 8.5)",
-            defaults={"t_end": 10.0, "dt": 2e-3, "record_every": 10, "friction": "exact",
+            defaults={"t_end": 10.0, "dt": 2e-3, "method": "rk4", "compile": "trace",
+                      "record_every": 10, "friction": "exact",
                       "eps": 0.01, "amplitude": [4.0, 1.5], "frequency": [0.3, 0.7],
                       "offset": [0.0, 0.0], "x0": [0.0, 0.0, 0.0, 0.0]},
             key_help={
@@ -47,9 +48,7 @@ def arm_openloop(cfg: dict, ctx: RunContext) -> ExperimentResult:
     arm = TwoLinkArm(friction=cfg["friction"], eps=cfg["eps"], x0=cfg["x0"])
     exc = SumOfSines(amp, freq, offset=cfg["offset"])
     loop = ClosedLoop({"plant": arm, "tau": exc}, {"plant.u": "tau.value"}).to(ctx.dtype)
-    tr = simulate(loop, (0.0, cfg["t_end"]), cfg["dt"], record_every=cfg["record_every"],
-                  progress=ctx.progress, dtype=ctx.dtype, device=ctx.device,
-                  on_divergence="return")
+    tr = ctx.simulate(loop, cfg)
     t, x, u = tr.t, tr["plant.x"][:, 0], tr["tau.value"][:, 0]
     E = arm.energy(x)
     W2 = torch.stack([arm.friction(tk, xk[None, 2:])[0] for tk, xk in zip(t, x, strict=True)])
@@ -82,7 +81,8 @@ def arm_openloop(cfg: dict, ctx: RunContext) -> ExperimentResult:
 # ---------------------------------------------------------------------------- ozonation
 @experiment("ozonation-openloop",
             help="ozonation reactor of book 9.7.1 and the reconstruction of Q and y (9.5-9.11)",
-            defaults={"t_end": 300.0, "dt": 0.05, "record_every": 20, "preset": "9.7.1",
+            defaults={"t_end": 300.0, "dt": 0.05, "method": "rk4", "compile": "trace",
+                      "record_every": 20, "preset": "9.7.1",
                       "w_gas": None, "h": 1.0, "transient": 5.0},
             key_help={
                 "preset": "parameter set of book 9.7: 9.7.1, 9.7.1-literal or 9.7.2 (-)",
@@ -97,9 +97,7 @@ def ozonation_openloop(cfg: dict, ctx: RunContext) -> ExperimentResult:
     meas = OzonationMeasurement(r, h=cfg["h"])
     loop = ClosedLoop({"plant": r, "meas": meas, "feed": OzoneFeedIntegral(r)},
                       {"meas.x": "plant.x", "feed.x": "plant.x"}).to(ctx.dtype)
-    tr = simulate(loop, (0.0, cfg["t_end"]), cfg["dt"], record_every=cfg["record_every"],
-                  progress=ctx.progress, dtype=ctx.dtype, device=ctx.device,
-                  on_divergence="return")
+    tr = ctx.simulate(loop, cfg)
     t, x = tr.t, tr["plant.x"][:, 0]
     p = r.physical(x)
     c, Q, cg = p["c"], p["Q"], p["c_gas"]
@@ -152,7 +150,8 @@ def ozonation_openloop(cfg: dict, ctx: RunContext) -> ExperimentResult:
 # ---------------------------------------------------------------------------- delay
 @experiment("delay-openloop",
             help="strict-feedback example with delays tau1=1, tau2=2 and u = 0 (Ge eq. 1)",
-            defaults={"t_end": 3.0, "dt": 5e-3, "record_every": 10, "history": 0.1,
+            defaults={"t_end": 3.0, "dt": 5e-3, "method": "rk4", "compile": "trace",
+                      "record_every": 10, "history": 0.1,
                       "tau1": 1.0, "tau2": 2.0, "tau_max": 3.0, "reference": True},
             key_help={
                 "history": "constant initial history phi(s) on [-tau_max, 0] (state units)",
@@ -168,9 +167,8 @@ def delay_openloop(cfg: dict, ctx: RunContext) -> ExperimentResult:
     loop = delay_loop(plant).to(ctx.dtype)
     divergence_time = math.nan
     try:
-        tr = simulate(loop, (0.0, cfg["t_end"]), cfg["dt"], record_every=cfg["record_every"],
-                      progress=ctx.progress, dtype=ctx.dtype, device=ctx.device,
-                      initial_history=plant.history_function("plant"))
+        tr = ctx.simulate(loop, cfg, initial_history=plant.history_function("plant"),
+                          on_divergence="raise")
     except SimulationDiverged as err:
         tr, divergence_time = err.trajectory, err.time
     t, x = tr.t, tr["plant.x"][:, 0]

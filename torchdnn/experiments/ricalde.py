@@ -23,7 +23,7 @@ from torchdnn.plotting import (
     phase_portrait,
     plot_signals,
 )
-from torchdnn.sim import ClosedLoop, simulate
+from torchdnn.sim import ClosedLoop
 
 NOTES = {
     "paper": "Ricalde & Sanchez, CDC 2003, section V (figures 1-4)",
@@ -170,10 +170,7 @@ def ricalde_tracking(cfg: dict, ctx: RunContext) -> ExperimentResult:
                         phi=cfg["phi"], w_b=cfg["w_b"], umax=cfg["umax"], eps=cfg["eps"],
                         t_on=cfg["t_on"]).to(ctx.dtype)
     start = time.perf_counter()
-    tr = simulate(loop, (0.0, cfg["t_end"]), cfg["dt"], method=cfg["method"],
-                  record_every=cfg["record_every"], compile=cfg["compile"],
-                  progress=ctx.progress, dtype=ctx.dtype, device=ctx.device,
-                  on_divergence="return")
+    tr = ctx.simulate(loop, cfg)
     wall = time.perf_counter() - start
     m = tracking_metrics(loop, tr, t_on=cfg["t_on"], window=cfg["window"], w_b=cfg["w_b"])
     metrics = {k: float(v[0]) for k, v in m.items()}
@@ -220,7 +217,8 @@ def ricalde_tracking(cfg: dict, ctx: RunContext) -> ExperimentResult:
         metrics=metrics, figures=figures, notes=notes, status=tr.status, message=tr.message)
 
 
-SWEEP_DEFAULTS = {"t_end": 15.0, "dt": 1e-3, "method": "euler", "record_every": 10,
+SWEEP_DEFAULTS = {"t_end": 15.0, "dt": 1e-3, "method": "euler", "compile": "trace",
+                  "record_every": 10,
                   "t_on": 5.0, "window": 5.0, "chi": 2.1, "phi": 0.1, "umax": 5.0, "w_b": 0.5,
                   "eps": 0.0, "phis": [0.02, 0.1, 0.5, 2.0], "chis": [1.2, 2.1, 4.0],
                   "umaxs": [0.5, 1.0, 2.0, 5.0]}
@@ -246,9 +244,7 @@ def ricalde_sweep(cfg: dict, ctx: RunContext) -> ExperimentResult:
     loop = ricalde_loop(chi=par["chi"], phi=par["phi"], umax=par["umax"], w_b=cfg["w_b"],
                         eps=cfg["eps"], t_on=cfg["t_on"]).to(ctx.dtype)
     start = time.perf_counter()
-    tr = simulate(loop, (0.0, cfg["t_end"]), cfg["dt"], method=cfg["method"],
-                  batch=len(scen), record_every=cfg["record_every"], progress=ctx.progress,
-                  dtype=ctx.dtype, device=ctx.device, on_divergence="return")
+    tr = ctx.simulate(loop, cfg, batch=len(scen))
     wall = time.perf_counter() - start
     m = tracking_metrics(loop, tr, t_on=cfg["t_on"], window=cfg["window"], w_b=cfg["w_b"])
     beta = ultimate_bound_beta(par["phi"], par["chi"], cfg["w_b"])

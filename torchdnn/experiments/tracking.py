@@ -34,6 +34,7 @@ from torchdnn.control.reference import (
 from torchdnn.control.saturation import Saturation
 from torchdnn.experiments.base import ExperimentResult, RunContext, experiment
 from torchdnn.identifiers.dnn import DNNIdentifier
+from torchdnn.identifiers.wiring import identifier_wiring
 from torchdnn.laws.riccati import RiccatiLaw
 from torchdnn.metrics import rms_after
 from torchdnn.plants import Chua, Duffing, Lorenz
@@ -43,7 +44,7 @@ from torchdnn.plotting import (
     phase_portrait,
     plot_signals,
 )
-from torchdnn.sim import ClosedLoop, simulate
+from torchdnn.sim import ClosedLoop
 
 LAMBDA_CH7 = (0.84, 0.74, 0.84)  # book ch. 7 (as printed)
 
@@ -102,8 +103,8 @@ def neuro_tracking_loop(plant, ref, *, A: float = -8.0, x_hat0=None, law: str = 
         comps["sat"] = Saturation(u_bounds[0], u_bounds[1])
         w["sat.u"] = "ctl.u"
         u_src = "sat.u"
-    w |= {"dnn.W1": "law.W1", "dnn.u": u_src, "law.x_hat": "dnn.x_hat", "law.x": "plant.x",
-          "lin.x_hat": "dnn.x_hat", "lin.W1": "law.W1", "lin.x_ref": rx, "lin.dx_ref": rdx,
+    w |= identifier_wiring(u=u_src)  # the sliding-mode law reads the averaged u instead
+    w |= {"lin.x_hat": "dnn.x_hat", "lin.W1": "law.W1", "lin.x_ref": rx, "lin.dx_ref": rdx,
           "ctl.u1": "lin.u1", "ctl.G_pinv": "lin.G_pinv", "plant.u": u_src,
           "perf.x": "plant.x", "perf.x_ref": "ref.x", "perf.u": u_src}
     if law == "sliding":
@@ -114,7 +115,6 @@ def neuro_tracking_loop(plant, ref, *, A: float = -8.0, x_hat0=None, law: str = 
         w |= {"law.u": "avg.u_avg", "avg.u": u_src, "avg.U": "avg.U"}
     elif law == "riccati":
         comps["law"] = RiccatiLaw(dnn, K1=K1, P=1.0)
-        w["law.u"] = u_src
     else:
         raise ValueError(f"law: expected 'sliding' or 'riccati', got {law!r}")
     comps["lin"] = DirectLinearization(dnn)
@@ -197,9 +197,7 @@ def baseline_loop(plant, ref, kind: str, *, x_op=None, Kp: float = 20.0, Ki: flo
 
 def _run(loop, cfg, ctx):
     loop = loop.to(ctx.dtype)
-    return simulate(loop, (0.0, cfg["t_end"]), cfg["dt"], method=cfg["method"],
-                    record_every=cfg["record_every"], progress=ctx.progress, dtype=ctx.dtype,
-                    device=ctx.device, on_divergence="return")
+    return ctx.simulate(loop, cfg)
 
 
 def _signals(tr):
@@ -228,7 +226,8 @@ def _controller_kwargs(cfg):
     return {k: cfg[k] for k in keys if k in cfg}
 
 
-NEURO_DEFAULTS = {"dt": 2.5e-3, "method": "heun", "record_every": 4, "A": -8.0,
+NEURO_DEFAULTS = {"dt": 2.5e-3, "method": "heun", "compile": "trace", "record_every": 4,
+                  "A": -8.0,
                   "law": "sliding", "law_P": 20.0, "tau": 0.01, "law_boundary": 0.05,
                   "K1": 5000.0, "R": 0.3, "Q": 1.0, "gain": 1.0, "baselines": True,
                   "riccati": "algebraic", "riccati_Lambda_w": 1e4}
