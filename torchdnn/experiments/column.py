@@ -33,10 +33,10 @@ from torchdnn.control.linearization import DirectLinearization
 from torchdnn.control.reference import SetPointReference
 from torchdnn.experiments.base import ExperimentResult, RunContext, experiment
 from torchdnn.identifiers.wiring import identifier_wiring
+from torchdnn.plants.column_monitor import ColumnMonitor
 from torchdnn.plants.distillation import (
     RECONSTRUCTION,
     BubblePointError,
-    ColumnMonitor,
     DistillationColumn,
     InfeasibleOperation,
     nearest_sharp_split,
