@@ -21,7 +21,7 @@ from torchdnn.experiments.robot import (
     PD_VARIANTS,
     NeuroRobotReference,
     arm_reference,
-    loop_step_factor,
+    arm_step_factor,
     neuro_control_loop,
     pd_observer_rbf_loop,
 )
@@ -225,10 +225,10 @@ def test_rbf_bad_input():
 def test_loop_step_check_rejects_unstable_step():
     # linearised loop poles reach ~ -3100 1/s: RK4 unstable at dt = 1e-3, stable at 5e-4
     loop = pd_observer_rbf_loop(["pd_rbf_hgo"])
-    factor, fastest = loop_step_factor(loop, 5e-4, "rk4")
+    factor, fastest = arm_step_factor(loop, 5e-4, "rk4")
     assert factor <= 1.0 and -4000 < fastest < -2000
     with pytest.raises(StiffStepError, match="dt = 0.001"):
-        loop_step_factor(loop, 1e-3, "rk4")
+        arm_step_factor(loop, 1e-3, "rk4")
 
 
 def test_pd_rbf_observer_short_run():

@@ -32,7 +32,7 @@ from torchdnn.control.distillation import (
 from torchdnn.control.linearization import DirectLinearization
 from torchdnn.control.reference import SetPointReference
 from torchdnn.experiments.base import ExperimentResult, RunContext, experiment
-from torchdnn.identifiers.wiring import identifier_wiring
+from torchdnn.laws.base import identifier_wiring
 from torchdnn.plants.column_monitor import ColumnMonitor
 from torchdnn.plants.distillation import (
     RECONSTRUCTION,
@@ -324,7 +324,7 @@ def column_identification(cfg: dict, ctx: RunContext) -> ExperimentResult:
     feed = _ramp([0.0, 7800.0], [[1.5, 1.5], [2.0, 2.0]], cfg["ramp"])
     loop = column_loop(col, {"u": u, "dnn": ident, "law": law},
                        {"plant.u": "u.value"} | identifier_wiring(
-                           x="plant.y", u="u.value", weights=ident.weight_names),
+                           ident.weight_names, x="plant.y", u="u.value"),
                        feed=feed, z=Constant(col.z_nominal))
     tr, status, message = _run(loop, cfg["t_end"], cfg["record_dt"], cfg, ctx)
     if tr is None:
@@ -478,7 +478,7 @@ def control_loop(method: str, cfg: dict, col: DistillationColumn, y0: torch.Tens
         blocks = {"ref": ref, "dnn": ident, "law": law, "lin": dl, "lo": lo,
                   "ctrl": InputSum(u_min=cfg["neuro_u_min"], u_max=cfg["neuro_u_max"])}
         wiring = {"plant.u": "ctrl.u", **identifier_wiring(
-                      x="plant.y", u="ctrl.u", weights=ident.weight_names),
+                      ident.weight_names, x="plant.y", u="ctrl.u"),
                   "lin.x_hat": "dnn.x_hat", "lin.W1": "law.W1",
                   "lin.W2": "law.W2", "lin.x_ref": "ref.x", "lin.dx_ref": "ref.dx",
                   "lo.x_hat": "dnn.x_hat", "lo.W2": "law.W2", "lo.y": "plant.y",

@@ -17,7 +17,7 @@ import torch
 from torchdnn.experiments.base import ExperimentResult, RunContext, experiment
 from torchdnn.factory import build_law
 from torchdnn.identifiers.dnn import DNNIdentifier
-from torchdnn.identifiers.wiring import identifier_wiring
+from torchdnn.laws.base import identifier_wiring
 from torchdnn.laws.riccati import RiccatiLaw
 from torchdnn.plants import Chua, Duffing, Lorenz
 from torchdnn.plants.base import Plant
@@ -53,7 +53,9 @@ def lorenz_identification_loop(*, A: float = -8.0, K1: float = 20000.0, R: float
     (book ch. 7 identifier with A = -8 I, x_hat(0) = (1, -5, 0); P solves 6.25 with R, Q)."""
     dnn = DNNIdentifier(3, 3, A=A, x_hat0=x_hat0, series_parallel=series_parallel)
     law = RiccatiLaw(dnn, K1=K1, R=R, Q=Q)
-    wiring = identifier_wiring(series_parallel=series_parallel)
+    wiring = identifier_wiring()
+    if series_parallel:
+        wiring["dnn.x"] = "plant.x"
     return ClosedLoop({"plant": Lorenz(), "dnn": dnn, "law": law}, wiring)
 
 
@@ -74,7 +76,9 @@ def identification_loop(plant: Plant, cfg: dict) -> ClosedLoop:
              "riccati": riccati,
              "dead_zone": riccati | ({"mu": cfg["mu"]} if cfg["mu"] > 0 else {"d0": cfg["d0"]})}
     law = build_law({"type": law_name, **gains[law_name]}, dnn)
-    wiring = identifier_wiring(series_parallel=cfg["series_parallel"])
+    wiring = identifier_wiring()
+    if cfg["series_parallel"]:
+        wiring["dnn.x"] = "plant.x"
     return ClosedLoop({"plant": plant, "dnn": dnn, "law": law}, wiring)
 
 

@@ -214,7 +214,7 @@ def adaptation_loop(recipe, model, K1: float, seed: int, horizon: float):
     """Plant + fresh excitation + frozen trained DNN + adapted DNN with its Riccati law
     (``W1`` initialised from the trained parameters, book ch. 2 law)."""
     from torchdnn.data.generate import build_excitation
-    from torchdnn.identifiers.wiring import identifier_wiring
+    from torchdnn.laws.base import identifier_wiring
     from torchdnn.laws.riccati import RiccatiLaw
     from torchdnn.plants import make_plant
     from torchdnn.sim import ClosedLoop
@@ -253,7 +253,7 @@ def tracking_loop(plant, ref, identifier, *, umax: float, K1: float | None, R: f
     from torchdnn.control.compensators import LocalOptimalCompensator
     from torchdnn.control.linearization import CompensatedInput, DirectLinearization
     from torchdnn.control.saturation import Saturation
-    from torchdnn.identifiers.wiring import identifier_wiring
+    from torchdnn.laws.base import identifier_wiring
     from torchdnn.laws.riccati import RiccatiLaw
     from torchdnn.sim import ClosedLoop
 

@@ -34,7 +34,7 @@ from torchdnn.control.reference import (
 from torchdnn.control.saturation import Saturation
 from torchdnn.experiments.base import ExperimentResult, RunContext, experiment
 from torchdnn.identifiers.dnn import DNNIdentifier
-from torchdnn.identifiers.wiring import identifier_wiring
+from torchdnn.laws.base import identifier_wiring
 from torchdnn.laws.riccati import RiccatiLaw
 from torchdnn.metrics import rms_after
 from torchdnn.plants import Chua, Duffing, Lorenz

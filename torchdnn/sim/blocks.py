@@ -37,3 +37,30 @@ class SampleSelect(Component):
                              f"{self.mask.shape[0]} samples")
         m = self.mask.to(a.device).reshape(-1, *([1] * (a.dim() - 1)))
         return {"value": torch.where(m, a, b.to(a.dtype))}
+
+
+class StateTap(Component):
+    """A copy ``z = x[index]`` of some plant states as a *state* of its own,
+    ``z' = f(t, x, u)[index]``, ``z(0) = x0[index]``: integrated by the same stages as the
+    plant, it equals the selected states to rounding, and being a state its past can be
+    read through the loop's history (e.g. a sliding-mode law's derivative estimate of a
+    part of the plant state). ``plant``: a :class:`~torchdnn.plants.base.Plant` (its
+    ``equations(t, x, u)`` and ``x0``); ``index``: the tapped state entries. Inputs ``x``
+    (plant state (B, n)), ``u`` (plant input (B, m)); state ``z`` (B, len(index)), in the
+    plant's state units."""
+
+    input_names = ("x", "u")
+
+    def __init__(self, plant, index):
+        super().__init__()
+        self.plant = plant
+        self.register_buffer("index", torch.as_tensor(list(index), dtype=torch.long))
+        self.state_shapes = {"z": (len(index),)}
+
+    def initial_state(self, batch, dtype, device):
+        x0 = self.plant.x0.to(dtype=dtype, device=device).index_select(0, self.index)
+        return {"z": x0.expand(batch, -1).clone()}
+
+    def derivatives(self, t, state, inputs):
+        f = self.plant.equations(t, inputs["x"], inputs["u"])
+        return {"z": f.index_select(-1, self.index)}
