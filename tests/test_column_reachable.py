@@ -202,9 +202,9 @@ def test_reconstruction_block_is_complete_and_agrees_with_the_docs():
     # P8 puts exactly the book's second set point on the attainable curve
     import torchdnn.plants.distillation as dist
     from torchdnn.control.distillation import BOOK_ETA, CONTROLLER_RECONSTRUCTION
-    from torchdnn.experiments.column import _reconstruction
+    from torchdnn.experiments.column import reconstruction
 
-    rec = _reconstruction()
+    rec = reconstruction()
     keys = [k.split()[0] for k in rec]
     assert keys == [f"P{i}" for i in range(1, 12)] + [f"C{i}" for i in range(1, 10)]
     assert set(CONTROLLER_RECONSTRUCTION) <= set(rec)

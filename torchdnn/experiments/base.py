@@ -25,7 +25,7 @@ import json
 import math
 import os
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,6 +34,7 @@ import numpy as np
 import torch
 
 from torchdnn import yaml_loader
+from torchdnn.experiments.config_reads import RecordedConfig, report_unread
 from torchdnn.io import (
     atomic_save_figure,
     atomic_save_npz,
@@ -380,73 +381,11 @@ def resolve_seed(cfg: dict[str, Any], seed: int | None,
     return cfg, seed
 
 
-class RecordedConfig(dict):
-    """A run's configuration that records which keys the experiment reads: ``cfg[key]``
-    and ``cfg.get(key)`` mark ``key`` read, ``items()`` / ``values()`` mark every key
-    (the whole config handed on). ``cfg | other``, ``other | cfg`` and ``cfg.copy()``
-    give configurations that share the record (use them, not ``{**cfg}`` or
-    ``dict(cfg)``, whose plain copies record nothing). ``key in cfg`` is no read."""
-
-    def __init__(self, *args: Any, reads: set[str] | None = None, **kwargs: Any):
-        super().__init__(*args, **kwargs)
-        self.reads: set[str] = set() if reads is None else reads
-
-    def __getitem__(self, key: str) -> Any:
-        self.reads.add(key)
-        return super().__getitem__(key)
-
-    def get(self, key: str, default: Any = None) -> Any:
-        self.reads.add(key)
-        return super().get(key, default)
-
-    def items(self):
-        self.reads.update(self.keys())
-        return super().items()
-
-    def values(self):
-        self.reads.update(self.keys())
-        return super().values()
-
-    def copy(self) -> RecordedConfig:
-        return RecordedConfig(self, reads=self.reads)
-
-    def __or__(self, other: Mapping[str, Any]) -> RecordedConfig:
-        out = self.copy()
-        dict.update(out, other)
-        return out
-
-    def __ror__(self, other: Mapping[str, Any]) -> RecordedConfig:
-        out = RecordedConfig(other, reads=self.reads)
-        dict.update(out, self)
-        return out
-
-    def unread(self) -> list[str]:
-        """The keys never read, in the config's order."""
-        return [k for k in self.keys() if k not in self.reads]
-
-
-class UnreadConfigWarning(UserWarning):
-    """A key the user set (``--set``) was not read by the run: it had no effect."""
-
-
 def _given_keys(overrides: list[str] | Mapping[str, Any] | None) -> list[str]:
     """The config keys the user set, from ``--set`` items or a mapping."""
     if isinstance(overrides, Mapping):
         return list(overrides)
     return [item.partition("=")[0].strip() for item in overrides or []]
-
-
-def _report_unread(cfg: RecordedConfig, given: Sequence[str]) -> list[str]:
-    """The never-read keys of a finished run; warns (:class:`UnreadConfigWarning`) for
-    each of them the user set."""
-    import warnings
-
-    unread = cfg.unread()
-    for key in given:
-        if key in unread:
-            warnings.warn(f"--set {key} had no effect with these settings (the run never "
-                          f"read it)", UnreadConfigWarning, stacklevel=3)
-    return unread
 
 
 def run_experiment(name: str, *, out: str | Path | None = None,
@@ -499,7 +438,7 @@ def run_experiment(name: str, *, out: str | Path | None = None,
     from torchdnn import __version__
 
     # a run stopped early (diverged, interrupted) may not have reached a key's use
-    unread = _report_unread(cfg, _given_keys(overrides) if result.status == "ok" else [])
+    unread = report_unread(cfg, _given_keys(overrides) if result.status == "ok" else [])
     config = {"experiment": name, "config": dict(cfg), "unread_keys": unread,
               "seed": seed, "dtype": dtype,
               "device": str(dev), "torchdnn_version": __version__,

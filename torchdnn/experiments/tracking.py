@@ -13,29 +13,17 @@ model feedforward (model-based).
 
 from __future__ import annotations
 
-import torch
-
-from torchdnn.control.baselines import LQRController, PIDController
-from torchdnn.control.compensators import (
-    DerivativeEstimateCompensator,
-    ExactCompensator,
-    LocalOptimalCompensator,
-    PlantDrift,
-    SlidingModeCompensator,
-)
-from torchdnn.control.linearization import CompensatedInput, DirectLinearization, InputAverage
-from torchdnn.control.performance import PerformanceIndex
-from torchdnn.control.qp import box_constraints
 from torchdnn.control.reference import (
-    FilteredErrorReference,
     SetPointReference,
     circle_reference,
 )
-from torchdnn.control.saturation import Saturation
 from torchdnn.experiments.base import ExperimentResult, RunContext, experiment
-from torchdnn.identifiers.dnn import DNNIdentifier
-from torchdnn.laws.base import identifier_wiring
-from torchdnn.laws.riccati import RiccatiLaw
+from torchdnn.experiments.tracking_loops import (
+    LAMBDA_CH7,
+    baseline_loop,
+    neuro_tracking_loop,
+    plant_input_matrix,
+)
 from torchdnn.metrics import rms_after
 from torchdnn.plants import Chua, Duffing, Lorenz
 from torchdnn.plotting import (
@@ -44,155 +32,6 @@ from torchdnn.plotting import (
     phase_portrait,
     plot_signals,
 )
-from torchdnn.sim import ClosedLoop
-
-LAMBDA_CH7 = (0.84, 0.74, 0.84)  # book ch. 7 (as printed)
-
-
-def plant_input_matrix(plant) -> torch.Tensor:
-    """``B = df/du`` (n, m) of a plant ``x' = f(t, x) + B u`` at its initial state (the
-    identifier of ch. 7, ``... + u``, shares the plant's known input channel: I for Lorenz,
-    ``e_2`` for Duffing, ``diag(1/C1, 1/C2, 1/L)`` for Chua)."""
-    x0 = plant.x0.to(torch.float64).reshape(1, plant.n)
-    u0 = torch.zeros(1, plant.m, dtype=torch.float64)
-    t0 = torch.tensor(0.0, dtype=torch.float64)
-    J = torch.autograd.functional.jacobian(lambda u: plant.equations(t0, x0, u), u0)
-    return J.reshape(plant.n, plant.m).detach()
-
-
-def neuro_tracking_loop(plant, ref, *, A: float = -8.0, x_hat0=None, law: str = "sliding",
-                        law_P: float = 20.0, tau: float = 0.01, law_boundary: float = 0.0,
-                        K1: float = 5000.0, compensator: str = "local-optimal",
-                        R: float = 0.3, Lambda=LAMBDA_CH7, Q: float = 1.0, gain: float = 1.0,
-                        k_sliding: float = 10.0, boundary: float = 0.0, comp_tau=None,
-                        u_bounds: tuple[float, float] | None = None, Rc: float = 0.3,
-                        chain: tuple | None = None, riccati: str = "algebraic",
-                        riccati_Lambda_w: float = 1e4) -> ClosedLoop:
-    """Plant + reference (outputs/states ``x``, ``dx``) + identifier + law + controller.
-
-    ``compensator``: ``"none"``, ``"exact"``, ``"sliding"``, ``"derivative"``,
-    ``"local-optimal"``; ``u_bounds = (lo, hi)``: the local-optimal QP with the box
-    constraint ``lo <= u1 + u2 <= hi`` (A0 = [I; -I]), and the plant input is also
-    saturated to the box (a :class:`Saturation` block; inactive when the QP holds).
-    ``chain = (pairs, c)``: under-actuated plants track through a
-    :class:`FilteredErrorReference` (Duffing: ``([(0, 1)], c)``). ``comp_tau``: the
-    derivative-estimate window (default ``tau``). The identifier's input matrix is the
-    plant's (:func:`plant_input_matrix`).
-
-    ``riccati`` (local optimal only): ``"algebraic"`` (P of 6.25, constant), or ``P_c(t)``
-    from 6.75 with ``R_t = Lambda + W1 W1^T / riccati_Lambda_w``, ``Q_t = Q`` (the
-    weight-independent part kept at the ch. 7 values, so ``P_c(0)`` is the algebraic P):
-    ``"differential"`` integrates the book's ``-P' = A^T P + P A + P R_t P + Q_t`` forward
-    (its solution repels: with the fast ch. 7 weights it leaves the positive cone),
-    ``"differential_stable"`` the same right-hand side with reversed sign
-    (:class:`~torchdnn.control.observer_tracking.StableDifferentialRiccati`).
-    """
-    n, m = plant.n, plant.m
-    B = plant_input_matrix(plant)
-    dnn = DNNIdentifier(n, m, A=A, x_hat0=x_hat0 if x_hat0 is not None else torch.zeros(n),
-                        input_matrix=B)
-    comps = {"plant": plant, "ref": ref, "dnn": dnn}
-    rx, rdx = "ref.x", "ref.dx"
-    w = {}
-    if chain is not None:
-        comps["chain"] = FilteredErrorReference(chain[0], chain[1])
-        w |= {"chain.x": "plant.x", "chain.x_ref": "ref.x", "chain.dx_ref": "ref.dx"}
-        rx, rdx = "chain.x", "chain.dx"
-    u_src = "ctl.u"
-    if u_bounds is not None:
-        comps["sat"] = Saturation(u_bounds[0], u_bounds[1])
-        w["sat.u"] = "ctl.u"
-        u_src = "sat.u"
-    w |= identifier_wiring(u=u_src)  # the sliding-mode law reads the averaged u instead
-    w |= {"lin.x_hat": "dnn.x_hat", "lin.W1": "law.W1", "lin.x_ref": rx, "lin.dx_ref": rdx,
-          "ctl.u1": "lin.u1", "ctl.G_pinv": "lin.G_pinv", "plant.u": u_src,
-          "perf.x": "plant.x", "perf.x_ref": "ref.x", "perf.u": u_src}
-    if law == "sliding":
-        from torchdnn.laws.sliding_mode import SlidingModeLaw
-
-        comps["law"] = SlidingModeLaw(dnn, P=law_P, tau=tau, boundary_layer=law_boundary)
-        comps["avg"] = InputAverage(m, tau)
-        w |= {"law.u": "avg.u_avg", "avg.u": u_src, "avg.U": "avg.U"}
-    elif law == "riccati":
-        comps["law"] = RiccatiLaw(dnn, K1=K1, P=1.0)
-    else:
-        raise ValueError(f"law: expected 'sliding' or 'riccati', got {law!r}")
-    comps["lin"] = DirectLinearization(dnn)
-    Am = A * torch.eye(n, dtype=torch.float64)
-    if compensator == "exact":
-        comps["drift"] = PlantDrift(plant)
-        comps["comp"] = ExactCompensator(dnn)
-        w |= {"drift.x": "plant.x", "comp.x": "plant.x", "comp.x_hat": "dnn.x_hat",
-              "comp.dx": "drift.dx", "comp.W1": "law.W1"}
-    elif compensator == "sliding":
-        comps["comp"] = SlidingModeCompensator(Am, k_sliding, boundary=boundary)
-        w |= {"comp.x": "plant.x", "comp.x_ref": rx}
-    elif compensator == "derivative":
-        comps["comp"] = DerivativeEstimateCompensator(Am, tau if comp_tau is None else comp_tau)
-        w |= {"comp.x": "plant.x", "comp.x_hat": "dnn.x_hat"}
-    elif compensator == "local-optimal":
-        lam = torch.as_tensor(Lambda, dtype=torch.float64)[:n] if not isinstance(
-            Lambda, float) else Lambda
-        kw = {}
-        if u_bounds is not None:
-            # box on the plant input u = B^+ (u1 + u2): A0 = [B^+; -B^+] (= [I; -I] for Lorenz)
-            A0, B0 = box_constraints(u_bounds[0], u_bounds[1], m)
-            kw["A0"], kw["B0"] = A0 @ torch.linalg.pinv(B), B0
-            w["comp.u1"] = "lin.v1"
-        comps["comp"] = LocalOptimalCompensator(R=R, A=Am, Lambda=lam, Q=Q, gain=gain, **kw)
-        w |= {"comp.x": "plant.x", "comp.x_ref": rx}
-        if riccati != "algebraic":
-            from torchdnn.control.differential_riccati import DifferentialRiccati
-            from torchdnn.control.observer_tracking import (
-                StableDifferentialRiccati,
-                WeightedRiccatiTerms,
-            )
-
-            if riccati not in ("differential", "differential_stable"):
-                raise ValueError("riccati: expected 'algebraic', 'differential' or "
-                                 f"'differential_stable', got {riccati!r}")
-            cls = DifferentialRiccati if riccati == "differential" else \
-                StableDifferentialRiccati
-            comps["pc_terms"] = WeightedRiccatiTerms(lam, Q, n=n, Lambda_w=riccati_Lambda_w)
-            comps["dre"] = cls(Am, lam, Q, P0=comps["comp"].P, n=n)
-            w |= {"pc_terms.W1": "law.W1", "dre.R": "pc_terms.R", "dre.Q": "pc_terms.Q",
-                  "comp.P": "dre.P"}
-    elif compensator != "none":
-        raise ValueError(f"compensator: unknown {compensator!r}")
-    if compensator != "none":
-        w["ctl.u2"] = "comp.u2"
-    comps["ctl"] = CompensatedInput()
-    comps["perf"] = PerformanceIndex(n, m, Qc=1.0, Rc=Rc)
-    return ClosedLoop(comps, w)
-
-
-def baseline_loop(plant, ref, kind: str, *, x_op=None, Kp: float = 20.0, Ki: float = 50.0,
-                  Kd: float = 0.0, Rc: float = 0.3, lqr_Q: float = 100.0, lqr_R: float = 1.0,
-                  chain_c: float = 2.0) -> ClosedLoop:
-    """Plant + reference + a baseline (``"pid"`` or ``"lqr"``) + performance index.
-
-    PID: ``u = B^+ (-Kp e - Ki int e)``; for a single input on ``x2`` (Duffing) the PID acts
-    on the same filtered error ``s = e2 + chain_c e1`` as the neuro-controller
-    (:class:`FilteredErrorReference`), i.e. ``Kp``, ``Ki`` rows ``(chain_c, 1)``.
-    """
-    n, m = plant.n, plant.m
-    B = plant_input_matrix(plant)
-    Kp_m, Ki_m = Kp, Ki
-    if m < n:
-        row = torch.zeros(n, n, dtype=torch.float64)
-        row[-1, -2], row[-1, -1] = chain_c, 1.0
-        Kp_m, Ki_m = Kp * row, Ki * row
-    if kind == "pid":
-        ctl = PIDController(n, Kp=Kp_m, Ki=Ki_m, Kd=Kd, input_matrix=B)
-        w = {"ctl.x": "plant.x", "ctl.x_ref": "ref.x"}
-    elif kind == "lqr":
-        ctl = LQRController(plant, x_op, Q=lqr_Q, R=lqr_R)
-        w = {"ctl.x": "plant.x", "ctl.x_ref": "ref.x", "ctl.dx_ref": "ref.dx"}
-    else:
-        raise ValueError(f"baseline: expected 'pid' or 'lqr', got {kind!r}")
-    w |= {"plant.u": "ctl.u", "perf.x": "plant.x", "perf.x_ref": "ref.x", "perf.u": "ctl.u"}
-    return ClosedLoop({"plant": plant, "ref": ref, "ctl": ctl,
-                       "perf": PerformanceIndex(n, m, Qc=1.0, Rc=Rc)}, w)
 
 
 def _run(loop, cfg, ctx):
@@ -541,4 +380,4 @@ def _bar_table(metrics, names):
     return fig
 
 
-__all__ = ["neuro_tracking_loop", "baseline_loop"]
+__all__ = ["neuro_tracking_loop", "baseline_loop", "plant_input_matrix", "LAMBDA_CH7"]
