@@ -52,7 +52,9 @@ from torchdnn.sim.signals import Constant
 @experiment("column-openloop",
             help="distillation column (book ch. 10): steady state from a uniform start, then "
                  "steps in R_L and R_V",
-            defaults={**COMMON, "rtol": 1e-7, "R_L": 4.0, "R_V": 3.5, "L_f": 2.0, "V_f": 2.0,
+            # constant inputs: no step to smooth, so no "ramp" key
+            defaults={**{k: v for k, v in COMMON.items() if k != "ramp"}, "rtol": 1e-7,
+                      "R_L": 4.0, "R_V": 3.5, "L_f": 2.0, "V_f": 2.0,
                       "t_settle": 20000.0, "step_RL": 0.2, "step_RV": 0.2, "t_step": 4000.0},
             key_help=COLUMN_KEY_HELP)
 def column_openloop(cfg: dict, ctx: RunContext) -> ExperimentResult:

@@ -360,7 +360,7 @@ def _stages(cfg, ctx, out, recipe, talk, metrics, traj, figs, notes):
     # the training stack (Lightning) takes seconds to import: only after the first header
     from torchdnn.data.generate import ensure_dataset, generate_dataset
 
-    progress = ctx.progress and bool(cfg["progress_bar"])
+    progress = bool(cfg["progress_bar"]) and ctx.progress
     tcfg = _train_config(cfg, out, recipe.raw)
     # -- 1. dataset ------------------------------------------------------------------------
     dsdir = out / "dataset"
