@@ -12,7 +12,9 @@ output directory:
   metrics computed so far are nested as ``{"status": "interrupted", "partial": true,
   "message": ..., "partial_metrics": {...}}``, so that nothing reads them as a result;
 * ``config.json``: every parameter used, the seed, dtype/device, library version and the
-  reconstruction choices (``notes``);
+  reconstruction choices (``notes``); ``unread_keys``: the config keys the run never read
+  (:class:`~torchdnn.experiments.config_reads.RecordedConfig`; a key the user set among
+  them warns that it had no effect);
 * PNG plots (``ExperimentResult.figures``) and TensorBoard event files (``tb/``) with the
   metrics and the recorded signals as scalars.
 

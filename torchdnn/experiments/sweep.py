@@ -261,7 +261,6 @@ def _write(res: SweepResult, base: Mapping[str, Any]) -> None:
 @batched_sweep("ricalde-tracking", keys=("chi", "phi", "umax"))
 def _ricalde_batch(cfg: dict, variants: list[dict], ctx: RunContext):
     from torchdnn.experiments.ricalde import ricalde_loop, tracking_metrics
-    from torchdnn.sim import simulate
 
     par = {k: torch.tensor([float(v.get(k, cfg[k])) for v in variants], dtype=torch.float64)
            for k in ("chi", "phi", "umax")}
@@ -269,10 +268,7 @@ def _ricalde_batch(cfg: dict, variants: list[dict], ctx: RunContext):
                         law_mode=cfg["law_mode"], lam=cfg["lam"], chi=par["chi"],
                         phi=par["phi"], w_b=cfg["w_b"], umax=par["umax"], eps=cfg["eps"],
                         t_on=cfg["t_on"]).to(ctx.dtype)
-    tr = simulate(loop, (0.0, cfg["t_end"]), cfg["dt"], method=cfg["method"],
-                  batch=len(variants), record_every=cfg["record_every"],
-                  compile=cfg["compile"], progress=ctx.progress, dtype=ctx.dtype,
-                  device=ctx.device, on_divergence="freeze")
+    tr = ctx.simulate(loop, cfg, batch=len(variants), on_divergence="freeze")
     m = tracking_metrics(loop, tr, t_on=cfg["t_on"], window=cfg["window"], w_b=cfg["w_b"])
     return _per_sample(m, tr, len(variants))
 
@@ -295,16 +291,12 @@ def _identification_batch(plant_cls: str):
             identification_loop,
             identification_metrics,
         )
-        from torchdnn.sim import simulate
 
         loop = identification_loop(getattr(torchdnn.plants, plant_cls)(), cfg).to(ctx.dtype)
         x_hat0 = torch.tensor([v.get("x_hat0", cfg["x_hat0"]) for v in variants],
                               dtype=torch.float64)
-        tr = simulate(loop, (0.0, cfg["t_end"]), cfg["dt"], method=cfg["method"],
-                      batch=len(variants), overrides={"dnn.x_hat": x_hat0},
-                      record_every=cfg["record_every"], compile=cfg["compile"],
-                      progress=ctx.progress, dtype=ctx.dtype, device=ctx.device,
-                      on_divergence="freeze")
+        tr = ctx.simulate(loop, cfg, batch=len(variants), overrides={"dnn.x_hat": x_hat0},
+                          on_divergence="freeze")
         rows = []
         for i in range(len(variants)):
             rows.append(identification_metrics(tr.t, tr["plant.x"][:, i],
