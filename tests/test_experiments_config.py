@@ -3,6 +3,7 @@ and run_experiment records the keys a run never read (config.json ``unread_keys`
 warns for a --set key without effect."""
 
 import json
+import re
 import warnings
 
 import pytest
@@ -112,7 +113,8 @@ def test_every_experiment_accepts_the_simulator_keys_or_says_why_not():
         if name in NO_SIMULATOR_KEYS:
             assert missing, name  # the exemption is still needed
             why = exp.describe(NO_SIMULATOR_KEYS[name])
-            assert "dt" in why, (name, why)
+            for key in missing:  # the reason names each missing key
+                assert re.search(rf"\b{key}\b", why), (name, key, why)
         else:
             assert not missing, (name, missing)
             assert exp.defaults["compile"] == "trace", name  # simulate's default: unchanged
