@@ -5,8 +5,21 @@ import torch
 
 from torchdnn.plants import Duffing
 from torchdnn.sim import ClosedLoop, simulate
-from torchdnn.sim.segments import concat
+from torchdnn.sim.segments import concat, simulate_segments
 from torchdnn.sim.signals import SumOfSines
+
+
+class _Broken(RuntimeError):
+    pass
+
+
+class _FailingInput(SumOfSines):
+    """The forcing, until it raises at t > 1.2 s (a stand-in for an infeasible state)."""
+
+    def value(self, t):
+        if float(t) > 1.2:
+            raise _Broken(f"no input at t = {float(t):.3g} s")
+        return super().value(t)
 
 
 def _loop():
@@ -31,7 +44,26 @@ def test_two_segments_join_into_the_one_piece_run():
     assert joined.status == "ok"
     assert joined.timings["run_s"] == pytest.approx(first.timings["run_s"]
                                                     + second.timings["run_s"])
-    assert concat([first]).t is not None and torch.equal(concat([first]).t, first.t)
+    assert torch.equal(concat([first]).t, first.t)
+    pieces, status, message = simulate_segments(_loop(), (0.0, 2.0), dt, segment=0.7,
+                                                 method="rk4", compile=False, progress=False)
+    assert status == "ok" and message == "" and pieces.t.shape == (201,)
+    torch.testing.assert_close(pieces["plant.x"], whole["plant.x"], rtol=1e-12, atol=1e-12)
+
+
+def test_a_failing_segment_keeps_the_ones_before():
+    loop = ClosedLoop({"plant": Duffing(), "u": _FailingInput([[0.5]], [[0.3]])},
+                      {"plant.u": "u.value"})
+    tr, status, message = simulate_segments(loop, (0.0, 2.0), 0.01, segment=0.5,
+                                            stop=(_Broken,), method="rk4", compile=False,
+                                            progress=False)
+    assert status == "diverged" and "no input at t = 1.2" in message
+    assert float(tr.t[-1]) == pytest.approx(1.0) and tr.t.shape == (101,)
+    with pytest.raises(_Broken):  # not a stop type: the error propagates
+        simulate_segments(loop, (0.0, 2.0), 0.01, segment=0.5, method="rk4", compile=False,
+                          progress=False)
+    with pytest.raises(ValueError, match="segment"):
+        simulate_segments(loop, (0.0, 2.0), 0.01, segment=0.0)
 
 
 def test_concat_refuses_parts_that_do_not_follow_each_other():

@@ -18,8 +18,8 @@ from torchdnn.plants.distillation import (
     DistillationColumn,
     InfeasibleOperation,
 )
-from torchdnn.sim import ClosedLoop, SimulationDiverged, simulate
-from torchdnn.sim.segments import concat
+from torchdnn.sim import ClosedLoop, simulate
+from torchdnn.sim.segments import simulate_segments
 from torchdnn.sim.signals import Constant, Piecewise
 
 Y_NAMES = ["x_15,5 (bottom, heavy)", "x_1,1 (top, light)"]
@@ -50,16 +50,14 @@ def column_arrays(tr, u_signal: str, y_hat: str | None = None) -> dict[str, torc
 
 
 def run_segments(loop, t_end, record_dt, cfg, ctx, x0=None, overrides=None):
-    """simulate with the stiff solver in segments of ``segment`` s (each continues from
-    the last state; the schedules use absolute time), joined by
-    :func:`~torchdnn.sim.segments.concat`. An infeasible operating point or a failed
+    """simulate with the stiff solver in segments of ``segment`` s
+    (:func:`~torchdnn.sim.segments.simulate_segments`: each continues from the last
+    state; the schedules use absolute time). An infeasible operating point or a failed
     bubble point stops the run (status "diverged", with the message, which names the
     balance and the time); the segments before it are kept. The fixed-step simulator keys
     (``method``, ``dt``, ``compile``) do not apply: ``solver`` (scipy's stiff methods),
     ``rtol``, ``atol`` and ``record_dt`` take their place."""
-    parts, t0 = [], 0.0
     seg = float(cfg.get("segment", t_end))
-    status, message = "ok", ""
     solver = cfg.get("solver", "LSODA")
     if solver not in ("LSODA", "BDF", "Radau"):
         raise ValueError(f"solver: expected 'LSODA', 'BDF' or 'Radau' (scipy), got {solver!r}")
@@ -69,23 +67,11 @@ def run_segments(loop, t_end, record_dt, cfg, ctx, x0=None, overrides=None):
         raise ValueError(f"max_step: expected >= 0 s (0: no limit), got {max_step}")
     if max_step > 0:
         opts["max_step"] = max_step
-    while t0 < t_end - 1e-9:
-        t1 = min(t_end, t0 + seg)
-        try:
-            tr = ctx.simulate(loop, cfg, t_span=(t0, t1), dt=record_dt,
-                              method=solver.lower(), rtol=cfg["rtol"], atol=cfg["atol"],
-                              x0=x0, overrides=overrides if x0 is None else None,
-                              options=opts, on_divergence="raise")
-        except (InfeasibleOperation, BubblePointError) as err:
-            status, message = "diverged", str(err)
-            break
-        except SimulationDiverged as err:
-            parts.append(err.trajectory)
-            status, message = "diverged", str(err)
-            break
-        parts.append(tr)
-        x0, t0 = tr.final, t1
-    return (concat(parts) if parts else None), status, message
+    return simulate_segments(loop, (0.0, t_end), record_dt, segment=seg,
+                             stop=(InfeasibleOperation, BubblePointError), x0=x0,
+                             overrides=overrides, method=solver.lower(), rtol=cfg["rtol"],
+                             atol=cfg["atol"], progress=ctx.progress, dtype=ctx.dtype,
+                             device=ctx.device, options=opts)
 
 
 def balance_metrics(a: dict, prefix: str = "") -> dict[str, float]:

@@ -1,18 +1,20 @@
 """Runs made of segments: trajectories joined in time.
 
-A long run integrated piece by piece (each segment continuing from the last state of the
-one before, e.g. to keep the part before a failure, see ``experiments/column_run.py``)
-is one :class:`~torchdnn.sim.Trajectory` again with :func:`concat`.
+A long run integrated piece by piece, each segment continuing from the last state of the
+one before (:func:`simulate_segments`; e.g. to keep what was computed before a failure of
+a stiff solver, as the distillation column experiments do), is one
+:class:`~torchdnn.sim.Trajectory` again with :func:`concat`.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import torch
+from torch import Tensor
 
-from torchdnn.sim import Trajectory
+from torchdnn.sim import ClosedLoop, SimulationDiverged, Trajectory, simulate
 
 
 def _additive(key: str) -> bool:
@@ -56,4 +58,43 @@ def concat(parts: Sequence[Trajectory], *, rtol: float = 1e-9) -> Trajectory:
                       diverged_at=last.diverged_at)
 
 
-__all__ = ["concat"]
+def simulate_segments(loop: ClosedLoop, t_span: tuple[float, float], dt: float, *,
+                      segment: float, stop: tuple[type[BaseException], ...] = (),
+                      x0: Tensor | None = None,
+                      overrides: Mapping[str, Tensor | float] | None = None,
+                      **kwargs) -> tuple[Trajectory | None, str, str]:
+    """:func:`~torchdnn.sim.simulate` over ``t_span`` (s) in pieces of at most ``segment``
+    s, each started from the last state of the one before (time stays absolute, so
+    schedules see the same times as in one run), joined by :func:`concat`. ``x0`` /
+    ``overrides`` set the first piece's initial state; ``kwargs`` go to every piece
+    (``method``, ``rtol``, ``dtype``, ...; not ``on_divergence``: a failure must raise to
+    be seen). A :class:`~torchdnn.sim.SimulationDiverged` (its partial trajectory kept)
+    or an exception of a type in ``stop`` ends the run there. Returns ``(trajectory,
+    status, message)``: status ``"ok"``, or ``"diverged"`` with the error's message and
+    the pieces before it (``None`` when nothing was computed)."""
+    if not segment > 0:
+        raise ValueError(f"segment: expected > 0 s, got {segment}")
+    if "on_divergence" in kwargs:
+        raise ValueError("on_divergence: not an option of simulate_segments (a failure "
+                         "ends the run and keeps the segments before it)")
+    t0, t_end = float(t_span[0]), float(t_span[1])
+    parts: list[Trajectory] = []
+    status, message = "ok", ""
+    while t0 < t_end - 1e-9:
+        t1 = min(t_end, t0 + segment)
+        try:
+            tr = simulate(loop, (t0, t1), dt, x0=x0,
+                          overrides=overrides if x0 is None else None, **kwargs)
+        except stop as err:
+            status, message = "diverged", str(err)
+            break
+        except SimulationDiverged as err:
+            parts.append(err.trajectory)
+            status, message = "diverged", str(err)
+            break
+        parts.append(tr)
+        x0, t0 = tr.final, t1
+    return (concat(parts) if parts else None), status, message
+
+
+__all__ = ["concat", "simulate_segments"]
