@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import torch
 
-from torchdnn.identifiers.activations import Sigmoid
 from torchdnn.plants.base import Plant
 
 
@@ -12,7 +11,8 @@ class MatchedDNNPlant(Plant):
     """``x' = A x + W* sigma(x) + sat(u)`` (n = m = 2), ``sigma = 2/(1+exp(-2x)) - 1``,
     inputs saturated at ``|u_i| <= umax`` (input units): a plant in the class of a DNN
     observer or identifier with the same ``A`` (2, 2) (1/s) and input term, ``W*`` (2, 2)
-    (1/s) unknown to it."""
+    (1/s) unknown to it. ``sigma`` is the identifiers' ``Sigmoid(2, 2, 1)`` written out
+    (the same operations; plants do not import the identifiers' layer)."""
 
     n, m = 2, 2
     x0_default = (0.5, 0.5)
@@ -21,12 +21,12 @@ class MatchedDNNPlant(Plant):
         super().__init__(x0)
         self.register_buffer("A", torch.as_tensor(A, dtype=torch.float64))
         self.register_buffer("W", torch.as_tensor(W, dtype=torch.float64))
-        self.sigma = Sigmoid(2.0, 2.0, 1.0)
         self.umax = float(umax)
 
     def equations(self, t, x, u):
         us = u.clamp(-self.umax, self.umax)
-        return x @ self.A.to(x.dtype).T + self.sigma(x) @ self.W.to(x.dtype).T + us
+        sigma = 2.0 * torch.sigmoid(2.0 * x) - 1.0
+        return x @ self.A.to(x.dtype).T + sigma @ self.W.to(x.dtype).T + us
 
 
 __all__ = ["MatchedDNNPlant"]
