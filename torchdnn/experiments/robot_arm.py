@@ -8,6 +8,7 @@ import math
 
 from torchdnn.control.robot import JointReference
 from torchdnn.experiments.base import RunContext
+from torchdnn.observers.high_gain import STABILITY_POLYNOMIALS
 from torchdnn.plants.arm import KAPPA0, TwoLinkArm
 from torchdnn.sim import ClosedLoop
 from torchdnn.step_stability import loop_step_factor
@@ -66,7 +67,15 @@ def arm_step_factor(loop: ClosedLoop, dt: float, method: str, *, batch: int = 1,
 
 
 def check_observer_steps(observers, dt: float, method: str) -> dict[str, float]:
-    """``name -> observer.check_step(dt, method)`` (raises for a too-large step)."""
+    """Each high-gain observer's ``|R(dt lambda)|`` (``name -> observer.check_step(dt,
+    method)``, raises for a too-large step), before any work; an adaptive ``method`` is
+    refused (its error poles ~ -1/eps make it take ~1e-4 s steps)."""
+    if method not in STABILITY_POLYNOMIALS:
+        eps = min(o.eps for o in observers.values())
+        raise ValueError(f"method={method!r}: expected a fixed-step method "
+                         f"{sorted(STABILITY_POLYNOMIALS)}; the high-gain observer (eps = "
+                         f"{eps:g}, error poles ~ -1/eps) makes an adaptive solver crawl, "
+                         "and its step check needs a fixed step")
     return {name: o.check_step(dt, method) for name, o in observers.items()}
 
 
