@@ -36,7 +36,7 @@ import numpy as np
 import torch
 
 from torchdnn import yaml_loader
-from torchdnn.experiments.config_reads import RecordedConfig, report_unread
+from torchdnn.experiments.config_reads import RecordedConfig, given_keys, report_unread
 from torchdnn.io import (
     atomic_save_figure,
     atomic_save_npz,
@@ -375,19 +375,12 @@ def resolve_seed(cfg: dict[str, Any], seed: int | None,
         return cfg, int(cfg.get("seed", 0))
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ValueError(f"--seed: expected an integer >= 0, got {seed!r}")
-    given = _given_keys(overrides)
+    given = given_keys(overrides)
     if "seed" in given and cfg.get("seed") != seed:
         raise ValueError(f"--seed {seed} and --set seed={cfg['seed']} disagree; give one")
     if "seed" in cfg:
         cfg = {**cfg, "seed": seed}
     return cfg, seed
-
-
-def _given_keys(overrides: list[str] | Mapping[str, Any] | None) -> list[str]:
-    """The config keys the user set, from ``--set`` items or a mapping."""
-    if isinstance(overrides, Mapping):
-        return list(overrides)
-    return [item.partition("=")[0].strip() for item in overrides or []]
 
 
 def run_experiment(name: str, *, out: str | Path | None = None,
@@ -440,7 +433,7 @@ def run_experiment(name: str, *, out: str | Path | None = None,
     from torchdnn import __version__
 
     # a run stopped early (diverged, interrupted) may not have reached a key's use
-    unread = report_unread(cfg, _given_keys(overrides) if result.status == "ok" else [])
+    unread = report_unread(cfg, given_keys(overrides) if result.status == "ok" else [])
     config = {"experiment": name, "config": dict(cfg), "unread_keys": unread,
               "seed": seed, "dtype": dtype,
               "device": str(dev), "torchdnn_version": __version__,

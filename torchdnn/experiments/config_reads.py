@@ -58,6 +58,13 @@ class UnreadConfigWarning(UserWarning):
     """A key the user set (``--set``) was not read by the run: it had no effect."""
 
 
+def given_keys(overrides: list[str] | Mapping[str, Any] | None) -> list[str]:
+    """The config keys the user set, from ``--set`` items or a mapping."""
+    if isinstance(overrides, Mapping):
+        return list(overrides)
+    return [item.partition("=")[0].strip() for item in overrides or []]
+
+
 def report_unread(cfg: RecordedConfig, given: Sequence[str]) -> list[str]:
     """The never-read keys of a finished run; warns (:class:`UnreadConfigWarning`) for
     each of them the user set."""
@@ -69,4 +76,4 @@ def report_unread(cfg: RecordedConfig, given: Sequence[str]) -> list[str]:
     return unread
 
 
-__all__ = ["RecordedConfig", "UnreadConfigWarning", "report_unread"]
+__all__ = ["RecordedConfig", "UnreadConfigWarning", "given_keys", "report_unread"]
