@@ -51,13 +51,17 @@ SHORT = {
     "tracking-compensators": {"t_end": 0.3, "transient": 0.1},
 }
 #: keys read only under other settings: experiment -> {key: the override that reads it}
+_RICCATI_LAW = {k: "law=riccati" for k in ("K1", "R", "Q")} | {"mu": "law=dead_zone",
+                                                                 "d0": "law=dead_zone"}
 CONDITIONAL = {
     "column-control": {"W2_0": "W2_init=matrix"},
+    **{f"{p}-identification": _RICCATI_LAW for p in ("lorenz", "duffing", "chua")},
     "ozonation-estimation": {k: "observer=book" for k in
                              ("q_source", "h", "t_on", "eta", "K0", "c_plus", "transient")},
 }
 #: the default suite's share (a few seconds each); the slow test runs every experiment
-FAST = ("delay-openloop", "ozonation-estimation", "robot-neuro-control", "observer-tracking")
+FAST = ("delay-openloop", "ozonation-estimation", "robot-neuro-control", "observer-tracking",
+        "lorenz-identification")
 #: experiments without the fixed-step simulator keys, and the key_help entry saying why
 NO_SIMULATOR_KEYS = {"column-control": "record_dt", "column-identification": "record_dt",
                      "column-openloop": "record_dt", "pipeline": "adapt_dt",
@@ -141,10 +145,12 @@ def test_experiments_read_every_key_at_defaults(name, tmp_path):
     _check_unread(name, tmp_path)
 
 
-def test_conditional_keys_are_read_under_their_condition(tmp_path):
-    (condition,) = set(CONDITIONAL["ozonation-estimation"].values())
-    unread = _unread("ozonation-estimation", tmp_path, [condition])
-    assert not set(CONDITIONAL["ozonation-estimation"]) & set(unread), unread
+@pytest.mark.parametrize("name", ("ozonation-estimation", "lorenz-identification"))
+def test_conditional_keys_are_read_under_their_condition(name, tmp_path):
+    for condition in sorted(set(CONDITIONAL[name].values())):
+        keys = {k for k, c in CONDITIONAL[name].items() if c == condition}
+        unread = _unread(name, tmp_path, [condition])
+        assert not keys & set(unread), (condition, unread)
 
 
 @pytest.mark.slow

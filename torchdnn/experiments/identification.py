@@ -70,12 +70,14 @@ def identification_loop(plant: Plant, cfg: dict) -> ClosedLoop:
     law_name = cfg["law"]
     if law_name not in LAWS:
         raise ValueError(f"law: expected one of {LAWS}, got {law_name!r}")
-    riccati = {"K1": cfg["K1"], "R": cfg["R"], "Q": cfg["Q"]}
-    gains = {"sliding_mode": {"P": cfg["P"], "tau": cfg["tau"],
-                              "boundary_layer": cfg["boundary_layer"]},
-             "riccati": riccati,
-             "dead_zone": riccati | ({"mu": cfg["mu"]} if cfg["mu"] > 0 else {"d0": cfg["d0"]})}
-    law = build_law({"type": law_name, **gains[law_name]}, dnn)
+    # only the chosen law's keys are read (the others have no effect: run_experiment says so)
+    if law_name == "sliding_mode":
+        gains = {"P": cfg["P"], "tau": cfg["tau"], "boundary_layer": cfg["boundary_layer"]}
+    else:
+        gains = {"K1": cfg["K1"], "R": cfg["R"], "Q": cfg["Q"]}
+        if law_name == "dead_zone":
+            gains |= {"mu": cfg["mu"]} if cfg["mu"] > 0 else {"d0": cfg["d0"]}
+    law = build_law({"type": law_name, **gains}, dnn)
     wiring = identifier_wiring()
     if cfg["series_parallel"]:
         wiring["dnn.x"] = "plant.x"
