@@ -53,8 +53,11 @@ SHORT = {
 #: keys read only under other settings: experiment -> {key: the override that reads it}
 _RICCATI_LAW = {k: "law=riccati" for k in ("K1", "R", "Q")} | {"mu": "law=dead_zone",
                                                                  "d0": "law=dead_zone"}
+_TRACKING = {"K1": "law=riccati", "riccati_Lambda_w": "riccati=differential_stable"}
 CONDITIONAL = {
     "column-control": {"W2_0": "W2_init=matrix"},
+    **{name: _TRACKING for name in ("lorenz-regulation", "lorenz-tracking", "duffing-tracking",
+                                    "chua-tracking", "tracking-compensators")},
     **{f"{p}-identification": _RICCATI_LAW for p in ("lorenz", "duffing", "chua")},
     "ozonation-estimation": {k: "observer=book" for k in
                              ("q_source", "h", "t_on", "eta", "K0", "c_plus", "transient")},
@@ -145,7 +148,8 @@ def test_experiments_read_every_key_at_defaults(name, tmp_path):
     _check_unread(name, tmp_path)
 
 
-@pytest.mark.parametrize("name", ("ozonation-estimation", "lorenz-identification"))
+@pytest.mark.parametrize("name", ("ozonation-estimation", "lorenz-identification",
+                                  "duffing-tracking"))
 def test_conditional_keys_are_read_under_their_condition(name, tmp_path):
     for condition in sorted(set(CONDITIONAL[name].values())):
         keys = {k for k, c in CONDITIONAL[name].items() if c == condition}

@@ -60,9 +60,13 @@ def _tv(u):
 
 
 def _controller_kwargs(cfg):
-    keys = ("A", "law", "law_P", "tau", "law_boundary", "K1", "R", "Q", "gain", "riccati",
-            "riccati_Lambda_w")
-    return {k: cfg[k] for k in keys if k in cfg}
+    """The controller keys of :func:`neuro_tracking_loop` that take effect with ``cfg``'s
+    law and Riccati choice (``tau`` always: the derivative compensator's window too)."""
+    keys = ["A", "law", "tau", "R", "Q", "gain", "riccati"]
+    keys += ["law_P", "law_boundary"] if cfg["law"] == "sliding" else ["K1"]
+    if cfg["riccati"] != "algebraic":
+        keys.append("riccati_Lambda_w")
+    return {k: cfg[k] for k in keys}
 
 
 NEURO_DEFAULTS = {"dt": 2.5e-3, "method": "heun", "compile": "trace", "record_every": 4,
