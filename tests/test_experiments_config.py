@@ -92,6 +92,12 @@ def test_recorded_config_records_reads_and_shares_them_with_its_copies():
     assert isinstance(flipped, RecordedConfig) and flipped.reads is cfg.reads
     plain = {**cfg}  # a plain copy records nothing
     assert type(plain) is dict and plain["d"] == 4 and cfg.unread() == ["d"]
+    import copy
+    import pickle
+
+    clone = pickle.loads(pickle.dumps(cfg))  # no reads by pickling, and the record travels
+    assert clone == cfg and clone.unread() == ["d"] and copy.deepcopy(cfg).unread() == ["d"]
+    assert cfg.unread() == ["d"]
     list(cfg.copy().items())  # handing on everything reads everything
     assert cfg.unread() == []
 

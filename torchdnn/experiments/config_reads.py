@@ -36,6 +36,9 @@ class RecordedConfig(dict):
         self.reads.update(self.keys())
         return super().values()
 
+    def __reduce__(self):  # pickle / deepcopy without items(), which would mark all read
+        return (type(self), (dict(self),), {"reads": self.reads})
+
     def copy(self) -> RecordedConfig:
         return RecordedConfig(self, reads=self.reads)
 

@@ -20,7 +20,8 @@ Numerical choices shared by the arm experiments (all fixed-step RK4):
   of ``robot-pd-observer-rbf``. Both checks run before simulating: the observer's own
   modes by
   :meth:`HighGainObserver.check_step` (raises :class:`StiffStepError`) and the loop's by
-  :func:`loop_step_factor` (raises as well when ``|R(dt lambda)| > 1``).
+  :func:`~torchdnn.experiments.robot_arm.arm_step_factor` (raises as well when
+  ``|R(dt lambda)| > 1``).
 * The reference starts at rest at the initial state, ``q_d = a (1 - cos w t)``: a jump of
   the reference makes the high-gain loop kick (the peaking of high-gain observers).
 * 8.5.2 (``robot-neuro-control``): the book's first-order network runs on the filtered
