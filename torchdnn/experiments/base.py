@@ -12,7 +12,9 @@ output directory:
   metrics computed so far are nested as ``{"status": "interrupted", "partial": true,
   "message": ..., "partial_metrics": {...}}``, so that nothing reads them as a result;
 * ``config.json``: every parameter used, the seed, dtype/device, library version and the
-  reconstruction choices (``notes``);
+  reconstruction choices (``notes``); ``unread_keys``: the config keys the run never read
+  (:class:`~torchdnn.experiments.config_reads.RecordedConfig`; a key the user set among
+  them warns that it had no effect);
 * PNG plots (``ExperimentResult.figures``) and TensorBoard event files (``tb/``) with the
   metrics and the recorded signals as scalars.
 
@@ -34,6 +36,7 @@ import numpy as np
 import torch
 
 from torchdnn import yaml_loader
+from torchdnn.experiments.config_reads import RecordedConfig, given_keys, report_unread
 from torchdnn.io import (
     atomic_save_figure,
     atomic_save_npz,
@@ -58,6 +61,30 @@ class RunContext:
     seed: int = 0
     progress: bool = True
     force: bool = False
+
+    def simulate(self, loop, cfg: Mapping[str, Any], **overrides: Any):
+        """:func:`torchdnn.sim.simulate` with the simulator keys every experiment shares:
+        ``t_span = (0, cfg["t_end"])``, ``dt = cfg["dt"]`` and, where ``cfg`` has them,
+        ``method``, ``compile`` and ``record_every``; the context's ``progress``,
+        ``dtype`` and ``device``; a divergence returned as a result
+        (``on_divergence="return"``). ``overrides`` (any :func:`simulate` argument,
+        ``t_span`` and ``dt`` included) win over all of these; a key given there is not
+        read from ``cfg``."""
+        from torchdnn.sim import simulate
+
+        kw: dict[str, Any] = {"progress": self.progress, "dtype": self.dtype,
+                              "device": self.device, "on_divergence": "return"}
+        for key in SIMULATOR_KEYS:
+            if key not in overrides and key in cfg:
+                kw[key] = cfg[key]
+        kw |= overrides
+        t_span = kw.pop("t_span") if "t_span" in kw else (0.0, cfg["t_end"])
+        dt = kw.pop("dt") if "dt" in kw else cfg["dt"]
+        return simulate(loop, t_span, dt, **kw)
+
+
+#: config keys :meth:`RunContext.simulate` passes on to the simulator when present
+SIMULATOR_KEYS = ("method", "compile", "record_every")
 
 
 @dataclass
@@ -364,8 +391,7 @@ def resolve_seed(cfg: dict[str, Any], seed: int | None,
         return cfg, int(cfg.get("seed", 0))
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ValueError(f"--seed: expected an integer >= 0, got {seed!r}")
-    given = overrides.keys() if isinstance(overrides, Mapping) else \
-        [item.partition("=")[0].strip() for item in overrides or []]
+    given = given_keys(overrides)
     if "seed" in given and cfg.get("seed") != seed:
         raise ValueError(f"--seed {seed} and --set seed={cfg['seed']} disagree; give one")
     if "seed" in cfg:
@@ -383,7 +409,10 @@ def run_experiment(name: str, *, out: str | Path | None = None,
     folder, empty unless ``force`` (then files of the same names are replaced), with no
     contract file name taken by a folder. When writing fails after computing, the
     result is written into a temporary folder and a :class:`RunWriteError` says where.
-    A diverged run is a result (``status="diverged"``), not an exception."""
+    A diverged run is a result (``status="diverged"``), not an exception.
+    ``config.json`` lists the config keys the run never read (``unread_keys``, see
+    :class:`RecordedConfig`); a key among them that the user set warns
+    (:class:`UnreadConfigWarning`)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -405,6 +434,9 @@ def run_experiment(name: str, *, out: str | Path | None = None,
     created = not out_dir.exists()
     _check_destination(out_dir, force)
     ctx = RunContext(out_dir, getattr(torch, dtype), dev, seed, progress, force)
+    # "seed" seeds the global generators below: in effect whether or not the experiment
+    # reads it itself
+    cfg = RecordedConfig(cfg, reads={"seed"})
     torch.manual_seed(seed)
     np.random.seed(seed % 2**32)
     start = time.perf_counter()
@@ -417,7 +449,10 @@ def run_experiment(name: str, *, out: str | Path | None = None,
     wall = time.perf_counter() - start
     from torchdnn import __version__
 
-    config = {"experiment": name, "config": cfg, "seed": seed, "dtype": dtype,
+    # a run stopped early (diverged, interrupted) may not have reached a key's use
+    unread = report_unread(cfg, given_keys(overrides) if result.status == "ok" else [])
+    config = {"experiment": name, "config": dict(cfg), "unread_keys": unread,
+              "seed": seed, "dtype": dtype,
               "device": str(dev), "torchdnn_version": __version__,
               "torch_version": torch.__version__, "notes": result.notes,
               "status": result.status, "message": result.message, "wall_time_s": wall}
