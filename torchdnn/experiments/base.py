@@ -10,7 +10,11 @@ output directory:
   time (T, B, ...);
 * ``metrics.json``: flat JSON of named floats; for an interrupted run (Ctrl-C) the
   metrics computed so far are nested as ``{"status": "interrupted", "partial": true,
-  "message": ..., "partial_metrics": {...}}``, so that nothing reads them as a result;
+  "message": ..., "partial_metrics": {...}}``, so that nothing reads them as a result.
+  The first interrupted ``simulate`` stops the whole experiment (it raises
+  :class:`~torchdnn.sim.guards.SimulationInterrupted` inside :func:`run_experiment`);
+  ``trajectory.npz`` then holds ``t`` and that simulation's signals by loop name
+  (``"plant.x"``...) up to the interrupt;
 * ``config.json``: every parameter used, the seed, dtype/device, library version and the
   reconstruction choices (``notes``);
 * PNG plots (``ExperimentResult.figures``) and TensorBoard event files (``tb/``) with the
@@ -339,6 +343,22 @@ def _save_elsewhere(name: str, result: ExperimentResult, metrics, config) -> Pat
         return None
 
 
+def parse_device(device: str | torch.device) -> torch.device:
+    """``--device``: ``cpu``, ``cuda[:i]`` (when available) or ``mps``; anything else
+    raises a ``ValueError`` naming the option."""
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError, ValueError):
+        raise ValueError(f"--device {device!r}: expected cpu, cuda[:i] or mps") from None
+    if dev.type not in ("cpu", "cuda", "mps"):
+        raise ValueError(f"--device {device!r}: expected cpu, cuda[:i] or mps")
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"--device {device}: CUDA is not available on this machine")
+    if dev.type == "mps" and not torch.backends.mps.is_available():
+        raise ValueError(f"--device {device}: MPS is not available on this machine")
+    return dev
+
+
 def resolve_seed(cfg: dict[str, Any], seed: int | None,
                   overrides: list[str] | Mapping[str, Any] | None) -> tuple[dict, int]:
     """The run's seed: ``--seed`` wins and is also the config's ``seed`` key (the one the
@@ -355,6 +375,25 @@ def resolve_seed(cfg: dict[str, Any], seed: int | None,
     if "seed" in cfg:
         cfg = {**cfg, "seed": seed}
     return cfg, seed
+
+
+def _run_stopping_on_interrupt(exp: Experiment, cfg: dict, ctx: RunContext) -> ExperimentResult:
+    """``exp.fn(cfg, ctx)``, where the first interrupted simulate (Ctrl-C) stops the
+    whole experiment: the result is then that simulation's partial trajectory (``t``
+    and its signals by loop name, :func:`~torchdnn.sim.guards.partial_arrays`), no
+    metrics, status ``"interrupted"`` (issue 26)."""
+    from torchdnn.sim.guards import SimulationInterrupted, partial_arrays, stop_on_interrupt
+
+    try:
+        with stop_on_interrupt():
+            return exp.fn(cfg, ctx)
+    except SimulationInterrupted as stop:
+        return ExperimentResult(
+            trajectory=partial_arrays(stop.trajectory), metrics={}, status="interrupted",
+            message=stop.message,
+            notes={"partial": "the experiment stopped at the first interrupted simulation; "
+                              "trajectory.npz holds that simulation's signals up to the "
+                              "interrupt, by loop name"})
 
 
 def run_experiment(name: str, *, out: str | Path | None = None,
@@ -380,9 +419,7 @@ def run_experiment(name: str, *, out: str | Path | None = None,
         cfg = parse_overrides(exp, overrides)
     if dtype not in ("float32", "float64"):
         raise ValueError(f"--dtype: expected float32 or float64, got {dtype!r}")
-    dev = torch.device(device)
-    if dev.type == "cuda" and not torch.cuda.is_available():
-        raise ValueError("--device cuda: CUDA is not available on this machine")
+    dev = parse_device(device)
     cfg, seed = resolve_seed(cfg, seed, overrides)
     out_dir = Path(out) if out is not None else default_out_dir(name)
     created = not out_dir.exists()
@@ -392,7 +429,7 @@ def run_experiment(name: str, *, out: str | Path | None = None,
     np.random.seed(seed % 2**32)
     start = time.perf_counter()
     try:
-        result = exp.fn(cfg, ctx)
+        result = _run_stopping_on_interrupt(exp, cfg, ctx)
     except BaseException:
         if created and out_dir.is_dir() and not any(out_dir.iterdir()):
             out_dir.rmdir()  # nothing was written: leave no empty folder behind

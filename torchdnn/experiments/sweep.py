@@ -9,7 +9,11 @@ that enter the loop as per-sample tensors or initial states). Any other grid run
 variants one after the other through :func:`~torchdnn.experiments.base.run_experiment`,
 each into its own sub-folder. Either way the sweep writes ``sweep.json`` (one row per
 variant: its values, status and metrics), ``sweep.md`` (the same as a Markdown table)
-and ``sweep.png`` (the first metrics against the variants).
+and ``sweep.png`` (the first metrics against the variants). The sequential sweep stops
+at the first variant that is interrupted (Ctrl-C; the CLI exits 130) or raises
+(:class:`SweepFailed`); ``sweep.json`` then holds the variants that finished and that
+variant with its ``error``. Metrics whose names carry the swept value
+(``bdf_wall_s`` for ``method=bdf``) share one table column (``{method}_wall_s``).
 
 Built-in batched sweeps: ``ricalde-tracking`` over ``chi``, ``phi``, ``umax`` (the
 inverse-optimal controller's per-sample parameters, Ricalde & Sanchez 2003 eq. 22) and
@@ -36,6 +40,7 @@ from torchdnn.experiments.base import (
     RunContext,
     default_out_dir,
     get_experiment,
+    parse_device,
     parse_overrides,
     resolve_seed,
     run_experiment,
@@ -84,6 +89,22 @@ class SweepResult:
     out: Path
     wall_s: float
     metric_names: list[str] = field(default_factory=list)
+
+    @property
+    def status(self) -> str:
+        """``"interrupted"`` when a variant was interrupted (the sweep stopped there),
+        ``"failed"`` when one raised, else ``"ok"`` (variants may still have diverged)."""
+        found = {r["status"] for r in self.rows}
+        return next((s for s in ("interrupted", "failed") if s in found), "ok")
+
+
+class SweepFailed(RuntimeError):
+    """Variant ``result.rows[-1]`` raised; ``sweep.json`` holds the variants that
+    finished and its error (``__cause__`` is the exception)."""
+
+    def __init__(self, message: str, result: SweepResult):
+        super().__init__(message)
+        self.result = result
 
 
 def parse_grid(exp: Experiment, items: Sequence[str]) -> dict[str, list[Any]]:
@@ -158,35 +179,110 @@ def run_sweep(name: str, grid_items: Sequence[str], *, overrides: Sequence[str] 
         raise ValueError(f"--batched: {name!r} batches over {allowed or 'no keys'}, not "
                          f"{sorted(set(grid) - set(allowed))}")
     use_batch = can_batch if batched is None else bool(batched)
-    out_dir = prepare_output_dir(out if out is not None else default_out_dir(f"{name}-sweep"),
-                                 force=force, what="--out")
     if dtype not in ("float32", "float64"):
         raise ValueError(f"--dtype: expected float32 or float64, got {dtype!r}")
+    dev = parse_device(device)
+    out_dir = prepare_output_dir(out if out is not None else default_out_dir(f"{name}-sweep"),
+                                 force=force, what="--out")
     start = time.perf_counter()
     rows: list[dict[str, Any]] = []
+    failure: BaseException | None = None
     if use_batch:
         assert spec is not None
         base, run_seed = resolve_seed(base, seed, overrides)
-        ctx = RunContext(out_dir, getattr(torch, dtype), torch.device(device), run_seed,
-                         progress)
+        ctx = RunContext(out_dir, getattr(torch, dtype), dev, run_seed, progress)
         torch.manual_seed(ctx.seed)
-        metrics, statuses = spec.fn(base, variants, ctx)
-        for i, (v, m, s) in enumerate(zip(variants, metrics, statuses, strict=True)):
-            rows.append({"variant": i, **v, "status": s, **m})
+        try:
+            metrics, statuses = spec.fn(base, variants, ctx)
+        except Exception as exc:  # noqa: BLE001 - recorded in sweep.json, then re-raised
+            failure = exc
+            rows = [{"variant": i, **v, "status": "failed", "error": _error(exc)}
+                    for i, v in enumerate(variants)]
+        else:
+            for i, (v, m, s) in enumerate(zip(variants, metrics, statuses, strict=True)):
+                rows.append({"variant": i, **v, "status": s, **m})
     else:
-        for i, v in enumerate(variants):
+        rows, failure = _run_sequential(name, variants, base, out_dir, dtype, device, seed,
+                                        progress, force)
+    wall = time.perf_counter() - start
+    res = SweepResult(name, grid, rows, "batched" if use_batch else "sequential", out_dir,
+                      wall, _metric_names(rows, grid))
+    _write(res, base)
+    if failure is not None:
+        bad = rows[-1]
+        values = ", ".join(f"{k}={json.dumps(bad[k])}" for k in grid)
+        done = sum(r["status"] not in ("failed", "interrupted") for r in rows)
+        raise SweepFailed(f"variant {bad['variant']} ({values}) failed: {bad['error']}; "
+                          f"{out_dir / 'sweep.json'} holds the {done} variant(s) that "
+                          "finished and this error", res) from failure
+    return res
+
+
+def _error(exc: BaseException) -> str:
+    return f"{type(exc).__name__}: {exc}"
+
+
+def _run_sequential(name, variants, base, out_dir, dtype, device, seed, progress, force):
+    """One :func:`run_experiment` per variant, each into ``variant-NNN``; stops at the
+    first variant that is interrupted (Ctrl-C: its partial files are written, or none
+    when the interrupt came outside a simulation) or raises. Returns ``(rows,
+    exception or None)``."""
+    rows: list[dict[str, Any]] = []
+    for i, v in enumerate(variants):
+        try:
             result, _ = run_experiment(name, out=out_dir / f"variant-{i:03d}",
                                        overrides=base | v, dtype=dtype, device=device,
                                        seed=seed, progress=progress, force=force)
-            rows.append({"variant": i, **v, "status": result.status,
-                         **{k: float(val) for k, val in result.metrics.items()}})
-    wall = time.perf_counter() - start
-    metric_names = [k for k in rows[0] if k not in ("variant", "status", *grid)] if rows \
-        else []
-    res = SweepResult(name, grid, rows, "batched" if use_batch else "sequential", out_dir,
-                      wall, metric_names)
-    _write(res, base)
-    return res
+        except KeyboardInterrupt:
+            rows.append({"variant": i, **v, "status": "interrupted",
+                         "error": "interrupted (Ctrl-C) before its files were written"})
+            return rows, None
+        except Exception as exc:  # noqa: BLE001 - recorded in sweep.json, then re-raised
+            rows.append({"variant": i, **v, "status": "failed", "error": _error(exc)})
+            return rows, exc
+        rows.append({"variant": i, **v, "status": result.status,
+                     **({"error": result.message} if result.status == "interrupted" else {}),
+                     **{k: float(val) for k, val in result.metrics.items()}})
+        if result.status == "interrupted":
+            return rows, None
+    return rows, None
+
+
+def _metric_names(rows: Sequence[Mapping[str, Any]], grid: Mapping[str, Any]) -> list[str]:
+    """The metrics of all rows in order of first appearance, a name carrying the row's
+    swept value (``bdf_wall_s`` for ``method=bdf``) written with the key in braces
+    (``{method}_wall_s``), so that the variants share its column."""
+    names: dict[str, None] = {}
+    for r in rows:
+        for k in r:
+            if k not in ("variant", "status", "error", *grid):
+                names.setdefault(_generic(k, r, grid), None)
+    return list(names)
+
+
+def _generic(metric: str, row: Mapping[str, Any], grid: Mapping[str, Any]) -> str:
+    """``metric`` with each swept value of ``row`` that appears in it as a whole
+    ``_``-separated word (strings, and numbers as ``%g``) replaced by ``{key}``."""
+    words = metric.split("_")
+    for key in grid:
+        v = row.get(key)
+        text = v if isinstance(v, str) else (f"{v:g}" if isinstance(v, (int, float))
+                                             and not isinstance(v, bool) else None)
+        if text:
+            parts = text.split("_")
+            for j in range(len(words) - len(parts) + 1):
+                if words[j:j + len(parts)] == parts:
+                    words[j:j + len(parts)] = ["{" + key + "}"]
+                    break
+    return "_".join(words)
+
+
+def _cell(row: Mapping[str, Any], name: str, grid: Mapping[str, Any]):
+    """The value of metric column ``name`` (a :func:`_metric_names` entry) in ``row``."""
+    if name in row:
+        return row[name]
+    return next((v for k, v in row.items() if k not in ("variant", "status", "error", *grid)
+                 and _generic(k, row, grid) == name), None)
 
 
 def format_table(res: SweepResult, metrics: Sequence[str] | None = None,
@@ -197,7 +293,7 @@ def format_table(res: SweepResult, metrics: Sequence[str] | None = None,
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in res.rows:
         cells = [str(r["variant"]), *(json.dumps(r[k]) for k in res.grid), r["status"],
-                 *(_num(r.get(k)) for k in shown)]
+                 *(_num(_cell(r, k, res.grid)) for k in shown)]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -222,7 +318,8 @@ def sweep_figure(res: SweepResult, metrics: Sequence[str] | None = None, limit: 
     xs = [r[keys[0]] for r in res.rows] if numeric else [r["variant"] for r in res.rows]
     exp = get_experiment(res.name)
     for ax, m in zip(axes[:, 0], shown, strict=False):
-        ys = [float(r.get(m, math.nan)) for r in res.rows]
+        ys = [float(v) if isinstance(v := _cell(r, m, res.grid), (int, float)) else math.nan
+              for r in res.rows]
         ax.plot(xs, ys, "o-", lw=1.0)
         unit = exp.unit(m)
         ax.set_ylabel(f"{m}\n[{unit}]" if unit else f"{m}\n[unit: see metrics]", fontsize=8)

@@ -5,12 +5,13 @@ torch."""
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from torchdnn.experiments.sweep import format_table, run_sweep
-    from torchdnn.io import OutputExistsError
+    from torchdnn.experiments.sweep import SweepFailed, format_table, run_sweep
+    from torchdnn.io import OutputDirError, OutputExistsError
 
     try:
         res = run_sweep(args.name, args.grid, overrides=args.set, out=args.out,
@@ -20,7 +21,10 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         print("torchdnn sweep: interrupted", file=sys.stderr)
         return 130
-    except (ValueError, OutputExistsError, NotADirectoryError) as exc:
+    except SweepFailed as exc:  # sweep.json holds what finished and the error
+        print(f"torchdnn sweep: error: {exc}", file=sys.stderr)
+        return 2 if isinstance(exc.__cause__, ValueError) else 1
+    except (ValueError, OutputExistsError, OutputDirError, NotADirectoryError) as exc:
         print(f"torchdnn sweep: error: {exc}", file=sys.stderr)
         return 2
     metrics = [m.strip() for m in args.metrics.split(",")] if args.metrics else None
@@ -34,6 +38,11 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     bad = [r["variant"] for r in res.rows if r["status"] != "ok"]
     if bad:
         print(f"variants not ok: {bad}", file=sys.stderr)
+    if res.status == "interrupted":  # the sweep stopped at the interrupted variant
+        print(f"torchdnn sweep: interrupted at variant {res.rows[-1]['variant']} of "
+              f"{math.prod(len(v) for v in res.grid.values())}; {res.out / 'sweep.json'} "
+              "holds the variants run so far", file=sys.stderr)
+        return 130
     return 0
 
 

@@ -161,17 +161,30 @@ class HighGainObserver(Component):
         if method not in STABILITY_POLYNOMIALS:
             return 0.0
         factor = float(stability_factor(dt * self.error_eigenvalues(), method).max())
-        dt_max = self.max_stable_step(method)
-        if dt > margin * dt_max:
-            msg = (f"dt = {dt:g} s with method {method!r} is unstable for the high-gain "
-                   f"observer with eps = {self.eps:g}: error eigenvalues down to "
-                   f"{float(self.error_eigenvalues().real.min()):.4g} 1/s give |R(dt lambda)| "
-                   f"= {factor:.3g} > 1; use dt <= {margin * dt_max:.3g} s "
-                   f"(stability limit {dt_max:.3g} s) or a larger eps")
+        msg = self._unstable(dt, method, margin, factor)
+        if msg:
             if on_unstable == "raise":
                 raise StiffStepError(msg)
             warnings.warn(msg, RuntimeWarning, stacklevel=2)
         return factor
+
+    def step_check(self, dt: float, method: str) -> str | None:
+        """The simulator's hook (:meth:`Component.step_check`): :meth:`check_step`'s
+        message for an unstable fixed step, else None (adaptive methods: not checked)."""
+        if method not in STABILITY_POLYNOMIALS:
+            return None
+        factor = float(stability_factor(dt * self.error_eigenvalues(), method).max())
+        return self._unstable(dt, method, 1.0, factor)
+
+    def _unstable(self, dt: float, method: str, margin: float, factor: float) -> str | None:
+        dt_max = self.max_stable_step(method)
+        if dt <= margin * dt_max:
+            return None
+        return (f"dt = {dt:g} s with method {method!r} is unstable for the high-gain "
+                f"observer with eps = {self.eps:g}: error eigenvalues down to "
+                f"{float(self.error_eigenvalues().real.min()):.4g} 1/s give |R(dt lambda)| "
+                f"= {factor:.3g} > 1; use dt <= {margin * dt_max:.3g} s "
+                f"(stability limit {dt_max:.3g} s) or a larger eps")
 
     # ------------------------------------------------------------------ Component
     def initial_state(self, batch, dtype, device) -> StateDict:

@@ -109,6 +109,12 @@ class Component(nn.Module):
                       device: torch.device) -> Tensor:
         raise KeyError(name)
 
+    def step_check(self, dt: float, method: str) -> str | None:
+        """Why a step ``dt`` (s) of ``method`` is unstable for this component (a message
+        naming the limit), or None (default: no check). ``simulate`` asks every
+        component before any work and refuses the step on a message."""
+        return None
+
     def output_dependencies(self) -> tuple[str, ...]:
         return tuple(self.input_names) if self.feedthrough is None else tuple(self.feedthrough)
 

@@ -45,6 +45,7 @@ from dataclasses import dataclass, field
 import torch
 from torch import Tensor
 
+from torchdnn.sim import guards  # guards26
 from torchdnn.sim.history import GridTime, HistoryBuffer, InitialHistory
 from torchdnn.sim.loop import ClosedLoop
 from torchdnn.sim.progress import SimTimeProgress
@@ -378,7 +379,8 @@ class _Run:
         finally:
             bar.close()
         self.timings["run_s"] = (time.perf_counter() - start - self.timings["compile_s"])
-        return self.rec.result(self.x, status, message, self.timings)
+        # guards26: inside run_experiment an interrupted run raises SimulationInterrupted
+        return guards.run_finished(self.rec.result(self.x, status, message, self.timings))
 
     def diverged(self, msg: str, *, time: float, col: int, sample: int, value: float,
                  x_last: Tensor) -> SimulationDiverged:
@@ -533,7 +535,14 @@ def simulate(
     solver as in ``odeint(..., options=options)``, or to the scipy solver of
     ``method="bdf" | "radau" | "lsoda"`` (e.g. ``{"max_step": 50.0}``; ``"jacobian"``:
     ``"fd"``, ``"ad"`` or ``"scipy"``, see :mod:`torchdnn.sim.stiff`).
-    Ctrl-C returns the partial trajectory with ``status="interrupted"``. The loop's
+    Ctrl-C returns the partial trajectory with ``status="interrupted"`` (inside
+    :func:`~torchdnn.sim.guards.stop_on_interrupt`, as in ``run_experiment``, it raises
+    :class:`~torchdnn.sim.guards.SimulationInterrupted` carrying it). Before any work
+    every component's :meth:`~torchdnn.sim.component.Component.step_check` may refuse
+    ``dt`` and a run whose state and records would not fit in memory is refused
+    (:mod:`torchdnn.sim.guards`); ``options["max_rhs_calls"]`` (adaptive methods,
+    default :data:`~torchdnn.sim.guards.MAX_RHS_CALLS`) bounds a solve's right-hand
+    sides. The loop's
     parameters and buffers are moved to ``dtype``/``device`` in place, as
     :meth:`torch.nn.Module.to` does. Every argument is checked first; a bad one raises
     a ``ValueError`` naming it.
@@ -593,6 +602,8 @@ def simulate(
     n_steps = int(round((t1 - t0) / dt))
     if n_steps < 1 or abs(n_steps * dt - (t1 - t0)) > 1e-9 * max(1.0, abs(t1 - t0)):
         raise ValueError(f"dt={dt}: the horizon {t1 - t0} s is not a whole number of steps")
+    # guards26: the components' step checks and the memory estimate, before allocating
+    guards.preflight(loop, dt, method, batch, x0, n_steps, record_every, dtype, device)
     loop.to(device=device, dtype=dtype)
     if x0 is None:
         x = loop.initial_state(1 if batch is None else int(batch), dtype=dtype, device=device,
@@ -841,9 +852,12 @@ class _CountingRHS:
 
     def __init__(self, loop: ClosedLoop):
         self.loop, self.calls, self.progress = loop, 0, None
+        self.budget: guards.AdaptiveBudget | None = None  # guards26
 
     def __call__(self, t: Tensor, x: Tensor) -> Tensor:
         self.calls += 1
+        if self.budget is not None:  # guards26: stops a solve that would never end
+            self.budget.charge(float(t))
         if self.progress is not None:
             self.progress.to(float(t))
         return self.loop.rhs(t, x)
@@ -870,6 +884,8 @@ def _simulate_adaptive(run: _Run, x, method, record_every, on_divergence, rtol, 
     rec_steps = list(range(0, n_steps, record_every)) + [n_steps]
     grid = torch.tensor([run.time_of(s) for s in rec_steps], dtype=x.dtype, device=x.device)
     func = _CountingRHS(loop)
+    # guards26: options["max_rhs_calls"] is the budget of the solve, not a solver option
+    options, func.budget = guards.adaptive_budget(method, run.t0, float(grid[-1]), options)
     run.timings.pop("compiled", None)
     run.sim_time = True
 
@@ -889,6 +905,9 @@ def _simulate_adaptive(run: _Run, x, method, record_every, on_divergence, rtol, 
         for k in range(1, len(rec_steps)):
             x_new = advance(g[k]) if stepwise else (advance() if advance else None)
             message = ""
+            if x_new is None and func.budget.exceeded:  # guards26: the budget stopped it
+                raise run.diverged(func.budget.exceeded, time=run.time_of(rec_steps[k - 1]),
+                                   col=0, sample=0, value=math.nan, x_last=x)
             if x_new is None:  # the solver gave up (underflow in dt, too many steps)
                 x_new, message = torch.full_like(x, float("nan")), _guarded.last
             bad = _first_bad(x_new, run.max_abs)
