@@ -13,6 +13,7 @@ from torchdnn.observers import HighGainObserver, StiffStepError
 from torchdnn.observers.high_gain import stability_factor
 from torchdnn.plants.arm import TwoLinkArm
 from torchdnn.sim import ClosedLoop, simulate
+from torchdnn.sim.guards import UnstableStepError
 from torchdnn.threads import policy_threads
 
 EPS = (0.012, 0.006, 0.003)
@@ -106,14 +107,20 @@ def test_step_check_agrees_with_the_simulator():
     assert any(issubclass(r.category, RuntimeWarning) for r in rec)
     assert o.check_step(1.0, "dopri5") == 0.0  # adaptive: not checked
 
-    def run(dt):
+    class Unchecked(HighGainObserver):
+        def step_check(self, dt, method):  # simulate's own refusal off, to see the blow-up
+            return None
+
+    def run(dt, cls=HighGainObserver):
         sig = JointReference([1.0], [1.0])
-        loop = ClosedLoop({"sig": sig, "o": HighGainObserver(1, eps=0.003, y_index=(0,))},
+        loop = ClosedLoop({"sig": sig, "o": cls(1, eps=0.003, y_index=(0,))},
                           {"o.y": "sig.x"})
         return simulate(loop, (0.0, 0.72), dt, progress=False, on_divergence="return",
                         overrides={"o.x1_hat": [0.5]})
 
-    stable, unstable = run(8e-3), run(9e-3)
+    with pytest.raises(UnstableStepError, match=r"'o' refuses the step.*dt <= 0.00836"):
+        run(9e-3)  # simulate asks the observer (issue 26)
+    stable, unstable = run(8e-3), run(9e-3, Unchecked)
     assert stable.status == "ok"
     # near the limit |R| ~ 0.9 per step: the initial error 0.5 has shrunk below 1 % (1.1e-3)
     assert float((stable["o.x_hat"][-1, 0, 0] - stable["sig.x"][-1, 0, 0]).abs()) < 5e-3

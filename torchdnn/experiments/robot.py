@@ -196,6 +196,16 @@ def loop_step_factor(loop: ClosedLoop, dt: float, method: str, *, batch: int = 1
 
 
 def _check_fixed_step(observers, dt: float, method: str) -> dict[str, float]:
+    """Each high-gain observer's ``|R(dt lambda)|``, before any work; an adaptive
+    ``method`` is refused (its error poles ~ -1/eps make it take ~1e-4 s steps)."""
+    from torchdnn.observers.high_gain import STABILITY_POLYNOMIALS
+
+    if method not in STABILITY_POLYNOMIALS:
+        eps = min(o.eps for o in observers.values())
+        raise ValueError(f"method={method!r}: expected a fixed-step method "
+                         f"{sorted(STABILITY_POLYNOMIALS)}; the high-gain observer (eps = "
+                         f"{eps:g}, error poles ~ -1/eps) makes an adaptive solver crawl, "
+                         "and its step check needs a fixed step")
     return {name: o.check_step(dt, method) for name, o in observers.items()}
 
 

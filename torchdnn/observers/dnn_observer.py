@@ -52,10 +52,13 @@ def output_matrix(C, n: int) -> Tensor:
 
 def gain_matrix(name: str, value, n: int, p: int) -> Tensor:
     """An observer gain (n, p): ``None`` -> zeros, a scalar ``l`` -> ``l C^T``-shaped
-    ``l * eye(n, p)``, a (n,) vector for ``p = 1``, or the (n, p) matrix."""
+    ``l * eye(n, p)``, a (n,) vector for ``p = 1``, or the (n, p) matrix; finite values
+    only."""
     if value is None:
         return torch.zeros(n, p, dtype=torch.float64)
     v = torch.as_tensor(value, dtype=torch.float64)
+    if not bool(torch.isfinite(v).all()):  # a NaN would silently turn its term off
+        raise ValueError(f"{name}: expected finite gains, got {v.tolist()}")
     if v.dim() == 0:
         return v * torch.eye(n, p, dtype=torch.float64)
     if v.shape == (n,) and p == 1:

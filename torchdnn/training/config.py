@@ -405,6 +405,12 @@ def _resume_path(tc: Mapping[str, Any], mdir: Path, module: nn.Module) -> str | 
         diff = sorted(want ^ got)[:3]
         raise ValueError(f"train.resume {path}: its weights do not match this model "
                          f"(differing keys {diff}); was it written by another config?")
+    done = int(ck.get("epoch", 0))  # Lightning resumes at this epoch
+    # fewer: Lightning's raw MisconfigurationException; as many: nothing more to train
+    # (the pipeline's resume of a trained model relies on that)
+    if tc["max_epochs"] < done:
+        raise ValueError(f"train.max_epochs={tc['max_epochs']}: the checkpoint {path} has "
+                         f"already run {done} epochs; set train.max_epochs >= {done}")
     return str(path)
 
 
