@@ -158,7 +158,8 @@ def test_ensure_dataset_never_regenerates_over_another_dataset(tmp_path):
     data = bytearray((out / "val.npz").read_bytes())
     data[len(data) // 2] ^= 0xFF
     (out / "val.npz").write_bytes(bytes(data))
-    ensure_dataset(TINY, out)
+    with pytest.warns(RuntimeWarning, match=r"val\.npz.*regenerating"):  # said (issue 26)
+        ensure_dataset(TINY, out)
     assert sha256_file(out / "val.npz") == digests["val.npz"]  # same recipe, same bytes
     # force=True replaces the other dataset
     assert ensure_dataset(TINY | {"seed": 4}, out, force=True).manifest["recipe"]["seed"] == 4

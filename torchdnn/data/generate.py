@@ -29,6 +29,7 @@ import math
 import os
 import shutil
 import tempfile
+import warnings
 import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -406,7 +407,8 @@ def ensure_dataset(recipe: Recipe | Mapping | str | Path, out: str | Path, *,
     """Load ``out`` if it holds this recipe's dataset, else generate it there.
 
     Generates into a missing or empty folder, and regenerates over an incomplete or
-    corrupted copy of *this* recipe's dataset (same recipe in its manifest). Refuses,
+    corrupted copy of *this* recipe's dataset (same recipe in its manifest), with a
+    ``RuntimeWarning`` naming what was wrong. Refuses,
     with a :class:`DatasetError` naming the folder, a folder holding another dataset
     (manifest of a different recipe), an unreadable manifest, or other files, unless
     ``force``."""
@@ -427,8 +429,10 @@ def ensure_dataset(recipe: Recipe | Mapping | str | Path, out: str | Path, *,
         if old_recipe == wanted:
             try:
                 return load_dataset(out)
-            except DatasetError:
-                # repair this recipe's dataset
+            except DatasetError as exc:
+                # repair this recipe's dataset (same recipe and seed), and say so
+                warnings.warn(f"{exc}; regenerating this recipe's dataset in {out} (same "
+                              "recipe and seed)", RuntimeWarning, stacklevel=2)
                 generate_dataset(recipe, out, force=True, what="dataset folder")
                 return load_dataset(out)
         if not force:

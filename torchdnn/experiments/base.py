@@ -191,6 +191,9 @@ def parse_overrides(exp: Experiment, items: list[str] | None) -> dict[str, Any]:
             raise ValueError(f"--set {item!r}: expected key=value; valid keys: {valid}")
         if key not in cfg:
             raise ValueError(f"--set {key}: unknown key for {exp.name!r}; valid keys: {valid}")
+        if not raw.strip():  # YAML reads "" as null: no silent "unset"
+            raise ValueError(f"--set {key}=: empty value; expected a value like the default "
+                             f"{exp.defaults[key]!r}")
         try:
             value = yaml_loader.safe_load(raw)
         except yaml_loader.YAMLError as exc:

@@ -28,6 +28,8 @@ def _overrides(cfg: dict, items: list[str]) -> dict:
             node = node[part]
         if k not in node:
             raise ValueError(f"--set {key}: unknown config key; valid: {sorted(node)}")
+        if not raw.strip():  # YAML reads "" as null: no silent "unset"
+            raise ValueError(f"--set {key}=: empty value; write null for none")
         try:
             node[k] = yaml_loader.safe_load(raw)
         except yaml_loader.YAMLError:
@@ -39,7 +41,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from torchdnn.training.config import (
         TrainingInterrupted,
         evaluate_from_config,
+        get_dataset,
         load_config,
+        require_split,
         train_from_config,
         validate_config,
     )
@@ -51,6 +55,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         if args.resume:
             cfg["train"]["resume"] = args.resume
         validate_config(cfg)
+        if args.eval:  # the report's test split, checked before training
+            require_split(get_dataset(cfg), "test", "--eval scores the test split")
         res = train_from_config(cfg, progress=not args.quiet, force=args.force)
         print(f"wrote {res['dir']}: {json.dumps(res['summary'])}")
         if args.eval:

@@ -220,6 +220,16 @@ def get_dataset(cfg: Mapping[str, Any], progress: bool = False) -> LoadedDataset
     return load_dataset(ds["dir"])
 
 
+def require_split(ds: LoadedDataset, split: str, why: str) -> None:
+    """A ``ValueError`` naming the split when ``ds`` has no trajectory in it (a small
+    ``n_trajectories``: the split fractions round down)."""
+    counts = ds.manifest.get("splits", {})
+    if not counts.get(split, len(ds[split]["y"])):
+        raise ValueError(f"dataset {ds.path}: the {split} split is empty ({counts}) and {why}; "
+                         f"raise the recipe's n_trajectories (each split gets floor(fraction "
+                         f"x n_trajectories)) or its split.{split}")
+
+
 def observation_matrix(cfg: Mapping[str, Any], ds: LoadedDataset):
     """``C`` (p, n) of a partial measurement, or ``None`` (full state, p = n)."""
     n, p = ds.manifest["n"], ds.manifest["p"]
@@ -473,6 +483,7 @@ def train_from_config(cfg: Mapping[str, Any], *, out: str | Path | None = None,
     mdir = out / name
     _clean_model_dir(mdir, out, name, force, tc["resume"] is not None)
     ds = dataset if dataset is not None else get_dataset(cfg)
+    require_split(ds, "val", "training monitors val/loss (early stopping, best checkpoint)")
     C = observation_matrix(cfg, ds)
     if C is not None:
         ds = observed_dataset(ds, C)
@@ -700,6 +711,7 @@ def evaluate_from_config(cfg: Mapping[str, Any], *, out: str | Path | None = Non
     out = Path(out if out is not None else cfg["out"])
     rdir = Path(report_dir) if report_dir is not None else out
     ds = dataset if dataset is not None else get_dataset(cfg)
+    require_split(ds, "test", "the report scores the test split")
     C = observation_matrix(cfg, ds)
     if C is not None:
         ds = observed_dataset(ds, C)
