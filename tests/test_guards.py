@@ -237,3 +237,89 @@ def test_budget_projection():
     with pytest.raises(guards.StepBudgetExceeded, match=r"~1e\+06 > max_rhs_calls=10000"):
         for k in range(guards.PROJECT_AFTER):  # 1e-6 s per call: 1e6 calls
             slow.charge(1e-6 * (k + 1))
+
+
+# ---------------------------------------------------------------------- bad inputs
+def test_nan_gain_does_not_silently_turn_the_delay_term_off():
+    from torchdnn.observers import DNNObserver
+
+    with pytest.raises(ValueError, match=r"L2: expected finite gains"):
+        DNNObserver(2, [[1.0, 0.0]], m=2, L1=[1.0, 1.0], L2=[0.0, float("nan")], h=0.2)
+
+
+def test_column_fractions_and_flows_are_checked():
+    from torchdnn.plants import DistillationColumn
+
+    with pytest.raises(ValueError, match=r"x0: the 5 mole fractions of each stage must sum "
+                                         r"to 1; stage 1 of sample 0 sums to 2.5"):
+        DistillationColumn(x0=[0.5] * 75)
+    with pytest.raises(ValueError, match=r"R_L \(u_nominal\): expected a finite flow > 0"):
+        DistillationColumn(u_nominal=(-4.0, 3.5))
+    with pytest.raises(ValueError, match=r"V_f \(feed_nominal\)"):
+        DistillationColumn(feed_nominal=(2.0, float("nan")))
+
+
+@pytest.mark.parametrize("argv, code, said", [
+    (["run", "column-openloop", "--set", "R_L=-4"], 2, "R_L (u_nominal): expected a finite "
+                                                        "flow > 0 mol/s, got -4.0"),
+    (["run", "highgain-observer", "--set", "method=dopri5"], 2,
+     "method='dopri5': expected a fixed-step method"),
+    (["run", "highgain-observer", "--set", "dt="], 2, "--set dt=: empty value"),
+    (["run", "highgain-observer", "--device", "tpu"], 2, "--device 'tpu': expected cpu"),
+    (["sweep", "highgain-observer", "--grid", "K1=2,3", "--device", "tpu"], 2,
+     "--device 'tpu'"),
+    (["sweep", "highgain-observer", "--grid", "K1=2,3", "--out", "/proc/x"], 2,
+     "--out '/proc/x': cannot write there"),
+])
+def test_cli_refuses_before_work_in_one_line(tmp_path, capsys, argv, code, said):
+    extra = [] if "--out" in argv else ["--out", str(tmp_path / "o")]
+    start = time.perf_counter()
+    assert main([*argv, *extra, "--quiet"]) == code
+    err = capsys.readouterr().err.strip()
+    assert said in err and len(err.splitlines()) == 1, err
+    assert time.perf_counter() - start < 10.0  # refused before simulating
+    assert not (tmp_path / "o").exists()
+
+
+TWO = {"name": "two", "plant": "van-der-pol", "params": {"a": 0.0},
+       "x0": {"low": [-1.5, -1.5], "high": [1.5, 1.5]}, "horizon": 2.0, "dt": 0.02,
+       "sample_period": 0.1, "noise_std": 0.0,
+       "excitation": [{"kind": "sines", "amplitude": 0.5, "n_sines": 2, "freq": [0.1, 0.5]}],
+       "n_trajectories": 2, "split": {"train": 0.5, "val": 0.25, "test": 0.25}, "seed": 1}
+
+
+def _train_yaml(tmp_path, recipe, **train):
+    import yaml
+
+    from torchdnn.data.generate import generate_dataset
+
+    ds = generate_dataset(recipe, tmp_path / "ds")
+    cfg = {"dataset": {"dir": str(ds)}, "out": str(tmp_path / "out"),
+           "model": {"kind": "multilayer", "k": 4, "A": -2.0},
+           "windows": {"length": 10, "stride": 5, "batch_size": 8},
+           "train": {"lr": 0.05, "patience": 0, "figure_every": 0, "max_epochs": 2,
+                     "accelerator": "cpu"} | train, "eval": {"baselines": ["linear"]}}
+    path = tmp_path / "cfg.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    return str(path)
+
+
+def test_training_refuses_empty_splits_before_work(tmp_path, capsys):
+    cfg = _train_yaml(tmp_path, TWO)  # 2 trajectories: floor(0.25 x 2) = 0 val and test
+    assert main(["train", cfg, "--quiet", "--eval"]) == 2  # before: a raw IndexError
+    assert "the test split is empty" in capsys.readouterr().err
+    assert main(["train", cfg, "--quiet"]) == 2  # before: trained with no val/loss at all
+    assert "the val split is empty" in capsys.readouterr().err
+    assert not (tmp_path / "out" / "dnn" / "model.pt").exists()
+
+
+def test_resume_with_fewer_epochs_than_the_checkpoint(tmp_path, capsys):
+    cfg = _train_yaml(tmp_path, TWO | {"n_trajectories": 8})
+    assert main(["train", cfg, "--quiet"]) == 0
+    capsys.readouterr()
+    code = main(["train", cfg, "--quiet", "--resume", "last", "--set", "train.max_epochs=1"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1, err  # before: Lightning's traceback
+    assert "train.max_epochs=1: the checkpoint" in err and "already run 2 epochs" in err
+    assert main(["train", cfg, "--quiet", "--set", "train.lr="]) == 2
+    assert "--set train.lr=: empty value" in capsys.readouterr().err
