@@ -542,9 +542,8 @@ def simulate(
     ``dt`` and a run whose state and records would not fit in memory is refused
     (:mod:`torchdnn.sim.guards`); ``options["max_rhs_calls"]`` (adaptive methods,
     default :data:`~torchdnn.sim.guards.MAX_RHS_CALLS`) bounds a solve's right-hand
-    sides. The loop's
-    parameters and buffers are moved to ``dtype``/``device`` in place, as
-    :meth:`torch.nn.Module.to` does. Every argument is checked first; a bad one raises
+    sides. The loop's parameters and buffers are moved to ``dtype``/``device`` in place,
+    as :meth:`torch.nn.Module.to` does. Every argument is checked first; a bad one raises
     a ``ValueError`` naming it.
     """
     if not isinstance(loop, ClosedLoop):
