@@ -138,6 +138,26 @@ def test_sweep_stops_at_the_interrupted_variant(toy, tmp_path, capsys):
     assert RUNS == ["1:ok", "2:ok", "3:ok"]
 
 
+def test_interrupted_batched_sweep_exits_130(toy, tmp_path, capsys):
+    from torchdnn.experiments.sweep import BATCHED, batched_sweep
+
+    @batched_sweep(toy, keys=("mode",))
+    def _batch(cfg, variants, ctx):  # one simulation for all variants, interrupted
+        tr = simulate(ClosedLoop({"p": Decay(0.5)}), (0.0, 1.0), 0.01, batch=len(variants),
+                      compile=False, progress=False)
+        return [{"x_end": float(tr["p.x"][-1, i, 0])} for i in range(len(variants))], \
+            ["ok"] * len(variants)  # before: metrics of the partial run, exit 0
+
+    try:
+        out = tmp_path / "sw"
+        code = main(["sweep", toy, "--grid", "mode=a,b", "--out", str(out), "--quiet"])
+        assert code == 130 and "interrupted in the batch" in capsys.readouterr().err
+        rows = json.loads((out / "sweep.json").read_text())["rows"]
+        assert [r["status"] for r in rows] == ["interrupted"] * 2
+    finally:
+        BATCHED.pop(toy, None)
+
+
 def test_real_sigint_stops_a_sequential_sweep(tmp_path):
     """A real SIGINT during variant 0's simulation: exit 130, sweep.json with that
     variant interrupted, variant 1 never started."""

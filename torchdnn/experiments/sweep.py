@@ -51,6 +51,7 @@ from torchdnn.io import (
     atomic_write_json,
     prepare_output_dir,
 )
+from torchdnn.sim.guards import SimulationInterrupted, stop_on_interrupt
 
 
 @dataclass(frozen=True)
@@ -193,7 +194,11 @@ def run_sweep(name: str, grid_items: Sequence[str], *, overrides: Sequence[str] 
         ctx = RunContext(out_dir, getattr(torch, dtype), dev, run_seed, progress)
         torch.manual_seed(ctx.seed)
         try:
-            metrics, statuses = spec.fn(base, variants, ctx)
+            with stop_on_interrupt():
+                metrics, statuses = spec.fn(base, variants, ctx)
+        except SimulationInterrupted as stop:  # the batch's one simulation
+            rows = [{"variant": i, **v, "status": "interrupted", "error": stop.message}
+                    for i, v in enumerate(variants)]
         except Exception as exc:  # noqa: BLE001 - recorded in sweep.json, then re-raised
             failure = exc
             rows = [{"variant": i, **v, "status": "failed", "error": _error(exc)}
@@ -212,9 +217,11 @@ def run_sweep(name: str, grid_items: Sequence[str], *, overrides: Sequence[str] 
         bad = rows[-1]
         values = ", ".join(f"{k}={json.dumps(bad[k])}" for k in grid)
         done = sum(r["status"] not in ("failed", "interrupted") for r in rows)
-        raise SweepFailed(f"variant {bad['variant']} ({values}) failed: {bad['error']}; "
-                          f"{out_dir / 'sweep.json'} holds the {done} variant(s) that "
-                          "finished and this error", res) from failure
+        what = f"the batch of {len(rows)} variants" if use_batch else \
+            f"variant {bad['variant']} ({values})"
+        raise SweepFailed(f"{what} failed: {bad['error']}; {out_dir / 'sweep.json'} holds "
+                          f"the {done} variant(s) that finished and this error", res) \
+            from failure
     return res
 
 

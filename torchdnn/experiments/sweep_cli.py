@@ -39,9 +39,11 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     if bad:
         print(f"variants not ok: {bad}", file=sys.stderr)
     if res.status == "interrupted":  # the sweep stopped at the interrupted variant
-        print(f"torchdnn sweep: interrupted at variant {res.rows[-1]['variant']} of "
-              f"{math.prod(len(v) for v in res.grid.values())}; {res.out / 'sweep.json'} "
-              "holds the variants run so far", file=sys.stderr)
+        where = "in the batch" if res.mode == "batched" else \
+            f"at variant {res.rows[-1]['variant']}"
+        print(f"torchdnn sweep: interrupted {where} of "
+              f"{math.prod(len(v) for v in res.grid.values())} variants; "
+              f"{res.out / 'sweep.json'} holds the variants run so far", file=sys.stderr)
         return 130
     return 0
 
