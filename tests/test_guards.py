@@ -224,8 +224,9 @@ def test_a_batch_that_would_not_fit_is_refused_up_front():
     loop = ClosedLoop({"plant": TwoLinkArm()})
     start = time.perf_counter()
     with pytest.raises(MemoryError, match=r"batch=1000000000: the run needs at least "
-                                          r"596 GiB .* GiB are available"):
+                                          r"596 GiB .* GiB are available") as info:
         simulate(loop, (0.0, 0.1), 0.01, batch=10**9, progress=False)
+    assert isinstance(info.value, ValueError)  # the CLI's "bad argument": exit 2
     assert time.perf_counter() - start < 5.0  # nothing was allocated
     # 8 bytes x 1e9 x 4 states x (12 records + 4 stages + 4 temporaries)
     assert guards.run_bytes(loop, 10**9, 10, 1, 0.01, 8, 4) == 8 * 10**9 * 4 * 20

@@ -87,20 +87,24 @@ def run_bytes(loop: ClosedLoop, batch: int, n_steps: int, record_every: int, dt:
     return itemsize * batch * n * (records + stages + 4 + history)
 
 
+class RunTooLarge(MemoryError, ValueError):
+    """The run would not fit in memory (a ``ValueError`` too: a refused argument)."""
+
+
 def check_memory(loop: ClosedLoop, batch: int, n_steps: int, record_every: int, dt: float,
                  dtype: torch.dtype, device: torch.device, stages: int = 6) -> None:
-    """Refuse (``MemoryError``) a run whose :func:`run_bytes` exceed
+    """Refuse (:class:`RunTooLarge`) a run whose :func:`run_bytes` exceed
     :data:`MEMORY_FRACTION` of :func:`available_memory`, with both numbers."""
-    need = run_bytes(loop, batch, n_steps, record_every, dt,
-                     torch.empty((), dtype=dtype).element_size(), stages)
+    itemsize = torch.empty((), dtype=dtype).element_size()
+    need = run_bytes(loop, batch, n_steps, record_every, dt, itemsize, stages)
     have = available_memory(device)
     if have is not None and need > MEMORY_FRACTION * have:
-        raise MemoryError(
-            f"batch={batch}: the run needs at least {_gib(need)} (state {batch} x "
-            f"{loop.state_dim} x {n_steps // record_every + 2} records of "
-            f"{torch.empty((), dtype=dtype).element_size()} bytes) but {_gib(have)} are "
-            f"available on {device}; reduce batch or the horizon, or record less often "
-            "(record_every)")
+        raise RunTooLarge(
+            f"batch={batch}: the run needs at least {_gib(need)} (its state of {batch} x "
+            f"{loop.state_dim} values of {itemsize} bytes, kept for "
+            f"{n_steps // record_every + 2} records, the stages and the history) but "
+            f"{_gib(have)} are available on {device}; reduce batch or the horizon, or "
+            "record less often (record_every)")
 
 
 def _gib(n: float) -> str:
