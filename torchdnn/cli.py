@@ -56,7 +56,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(f"  {len(result.metrics)} {what} in {out / 'metrics.json'}")
     else:
         if partial:
-            print(f"  {what}, computed before the interrupt:")
+            print(f"  {what}, computed before the interrupt:" if result.metrics else
+                  f"  no metrics (the run stopped inside a simulation); the partial "
+                  f"trajectory is in {out / 'trajectory.npz'}")
         for k, v in result.metrics.items():
             print(f"  {k} = {v:.6g}")
     if partial:
