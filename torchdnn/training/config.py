@@ -43,6 +43,7 @@ from torchdnn.training.models import (
     observation_matrix,
     observed_dataset,
     read_checkpoint,
+    require_split,
 )
 from torchdnn.training.settings import (
     ACCELERATORS,
@@ -79,6 +80,7 @@ def evaluate_from_config(cfg: Mapping[str, Any], *, out: str | Path | None = Non
     out = Path(out if out is not None else cfg["out"])
     rdir = Path(report_dir) if report_dir is not None else out
     ds = dataset if dataset is not None else get_dataset(cfg)
+    require_split(ds, "test", "the report scores the test split")
     C = observation_matrix(cfg, ds)
     if C is not None:
         ds = observed_dataset(ds, C)

@@ -33,6 +33,16 @@ def get_dataset(cfg: Mapping[str, Any], progress: bool = False) -> LoadedDataset
     return load_dataset(ds["dir"])
 
 
+
+def require_split(ds: LoadedDataset, split: str, why: str) -> None:
+    """A ``ValueError`` naming the split when ``ds`` has no trajectory in it (a small
+    ``n_trajectories``: the split fractions round down)."""
+    counts = ds.manifest.get("splits", {})
+    if not counts.get(split, len(ds[split]["y"])):
+        raise ValueError(f"dataset {ds.path}: the {split} split is empty ({counts}) and {why}; "
+                         f"raise the recipe's n_trajectories (each split gets floor(fraction "
+                         f"x n_trajectories)) or its split.{split}")
+
 def observation_matrix(cfg: Mapping[str, Any], ds: LoadedDataset):
     """``C`` (p, n) of a partial measurement, or ``None`` (full state, p = n)."""
     n, p = ds.manifest["n"], ds.manifest["p"]
