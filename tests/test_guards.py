@@ -281,10 +281,10 @@ def test_column_fractions_and_flows_are_checked():
 
 
 @pytest.mark.parametrize("argv, code, said", [
-    (["run", "column-openloop", "--set", "R_L=-4"], 2, "R_L (u_nominal): expected a finite "
-                                                        "flow > 0 mol/s, got -4.0"),
+    # the config schema refuses it first (the plant's own check is tested above)
+    (["run", "column-openloop", "--set", "R_L=-4"], 2, "R_L: expected > 0, got -4.0"),
     (["run", "highgain-observer", "--set", "method=dopri5"], 2,
-     "method='dopri5': expected a fixed-step method"),
+     "method: expected one of euler, heun, rk4, got dopri5"),
     (["run", "highgain-observer", "--set", "dt="], 2, "--set dt=: empty value"),
     (["run", "highgain-observer", "--device", "tpu"], 2, "--device 'tpu': expected cpu"),
     (["sweep", "highgain-observer", "--grid", "K1=2,3", "--device", "tpu"], 2,
@@ -344,3 +344,13 @@ def test_resume_with_fewer_epochs_than_the_checkpoint(tmp_path, capsys):
     assert "train.max_epochs=1: the checkpoint" in err and "already run 2 epochs" in err
     assert main(["train", cfg, "--quiet", "--set", "train.lr="]) == 2
     assert "--set train.lr=: empty value" in capsys.readouterr().err
+
+
+def test_robot_observer_check_refuses_an_adaptive_method():
+    """Below the schema (library callers of the robot loops): adaptive methods refused."""
+    from torchdnn.experiments.robot_arm import check_observer_steps
+    from torchdnn.observers import HighGainObserver
+
+    with pytest.raises(ValueError, match=r"method='dopri5': expected a fixed-step method"):
+        check_observer_steps({"o": HighGainObserver(2, eps=0.003)}, 1e-3, "dopri5")
+    assert check_observer_steps({"o": HighGainObserver(2, eps=0.003)}, 1e-3, "rk4")["o"] < 1
