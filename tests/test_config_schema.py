@@ -184,9 +184,9 @@ def no_work(monkeypatch):
     ("column-control", ["W2_0=[[1, 0]]"], "W2_0: expected a list of shape 2 x 2"),
     ("column-control", ["neuro_u_min=[40, 0.5]"], "neuro_u_min, neuro_u_max: expected "
                                                   "neuro_u_min < neuro_u_max entry by entry"),
-    # an empty value is null, not "the default" nor "off"
-    ("lorenz-identification", ["dt="], "dt: expected > 0 (not null), got null"),
-    ("column-control", ["methods="], "methods: expected one of pi, neuro, at least 1 entry, "
+    # null is not "the default" nor "off" (an empty `--set dt=` is refused when parsed)
+    ("lorenz-identification", ["dt=null"], "dt: expected > 0 (not null), got null"),
+    ("column-control", ["methods=null"], "methods: expected one of pi, neuro, at least 1 entry, "
                                      "no repeats (not null), got null"),
 ])
 def test_bad_values_are_refused_before_any_work(no_work, tmp_path, name, overrides,
