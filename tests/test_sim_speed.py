@@ -19,7 +19,7 @@ from torchdnn.sim.history import HistoryBuffer
 from torchdnn.sim.signals import SumOfSines
 
 # the package exports the function `simulate`, which shadows the submodule's name
-sim_mod = importlib.import_module("torchdnn.sim.simulate")
+sim_mod = importlib.import_module("torchdnn.sim.steppers")
 
 
 @pytest.mark.parametrize("interpolation", ["cubic", "linear"])
@@ -32,16 +32,22 @@ def test_grid_read_equals_tensor_read(interpolation):
     xs = torch.randn(40, 3, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(2))
     buf.write(xs)  # newest grid index 40: t = 0.4
     read = buf.reader(buf.data)
-    for t, tau in [(0.4, 0.1), (0.395, 0.1), (0.4, 0.2345), (0.4, 0.4), (0.013, 0.003),
-                   (0.4, 0.5 - 4 * dt), (0.25, 0.01), (0.3, 0.4)]:
-        fast = read("plant.x", tau, t)
-        general = read("plant.x", tau, torch.tensor(t, dtype=torch.float64))
-        # same interpolation formula, Python floats against tensors: round-off only
-        torch.testing.assert_close(fast, general, rtol=1e-12, atol=1e-12)
+    # (step, frac, tau): on and off the grid, at RK4's half step, in the first two cells
+    # after t0 (where the cubic read falls back to linear), at the oldest buffered rows
+    for step, frac, tau in [(40, 0.0, 0.1), (39, 0.5, 0.1), (40, 0.0, 0.2345), (40, 0.0, 0.4),
+                            (1, 0.3, 0.003), (1, 0.5, 0.005), (2, 0.5, 0.004),
+                            (40, 0.0, 0.5 - 4 * dt), (25, 0.0, 0.01), (30, 0.0, 0.4)]:
+        eager = read("plant.x", tau, step, frac)
+        # the traced / compiled path: the step index a tensor, the same constant weights
+        indexed = read("plant.x", tau, torch.tensor(step), frac)
+        torch.testing.assert_close(indexed, eager, rtol=1e-14, atol=1e-14)
+        # per-sample delays: the same interpolation formula in tensors, round-off only
+        general = read("plant.x", torch.full((3, 1), tau, dtype=torch.float64), step, frac)
+        torch.testing.assert_close(general, eager, rtol=1e-12, atol=1e-12)
     with pytest.raises(ValueError, match="outside the buffered"):
-        read("plant.x", 0.05, 0.46)  # t - tau = 0.41 > newest 0.40
+        read("plant.x", 0.05, 46, 0.0)  # t - tau = 0.41 > newest 0.40
     # a read at a grid point is a copy, never a view of the ring written later
-    v = read("plant.x", 0.1, 0.4)
+    v = read("plant.x", 0.1, 40, 0.0)
     before = v.clone()
     buf.data.zero_()
     assert torch.equal(v, before)

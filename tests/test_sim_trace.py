@@ -5,8 +5,6 @@ for any loop it cannot trace faithfully."""
 
 from __future__ import annotations
 
-import logging
-
 import pytest
 import torch
 
@@ -19,6 +17,7 @@ from torchdnn.identifiers.dnn import DNNIdentifier
 from torchdnn.plants import Duffing, Lorenz
 from torchdnn.sim import ClosedLoop, Component, simulate
 from torchdnn.sim.signals import Constant, Switch
+from torchdnn.sim.tracing import TraceFallbackWarning
 
 
 def _same(a, b, tol=0.0):
@@ -97,12 +96,16 @@ class _PythonBranch(Component):
         return {"x": -x if float(t) < 1.0 else x}
 
 
-def test_an_untraceable_loop_falls_back_to_eager_and_says_why(caplog):
+def test_an_untraceable_loop_falls_back_to_eager_and_says_why():
+    """A visible warning, once per run, naming the component, its line and the reason."""
     loop = ClosedLoop({"c": _PythonBranch()}, {})
-    with caplog.at_level(logging.INFO, logger="torchdnn.sim"):
+    with pytest.warns(TraceFallbackWarning) as caught:
         tr = simulate(loop, (0.0, 2.0), 1e-2, record_every=10, compile="trace")
     assert tr.timings["traced"] == 0.0
-    assert "not traced" in caplog.text and "float" in caplog.text
+    fallbacks = [w for w in caught if issubclass(w.category, TraceFallbackWarning)]
+    assert len(fallbacks) == 1
+    text = str(fallbacks[0].message)
+    assert "component 'c'" in text and "test_sim_trace.py" in text and "float" in text
     # x(1) = e^-1, then it grows back: x(2) = 1 (to O(dt) = 0.005: the step ending at t = 1
     # already uses the new branch in its last stage); a frozen branch would give e^-2
     assert float(tr["c.x"][-1, 0, 0]) == pytest.approx(1.0, abs=0.005)

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 
 import torch
 from torch import Tensor
@@ -23,19 +22,6 @@ from torch import Tensor
 from torchdnn.sim.loop import StateSlot
 
 InitialHistory = Callable[[str, Tensor, Tensor], Tensor]
-
-
-@dataclass(frozen=True)
-class GridTime:
-    """A stage time ``t = t0 + (step + frac) dt`` of a traced step: ``step`` is the grid
-    index as a 0-d integer tensor (an input of the trace), ``frac`` the stage's fraction
-    of a step (a Python float, a constant of the trace) and ``time`` the same time as a
-    0-d float tensor. A read at a Python-number delay then needs only the grid index in
-    tensor form: the cell offset and the interpolation weights are constants."""
-
-    step: Tensor
-    frac: float
-    time: Tensor
 
 
 class HistoryBuffer:
@@ -62,9 +48,6 @@ class HistoryBuffer:
             start += s.stop - s.start
         self.offsets = offsets
         self.width = start  # all delayed columns
-        #: grid indices of the steps a traced step must leave to eager stepping (filled
-        #: while tracing: their reads fall in the first two cells after t0)
-        self.eager_steps: set[int] = set()
         batch = x0.shape[0]
         self.data = torch.empty(self.size, batch, start, dtype=x0.dtype, device=x0.device)
         self.count = 0  # grid index of the newest value
@@ -90,115 +73,90 @@ class HistoryBuffer:
         self.data[pos] = xs[:, :, self.columns.to(xs.device)]
         self.count += k
 
-    def reader(self, data: Tensor) -> Callable[[str, Tensor, Tensor], Tensor]:
-        """A pure function ``read(signal, tau, t)`` over a snapshot ``data`` of the ring.
+    def reader(self, data: Tensor) -> Callable[[str, Tensor | float, int | Tensor, float],
+                                               Tensor]:
+        """A pure function ``read(signal, tau, step, frac)`` over a snapshot ``data`` of the
+        ring: ``signal`` at ``t - tau`` where ``t`` is stage ``frac`` of grid step ``step``
+        (``t = t0 + (step + frac) dt``, :class:`~torchdnn.sim.clock.GridClock`).
 
-        With ``t`` a Python float and ``tau`` a number (eager stepping) the read is O(1)
-        index arithmetic; with tensors (compiled chunks, per-sample delays) it is the
-        same interpolation written in tensor operations."""
+        ``step`` is a Python int (eager stepping: a read at a number ``tau`` is O(1) index
+        arithmetic, checked against the written part of the ring) or a 0-d integer tensor
+        (traced or compiled stepping: the cell is ``step`` plus a constant, the weights are
+        constants chosen by one index). A tensor ``tau`` (per-sample delays) is the same
+        interpolation in tensor operations."""
         t0, dt, size, offsets, cubic = self.t0, self.dt, self.size, self.offsets, self.cubic
         width = self.width
         eps = torch.finfo(data.dtype).eps
 
-        def read_grid(signal: str, tau: float, t: float) -> Tensor:
-            """Eager fast path: ``t`` and ``tau`` are Python floats, so the grid cell and
-            the interpolation weights are index arithmetic, and the value is a weighted
-            sum of at most four rows (rows with weight 0, e.g. ``tau`` a multiple of
-            ``dt`` read at a grid time, are skipped)."""
-            a, b, shape = offsets[signal]
-            pos = (t - tau - t0) / dt
-            newest = self.count
-            tol = 1e-6 + 8 * eps * max(abs(pos), 1.0)  # rounding
-            if pos > newest + tol or pos < newest - size + 4 - tol:
+        def check_range(signal: str, lo: float, hi: float) -> None:
+            newest = self.count  # grid index of the last written row
+            tol = 1e-6 + 8 * eps * max(abs(hi), 1.0)  # rounding
+            if hi > newest + tol or lo < newest - size + 4 - tol:
                 raise ValueError(
-                    f"history of {signal!r}: read at t - tau = {t - tau:.6g} s is "
+                    f"history of {signal!r}: read at t - tau = {t0 + hi * dt:.6g} s is "
                     f"outside the buffered [{t0 + (newest - size + 4) * dt:.6g}, "
                     f"{t0 + newest * dt:.6g}] s; declare the delay range in `delays`")
-            i0 = math.floor(pos + 1e-9)
-            w = min(max(pos - i0, 0.0), 1.0)
-            if cubic and not 0 <= i0 < 2:
-                terms = ((i0 - 2, -(w + 1) * w * (w - 1) / 6),
-                         (i0 - 1, (w + 2) * w * (w - 1) / 2),
-                         (i0, -(w + 2) * (w + 1) * (w - 1) / 2),
-                         (i0 + 1, (w + 2) * (w + 1) * w / 6))
-            else:  # linear (also the cubic one's fallback in the two cells after t0)
-                terms = ((i0, 1 - w), (i0 + 1, w))
-            value = None
-            for row, wt in terms:
-                if wt == 0.0:
-                    continue
-                v = data[row % size, :, a:b]
-                value = v * wt if value is None else torch.add(value, v, alpha=wt)
-            if value is None:
-                value = torch.zeros_like(data[0, :, a:b])
-            return value.reshape(value.shape[0], *shape)
 
-        def read_traced_grid(signal: str, tau: float, t: GridTime) -> Tensor:
-            """Traced fast path: the grid cell is ``t.step`` plus a constant, the weights
-            are constants (built by ``new_tensor``, which a trace keeps as constants); the
-            steps that would need the linear fallback near t0 are noted in
-            ``eager_steps``."""
+        def read_at_grid_offset(signal: str, tau: float, step: int | Tensor,
+                                frac: float) -> Tensor:
+            """``tau`` a number: the cell is ``step + floor(frac - tau / dt)``, the weights
+            are Python numbers (eager: at most four rows, rows of weight 0 skipped) or
+            constants of a trace (tensor ``step``: the stencil or, in the two cells after
+            t0, the linear one, picked by the cell index)."""
             a, b, shape = offsets[signal]
-            rel = t.frac - tau / dt  # pos = step + rel
+            rel = frac - tau / dt  # the read's position is step + rel
             i_rel = math.floor(rel + 1e-9)
             w = min(max(rel - i_rel, 0.0), 1.0)
-            i0 = t.step + i_rel
-            if cubic:
-                offs = data.new_tensor((-2, -1, 0, 1), dtype=torch.long)
-                weights = data.new_tensor((-(w + 1) * w * (w - 1) / 6,
-                                           (w + 2) * w * (w - 1) / 2,
-                                           -(w + 2) * (w + 1) * (w - 1) / 2,
-                                           (w + 2) * (w + 1) * w / 6))
-                # the two cells after t0 interpolate linearly (see the tensor path): the
-                # steps whose reads fall there must run eagerly
-                self.eager_steps.update((-i_rel, 1 - i_rel))
+            if not isinstance(step, Tensor):
+                check_range(signal, step + rel, step + rel)
+                i0 = step + i_rel
+                offs, weights = stencil(w, cubic and not 0 <= i0 < 2)
+                value = None
+                for o, wt in zip(offs, weights, strict=True):
+                    if wt == 0.0:
+                        continue
+                    v = data[(i0 + o) % size, :, a:b]
+                    value = v * wt if value is None else torch.add(value, v, alpha=wt)
+                if value is None:
+                    value = torch.zeros_like(data[0, :, a:b])
+                return value.reshape(value.shape[0], *shape)
+            i0 = step + i_rel
+            offs, weights = stencil(w, cubic)
+            if cubic:  # rows: cell index i0 <= -1, 0, 1, >= 2 (linear in the two after t0)
+                lin = (0.0, 0.0, 1 - w, w)
+                table = data.new_tensor((weights, lin, lin, weights))
+                weights = table.index_select(0, (i0 + 1).clamp(0, 3).reshape(1))[0]
             else:
-                offs = data.new_tensor((0, 1), dtype=torch.long)
-                weights = data.new_tensor((1 - w, w))
+                weights = data.new_tensor(weights)
             part = data if (a, b) == (0, width) else data[:, :, a:b]
             value = torch.tensordot(weights, part.index_select(
-                0, torch.remainder(i0 + offs, size)), dims=1)
+                0, torch.remainder(i0 + data.new_tensor(offs, dtype=torch.long), size)), dims=1)
             return value if len(shape) == 1 else value.reshape(value.shape[0], *shape)
 
-        def read(signal: str, tau: Tensor | float, t: Tensor | float | GridTime) -> Tensor:
-            if isinstance(t, float) and isinstance(tau, (int, float)):
-                return read_grid(signal, float(tau), t)
-            if isinstance(t, GridTime):
-                if isinstance(tau, (int, float)):
-                    return read_traced_grid(signal, float(tau), t)
-                t = t.time
-            if not isinstance(t, Tensor):
-                t = torch.tensor(t, dtype=data.dtype, device=data.device)
+        def read(signal: str, tau: Tensor | float, step: int | Tensor, frac: float) -> Tensor:
+            if isinstance(tau, (int, float)):
+                return read_at_grid_offset(signal, float(tau), step, frac)
             a, b, shape = offsets[signal]
-            pos = (t - tau - t0) / dt
+            pos = step + (frac - tau / dt)
+            if not isinstance(pos, Tensor):
+                pos = torch.tensor(pos, dtype=data.dtype, device=data.device)
             # one delay for the whole batch, or one per sample (decided from the rank, which
             # a trace sees as a constant, unlike the sizes)
             shared = pos.dim() == 0 or (not torch.jit.is_tracing() and pos.numel() == 1)
             pos = pos.reshape(-1)
             if not (torch.compiler.is_compiling() or torch.jit.is_tracing()):
-                newest = self.count  # grid index of the last written row
-                hi, lo = float(pos.max()), float(pos.min())
-                tol = 1e-6 + 8 * torch.finfo(pos.dtype).eps * max(abs(hi), 1.0)  # rounding
-                if hi > newest + tol or lo < newest - size + 4 - tol:
-                    raise ValueError(
-                        f"history of {signal!r}: read at t - tau = {t0 + hi * dt:.6g} s is "
-                        f"outside the buffered [{t0 + (newest - size + 4) * dt:.6g}, "
-                        f"{t0 + newest * dt:.6g}] s; declare the delay range in `delays`")
+                check_range(signal, float(pos.min()), float(pos.max()))
             i0 = torch.floor(pos + 1e-9)
             w = (pos - i0).clamp(0.0, 1.0)
             i0 = i0.to(torch.long)
-            if cubic:  # Lagrange basis on the nodes -2, -1, 0, 1 relative to i0
-                offs = (-2, -1, 0, 1)
-                weights = (-(w + 1) * w * (w - 1) / 6, (w + 2) * w * (w - 1) / 2,
-                           -(w + 2) * (w + 1) * (w - 1) / 2, (w + 2) * (w + 1) * w / 6)
+            offs, weights = stencil(w, cubic)
+            if cubic:
                 # the solution joins the history at t0 with a kink: in the two cells after
                 # t0 the stencil would straddle it, so interpolate linearly there
                 near = (i0 >= 0) & (i0 < 2)
                 zero = torch.zeros_like(w)
                 weights = tuple(torch.where(near, lin, cub) for lin, cub in
                                 zip((zero, zero, 1 - w, w), weights, strict=True))
-            else:
-                offs, weights = (0, 1), (1 - w, w)
             value = 0
             for o, wt in zip(offs, weights, strict=True):
                 rows = torch.remainder(i0 + o, size)
@@ -211,3 +169,13 @@ class HistoryBuffer:
             return value.reshape(value.shape[0], *shape)
 
         return read
+
+
+def stencil(w, cubic: bool) -> tuple[tuple[int, ...], tuple]:
+    """Offsets from the cell's left node and weights at the fraction ``w`` in [0, 1] of
+    the cell (a Python number or a tensor): the cubic Lagrange basis on the nodes -2, -1,
+    0, 1 (error O(dt^4)), or linear between 0 and 1 (O(dt^2))."""
+    if cubic:
+        return (-2, -1, 0, 1), (-(w + 1) * w * (w - 1) / 6, (w + 2) * w * (w - 1) / 2,
+                                -(w + 2) * (w + 1) * (w - 1) / 2, (w + 2) * (w + 1) * w / 6)
+    return (0, 1), (1 - w, w)

@@ -28,6 +28,8 @@ import torch.autograd.forward_ad as fwAD
 from torch import Tensor
 
 from torchdnn.sim.loop import ClosedLoop
+from torchdnn.sim.probe import probe_signals
+from torchdnn.sim.recording import first_bad
 
 #: ``method`` -> the scipy solver class name.
 STIFF_METHODS = {"bdf": "BDF", "radau": "Radau", "lsoda": "LSODA"}
@@ -86,8 +88,6 @@ def simulate_stiff(run, x: Tensor, method: str, record_every: int, on_divergence
     """The stiff driver for :func:`torchdnn.sim.simulate` (``run`` is its shared
     ``_Run``): one scipy solve over ``[t0, t1]``, recording at every ``record_every``-th
     step of ``dt`` by the solver's dense output."""
-    from torchdnn.sim.simulate import _first_bad
-
     loop, n_steps = run.loop, run.n_steps
     opts = dict(options or {})
     jac_mode = opts.pop("jacobian", "fd")
@@ -119,8 +119,7 @@ def simulate_stiff(run, x: Tensor, method: str, record_every: int, on_divergence
 
     def body(run, bar) -> Tensor:
         x = run.x
-        _, outs = loop.evaluate(torch.tensor(grid[0], dtype=dtype, device=device), x,
-                                need_derivative=False)
+        outs = probe_signals(loop, torch.tensor(grid[0], dtype=dtype, device=device), x)
         run.rec.add(run.t0, x, outs)
         solver = solver_class(method)(
             fun, grid[0], x.reshape(-1).cpu().numpy().astype(np.float64), grid[-1],
@@ -130,7 +129,7 @@ def simulate_stiff(run, x: Tensor, method: str, record_every: int, on_divergence
             message = solver.step() if solver.status == "running" else None
             failed = solver.status == "failed"  # e.g. the step size fell below round-off
             y_bad = np.full(batch * width, np.nan) if failed else solver.y
-            bad = _first_bad(state(y_bad), run.max_abs)
+            bad = first_bad(state(y_bad), run.max_abs)
             if bad is not None:
                 sample, col = bad
                 raise run.diverged(
@@ -144,7 +143,7 @@ def simulate_stiff(run, x: Tensor, method: str, record_every: int, on_divergence
                 if dense is None:
                     dense = solver.dense_output()
                 x_k = state(dense(grid[k]))
-                bad = _first_bad(x_k, run.max_abs)
+                bad = first_bad(x_k, run.max_abs)
                 if bad is not None:
                     sample, col = bad
                     raise run.diverged(

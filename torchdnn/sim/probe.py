@@ -1,0 +1,80 @@
+"""The shape probe: one eager evaluation at the start of a run, before any stepping or
+tracing, that checks every signal against what the components declare.
+
+Checked: every output a component lists in ``output_names`` is returned, with a batch of
+1 or B and the per-sample shape of ``output_shapes`` where declared; every wired input
+gets the per-sample shape of ``input_shapes`` where declared (from outputs too: the
+build-time check of :class:`ClosedLoop` only knows declared shapes); the
+derivatives have the states' shapes. A mismatch raises a ``ValueError`` naming the
+component and the signal. The loop is then consistent for the whole run: the steppers
+(:mod:`torchdnn.sim.steppers`) see the same shapes at every step, so a trace or a
+compiled graph specialised to them is valid, and components need no check of their own
+inside the step.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+from torch import Tensor
+
+from torchdnn.sim.loop import ClosedLoop
+
+
+def probe_signals(loop: ClosedLoop, t: Tensor, x: Tensor,
+                  history: Callable | None = None) -> dict[str, Tensor]:
+    """Evaluate every output and the derivatives at ``(t, x)`` (history reads through
+    ``history(signal, tau)``), check their shapes (module docstring) and return the
+    outputs (the run's first record)."""
+    batch = x.shape[0]
+    _, outs = loop.evaluate(t, x, history, need_derivative=False)
+    for c, comp in loop.blocks.items():
+        missing = [o for o in comp.output_names if f"{c}.{o}" not in outs]
+        if missing:
+            raise ValueError(f"{c}: outputs() returned no {missing} (declared in "
+                             f"output_names {list(comp.output_names)})")
+        for o, want in (getattr(comp, "output_shapes", {}) or {}).items():
+            _check(f"output '{c}.{o}'", outs.get(f"{c}.{o}"), batch, want)
+    for c, comp in loop.blocks.items():
+        declared = getattr(comp, "input_shapes", {}) or {}
+        for i, src in loop._sources[c].items():
+            if i in declared and src is not None:  # a default input is the component's own
+                _check(f"input '{c}.{i}' (wired to {src!r})", outs.get(src), batch,
+                       declared[i])
+    dx, _ = loop.evaluate(t, x, history)
+    if dx.shape != x.shape:
+        _locate_bad_derivative(loop, t, x, history)
+    return outs
+
+
+def _check(what: str, value: Tensor | None, batch: int, want) -> None:
+    """``value`` (1 or B, *want) or nothing to check (a state: checked at build time)."""
+    if value is None or not isinstance(value, Tensor):
+        return
+    want = tuple(want)
+    if value.dim() == 0 or value.shape[0] not in (1, batch) or tuple(value.shape[1:]) != want:
+        raise ValueError(f"{what}: expected shape (B, {', '.join(map(str, want))}) with "
+                         f"B = {batch} (or 1), got {tuple(value.shape)}".replace("(B, )",
+                                                                                 "(B,)"))
+
+
+def _locate_bad_derivative(loop: ClosedLoop, t: Tensor, x: Tensor, history) -> None:
+    """Find the component whose derivative has the wrong size and say so."""
+    batch = x.shape[0]
+    states = loop.unpack(x)
+    _, outs = loop.evaluate(t, x, history, need_derivative=False)
+    values = {**outs, **{f"{c}.{k}": v for c, s in states.items() for k, v in s.items()}}
+    defaults = loop._default_inputs(batch, x) if loop._has_defaults else None
+    for c, comp, srcs, names in loop._plan_derivs:
+        d = comp.derivatives(t, states[c], loop._signals(c, srcs, values, defaults, history))
+        for k in names:
+            shape = comp.state_shapes[k]
+            if d[k].numel() != batch * math.prod(shape):
+                raise ValueError(f"{c}.derivatives()[{k!r}]: expected shape "
+                                 f"{(batch, *shape)} like the state '{c}.{k}', got "
+                                 f"{tuple(d[k].shape)}")
+    raise ValueError(f"derivatives: expected (B, N) = {tuple(x.shape)}, got another size")
+
+
+__all__ = ["probe_signals"]
