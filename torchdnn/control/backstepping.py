@@ -90,6 +90,7 @@ from torchdnn.identifiers.rbf import RBFNetwork, grid_centres
 from torchdnn.plants.delay import StrictFeedbackDelayPlant
 from torchdnn.sim.component import Component, Signals, StateDict
 from torchdnn.sim.loop import ClosedLoop
+from torchdnn.sim.shapes import static_shape
 from torchdnn.sim.signals import SignalGenerator
 
 #: ``fn(xbar_i (..., i)) -> (...)``
@@ -397,8 +398,7 @@ class AdaptiveBackstepping(Component):
         forward-mode derivatives (:func:`_partials`): no autograd graph, so a step of the
         loop is one traceable computation."""
         n, B = self.n, x.shape[0]
-        if not torch.jit.is_tracing():  # a traced step is checked against the eager one
-            self._check_signals(xd, B)
+        self._check_signals(xd, static_shape(x)[0])
         dtype = x.dtype
         if dx is None:
             dx = torch.zeros(B, 0, dtype=dtype, device=x.device)
@@ -423,9 +423,9 @@ class AdaptiveBackstepping(Component):
 
     def _check_signals(self, xd: Tensor, B: int) -> None:
         n = self.n
-        if xd.shape[-1] < n + 1:
+        if static_shape(xd)[-1] < n + 1:
             raise ValueError(f"xd: expected y_d and its derivatives up to order n = {n} "
-                             f"({n + 1} columns, A2.3), got {xd.shape[-1]}")
+                             f"({n + 1} columns, A2.3), got {static_shape(xd)[-1]}")
         for name in ("gamma", "sigma", "eps0", "c_z", "compensate", "use_nn"):
             bp = getattr(self, name).shape[0]
             if bp not in (1, B):

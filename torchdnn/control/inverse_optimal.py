@@ -46,6 +46,7 @@ import torch
 from torch import Tensor, nn
 
 from torchdnn.sim.component import Component, Signals, StateDict
+from torchdnn.sim.shapes import static_shape
 
 ParamLike = float | Tensor
 
@@ -208,14 +209,14 @@ class BoundedInverseOptimalControl(Component):
         p = getattr(self, name)
         if p.dim() == 0:
             return self._scalars[name]
-        if not torch.jit.is_tracing() and p.shape[0] != batch:
+        if static_shape(p)[0] != batch:
             raise ValueError(f"{name}: per-sample parameter of length {p.shape[0]} does not "
                              f"match the batch size {batch}")
         return p.to(dtype=like.dtype, device=like.device)
 
     def law(self, t: Tensor, x: Tensor, x_ref: Tensor, W: Tensor) -> dict[str, Tensor]:
         """Every quantity of the law at one time (before the ``t_on`` gate)."""
-        B = x.shape[0]
+        B = static_shape(x)[0]
         chi, phi, w_b, umax, eps = (self._param(k, B, x)
                                     for k in ("chi", "phi", "w_b", "umax", "eps"))
         e = x - x_ref

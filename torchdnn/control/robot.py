@@ -73,6 +73,7 @@ from torchdnn.linalg import solve_lyapunov
 from torchdnn.linalg.matrices import as_matrix
 from torchdnn.plants.arm import TwoLinkArm
 from torchdnn.sim.component import Component, Signals, StateDict
+from torchdnn.sim.shapes import static_shape
 
 #: book 8.5.3: PD gains
 KP_BOOK = (31.0, 45.0)
@@ -90,9 +91,7 @@ BOOK_PQ_K = 10.0
 
 
 def _split(v: Tensor, n: int) -> tuple[Tensor, Tensor]:
-    # the shape check runs eagerly (a traced step, sim compile='trace', sees sizes as
-    # tensors; the loop's shapes were checked by the eager step it is compared with)
-    if not torch.jit.is_tracing() and v.shape[-1] != 2 * n:
+    if static_shape(v)[-1] != 2 * n:
         raise ValueError(f"expected a (2n,) = ({2 * n},) signal (positions, velocities), got "
                          f"{tuple(v.shape)}")
     return v[..., :n], v[..., n:]
@@ -242,7 +241,7 @@ class SampleSelect(Component):
 
     def outputs(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
         a, b = inputs["a"], inputs["b"]
-        if not torch.jit.is_tracing() and a.shape[0] not in (1, self.mask.shape[0]):
+        if static_shape(a)[0] not in (1, self.mask.shape[0]):
             raise ValueError(f"a: batch {a.shape[0]} does not match mask of "
                              f"{self.mask.shape[0]} samples")
         m = self.mask.to(a.device).reshape(-1, *([1] * (a.dim() - 1)))

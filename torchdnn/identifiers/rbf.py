@@ -11,6 +11,8 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
+from torchdnn.sim.shapes import static_shape
+
 
 def grid_centres(low: Sequence[float] | float, high: Sequence[float] | float,
                  per_dim: Sequence[int] | int, dim: int | None = None) -> Tensor:
@@ -92,9 +94,7 @@ class RBFNetwork(nn.Module):
 
     def basis(self, Z: Tensor) -> Tensor:
         """``S(Z)`` (B, N), ``s_i = exp(-|Z - mu_i|^2 / eta_i^2)``."""
-        # a traced forward-mode tensor has no sizes to give (backstepping partials); the
-        # trace is checked against the eager step, which checks the shape
-        if not torch.jit.is_tracing() and Z.shape[-1] != self.d:
+        if static_shape(Z)[-1] != self.d:
             raise ValueError(f"Z: expected last dimension {self.d}, got {tuple(Z.shape)}")
         c = self.centres.to(Z.dtype)
         d2 = ((Z.unsqueeze(-2) - c) ** 2).sum(-1)

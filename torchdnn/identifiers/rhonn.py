@@ -18,6 +18,7 @@ from torchdnn.identifiers.activations import make_activation
 from torchdnn.identifiers.base import Identifier, hurwitz_matrix, init_weight, initial_vector
 from torchdnn.identifiers.dnn import _apply
 from torchdnn.sim.component import Signals, StateDict
+from torchdnn.sim.shapes import static_shape
 
 Term = Mapping[int, int] | Sequence[tuple[int, int]]
 
@@ -82,7 +83,7 @@ class HighOrderTerms(nn.Module):
             (_Tanh() if activation == "tanh" else make_activation(activation))
 
     def forward(self, x: Tensor) -> Tensor:
-        if not torch.jit.is_tracing() and x.shape[-1] != self.n:
+        if static_shape(x)[-1] != self.n:
             raise ValueError(f"HighOrderTerms: expected x with {self.n} columns, "
                              f"got {tuple(x.shape)}")
         y = self.activation(x)

@@ -28,6 +28,7 @@ import torch
 from torch import Tensor
 
 from torchdnn.sim.component import Component, Signals, StateDict
+from torchdnn.sim.shapes import static_shape
 
 
 class LeastSquaresLaw(Component):
@@ -101,12 +102,13 @@ class LeastSquaresLaw(Component):
         phi, y = inputs["phi"], inputs["y"]
         if phi.dim() == 2:
             phi = phi.unsqueeze(-1)
-        if not torch.jit.is_tracing() and phi.shape[1] != self.p:
+        if static_shape(phi)[1] != self.p:
             raise ValueError(f"phi: expected (B, {self.p}) or (B, {self.p}, q), "
                              f"got {tuple(inputs['phi'].shape)}")
         y = y.reshape(y.shape[0], -1)
-        if not torch.jit.is_tracing() and y.shape[1] != phi.shape[2]:
-            raise ValueError(f"y: expected {phi.shape[2]} values per sample, got {y.shape[1]}")
+        q, got = static_shape(phi)[2], static_shape(y)[1]
+        if got != q:
+            raise ValueError(f"y: expected {q} values per sample, got {got}")
         return phi, y
 
     def derivatives(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:

@@ -5,13 +5,15 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from torchdnn.sim.shapes import static_shape
+
 __all__ = ["solve_lyapunov"]
 
 
 def _check_square(name: str, M: Tensor) -> None:
     if not isinstance(M, Tensor):
         raise TypeError(f"{name} must be a torch.Tensor, got {type(M).__name__}")
-    if not torch.jit.is_tracing() and (M.ndim < 2 or M.shape[-1] != M.shape[-2]):
+    if M.ndim < 2 or static_shape(M)[-1] != static_shape(M)[-2]:
         raise ValueError(f"{name} must have shape (..., n, n), got {tuple(M.shape)}")
     if not (M.dtype.is_floating_point or M.dtype.is_complex):
         raise ValueError(f"{name} must be a floating tensor, got dtype {M.dtype}")

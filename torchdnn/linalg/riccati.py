@@ -50,6 +50,8 @@ from typing import Literal
 import torch
 from torch import Tensor
 
+from torchdnn.sim.shapes import static_shape
+
 from .lyapunov import _check_finite_nonempty, _check_square, solve_lyapunov
 
 __all__ = [
@@ -82,26 +84,21 @@ class RiccatiError(ValueError):
 
 def _prepare(**mats: Tensor) -> tuple[list[Tensor], torch.Size]:
     names = list(mats)
-    if torch.jit.is_tracing():  # the checks below ran in the run's first (eager) step
-        dtype = mats[names[0]].dtype
-        for m in mats.values():
-            dtype = torch.promote_types(dtype, m.dtype)
-        out = list(torch.broadcast_tensors(*(m.to(dtype) for m in mats.values())))
-        return out, out[0].shape[:-2]
     for name in names:
         _check_square(name, mats[name])
         if mats[name].dtype.is_complex:
             raise ValueError(f"{name} must be real, got dtype {mats[name].dtype}")
-    n = mats[names[0]].shape[-1]
+    shapes = {name: static_shape(m) for name, m in mats.items()}
+    n = shapes[names[0]][-1]
     for name in names[1:]:
-        if mats[name].shape[-1] != n:
-            shapes = ", ".join(f"{k} {tuple(v.shape)}" for k, v in mats.items())
-            raise ValueError(f"{name} must be (..., {n}, {n}) like {names[0]}; got {shapes}")
+        if shapes[name][-1] != n:
+            got = ", ".join(f"{k} {tuple(v.shape)}" for k, v in mats.items())
+            raise ValueError(f"{name} must be (..., {n}, {n}) like {names[0]}; got {got}")
     try:
-        batch = torch.broadcast_shapes(*(m.shape[:-2] for m in mats.values()))
+        batch = torch.broadcast_shapes(*(shape[:-2] for shape in shapes.values()))
     except RuntimeError as exc:
-        shapes = ", ".join(f"{k} {tuple(v.shape)}" for k, v in mats.items())
-        raise ValueError(f"batch shapes do not broadcast: {shapes}") from exc
+        got = ", ".join(f"{k} {tuple(v.shape)}" for k, v in mats.items())
+        raise ValueError(f"batch shapes do not broadcast: {got}") from exc
     dtype = mats[names[0]].dtype
     for m in mats.values():
         dtype = torch.promote_types(dtype, m.dtype)

@@ -32,6 +32,7 @@ from torch import Tensor
 
 from torchdnn.linalg.matrices import as_matrix
 from torchdnn.sim.component import Component, Signals, StateDict
+from torchdnn.sim.shapes import static_shape
 
 #: stability polynomials R(z) of the simulator's explicit methods (coefficients of z^k)
 STABILITY_POLYNOMIALS: dict[str, tuple[float, ...]] = {
@@ -186,7 +187,7 @@ class HighGainObserver(Component):
     def _x1(self, y: Tensor) -> Tensor:
         if self.y_index is not None:
             return y.index_select(-1, self.y_index.to(y.device))
-        if not torch.jit.is_tracing() and y.shape[-1] != self.n:
+        if static_shape(y)[-1] != self.n:
             raise ValueError(f"y: expected last dimension n = {self.n} (or give y_index), "
                              f"got {tuple(y.shape)}")
         return y
@@ -195,10 +196,8 @@ class HighGainObserver(Component):
         y = inputs["y"]
         x1h, x2h = state["x1_hat"], state["x2_hat"]
         e = self._x1(y) - x1h
-        # V is a diagnostic, not part of any dynamics: a traced step (which cannot see y's
-        # width) leaves it out; outputs at record times are always evaluated eagerly
-        if self.y_index is not None and not torch.jit.is_tracing() and \
-                y.shape[-1] == 2 * self.n:
+        # V is a diagnostic: it needs the measured velocities too (y of width 2n)
+        if self.y_index is not None and static_shape(y)[-1] == 2 * self.n:
             z = torch.cat([e, self.eps * (y[..., self.n:] - x2h)], -1)
             V = (z @ self.P.to(z.dtype) * z).sum(-1)
         else:

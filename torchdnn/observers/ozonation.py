@@ -28,6 +28,7 @@ from torch import Tensor
 
 from torchdnn.linalg import solve_riccati
 from torchdnn.sim.component import Component, Signals, StateDict
+from torchdnn.sim.shapes import static_shape
 from torchdnn.validation import positive
 
 #: Printed W* = W(0) of book 9.7.1 (scaled units, see the module docstring). The exponent of
@@ -313,7 +314,7 @@ class OzonationNeuroObserver(Component):
 
     def _error(self, state: StateDict, inputs: Signals) -> Tensor:
         y = inputs["y"]
-        if not torch.jit.is_tracing() and y.shape[-1] != 1:
+        if static_shape(y)[-1] != 1:
             raise ValueError(f"y: expected (B, 1) total concentration, got {tuple(y.shape)}")
         return y - state["x"].sum(-1, keepdim=True)
 
@@ -405,8 +406,7 @@ class RateRegressor(Component):
 
     def outputs(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
         x, xd, qb = inputs["x_hat"], inputs["x_dot"], inputs["Qbar"]
-        if not torch.jit.is_tracing() and (x.shape[-1] != self.N or xd.shape[-1] != self.N
-                                           or qb.shape[-1] != 1):
+        if (static_shape(x)[-1], static_shape(xd)[-1], static_shape(qb)[-1]) != (self.N, self.N, 1):
             raise ValueError(f"x_hat, x_dot: expected (B, {self.N}) and Qbar (B, 1), got "
                              f"{tuple(x.shape)}, {tuple(xd.shape)}, {tuple(qb.shape)}")
         on = (t >= self.t_on).to(x.dtype)

@@ -8,6 +8,7 @@ import torch
 from torch import Tensor
 
 from torchdnn.sim.component import Component, Signals, StateDict
+from torchdnn.sim.shapes import static_shape
 
 PLANTS: dict[str, type[Plant]] = {}
 
@@ -83,8 +84,8 @@ class Plant(Component):
 
     def derivatives(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
         u = inputs["u"]
-        if not torch.jit.is_tracing() and u.shape[-1] != self.m:
-            raise ValueError(f"{type(self).__name__}: input u has {u.shape[-1]} columns, "
+        if static_shape(u)[-1] != self.m:
+            raise ValueError(f"{type(self).__name__}: input u has {static_shape(u)[-1]} columns, "
                              f"expected m={self.m}")
         return {"x": self.equations(t, state["x"], u)}
 

@@ -28,6 +28,7 @@ from torch import Tensor
 from torchdnn.plants.base import Plant, register_plant
 from torchdnn.sim.component import Component, Signals, StateDict
 from torchdnn.sim.loop import ClosedLoop
+from torchdnn.sim.shapes import static_shape
 
 #: ``fn(xbar_i (B, i)) -> (B,)``
 Fn = Callable[[Tensor], Tensor]
@@ -149,8 +150,8 @@ class StrictFeedbackDelayPlant(Plant):
 
     def derivatives(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
         u = inputs["u"]
-        if not torch.jit.is_tracing() and u.shape[-1] != 1:
-            raise ValueError(f"{type(self).__name__}: input u has {u.shape[-1]} columns, "
+        if static_shape(u)[-1] != 1:
+            raise ValueError(f"{type(self).__name__}: input u has {static_shape(u)[-1]} columns, "
                              "expected 1")
         x_tau = [inputs.delayed(i, tau) for i, tau in zip(self.delay_inputs, self.tau,
                                                           strict=True)]

@@ -26,6 +26,7 @@ import torch
 from torch import Tensor, nn
 
 from torchdnn.sim.component import Component, Signals, StateDict, expand_state
+from torchdnn.sim.shapes import static_shape
 
 
 @dataclass(frozen=True)
@@ -252,9 +253,6 @@ class ClosedLoop(nn.Module):
     def _default_inputs(self, batch: int, x: Tensor) -> dict[tuple[str, str], Tensor]:
         """Default (unwired) inputs, made once per batch/dtype/device and reused."""
         key = (batch, x.dtype, x.device)
-        if torch.jit.is_tracing():  # the batch is a traced size: use the run's entry
-            key = next((k for k in reversed(self._defaults_cache)
-                        if k[1:] == (x.dtype, x.device)), key)
         got = self._defaults_cache.get(key)
         if got is None:
             with torch.inference_mode(False):  # ordinary tensors: autograd may reuse them
@@ -281,7 +279,7 @@ class ClosedLoop(nn.Module):
                     v = v.reshape(batch, *shape)
                 states[c][name] = v
                 values[signal] = v
-        defaults = self._default_inputs(batch, x) if self._has_defaults else None
+        defaults = self._default_inputs(static_shape(x)[0], x) if self._has_defaults else None
         outputs: StateDict = {}
         plan = self._plan_outputs
         for c in (self._rhs_order if need_derivative else self.order):
