@@ -125,9 +125,10 @@ def test_experiment_loop_captures_whole(name, monkeypatch):
 
 
 @pytest.mark.xfail(strict=True, raises=TorchDynamoException,
-                   reason="the local-optimal QP compensator (torchdnn.control.qp.solve_local_optimal_qp) iterates its projected "
-                   "gradient until a data-dependent convergence test holds: a Python "
-                   "branch on a tensor, a graph break")
+                   reason="the local-optimal QP compensator (torchdnn.control.qp."
+                   "solve_local_optimal_qp) iterates its projected gradient until a "
+                   "data-dependent convergence test holds: a Python branch on a tensor, "
+                   "a graph break")
 def test_qp_compensator_does_not_capture():
     """tracking-compensators' ``local-optimal-constrained`` variant (not its first run)."""
     from torchdnn.control.reference import circle_reference
