@@ -123,3 +123,63 @@ def test_traced_reads_off_the_grid_and_near_t0_match_the_eager_reads():
     traced = simulate(loop, (0.0, 0.1), cfg["dt"], compile="trace", **kw)
     assert traced.timings["traced"] == 1.0
     _same(eager, traced, 1e-12)
+
+
+def test_deprecation_as_error_does_not_change_the_stepping():
+    """``-W error::DeprecationWarning`` (torch 2.13 deprecates torch.jit.trace): the
+    simulator ignores that warning around its own trace call only, so the run is still
+    traced and gives the eager numbers; the user's filter is left as it was."""
+    import warnings
+
+    loop = lorenz_identification_loop()
+    eager = simulate(loop, (0.0, 0.05), 1e-3, record_every=10, compile=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DeprecationWarning)
+        traced = simulate(loop, (0.0, 0.05), 1e-3, record_every=10, compile="trace")
+        with pytest.raises(DeprecationWarning):
+            warnings.warn("still an error outside the trace", DeprecationWarning, stacklevel=1)
+    assert traced.timings["traced"] == 1.0
+    _same(eager, traced)
+
+
+def test_tracing_leaves_the_modules_as_they_were():
+    """No side effect on the user's modules: every parameter's ``requires_grad`` is as
+    before (True and False ones, after a traced and after a refused trace), and the
+    history buffer the trace reads is not modified."""
+    from torchdnn.sim.clock import GridClock
+    from torchdnn.sim.history import HistoryBuffer
+    from torchdnn.sim.steppers import Stepper
+    from torchdnn.sim.tracing import trace_stepper
+
+    cfg = {**_defaults([1.0, -5.0, 0.0]), "tau": 0.009}
+    loop = identification_loop(Lorenz(), cfg)
+    for name, flag in (("on", True), ("off", False)):  # unused by the dynamics
+        loop.blocks["plant"].register_parameter(name, torch.nn.Parameter(
+            torch.ones(1, dtype=torch.float64), requires_grad=flag))
+    flags = [p.requires_grad for p in loop.parameters()]
+    assert any(flags) and not all(flags)
+    simulate(loop, (0.0, 0.02), cfg["dt"], method="rk4", compile="trace")
+    assert [p.requires_grad for p in loop.parameters()] == flags
+    x = loop.initial_state(2)
+    buf = HistoryBuffer(loop.history_slots, x, 0.0, cfg["dt"], loop.max_delay)
+    before = (buf.data.clone(), buf.count, dict(vars(buf)))
+    eager = Stepper(loop, "rk4", GridClock(0.0, cfg["dt"]), buf.reader, True)
+    timings = {}
+    assert trace_stepper(eager, buf.data, x, timings).kind == "traced"
+    assert torch.equal(buf.data, before[0]) and buf.count == before[1]
+    assert vars(buf).keys() == before[2].keys()
+    branch = ClosedLoop({"c": _PythonBranch()}, {})
+    p = torch.nn.Parameter(torch.ones(1, dtype=torch.float64))
+    branch.blocks["c"].register_parameter("w", p)
+    with pytest.warns(TraceFallbackWarning):
+        simulate(branch, (0.0, 0.1), 1e-2, compile="trace")
+    assert p.requires_grad
+
+
+def test_record_times_come_from_the_step_count():
+    """Every record time is ``t0 + k dt`` for its integer step k (no accumulated sum)."""
+    loop = ClosedLoop({"plant": Duffing()})
+    t0, dt = 0.1, 1e-3
+    tr = simulate(loop, (t0, t0 + 0.3), dt, record_every=7)
+    steps = list(range(0, 300, 7)) + [300]
+    assert tr.t.tolist() == [t0 + k * dt for k in steps]

@@ -120,3 +120,48 @@ def test_solver_options_reach_the_adaptive_solver():
         simulate(loop, (0.0, 1.0), 0.1, options={"solver": "BDF"})
     with pytest.raises(ValueError, match="options"):
         simulate(loop, (0.0, 1.0), 0.1, method="dopri5", options=3)
+
+
+class _Declares(Component):
+    """Output ``y`` declared (2,); returns ``width`` columns; its state derivative has
+    ``dwidth`` columns."""
+
+    state_shapes = {"x": (1,)}
+    output_names = ("y",)
+    output_shapes = {"y": (2,)}
+
+    def __init__(self, width=2, dwidth=1):
+        super().__init__()
+        self.width, self.dwidth = width, dwidth
+
+    def outputs(self, t, state, inputs):
+        x = state["x"]
+        return {"y": x.expand(x.shape[0], self.width)}
+
+    def derivatives(self, t, state, inputs):
+        x = state["x"]
+        return {"x": x.expand(x.shape[0], self.dwidth)}
+
+
+class _Reads(Component):
+    """Declares its input ``v`` as (3,)."""
+
+    input_names = ("v",)
+    input_shapes = {"v": (3,)}
+
+
+@pytest.mark.parametrize("method", ["rk4", "dopri5"])
+def test_the_probe_names_the_component_and_signal_of_a_bad_shape(method):
+    """One eager evaluation at the start checks every signal against the declarations,
+    before any stepping, for every driver."""
+    with pytest.raises(ValueError, match=r"output 'c.y': expected shape \(B, 2\).*got \(1, 3\)"):
+        simulate(ClosedLoop({"c": _Declares(width=3)}), (0, 0.1), 0.01, method=method)
+    # an output without a declared shape, wired to an input that declares one
+    class Free(_Declares):
+        output_shapes = {}
+
+    loop = ClosedLoop({"c": Free(width=2), "r": _Reads()}, {"r.v": "c.y"})
+    with pytest.raises(ValueError, match=r"input 'r.v' \(wired to 'c.y'\).*\(B, 3\)"):
+        simulate(loop, (0, 0.1), 0.01, method=method)
+    with pytest.raises(ValueError, match=r"c.derivatives\(\)\['x'\]: expected shape \(1, 1\)"):
+        simulate(ClosedLoop({"c": _Declares(dwidth=2)}), (0, 0.1), 0.01, method=method)
