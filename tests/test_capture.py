@@ -7,7 +7,7 @@ where its setup before the first simulation would be long); the simulator's driv
 hand-off (:func:`torchdnn.sim.simulate.drive`, called by every ``simulate`` after its
 checks) is replaced by a catcher that keeps the first run's loop, initial state and
 settings and stops the experiment, so no simulation runs. One RK4 step of that loop,
-a pure function of ``(step index, x[, history])``, is then captured with
+a pure function of ``(time, step index, x[, history])``, is then captured with
 ``fullgraph=True`` and compared with the eager step. Loops that cannot be captured are
 listed in :data:`NOT_CAPTURED` with the reason (a strict xfail: the list stays true).
 """
@@ -89,8 +89,8 @@ def _cases():
 def assert_step_captures(loop, x, clock: GridClock, initial_history=None,
                          interpolation: str = "cubic") -> None:
     """One RK4 step of ``loop`` from ``x`` at grid point 0, as a pure function of
-    ``(step index, x[, history])``, captured by dynamo with ``fullgraph=True`` (a graph
-    break raises), equals the eager step."""
+    ``(time, step index, x[, history])``, captured by dynamo with ``fullgraph=True``
+    (a graph break raises), equals the eager step."""
     reader, hdata = None, None
     if loop.history_slots:
         buf = HistoryBuffer(loop.history_slots, x, clock.t0, clock.dt, loop.max_delay,
@@ -98,16 +98,16 @@ def assert_step_captures(loop, x, clock: GridClock, initial_history=None,
         reader, hdata = buf.reader, buf.data
     read = None if reader is None else reader(hdata)
     with torch.no_grad():
-        probe_signals(loop, clock.tensor(0, 0.0, x), x,
-                      None if read is None else lambda n, tau: read(n, tau, 0, 0.0))
-        want = rk_step(loop, "rk4", clock, 0, x, read)
+        t0 = torch.tensor(clock.t0, dtype=x.dtype)
+        probe_signals(loop, t0, x, None if read is None else lambda n, tau: read(n, tau, 0, 0.0))
+        want = rk_step(loop, "rk4", clock, clock.t0, 0, x, read)
 
-        def step(index, x, *h):
-            return rk_step(loop, "rk4", clock, index, x, reader(h[0]) if h else None)
+        def step(t, index, x, *h):
+            return rk_step(loop, "rk4", clock, t, index, x, reader(h[0]) if h else None)
 
         torch._dynamo.reset()
         compiled = torch.compile(step, fullgraph=True, backend="eager")
-        have = compiled(torch.tensor(0), x, *(() if hdata is None else (hdata,)))
+        have = compiled(t0, torch.tensor(0), x, *(() if hdata is None else (hdata,)))
     # the same operations, run from dynamo's graph: equal to rounding
     torch.testing.assert_close(have, want, rtol=1e-12,
                                atol=1e-12 * float(want.abs().max() + 1))

@@ -427,7 +427,7 @@ class AdaptiveBackstepping(Component):
             raise ValueError(f"xd: expected y_d and its derivatives up to order n = {n} "
                              f"({n + 1} columns, A2.3), got {static_shape(xd)[-1]}")
         for name in ("gamma", "sigma", "eps0", "c_z", "compensate", "use_nn"):
-            bp = getattr(self, name).shape[0]
+            bp = static_shape(getattr(self, name))[0]
             if bp not in (1, B):
                 raise ValueError(f"{name}: given for {bp} samples, the batch has {B}")
 

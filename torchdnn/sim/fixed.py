@@ -12,6 +12,7 @@ import math
 import torch
 from torch import Tensor
 
+from torchdnn.sim.clock import GridClock
 from torchdnn.sim.history import HistoryBuffer, InitialHistory
 from torchdnn.sim.loop import ClosedLoop
 from torchdnn.sim.probe import probe_signals
@@ -37,18 +38,20 @@ def chunk_size(loop: ClosedLoop, dt: float, record_every: int) -> int:
 def simulate_fixed(run: Run, x: Tensor, method: str, record_every: int, compile: bool | str,
                    on_divergence: str, initial_history: InitialHistory | None,
                    interpolation: str) -> Trajectory:
-    loop, n_steps, clock, max_abs = run.loop, run.n_steps, run.clock, run.max_abs
+    loop, n_steps, max_abs = run.loop, run.n_steps, run.max_abs
     history = None
     if loop.history_slots:
         history = HistoryBuffer(loop.history_slots, x, run.t0, run.dt, loop.max_delay,
                                 initial_history, interpolation)
     reader = None if history is None else history.reader
     k_chunk = chunk_size(loop, run.dt, record_every)
+    run.clock = clock = GridClock(run.t0, run.dt, k_chunk)
     loop._default_inputs(x.shape[0], x)  # made eagerly, outside any traced or compiled code
     read0 = None if history is None else history.reader(history.data)
     with torch.no_grad():  # as the stepping (see Run.drive)
-        outs0 = probe_signals(loop, clock.tensor(0, 0.0, x), x,
-                              None if read0 is None else lambda n, tau: read0(n, tau, 0, 0.0))
+        outs0 = probe_signals(
+            loop, torch.tensor(clock.step_time(0), dtype=x.dtype, device=x.device), x,
+            None if read0 is None else lambda n, tau: read0(n, tau, 0, 0.0))
     stepper = choose_stepper(loop, method, clock, compile, reader,
                              None if history is None else history.data, x, k_chunk, n_steps,
                              run.timings)
@@ -111,8 +114,9 @@ def _replay(run: Run, method: str, x: Tensor, step: int, n: int, history):
     read = None if history is None else history.reader(history.data)
     with torch.no_grad():
         for k in range(n):
-            x_next = rk_step(run.loop, method, run.clock, step + k, x, read)
-            yield run.time_of(step + k + 1), x, x_next
+            x_next = rk_step(run.loop, method, run.clock, run.clock.step_time(step + k),
+                             step + k, x, read)
+            yield run.clock.step_time(step + k + 1, end=True), x, x_next
             x = x_next
 
 

@@ -77,7 +77,8 @@ class HistoryBuffer:
                                                Tensor]:
         """A pure function ``read(signal, tau, step, frac)`` over a snapshot ``data`` of the
         ring: ``signal`` at ``t - tau`` where ``t`` is stage ``frac`` of grid step ``step``
-        (``t = t0 + (step + frac) dt``, :class:`~torchdnn.sim.clock.GridClock`).
+        (``t = t0 + (step + frac) dt``): the read's grid position is ``step + frac -
+        tau / dt``.
 
         ``step`` is a Python int (eager stepping: a read at a number ``tau`` is O(1) index
         arithmetic, checked against the written part of the ring) or a 0-d integer tensor

@@ -14,8 +14,9 @@
 
 A stepper that cannot run the loop falls back to eager stepping with a warning, once
 per run, naming the component and the reason. Every stepper takes the grid index of the
-chunk's first step (an int); the traced and compiled graphs take it as a 0-d integer
-tensor, and times come from it by the run's :class:`~torchdnn.sim.clock.GridClock`.
+chunk's first step (an int); the times come from it by the run's
+:class:`~torchdnn.sim.clock.GridClock`, and the traced and compiled graphs take the
+time and the grid index (for the history reads) as 0-d tensors.
 """
 
 from __future__ import annotations
@@ -48,12 +49,12 @@ AUTO_COMPILE_PROBE_S = 0.5
 Read = Callable[[str, "Tensor | float", "int | Tensor", float], Tensor]
 
 
-def rk_step(loop: ClosedLoop, method: str, clock: GridClock, step: int | Tensor, x: Tensor,
-            read: Read | None) -> Tensor:
-    """One explicit Runge–Kutta step of ``method`` from grid point ``step`` (a Python int,
-    or a 0-d integer tensor in a traced or compiled graph). Stage ``i`` is evaluated at
-    ``clock.tensor(step, c_i)``; its history reads are ``read(signal, tau, step, c_i)``.
-    Stage sums use ``torch.add(..., alpha=)``: one operation per term."""
+def rk_step(loop: ClosedLoop, method: str, clock: GridClock, t: float | Tensor,
+            step: int | Tensor, x: Tensor, read: Read | None) -> Tensor:
+    """One explicit Runge–Kutta step of ``method`` from grid point ``step`` at time ``t``
+    (Python numbers, or 0-d tensors in a traced or compiled graph). Stage ``i`` is
+    evaluated at ``clock.at(t, c_i)``; its history reads are ``read(signal, tau, step,
+    c_i)``. Stage sums use ``torch.add(..., alpha=)``: one operation per term."""
     a, b, c = TABLEAUX[method]
     dt = clock.dt
     times: dict[float, Tensor] = {}  # stages at one time share the time tensor
@@ -63,23 +64,29 @@ def rk_step(loop: ClosedLoop, method: str, clock: GridClock, step: int | Tensor,
         for j, aij in enumerate(a[i]):
             if aij != 0.0:
                 xi = torch.add(xi, ks[j], alpha=dt * aij)
-        t = times.get(c[i])
-        if t is None:
-            t = times[c[i]] = clock.tensor(step, c[i], x)
+        ti = times.get(c[i])
+        if ti is None:
+            ti = times[c[i]] = _time_tensor(clock.at(t, c[i]), x)
         hist = None if read is None else \
             (lambda name, tau, _f=c[i]: read(name, tau, step, _f))
-        ks.append(loop.evaluate(t, xi, hist)[0])
+        ks.append(loop.evaluate(ti, xi, hist)[0])
     out = x
     for bi, k in zip(b, ks, strict=True):
         out = torch.add(out, k, alpha=dt * bi)
     return out
 
 
-def grid_outputs(loop: ClosedLoop, clock: GridClock, step: int | Tensor, x: Tensor,
+def grid_outputs(loop: ClosedLoop, t: float | Tensor, step: int | Tensor, x: Tensor,
                  read: Read | None) -> dict[str, Tensor]:
-    """Every output at grid point ``step`` (a record time)."""
+    """Every output at grid point ``step``, time ``t`` (a record time)."""
     hist = None if read is None else (lambda name, tau: read(name, tau, step, 0.0))
-    return loop.evaluate(clock.tensor(step, 0.0, x), x, hist, need_derivative=False)[1]
+    return loop.evaluate(_time_tensor(t, x), x, hist, need_derivative=False)[1]
+
+
+def _time_tensor(t: float | Tensor, like: Tensor) -> Tensor:
+    if isinstance(t, Tensor):
+        return t.to(dtype=like.dtype, device=like.device)
+    return torch.tensor(t, dtype=like.dtype, device=like.device)
 
 
 class Stepper:
@@ -95,13 +102,19 @@ class Stepper:
         self.reader, self.keep_all = reader, keep_all
 
     def chunk(self, step: int, n: int, x: Tensor, hdata: Tensor | None, timings: dict):
+        return self.steps(self.clock.step_time(step), step, n, x, hdata)
+
+    def steps(self, t: float | Tensor, step: int | Tensor, n: int, x: Tensor,
+              hdata: Tensor | None):
+        """``n`` eager steps from grid point ``step`` at time ``t`` (numbers, or 0-d
+        tensors inside a compiled chunk)."""
         read = None if self.reader is None else self.reader(hdata)
-        xs = []
+        clock, xs = self.clock, []
         for k in range(n):
-            x = rk_step(self.loop, self.method, self.clock, step + k, x, read)
+            x = rk_step(self.loop, self.method, clock, clock.at(t, k), step + k, x, read)
             if self.keep_all:
                 xs.append(x)
-        outs = grid_outputs(self.loop, self.clock, step + n, x, read)
+        outs = grid_outputs(self.loop, clock.at(t, n), step + n, x, read)
         return x, (torch.stack(xs) if self.keep_all else None), outs
 
 
@@ -120,19 +133,25 @@ class TracedStepper(Stepper):
         super().__init__(base.loop, base.method, base.clock, base.reader, base.keep_all)
         self.step_graph, self.outputs_graph, self.names = step_graph, outputs_graph, names
 
+    @staticmethod
+    def args(t: float, step: int, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """The graphs' inputs ``(time, grid index, x)`` (then the history, if any)."""
+        return torch.tensor(t, dtype=x.dtype, device=x.device), torch.tensor(step), x
+
     def chunk(self, step: int, n: int, x: Tensor, hdata: Tensor | None, timings: dict):
         h = () if hdata is None else (hdata,)
-        graph, xs = self.step_graph, []
+        graph, clock, xs = self.step_graph, self.clock, []
         for k in range(n):
-            x = graph(torch.tensor(step + k), x, *h)
+            x = graph(*self.args(clock.step_time(step + k), step + k, x), *h)
             if self.keep_all:
                 xs.append(x)
+        t_end = clock.step_time(step + n, end=True)
         if self.outputs_graph is not None:
-            outs = dict(zip(self.names, self.outputs_graph(torch.tensor(step + n), x, *h),
+            outs = dict(zip(self.names, self.outputs_graph(*self.args(t_end, step + n, x), *h),
                             strict=True))
         else:
             read = None if self.reader is None else self.reader(hdata)
-            outs = grid_outputs(self.loop, self.clock, step + n, x, read)
+            outs = grid_outputs(self.loop, t_end, step + n, x, read)
         return x, (torch.stack(xs) if self.keep_all else None), outs
 
 
@@ -159,10 +178,10 @@ class CompiledStepper(Stepper):
         cache = self.loop.__dict__.setdefault("_compiled_chunks", {})
         key = (self.key, self.cpp)
         if key not in cache:
-            n, eager = self.size, Stepper.chunk.__get__(self)
+            n, steps = self.size, self.steps
 
-            def chunk(step: Tensor, x: Tensor, hdata: Tensor | None):
-                return eager(step, n, x, hdata, {})
+            def chunk(t: Tensor, step: Tensor, x: Tensor, hdata: Tensor | None):
+                return steps(t, step, n, x, hdata)
 
             cache[key] = torch.compile(
                 chunk, dynamic=False, options={"cpp_wrapper": True} if self.cpp else None)
@@ -172,7 +191,8 @@ class CompiledStepper(Stepper):
         while self.fallback is None and n == self.size:
             start = time.perf_counter()
             try:
-                got = self._compiled()(torch.tensor(step), x, hdata)
+                got = self._compiled()(*TracedStepper.args(self.clock.step_time(step), step, x),
+                                       hdata)
             except Exception as exc:  # noqa: BLE001 - retried, re-raised or reported
                 timings["compile_s"] += time.perf_counter() - start
                 if self.cpp:  # once more, with inductor's Python wrapper
@@ -194,8 +214,8 @@ class CompiledStepper(Stepper):
 
 
 def compiled_key(base: Stepper, size: int, x: Tensor) -> tuple:
-    """What a compiled chunk is specialised to (the grid's t0 and dt are constants)."""
-    return (base.method, base.clock, size, base.keep_all, x.shape, x.dtype, x.device)
+    """What a compiled chunk is specialised to (``dt`` is a constant of it)."""
+    return (base.method, base.clock.dt, size, base.keep_all, x.shape, x.dtype, x.device)
 
 
 class AutoStepper(Stepper):

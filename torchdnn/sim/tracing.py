@@ -76,26 +76,27 @@ def trace_stepper(eager: Stepper, hdata: Tensor | None, x: Tensor, timings: dict
 def _trace_stepper(eager: Stepper, hdata: Tensor | None, x: Tensor) -> TracedStepper:
     loop, method, clock, reader = eager.loop, eager.method, eager.clock, eager.reader
     h = () if hdata is None else (hdata,)
-    step0 = torch.tensor(0)
+    t0 = clock.step_time(0)
+    args = (*TracedStepper.args(t0, 0, x), *h)
     eager_read = None if reader is None else reader(hdata)
 
-    def step(index: Tensor, x: Tensor, *h: Tensor) -> Tensor:
-        return rk_step(loop, method, clock, index, x, reader(h[0]) if h else None)
+    def step(t: Tensor, index: Tensor, x: Tensor, *h: Tensor) -> Tensor:
+        return rk_step(loop, method, clock, t, index, x, reader(h[0]) if h else None)
 
-    step_graph = _trace(loop, step, (step0, x, *h),
-                        lambda: rk_step(loop, method, clock, 0, x, eager_read), "step")
+    step_graph = _trace(loop, step, args,
+                        lambda: rk_step(loop, method, clock, t0, 0, x, eager_read), "step")
     names: list[str] = []
 
-    def outputs(index: Tensor, x: Tensor, *h: Tensor) -> tuple[Tensor, ...]:
-        outs = grid_outputs(loop, clock, index, x, reader(h[0]) if h else None)
+    def outputs(t: Tensor, index: Tensor, x: Tensor, *h: Tensor) -> tuple[Tensor, ...]:
+        outs = grid_outputs(loop, t, index, x, reader(h[0]) if h else None)
         names[:] = list(outs)
         return tuple(outs.values())
 
     outputs_graph = None
     if loop.order:
         try:
-            outputs_graph = _trace(loop, outputs, (step0, x, *h), lambda: tuple(
-                grid_outputs(loop, clock, 0, x, eager_read).values()), "outputs")
+            outputs_graph = _trace(loop, outputs, args, lambda: tuple(
+                grid_outputs(loop, t0, 0, x, eager_read).values()), "outputs")
         except _Refused as why:  # a diagnostic output, say: evaluated eagerly at records
             warnings.warn(f"simulate: the outputs are not traced ({why}); they are "
                           "evaluated eagerly at the record times", TraceFallbackWarning,
