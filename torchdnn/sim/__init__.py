@@ -3,6 +3,7 @@
 from torchdnn.sim.component import Component, Signals, StateDict
 from torchdnn.sim.loop import ClosedLoop, StateSlot
 from torchdnn.sim.simulate import SimulationDiverged, Trajectory, simulate
+from torchdnn.sim.tracing import TraceFallbackWarning
 
 __all__ = ["Component", "Signals", "StateDict", "ClosedLoop", "StateSlot", "simulate",
-           "SimulationDiverged", "Trajectory"]
+           "SimulationDiverged", "Trajectory", "TraceFallbackWarning"]

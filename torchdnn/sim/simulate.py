@@ -66,13 +66,14 @@ def simulate(
     signals before ``t0`` (default: constant); ``interpolation`` (``"cubic"`` or
     ``"linear"``) is how the history buffer interpolates between steps.
     ``compile``: ``"trace"`` (default: a TorchScript trace of one step, made for this
-    run; loops it cannot reproduce step eagerly, see the module docstring), ``False``
-    (eager), ``True`` (:func:`torch.compile` the chunks; the compiled code is cached on
-    the loop for later runs, and inductor keeps its kernels in its on-disk cache across
-    processes) or ``"auto"`` (traced, compiled only when the measured speed projects
-    more than ``AUTO_COMPILE_BREAK_EVEN_S`` for the rest of the run; a compilation
-    failure then falls back with a warning). ``Trajectory.timings`` has ``traced``
-    (1.0 / 0.0) and ``trace_s``.
+    run; a loop it cannot reproduce steps eagerly with a warning naming the component,
+    :mod:`torchdnn.sim.steppers`), ``False`` (eager), ``True`` (:func:`torch.compile`
+    the chunks; the compiled code is cached on the loop for later runs, and inductor
+    keeps its kernels in its on-disk cache across processes) or ``"auto"`` (traced,
+    compiled only when the measured speed projects more than
+    ``AUTO_COMPILE_BREAK_EVEN_S`` for the rest of the run; a compilation failure then
+    falls back with a warning). ``Trajectory.timings`` has ``traced`` (1.0 / 0.0) and
+    ``trace_s``.
     ``on_divergence``:
     ``"raise"`` a :class:`SimulationDiverged` carrying the partial trajectory, or
     ``"return"`` the partial trajectory with ``status="diverged"``, or ``"freeze"`` (fixed
