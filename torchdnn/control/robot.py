@@ -241,7 +241,7 @@ class SampleSelect(Component):
 
     def outputs(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
         a, b = inputs["a"], inputs["b"]
-        if static_shape(a)[0] not in (1, self.mask.shape[0]):
+        if static_shape(a)[0] not in (1, static_shape(self.mask)[0]):
             raise ValueError(f"a: batch {a.shape[0]} does not match mask of "
                              f"{self.mask.shape[0]} samples")
         m = self.mask.to(a.device).reshape(-1, *([1] * (a.dim() - 1)))
