@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import importlib
 import tempfile
+import warnings
 from pathlib import Path
 
 import pytest
@@ -27,7 +28,8 @@ from torchdnn.experiments.base import RunContext
 from torchdnn.sim.clock import GridClock
 from torchdnn.sim.history import HistoryBuffer
 from torchdnn.sim.probe import probe_signals
-from torchdnn.sim.steppers import rk_step
+from torchdnn.sim.steppers import Stepper, rk_step
+from torchdnn.sim.tracing import TraceFallbackWarning, trace_stepper
 
 # the module (``torchdnn.sim.simulate`` is also the function's name in ``torchdnn.sim``)
 sim_entry = importlib.import_module("torchdnn.sim.simulate")
@@ -122,6 +124,34 @@ def test_experiment_loop_captures_whole(name, monkeypatch):
     dt = spec.dt if spec.kind == "fixed" else min(spec.dt, 1e-3)
     assert_step_captures(got.run.loop, got.x, GridClock(spec.t0, dt), got.initial_history,
                          spec.interpolation)
+
+
+#: Fixed-step first runs that TorchScript cannot trace (they step eagerly), and why.
+NOT_TRACED: dict[str, str] = {}
+
+
+@pytest.mark.parametrize("name", [n for n in sorted(load_all()) if n not in NOT_CAPTURED])
+def test_experiment_loop_traces(name, monkeypatch):
+    """The default stepping: the first run's step traces (no TraceFallbackWarning), or
+    the loop is listed in NOT_TRACED; stiff and adaptive runs are not traced."""
+    got = first_run(name, monkeypatch)
+    spec, loop, x = got.spec, got.run.loop, got.x
+    if spec.kind != "fixed" or spec.compile is False:
+        pytest.skip(f"{spec.kind} run, compile={spec.compile}: not traced")
+    buf = None
+    if loop.history_slots:
+        buf = HistoryBuffer(loop.history_slots, x, spec.t0, spec.dt, loop.max_delay,
+                            got.initial_history, spec.interpolation)
+    eager = Stepper(loop, spec.method, GridClock(spec.t0, spec.dt), buf and buf.reader,
+                    buf is not None)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        kind = trace_stepper(eager, buf and buf.data, x, {}).kind
+    fallbacks = [str(w.message) for w in caught if w.category is TraceFallbackWarning]
+    if name in NOT_TRACED:
+        assert kind == "eager" and fallbacks, f"{name} traces now: remove it from NOT_TRACED"
+    else:
+        assert kind == "traced" and not fallbacks, fallbacks
 
 
 @pytest.mark.xfail(strict=True, raises=TorchDynamoException,
