@@ -1,7 +1,7 @@
 """How a fixed-step run advances: the explicit Runge–Kutta step and the
 :class:`Stepper` that runs it, chosen once per run (:func:`choose_stepper`).
 
-* :class:`EagerStepper` (``compile=False``): a Python loop over steps; the history reads
+* :class:`Stepper` itself, eager (``compile=False``): a Python loop over steps; the history reads
   are O(1) index arithmetic.
 * :class:`TracedStepper` (``compile="trace"``, the default): one step and the outputs at
   a record time, recorded once per run by :func:`torch.jit.trace`
@@ -118,13 +118,11 @@ class Stepper:
         return x, (torch.stack(xs) if self.keep_all else None), outs
 
 
-EagerStepper = Stepper
-
 
 class TracedStepper(Stepper):
     """Steps by the TorchScript graphs of one step and of the outputs made by
-    :func:`torchdnn.sim.tracing.trace_step`; outputs that could not be traced are
-    evaluated eagerly (``outputs is None``)."""
+    :func:`torchdnn.sim.tracing.trace_stepper`; outputs that could not be traced
+    are evaluated eagerly (``outputs_graph is None``)."""
 
     kind = "traced"
 
