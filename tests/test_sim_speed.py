@@ -213,3 +213,22 @@ def test_adaptive_run_leaves_the_loop_usable_for_autograd():
     loop.rhs(torch.tensor(0.0, dtype=torch.float64), x).sum().backward()
     assert x.grad is not None
 
+
+
+def test_compiled_chunks_capture_whole_and_match_eager(monkeypatch):
+    """``compile=True`` end to end with dynamo's graph run eagerly (``backend="eager"``,
+    ``fullgraph=True``: no inductor compilation, a graph break raises): a loop with
+    history reads gives the eager numbers to rounding."""
+    real = torch.compile
+    monkeypatch.setattr(sim_mod.torch, "compile", lambda fn, **kw: real(
+        fn, backend="eager", fullgraph=True, dynamic=False))
+    from torchdnn.experiments.identification import _defaults, identification_loop
+
+    cfg = {**_defaults([1.0, -5.0, 0.0]), "tau": 0.009}
+    loop = identification_loop(Lorenz(), cfg)
+    kw = dict(method="rk4", record_every=5, progress=False)
+    eager = simulate(loop, (0.0, 0.05), cfg["dt"], compile=False, **kw)
+    compiled = simulate(loop, (0.0, 0.05), cfg["dt"], compile=True, **kw)
+    assert compiled.timings["compiled"] == 1.0
+    for k in eager.signals:
+        torch.testing.assert_close(compiled[k], eager[k], rtol=1e-12, atol=1e-12)

@@ -86,8 +86,8 @@ def solver_class(method: str):
 def simulate_stiff(run, x: Tensor, method: str, record_every: int, on_divergence: str,
                    rtol: float, atol: float, options: dict | None):
     """The stiff driver for :func:`torchdnn.sim.simulate` (``run`` is its shared
-    ``_Run``): one scipy solve over ``[t0, t1]``, recording at every ``record_every``-th
-    step of ``dt`` by the solver's dense output."""
+    :class:`~torchdnn.sim.recording.Run`): one scipy solve over ``[t0, t1]``, recording
+    at every ``record_every``-th step of ``dt`` by the solver's dense output."""
     loop, n_steps = run.loop, run.n_steps
     opts = dict(options or {})
     jac_mode = opts.pop("jacobian", "fd")
