@@ -12,7 +12,6 @@ from torchdnn.control.robot import (
     InertiaMap,
     PDController,
     RBFCompensator,
-    SampleSelect,
     observer_eps_bound,
     observer_gain_polynomial,
 )
@@ -30,18 +29,14 @@ from torchdnn.linalg import solve_lyapunov
 from torchdnn.observers import StiffStepError
 from torchdnn.plants.arm import TwoLinkArm
 from torchdnn.sim import ClosedLoop, simulate
+from torchdnn.sim.blocks import SampleSelect
 from torchdnn.sim.component import Signals
-from torchdnn.threads import policy_threads
 
 DT = torch.float64
 T0 = torch.tensor(0.0, dtype=DT)
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    # tiny tensors: torch's thread pool only adds overhead (5x CPU here); restored after
-    with policy_threads():
-        yield
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _inputs(B=3, seed=0, **extra):

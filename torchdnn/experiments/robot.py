@@ -45,16 +45,15 @@ from torchdnn.control.robot import (
     JointReference,
     PDController,
     RBFCompensator,
-    SampleSelect,
     observer_eps_bound,
     remark87_dead_zone,
 )
 from torchdnn.experiments.base import ExperimentResult, RunContext, experiment
-from torchdnn.experiments.plotting import compare_states, plot_signals
 from torchdnn.identifiers.activations import Sigmoid
 from torchdnn.identifiers.dnn import DNNIdentifier
 from torchdnn.laws.dead_zone import DeadZoneRiccatiLaw
 from torchdnn.laws.sliding_mode import SlidingModeLaw
+from torchdnn.metrics import rms
 from torchdnn.observers.high_gain import (
     STABILITY_POLYNOMIALS,
     HighGainObserver,
@@ -62,7 +61,9 @@ from torchdnn.observers.high_gain import (
     stability_factor,
 )
 from torchdnn.plants.arm import KAPPA0, TwoLinkArm
+from torchdnn.plotting import compare_states, plot_signals
 from torchdnn.sim import ClosedLoop, simulate
+from torchdnn.sim.blocks import SampleSelect
 from torchdnn.sim.component import Component
 from torchdnn.sim.signals import SumOfSines
 from torchdnn.threads import policy_threads
@@ -158,11 +159,6 @@ def pd_observer_rbf_loop(variants=PD_VARIANTS, *, eps: float = 0.003, K1=10.0, K
         "ctl.a": "ct.u", "ctl.b": "pd.u", "plant.u": "ctl.value",
     }
     return ClosedLoop(comps, wiring)
-
-
-def _rms(v, sel) -> torch.Tensor:
-    """RMS over the selected times of (T, B, k) -> (B, k)."""
-    return v[sel].pow(2).mean(0).sqrt()
 
 
 def loop_step_factor(loop: ClosedLoop, dt: float, method: str, *, batch: int = 1,
@@ -329,11 +325,11 @@ def robot_pd_observer_rbf(cfg: dict, ctx: RunContext) -> ExperimentResult:
     u, x_hat = tr["ctl.value"], tr["hgo.x_hat"]
     e = (x - xr)[..., :2]
     sel = t >= cfg["transient"]
-    rms = _rms(e, sel)  # (B, 2)
+    rms_q = rms(e[sel], 0)  # (B, 2)
     metrics: dict[str, float] = {}
     for b, name in enumerate(PD_VARIANTS):
-        metrics[f"{name}_rms_error_q1"] = float(rms[b, 0])
-        metrics[f"{name}_rms_error_q2"] = float(rms[b, 1])
+        metrics[f"{name}_rms_error_q1"] = float(rms_q[b, 0])
+        metrics[f"{name}_rms_error_q2"] = float(rms_q[b, 1])
         metrics[f"{name}_rms_error"] = float(e[sel][:, b].pow(2).sum(-1).mean().sqrt())
         metrics[f"{name}_max_error"] = float(e[sel][:, b].norm(dim=-1).max())
         metrics[f"{name}_input_rms"] = float(u[sel][:, b].pow(2).sum(-1).mean().sqrt())
@@ -760,10 +756,10 @@ def neuro_control_loop(cfg: dict | None = None, variants=NEURO_VARIANTS) -> Clos
         PlantDrift,
         SlidingModeCompensator,
     )
+    from torchdnn.control.differential_riccati import DifferentialRiccati
     from torchdnn.control.linearization import CompensatedInput, DirectLinearization
     from torchdnn.control.robot import CompositeVariable, InertiaMap
     from torchdnn.laws.riccati import RiccatiLaw
-    from torchdnn.linalg import DifferentialRiccati
     from torchdnn.sim.signals import Switch
 
     cfg = {**NEURO_DEFAULTS, **(cfg or {})}

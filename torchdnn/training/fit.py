@@ -44,6 +44,8 @@ DEFAULTS: dict[str, Any] = {"hidden": 64, "epochs": 20, "lr": 1e-3, "A": -2.0, "
                             "mlp_hidden": 32, "mlp_lr": 0.01, "stride": 10,
                             "batch_size": 32}
 ONLINE = {"riccati": {"K1": 20.0}, "sliding": {"P": 5.0, "tau": 0.01}}
+#: on-line law name -> the factory's law type
+ONLINE_TYPES = {"riccati": "riccati", "sliding": "sliding_mode"}
 
 
 def continuous_linear_model(Ad: np.ndarray, Bd: np.ndarray, c: np.ndarray, period: float
@@ -152,20 +154,16 @@ def _fit(data_dir, out, *, model, hidden, epochs, online, seed, force, progress
     from torchdnn.data.generate import load_dataset
     from torchdnn.io import atomic_save_figure, atomic_write_json, prepare_output_dir
     from torchdnn.training.baselines import LinearStateSpace
-    from torchdnn.training.config import (
-        _int,
-        evaluate_from_config,
-        mlp_config,
-        train_from_config,
-    )
+    from torchdnn.training.config import evaluate_from_config, mlp_config, train_from_config
     from torchdnn.training.evaluate import prediction_figure
+    from torchdnn.validation import integer
 
     t_start = time.perf_counter()
     names = list(MODELS) if model == "all" else [model]
     if model != "all" and model not in MODELS:
         raise ValueError(f"--model: expected dnn, mlp, linear or all, got {model!r}")
-    hidden = _int("--hidden", DEFAULTS["hidden"] if hidden is None else hidden, 1)
-    epochs = _int("--epochs", DEFAULTS["epochs"] if epochs is None else epochs, 1)
+    hidden = integer("--hidden", DEFAULTS["hidden"] if hidden is None else hidden, 1)
+    epochs = integer("--epochs", DEFAULTS["epochs"] if epochs is None else epochs, 1)
     if online not in (None, *ONLINE):
         raise ValueError(f"--online: expected riccati or sliding, got {online!r}")
     ds = load_dataset(data_dir)
@@ -232,11 +230,10 @@ def online_identification(ds, law: str, out: Path, cfg: dict[str, Any], *,
     rk4 at a tenth of the sampling period (and <= the sliding law's tau). Returns the
     RMS of ``x_hat - x`` (pooled over runs and states) in ``bins`` equal time bins;
     writes ``OUT/online.json`` and ``OUT/online.png``."""
-    from torchdnn.experiments.plotting import plot_signals
+    from torchdnn.factory import build_law
     from torchdnn.identifiers.dnn import DNNIdentifier
     from torchdnn.io import atomic_save_figure, atomic_write_json
-    from torchdnn.laws.riccati import RiccatiLaw
-    from torchdnn.laws.sliding_mode import SlidingModeLaw
+    from torchdnn.plotting import plot_signals
     from torchdnn.sim import ClosedLoop, simulate
     from torchdnn.sim.playback import Playback
 
@@ -248,11 +245,9 @@ def online_identification(ds, law: str, out: Path, cfg: dict[str, Any], *,
     dnn = DNNIdentifier(n, m, A=DEFAULTS["A"], input_mode="direct" if m else "none",
                         input_matrix=cfg["model"].get("input_matrix"))
     gains = ONLINE[law]
-    rule = RiccatiLaw(dnn, **gains) if law == "riccati" else SlidingModeLaw(dnn, **gains)
-    wiring = {"dnn.W1": "law.W1", "law.x_hat": "dnn.x_hat", "law.x": "plant.x"}
-    if m:
-        wiring |= {"dnn.u": "plant.u", "law.u": "plant.u"}
-    loop = ClosedLoop({"plant": Playback(t, x, u), "dnn": dnn, "law": rule}, wiring)
+    rule = build_law({"type": ONLINE_TYPES[law], **gains}, dnn)
+    loop = ClosedLoop({"plant": Playback(t, x, u), "dnn": dnn, "law": rule},
+                      rule.wiring(u="plant.u" if m else None))
     period = ds.sample_period
     dt = period / 10 if law == "riccati" else min(period / 10, gains["tau"])
     steps = max(1, round(period / dt))
