@@ -50,7 +50,7 @@ Read = Callable[[str, "Tensor | float", "int | Tensor", float], Tensor]
 
 
 def rk_step(loop: ClosedLoop, method: str, clock: GridClock, t: float | Tensor,
-            step: int | Tensor, x: Tensor, read: Read | None) -> Tensor:
+            step: int | Tensor | None, x: Tensor, read: Read | None) -> Tensor:
     """One explicit Runge–Kutta step of ``method`` from grid point ``step`` at time ``t``
     (Python numbers, or 0-d tensors in a traced or compiled graph). Stage ``i`` is
     evaluated at ``clock.at(t, c_i)``; its history reads are ``read(signal, tau, step,
@@ -76,7 +76,7 @@ def rk_step(loop: ClosedLoop, method: str, clock: GridClock, t: float | Tensor,
     return out
 
 
-def grid_outputs(loop: ClosedLoop, t: float | Tensor, step: int | Tensor, x: Tensor,
+def grid_outputs(loop: ClosedLoop, t: float | Tensor, step: int | Tensor | None, x: Tensor,
                  read: Read | None) -> dict[str, Tensor]:
     """Every output at grid point ``step``, time ``t`` (a record time)."""
     hist = None if read is None else (lambda name, tau: read(name, tau, step, 0.0))
@@ -132,20 +132,22 @@ class TracedStepper(Stepper):
         self.step_graph, self.outputs_graph, self.names = step_graph, outputs_graph, names
 
     @staticmethod
-    def args(t: float, step: int, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """The graphs' inputs ``(time, grid index, x)`` (then the history, if any)."""
-        return torch.tensor(t, dtype=x.dtype, device=x.device), torch.tensor(step), x
+    def args(t: float, step: int, x: Tensor, hdata: Tensor | None) -> tuple[Tensor, ...]:
+        """The graphs' inputs: ``(time, x)``, with a history ``(time, x, grid index,
+        history)`` (the index only where history reads need it: one tensor less per
+        step)."""
+        tt = torch.tensor(t, dtype=x.dtype, device=x.device)
+        return (tt, x) if hdata is None else (tt, x, torch.tensor(step), hdata)
 
     def chunk(self, step: int, n: int, x: Tensor, hdata: Tensor | None, timings: dict):
-        h = () if hdata is None else (hdata,)
         graph, clock, xs = self.step_graph, self.clock, []
         for k in range(n):
-            x = graph(*self.args(clock.step_time(step + k), step + k, x), *h)
+            x = graph(*self.args(clock.step_time(step + k), step + k, x, hdata))
             if self.keep_all:
                 xs.append(x)
         t_end = clock.step_time(step + n, end=True)
         if self.outputs_graph is not None:
-            outs = dict(zip(self.names, self.outputs_graph(*self.args(t_end, step + n, x), *h),
+            outs = dict(zip(self.names, self.outputs_graph(*self.args(t_end, step + n, x, hdata)),
                             strict=True))
         else:
             read = None if self.reader is None else self.reader(hdata)
@@ -189,8 +191,8 @@ class CompiledStepper(Stepper):
         while self.fallback is None and n == self.size:
             start = time.perf_counter()
             try:
-                got = self._compiled()(*TracedStepper.args(self.clock.step_time(step), step, x),
-                                       hdata)
+                got = self._compiled()(torch.tensor(self.clock.step_time(step), dtype=x.dtype,
+                                                    device=x.device), torch.tensor(step), x, hdata)
             except Exception as exc:  # noqa: BLE001 - retried, re-raised or reported
                 timings["compile_s"] += time.perf_counter() - start
                 if self.cpp:  # once more, with inductor's Python wrapper

@@ -75,20 +75,20 @@ def trace_stepper(eager: Stepper, hdata: Tensor | None, x: Tensor, timings: dict
 
 def _trace_stepper(eager: Stepper, hdata: Tensor | None, x: Tensor) -> TracedStepper:
     loop, method, clock, reader = eager.loop, eager.method, eager.clock, eager.reader
-    h = () if hdata is None else (hdata,)
     t0 = clock.step_time(0)
-    args = (*TracedStepper.args(t0, 0, x), *h)
+    args = TracedStepper.args(t0, 0, x, hdata)
     eager_read = None if reader is None else reader(hdata)
 
-    def step(t: Tensor, index: Tensor, x: Tensor, *h: Tensor) -> Tensor:
-        return rk_step(loop, method, clock, t, index, x, reader(h[0]) if h else None)
+    def step(t: Tensor, x: Tensor, *h: Tensor) -> Tensor:  # h: (grid index, history)
+        return rk_step(loop, method, clock, t, h[0] if h else None, x,
+                       reader(h[1]) if h else None)
 
     step_graph = _trace(loop, step, args,
                         lambda: rk_step(loop, method, clock, t0, 0, x, eager_read), "step")
     names: list[str] = []
 
-    def outputs(t: Tensor, index: Tensor, x: Tensor, *h: Tensor) -> tuple[Tensor, ...]:
-        outs = grid_outputs(loop, t, index, x, reader(h[0]) if h else None)
+    def outputs(t: Tensor, x: Tensor, *h: Tensor) -> tuple[Tensor, ...]:
+        outs = grid_outputs(loop, t, h[0] if h else None, x, reader(h[1]) if h else None)
         names[:] = list(outs)
         return tuple(outs.values())
 
