@@ -73,8 +73,8 @@ class HistoryBuffer:
         self.data[pos] = xs[:, :, self.columns.to(xs.device)]
         self.count += k
 
-    def reader(self, data: Tensor) -> Callable[[str, Tensor | float, int | Tensor, float],
-                                               Tensor]:
+    def reader(self, data: Tensor, near_t0: set[int] | None = None
+               ) -> Callable[[str, Tensor | float, int | Tensor, float], Tensor]:
         """A pure function ``read(signal, tau, step, frac)`` over a snapshot ``data`` of the
         ring: ``signal`` at ``t - tau`` where ``t`` is stage ``frac`` of grid step ``step``
         (``t = t0 + (step + frac) dt``): the read's grid position is ``step + frac -
@@ -83,8 +83,12 @@ class HistoryBuffer:
         ``step`` is a Python int (eager stepping: a read at a number ``tau`` is O(1) index
         arithmetic, checked against the written part of the ring) or a 0-d integer tensor
         (traced or compiled stepping: the cell is ``step`` plus a constant, the weights are
-        constants chosen by one index). A tensor ``tau`` (per-sample delays) is the same
-        interpolation in tensor operations."""
+        constants). In the two cells after t0 the cubic read falls back to linear: a
+        tensor ``step`` picks the weights by the cell index, or, given the set
+        ``near_t0`` (a traced step), keeps the cubic weights and adds to ``near_t0`` the
+        grid steps whose reads fall there, which the caller then steps eagerly (no extra
+        operation in the graph). A tensor ``tau`` (per-sample delays) is the same
+        interpolation in tensor operations. The buffer itself is only read."""
         t0, dt, size, offsets, cubic = self.t0, self.dt, self.size, self.offsets, self.cubic
         width = self.width
         eps = torch.finfo(data.dtype).eps
@@ -123,7 +127,10 @@ class HistoryBuffer:
                 return value.reshape(value.shape[0], *shape)
             i0 = step + i_rel
             offs, weights = stencil(w, cubic)
-            if cubic:  # rows: cell index i0 <= -1, 0, 1, >= 2 (linear in the two after t0)
+            if cubic and near_t0 is not None:
+                near_t0.update((-i_rel, 1 - i_rel))  # steps with 0 <= i0 < 2
+                weights = data.new_tensor(weights)
+            elif cubic:  # rows: cell index i0 <= -1, 0, 1, >= 2 (linear in the two after t0)
                 lin = (0.0, 0.0, 1 - w, w)
                 table = data.new_tensor((weights, lin, lin, weights))
                 weights = table.index_select(0, (i0 + 1).clamp(0, 3).reshape(1))[0]

@@ -84,8 +84,9 @@ def grid_outputs(loop: ClosedLoop, t: float | Tensor, step: int | Tensor | None,
 
 
 def _time_tensor(t: float | Tensor, like: Tensor) -> Tensor:
+    """A graph's time input is already a tensor of the run's dtype and device."""
     if isinstance(t, Tensor):
-        return t.to(dtype=like.dtype, device=like.device)
+        return t
     return torch.tensor(t, dtype=like.dtype, device=like.device)
 
 
@@ -106,17 +107,23 @@ class Stepper:
 
     def steps(self, t: float | Tensor, step: int | Tensor, n: int, x: Tensor,
               hdata: Tensor | None):
-        """``n`` eager steps from grid point ``step`` at time ``t`` (numbers, or 0-d
-        tensors inside a compiled chunk)."""
-        read = None if self.reader is None else self.reader(hdata)
-        clock, xs = self.clock, []
-        for k in range(n):
-            x = rk_step(self.loop, self.method, clock, clock.at(t, k), step + k, x, read)
-            if self.keep_all:
-                xs.append(x)
-        outs = grid_outputs(self.loop, clock.at(t, n), step + n, x, read)
-        return x, (torch.stack(xs) if self.keep_all else None), outs
+        return run_steps(self.loop, self.method, self.clock, self.reader, self.keep_all,
+                         t, step, n, x, hdata)
 
+
+def run_steps(loop: ClosedLoop, method: str, clock: GridClock, reader, keep_all: bool,
+              t: float | Tensor, step: int | Tensor, n: int, x: Tensor,
+              hdata: Tensor | None):
+    """``n`` eager steps from grid point ``step`` at time ``t`` (numbers, or 0-d tensors
+    inside a compiled chunk): ``(x_end, xs or None, outputs at the end)``."""
+    read = None if reader is None else reader(hdata)
+    xs = []
+    for k in range(n):
+        x = rk_step(loop, method, clock, clock.at(t, k), step + k, x, read)
+        if keep_all:
+            xs.append(x)
+    outs = grid_outputs(loop, clock.at(t, n), step + n, x, read)
+    return x, (torch.stack(xs) if keep_all else None), outs
 
 
 class TracedStepper(Stepper):
@@ -127,9 +134,10 @@ class TracedStepper(Stepper):
     kind = "traced"
 
     def __init__(self, base: Stepper, step_graph: Callable, outputs_graph: Callable | None,
-                 names: list[str]):
+                 names: list[str], eager_steps: set[int]):
         super().__init__(base.loop, base.method, base.clock, base.reader, base.keep_all)
         self.step_graph, self.outputs_graph, self.names = step_graph, outputs_graph, names
+        self.eager_steps = eager_steps  # grid steps whose history reads need the eager read
 
     @staticmethod
     def args(t: float, step: int, x: Tensor, hdata: Tensor | None) -> tuple[Tensor, ...]:
@@ -140,13 +148,18 @@ class TracedStepper(Stepper):
         return (tt, x) if hdata is None else (tt, x, torch.tensor(step), hdata)
 
     def chunk(self, step: int, n: int, x: Tensor, hdata: Tensor | None, timings: dict):
-        graph, clock, xs = self.step_graph, self.clock, []
+        graph, clock, xs, eager = self.step_graph, self.clock, [], self.eager_steps
+        read = None if self.reader is None or not eager else self.reader(hdata)
         for k in range(n):
-            x = graph(*self.args(clock.step_time(step + k), step + k, x, hdata))
+            t = clock.step_time(step + k)
+            if step + k in eager:
+                x = rk_step(self.loop, self.method, clock, t, step + k, x, read)
+            else:
+                x = graph(*self.args(t, step + k, x, hdata))
             if self.keep_all:
                 xs.append(x)
         t_end = clock.step_time(step + n, end=True)
-        if self.outputs_graph is not None:
+        if self.outputs_graph is not None and step + n not in eager:
             outs = dict(zip(self.names, self.outputs_graph(*self.args(t_end, step + n, x, hdata)),
                             strict=True))
         else:
@@ -178,10 +191,12 @@ class CompiledStepper(Stepper):
         cache = self.loop.__dict__.setdefault("_compiled_chunks", {})
         key = (self.key, self.cpp)
         if key not in cache:
-            n, steps = self.size, self.steps
+            # the run's history reader is an argument: the cached code serves later runs
+            loop, method, clock, n, keep_all = (self.loop, self.method, self.clock,
+                                                self.size, self.keep_all)
 
-            def chunk(t: Tensor, step: Tensor, x: Tensor, hdata: Tensor | None):
-                return steps(t, step, n, x, hdata)
+            def chunk(t: Tensor, step: Tensor, x: Tensor, hdata: Tensor | None, reader):
+                return run_steps(loop, method, clock, reader, keep_all, t, step, n, x, hdata)
 
             cache[key] = torch.compile(
                 chunk, dynamic=False, options={"cpp_wrapper": True} if self.cpp else None)
@@ -192,7 +207,8 @@ class CompiledStepper(Stepper):
             start = time.perf_counter()
             try:
                 got = self._compiled()(torch.tensor(self.clock.step_time(step), dtype=x.dtype,
-                                                    device=x.device), torch.tensor(step), x, hdata)
+                                                    device=x.device), torch.tensor(step), x, hdata,
+                                       self.reader)
             except Exception as exc:  # noqa: BLE001 - retried, re-raised or reported
                 timings["compile_s"] += time.perf_counter() - start
                 if self.cpp:  # once more, with inductor's Python wrapper

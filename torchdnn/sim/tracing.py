@@ -79,16 +79,19 @@ def _trace_stepper(eager: Stepper, hdata: Tensor | None, x: Tensor) -> TracedSte
     args = TracedStepper.args(t0, 0, x, hdata)
     eager_read = None if reader is None else reader(hdata)
 
+    near_t0: set[int] = set()  # grid steps the graph leaves to eager stepping
+
     def step(t: Tensor, x: Tensor, *h: Tensor) -> Tensor:  # h: (grid index, history)
         return rk_step(loop, method, clock, t, h[0] if h else None, x,
-                       reader(h[1]) if h else None)
+                       reader(h[1], near_t0) if h else None)
 
     step_graph = _trace(loop, step, args,
                         lambda: rk_step(loop, method, clock, t0, 0, x, eager_read), "step")
     names: list[str] = []
 
     def outputs(t: Tensor, x: Tensor, *h: Tensor) -> tuple[Tensor, ...]:
-        outs = grid_outputs(loop, t, h[0] if h else None, x, reader(h[1]) if h else None)
+        outs = grid_outputs(loop, t, h[0] if h else None, x,
+                            reader(h[1], near_t0) if h else None)
         names[:] = list(outs)
         return tuple(outs.values())
 
@@ -101,7 +104,7 @@ def _trace_stepper(eager: Stepper, hdata: Tensor | None, x: Tensor) -> TracedSte
             warnings.warn(f"simulate: the outputs are not traced ({why}); they are "
                           "evaluated eagerly at the record times", TraceFallbackWarning,
                           stacklevel=7)
-    return TracedStepper(eager, step_graph, outputs_graph, names)
+    return TracedStepper(eager, step_graph, outputs_graph, names, near_t0)
 
 
 def _trace(loop: ClosedLoop, fn: Callable, args: tuple, eager: Callable[[], Tensor | tuple],
