@@ -129,7 +129,9 @@ def run_steps(loop: ClosedLoop, method: str, clock: GridClock, reader, keep_all:
 class TracedStepper(Stepper):
     """Steps by the TorchScript graphs of one step and of the outputs made by
     :func:`torchdnn.sim.tracing.trace_stepper`; outputs that could not be traced
-    are evaluated eagerly (``outputs_graph is None``)."""
+    are evaluated eagerly (``outputs_graph is None``), and so are the few grid steps
+    ``eager_steps`` whose history reads fall in the two cells after t0 (where the cubic
+    read is linear, :meth:`~torchdnn.sim.history.HistoryBuffer.reader`)."""
 
     kind = "traced"
 
