@@ -3,7 +3,6 @@ anything runs, and a bad one raises a ``ValueError`` naming it and what was expe
 
 from __future__ import annotations
 
-import math
 import numbers
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -14,6 +13,7 @@ from torch import Tensor
 from torchdnn.sim.loop import ClosedLoop
 from torchdnn.sim.steppers import TABLEAUX
 from torchdnn.sim.stiff import STIFF_METHODS
+from torchdnn.validation import real
 
 
 @dataclass(frozen=True)
@@ -52,7 +52,7 @@ def check_arguments(loop, t_span, dt, *, method, batch, x0, overrides, record_ev
     if not isinstance(loop, ClosedLoop):
         raise TypeError(f"loop: expected a ClosedLoop, got {type(loop).__name__}")
     t0, t1 = check_t_span(t_span)
-    dt = real_number("dt", dt, positive=True)
+    dt = real("dt", dt, positive=True)
     if isinstance(record_every, bool) or not isinstance(record_every, numbers.Integral) \
             or record_every < 1:
         raise ValueError(f"record_every: expected an int >= 1, got {record_every!r}")
@@ -67,9 +67,9 @@ def check_arguments(loop, t_span, dt, *, method, batch, x0, overrides, record_ev
         raise ValueError(f"compile: expected True, False, 'trace' or 'auto', got {compile!r}")
     if interpolation not in ("cubic", "linear"):
         raise ValueError(f"interpolation: expected 'cubic' or 'linear', got {interpolation!r}")
-    max_abs = real_number("max_abs", max_abs, positive=True)
-    rtol = real_number("rtol", rtol, positive=True, allow_zero=True)
-    atol = real_number("atol", atol, positive=True, allow_zero=True)
+    max_abs = real("max_abs", max_abs, positive=True)
+    rtol = real("rtol", rtol, positive=True, allow_zero=True)
+    atol = real("atol", atol, positive=True, allow_zero=True)
     if rtol == 0 and atol == 0:
         raise ValueError("rtol, atol: expected at least one of them > 0")
     if not isinstance(dtype, torch.dtype) or not dtype.is_floating_point:
@@ -135,22 +135,6 @@ def initial_state(loop: ClosedLoop, spec: RunSpec, batch: int | None, x0,
     return x
 
 
-def real_number(name: str, value, *, positive: bool = False, allow_zero: bool = False) -> float:
-    """A finite real number (not a bool or a string), named in the error otherwise."""
-    if isinstance(value, Tensor) and value.numel() == 1 and not value.dtype.is_complex \
-            and value.dtype != torch.bool:
-        value = value.item()
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise ValueError(f"{name}: expected a finite real number, got {value!r} "
-                         f"({type(value).__name__})")
-    v = float(value)
-    if not math.isfinite(v):
-        raise ValueError(f"{name}: expected a finite number, got {v}")
-    if positive and not (v > 0 or allow_zero and v == 0):
-        raise ValueError(f"{name}: expected {'>= 0' if allow_zero else '> 0'}, got {v}")
-    return v
-
-
 def check_t_span(t_span) -> tuple[float, float]:
     try:
         items = list(t_span)
@@ -159,7 +143,7 @@ def check_t_span(t_span) -> tuple[float, float]:
     if len(items) != 2:
         raise ValueError(f"t_span: expected two times (t0, t1) in s, got {len(items)}: "
                          f"{t_span!r}")
-    t0, t1 = (real_number(f"t_span[{i}]", v) for i, v in enumerate(items))
+    t0, t1 = (real(f"t_span[{i}]", v) for i, v in enumerate(items))
     if not t1 > t0:
         raise ValueError(f"t_span: expected finite (t0, t1) with t1 > t0, got {t_span}")
     return t0, t1
