@@ -10,9 +10,15 @@ output directory:
   time (T, B, ...);
 * ``metrics.json``: flat JSON of named floats; for an interrupted run (Ctrl-C) the
   metrics computed so far are nested as ``{"status": "interrupted", "partial": true,
-  "message": ..., "partial_metrics": {...}}``, so that nothing reads them as a result;
+  "message": ..., "partial_metrics": {...}}``, so that nothing reads them as a result.
+  The first interrupted ``simulate`` stops the whole experiment (it raises
+  :class:`~torchdnn.sim.guards.SimulationInterrupted` inside :func:`run_experiment`);
+  ``trajectory.npz`` then holds ``t`` and that simulation's signals by loop name
+  (``"plant.x"``...) up to the interrupt;
 * ``config.json``: every parameter used, the seed, dtype/device, library version and the
-  reconstruction choices (``notes``);
+  reconstruction choices (``notes``); ``unread_keys``: the config keys the run never read
+  (:class:`~torchdnn.experiments.config_reads.RecordedConfig`; a key the user set among
+  them warns that it had no effect);
 * PNG plots (``ExperimentResult.figures``) and TensorBoard event files (``tb/``) with the
   metrics and the recorded signals as scalars.
 
@@ -34,6 +40,7 @@ import numpy as np
 import torch
 
 from torchdnn import yaml_loader
+from torchdnn.experiments.config_reads import RecordedConfig, given_keys, report_unread
 from torchdnn.io import (
     atomic_save_figure,
     atomic_save_npz,
@@ -58,6 +65,30 @@ class RunContext:
     seed: int = 0
     progress: bool = True
     force: bool = False
+
+    def simulate(self, loop, cfg: Mapping[str, Any], **overrides: Any):
+        """:func:`torchdnn.sim.simulate` with the simulator keys every experiment shares:
+        ``t_span = (0, cfg["t_end"])``, ``dt = cfg["dt"]`` and, where ``cfg`` has them,
+        ``method``, ``compile`` and ``record_every``; the context's ``progress``,
+        ``dtype`` and ``device``; a divergence returned as a result
+        (``on_divergence="return"``). ``overrides`` (any :func:`simulate` argument,
+        ``t_span`` and ``dt`` included) win over all of these; a key given there is not
+        read from ``cfg``."""
+        from torchdnn.sim import simulate
+
+        kw: dict[str, Any] = {"progress": self.progress, "dtype": self.dtype,
+                              "device": self.device, "on_divergence": "return"}
+        for key in SIMULATOR_KEYS:
+            if key not in overrides and key in cfg:
+                kw[key] = cfg[key]
+        kw |= overrides
+        t_span = kw.pop("t_span") if "t_span" in kw else (0.0, cfg["t_end"])
+        dt = kw.pop("dt") if "dt" in kw else cfg["dt"]
+        return simulate(loop, t_span, dt, **kw)
+
+
+#: config keys :meth:`RunContext.simulate` passes on to the simulator when present
+SIMULATOR_KEYS = ("method", "compile", "record_every")
 
 
 @dataclass
@@ -203,6 +234,9 @@ def parse_overrides(exp: Experiment, items: list[str] | None) -> dict[str, Any]:
             raise ValueError(f"--set {item!r}: expected key=value; valid keys: {valid}")
         if key not in cfg:
             raise ValueError(f"--set {key}: unknown key for {exp.name!r}; valid keys: {valid}")
+        if not raw.strip():  # YAML reads "" as null: no silent "unset"
+            raise ValueError(f"--set {key}=: empty value; expected a value like the default "
+                             f"{exp.defaults[key]!r}")
         try:
             value = yaml_loader.safe_load(raw)
         except yaml_loader.YAMLError as exc:
@@ -355,6 +389,22 @@ def _save_elsewhere(name: str, result: ExperimentResult, metrics, config) -> Pat
         return None
 
 
+def parse_device(device: str | torch.device) -> torch.device:
+    """``--device``: ``cpu``, ``cuda[:i]`` (when available) or ``mps``; anything else
+    raises a ``ValueError`` naming the option."""
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError, ValueError):
+        raise ValueError(f"--device {device!r}: expected cpu, cuda[:i] or mps") from None
+    if dev.type not in ("cpu", "cuda", "mps"):
+        raise ValueError(f"--device {device!r}: expected cpu, cuda[:i] or mps")
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"--device {device}: CUDA is not available on this machine")
+    if dev.type == "mps" and not torch.backends.mps.is_available():
+        raise ValueError(f"--device {device}: MPS is not available on this machine")
+    return dev
+
+
 def resolve_seed(cfg: dict[str, Any], seed: int | None,
                   overrides: list[str] | Mapping[str, Any] | None) -> tuple[dict, int]:
     """The run's seed: ``--seed`` wins and is also the config's ``seed`` key (the one the
@@ -364,13 +414,31 @@ def resolve_seed(cfg: dict[str, Any], seed: int | None,
         return cfg, int(cfg.get("seed", 0))
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ValueError(f"--seed: expected an integer >= 0, got {seed!r}")
-    given = overrides.keys() if isinstance(overrides, Mapping) else \
-        [item.partition("=")[0].strip() for item in overrides or []]
+    given = given_keys(overrides)
     if "seed" in given and cfg.get("seed") != seed:
         raise ValueError(f"--seed {seed} and --set seed={cfg['seed']} disagree; give one")
     if "seed" in cfg:
         cfg = {**cfg, "seed": seed}
     return cfg, seed
+
+
+def _run_stopping_on_interrupt(exp: Experiment, cfg: dict, ctx: RunContext) -> ExperimentResult:
+    """``exp.fn(cfg, ctx)``, where the first interrupted simulate (Ctrl-C) stops the
+    whole experiment: the result is then that simulation's partial trajectory (``t``
+    and its signals by loop name, :func:`~torchdnn.sim.guards.partial_arrays`), no
+    metrics, status ``"interrupted"`` (issue 26)."""
+    from torchdnn.sim.guards import SimulationInterrupted, partial_arrays, stop_on_interrupt
+
+    try:
+        with stop_on_interrupt():
+            return exp.fn(cfg, ctx)
+    except SimulationInterrupted as stop:
+        return ExperimentResult(
+            trajectory=partial_arrays(stop.trajectory), metrics={}, status="interrupted",
+            message=stop.message,
+            notes={"partial": "the experiment stopped at the first interrupted simulation; "
+                              "trajectory.npz holds that simulation's signals up to the "
+                              "interrupt, by loop name"})
 
 
 def run_experiment(name: str, *, out: str | Path | None = None,
@@ -383,7 +451,10 @@ def run_experiment(name: str, *, out: str | Path | None = None,
     folder, empty unless ``force`` (then files of the same names are replaced), with no
     contract file name taken by a folder. When writing fails after computing, the
     result is written into a temporary folder and a :class:`RunWriteError` says where.
-    A diverged run is a result (``status="diverged"``), not an exception."""
+    A diverged run is a result (``status="diverged"``), not an exception.
+    ``config.json`` lists the config keys the run never read (``unread_keys``, see
+    :class:`RecordedConfig`); a key among them that the user set warns
+    (:class:`UnreadConfigWarning`)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -397,19 +468,20 @@ def run_experiment(name: str, *, out: str | Path | None = None,
     exp.check(cfg)
     if dtype not in ("float32", "float64"):
         raise ValueError(f"--dtype: expected float32 or float64, got {dtype!r}")
-    dev = torch.device(device)
-    if dev.type == "cuda" and not torch.cuda.is_available():
-        raise ValueError("--device cuda: CUDA is not available on this machine")
+    dev = parse_device(device)
     cfg, seed = resolve_seed(cfg, seed, overrides)
     out_dir = Path(out) if out is not None else default_out_dir(name)
     created = not out_dir.exists()
     _check_destination(out_dir, force)
     ctx = RunContext(out_dir, getattr(torch, dtype), dev, seed, progress, force)
+    # "seed" seeds the global generators below: in effect whether or not the experiment
+    # reads it itself
+    cfg = RecordedConfig(cfg, reads={"seed"})
     torch.manual_seed(seed)
     np.random.seed(seed % 2**32)
     start = time.perf_counter()
     try:
-        result = exp.fn(cfg, ctx)
+        result = _run_stopping_on_interrupt(exp, cfg, ctx)
     except BaseException:
         if created and out_dir.is_dir() and not any(out_dir.iterdir()):
             out_dir.rmdir()  # nothing was written: leave no empty folder behind
@@ -417,7 +489,10 @@ def run_experiment(name: str, *, out: str | Path | None = None,
     wall = time.perf_counter() - start
     from torchdnn import __version__
 
-    config = {"experiment": name, "config": cfg, "seed": seed, "dtype": dtype,
+    # a run stopped early (diverged, interrupted) may not have reached a key's use
+    unread = report_unread(cfg, given_keys(overrides) if result.status == "ok" else [])
+    config = {"experiment": name, "config": dict(cfg), "unread_keys": unread,
+              "seed": seed, "dtype": dtype,
               "device": str(dev), "torchdnn_version": __version__,
               "torch_version": torch.__version__, "notes": result.notes,
               "status": result.status, "message": result.message, "wall_time_s": wall}

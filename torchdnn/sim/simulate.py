@@ -22,6 +22,7 @@ from collections.abc import Mapping
 import torch
 from torch import Tensor
 
+from torchdnn.sim import guards  # guards26
 from torchdnn.sim.adaptive import simulate_adaptive
 from torchdnn.sim.checks import check_arguments, initial_state
 from torchdnn.sim.fixed import simulate_fixed
@@ -84,9 +85,15 @@ def simulate(
     solver as in ``odeint(..., options=options)``, or to the scipy solver of
     ``method="bdf" | "radau" | "lsoda"`` (e.g. ``{"max_step": 50.0}``; ``"jacobian"``:
     ``"fd"``, ``"ad"`` or ``"scipy"``, see :mod:`torchdnn.sim.stiff`).
-    Ctrl-C returns the partial trajectory with ``status="interrupted"``. The loop's
-    parameters and buffers are moved to ``dtype``/``device`` in place, as
-    :meth:`torch.nn.Module.to` does. Every argument is checked first; a bad one raises
+    Ctrl-C returns the partial trajectory with ``status="interrupted"`` (inside
+    :func:`~torchdnn.sim.guards.stop_on_interrupt`, as in ``run_experiment``, it raises
+    :class:`~torchdnn.sim.guards.SimulationInterrupted` carrying it). Before any work
+    every component's :meth:`~torchdnn.sim.component.Component.step_check` may refuse
+    ``dt`` and a run whose state and records would not fit in memory is refused
+    (:mod:`torchdnn.sim.guards`); ``options["max_rhs_calls"]`` (adaptive methods,
+    default :data:`~torchdnn.sim.guards.MAX_RHS_CALLS`) bounds a solve's right-hand
+    sides. The loop's parameters and buffers are moved to ``dtype``/``device`` in place,
+    as :meth:`torch.nn.Module.to` does. Every argument is checked first; a bad one raises
     a ``ValueError`` naming it.
     """
     spec, overrides = check_arguments(
@@ -94,6 +101,9 @@ def simulate(
         record_every=record_every, compile=compile, max_abs=max_abs,
         on_divergence=on_divergence, interpolation=interpolation, dtype=dtype,
         device=device, rtol=rtol, atol=atol, options=options)
+    # guards26: the components' step checks and the memory estimate, before allocating
+    guards.preflight(loop, spec.dt, spec.method, batch, x0, spec.n_steps, spec.record_every,
+                     spec.dtype, spec.device)
     x = initial_state(loop, spec, batch, x0, overrides)
     if progress is None:
         progress = sys.stderr.isatty()

@@ -24,6 +24,7 @@ from torchdnn.training.models import (
     observation_matrix,
     observed_dataset,
     read_checkpoint,
+    require_split,
 )
 from torchdnn.training.settings import PRECISIONS, merge_config, validate_config
 
@@ -93,6 +94,12 @@ def _resume_path(tc: Mapping[str, Any], mdir: Path, module: nn.Module) -> str | 
         diff = sorted(want ^ got)[:3]
         raise ValueError(f"train.resume {path}: its weights do not match this model "
                          f"(differing keys {diff}); was it written by another config?")
+    done = int(ck.get("epoch", 0))  # Lightning resumes at this epoch
+    # fewer: Lightning's raw MisconfigurationException; as many: nothing more to train
+    # (the pipeline's resume of a trained model relies on that)
+    if tc["max_epochs"] < done:
+        raise ValueError(f"train.max_epochs={tc['max_epochs']}: the checkpoint {path} has "
+                         f"already run {done} epochs; set train.max_epochs >= {done}")
     return str(path)
 
 
@@ -155,6 +162,7 @@ def train_from_config(cfg: Mapping[str, Any], *, out: str | Path | None = None,
     mdir = out / name
     _clean_model_dir(mdir, out, name, force, tc["resume"] is not None)
     ds = dataset if dataset is not None else get_dataset(cfg)
+    require_split(ds, "val", "training monitors val/loss (early stopping, best checkpoint)")
     C = observation_matrix(cfg, ds)
     if C is not None:
         ds = observed_dataset(ds, C)
