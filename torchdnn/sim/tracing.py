@@ -168,7 +168,7 @@ def _reason(loop: ClosedLoop, exc: BaseException) -> str:
         exc = cause
     text = str(exc).splitlines()[0] if str(exc) else ""
     if isinstance(exc, torch.jit.TracerWarning):
-        text = text.split(".")[0]
+        text = text.split(". ")[0]  # the first sentence
     named = f"component {comp!r}" if comp is not None else "the loop"
     return f"{named}{where}: {type(exc).__name__}: {text}"
 
