@@ -101,7 +101,7 @@ def test_interrupt_in_a_real_experiment_warm_up(tmp_path, monkeypatch, capsys):
     """robot-pd-observer-rbf interrupted before its transient ends (before: a raw
     traceback from the metrics of an empty window, no folder) writes the partial
     folder, exit 130."""
-    from torchdnn.sim.simulate import _Recorder
+    from torchdnn.sim.recording import Recorder as _Recorder
 
     made, add = [], _Recorder.add
 

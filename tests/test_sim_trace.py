@@ -5,8 +5,6 @@ for any loop it cannot trace faithfully."""
 
 from __future__ import annotations
 
-import logging
-
 import pytest
 import torch
 
@@ -19,6 +17,7 @@ from torchdnn.identifiers.dnn import DNNIdentifier
 from torchdnn.plants import Duffing, Lorenz
 from torchdnn.sim import ClosedLoop, Component, simulate
 from torchdnn.sim.signals import Constant, Switch
+from torchdnn.sim.tracing import TraceFallbackWarning
 
 
 def _same(a, b, tol=0.0):
@@ -97,12 +96,16 @@ class _PythonBranch(Component):
         return {"x": -x if float(t) < 1.0 else x}
 
 
-def test_an_untraceable_loop_falls_back_to_eager_and_says_why(caplog):
+def test_an_untraceable_loop_falls_back_to_eager_and_says_why():
+    """A visible warning, once per run, naming the component, its line and the reason."""
     loop = ClosedLoop({"c": _PythonBranch()}, {})
-    with caplog.at_level(logging.INFO, logger="torchdnn.sim"):
+    with pytest.warns(TraceFallbackWarning) as caught:
         tr = simulate(loop, (0.0, 2.0), 1e-2, record_every=10, compile="trace")
     assert tr.timings["traced"] == 0.0
-    assert "not traced" in caplog.text and "float" in caplog.text
+    fallbacks = [w for w in caught if issubclass(w.category, TraceFallbackWarning)]
+    assert len(fallbacks) == 1
+    text = str(fallbacks[0].message)
+    assert "component 'c'" in text and "test_sim_trace.py" in text and "float" in text
     # x(1) = e^-1, then it grows back: x(2) = 1 (to O(dt) = 0.005: the step ending at t = 1
     # already uses the new branch in its last stage); a frozen branch would give e^-2
     assert float(tr["c.x"][-1, 0, 0]) == pytest.approx(1.0, abs=0.005)
@@ -120,3 +123,63 @@ def test_traced_reads_off_the_grid_and_near_t0_match_the_eager_reads():
     traced = simulate(loop, (0.0, 0.1), cfg["dt"], compile="trace", **kw)
     assert traced.timings["traced"] == 1.0
     _same(eager, traced, 1e-12)
+
+
+def test_deprecation_as_error_does_not_change_the_stepping():
+    """``-W error::DeprecationWarning`` (torch 2.13 deprecates torch.jit.trace): the
+    simulator ignores that warning around its own trace call only, so the run is still
+    traced and gives the eager numbers; the user's filter is left as it was."""
+    import warnings
+
+    loop = lorenz_identification_loop()
+    eager = simulate(loop, (0.0, 0.05), 1e-3, record_every=10, compile=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DeprecationWarning)
+        traced = simulate(loop, (0.0, 0.05), 1e-3, record_every=10, compile="trace")
+        with pytest.raises(DeprecationWarning):
+            warnings.warn("still an error outside the trace", DeprecationWarning, stacklevel=1)
+    assert traced.timings["traced"] == 1.0
+    _same(eager, traced)
+
+
+def test_tracing_leaves_the_modules_as_they_were():
+    """No side effect on the user's modules: every parameter's ``requires_grad`` is as
+    before (True and False ones, after a traced and after a refused trace), and the
+    history buffer the trace reads is not modified."""
+    from torchdnn.sim.clock import GridClock
+    from torchdnn.sim.history import HistoryBuffer
+    from torchdnn.sim.steppers import Stepper
+    from torchdnn.sim.tracing import trace_stepper
+
+    cfg = {**_defaults([1.0, -5.0, 0.0]), "tau": 0.009}
+    loop = identification_loop(Lorenz(), cfg)
+    for name, flag in (("on", True), ("off", False)):  # unused by the dynamics
+        loop.blocks["plant"].register_parameter(name, torch.nn.Parameter(
+            torch.ones(1, dtype=torch.float64), requires_grad=flag))
+    flags = [p.requires_grad for p in loop.parameters()]
+    assert any(flags) and not all(flags)
+    simulate(loop, (0.0, 0.02), cfg["dt"], method="rk4", compile="trace")
+    assert [p.requires_grad for p in loop.parameters()] == flags
+    x = loop.initial_state(2)
+    buf = HistoryBuffer(loop.history_slots, x, 0.0, cfg["dt"], loop.max_delay)
+    before = (buf.data.clone(), buf.count, dict(vars(buf)))
+    eager = Stepper(loop, "rk4", GridClock(0.0, cfg["dt"]), buf.reader, True)
+    timings = {}
+    assert trace_stepper(eager, buf.data, x, timings).kind == "traced"
+    assert torch.equal(buf.data, before[0]) and buf.count == before[1]
+    assert vars(buf).keys() == before[2].keys()
+    branch = ClosedLoop({"c": _PythonBranch()}, {})
+    p = torch.nn.Parameter(torch.ones(1, dtype=torch.float64))
+    branch.blocks["c"].register_parameter("w", p)
+    with pytest.warns(TraceFallbackWarning):
+        simulate(branch, (0.0, 0.1), 1e-2, compile="trace")
+    assert p.requires_grad
+
+
+def test_record_times_come_from_the_step_count():
+    """Every record time is ``t0 + k dt`` for its integer step k (no accumulated sum)."""
+    loop = ClosedLoop({"plant": Duffing()})
+    t0, dt = 0.1, 1e-3
+    tr = simulate(loop, (t0, t0 + 0.3), dt, record_every=7)
+    steps = list(range(0, 300, 7)) + [300]
+    assert tr.t.tolist() == [t0 + k * dt for k in steps]

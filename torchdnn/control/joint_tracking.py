@@ -8,13 +8,12 @@ from torch import Tensor
 
 from torchdnn.linalg.matrices import as_matrix
 from torchdnn.sim.component import Component, Signals
+from torchdnn.sim.shapes import static_shape
 
 
 def split_joints(v: Tensor, n: int) -> tuple[Tensor, Tensor]:
     """``(v[..., :n], v[..., n:])``: positions and velocities of a (..., 2n) signal."""
-    # the shape check runs eagerly (a traced step, sim compile='trace', sees sizes as
-    # tensors; the loop's shapes were checked by the eager step it is compared with)
-    if not torch.jit.is_tracing() and v.shape[-1] != 2 * n:
+    if static_shape(v)[-1] != 2 * n:
         raise ValueError(f"expected a (2n,) = ({2 * n},) signal (positions, velocities), got "
                          f"{tuple(v.shape)}")
     return v[..., :n], v[..., n:]
