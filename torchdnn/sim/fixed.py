@@ -17,8 +17,25 @@ from torchdnn.sim.history import HistoryBuffer, InitialHistory
 from torchdnn.sim.loop import ClosedLoop
 from torchdnn.sim.probe import probe_signals
 from torchdnn.sim.recording import Run, all_good, bad_rows, first_bad
-from torchdnn.sim.steppers import choose_stepper, rk_step
+from torchdnn.sim.steppers import AutoStepper, CompiledStepper, Stepper, rk_step
+from torchdnn.sim.tracing import trace_stepper
 from torchdnn.sim.trajectory import SimulationDiverged, Trajectory
+
+
+def choose_stepper(loop: ClosedLoop, method: str, clock: GridClock, compile: bool | str,
+                   reader, hdata: Tensor | None, x: Tensor, size: int, n_steps: int,
+                   timings: dict) -> Stepper:
+    """The run's stepper for ``compile`` (see :mod:`torchdnn.sim.steppers`); tries the
+    trace once."""
+    eager = Stepper(loop, method, clock, reader, reader is not None)
+    if compile is False:
+        return eager
+    compiled = CompiledStepper(eager, size, x, strict=compile is True)
+    if compile is True or (compile == "auto" and (compiled.key, compiled.cpp) in
+                           loop.__dict__.get("_compiled_chunks", {})):
+        return compiled  # "auto": compiled code made for these settings costs nothing
+    first = trace_stepper(eager, hdata, x, timings)
+    return first if compile == "trace" else AutoStepper(first, compiled, n_steps)
 
 
 def chunk_size(loop: ClosedLoop, dt: float, record_every: int) -> int:

@@ -29,7 +29,7 @@ import torch
 
 if TYPE_CHECKING:
     from torchdnn.sim.loop import ClosedLoop
-    from torchdnn.sim.simulate import Trajectory
+    from torchdnn.sim.trajectory import Trajectory
 
 
 # ---------------------------------------------------------------------- step checks
@@ -118,7 +118,7 @@ def preflight(loop: ClosedLoop, dt: float, method: str, batch: int | None, x0: A
     check_steps(loop, dt, method)
     if x0 is not None and getattr(x0, "shape", None) is not None and len(x0.shape) == 2:
         batch = int(x0.shape[0])
-    from torchdnn.sim.simulate import TABLEAUX
+    from torchdnn.sim.steppers import TABLEAUX
 
     stages = len(TABLEAUX[method][1]) if method in TABLEAUX else 7
     check_memory(loop, 1 if batch is None else int(batch), n_steps, record_every, dt, dtype,

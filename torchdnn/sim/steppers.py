@@ -1,5 +1,5 @@
 """How a fixed-step run advances: the explicit Runge–Kutta step and the
-:class:`Stepper` that runs it, chosen once per run (:func:`choose_stepper`).
+:class:`Stepper` that runs it, chosen once per run (:func:`torchdnn.sim.fixed.choose_stepper`).
 
 * :class:`Stepper` itself, eager (``compile=False``): a Python loop over steps; the history reads
   are O(1) index arithmetic.
@@ -259,20 +259,3 @@ class AutoStepper(Stepper):
             if left > AUTO_COMPILE_BREAK_EVEN_S:
                 self.current = self.compiled
         return got
-
-
-def choose_stepper(loop: ClosedLoop, method: str, clock: GridClock, compile: bool | str,
-                   reader, hdata: Tensor | None, x: Tensor, size: int, n_steps: int,
-                   timings: dict) -> Stepper:
-    """The run's stepper for ``compile`` (module docstring); tries the trace once."""
-    from torchdnn.sim.tracing import trace_stepper
-
-    eager = Stepper(loop, method, clock, reader, reader is not None)
-    if compile is False:
-        return eager
-    compiled = CompiledStepper(eager, size, x, strict=compile is True)
-    if compile is True or (compile == "auto" and (compiled.key, compiled.cpp) in
-                           loop.__dict__.get("_compiled_chunks", {})):
-        return compiled  # "auto": compiled code made for these settings costs nothing
-    first = trace_stepper(eager, hdata, x, timings)
-    return first if compile == "trace" else AutoStepper(first, compiled, n_steps)
