@@ -74,6 +74,7 @@ import torch
 from torch import Tensor
 
 from torchdnn.plants.base import Plant, register_plant
+from torchdnn.plants.column_checks import check_flows, check_fractions
 from torchdnn.plants.column_data import (
     HCAPL,
     HCAPV,
@@ -101,40 +102,6 @@ from torchdnn.validation import positive
 
 def _t(values, dtype=torch.float64) -> Tensor:
     return torch.as_tensor(values, dtype=dtype)
-
-
-#: tolerance on each stage's mole fractions summing to 1 (x0 of the column)
-FRACTION_SUM_TOL = 1e-6
-
-
-def _check_flows(name: str, value) -> None:
-    """``u_nominal`` = (R_L, R_V) or ``feed_nominal`` = (L_f, V_f): two finite flows
-    > 0 mol/s (a negative reflux makes the run "diverge" at once)."""
-    labels = {"u_nominal": ("R_L", "R_V"), "feed_nominal": ("L_f", "V_f")}[name]
-    v = torch.as_tensor(value, dtype=torch.float64)
-    if v.shape != (2,):
-        raise ValueError(f"{name}: expected 2 flows {labels} (mol/s), got shape "
-                         f"{tuple(v.shape)}")
-    for label, f in zip(labels, v.tolist(), strict=True):
-        if not (math.isfinite(f) and f > 0):
-            raise ValueError(f"{label} ({name}): expected a finite flow > 0 mol/s, got {f}")
-
-
-def _check_fractions(x0, stages: int) -> None:
-    """``x0`` (75,) or (B, 75): mole fractions in [0, 1], each stage's 5 summing to 1
-    (within :data:`FRACTION_SUM_TOL`)."""
-    x = torch.as_tensor(x0, dtype=torch.float64)
-    if x.shape[-1:] != (stages * 5,) or x.dim() > 2:
-        raise ValueError(f"x0: expected ({stages * 5},) or (B, {stages * 5}) mole fractions "
-                         f"(stage-major, 5 per stage), got shape {tuple(x.shape)}")
-    x = x.reshape(-1, stages, 5)
-    if not bool(torch.isfinite(x).all()) or bool((x < 0).any()) or bool((x > 1).any()):
-        raise ValueError("x0: expected mole fractions in [0, 1]")
-    err = (x.sum(-1) - 1).abs()
-    if float(err.max()) > FRACTION_SUM_TOL:
-        b, i = divmod(int(err.argmax()), stages)
-        raise ValueError(f"x0: the 5 mole fractions of each stage must sum to 1; stage "
-                         f"{i + 1} of sample {b} sums to {float(x[b, i].sum()):.6g}")
 
 
 @register_plant("distillation")
@@ -186,8 +153,8 @@ class DistillationColumn(Plant):
         if x0 is None:
             x0 = z.repeat(self.stages)
         for name, v in (("u_nominal", u_nominal), ("feed_nominal", feed_nominal)):
-            _check_flows(name, v)
-        _check_fractions(x0, self.stages)
+            check_flows(name, v)
+        check_fractions(x0, self.stages)
         super().__init__(x0)
         self.enthalpy, self.newton_tol, self.newton_max_iter = enthalpy, newton_tol, newton_max_iter
         self.M_D, self.M_B = float(M_D), float(M_B)
@@ -383,7 +350,7 @@ class DistillationColumn(Plant):
         D = Vi[:, 0] - RL
         Bf = Li[:, -1] - RV
         if check:
-            self._check_flows(t, Vi, Li, D, Bf)
+            self.check_flows(t, Vi, Li, D, Bf)
         zero = torch.zeros_like(RL)
         L = torch.cat([RL[:, None], Li, Bf[:, None]], 1)
         V = torch.cat([zero[:, None], Vi, RV[:, None]], 1)
@@ -440,7 +407,7 @@ class DistillationColumn(Plant):
                     f"sample {sample}", balance=name.split()[0], time=float(t), sample=sample,
                     value=float(v[sample]))
 
-    def _check_flows(self, t, Vi, Li, D, Bf) -> None:
+    def check_flows(self, t, Vi, Li, D, Bf) -> None:
         checks = [(D, "distillate D = V_2 - R_L (total balance of the condenser)", "D"),
                   (Bf, "bottoms B = L_{n-1} - R_V (total balance of the reboiler)", "B")]
         for v, what, short in checks:
