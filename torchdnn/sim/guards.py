@@ -127,7 +127,7 @@ def preflight(loop: ClosedLoop, dt: float, method: str, batch: int | None, x0: A
 
 # ---------------------------------------------------------------------- adaptive budget
 #: default budget of right-hand-side calls of one adaptive solve
-MAX_RHS_CALLS = 200_000
+MAX_RHS_CALLS = 1_000_000
 #: the projection over the horizon starts after this many calls
 PROJECT_AFTER = 2_000
 
