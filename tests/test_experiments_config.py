@@ -142,6 +142,22 @@ def test_a_set_key_without_effect_warns(tmp_path):
     assert "eta" in config["unread_keys"] and "t_end" not in config["unread_keys"]
 
 
+def test_the_cli_prints_the_library_warnings_on_one_line(tmp_path, capsys):
+    import warnings
+
+    from torchdnn.cli import main
+
+    before = warnings.showwarning
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")
+        assert main(["run", "ozonation-estimation", "--out", str(tmp_path / "o"), "--quiet",
+                     "--set", "t_end=10.0", "--set", "eta=0.01"]) == 0
+        assert warnings.showwarning is before  # restored after the command
+    err = capsys.readouterr().err
+    assert "torchdnn run: warning: --set eta had no effect" in err
+    assert "UnreadConfigWarning" not in err and ".py:" not in err  # no file:line prefix
+
+
 def _check_unread(name, tmp_path):
     unread = set(_unread(name, tmp_path))
     allowed = CONDITIONAL.get(name, {})

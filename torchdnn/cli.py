@@ -10,6 +10,7 @@ while computing or writing; 2 a bad argument or a refused output folder; 130 int
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 
 from torchdnn.arguments import add_threads_argument
@@ -146,8 +147,35 @@ def _extra_commands():
     return out
 
 
+@contextlib.contextmanager
+def _library_warnings(command: str):
+    """While a command runs, the library's own warnings (classes defined in ``torchdnn``)
+    print as ``torchdnn COMMAND: warning: message``, without Python's file:line prefix;
+    every other warning shows as Python shows it."""
+    import warnings
+
+    default = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if category.__module__.startswith("torchdnn"):
+            print(f"torchdnn {command}: warning: {message}", file=file or sys.stderr)
+        else:
+            default(message, category, filename, lineno, file, line)
+
+    warnings.showwarning = show
+    try:
+        yield
+    finally:
+        warnings.showwarning = default
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    with _library_warnings(args.command):
+        return _main(args)
+
+
+def _main(args: argparse.Namespace) -> int:
     from torchdnn import threads
 
     try:
