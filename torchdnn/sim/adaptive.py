@@ -10,7 +10,7 @@ import math
 import torch
 from torch import Tensor
 
-from torchdnn.sim import guards  # guards26
+from torchdnn.sim import guards
 from torchdnn.sim.loop import ClosedLoop
 from torchdnn.sim.probe import probe_signals
 from torchdnn.sim.recording import Run, first_bad
@@ -22,11 +22,11 @@ class _CountingRHS:
 
     def __init__(self, loop: ClosedLoop):
         self.loop, self.calls, self.progress = loop, 0, None
-        self.budget: guards.AdaptiveBudget | None = None  # guards26
+        self.budget: guards.AdaptiveBudget | None = None
 
     def __call__(self, t: Tensor, x: Tensor) -> Tensor:
         self.calls += 1
-        if self.budget is not None:  # guards26: stops a solve that would never end
+        if self.budget is not None:  # stops a solve that would never end
             self.budget.charge(float(t))
         if self.progress is not None:
             self.progress.to(float(t))
@@ -54,7 +54,7 @@ def simulate_adaptive(run: Run, x, method, record_every, on_divergence, rtol, at
     rec_steps = list(range(0, n_steps, record_every)) + [n_steps]
     grid = torch.tensor([run.time_of(s) for s in rec_steps], dtype=x.dtype, device=x.device)
     func = _CountingRHS(loop)
-    # guards26: options["max_rhs_calls"] is the budget of the solve, not a solver option
+    # options["max_rhs_calls"] is the budget of the solve, not a solver option
     options, func.budget = guards.adaptive_budget(method, run.t0, float(grid[-1]), options)
     run.timings.pop("compiled", None)
     run.sim_time = True
@@ -75,7 +75,7 @@ def simulate_adaptive(run: Run, x, method, record_every, on_divergence, rtol, at
         for k in range(1, len(rec_steps)):
             x_new = advance(g[k]) if stepwise else (advance() if advance else None)
             message = ""
-            if x_new is None and func.budget.exceeded:  # guards26: the budget stopped it
+            if x_new is None and func.budget.exceeded:  # the budget stopped it
                 raise run.diverged(func.budget.exceeded, time=run.time_of(rec_steps[k - 1]),
                                    col=0, sample=0, value=math.nan, x_last=x)
             if x_new is None:  # the solver gave up (underflow in dt, too many steps)

@@ -11,7 +11,7 @@ from collections.abc import Callable, Mapping
 import torch
 from torch import Tensor
 
-from torchdnn.sim import guards  # guards26
+from torchdnn.sim import guards
 from torchdnn.sim.clock import GridClock
 from torchdnn.sim.loop import ClosedLoop
 from torchdnn.sim.progress import SimTimeProgress
@@ -111,7 +111,7 @@ class Run:
         finally:
             bar.close()
         self.timings["run_s"] = (time.perf_counter() - start - self.timings["compile_s"])
-        # guards26: inside run_experiment an interrupted run raises SimulationInterrupted
+        # inside run_experiment an interrupted run raises SimulationInterrupted
         return guards.run_finished(self.rec.result(self.x, status, message, self.timings))
 
     def diverged(self, msg: str, *, time: float, col: int, sample: int, value: float,

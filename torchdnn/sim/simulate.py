@@ -22,7 +22,7 @@ from collections.abc import Mapping
 import torch
 from torch import Tensor
 
-from torchdnn.sim import guards  # guards26
+from torchdnn.sim import guards
 from torchdnn.sim.adaptive import simulate_adaptive
 from torchdnn.sim.checks import check_arguments, initial_state
 from torchdnn.sim.fixed import simulate_fixed
@@ -101,7 +101,7 @@ def simulate(
         record_every=record_every, compile=compile, max_abs=max_abs,
         on_divergence=on_divergence, interpolation=interpolation, dtype=dtype,
         device=device, rtol=rtol, atol=atol, options=options)
-    # guards26: the components' step checks and the memory estimate, before allocating
+    # the components' step checks and the memory estimate, before allocating
     guards.preflight(loop, spec.dt, spec.method, batch, x0, spec.n_steps, spec.record_every,
                      spec.dtype, spec.device)
     x = initial_state(loop, spec, batch, x0, overrides)
