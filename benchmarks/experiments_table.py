@@ -52,7 +52,7 @@ def _instrument() -> None:
                 == plotting.__name__:
             setattr(plotting, name, _timed(obj, "figures"))
     base._write_contract = _timed(base._write_contract, "files")
-    base._write_tensorboard = _timed(base._write_tensorboard, "tensorboard")
+    base.write_tensorboard = _timed(base.write_tensorboard, "tensorboard")
     import torchdnn.io as tio
 
     base.atomic_save_figure = _timed(tio.atomic_save_figure, "png")

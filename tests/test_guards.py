@@ -56,6 +56,8 @@ def toy():
         ends = {}
         for k in (1, 2, 3):
             if cfg["fail_at"] == k:
+                if cfg["fail_kind"] == "interrupt":  # Ctrl-C between two simulations
+                    raise KeyboardInterrupt
                 raise (ValueError if cfg["fail_kind"] == "value" else RuntimeError)(
                     f"variant breaks in run {k}")
             loop = ClosedLoop({"p": Decay(0.5 if cfg["interrupt"] == k else float("inf"))})
@@ -85,6 +87,24 @@ def test_first_interrupted_simulate_stops_the_experiment(toy, tmp_path, capsys):
         t, x = z["t"], z["p.x"]
     assert 0.4 < t[-1] <= 0.5 + 1e-12 and x.shape == (len(t), 1)
     np.testing.assert_allclose(x[:, 0], np.exp(-t), rtol=1e-9)  # rk4 at dt = 0.01
+
+
+def test_interrupt_outside_a_simulation_saves_the_last_finished_one(toy, tmp_path, capsys):
+    out = tmp_path / "run"
+    code = main(["run", toy, "--out", str(out), "--quiet", "--set", "fail_at=3",
+                 "--set", "fail_kind=interrupt"])
+    err = capsys.readouterr().err
+    assert code == 130, err
+    assert RUNS == ["1:ok", "2:ok"] and "after simulation 2 of the run" in err
+    saved = json.loads((out / "metrics.json").read_text())
+    assert saved["status"] == "interrupted" and saved["partial_metrics"] == {}
+    with np.load(out / "trajectory.npz") as z:
+        t, x = z["t"], z["p.x"]
+    assert t[-1] == pytest.approx(1.0) and x.shape == (len(t), 1)  # run 2, complete
+    # Ctrl-C before any simulation finished: nothing to save, no folder
+    assert main(["run", toy, "--out", str(tmp_path / "none"), "--quiet", "--set", "fail_at=1",
+                 "--set", "fail_kind=interrupt"]) == 130
+    assert not (tmp_path / "none").exists()
 
 
 def test_library_use_keeps_returning_the_partial_trajectory():

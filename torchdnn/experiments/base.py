@@ -28,7 +28,6 @@ Files are written atomically (temporary file + rename).
 from __future__ import annotations
 
 import json
-import math
 import os
 import time
 from collections.abc import Callable, Mapping
@@ -41,12 +40,12 @@ import torch
 
 from torchdnn import yaml_loader
 from torchdnn.experiments.config_reads import RecordedConfig, given_keys, report_unread
+from torchdnn.experiments.tensorboard_log import write_tensorboard
 from torchdnn.io import (
     atomic_save_figure,
     atomic_save_npz,
     atomic_write_json,
     prepare_output_dir,
-    to_numpy,
     umask,
 )
 
@@ -264,65 +263,6 @@ def _coerce(key: str, value: Any, default: Any, valid: str) -> Any:
     return value
 
 
-def _png_size(png: bytes) -> tuple[int, int]:
-    """(height, width) from a PNG's IHDR chunk."""
-    return int.from_bytes(png[20:24], "big"), int.from_bytes(png[16:20], "big")
-
-
-def _write_tensorboard(logdir: Path, traj: Mapping[str, Any], metrics: Mapping[str, float],
-                       figures: Mapping[str, Any], max_points: int = 500,
-                       pngs: Mapping[str, Path] | None = None) -> None:
-    """Scalars of the recorded signals (at most ``max_points`` times), the metrics and
-    the figures. One event per recorded time carries all signals' values (not one event
-    per value), and a figure already saved as a PNG (``pngs``) is logged from that file
-    instead of being drawn a second time."""
-    from tensorboard.compat.proto.summary_pb2 import Summary
-    from torch.utils.tensorboard import SummaryWriter
-
-    writer = SummaryWriter(log_dir=str(logdir))
-    try:
-        fw = writer._get_file_writer()
-        t = to_numpy(traj["t"]) if "t" in traj else None
-        if t is not None and t.size:
-            stride = max(1, t.shape[0] // max_points)
-            columns: list[tuple[str, np.ndarray]] = []
-            for name, arr in traj.items():
-                a = to_numpy(arr)
-                if name == "t" or a.ndim < 1 or a.shape[0] != t.shape[0]:
-                    continue
-                a = a[::stride].reshape(-(-a.shape[0] // stride), -1).astype(np.float64)
-                if a.shape[1] > 12:  # large weight matrices: their norm only
-                    columns.append((f"{name}/norm", np.linalg.norm(a, axis=1)))
-                else:
-                    columns += [(f"{name}/{j}", a[:, j]) for j in range(a.shape[1])]
-            if columns:
-                table = np.stack([c for _, c in columns], axis=1)
-                finite = np.isfinite(table)
-                for row, i in enumerate(range(0, t.shape[0], stride)):
-                    values = [Summary.Value(tag=label, simple_value=float(table[row, j]))
-                              for j, (label, _) in enumerate(columns) if finite[row, j]]
-                    if values:
-                        fw.add_summary(Summary(value=values), global_step=i)
-        values = [Summary.Value(tag=f"metrics/{k}", simple_value=float(v))
-                  for k, v in metrics.items()
-                  if isinstance(v, (int, float)) and math.isfinite(v)]
-        if values:
-            fw.add_summary(Summary(value=values), global_step=0)
-        for k, fig in figures.items():
-            png = pngs.get(k) if pngs else None
-            if png is not None and Path(png).is_file():
-                data = Path(png).read_bytes()
-                h, w = _png_size(data)
-                image = Summary.Image(height=h, width=w, colorspace=4,
-                                      encoded_image_string=data)
-                fw.add_summary(Summary(value=[Summary.Value(tag=k, image=image)]),
-                               global_step=0)
-            else:
-                writer.add_figure(k, fig, close=False)
-    finally:
-        writer.close()
-
-
 def default_out_dir(name: str) -> Path:
     """``runs/NAME-YYYYmmdd-HHMMSS``, with ``-2``, ``-3``... when that one already exists."""
     base = Path("runs") / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}"
@@ -371,7 +311,7 @@ def _write_contract(out_dir: Path, result: ExperimentResult, metrics: Mapping[st
         # --force over an earlier run: its event files would mix with these in TensorBoard
         for old in (out_dir / "tb").glob("events.out.tfevents*"):
             old.unlink()
-        _write_tensorboard(out_dir / "tb", result.trajectory, metrics, result.figures,
+        write_tensorboard(out_dir / "tb", result.trajectory, metrics, result.figures,
                            pngs={k: out_dir / f"{k}.png" for k in result.figures})
 
 
@@ -426,11 +366,13 @@ def _run_stopping_on_interrupt(exp: Experiment, cfg: dict, ctx: RunContext) -> E
     """``exp.fn(cfg, ctx)``, where the first interrupted simulate (Ctrl-C) stops the
     whole experiment: the result is then that simulation's partial trajectory (``t``
     and its signals by loop name, :func:`~torchdnn.sim.guards.partial_arrays`), no
-    metrics, status ``"interrupted"`` (issue 26)."""
+    metrics, status ``"interrupted"`` (issue 26). A Ctrl-C outside every simulation
+    (metrics, plots) after at least one finished saves the last finished simulation the
+    same way; before any simulation finished it propagates (nothing to save)."""
     from torchdnn.sim.guards import SimulationInterrupted, partial_arrays, stop_on_interrupt
 
     try:
-        with stop_on_interrupt():
+        with stop_on_interrupt() as record:
             return exp.fn(cfg, ctx)
     except SimulationInterrupted as stop:
         return ExperimentResult(
@@ -439,6 +381,17 @@ def _run_stopping_on_interrupt(exp: Experiment, cfg: dict, ctx: RunContext) -> E
             notes={"partial": "the experiment stopped at the first interrupted simulation; "
                               "trajectory.npz holds that simulation's signals up to the "
                               "interrupt, by loop name"})
+    except KeyboardInterrupt as exc:
+        # a subclass (e.g. TrainingInterrupted) carries its own handling: leave it alone
+        if type(exc) is not KeyboardInterrupt or record["last"] is None:
+            raise
+        return ExperimentResult(
+            trajectory=partial_arrays(record["last"]), metrics={}, status="interrupted",
+            message=f"interrupted outside a simulation, after simulation {record['runs']} "
+                    "of the run had finished",
+            notes={"partial": "Ctrl-C came between or after the simulations (metrics, "
+                              "plots); trajectory.npz holds the last finished simulation's "
+                              "signals, by loop name"})
 
 
 def run_experiment(name: str, *, out: str | Path | None = None,

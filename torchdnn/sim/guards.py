@@ -196,11 +196,15 @@ _STOP: ContextVar[dict | None] = ContextVar("torchdnn_stop_on_interrupt", defaul
 
 
 @contextmanager
-def stop_on_interrupt() -> Iterator[None]:
-    """Within: an interrupted simulate raises :class:`SimulationInterrupted`."""
-    token = _STOP.set({"runs": 0})
+def stop_on_interrupt() -> Iterator[dict]:
+    """Within: an interrupted simulate raises :class:`SimulationInterrupted`. Yields the
+    context's record: ``runs`` (simulations finished or interrupted so far) and ``last``
+    (the last finished run's Trajectory, or None), what a caller can still save when
+    Ctrl-C lands outside every simulation (e.g. while plotting)."""
+    state: dict = {"runs": 0, "last": None}
+    token = _STOP.set(state)
     try:
-        yield
+        yield state
     finally:
         _STOP.reset(token)
 
@@ -215,6 +219,7 @@ def run_finished(traj: Trajectory) -> Trajectory:
     state["runs"] += 1
     if traj.status == "interrupted":
         raise SimulationInterrupted(traj, state["runs"])
+    state["last"] = traj
     return traj
 
 
