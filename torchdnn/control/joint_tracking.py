@@ -6,7 +6,6 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from torchdnn.linalg.matrices import as_matrix
 from torchdnn.sim.component import Component, Signals
 from torchdnn.sim.shapes import static_shape
 
@@ -17,15 +16,6 @@ def split_joints(v: Tensor, n: int) -> tuple[Tensor, Tensor]:
         raise ValueError(f"expected a (2n,) = ({2 * n},) signal (positions, velocities), got "
                          f"{tuple(v.shape)}")
     return v[..., :n], v[..., n:]
-
-
-def joint_gain(name: str, value, n: int) -> Tensor:
-    """A symmetric positive definite (n, n) gain from a scalar, vector or matrix."""
-    K = as_matrix(name, value, n)
-    if not torch.allclose(K, K.T) or bool((torch.linalg.eigvalsh(K) <= 0).any()):
-        raise ValueError(f"{name}: expected a symmetric positive definite ({n}, {n}) gain "
-                         f"(scalar, vector or matrix), got {K.tolist()}")
-    return K
 
 
 class JointTracking(Component):

@@ -10,9 +10,9 @@ from collections.abc import Callable
 import torch
 from torch import Tensor
 
-from torchdnn.control.joint_tracking import JointTracking, joint_gain
+from torchdnn.control.joint_tracking import JointTracking
 from torchdnn.linalg import solve_lyapunov
-from torchdnn.linalg.matrices import as_matrix
+from torchdnn.linalg.matrices import as_matrix, spd_matrix
 from torchdnn.sim.component import Signals, StateDict
 
 #: book 8.5.3 "P and Q are selected as" (4 x 4, n = 2), read row by row from the garbled
@@ -77,8 +77,8 @@ def remark87_dead_zone(*, b: float, Kd, a: float = 0.0, R1=None, eps: float = 0.
             raise ValueError(f"{name}: expected >= 0, got {v}")
     K = torch.as_tensor(Kd, dtype=torch.float64)
     n = K.shape[0] if K.dim() else 1
-    lam_kd = float(torch.linalg.eigvalsh(joint_gain("Kd", Kd, n)).min())
-    lam_r = 1.0 if R1 is None else float(torch.linalg.eigvalsh(joint_gain("R1", R1, 2 * n)).max())
+    lam_kd = float(torch.linalg.eigvalsh(spd_matrix("Kd", Kd, n)).min())
+    lam_r = 1.0 if R1 is None else float(torch.linalg.eigvalsh(spd_matrix("R1", R1, 2 * n)).max())
     return math.sqrt(a + b**2 / (4 * lam_kd) + 4 * eps**2 * lam_r * C_H)
 
 
@@ -148,12 +148,12 @@ class RBFCompensator(JointTracking):
         if not (math.isfinite(l) and l >= 0):
             raise ValueError(f"l: expected >= 0 (robustness term of 8.30), got {l}")
         self.w_taylor, self.l = w_taylor, float(l)
-        self.register_buffer("Lambda3", joint_gain("Lambda3", Lambda3, k))
+        self.register_buffer("Lambda3", spd_matrix("Lambda3", Lambda3, k))
         self.N, self.k, self.width = N, k, float(width)
         self.Kw, self.Kv, self.dead_zone = float(Kw), float(Kv), float(dead_zone)
         self.rbf_input, self.velocity_free = rbf_input, bool(velocity_free)
         self.register_buffer("centres", c)
-        self.register_buffer("R", joint_gain("R", 1.0 if R is None else R, k))
+        self.register_buffer("R", spd_matrix("R", 1.0 if R is None else R, k))
         self.register_buffer("W0", self._init_weight("W0", W0, (n, N), fill=True))
         self.register_buffer("V0", self._init_weight("V0", V0, (k, 2 * n), fill=False))
         self.state_shapes = {"W": (n, N), "V": (k, 2 * n)}
@@ -172,7 +172,7 @@ class RBFCompensator(JointTracking):
             if bool((torch.linalg.eigvals(A).real >= 0).any()):
                 raise ValueError("K1, K2: [[-K1, I], [-K2, 0]] must be Hurwitz")
             if P is None:
-                P = solve_lyapunov(A, joint_gain("Q", Q, k))
+                P = solve_lyapunov(A, spd_matrix("Q", Q, k))
             else:
                 P = torch.as_tensor(P, dtype=torch.float64)
                 if P.shape != (k, k):

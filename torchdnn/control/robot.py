@@ -68,7 +68,7 @@ import math
 import torch
 from torch import Tensor
 
-from torchdnn.control.joint_tracking import JointTracking, joint_gain, split_joints
+from torchdnn.control.joint_tracking import JointTracking, split_joints
 from torchdnn.control.rbf_compensator import (
     BOOK_P,
     BOOK_PQ_K,
@@ -79,6 +79,7 @@ from torchdnn.control.rbf_compensator import (
     default_centres,
     remark87_dead_zone,
 )
+from torchdnn.linalg.matrices import spd_matrix
 from torchdnn.plants.arm import TwoLinkArm
 from torchdnn.sim.component import Component, Signals, StateDict
 
@@ -101,8 +102,8 @@ class PDController(JointTracking):
 
     def __init__(self, n: int = 2, *, Kp=KP_BOOK, Kd=KD_BOOK):
         super().__init__(n)
-        self.register_buffer("Kp", joint_gain("Kp", Kp, n))
-        self.register_buffer("Kd", joint_gain("Kd", Kd, n))
+        self.register_buffer("Kp", spd_matrix("Kp", Kp, n))
+        self.register_buffer("Kd", spd_matrix("Kd", Kd, n))
 
     def has_default_input(self, name: str) -> bool:
         return name == "tau_c"
@@ -134,8 +135,8 @@ class ComputedTorque(JointTracking):
         if not isinstance(plant, TwoLinkArm):
             raise TypeError(f"plant: expected a TwoLinkArm, got {type(plant)}")
         self.plant = plant
-        self.register_buffer("Kp", joint_gain("Kp", Kp, 2))
-        self.register_buffer("Kd", joint_gain("Kd", Kd, 2))
+        self.register_buffer("Kp", spd_matrix("Kp", Kp, 2))
+        self.register_buffer("Kd", spd_matrix("Kd", Kd, 2))
 
     def outputs(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
         s = self.tracking_error(inputs)

@@ -28,6 +28,16 @@ def as_matrix(name: str, value, n: int) -> Tensor:
     raise ValueError(f"{name}: expected a scalar, ({n},) or ({n}, {n}), got {tuple(v.shape)}")
 
 
+def spd_matrix(name: str, value, n: int) -> Tensor:
+    """:func:`as_matrix`, then required symmetric positive definite (gains, weights,
+    covariances); a ``ValueError`` naming ``name`` otherwise."""
+    M = as_matrix(name, value, n)
+    if not torch.allclose(M, M.T) or bool((torch.linalg.eigvalsh(M) <= 0).any()):
+        raise ValueError(f"{name}: expected a symmetric positive definite ({n}, {n}) matrix "
+                         f"(or a positive scalar / vector), got {M.tolist()}")
+    return M
+
+
 def matvec(M: Tensor, x: Tensor) -> Tensor:
     """``M x`` for a small matrix ``M`` (n, k) or (B, n, k) and vectors ``x`` (B, k).
 

@@ -20,18 +20,10 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from torchdnn.linalg.matrices import as_matrix, matvec
+from torchdnn.linalg.matrices import matvec, spd_matrix
 from torchdnn.observers.dnn_observer import output_matrix
 from torchdnn.plants.base import Plant
 from torchdnn.sim.component import Component, Signals, StateDict
-
-
-def _spd(name: str, value, size: int) -> Tensor:
-    M = as_matrix(name, value, size)
-    if not torch.allclose(M, M.T) or bool((torch.linalg.eigvalsh(M) <= 0).any()):
-        raise ValueError(f"{name}: expected a symmetric positive definite ({size}, {size}) "
-                         f"matrix (or a positive scalar / vector), got {M.tolist()}")
-    return M
 
 
 def model_jacobian(model: Plant, t: Tensor, x: Tensor, u: Tensor) -> Tensor:
@@ -68,9 +60,9 @@ class ExtendedKalmanFilter(Component):
         self.n, self.m = n, model.m
         self.register_buffer("C", output_matrix(C, n))
         p = self.p = self.C.shape[0]
-        self.register_buffer("Q", _spd("Q", Q, n))
-        self.register_buffer("R_inv", torch.linalg.inv(_spd("R", R, p)))
-        self.register_buffer("P0", _spd("P0", P0, n))
+        self.register_buffer("Q", spd_matrix("Q", Q, n))
+        self.register_buffer("R_inv", torch.linalg.inv(spd_matrix("R", R, p)))
+        self.register_buffer("P0", spd_matrix("P0", P0, n))
         x0 = torch.zeros(n, dtype=torch.float64) if x_hat0 is None else \
             torch.as_tensor(x_hat0, dtype=torch.float64)
         if x0.shape != (n,):
