@@ -56,17 +56,13 @@ def run_segments(loop, t_end, record_dt, cfg, ctx, x0=None, overrides=None):
     bubble point stops the run (status "diverged", with the message, which names the
     balance and the time); the segments before it are kept. The fixed-step simulator keys
     (``method``, ``dt``, ``compile``) do not apply: ``solver`` (scipy's stiff methods),
-    ``rtol``, ``atol`` and ``record_dt`` take their place."""
+    ``rtol``, ``atol`` and ``record_dt`` take their place. ``cfg`` is schema-checked
+    (:mod:`torchdnn.experiments.schema`: ``solver`` one of LSODA, BDF, Radau; ``max_step``
+    >= 0 s, 0 = no limit, from column-control's ``neuro_max_step``)."""
     seg = float(cfg.get("segment", t_end))
-    solver = cfg.get("solver", "LSODA")
-    if solver not in ("LSODA", "BDF", "Radau"):
-        raise ValueError(f"solver: expected 'LSODA', 'BDF' or 'Radau' (scipy), got {solver!r}")
-    opts: dict = {}
     max_step = float(cfg.get("max_step", 0.0))
-    if max_step < 0:
-        raise ValueError(f"max_step: expected >= 0 s (0: no limit), got {max_step}")
-    if max_step > 0:
-        opts["max_step"] = max_step
+    opts = {"max_step": max_step} if max_step > 0 else {}
+    solver = cfg.get("solver", "LSODA")
     return simulate_segments(loop, (0.0, t_end), record_dt, segment=seg,
                              stop=(InfeasibleOperation, BubblePointError), x0=x0,
                              overrides=overrides, method=solver.lower(), rtol=cfg["rtol"],

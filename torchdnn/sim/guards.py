@@ -27,6 +27,8 @@ from typing import TYPE_CHECKING, Any
 
 import torch
 
+from torchdnn.sim.steppers import TABLEAUX
+
 if TYPE_CHECKING:
     from torchdnn.sim.loop import ClosedLoop
     from torchdnn.sim.trajectory import Trajectory
@@ -118,8 +120,6 @@ def preflight(loop: ClosedLoop, dt: float, method: str, batch: int | None, x0: A
     check_steps(loop, dt, method)
     if x0 is not None and getattr(x0, "shape", None) is not None and len(x0.shape) == 2:
         batch = int(x0.shape[0])
-    from torchdnn.sim.steppers import TABLEAUX
-
     stages = len(TABLEAUX[method][1]) if method in TABLEAUX else 7
     check_memory(loop, 1 if batch is None else int(batch), n_steps, record_every, dt, dtype,
                  device, stages)
