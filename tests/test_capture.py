@@ -154,12 +154,7 @@ def test_experiment_loop_traces(name, monkeypatch):
         assert kind == "traced" and not fallbacks, fallbacks
 
 
-@pytest.mark.xfail(strict=True, raises=TorchDynamoException,
-                   reason="the local-optimal QP compensator (torchdnn.control.qp."
-                   "solve_local_optimal_qp) iterates its projected gradient until a "
-                   "data-dependent convergence test holds: a Python branch on a tensor, "
-                   "a graph break")
-def test_qp_compensator_does_not_capture():
+def _qp_compensator_loop():
     """tracking-compensators' ``local-optimal-constrained`` variant (not its first run)."""
     from torchdnn.control.reference import circle_reference
     from torchdnn.experiments.tracking import _controller_kwargs, neuro_tracking_loop
@@ -170,5 +165,23 @@ def test_qp_compensator_does_not_capture():
                                x_hat0=cfg["x_hat0"], **_controller_kwargs(cfg),
                                compensator="local-optimal",
                                u_bounds=(-cfg["u_max"], cfg["u_max"]))
-    loop.to(torch.float64)
+    return loop.to(torch.float64), cfg
+
+
+def test_qp_compensator_traces():
+    """The input-constrained QP is a fixed sequence of operations (box: one Dykstra
+    sweep; R = r I: no iteration), so its step traces."""
+    loop, cfg = _qp_compensator_loop()
+    x = loop.initial_state(1)
+    buf = HistoryBuffer(loop.history_slots, x, 0.0, cfg["dt"], loop.max_delay, None, "cubic")
+    eager = Stepper(loop, cfg["method"], GridClock(0.0, cfg["dt"]), buf.reader, True)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        kind = trace_stepper(eager, buf.data, x, {}).kind
+    assert kind == "traced", [str(w.message) for w in caught]
+
+
+@pytest.mark.slow
+def test_qp_compensator_captures():
+    loop, cfg = _qp_compensator_loop()
     assert_step_captures(loop, loop.initial_state(1), GridClock(0.0, cfg["dt"]))

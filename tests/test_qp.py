@@ -5,7 +5,12 @@ import pytest
 import scipy.optimize
 import torch
 
-from torchdnn.control.qp import box_constraints, project_polyhedron, solve_local_optimal_qp
+from torchdnn.control.qp import (
+    box_constraints,
+    one_sweep_exact,
+    project_polyhedron,
+    solve_local_optimal_qp,
+)
 
 
 def _exact_qp(q, R, A0, b):
@@ -99,3 +104,55 @@ def test_compensator_default_converges_on_interior_and_active_mix(seed):
     ref = _exact_qp(D[0].numpy(), R.numpy(), A0.numpy(), B0.numpy())
     np.testing.assert_allclose(out["u2"][0].numpy(), ref, atol=1e-7)
     assert float(out["violation"][0]) <= 1e-12
+
+
+@pytest.mark.parametrize("sweeps", [1, 2])
+def test_box_sweeps_are_the_row_by_row_sweeps(sweeps):
+    """``box=True`` (block form for A0 = [I; -I]) does the row-by-row Dykstra sweep's
+    floating-point operations: equal bit for bit, the bounds active or not."""
+    g = torch.Generator().manual_seed(2)
+    A0, B0 = box_constraints(-torch.rand(4, generator=g, dtype=torch.float64),
+                             torch.rand(4, generator=g, dtype=torch.float64), 4)
+    v = 2 * torch.randn(50, 4, generator=g, dtype=torch.float64)
+    u1 = 0.3 * torch.randn(50, 4, generator=g, dtype=torch.float64)
+    b = B0 - u1 @ A0.T
+    rows = project_polyhedron(v, A0, b, sweeps=sweeps)
+    assert torch.equal(project_polyhedron(v, A0, b, sweeps=sweeps, box=True), rows)
+    assert 0 < int(((rows - v).abs() > 0).sum()) < v.numel()  # a mix of active and inactive
+
+
+def test_one_sweep_is_exact_for_orthogonal_or_parallel_rows():
+    g = torch.Generator().manual_seed(3)
+    Qm, _ = torch.linalg.qr(torch.randn(3, 3, generator=g, dtype=torch.float64))
+    A0 = torch.cat([Qm, -2.0 * Qm])  # a rotated box: rows pairwise orthogonal or parallel
+    assert one_sweep_exact(A0)
+    assert not one_sweep_exact(torch.randn(6, 3, generator=g, dtype=torch.float64))
+    b = torch.cat([torch.ones(3), 2.0 * torch.ones(3)]).to(torch.float64)  # |Q^T u| <= 1
+    v = 4 * torch.randn(20, 3, generator=g, dtype=torch.float64)
+    one = project_polyhedron(v, A0, b, sweeps=1)
+    torch.testing.assert_close(one, project_polyhedron(v, A0, b), atol=1e-12, rtol=0)
+    torch.testing.assert_close(one, (v @ Qm.T).clamp(-1, 1) @ Qm, atol=1e-12, rtol=0)
+
+
+def test_constrained_compensator_keeps_no_state_between_evaluations():
+    """u2 is a function of the inputs: evaluating other inputs in between (as a change
+    of record_every does) leaves it bit for bit as it was (a warm start carried between
+    evaluations changed it at the QP tolerance)."""
+    from torchdnn.control.compensators import LocalOptimalCompensator
+    from torchdnn.sim.component import Signals
+
+    g = torch.Generator().manual_seed(4)
+    M = torch.randn(3, 3, generator=g, dtype=torch.float64)
+    R = M @ M.T / 3 + 0.5 * torch.eye(3, dtype=torch.float64)
+    A0, B0 = box_constraints(-1.0, 1.0, 3)
+    comp = LocalOptimalCompensator(R=R, P=torch.eye(3), A0=A0, B0=B0)
+
+    def u2(D):
+        return comp.outputs(torch.tensor(0.0), {}, Signals({
+            "x": D, "x_ref": torch.zeros_like(D), "P": comp.P,
+            "u1": torch.zeros_like(D)}))["u2"]
+
+    D1, D2 = (1.5 * torch.randn(1, 3, generator=g, dtype=torch.float64) for _ in range(2))
+    first = u2(D1)
+    u2(D2)
+    assert torch.equal(u2(D1), first)

@@ -16,7 +16,13 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from torchdnn.control.qp import project_polyhedron, solve_local_optimal_qp
+from torchdnn.control.qp import (
+    check_constraint_rows,
+    constraint_violation,
+    one_sweep_exact,
+    project_polyhedron,
+    solve_local_optimal_qp,
+)
 from torchdnn.identifiers.dnn import DNNIdentifier
 from torchdnn.linalg import solve_lyapunov, solve_riccati
 from torchdnn.linalg.matrices import as_matrix
@@ -157,15 +163,22 @@ class LocalOptimalCompensator(Component):
     ``P``: given (n, n), else solved from ``A^T P + P A + P Lambda P + Q = 0`` (6.25);
     or wire the input ``P`` to a :class:`DifferentialRiccati` state (6.75).
     Constraints ``A0 (u1 + u2) <= B0`` (``A0`` (k, n), ``B0`` (k,)), with ``u1`` the
-    state-space linearisation ``v1`` wired to input ``u1``, are solved by the warm-started
-    projected-gradient QP of :func:`torchdnn.control.qp.solve_local_optimal_qp`; the warm
-    start (last solution, kept outside the loop state) changes only the iteration count.
+    state-space linearisation ``v1`` wired to input ``u1``, are solved by the
+    projected-gradient QP of :func:`torchdnn.control.qp.solve_local_optimal_qp`, started
+    at the projection of the unconstrained ``u2``: ``u2`` is a function of the inputs only
+    (no warm start carried between evaluations). With ``R = r I``,
+    ``Psi = r |u - u_free|^2 + const``, so the minimiser is that projection itself and no
+    iteration is needed (a projected-gradient step of ``1 / (2 r)`` returns it). Otherwise
+    exactly ``qp_iters`` iterations run. When the rows of ``A0`` are pairwise orthogonal
+    or parallel (a box, :func:`~torchdnn.control.qp.one_sweep_exact`) each projection is
+    one exact Dykstra sweep and the whole solve is a fixed sequence of operations (the
+    step traces); other polyhedra iterate each projection to its tolerance (eager).
     Outputs ``u2`` (n,), ``violation`` (max of ``A0 (u1 + u2) - B0``, 0 unconstrained) and
-    ``qp_converged`` (1 when the QP met ``qp_tol`` within ``qp_iters``, else 0: the
-    returned ``u2`` is then feasible but not optimal). ``step_decay`` defaults to 0, a
-    constant step ``1 / (2 lambda_max(R))``: for this strongly convex QP projected gradient
-    converges linearly with it, while the book's diminishing steps (6.79, e.g.
-    ``step_decay=0.5``) need thousands of iterations for a general ``R``.
+    ``qp_converged`` (1 when the last iteration changed ``u2`` by at most ``qp_tol``
+    (1 + max |u2|), else 0: ``u2`` is then feasible but not optimal). ``step_decay``
+    defaults to 0, a constant step ``1 / (2 lambda_max(R))``: for this strongly convex QP
+    projected gradient converges linearly with it, while the book's diminishing steps
+    (6.79, e.g. ``step_decay=0.5``) need thousands of iterations for a general ``R``.
     """
 
     output_names = ("u2", "violation", "qp_converged")
@@ -199,12 +212,17 @@ class LocalOptimalCompensator(Component):
             if A0_.dim() != 2 or A0_.shape[1] != n or B0_.shape != (A0_.shape[0],):
                 raise ValueError(f"A0, B0: expected (k, {n}) and (k,), got "
                                  f"{tuple(A0_.shape)} and {tuple(B0_.shape)}")
+            check_constraint_rows(A0_)
             self.register_buffer("A0", A0_)
             self.register_buffer("B0", B0_)
             names.append("u1")
+            # fixed work per evaluation (see the class docstring)
+            self.sweeps = 1 if one_sweep_exact(A0_) else None
+            Rs = 0.5 * (R_ + R_.T)
+            self.isotropic = bool((Rs == Rs[0, 0] * torch.eye(n, dtype=Rs.dtype)).all())
+            self.tau0 = 1.0 / (2.0 * float(torch.linalg.eigvalsh(Rs)[-1]))
         self.input_names = tuple(names)
         self.qp_iters, self.qp_tol, self.step_decay = int(qp_iters), float(qp_tol), step_decay
-        self._warm: Tensor | None = None
 
     def has_default_input(self, name: str) -> bool:
         return name == "P"
@@ -224,12 +242,14 @@ class LocalOptimalCompensator(Component):
         A0, B0 = self.A0.to(D.dtype), self.B0.to(D.dtype)
         u1 = inputs["u1"]
         b = B0 - u1 @ A0.T  # A0 u2 <= B0 - A0 u1
-        warm = self._warm if (self._warm is not None and self._warm.shape == u_free.shape
-                              and self._warm.dtype == D.dtype) else None
-        u0 = warm if warm is not None else project_polyhedron(u_free, A0, b)
-        u2, info = solve_local_optimal_qp(q, self.R.to(D.dtype), A0, b, u0=u0,
-                                          max_iter=self.qp_iters, tol=self.qp_tol,
-                                          step_decay=self.step_decay)
-        self._warm = u2.detach()
-        converged = info["converged"].to(D).expand(D.shape[0])
-        return {"u2": u2, "violation": info["violation"], "qp_converged": converged}
+        if self.isotropic:  # the projection of u_free is the minimiser
+            u2 = project_polyhedron(u_free, A0, b, sweeps=self.sweeps)
+            converged = torch.ones(D.shape[0], dtype=D.dtype, device=D.device)
+        else:  # started at the projection of u_free
+            u2, info = solve_local_optimal_qp(
+                q, self.R.to(D.dtype), A0, b, u0=u_free, max_iter=self.qp_iters, tol=self.qp_tol,
+                tau0=self.tau0, step_decay=self.step_decay, early_stop=False,
+                sweeps=self.sweeps)
+            converged = info["converged"].to(D).expand(D.shape[0])
+        return {"u2": u2, "violation": constraint_violation(u2, A0, b),
+                "qp_converged": converged}

@@ -168,7 +168,8 @@ class ObserverTracker(Component):
     :class:`~torchdnn.control.DifferentialRiccati` output; unwired: the constant ``P``
     given or solved here). ``Rc`` (m) SPD. ``u_bounds = (lo, hi)`` switches on the
     constrained local optimal control by the gradient scheme 6.77-6.79 (``qp_iters``
-    iterations, ``tau_k = tau0 / (1 + k)``, ``tau0 = 1 / (2 lambda_max(Rc))``).
+    iterations, ``tau_k = tau0 / (1 + k)``, ``tau0 = 1 / (2 lambda_max(Rc))``; all
+    ``qp_iters`` are run, a fixed sequence of operations that traces).
     ``reg``: relative Tikhonov regularisation of ``G^+``. ``A_c`` (n, n) Hurwitz: the
     tracking-error matrix (default: the observer's ``A``; module docstring).
 
@@ -200,6 +201,8 @@ class ObserverTracker(Component):
             A0, B0 = box_constraints(u_bounds[0], u_bounds[1], m)
             self.register_buffer("A0", A0)
             self.register_buffer("B0", B0)
+            Rs = 0.5 * (Rc_ + Rc_.T)
+            self.tau0 = 1.0 / (2.0 * float(torch.linalg.eigvalsh(Rs)[-1]))
         self.qp_iters, self.reg = int(qp_iters), float(reg)
         names = ["x_hat", "W1"] + (["W2"] if observer.input_mode == "phi" else [])
         self.input_names = (*names, "x_ref", "dx_ref", "P") + (
@@ -241,8 +244,12 @@ class ObserverTracker(Component):
         else:
             A0, B0 = self.A0.to(x_hat.dtype), self.B0.to(x_hat.dtype)
             b = B0 - matvec(A0, u1)
+            # all qp_iters iterations, two Dykstra sweeps per box projection (the first
+            # exact, the second its check): a fixed sequence of operations, which traces
             u2, _ = solve_local_optimal_qp(q, self.Rc.to(x_hat.dtype), A0, b,
-                                           max_iter=self.qp_iters, tol=0.0, step_decay=1.0)
+                                           max_iter=self.qp_iters, tol=0.0, tau0=self.tau0,
+                                           step_decay=1.0, early_stop=False, sweeps=2,
+                                           box=True)
         return {"u": u1 + u2, "u1": u1, "u2": u2, "D_m": D}
 
 
