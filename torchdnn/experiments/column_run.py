@@ -23,6 +23,8 @@ from torchdnn.sim.segments import simulate_segments
 from torchdnn.sim.signals import Constant, Piecewise
 
 Y_NAMES = ["x_15,5 (bottom, heavy)", "x_1,1 (top, light)"]
+#: options of every column simulation (:mod:`torchdnn.sim.stiff`)
+STIFF_OPTIONS = {"inference_mode": True}
 
 
 def column_loop(col: DistillationColumn, blocks: dict, wiring: dict, *, feed, z) -> ClosedLoop:
@@ -58,10 +60,12 @@ def run_segments(loop, t_end, record_dt, cfg, ctx, x0=None, overrides=None):
     (``method``, ``dt``, ``compile``) do not apply: ``solver`` (scipy's stiff methods),
     ``rtol``, ``atol`` and ``record_dt`` take their place. ``cfg`` is schema-checked
     (:mod:`torchdnn.experiments.schema`: ``solver`` one of LSODA, BDF, Radau; ``max_step``
-    >= 0 s, 0 = no limit, from column-control's ``neuro_max_step``)."""
+    >= 0 s, 0 = no limit, from column-control's ``neuro_max_step``). No component of a
+    column loop differentiates inside, so the right-hand sides run under
+    ``torch.inference_mode`` (:data:`STIFF_OPTIONS`)."""
     seg = float(cfg.get("segment", t_end))
     max_step = float(cfg.get("max_step", 0.0))
-    opts = {"max_step": max_step} if max_step > 0 else {}
+    opts = STIFF_OPTIONS | ({"max_step": max_step} if max_step > 0 else {})
     solver = cfg.get("solver", "LSODA")
     return simulate_segments(loop, (0.0, t_end), record_dt, segment=seg,
                              stop=(InfeasibleOperation, BubblePointError), x0=x0,
@@ -173,7 +177,7 @@ def book_energy_failure(cfg, ctx, u, feed) -> float:
                        feed=Constant(list(feed)), z=Constant(col.z_nominal))
     try:
         simulate(loop, (0.0, 2000.0), 100.0, method="lsoda", rtol=cfg["rtol"],
-                 atol=cfg["atol"], progress=False, dtype=ctx.dtype)
+                 atol=cfg["atol"], progress=False, dtype=ctx.dtype, options=STIFF_OPTIONS)
     except InfeasibleOperation as err:
         return err.time
     return math.nan

@@ -272,13 +272,17 @@ class DistillationColumn(Plant):
         Returns ``dx`` (B, 75), ``T`` (B, n) R, ``y_vap`` (B, n, 5), ``L``, ``V``, ``M``
         (B, n) (``L_1 = R_L``, ``L_n = B``; ``V_1 = 0``, ``V_n = R_V``; ``M_1 = M_D``,
         ``M_n = M_B``), ``D``, ``B`` (B,), ``y_feed`` (B, 5), ``T_feed`` (B,),
-        ``bubble_residual`` (B, n + 1) (the last column is the feed)."""
+        ``bubble_residual`` (B, n + 1) (the last column is the feed).
+
+        Cost: one call is a few hundred small torch operations (the stiff solvers call it
+        thousands of times), so the checks take one combined test on the good path and
+        the enthalpies are formed only where the energy balance uses them."""
         n, f = self.stages, self.feed_stage - 1
         b = x.shape[0]
         X = x.reshape(b, n, 5)
         RL, RV = u[:, 0], u[:, 1]
         FL, FV = feed[:, 0], feed[:, 1]
-        if check:
+        if check and not bool((u > 0).all() & (feed >= 0).all()):
             self._check_inputs(t, RL, RV, FL, FV)
         Xall = torch.cat([X, z.unsqueeze(1)], 1)
         Pall = torch.cat([self.P, self.P[f:f + 1]]).to(x)
@@ -290,18 +294,6 @@ class DistillationColumn(Plant):
         T, Y, TF, YF = Tall[:, :n], Yall[:, :n], Tall[:, n], Yall[:, n]
         if self.vapour_feed == "same":
             YF = z
-        C1, C2, C3 = self.C1.to(x), self.C2.to(x), self.C3.to(x)
-        cL = (X * C3).sum(-1)
-        h = T * cL                                      # 10.4
-        H = (Y * (C1 + C2 * T.unsqueeze(-1))).sum(-1)
-        hF = TF * (z * C3).sum(-1)
-        HF = (YF * (C1 + C2 * TF.unsqueeze(-1))).sum(-1)
-        gE = T.unsqueeze(-1) * C3                       # dh_i/dx_ij (book: T frozen)
-        if self.enthalpy == "exact":
-            Bv = self.B_vp.to(x)
-            pp = torch.exp(self.A_vp.to(x) + Bv / T.unsqueeze(-1))  # p_j(T_i)
-            dT = pp * (T**2).unsqueeze(-1) / (W[:, :n] * Bv).sum(-1, keepdim=True)
-            gE = gE + cL.unsqueeze(-1) * dT
         rho, mw = self.rho_molar.to(x), self.MW.to(x)
         num, den = (X * rho).sum(-1), (X * mw).sum(-1)
         gdens = num / den                               # molar density (mol/l), A9.2
@@ -310,65 +302,76 @@ class DistillationColumn(Plant):
 
         k = slice(1, n - 1)                             # internal stages 2..n-1
         Xk, Xu, Yk, Yd = X[:, k], X[:, 0:n - 2], Y[:, k], Y[:, 2:n]
-        hk, hu, Hk, Hd = h[:, k], h[:, 0:n - 2], H[:, k], H[:, 2:n]
-        gEk, gMk = gE[:, k], gM[:, k]
-        if self.enthalpy == "equimolar":  # equal molar latent heats: V_i = V_{i+1} (+ V_f)
-            a, bb, c = torch.zeros_like(hk), -torch.ones_like(hk), -torch.ones_like(hk)
-        else:
-            a = (gEk * (Xu - Xk)).sum(-1) - (hu - hk)   # 10.9 / 10.11
-            bb = (gEk * (Yd - Xk)).sum(-1) - (Hd - hk)
-            c = (gEk * (Yk - Xk)).sum(-1) - (Hk - hk)
+        gMk, xf, gMf = gM[:, k], X[:, f], gM[:, f]
+        a, bb, c, eL, eV = self._energy_rows(X, T, Y, W[:, :n], TF, YF, z, Xk, Xu, Yk, Yd)
         d = (gMk * (Xu - Xk)).sum(-1) - 1.0             # 10.10 / 10.11
         e = (gMk * (Yd - Xk)).sum(-1) - 1.0
         ff = (gMk * (Yk - Xk)).sum(-1) - 1.0
         ni = n - 2
         vals = [a[:, 1:], d[:, 1:], -c, -ff, torch.ones_like(c), bb[:, :-1], e[:, :-1]]
         Amat = self._assemble(vals, b, ni, x)
-        rhs = torch.zeros(b, ni, 2, dtype=x.dtype, device=x.device)
-        rhs[:, 0, 0] -= a[:, 0] * RL
-        rhs[:, 0, 1] -= d[:, 0] * RL
-        rhs[:, -1, 0] -= bb[:, -1] * RV
-        rhs[:, -1, 1] -= e[:, -1] * RV
-        xf, gEf, gMf, hf = X[:, f], gE[:, f], gM[:, f], h[:, f]
-        if self.enthalpy == "equimolar":
-            eL, eV = torch.zeros_like(hf), -torch.ones_like(hf)
-        else:
-            eL = (gEf * (z - xf)).sum(-1) - (hF - hf)
-            eV = (gEf * (YF - xf)).sum(-1) - (HF - hf)
         mL = (gMf * (z - xf)).sum(-1) - 1.0
         mV = (gMf * (YF - xf)).sum(-1) - 1.0
-        rhs[:, f - 1, 0] -= FL * eL + FV * eV
-        rhs[:, f - 1, 1] -= FL * mL + FV * mV
+        rhs = torch.zeros(b, ni, 2, dtype=x.dtype, device=x.device)
+        rhs[:, 0] -= torch.stack([a[:, 0], d[:, 0]], -1) * RL[:, None]
+        rhs[:, -1] -= torch.stack([bb[:, -1], e[:, -1]], -1) * RV[:, None]
+        rhs[:, f - 1] -= torch.stack([FL * eL + FV * eV, FL * mL + FV * mV], -1)
         phi, info = torch.linalg.solve_ex(Amat, rhs.reshape(b, 2 * ni))
-        if check and bool((info != 0).any()):
-            sample = int(torch.nonzero(info)[0])
-            raise InfeasibleOperation(
-                f"flow system A Phi = B (book 10.12) is singular at t = {float(t):.6g} s in "
-                f"sample {sample}", balance="10.12", time=float(t), sample=sample,
-                value=math.nan)
         Vi, Li = phi[:, 0::2], phi[:, 1::2]
         D = Vi[:, 0] - RL
         Bf = Li[:, -1] - RV
-        if check:
-            self.check_flows(t, Vi, Li, D, Bf)
-        zero = torch.zeros_like(RL)
+        if check and not bool((info == 0).all() & (phi > 0).all() & (D > 0).all()
+                              & (Bf > 0).all()):
+            self._check_solution(t, info, Vi, Li, D, Bf)
+        zero = torch.zeros_like(RL)[:, None]
         L = torch.cat([RL[:, None], Li, Bf[:, None]], 1)
-        V = torch.cat([zero[:, None], Vi, RV[:, None]], 1)
-        Mk = self.CS * gdens[:, k]
-        M = torch.cat([torch.full_like(RL, self.M_D)[:, None], Mk,
+        V = torch.cat([zero, Vi, RV[:, None]], 1)
+        M = torch.cat([torch.full_like(RL, self.M_D)[:, None], self.CS * gdens[:, k],
                        torch.full_like(RL, self.M_B)[:, None]], 1)
-        dX = torch.empty_like(X)
-        dX[:, 0] = Vi[:, :1] * (Y[:, 1] - X[:, 0]) / self.M_D
-        Lup = L[:, 0:n - 2].unsqueeze(-1)
-        Vdn = V[:, 2:n].unsqueeze(-1)
-        Vk = Vi.unsqueeze(-1)
-        inner = Lup * (Xu - Xk) + Vdn * (Yd - Xk) - Vk * (Yk - Xk)
-        inner[:, f - 1] += FL[:, None] * (z - xf) + FV[:, None] * (YF - xf)
-        dX[:, k] = inner / Mk.unsqueeze(-1)
-        dX[:, n - 1] = (Li[:, -1:] * (X[:, n - 2] - X[:, n - 1])
-                        - RV[:, None] * (Y[:, n - 1] - X[:, n - 1])) / self.M_B
+        # every stage's balance in one form (10.1/10.8): the condenser has no liquid from
+        # above (L_0 = 0) and no vapour of its own (V_1 = 0), the reboiler no vapour from
+        # below (V_{n+1} = 0), so the zero flows drop those terms exactly
+        Lup = torch.cat([zero, L[:, :n - 1]], 1).unsqueeze(-1)
+        Vdn = torch.cat([V[:, 1:], zero], 1).unsqueeze(-1)
+        Xup = torch.cat([X[:, :1], X[:, :n - 1]], 1)
+        Ydn = torch.cat([Y[:, 1:], Y[:, n - 1:]], 1)
+        inner = Lup * (Xup - X) + Vdn * (Ydn - X) - V.unsqueeze(-1) * (Y - X)
+        inner[:, f] += FL[:, None] * (z - xf) + FV[:, None] * (YF - xf)
+        dX = inner / M.unsqueeze(-1)
         return {"dx": dX.reshape(b, self.n), "T": T, "y_vap": Y, "L": L, "V": V, "M": M,
                 "D": D, "B": Bf, "y_feed": YF, "T_feed": TF, "bubble_residual": resid}
+
+    def _energy_rows(self, X, T, Y, W, TF, YF, z, Xk, Xu, Yk, Yd):
+        """Coefficients of the energy balance (10.9 / 10.11) on the internal stages,
+        ``a``, ``b``, ``c`` (B, n - 2), and of the feed, ``eL``, ``eV`` (B,) (``W`` (B, n, 5)
+        = ``x_ij p_j(T_i)`` of the bubble point); constant
+        molar overflow: ``a = 0``, ``b = c = -1``, ``eL = 0``, ``eV = -1``."""
+        n, f = self.stages, self.feed_stage - 1
+        if self.enthalpy == "equimolar":  # equal molar latent heats: V_i = V_{i+1} (+ V_f)
+            ones = torch.ones_like(T[:, 1:n - 1])
+            return (torch.zeros_like(ones), -ones, -ones, torch.zeros_like(TF),
+                    -torch.ones_like(TF))
+        C1, C2, C3 = self.C1.to(X), self.C2.to(X), self.C3.to(X)
+        cL = (X * C3).sum(-1)
+        h = T * cL                                      # 10.4
+        H = (Y * (C1 + C2 * T.unsqueeze(-1))).sum(-1)
+        hF = TF * (z * C3).sum(-1)
+        HF = (YF * (C1 + C2 * TF.unsqueeze(-1))).sum(-1)
+        gE = T.unsqueeze(-1) * C3                       # dh_i/dx_ij (book: T frozen)
+        if self.enthalpy == "exact":
+            Bv = self.B_vp.to(X)
+            pp = torch.exp(self.A_vp.to(X) + Bv / T.unsqueeze(-1))  # p_j(T_i)
+            dT = pp * (T**2).unsqueeze(-1) / (W * Bv).sum(-1, keepdim=True)
+            gE = gE + cL.unsqueeze(-1) * dT
+        k = slice(1, n - 1)
+        hk, hu, Hk, Hd, gEk = h[:, k], h[:, 0:n - 2], H[:, k], H[:, 2:n], gE[:, k]
+        a = (gEk * (Xu - Xk)).sum(-1) - (hu - hk)       # 10.9 / 10.11
+        bb = (gEk * (Yd - Xk)).sum(-1) - (Hd - hk)
+        c = (gEk * (Yk - Xk)).sum(-1) - (Hk - hk)
+        xf, gEf, hf = X[:, f], gE[:, f], h[:, f]
+        eL = (gEf * (z - xf)).sum(-1) - (hF - hf)
+        eV = (gEf * (YF - xf)).sum(-1) - (HF - hf)
+        return a, bb, c, eL, eV
 
     def _assemble(self, vals: list[Tensor], b: int, ni: int, x: Tensor) -> Tensor:
         """Pentadiagonal ``A`` (B, 2 ni, 2 ni) of 10.12 from the coefficient rows
@@ -406,6 +409,16 @@ class DistillationColumn(Plant):
                     f"{'positive' if strict else 'non-negative'} at t = {float(t):.6g} s in "
                     f"sample {sample}", balance=name.split()[0], time=float(t), sample=sample,
                     value=float(v[sample]))
+
+    def _check_solution(self, t, info, Vi, Li, D, Bf) -> None:
+        """The flow system 10.12 solved (``info`` 0) and every flow positive, else raise."""
+        if bool((info != 0).any()):
+            sample = int(torch.nonzero(info)[0])
+            raise InfeasibleOperation(
+                f"flow system A Phi = B (book 10.12) is singular at t = {float(t):.6g} s in "
+                f"sample {sample}", balance="10.12", time=float(t), sample=sample,
+                value=math.nan)
+        self.check_flows(t, Vi, Li, D, Bf)
 
     def check_flows(self, t, Vi, Li, D, Bf) -> None:
         checks = [(D, "distillate D = V_2 - R_L (total balance of the condenser)", "D"),

@@ -16,11 +16,18 @@ differences. ``"ad"`` is exact for a right-hand side in closed form, but an inne
 iterative solve that may stop before its first iteration from a warm start (the
 column's bubble point, :mod:`torchdnn.plants.distillation`) has no tangent there, and
 forward AD runs several operations through Python decompositions (~60 ms per column
-Jacobian against ~5 ms for ``"fd"``). Every other option (``max_step``,
+Jacobian against ~5 ms for ``"fd"``). ``options={"inference_mode": True}`` evaluates
+the right-hand sides and the ``"fd"`` Jacobians under :func:`torch.inference_mode`
+(no autograd bookkeeping: ~20 % less time per small torch operation, measured on the
+column's right-hand side); only for loops whose components do not differentiate inside
+(:func:`torch.autograd.grad` needs ordinary tensors), so it is off by default. The
+records are made outside it, as ordinary tensors. Every other option (``max_step``,
 ``first_step``, ...) goes to the scipy solver.
 """
 
 from __future__ import annotations
+
+from contextlib import nullcontext
 
 import numpy as np
 import torch
@@ -94,6 +101,12 @@ def simulate_stiff(run, x: Tensor, method: str, record_every: int, on_divergence
     if jac_mode not in ("fd", "ad", "scipy"):
         raise ValueError(f"options['jacobian']: expected 'fd', 'ad' or 'scipy', got "
                          f"{jac_mode!r}")
+    inference = opts.pop("inference_mode", False)
+    if not isinstance(inference, bool):
+        raise ValueError(f"options['inference_mode']: expected True or False, got "
+                         f"{inference!r}")
+    rhs_mode = torch.inference_mode if inference else nullcontext  # (no_grad already)
+    jac_grad = torch.inference_mode if inference and jac_mode == "fd" else nullcontext
     rec_steps = list(range(0, n_steps, record_every)) + [n_steps]
     grid = [run.time_of(s) for s in rec_steps]
     batch, width = x.shape
@@ -108,13 +121,16 @@ def simulate_stiff(run, x: Tensor, method: str, record_every: int, on_divergence
     def fun(t: float, y: np.ndarray) -> np.ndarray:
         counts["rhs_calls"] += 1
         run.bar.to(t)
-        tt = torch.tensor(t, dtype=dtype, device=device)
-        return loop.rhs(tt, state(y)).reshape(-1).cpu().numpy().astype(np.float64)
+        with rhs_mode():
+            tt = torch.tensor(t, dtype=dtype, device=device)
+            return loop.rhs(tt, state(y)).reshape(-1).cpu().numpy().astype(np.float64)
 
     def jac(t: float, y: np.ndarray) -> np.ndarray:
         counts["jac_calls"] += 1
-        tt = torch.tensor(t, dtype=dtype, device=device)
-        blocks = loop_jacobian(loop, tt, state(y), jac_mode).cpu().numpy().astype(np.float64)
+        with jac_grad():
+            tt = torch.tensor(t, dtype=dtype, device=device)
+            blocks = loop_jacobian(loop, tt, state(y), jac_mode).cpu().numpy().astype(
+                np.float64)
         return blocks[0] if batch == 1 else _block_diag(blocks)
 
     def body(run, bar) -> Tensor:
