@@ -70,6 +70,19 @@ def test_bubble_point_error_names_stage_time_and_sample():
     assert err.value.time == 12.5
 
 
+def test_bubble_point_error_for_negative_or_not_finite_fractions():
+    """Negative fractions (sum_j x_j p_j <= 0) or a NaN name their stage and sample."""
+    col = DistillationColumn()
+    x = col.x0.expand(2, -1).clone().reshape(2, col.stages, 5)
+    x[1, 2] = torch.tensor([-0.9, 0.1, 0.1, 0.1, -0.5], dtype=torch.float64)
+    with pytest.raises(BubblePointError, match="stage 3 of sample 1 .*negative fractions"):
+        col.bubble_point(x, col.P, t=1.0)
+    x[1, 2] = col.z_nominal
+    x[1, 4, 0] = float("nan")
+    with pytest.raises(BubblePointError, match="stage 5 of sample 1 .*not finite"):
+        col.bubble_point(x, col.P, t=1.0)
+
+
 def test_fractions_conserved_and_holdup_balance_10_10_holds():
     """sum_j dx_ij/dt = 0 (normalised Raoult), and the flows solve 10.10: the holdup
     change CS dg/dt along dx (finite differences of M(x)) equals the stage's total flow

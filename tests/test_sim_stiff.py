@@ -160,6 +160,20 @@ def test_stiff_checks_its_arguments():
     torch.testing.assert_close(a["r.y"], b["r.y"], rtol=1e-5, atol=1e-10)
 
 
+@pytest.mark.parametrize("method", ["bdf", "lsoda"])
+def test_inference_mode_changes_no_number(method):
+    """``options={"inference_mode": True}``: the same arithmetic without autograd
+    bookkeeping, so the records are equal bit for bit and are ordinary tensors."""
+    loop = ClosedLoop({"r": Robertson()})
+    a = simulate(loop, (0.0, 10.0), 0.5, method=method, rtol=1e-8, atol=1e-12)
+    b = simulate(loop, (0.0, 10.0), 0.5, method=method, rtol=1e-8, atol=1e-12,
+                 options={"inference_mode": True})
+    assert torch.equal(a["r.y"], b["r.y"]) and a.timings["rhs_calls"] == b.timings["rhs_calls"]
+    assert not b["r.y"].is_inference()
+    with pytest.raises(ValueError, match="inference_mode"):
+        simulate(loop, (0.0, 1.0), 0.5, method=method, options={"inference_mode": "yes"})
+
+
 def test_sim_time_progress_follows_time():
     buf = io.StringIO()
     bar = SimTimeProgress(10.0, 30.0, True, file=buf)

@@ -178,6 +178,7 @@ class DistillationColumn(Plant):
         # tray liquid volume (l): area x weir height, inches -> dm
         self.CS = math.pi * (column_diameter * IN_TO_DM / 2) ** 2 * weir_height * IN_TO_DM
         self._index = self._band_index()
+        self._const_cache: dict[tuple, dict[str, Tensor]] = {}
         self._s_warm: Tensor | None = None
         self._t_fail = math.nan
 
@@ -232,7 +233,8 @@ class DistillationColumn(Plant):
 
         Returns ``T`` (B, K) R, ``w = x_j p_j(T)`` (B, K, 5) psia and the relative
         residual ``sum_j x_j p_j / P - 1`` (B, K). Raises :class:`BubblePointError`."""
-        A, B = self.A_vp.to(X), self.B_vp.to(X)
+        const = self._constants(X)
+        A, B = const["A_vp"], const["B_vp"]
         lnP = torch.log(P.to(X))
         if s0 is None:
             Tb = B / (lnP.unsqueeze(-1) - A)  # pure-component boiling points at P
@@ -244,14 +246,17 @@ class DistillationColumn(Plant):
             w = X * torch.exp(A + B * s.unsqueeze(-1))
             S = w.sum(-1)
             G = torch.log(S) - lnP
-            if float(G.abs().max()) <= tol:  # False for NaN (S <= 0) too
+            g = float(G.abs().max())
+            if g <= tol:  # False for NaN (S <= 0) too
                 break
-            if it == self.newton_max_iter or not bool((S > 0).all()):
+            if it == self.newton_max_iter or not math.isfinite(g):  # S <= 0 makes g NaN / inf
                 if not bool((S > 0).all()):
-                    self._bubble_error(S <= 0, t, "sum_j x_ij p_j <= 0 (negative fractions)")
-                self._bubble_error(~(G.abs() <= tol), t,
-                                   f"no convergence in {it} Newton steps, |ln residual| = "
-                                   f"{float(G.abs().max()):.3g}")
+                    self._bubble_error(~(S > 0), t, "sum_j x_ij p_j <= 0 or not finite "
+                                       "(negative fractions)")
+                if it == self.newton_max_iter:
+                    self._bubble_error(~(G.abs() <= tol), t,
+                                       f"no convergence in {it} Newton steps, |ln residual| = "
+                                       f"{g:.3g}")
             s = s - G * S / (w * B).sum(-1)
         resid = torch.expm1(G)
         if not float(resid.abs().max()) < self.newton_tol:
@@ -282,10 +287,11 @@ class DistillationColumn(Plant):
         X = x.reshape(b, n, 5)
         RL, RV = u[:, 0], u[:, 1]
         FL, FV = feed[:, 0], feed[:, 1]
-        if check and not bool((u > 0).all() & (feed >= 0).all()):
+        if check and not (float(u.min()) > 0 and float(feed.min()) >= 0):  # NaN fails too
             self._check_inputs(t, RL, RV, FL, FV)
+        const = self._constants(x)
         Xall = torch.cat([X, z.unsqueeze(1)], 1)
-        Pall = torch.cat([self.P, self.P[f:f + 1]]).to(x)
+        Pall = const["P_all"]
         s0 = self._s_warm if (self._s_warm is not None and self._s_warm.shape == (b, n + 1)
                               and self._s_warm.dtype == x.dtype) else None
         Tall, W, resid = self.bubble_point(Xall, Pall, t, s0)
@@ -294,7 +300,7 @@ class DistillationColumn(Plant):
         T, Y, TF, YF = Tall[:, :n], Yall[:, :n], Tall[:, n], Yall[:, n]
         if self.vapour_feed == "same":
             YF = z
-        rho, mw = self.rho_molar.to(x), self.MW.to(x)
+        rho, mw = const["rho_molar"], const["MW"]
         num, den = (X * rho).sum(-1), (X * mw).sum(-1)
         gdens = num / den                               # molar density (mol/l), A9.2
         gM = (rho * den.unsqueeze(-1) - mw * num.unsqueeze(-1)) / (den**2).unsqueeze(-1)
@@ -309,19 +315,21 @@ class DistillationColumn(Plant):
         ff = (gMk * (Yk - Xk)).sum(-1) - 1.0
         ni = n - 2
         vals = [a[:, 1:], d[:, 1:], -c, -ff, torch.ones_like(c), bb[:, :-1], e[:, :-1]]
-        Amat = self._assemble(vals, b, ni, x)
+        Amat = self._assemble(vals, b, ni, const["band"])
         mL = (gMf * (z - xf)).sum(-1) - 1.0
         mV = (gMf * (YF - xf)).sum(-1) - 1.0
-        rhs = torch.zeros(b, ni, 2, dtype=x.dtype, device=x.device)
-        rhs[:, 0] -= torch.stack([a[:, 0], d[:, 0]], -1) * RL[:, None]
-        rhs[:, -1] -= torch.stack([bb[:, -1], e[:, -1]], -1) * RV[:, None]
-        rhs[:, f - 1] -= torch.stack([FL * eL + FV * eV, FL * mL + FV * mV], -1)
+        # B of 10.12: the known flows R_L (top row), R_V (bottom row) and the feed moved to
+        # the right-hand side (rows 0, ni - 1 and f - 1, added in that order)
+        known = torch.stack([torch.stack([a[:, 0], d[:, 0]], -1) * RL[:, None],
+                             torch.stack([bb[:, -1], e[:, -1]], -1) * RV[:, None],
+                             torch.stack([FL * eL + FV * eV, FL * mL + FV * mV], -1)], 1)
+        rhs = x.new_zeros(b, ni, 2).index_add_(1, const["rhs_rows"], -known)
         phi, info = torch.linalg.solve_ex(Amat, rhs.reshape(b, 2 * ni))
         Vi, Li = phi[:, 0::2], phi[:, 1::2]
         D = Vi[:, 0] - RL
         Bf = Li[:, -1] - RV
-        if check and not bool((info == 0).all() & (phi > 0).all() & (D > 0).all()
-                              & (Bf > 0).all()):
+        if check and not (float(phi.min()) > 0 and float(D.min()) > 0 and float(Bf.min()) > 0
+                          and not bool(info.any())):
             self._check_solution(t, info, Vi, Li, D, Bf)
         zero = torch.zeros_like(RL)[:, None]
         L = torch.cat([RL[:, None], Li, Bf[:, None]], 1)
@@ -373,30 +381,53 @@ class DistillationColumn(Plant):
         eV = (gEf * (YF - xf)).sum(-1) - (HF - hf)
         return a, bb, c, eL, eV
 
-    def _assemble(self, vals: list[Tensor], b: int, ni: int, x: Tensor) -> Tensor:
+    def _assemble(self, vals: list[Tensor], b: int, ni: int, band: Tensor) -> Tensor:
         """Pentadiagonal ``A`` (B, 2 ni, 2 ni) of 10.12 from the coefficient rows
-        ``[a_{3..}, d_{3..}, -c, -f, 1, b_{..n-2}, e_{..n-2}]`` (one gather, one scatter)."""
-        rows, cols = self._index
+        ``[a_{3..}, d_{3..}, -c, -f, 1, b_{..n-2}, e_{..n-2}]``: one scatter of their
+        concatenation to the flat positions ``band`` (:meth:`_band_positions`)."""
         flat = torch.cat(vals, -1)
-        gather = self._gather_index(ni).to(x.device)
-        A = torch.zeros(b, 2 * ni, 2 * ni, dtype=x.dtype, device=x.device)
-        A[:, rows.to(x.device), cols.to(x.device)] = flat[:, gather]
-        return A
+        A = flat.new_zeros(b, 4 * ni * ni)
+        A[:, band] = flat
+        return A.view(b, 2 * ni, 2 * ni)
 
-    def _gather_index(self, ni: int) -> Tensor:
-        """Positions in ``cat(vals)`` of the nonzeros in the order of :meth:`_band_index`."""
-        if getattr(self, "_gather", None) is None:
-            off = {"a": 0, "d": ni - 1, "c": 2 * (ni - 1), "f": 3 * ni - 2, "1": 4 * ni - 2,
-                   "b": 5 * ni - 2, "e": 6 * ni - 3}
-            idx = []
-            for r in range(ni):
-                if r > 0:
-                    idx += [off["a"] + r - 1, off["d"] + r - 1]
-                idx += [off["c"] + r, off["f"] + r, off["1"] + r]
-                if r < ni - 1:
-                    idx += [off["b"] + r, off["e"] + r]
-            self._gather = torch.tensor(idx)
-        return self._gather
+    def _band_positions(self) -> Tensor:
+        """Flat position ``row * 2 ni + col`` in ``A`` of each entry of ``cat(vals)``
+        (:meth:`_assemble`), from the (row, col) layout of :meth:`_band_index`."""
+        ni = self.stages - 2
+        off = {"a": 0, "d": ni - 1, "c": 2 * (ni - 1), "f": 3 * ni - 2, "1": 4 * ni - 2,
+               "b": 5 * ni - 2, "e": 6 * ni - 3}
+        order = []  # position in cat(vals) of the nonzeros in the order of _band_index
+        for r in range(ni):
+            if r > 0:
+                order += [off["a"] + r - 1, off["d"] + r - 1]
+            order += [off["c"] + r, off["f"] + r, off["1"] + r]
+            if r < ni - 1:
+                order += [off["b"] + r, off["e"] + r]
+        rows, cols = self._index
+        band = torch.empty(len(order), dtype=torch.long)
+        band[torch.tensor(order)] = rows * (2 * ni) + cols
+        return band
+
+    def _constants(self, x: Tensor) -> dict[str, Tensor]:
+        """The buffers :meth:`solve` uses, in ``x``'s dtype and device, made once per
+        dtype/device (``.to()`` of the module clears them): ``A_vp``, ``B_vp``, ``MW``,
+        ``rho_molar``, ``P_all`` (the stage pressures and the feed's, (n + 1,)), the flat
+        band positions of A and the rows of B that take the known flows."""
+        key = (x.dtype, x.device)
+        got = self._const_cache.get(key)
+        if got is None:
+            f = self.feed_stage - 1
+            got = {name: getattr(self, name).to(x) for name in ("A_vp", "B_vp", "MW",
+                                                                  "rho_molar")}
+            got["P_all"] = torch.cat([self.P, self.P[f:f + 1]]).to(x)
+            got["band"] = self._band_positions().to(x.device)
+            got["rhs_rows"] = torch.tensor([0, self.stages - 3, f - 1], device=x.device)
+            self._const_cache[key] = got
+        return got
+
+    def _apply(self, fn, *args, **kwargs):
+        self._const_cache = {}
+        return super()._apply(fn, *args, **kwargs)
 
     def _check_inputs(self, t, RL, RV, FL, FV) -> None:
         for name, v, strict in (("R_L (reflux, u[0])", RL, True), ("R_V (boil-up, u[1])", RV, True),
