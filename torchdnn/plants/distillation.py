@@ -246,7 +246,7 @@ class DistillationColumn(Plant):
             w = X * torch.exp(A + B * s.unsqueeze(-1))
             S = w.sum(-1)
             G = torch.log(S) - lnP
-            g = float(G.abs().max())
+            g = float(torch.linalg.vector_norm(G, math.inf))  # max |G|
             if g <= tol:  # False for NaN (S <= 0) too
                 break
             if it == self.newton_max_iter or not math.isfinite(g):  # S <= 0 makes g NaN / inf
@@ -331,16 +331,16 @@ class DistillationColumn(Plant):
         if check and not (float(phi.min()) > 0 and float(D.min()) > 0 and float(Bf.min()) > 0
                           and not bool(info.any())):
             self._check_solution(t, info, Vi, Li, D, Bf)
-        zero = torch.zeros_like(RL)[:, None]
-        L = torch.cat([RL[:, None], Li, Bf[:, None]], 1)
-        V = torch.cat([zero, Vi, RV[:, None]], 1)
-        M = torch.cat([torch.full_like(RL, self.M_D)[:, None], self.CS * gdens[:, k],
-                       torch.full_like(RL, self.M_B)[:, None]], 1)
+        zero, M_D, M_B = self._end_columns(x)
+        RL1, RV1 = RL[:, None], RV[:, None]
+        L = torch.cat([RL1, Li, Bf[:, None]], 1)
+        V = torch.cat([zero, Vi, RV1], 1)
+        M = torch.cat([M_D, self.CS * gdens[:, k], M_B], 1)
         # every stage's balance in one form (10.1/10.8): the condenser has no liquid from
         # above (L_0 = 0) and no vapour of its own (V_1 = 0), the reboiler no vapour from
         # below (V_{n+1} = 0), so the zero flows drop those terms exactly
-        Lup = torch.cat([zero, L[:, :n - 1]], 1).unsqueeze(-1)
-        Vdn = torch.cat([V[:, 1:], zero], 1).unsqueeze(-1)
+        Lup = torch.cat([zero, RL1, Li], 1).unsqueeze(-1)
+        Vdn = torch.cat([Vi, RV1, zero], 1).unsqueeze(-1)
         Xup = torch.cat([X[:, :1], X[:, :n - 1]], 1)
         Ydn = torch.cat([Y[:, 1:], Y[:, n - 1:]], 1)
         inner = Lup * (Xup - X) + Vdn * (Ydn - X) - V.unsqueeze(-1) * (Y - X)
@@ -356,9 +356,13 @@ class DistillationColumn(Plant):
         molar overflow: ``a = 0``, ``b = c = -1``, ``eL = 0``, ``eV = -1``."""
         n, f = self.stages, self.feed_stage - 1
         if self.enthalpy == "equimolar":  # equal molar latent heats: V_i = V_{i+1} (+ V_f)
-            ones = torch.ones_like(T[:, 1:n - 1])
-            return (torch.zeros_like(ones), -ones, -ones, torch.zeros_like(TF),
-                    -torch.ones_like(TF))
+            const = self._constants(X)
+            key = ("equimolar", X.shape[0])
+            if key not in const:  # constants: made once per batch size
+                ones = torch.ones_like(T[:, 1:n - 1])
+                const[key] = (torch.zeros_like(ones), -ones, -ones, torch.zeros_like(TF),
+                              -torch.ones_like(TF))
+            return const[key]
         C1, C2, C3 = self.C1.to(X), self.C2.to(X), self.C3.to(X)
         cL = (X * C3).sum(-1)
         h = T * cL                                      # 10.4
@@ -424,6 +428,15 @@ class DistillationColumn(Plant):
             got["rhs_rows"] = torch.tensor([0, self.stages - 3, f - 1], device=x.device)
             self._const_cache[key] = got
         return got
+
+    def _end_columns(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """(B, 1) columns 0, ``M_D`` and ``M_B`` (mol), made once per batch size."""
+        const = self._constants(x)
+        key = ("ends", x.shape[0])
+        if key not in const:
+            zero = x.new_zeros(x.shape[0], 1)
+            const[key] = (zero, zero + self.M_D, zero + self.M_B)
+        return const[key]
 
     def _apply(self, fn, *args, **kwargs):
         self._const_cache = {}
