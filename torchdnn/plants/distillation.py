@@ -238,7 +238,7 @@ class DistillationColumn(Plant):
         lnP = torch.log(P.to(X))
         if s0 is None:
             Tb = B / (lnP.unsqueeze(-1) - A)  # pure-component boiling points at P
-            s = 1.0 / (X.clamp_min(0) * Tb).sum(-1)
+            s = (X.clamp_min(0) * Tb).sum(-1).reciprocal()
         else:
             s = s0
         tol = 0.1 * self.newton_tol
@@ -261,7 +261,7 @@ class DistillationColumn(Plant):
         resid = torch.expm1(G)
         if not float(resid.abs().max()) < self.newton_tol:
             self._bubble_error(resid.abs() >= self.newton_tol, t, "residual above newton_tol")
-        return 1.0 / s, w, resid
+        return s.reciprocal(), w, resid
 
     def _bubble_error(self, bad: Tensor, t, why: str):
         sample, k = (int(v) for v in torch.nonzero(bad)[0])
@@ -295,7 +295,7 @@ class DistillationColumn(Plant):
         s0 = self._s_warm if (self._s_warm is not None and self._s_warm.shape == (b, n + 1)
                               and self._s_warm.dtype == x.dtype) else None
         Tall, W, resid = self.bubble_point(Xall, Pall, t, s0)
-        self._s_warm = (1.0 / Tall).detach()
+        self._s_warm = Tall.reciprocal().detach()
         Yall = W / W.sum(-1, keepdim=True)  # Raoult 10.7 normalised (= x p / P at the bubble pt)
         T, Y, TF, YF = Tall[:, :n], Yall[:, :n], Tall[:, n], Yall[:, n]
         if self.vapour_feed == "same":
