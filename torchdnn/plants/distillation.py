@@ -62,8 +62,9 @@ column experiment's ``config.json`` under ``notes.reconstruction`` and in the RE
 Stiffness: a component that is dilute on a hot stage has a large K value (K_1 ~ 10^3 at
 the bottom), which gives modes ``-V K / M`` of order 1-10 1/s, while the compositions
 settle in thousands of seconds: the column is stiff (ratio ~10^5). Simulate it with
-``method="scipy_solver"`` (torchdiffeq's wrapper of scipy's LSODA, which switches to BDF
-on stiff stretches).
+``method="lsoda"``, ``"bdf"`` or ``"radau"`` (scipy's stiff solvers with the Jacobian
+from torch, :mod:`torchdnn.sim.stiff`); the solvers call :meth:`DistillationColumn.solve`
+thousands of times, so it is written for few torch operations per call.
 """
 
 from __future__ import annotations
