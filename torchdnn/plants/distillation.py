@@ -62,8 +62,9 @@ column experiment's ``config.json`` under ``notes.reconstruction`` and in the RE
 Stiffness: a component that is dilute on a hot stage has a large K value (K_1 ~ 10^3 at
 the bottom), which gives modes ``-V K / M`` of order 1-10 1/s, while the compositions
 settle in thousands of seconds: the column is stiff (ratio ~10^5). Simulate it with
-``method="scipy_solver"`` (torchdiffeq's wrapper of scipy's LSODA, which switches to BDF
-on stiff stretches).
+``method="lsoda"``, ``"bdf"`` or ``"radau"`` (scipy's stiff solvers with the Jacobian
+from torch, :mod:`torchdnn.sim.stiff`); the solvers call :meth:`DistillationColumn.solve`
+thousands of times, so it is written for few torch operations per call.
 """
 
 from __future__ import annotations
@@ -178,6 +179,7 @@ class DistillationColumn(Plant):
         # tray liquid volume (l): area x weir height, inches -> dm
         self.CS = math.pi * (column_diameter * IN_TO_DM / 2) ** 2 * weir_height * IN_TO_DM
         self._index = self._band_index()
+        self._const_cache: dict[tuple, dict[str, Tensor]] = {}
         self._s_warm: Tensor | None = None
         self._t_fail = math.nan
 
@@ -232,11 +234,12 @@ class DistillationColumn(Plant):
 
         Returns ``T`` (B, K) R, ``w = x_j p_j(T)`` (B, K, 5) psia and the relative
         residual ``sum_j x_j p_j / P - 1`` (B, K). Raises :class:`BubblePointError`."""
-        A, B = self.A_vp.to(X), self.B_vp.to(X)
+        const = self._constants(X)
+        A, B = const["A_vp"], const["B_vp"]
         lnP = torch.log(P.to(X))
         if s0 is None:
             Tb = B / (lnP.unsqueeze(-1) - A)  # pure-component boiling points at P
-            s = 1.0 / (X.clamp_min(0) * Tb).sum(-1)
+            s = (X.clamp_min(0) * Tb).sum(-1).reciprocal()
         else:
             s = s0
         tol = 0.1 * self.newton_tol
@@ -244,19 +247,22 @@ class DistillationColumn(Plant):
             w = X * torch.exp(A + B * s.unsqueeze(-1))
             S = w.sum(-1)
             G = torch.log(S) - lnP
-            if float(G.abs().max()) <= tol:  # False for NaN (S <= 0) too
+            g = float(torch.linalg.vector_norm(G, math.inf))  # max |G|
+            if g <= tol:  # False for NaN (S <= 0) too
                 break
-            if it == self.newton_max_iter or not bool((S > 0).all()):
+            if it == self.newton_max_iter or not math.isfinite(g):  # S <= 0 makes g NaN / inf
                 if not bool((S > 0).all()):
-                    self._bubble_error(S <= 0, t, "sum_j x_ij p_j <= 0 (negative fractions)")
-                self._bubble_error(~(G.abs() <= tol), t,
-                                   f"no convergence in {it} Newton steps, |ln residual| = "
-                                   f"{float(G.abs().max()):.3g}")
+                    self._bubble_error(~(S > 0), t, "sum_j x_ij p_j <= 0 or not finite "
+                                       "(negative fractions)")
+                if it == self.newton_max_iter:
+                    self._bubble_error(~(G.abs() <= tol), t,
+                                       f"no convergence in {it} Newton steps, |ln residual| = "
+                                       f"{g:.3g}")
             s = s - G * S / (w * B).sum(-1)
         resid = torch.expm1(G)
         if not float(resid.abs().max()) < self.newton_tol:
             self._bubble_error(resid.abs() >= self.newton_tol, t, "residual above newton_tol")
-        return 1.0 / s, w, resid
+        return s.reciprocal(), w, resid
 
     def _bubble_error(self, bad: Tensor, t, why: str):
         sample, k = (int(v) for v in torch.nonzero(bad)[0])
@@ -272,37 +278,30 @@ class DistillationColumn(Plant):
         Returns ``dx`` (B, 75), ``T`` (B, n) R, ``y_vap`` (B, n, 5), ``L``, ``V``, ``M``
         (B, n) (``L_1 = R_L``, ``L_n = B``; ``V_1 = 0``, ``V_n = R_V``; ``M_1 = M_D``,
         ``M_n = M_B``), ``D``, ``B`` (B,), ``y_feed`` (B, 5), ``T_feed`` (B,),
-        ``bubble_residual`` (B, n + 1) (the last column is the feed)."""
+        ``bubble_residual`` (B, n + 1) (the last column is the feed).
+
+        Cost: one call is a few hundred small torch operations (the stiff solvers call it
+        thousands of times), so the checks take one combined test on the good path and
+        the enthalpies are formed only where the energy balance uses them."""
         n, f = self.stages, self.feed_stage - 1
         b = x.shape[0]
         X = x.reshape(b, n, 5)
         RL, RV = u[:, 0], u[:, 1]
         FL, FV = feed[:, 0], feed[:, 1]
-        if check:
+        if check and not (float(u.min()) > 0 and float(feed.min()) >= 0):  # NaN fails too
             self._check_inputs(t, RL, RV, FL, FV)
+        const = self._constants(x)
         Xall = torch.cat([X, z.unsqueeze(1)], 1)
-        Pall = torch.cat([self.P, self.P[f:f + 1]]).to(x)
+        Pall = const["P_all"]
         s0 = self._s_warm if (self._s_warm is not None and self._s_warm.shape == (b, n + 1)
                               and self._s_warm.dtype == x.dtype) else None
         Tall, W, resid = self.bubble_point(Xall, Pall, t, s0)
-        self._s_warm = (1.0 / Tall).detach()
+        self._s_warm = Tall.reciprocal().detach()
         Yall = W / W.sum(-1, keepdim=True)  # Raoult 10.7 normalised (= x p / P at the bubble pt)
         T, Y, TF, YF = Tall[:, :n], Yall[:, :n], Tall[:, n], Yall[:, n]
         if self.vapour_feed == "same":
             YF = z
-        C1, C2, C3 = self.C1.to(x), self.C2.to(x), self.C3.to(x)
-        cL = (X * C3).sum(-1)
-        h = T * cL                                      # 10.4
-        H = (Y * (C1 + C2 * T.unsqueeze(-1))).sum(-1)
-        hF = TF * (z * C3).sum(-1)
-        HF = (YF * (C1 + C2 * TF.unsqueeze(-1))).sum(-1)
-        gE = T.unsqueeze(-1) * C3                       # dh_i/dx_ij (book: T frozen)
-        if self.enthalpy == "exact":
-            Bv = self.B_vp.to(x)
-            pp = torch.exp(self.A_vp.to(x) + Bv / T.unsqueeze(-1))  # p_j(T_i)
-            dT = pp * (T**2).unsqueeze(-1) / (W[:, :n] * Bv).sum(-1, keepdim=True)
-            gE = gE + cL.unsqueeze(-1) * dT
-        rho, mw = self.rho_molar.to(x), self.MW.to(x)
+        rho, mw = const["rho_molar"], const["MW"]
         num, den = (X * rho).sum(-1), (X * mw).sum(-1)
         gdens = num / den                               # molar density (mol/l), A9.2
         gM = (rho * den.unsqueeze(-1) - mw * num.unsqueeze(-1)) / (den**2).unsqueeze(-1)
@@ -310,90 +309,139 @@ class DistillationColumn(Plant):
 
         k = slice(1, n - 1)                             # internal stages 2..n-1
         Xk, Xu, Yk, Yd = X[:, k], X[:, 0:n - 2], Y[:, k], Y[:, 2:n]
-        hk, hu, Hk, Hd = h[:, k], h[:, 0:n - 2], H[:, k], H[:, 2:n]
-        gEk, gMk = gE[:, k], gM[:, k]
-        if self.enthalpy == "equimolar":  # equal molar latent heats: V_i = V_{i+1} (+ V_f)
-            a, bb, c = torch.zeros_like(hk), -torch.ones_like(hk), -torch.ones_like(hk)
-        else:
-            a = (gEk * (Xu - Xk)).sum(-1) - (hu - hk)   # 10.9 / 10.11
-            bb = (gEk * (Yd - Xk)).sum(-1) - (Hd - hk)
-            c = (gEk * (Yk - Xk)).sum(-1) - (Hk - hk)
+        gMk, xf, gMf = gM[:, k], X[:, f], gM[:, f]
+        a, bb, c, eL, eV = self._energy_rows(X, T, Y, W[:, :n], TF, YF, z, Xk, Xu, Yk, Yd)
         d = (gMk * (Xu - Xk)).sum(-1) - 1.0             # 10.10 / 10.11
         e = (gMk * (Yd - Xk)).sum(-1) - 1.0
         ff = (gMk * (Yk - Xk)).sum(-1) - 1.0
         ni = n - 2
         vals = [a[:, 1:], d[:, 1:], -c, -ff, torch.ones_like(c), bb[:, :-1], e[:, :-1]]
-        Amat = self._assemble(vals, b, ni, x)
-        rhs = torch.zeros(b, ni, 2, dtype=x.dtype, device=x.device)
-        rhs[:, 0, 0] -= a[:, 0] * RL
-        rhs[:, 0, 1] -= d[:, 0] * RL
-        rhs[:, -1, 0] -= bb[:, -1] * RV
-        rhs[:, -1, 1] -= e[:, -1] * RV
-        xf, gEf, gMf, hf = X[:, f], gE[:, f], gM[:, f], h[:, f]
-        if self.enthalpy == "equimolar":
-            eL, eV = torch.zeros_like(hf), -torch.ones_like(hf)
-        else:
-            eL = (gEf * (z - xf)).sum(-1) - (hF - hf)
-            eV = (gEf * (YF - xf)).sum(-1) - (HF - hf)
+        Amat = self._assemble(vals, b, ni, const["band"])
         mL = (gMf * (z - xf)).sum(-1) - 1.0
         mV = (gMf * (YF - xf)).sum(-1) - 1.0
-        rhs[:, f - 1, 0] -= FL * eL + FV * eV
-        rhs[:, f - 1, 1] -= FL * mL + FV * mV
+        # B of 10.12: the known flows R_L (top row), R_V (bottom row) and the feed moved to
+        # the right-hand side (rows 0, ni - 1 and f - 1, added in that order)
+        known = torch.stack([torch.stack([a[:, 0], d[:, 0]], -1) * RL[:, None],
+                             torch.stack([bb[:, -1], e[:, -1]], -1) * RV[:, None],
+                             torch.stack([FL * eL + FV * eV, FL * mL + FV * mV], -1)], 1)
+        rhs = x.new_zeros(b, ni, 2).index_add_(1, const["rhs_rows"], -known)
         phi, info = torch.linalg.solve_ex(Amat, rhs.reshape(b, 2 * ni))
-        if check and bool((info != 0).any()):
-            sample = int(torch.nonzero(info)[0])
-            raise InfeasibleOperation(
-                f"flow system A Phi = B (book 10.12) is singular at t = {float(t):.6g} s in "
-                f"sample {sample}", balance="10.12", time=float(t), sample=sample,
-                value=math.nan)
         Vi, Li = phi[:, 0::2], phi[:, 1::2]
         D = Vi[:, 0] - RL
         Bf = Li[:, -1] - RV
-        if check:
-            self.check_flows(t, Vi, Li, D, Bf)
-        zero = torch.zeros_like(RL)
-        L = torch.cat([RL[:, None], Li, Bf[:, None]], 1)
-        V = torch.cat([zero[:, None], Vi, RV[:, None]], 1)
-        Mk = self.CS * gdens[:, k]
-        M = torch.cat([torch.full_like(RL, self.M_D)[:, None], Mk,
-                       torch.full_like(RL, self.M_B)[:, None]], 1)
-        dX = torch.empty_like(X)
-        dX[:, 0] = Vi[:, :1] * (Y[:, 1] - X[:, 0]) / self.M_D
-        Lup = L[:, 0:n - 2].unsqueeze(-1)
-        Vdn = V[:, 2:n].unsqueeze(-1)
-        Vk = Vi.unsqueeze(-1)
-        inner = Lup * (Xu - Xk) + Vdn * (Yd - Xk) - Vk * (Yk - Xk)
-        inner[:, f - 1] += FL[:, None] * (z - xf) + FV[:, None] * (YF - xf)
-        dX[:, k] = inner / Mk.unsqueeze(-1)
-        dX[:, n - 1] = (Li[:, -1:] * (X[:, n - 2] - X[:, n - 1])
-                        - RV[:, None] * (Y[:, n - 1] - X[:, n - 1])) / self.M_B
+        if check and not (float(phi.min()) > 0 and float(D.min()) > 0 and float(Bf.min()) > 0
+                          and not bool(info.any())):
+            self._check_solution(t, info, Vi, Li, D, Bf)
+        zero, M_D, M_B = self._end_columns(x)
+        RL1, RV1 = RL[:, None], RV[:, None]
+        L = torch.cat([RL1, Li, Bf[:, None]], 1)
+        V = torch.cat([zero, Vi, RV1], 1)
+        M = torch.cat([M_D, self.CS * gdens[:, k], M_B], 1)
+        # every stage's balance in one form (10.1/10.8): the condenser has no liquid from
+        # above (L_0 = 0) and no vapour of its own (V_1 = 0), the reboiler no vapour from
+        # below (V_{n+1} = 0), so the zero flows drop those terms exactly
+        Lup = torch.cat([zero, RL1, Li], 1).unsqueeze(-1)
+        Vdn = torch.cat([Vi, RV1, zero], 1).unsqueeze(-1)
+        Xup = torch.cat([X[:, :1], X[:, :n - 1]], 1)
+        Ydn = torch.cat([Y[:, 1:], Y[:, n - 1:]], 1)
+        inner = Lup * (Xup - X) + Vdn * (Ydn - X) - V.unsqueeze(-1) * (Y - X)
+        inner[:, f] += FL[:, None] * (z - xf) + FV[:, None] * (YF - xf)
+        dX = inner / M.unsqueeze(-1)
         return {"dx": dX.reshape(b, self.n), "T": T, "y_vap": Y, "L": L, "V": V, "M": M,
                 "D": D, "B": Bf, "y_feed": YF, "T_feed": TF, "bubble_residual": resid}
 
-    def _assemble(self, vals: list[Tensor], b: int, ni: int, x: Tensor) -> Tensor:
-        """Pentadiagonal ``A`` (B, 2 ni, 2 ni) of 10.12 from the coefficient rows
-        ``[a_{3..}, d_{3..}, -c, -f, 1, b_{..n-2}, e_{..n-2}]`` (one gather, one scatter)."""
-        rows, cols = self._index
-        flat = torch.cat(vals, -1)
-        gather = self._gather_index(ni).to(x.device)
-        A = torch.zeros(b, 2 * ni, 2 * ni, dtype=x.dtype, device=x.device)
-        A[:, rows.to(x.device), cols.to(x.device)] = flat[:, gather]
-        return A
+    def _energy_rows(self, X, T, Y, W, TF, YF, z, Xk, Xu, Yk, Yd):
+        """Coefficients of the energy balance (10.9 / 10.11) on the internal stages,
+        ``a``, ``b``, ``c`` (B, n - 2), and of the feed, ``eL``, ``eV`` (B,) (``W`` (B, n, 5)
+        = ``x_ij p_j(T_i)`` of the bubble point); constant
+        molar overflow: ``a = 0``, ``b = c = -1``, ``eL = 0``, ``eV = -1``."""
+        n, f = self.stages, self.feed_stage - 1
+        if self.enthalpy == "equimolar":  # equal molar latent heats: V_i = V_{i+1} (+ V_f)
+            const = self._constants(X)
+            key = ("equimolar", X.shape[0])
+            if key not in const:  # constants: made once per batch size
+                ones = torch.ones_like(T[:, 1:n - 1])
+                const[key] = (torch.zeros_like(ones), -ones, -ones, torch.zeros_like(TF),
+                              -torch.ones_like(TF))
+            return const[key]
+        C1, C2, C3 = self.C1.to(X), self.C2.to(X), self.C3.to(X)
+        cL = (X * C3).sum(-1)
+        h = T * cL                                      # 10.4
+        H = (Y * (C1 + C2 * T.unsqueeze(-1))).sum(-1)
+        hF = TF * (z * C3).sum(-1)
+        HF = (YF * (C1 + C2 * TF.unsqueeze(-1))).sum(-1)
+        gE = T.unsqueeze(-1) * C3                       # dh_i/dx_ij (book: T frozen)
+        if self.enthalpy == "exact":
+            Bv = self.B_vp.to(X)
+            pp = torch.exp(self.A_vp.to(X) + Bv / T.unsqueeze(-1))  # p_j(T_i)
+            dT = pp * (T**2).unsqueeze(-1) / (W * Bv).sum(-1, keepdim=True)
+            gE = gE + cL.unsqueeze(-1) * dT
+        k = slice(1, n - 1)
+        hk, hu, Hk, Hd, gEk = h[:, k], h[:, 0:n - 2], H[:, k], H[:, 2:n], gE[:, k]
+        a = (gEk * (Xu - Xk)).sum(-1) - (hu - hk)       # 10.9 / 10.11
+        bb = (gEk * (Yd - Xk)).sum(-1) - (Hd - hk)
+        c = (gEk * (Yk - Xk)).sum(-1) - (Hk - hk)
+        xf, gEf, hf = X[:, f], gE[:, f], h[:, f]
+        eL = (gEf * (z - xf)).sum(-1) - (hF - hf)
+        eV = (gEf * (YF - xf)).sum(-1) - (HF - hf)
+        return a, bb, c, eL, eV
 
-    def _gather_index(self, ni: int) -> Tensor:
-        """Positions in ``cat(vals)`` of the nonzeros in the order of :meth:`_band_index`."""
-        if getattr(self, "_gather", None) is None:
-            off = {"a": 0, "d": ni - 1, "c": 2 * (ni - 1), "f": 3 * ni - 2, "1": 4 * ni - 2,
-                   "b": 5 * ni - 2, "e": 6 * ni - 3}
-            idx = []
-            for r in range(ni):
-                if r > 0:
-                    idx += [off["a"] + r - 1, off["d"] + r - 1]
-                idx += [off["c"] + r, off["f"] + r, off["1"] + r]
-                if r < ni - 1:
-                    idx += [off["b"] + r, off["e"] + r]
-            self._gather = torch.tensor(idx)
-        return self._gather
+    def _assemble(self, vals: list[Tensor], b: int, ni: int, band: Tensor) -> Tensor:
+        """Pentadiagonal ``A`` (B, 2 ni, 2 ni) of 10.12 from the coefficient rows
+        ``[a_{3..}, d_{3..}, -c, -f, 1, b_{..n-2}, e_{..n-2}]``: one scatter of their
+        concatenation to the flat positions ``band`` (:meth:`_band_positions`)."""
+        flat = torch.cat(vals, -1)
+        A = flat.new_zeros(b, 4 * ni * ni)
+        A[:, band] = flat
+        return A.view(b, 2 * ni, 2 * ni)
+
+    def _band_positions(self) -> Tensor:
+        """Flat position ``row * 2 ni + col`` in ``A`` of each entry of ``cat(vals)``
+        (:meth:`_assemble`), from the (row, col) layout of :meth:`_band_index`."""
+        ni = self.stages - 2
+        off = {"a": 0, "d": ni - 1, "c": 2 * (ni - 1), "f": 3 * ni - 2, "1": 4 * ni - 2,
+               "b": 5 * ni - 2, "e": 6 * ni - 3}
+        order = []  # position in cat(vals) of the nonzeros in the order of _band_index
+        for r in range(ni):
+            if r > 0:
+                order += [off["a"] + r - 1, off["d"] + r - 1]
+            order += [off["c"] + r, off["f"] + r, off["1"] + r]
+            if r < ni - 1:
+                order += [off["b"] + r, off["e"] + r]
+        rows, cols = self._index
+        band = torch.empty(len(order), dtype=torch.long)
+        band[torch.tensor(order)] = rows * (2 * ni) + cols
+        return band
+
+    def _constants(self, x: Tensor) -> dict[str, Tensor]:
+        """The buffers :meth:`solve` uses, in ``x``'s dtype and device, made once per
+        dtype/device (``.to()`` of the module clears them): ``A_vp``, ``B_vp``, ``MW``,
+        ``rho_molar``, ``P_all`` (the stage pressures and the feed's, (n + 1,)), the flat
+        band positions of A and the rows of B that take the known flows."""
+        key = (x.dtype, x.device)
+        got = self._const_cache.get(key)
+        if got is None:
+            f = self.feed_stage - 1
+            got = {name: getattr(self, name).to(x) for name in ("A_vp", "B_vp", "MW",
+                                                                  "rho_molar")}
+            got["P_all"] = torch.cat([self.P, self.P[f:f + 1]]).to(x)
+            got["band"] = self._band_positions().to(x.device)
+            got["rhs_rows"] = torch.tensor([0, self.stages - 3, f - 1], device=x.device)
+            self._const_cache[key] = got
+        return got
+
+    def _end_columns(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """(B, 1) columns 0, ``M_D`` and ``M_B`` (mol), made once per batch size."""
+        const = self._constants(x)
+        key = ("ends", x.shape[0])
+        if key not in const:
+            zero = x.new_zeros(x.shape[0], 1)
+            const[key] = (zero, zero + self.M_D, zero + self.M_B)
+        return const[key]
+
+    def _apply(self, fn, *args, **kwargs):
+        self._const_cache = {}
+        return super()._apply(fn, *args, **kwargs)
 
     def _check_inputs(self, t, RL, RV, FL, FV) -> None:
         for name, v, strict in (("R_L (reflux, u[0])", RL, True), ("R_V (boil-up, u[1])", RV, True),
@@ -406,6 +454,16 @@ class DistillationColumn(Plant):
                     f"{'positive' if strict else 'non-negative'} at t = {float(t):.6g} s in "
                     f"sample {sample}", balance=name.split()[0], time=float(t), sample=sample,
                     value=float(v[sample]))
+
+    def _check_solution(self, t, info, Vi, Li, D, Bf) -> None:
+        """The flow system 10.12 solved (``info`` 0) and every flow positive, else raise."""
+        if bool((info != 0).any()):
+            sample = int(torch.nonzero(info)[0])
+            raise InfeasibleOperation(
+                f"flow system A Phi = B (book 10.12) is singular at t = {float(t):.6g} s in "
+                f"sample {sample}", balance="10.12", time=float(t), sample=sample,
+                value=math.nan)
+        self.check_flows(t, Vi, Li, D, Bf)
 
     def check_flows(self, t, Vi, Li, D, Bf) -> None:
         checks = [(D, "distillate D = V_2 - R_L (total balance of the condenser)", "D"),
