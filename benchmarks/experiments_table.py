@@ -10,7 +10,8 @@ With ``--repeats N`` every experiment runs N times, interleaved (round by round)
 each time is the median [min, max].
 
 Usage: ``python benchmarks/experiments_table.py [--out runs/table] [--only NAME ...]
-[--metrics N] [--repeats N] [--json times.json]``. Each run writes its contract files
+[--metrics N] [--repeats N] [--json times.json] [--threads N]``; the thread policy of the
+command line (:mod:`torchdnn.threads`) applies. Each run writes its contract files
 under ``--out/NAME`` (``--out/NAME-rK`` for repeats).
 """
 
@@ -26,6 +27,8 @@ from pathlib import Path
 import torchdnn.experiments.base as base
 import torchdnn.plotting as plotting
 import torchdnn.sim as sim
+import torchdnn.threads as threads
+from torchdnn.arguments import add_threads_argument
 from torchdnn.io import atomic_write_json
 
 CLOCKS: dict[str, float] = {}
@@ -83,9 +86,11 @@ def main() -> None:
     p.add_argument("--metrics", type=int, default=4, help="metrics shown per experiment")
     p.add_argument("--repeats", type=int, default=1)
     p.add_argument("--json", default=None, help="write the times and metrics here")
+    add_threads_argument(p)
     args = p.parse_args()
     if args.repeats < 1:
         p.error("--repeats: expected >= 1")
+    threads.apply(args.threads)  # the command line's policy, so the times are the CLI's
     _instrument()
     from torchdnn.experiments import load_all
 
