@@ -113,15 +113,24 @@ def rk4_windows(model: nn.Module, y0: Tensor, u: Tensor, period: float, *,
     k1/3))``, ``k4 = f(t + h, x + h (k1 - k2 + k3))``, ``x+ = x + h (k1 + 3 (k2 + k3) +
     k4) / 8``, with ``u`` (and, series-parallel, ``y``) linearly interpolated within the
     sample interval. Equal to the torchdiffeq path to round-off (tests/test_training.py);
-    ~15 % less time per training step. Returns (B, K, n)."""
+    ~15 % less time per training step. The interpolated inputs of every stage are formed
+    before the loop, for all intervals at once (the same elementwise operations, so the
+    same values). Returns (B, K, n)."""
     K = u.shape[1]
     h = period / substeps
+    fractions = {(j + c) / substeps for j in range(substeps) for c in (0, 1 / 3, 2 / 3, 1)}
+
+    def between(v: Tensor) -> dict[float, Tensor]:  # a -> v at t_i + a period, (B, K-1, .)
+        v0, dv = v[:, :-1], v[:, 1:] - v[:, :-1]
+        return {a: v0 + a * dv for a in fractions}
+
+    u_at = between(u)
+    y_at = between(y) if series_parallel else None
     x, out = y0, [y0]
     for i in range(K - 1):
         def field(a: float, xs: Tensor, i: int = i) -> Tensor:  # inputs at t_i + a period
-            u_a = u[:, i] + a * (u[:, i + 1] - u[:, i])
-            z = y[:, i] + a * (y[:, i + 1] - y[:, i]) if series_parallel else None
-            return model_field(model, xs, u_a, z)
+            z = y_at[a][:, i] if series_parallel else None
+            return model_field(model, xs, u_at[a][:, i], z)
 
         for j in range(substeps):
             k1 = field(j / substeps, x)
@@ -131,6 +140,66 @@ def rk4_windows(model: nn.Module, y0: Tensor, u: Tensor, period: float, *,
             x = x + (k1 + 3 * (k2 + k3) + k4) * h * 0.125
         out.append(x)
     return torch.stack(out, 1)
+
+
+def traceable(model: nn.Module) -> bool:
+    """Whether :func:`rk4_windows` over ``model`` may be recorded by ``torch.jit.trace``:
+    the library identifiers whose vector fields branch on their configuration and on
+    shapes only, never on values (exact classes: a subclass may override that), also
+    inside :class:`ObservedIdentifier`."""
+    from torchdnn.identifiers.dnn import DNNIdentifier
+    from torchdnn.identifiers.multilayer import MultilayerDNN
+    from torchdnn.training.baselines import MLPODE
+
+    if type(model) is ObservedIdentifier:
+        model = model.model
+    return type(model) in (DNNIdentifier, MultilayerDNN, MLPODE)
+
+
+class WindowRK4(nn.Module):
+    """:func:`rk4_windows` over ``model`` as a module ``(y0, u[, y]) -> (B, K, n)``, the
+    form :class:`TracedWindows` hands to ``torch.jit.trace`` (the model's parameters stay
+    its parameters, so gradients reach them)."""
+
+    def __init__(self, model: nn.Module, period: float, series_parallel: bool, substeps: int):
+        super().__init__()
+        self.model, self.period = model, float(period)
+        self.series_parallel, self.substeps = series_parallel, substeps
+
+    def forward(self, y0: Tensor, u: Tensor, y: Tensor | None = None) -> Tensor:
+        return rk4_windows(self.model, y0, u, self.period, y=y,
+                           series_parallel=self.series_parallel, substeps=self.substeps)
+
+
+class TracedWindows:
+    """The training forward's fixed-step rk4 over windows, ``torch.jit.trace``\ d once per
+    window length, dtype and device (a plain object, not a module: no state_dict entries,
+    dropped when pickled). The trace runs the same operations as :func:`rk4_windows`
+    without the Python interpreter between them, unoptimised, so that autograd records
+    the same graph: values and gradients bit for bit the eager ones
+    (tests/test_training.py), a training step ~20 % less CPU (README "Where the main
+    job's time went")."""
+
+    def __init__(self, model: nn.Module, period: float, series_parallel: bool, substeps: int):
+        self.window = WindowRK4(model, period, series_parallel, substeps)
+        self.cache: dict[tuple, torch.jit.ScriptModule] = {}
+
+    def __call__(self, y0: Tensor, u: Tensor, y: Tensor | None = None) -> Tensor:
+        params = tuple(p.data_ptr() for p in self.window.parameters())
+        key = (u.shape[1], u.dtype, u.device, params)
+        traced = self.cache.get(key)
+        if traced is None:
+            import warnings
+
+            args = (y0, u) if not self.window.series_parallel else (y0, u, y)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", torch.jit.TracerWarning)
+                traced = torch.jit.trace(self.window, args, check_trace=False)
+            self.cache = {key: traced}  # one live trace: the training windows' length
+        # unoptimised execution: optimising the unrolled graph (TorchScript's autodiff)
+        # took ~20 s of CPU before the first step; eager autograd records each op instead
+        with torch.jit.optimized_execution(False):
+            return traced(y0, u) if not self.window.series_parallel else traced(y0, u, y)
 
 
 class ObservedIdentifier(nn.Module):
@@ -196,12 +265,18 @@ class ObservedIdentifier(nn.Module):
 
 
 def predict_outputs(model: nn.Module, y: Tensor, u: Tensor, period: float, *,
-                    series_parallel: bool = False, **kw) -> Tensor:
+                    series_parallel: bool = False, windows: TracedWindows | None = None,
+                    **kw) -> Tensor:
     """Free-run (or series-parallel, ``kw``) prediction of the measured outputs over
     windows ``y`` (B, K, p), ``u`` (B, K, m): from ``y(0)`` (full state) or the encoder's
-    estimate (:class:`ObservedIdentifier`), read through ``C``."""
+    estimate (:class:`ObservedIdentifier`), read through ``C``; ``windows``: the traced
+    rk4 of ``model`` instead of :func:`integrate` (``kw`` then unused)."""
     if isinstance(model, ObservedIdentifier):
-        return model.observe(integrate(model, model.encode(y, u), u, period, **kw))
+        y0 = model.encode(y, u)
+        return model.observe(windows(y0, u) if windows is not None else
+                             integrate(model, y0, u, period, **kw))
+    if windows is not None:
+        return windows(y[:, 0], u, y if series_parallel else None)
     return integrate(model, y[:, 0], u, period, y=y, series_parallel=series_parallel, **kw)
 
 
@@ -288,14 +363,25 @@ class IdentifierModule(L.LightningModule):
                              if y_scale is None else torch.as_tensor(y_scale).clone())
         self._fig_batch: dict[str, Tensor] | None = None
         self.steps_this_run = 0  # optimisation steps since construction (resume checks)
+        self._windows = (TracedWindows(model, sample_period, mode == "series-parallel",
+                                       substeps)
+                         if method == "rk4" and not adjoint and traceable(model) else None)
+
+    def __getstate__(self) -> dict:  # pickled (e.g. ddp_spawn): the traces are rebuilt
+        state = dict(super().__getstate__())
+        if state.get("_windows") is not None:
+            w = state["_windows"].window
+            state["_windows"] = TracedWindows(w.model, w.period, w.series_parallel, w.substeps)
+        return state
 
     def forward(self, batch: dict[str, Tensor]) -> Tensor:
-        """Predicted states (B, L+1, n) over the windows of ``batch``."""
+        """Predicted states (B, L+1, n) over the windows of ``batch`` (library identifiers
+        with fixed-step rk4 through :class:`TracedWindows`)."""
         h = self.hparams
         y = batch["y"]
         return predict_outputs(self.model, y, batch["u"], h.sample_period,
                                series_parallel=h.mode == "series-parallel", method=h.method,
-                               substeps=h.substeps, adjoint=h.adjoint)
+                               substeps=h.substeps, adjoint=h.adjoint, windows=self._windows)
 
     def loss_of(self, y_hat: Tensor, y: Tensor) -> Tensor:
         e = (y_hat[:, 1:] - y[:, 1:].to(y_hat.dtype)) / self.y_scale.to(y_hat.dtype)
