@@ -107,6 +107,22 @@ def test_windows_carry_input(tiny_dir):
     np.testing.assert_allclose(item["t"].numpy(), ds["train"]["t"][3:9])
 
 
+def test_window_loaders_fetch_the_default_batches(tiny_dir):
+    """The DataModule's loaders gather each batch at once (TrajectoryWindows.batch): the
+    same batches, in the same shuffled order, as the default per-window fetch + collate."""
+    from torch.utils.data import DataLoader
+
+    ds = load_dataset(tiny_dir)
+    dm = WindowDataModule(ds, length=5, stride=3, batch_size=7, seed=4)
+    ref = DataLoader(TrajectoryWindows(ds["train"], 5, 3), batch_size=7, shuffle=True,
+                     generator=torch.Generator().manual_seed(4))
+    got = list(dm.train_dataloader())
+    want = list(ref)
+    assert len(got) == len(want) > 1 and got[-1]["y"].shape[0] < 7
+    for a, b in zip(got, want, strict=True):
+        assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
 def test_generate_cli(tmp_path, tiny):
     import yaml
 

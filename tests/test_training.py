@@ -101,6 +101,55 @@ def test_fixed_step_forward_equals_torchdiffeq_rk4(substeps, series_parallel):
     torch.testing.assert_close(go, gr, rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.parametrize("kind, series_parallel", [("multilayer", False),
+                                                     ("multilayer", True), ("mlp", False)])
+def test_traced_windows_equal_eager_bit_for_bit(kind, series_parallel):
+    """The training forward's traced rk4 (TracedWindows) gives the eager rk4_windows'
+    values and gradients exactly (same operations, autograd records the same graph), also
+    for a smaller last batch and after an in-place parameter update (an optimiser step);
+    user subclasses stay eager; pickling drops the traces."""
+    import pickle
+
+    from torchdnn.identifiers.multilayer import MultilayerDNN
+    from torchdnn.training.baselines import MLPODE
+    from torchdnn.training.module import TracedWindows, rk4_windows, traceable
+
+    g = torch.Generator().manual_seed(5)
+    u = torch.randn(6, 21, 2, generator=g, dtype=torch.float64)
+    y = torch.randn(6, 21, 2, generator=g, dtype=torch.float64)
+    if kind == "mlp":
+        model = MLPODE(2, 2, hidden=8)
+        torch.nn.init.normal_(model.net[-1].weight, generator=g)
+    else:
+        model = MultilayerDNN(2, 2, k=16, A=-2.0, series_parallel=series_parallel,
+                              V1=torch.randn(16, 2, generator=g, dtype=torch.float64),
+                              W1=0.3 * torch.randn(2, 16, generator=g, dtype=torch.float64))
+    mod = IdentifierModule(model, sample_period=0.05,
+                           mode="series-parallel" if series_parallel else "free-run")
+    assert isinstance(mod._windows, TracedWindows)
+    params = list(model.parameters())
+    for b in (6, 6, 4):  # trace, reuse, smaller batch
+        batch = {"y": y[:b], "u": u[:b]}
+        out = mod(batch)
+        traced = torch.autograd.grad(out.square().sum(), params)
+        ref = rk4_windows(model, y[:b, 0], u[:b], 0.05, y=y[:b],
+                          series_parallel=series_parallel)
+        eager = torch.autograd.grad(ref.square().sum(), params)
+        assert torch.equal(out, ref)
+        assert all(torch.equal(a, e) for a, e in zip(traced, eager, strict=True))
+        with torch.no_grad():
+            params[0].add_(0.1)
+    assert len(mod._windows.cache) == 1
+    assert pickle.loads(pickle.dumps(mod))._windows.cache == {}
+
+    class Mine(MultilayerDNN):
+        pass
+
+    assert not traceable(Mine(2, 2))
+    assert IdentifierModule(Mine(2, 2), sample_period=0.05)._windows is None
+    assert IdentifierModule(model, sample_period=0.05, method="euler")._windows is None
+
+
 def test_adjoint_gradient_matches_direct(ds):
     from torchdnn.data.windows import TrajectoryWindows
     from torchdnn.identifiers.dnn import DNNIdentifier

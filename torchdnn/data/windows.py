@@ -66,6 +66,7 @@ class TrajectoryWindows(Dataset):
         self.u = torch.as_tensor(split["u"], dtype=dtype)
         starts = range(0, T - length, stride)
         self.index = [(i, s) for i in range(self.y.shape[0]) for s in starts]
+        self._index = torch.tensor(self.index, dtype=torch.long).reshape(-1, 2)
 
     def __len__(self) -> int:
         return len(self.index)
@@ -74,6 +75,42 @@ class TrajectoryWindows(Dataset):
         i, s = self.index[k]
         sl = slice(s, s + self.length + 1)
         return {"t": self.t[sl], "y": self.y[i, sl], "x": self.x[i, sl], "u": self.u[i, sl]}
+
+    def batch(self, ks: list[int]) -> dict[str, Tensor]:
+        """Windows ``ks`` stacked, (len(ks), L+1, .): the values of ``__getitem__``
+        stacked by the default collate, in one gather per field."""
+        i, s = self._index[torch.as_tensor(ks, dtype=torch.long)].unbind(-1)
+        j = s[:, None] + torch.arange(self.length + 1)
+        return {"t": self.t[j], "y": self.y[i[:, None], j], "x": self.x[i[:, None], j],
+                "u": self.u[i[:, None], j]}
+
+
+class _BatchedWindows(Dataset):
+    """A :class:`TrajectoryWindows` whose DataLoader fetches a batch at once
+    (``__getitems__``; collated already, see :func:`_collated`)."""
+
+    def __init__(self, windows: TrajectoryWindows):
+        self.windows = windows
+
+    def __len__(self) -> int:
+        return len(self.windows)
+
+    def __getitem__(self, k: int) -> dict[str, Tensor]:
+        return self.windows[k]
+
+    def __getitems__(self, ks: list[int]) -> dict[str, Tensor]:
+        return self.windows.batch(ks)
+
+
+def _collated(batch: dict[str, Tensor]) -> dict[str, Tensor]:
+    return batch
+
+
+def _loader(windows: TrajectoryWindows, batch_size: int, **kw) -> DataLoader:
+    """DataLoader of ``windows`` in batches of ``batch_size``, each fetched in one gather
+    (the same batches as the default per-window fetch and collate)."""
+    return DataLoader(_BatchedWindows(windows), batch_size=batch_size, collate_fn=_collated,
+                      **kw)
 
 
 class WindowDataModule(L.LightningDataModule):
@@ -96,13 +133,12 @@ class WindowDataModule(L.LightningDataModule):
 
     def train_dataloader(self) -> DataLoader:
         g = torch.Generator().manual_seed(self.seed)
-        return DataLoader(self._windows("train"), batch_size=self.batch_size, shuffle=True,
-                          generator=g)
+        return _loader(self._windows("train"), self.batch_size, shuffle=True, generator=g)
 
     def val_dataloader(self) -> DataLoader:
-        return DataLoader(self._windows("val"), batch_size=self.batch_size)
+        return _loader(self._windows("val"), self.batch_size)
 
     def test_dataloader(self) -> DataLoader:
         T = self.dataset["test"]["y"].shape[1]
-        return DataLoader(TrajectoryWindows(self.dataset["test"], T - 1, T, self.dtype),
-                          batch_size=self.batch_size)
+        return _loader(TrajectoryWindows(self.dataset["test"], T - 1, T, self.dtype),
+                       self.batch_size)

@@ -172,7 +172,7 @@ class WindowRK4(nn.Module):
 
 
 class TracedWindows:
-    """The training forward's fixed-step rk4 over windows, ``torch.jit.trace``\ d once per
+    """The training forward's fixed-step rk4 over windows, traced (``torch.jit.trace``) once per
     window length, dtype and device (a plain object, not a module: no state_dict entries,
     dropped when pickled). The trace runs the same operations as :func:`rk4_windows`
     without the Python interpreter between them, unoptimised, so that autograd records
@@ -194,6 +194,7 @@ class TracedWindows:
             args = (y0, u) if not self.window.series_parallel else (y0, u, y)
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", torch.jit.TracerWarning)
+                warnings.simplefilter("ignore", DeprecationWarning)  # torch.jit's notice
                 traced = torch.jit.trace(self.window, args, check_trace=False)
             self.cache = {key: traced}  # one live trace: the training windows' length
         # unoptimised execution: optimising the unrolled graph (TorchScript's autodiff)
