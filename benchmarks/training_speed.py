@@ -2,7 +2,10 @@
 batch, solver), and direct vs adjoint backprop time and peak memory (tracemalloc).
 
 Also: step time against the hidden width ``k`` of the DNN ``W1 sigma(V1 x_hat)`` and
-float32 against float64 (the ``train.precision`` choice).
+float32 against float64 (the ``train.precision`` choice), and the traced rk4 forward
+(``TracedWindows``, the default for the library identifiers) against the eager one for the
+pipeline's DNN (k = 320) and MLP (32 x 2), CPU time per step, medians of 5 alternating
+rounds.
 
 Run: ``python benchmarks/training_speed.py [--steps 30]``; prints the ratios.
 """
@@ -66,10 +69,42 @@ def timeit(fn, steps):
     return (time.perf_counter() - t) / steps
 
 
+def traced_vs_eager(batch, period, steps, rounds=5):
+    """CPU ms per training step of the pipeline's models, traced and eager forward."""
+    import statistics
+
+    from torchdnn.training.baselines import MLPODE
+
+    V1 = torch.randn(320, 2, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    models = {"DNN k = 320": lambda: MultilayerDNN(2, 2, k=320, A=-2.0, V1=V1),
+              "MLP 32 x 2": lambda: MLPODE(2, 2, hidden=32)}
+    for name, make in models.items():
+        times = {"traced": [], "eager": []}
+        mods = {}
+        for label in times:
+            m = make()
+            mods[label] = (IdentifierModule(m, sample_period=period),
+                           torch.optim.Adam(m.parameters(), 1e-3))
+        mods["eager"][0]._windows = None
+        for _ in range(rounds):
+            for label, (mod, o) in mods.items():
+                lib_step(mod, o, batch)  # warm (the first traced call traces)
+                t = time.process_time()
+                for _ in range(steps):
+                    lib_step(mod, o, batch)
+                times[label].append((time.process_time() - t) / steps)
+        tr, ea = (statistics.median(times[k]) for k in ("traced", "eager"))
+        print(f"{name}: traced forward {tr * 1e3:.2f} ms/step CPU, eager {ea * 1e3:.2f} "
+              f"ms/step, traced/eager {tr / ea:.2f}")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=30)
     args = ap.parse_args(argv)
+    from torchdnn.threads import apply
+
+    apply()  # the library's thread policy (one intra-op thread unless TORCHDNN_THREADS)
     batch, period = make_batch(), 0.05
     m1 = make_model()
     o1 = torch.optim.Adam(m1.parameters(), 1e-3)
@@ -80,6 +115,7 @@ def main(argv=None):
     t_lib = timeit(lambda: lib_step(mod, o2, batch), args.steps)
     print(f"step time: bare torchdiffeq {t_bare * 1e3:.2f} ms, library module "
           f"{t_lib * 1e3:.2f} ms, overhead ratio {t_lib / t_bare:.3f}")
+    traced_vs_eager(batch, period, args.steps)
     res = {}
     for adjoint in (False, True):
         m = make_model()
