@@ -85,6 +85,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from torchdnn.control.backstepping_partials import first_step_partials
 from torchdnn.control.backstepping_blocks import (
     DelayBounds,
     Fn,
@@ -168,7 +169,7 @@ class AdaptiveBackstepping(Component):
                  use_nn: bool | Sequence[bool] | Tensor = True,
                  per_dim: int | Sequence[int] = 3, box: float | Sequence[float] = 1.0,
                  width: float = 2.0, quadrature: int = 8, check_box: float = 2.0,
-                 check_points: int = 4096):
+                 check_points: int = 4096, partials: str = "analytic"):
         super().__init__()
         if not isinstance(plant, StrictFeedbackDelayPlant):
             raise TypeError(f"plant: expected a StrictFeedbackDelayPlant, got {type(plant)}")
@@ -220,6 +221,9 @@ class AdaptiveBackstepping(Component):
         self.delays = {"x_lag": tau_max}
         self._history = plant.initial_history
         self.register_buffer("plant_x0", plant.x0.detach().clone())
+        if partials not in ("analytic", "jvp"):
+            raise ValueError(f"partials: expected 'analytic' or 'jvp', got {partials!r}")
+        self.partials = partials
         self._cache: tuple | None = None
         self._nn_on = bool(self.use_nn.any())  # no W^T S term at all when every sample is off
 
@@ -368,7 +372,10 @@ class AdaptiveBackstepping(Component):
             coupling = torch.zeros_like(alpha_prev)
         else:
             c = self._chain(i - 1, leaves, const)
-            partials, omega_prev = self._partials(i - 1, leaves, const, c["dW"])
+            partials, omega_prev = (
+                first_step_partials(self, leaves, const, c["dW"][0])
+                if i == 1 and self.partials == "analytic"
+                else self._partials(i - 1, leaves, const, c["dW"]))
             c["dalpha_dx"].append(partials)
             c["omega"].append(omega_prev)
             alpha_prev, coupling = c["alpha"][-1], c.pop("coupling")
