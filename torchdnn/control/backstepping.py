@@ -373,7 +373,7 @@ class AdaptiveBackstepping(Component):
         else:
             c = self._chain(i - 1, leaves, const)
             partials, omega_prev = (
-                first_step_partials(self, leaves, const, c["dW"][0])
+                first_step_partials(self, leaves, const, c["dW"][0], c["first"])
                 if i == 1 and self.partials == "analytic"
                 else self._partials(i - 1, leaves, const, c["dW"]))
             c["dalpha_dx"].append(partials)
@@ -394,10 +394,14 @@ class AdaptiveBackstepping(Component):
                          (th * z[:, None] + alpha_prev[:, None])[..., None]], -1)
         gint = self.gbar[i](arg) @ thw
         k = (1 + gint) / eps0 + I[:, i].clamp_min(0) * const["c_u"][:, i] / z_safe ** 2
-        bracket = -coupling - k * z - self.U(x)[:, i] / z_safe
+        U_i = self.U(x)[:, i]
+        bracket = -coupling - k * z - U_i / z_safe
         if self._nn_on:
             bracket = bracket - (Ws[i] * S).sum(-1) * use_nn
         gbar_i = self.gbar[i](x[:, :i + 1])
+        if i == 0:  # what the analytic partials of step 1 reuse
+            c["first"] = {"z": z, "p": p, "z_safe": z_safe, "Z": Z, "S": S, "arg": arg,
+                          "k": k, "U": U_i, "bracket": bracket, "gbar": gbar_i}
         alpha = (self.sign[i] * p) * bracket / gbar_i
         dW = ((p * use_nn)[:, None] * gamma[:, None]) * (
             S * z[:, None] - sigma[:, None] * (Ws[i] - W0))

@@ -25,64 +25,55 @@ from torch import Tensor
 from torchdnn.identifiers.rbf import RBFNetwork
 
 
-def rbf_value_and_gradient(net: RBFNetwork, Z: Tensor, W: Tensor) -> tuple[Tensor, Tensor,
-                                                                           Tensor]:
-    """``S(Z)`` (B, N), ``W^T S(Z)`` (B,) and its gradient in ``Z`` (B, d) for per-sample
-    weights ``W`` (B, N) (module docstring)."""
-    S = net.basis(Z)
-    ws = W * S
-    wse = ws / net.widths.to(Z.dtype) ** 2
-    grad = -2 * (wse.sum(-1, keepdim=True) * Z - wse @ net.centres.to(Z.dtype))
-    return S, ws.sum(-1), grad
+def rbf_gradient(net: RBFNetwork, Z: Tensor, S: Tensor, W: Tensor) -> Tensor:
+    """The gradient in ``Z`` (B, d) of ``W^T S(Z)`` for per-sample weights ``W`` (B, N),
+    given the basis ``S = S(Z)`` (B, N) (module docstring)."""
+    wse = W * S / net.widths.to(Z.dtype) ** 2
+    return -2 * (wse.sum(-1, keepdim=True) * Z - wse @ net.centres.to(Z.dtype))
 
 
 def _jvp(fn, primal: Tensor, tangent: Tensor) -> Tensor:
     return torch.func.jvp(fn, (primal,), (tangent,))[1]
 
 
-def first_step_partials(ctrl, leaves: Sequence[Tensor], const: dict,
-                        dW1: Tensor) -> tuple[Tensor, Tensor]:
+def first_step_partials(ctrl, leaves: Sequence[Tensor], const: dict, dW1: Tensor,
+                        step: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
     """``d alpha_1 / d x_1`` (B, 1) and ``omega_1`` (B,) of ``ctrl``
     (:class:`~torchdnn.control.backstepping.AdaptiveBackstepping`) at ``leaves = (x, x_d,
-    W_1..W_n, I)`` with its per-sample ``const`` and ``dW1 = W_1'`` (B, l_1): equal to
+    W_1..W_n, I)`` with its per-sample ``const``, ``dW1 = W_1'`` (B, l_1) and the values
+    of step 1 ``step`` (``z``, ``p``, ``z_safe``, ``Z``, ``S``, ``arg``, ``k``, ``U``,
+    ``bracket``, ``gbar``, from :meth:`~AdaptiveBackstepping._chain`): equal to
     ``ctrl._partials(0, ...)`` up to round-off (module docstring)."""
     x, xd, W, I = leaves[0], leaves[1], leaves[2], leaves[-1]
     dtype = x.dtype
-    x1, yd, yd1, yd2 = x[:, 0], xd[:, 0], xd[:, 1], xd[:, 2]
-    zero, one = yd * 0, yd * 0 + 1
-    eps0, c_z, c_u = const["eps0"][:, 0], const["c_z"][:, 0], const["c_u"][:, 0]
+    yd1, yd2 = xd[:, 1], xd[:, 2]
+    zero, one = yd1 * 0, yd1 * 0 + 1
+    eps0, c_u = const["eps0"][:, 0], const["c_u"][:, 0]
     use_nn, dI1, I1 = const["use_nn"][:, 0], const["dI"][:, 0], I[:, 0]
     th, thw = ctrl.theta.to(dtype), ctrl.theta_w.to(dtype)
-    z = x1 - yd
-    p = (z.abs() >= c_z).to(dtype)
-    zs = z * p + (1 - p)
+    z, p, zs, k, bracket, gb = (step[key] for key in ("z", "p", "z_safe", "k", "bracket",
+                                                      "gbar"))
     dz = torch.stack([one, -yd1], -1)  # (B, 2): e_x1, omega
     dzs = p[:, None] * dz
     # gain: the Gauss-Legendre integral of gbar_1 along th z + y_d (eq. 26)
-    arg = (th * z[:, None] + yd[:, None])[..., None]  # (B, q, 1)
+    arg = step["arg"]  # (B, q, 1)
     darg = torch.stack([th * one[:, None], (1 - th) * yd1[:, None]])[..., None]  # (2, B, q, 1)
-    gint = ctrl.gbar[0](arg) @ thw
     dgint = (_jvp(ctrl.gbar[0], torch.stack([arg, arg]), darg) @ thw).T  # (B, 2)
     Ic = I1.clamp_min(0)
-    k = (1 + gint) / eps0 + Ic * c_u / zs ** 2
     dIc = torch.stack([zero, dI1 * (I1 >= 0).to(dtype)], -1)
     dk = dgint / eps0[:, None] + c_u[:, None] * (dIc / zs[:, None] ** 2
                                                   - 2 * (Ic / zs ** 3)[:, None] * dzs)
     # U_1(x) and gbar_1(x_1): functions of x only (zero along omega)
     ex = torch.cat([x[:, :1] * 0 + 1, x[:, 1:] * 0], -1)
-    U1 = ctrl.U(x)[:, 0]
     dU1 = torch.stack([_jvp(ctrl.U, x, ex)[:, 0], zero], -1)
-    gb = ctrl.gbar[0](x[:, :1])
     dgb = torch.stack([_jvp(ctrl.gbar[0], x[:, :1], ex[:, :1]), zero], -1)
-    bracket = -k * z - U1 / zs
     dbracket = -(dk * z[:, None] + k[:, None] * dz) - (dU1 / zs[:, None]
-                                                        - (U1 / zs ** 2)[:, None] * dzs)
+                                                        - (step["U"] / zs ** 2)[:, None] * dzs)
     if ctrl._nn_on:
-        Z = torch.stack([x1, yd, yd1], -1)
-        S, ws, grad = rbf_value_and_gradient(ctrl.nets[0], Z, W)
+        S = step["S"]
+        grad = rbf_gradient(ctrl.nets[0], step["Z"], S, W)
         dws = torch.stack([grad[:, 0], grad[:, 1] * yd1 + grad[:, 2] * yd2
                            + (dW1 * S).sum(-1)], -1)
-        bracket = bracket - ws * use_nn
         dbracket = dbracket - dws * use_nn[:, None]
     scale = ctrl.sign[0] * p
     dalpha = scale[:, None] * (dbracket / gb[:, None] - (bracket / gb ** 2)[:, None] * dgb)
