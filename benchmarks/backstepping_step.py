@@ -10,8 +10,6 @@ from __future__ import annotations
 import argparse
 import time
 
-import torch
-
 import torchdnn.sim.tracing as tracing
 from torchdnn.control.backstepping import AdaptiveBackstepping, SineReference, backstepping_loop
 from torchdnn.plants.delay import GeExamplePlant, GeThirdOrderPlant
@@ -25,6 +23,7 @@ def main() -> None:
     ap.add_argument("--partials", default=None)
     ap.add_argument("--compile", default="trace")
     a = ap.parse_args()
+    a.compile = {"true": True, "false": False}.get(a.compile, a.compile)
     plant = GeExamplePlant() if a.order == 2 else GeThirdOrderPlant()
     dt = 1e-3 if a.order == 2 else 5e-3
     kw = {} if a.partials is None else {"partials": a.partials}

@@ -153,6 +153,7 @@ def test_initial_integral_over_the_history():
     ({"eps0": 2.5}, "eps0"),
     ({"tau_max": 1.5}, "below the plant delay"),
     ({"gamma": [1.0, 2.0, 3.0]}, "gamma"),
+    ({"partials": "autograd"}, "partials"),
 ])
 def test_bad_design_parameters_are_refused(kwargs, match):
     with pytest.raises(ValueError, match=match):

@@ -5,7 +5,12 @@ traced closed-loop step against the eager one."""
 import pytest
 import torch
 
-from torchdnn.control.backstepping import AdaptiveBackstepping, SineReference, backstepping_loop
+from torchdnn.control.backstepping import (
+    AdaptiveBackstepping,
+    DelayBounds,
+    SineReference,
+    backstepping_loop,
+)
 from torchdnn.plants.delay import GeExamplePlant, GeThirdOrderPlant
 from torchdnn.sim import simulate
 
@@ -79,12 +84,15 @@ def _random_signals(ctrl, seed, batch=5):
             0.05 * torch.rand(batch, n, generator=g, dtype=DT) + 0.01, 0.02 * r(batch, n))
 
 
+@pytest.mark.parametrize("partials", ["analytic", "jvp"])
 @pytest.mark.parametrize("order", [2, 3])
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_forward_partials_equal_autograd(order, seed):
-    """Same maths, other AD mode: equal to round-off (1e-12 relative, float64)."""
+def test_forward_partials_equal_autograd(order, seed, partials):
+    """Same maths, other AD mode: equal to round-off (1e-12 relative, float64); the
+    analytic first step (``partials="analytic"``, the default) and the forward-mode
+    reference (``"jvp"``) both."""
     plant = GeExamplePlant() if order == 2 else GeThirdOrderPlant()
-    ctrl = AdaptiveBackstepping(plant, per_dim=2, box=1.0, c_z=0.05,
+    ctrl = AdaptiveBackstepping(plant, per_dim=2, box=1.0, c_z=0.05, partials=partials,
                                 compensate=[True, False, True, True, False],
                                 use_nn=[True, True, False, True, True])
     sig = _random_signals(ctrl, seed)
@@ -117,3 +125,22 @@ def test_closed_loop_step_is_traced_and_equals_eager():
     for name in ("plant.x", "ctrl.u", "ctrl.W2", "ctrl.I"):
         torch.testing.assert_close(runs["trace"][name], runs[False][name], rtol=1e-10,
                                    atol=1e-12)
+
+
+def test_analytic_partials_with_state_dependent_bounds():
+    """User callables for every bound (``rho_11`` and ``gbar_1`` depend on x_1): the
+    analytic first step differentiates them by jvp, equal to autograd to 1e-12."""
+    plant = GeExamplePlant()
+    bounds = DelayBounds(gbar=[lambda xb: 1.0 + xb[..., 0] ** 2 + 0.1 * torch.sin(xb[..., 0]) ** 2,
+                               4.0],
+                         g0=[1.0, 2.0],
+                         rho=[[lambda xb: 0.2 + 0.1 * xb[..., 0] ** 2],
+                              [0.0, lambda xb: 0.2 + 0.05 * torch.cos(xb[..., 0])]])
+    ctrl = AdaptiveBackstepping(plant, bounds, per_dim=2, c_z=0.05)
+    sig = _random_signals(ctrl, 3)
+    got = ctrl.design(*sig[:3], sig[3], *sig[4:])
+    want = autograd_design(ctrl, *sig[:3], sig[3], *sig[4:])
+    for key in ("alpha", "omega"):
+        torch.testing.assert_close(got[key], want[key], rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(got["dalpha_dx"][0], want["dalpha_dx"][0], rtol=1e-12,
+                               atol=1e-12)

@@ -85,13 +85,13 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from torchdnn.control.backstepping_partials import first_step_partials
 from torchdnn.control.backstepping_blocks import (
     DelayBounds,
     Fn,
     SineReference,
     StateDerivativeSensor,
 )
+from torchdnn.control.backstepping_partials import first_step_partials
 from torchdnn.identifiers.rbf import RBFNetwork, grid_centres
 from torchdnn.plants.delay import StrictFeedbackDelayPlant
 from torchdnn.sim.component import Component, Signals, StateDict
