@@ -329,24 +329,29 @@ class AdaptiveBackstepping(Component):
         dtype = x.dtype
         if dx is None:
             dx = torch.zeros(B, 0, dtype=dtype, device=x.device)
-        per = lambda v: v.to(dtype).expand(B, *v.shape[1:])  # noqa: E731
+        per = lambda v: (v if v.dtype == dtype else v.to(dtype)).expand(  # noqa: E731
+            B, *v.shape[1:])
         # per-sample constants (leading dimension B, replicated with the leaves)
         const = {"gamma": per(self.gamma), "sigma": per(self.sigma), "eps0": per(self.eps0),
                  "c_z": per(self.c_z), "W0": per(self.W0),
                  "c_u": per(self.c_u) * per(self.compensate)[:, None],
                  "use_nn": per(self.use_nn)[:, None], "dx": dx, "dI": dI}
-        # the simulator may run under torch.inference_mode: forward AD needs ordinary
-        # tensors
+        leaves = (x, xd[:, :n + 1].expand(B, -1), *Ws, I)
+        # the simulator may run under torch.inference_mode: forward AD through the chain
+        # (order >= 3, or partials="jvp") needs ordinary tensors; the analytic first step
+        # differentiates only the bound functions, on tensors made here
         with torch.inference_mode(False):
-            const = {k: v.clone() for k, v in const.items()}
-            leaves = (x.clone(), xd[:, :n + 1].expand(B, -1).clone(),
-                      *(w.clone() for w in Ws), I.clone())
+            if self.n >= 3 or self.partials == "jvp":
+                const = {k: v.clone() for k, v in const.items()}
+                leaves = tuple(v.clone() for v in leaves)
             c = self._chain(n - 1, leaves, const)
-        det = lambda v: torch.stack(v, -1).detach()  # noqa: E731
-        return {"z": det(c["z"]), "p": det(c["p"]), "k": det(c["k"]),
-                "alpha": det(c["alpha"]), "dW": [d.detach() for d in c["dW"]],
-                "dalpha_dx": [d.detach() for d in c["dalpha_dx"]],
-                "omega": det(c["omega"]) if c["omega"] else x.new_zeros(B, 0)}
+        grad = torch.is_grad_enabled()
+        det = lambda v: v.detach() if grad else v  # noqa: E731
+        return {"z": det(torch.stack(c["z"], -1)), "p": det(torch.stack(c["p"], -1)),
+                "k": det(torch.stack(c["k"], -1)), "alpha": det(torch.stack(c["alpha"], -1)),
+                "dW": [det(d) for d in c["dW"]],
+                "dalpha_dx": [det(d) for d in c["dalpha_dx"]],
+                "omega": det(torch.stack(c["omega"], -1)) if c["omega"] else x.new_zeros(B, 0)}
 
     def _check_signals(self, xd: Tensor, B: int) -> None:
         n = self.n
@@ -380,7 +385,7 @@ class AdaptiveBackstepping(Component):
             c["omega"].append(omega_prev)
             alpha_prev, coupling = c["alpha"][-1], c.pop("coupling")
         dtype = x.dtype
-        th, thw = self.theta.to(dtype), self.theta_w.to(dtype)
+        th, thw = self.theta.to(dtype), self.theta_w.to(dtype)  # no-ops at float64
         gamma, sigma, eps0, c_z = (const[k][:, i] for k in ("gamma", "sigma", "eps0", "c_z"))
         W0, use_nn = const["W0"][:, i:i + 1], const["use_nn"][:, 0]
         z = x[:, i] - alpha_prev
