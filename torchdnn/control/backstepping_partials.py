@@ -64,9 +64,10 @@ def first_step_partials(ctrl, leaves: Sequence[Tensor], const: dict, dW1: Tensor
     dk = dgint / eps0[:, None] + c_u[:, None] * (dIc / zs[:, None] ** 2
                                                   - 2 * (Ic / zs ** 3)[:, None] * dzs)
     # U_1(x) and gbar_1(x_1): functions of x only (zero along omega)
-    ex = torch.cat([x[:, :1] * 0 + 1, x[:, 1:] * 0], -1)
-    dU1 = torch.stack([_jvp(ctrl.U, x, ex)[:, 0], zero], -1)
-    dgb = torch.stack([_jvp(ctrl.gbar[0], x[:, :1], ex[:, :1]), zero], -1)
+    # (fresh tensors, not views of x: dynamo refuses a jvp whose primal is a view)
+    e1 = x[:, :1] * 0 + 1
+    dU1 = torch.stack([_jvp(ctrl.U, x, torch.cat([e1, x[:, 1:] * 0], -1))[:, 0], zero], -1)
+    dgb = torch.stack([_jvp(ctrl.gbar[0], x[:, :1].clone(), e1), zero], -1)
     dbracket = -(dk * z[:, None] + k[:, None] * dz) - (dU1 / zs[:, None]
                                                         - (step["U"] / zs ** 2)[:, None] * dzs)
     if ctrl._nn_on:
