@@ -53,9 +53,16 @@ reads would need reads at every ``s in (0, tau_max]``: a declared delay range st
 stage; the state costs one read, and its RK4 error does not accumulate faster than the
 plant's. ``I_i`` is clamped at 0 in ``k_i`` (it is >= 0 exactly).
 
-**Partial derivatives by forward-mode AD** (the spec asks for torch AD, not hand
-derivatives). ``alpha_i`` is a pure function (:meth:`_chain`) of the leaves ``x``
-(B, n), ``x_d = (y_d, ..., y_d^(n))`` (B, n+1), ``W_1..W_n`` and ``I`` (B, n);
+**Partial derivatives** (the spec asks for torch AD, not hand derivatives; issue 22 asks
+for a smaller step). ``partials="analytic"`` (default): step 1's ``d alpha_1/d x_1`` and
+``omega_1`` by the analytic chain rule through the RBF layer and the gain
+(:mod:`torchdnn.control.backstepping_partials`; torch AD only through the small bound
+functions ``gbar_1`` and ``U``), and the later steps' partials (order >= 3) by the
+forward-mode AD below, one level less deep. ``partials="jvp"``: forward-mode AD for every
+step, the reference (both equal reverse-mode autograd to 1e-12,
+``tests/test_backstepping_partials.py``). ``alpha_i`` is a pure function
+(:meth:`_chain`) of the leaves ``x`` (B, n), ``x_d = (y_d, ..., y_d^(n))`` (B, n+1),
+``W_1..W_n`` and ``I`` (B, n);
 :func:`torch.func.jvp` along ``e_{x_1}..e_{x_i}`` gives ``d alpha_i / d xbar_i`` and along
 ``(0, x_d', W', I')`` gives ``omega_i = sum_j d alpha_i/d x_dj x_dj' + sum_j d alpha_i/d W_j
 W_j' + sum_j d alpha_i/d I_j I_j'``, all directions in one call on the leaves replicated in
@@ -151,7 +158,7 @@ class AdaptiveBackstepping(Component):
     centres per input (int or n ints) on ``[-box, box]`` (scalar or n), ``width`` (eta).
     ``check_box``, ``check_points``: the assumptions A2.2/A2.4 are checked at
     construction on that many random points of ``[-check_box, check_box]^n`` (a sampled
-    check, not a proof).
+    check, not a proof). ``partials``: ``"analytic"`` or ``"jvp"`` (module docstring).
 
     Inputs: ``x`` (plant state, (B, n)), ``xd`` (``y_d..y_d^(n)``, (B or 1, >= n+1)),
     ``dx`` (measured ``xbar_{n-1}'``, (B, n-1), for n >= 2), ``x_lag`` (the plant state,
@@ -373,7 +380,7 @@ class AdaptiveBackstepping(Component):
         if i == 0:
             c = {"z": [], "p": [], "k": [], "alpha": [], "dW": [], "dalpha_dx": [],
                  "omega": []}
-            alpha_prev, omega_prev, partials = xd[:, 0], xd[:, 1], x[:, :0]
+            alpha_prev, omega_prev, partials = xd.select(1, 0), xd.select(1, 1), x.narrow(1, 0, 0)
             coupling = torch.zeros_like(alpha_prev)
         else:
             c = self._chain(i - 1, leaves, const)
@@ -386,30 +393,35 @@ class AdaptiveBackstepping(Component):
             alpha_prev, coupling = c["alpha"][-1], c.pop("coupling")
         dtype = x.dtype
         th, thw = self.theta.to(dtype), self.theta_w.to(dtype)  # no-ops at float64
-        gamma, sigma, eps0, c_z = (const[k][:, i] for k in ("gamma", "sigma", "eps0", "c_z"))
-        W0, use_nn = const["W0"][:, i:i + 1], const["use_nn"][:, 0]
-        z = x[:, i] - alpha_prev
+        # (select/narrow/unsqueeze: one traced operation per view, where indexing
+        # records two)
+        gamma, sigma, eps0, c_z = (const[k].select(1, i)
+                                   for k in ("gamma", "sigma", "eps0", "c_z"))
+        W0, use_nn = const["W0"].narrow(1, i, 1), const["use_nn"].select(1, 0)
+        xbar = x.narrow(1, 0, i + 1)
+        z = x.select(1, i) - alpha_prev
         p = (z.abs() >= c_z).to(dtype)
         z_safe = z * p + (1 - p)  # z where the switch is on, else 1 (a where() would
         # give forward AD a zero tangent to materialise)
-        Z = torch.cat([x[:, :i + 1], const["dx"][:, :i], alpha_prev[:, None], partials,
-                       omega_prev[:, None]], -1)
+        Z = torch.cat([xbar, const["dx"].narrow(1, 0, i), alpha_prev.unsqueeze(1), partials,
+                       omega_prev.unsqueeze(1)], -1)
         S = self.nets[i].basis(Z)
-        arg = torch.cat([x[:, None, :i].expand(-1, self._nodes, -1),
-                         (th * z[:, None] + alpha_prev[:, None])[..., None]], -1)
+        arg = torch.cat([x.narrow(1, 0, i).unsqueeze(1).expand(-1, self._nodes, -1),
+                         (th * z.unsqueeze(1) + alpha_prev.unsqueeze(1)).unsqueeze(-1)], -1)
         gint = self.gbar[i](arg) @ thw
-        k = (1 + gint) / eps0 + I[:, i].clamp_min(0) * const["c_u"][:, i] / z_safe ** 2
-        U_i = self.U(x)[:, i]
+        k = (1 + gint) / eps0 + I.select(1, i).clamp_min(0) * const["c_u"].select(1, i) \
+            / z_safe ** 2
+        U_i = self.U(x).select(1, i)
         bracket = -coupling - k * z - U_i / z_safe
         if self._nn_on:
             bracket = bracket - (Ws[i] * S).sum(-1) * use_nn
-        gbar_i = self.gbar[i](x[:, :i + 1])
+        gbar_i = self.gbar[i](xbar)
         if i == 0:  # what the analytic partials of step 1 reuse
             c["first"] = {"z": z, "p": p, "z_safe": z_safe, "Z": Z, "S": S, "arg": arg,
                           "k": k, "U": U_i, "bracket": bracket, "gbar": gbar_i}
         alpha = (self.sign[i] * p) * bracket / gbar_i
-        dW = ((p * use_nn)[:, None] * gamma[:, None]) * (
-            S * z[:, None] - sigma[:, None] * (Ws[i] - W0))
+        dW = ((p * use_nn).unsqueeze(1) * gamma.unsqueeze(1)) * (
+            S * z.unsqueeze(1) - sigma.unsqueeze(1) * (Ws[i] - W0))
         for key, v in (("z", z), ("p", p), ("k", k), ("alpha", alpha), ("dW", dW)):
             c[key].append(v)
         c["coupling"] = self.sign[i] * gbar_i * z

@@ -46,36 +46,39 @@ def first_step_partials(ctrl, leaves: Sequence[Tensor], const: dict, dW1: Tensor
     ``ctrl._partials(0, ...)`` up to round-off (module docstring)."""
     x, xd, W, I = leaves[0], leaves[1], leaves[2], leaves[-1]
     dtype = x.dtype
-    yd1, yd2 = xd[:, 1], xd[:, 2]
+    # columns by select, (B,) -> (B, 1) by unsqueeze: one traced operation each
+    first = lambda v: v.select(1, 0)  # noqa: E731
+    col = lambda v: v.unsqueeze(1)  # noqa: E731
+    yd1, yd2 = xd.select(1, 1), xd.select(1, 2)
     zero, one = yd1 * 0, yd1 * 0 + 1
-    eps0, c_u = const["eps0"][:, 0], const["c_u"][:, 0]
-    use_nn, dI1, I1 = const["use_nn"][:, 0], const["dI"][:, 0], I[:, 0]
+    eps0, c_u, use_nn = first(const["eps0"]), first(const["c_u"]), first(const["use_nn"])
+    dI1, I1 = first(const["dI"]), first(I)
     th, thw = ctrl.theta.to(dtype), ctrl.theta_w.to(dtype)
     z, p, zs, k, bracket, gb = (step[key] for key in ("z", "p", "z_safe", "k", "bracket",
                                                       "gbar"))
     dz = torch.stack([one, -yd1], -1)  # (B, 2): e_x1, omega
-    dzs = p[:, None] * dz
+    dzs = col(p) * dz
     # gain: the Gauss-Legendre integral of gbar_1 along th z + y_d (eq. 26)
     arg = step["arg"]  # (B, q, 1)
-    darg = torch.stack([th * one[:, None], (1 - th) * yd1[:, None]])[..., None]  # (2, B, q, 1)
+    darg = torch.stack([th * col(one), (1 - th) * col(yd1)]).unsqueeze(-1)  # (2, B, q, 1)
     dgint = (_jvp(ctrl.gbar[0], torch.stack([arg, arg]), darg) @ thw).T  # (B, 2)
     Ic = I1.clamp_min(0)
     dIc = torch.stack([zero, dI1 * (I1 >= 0).to(dtype)], -1)
-    dk = dgint / eps0[:, None] + c_u[:, None] * (dIc / zs[:, None] ** 2
-                                                  - 2 * (Ic / zs ** 3)[:, None] * dzs)
+    dk = dgint / col(eps0) + col(c_u) * (dIc / col(zs) ** 2 - 2 * col(Ic / zs ** 3) * dzs)
     # U_1(x) and gbar_1(x_1): functions of x only (zero along omega)
     # (fresh tensors, not views of x: dynamo refuses a jvp whose primal is a view)
-    e1 = x[:, :1] * 0 + 1
-    dU1 = torch.stack([_jvp(ctrl.U, x, torch.cat([e1, x[:, 1:] * 0], -1))[:, 0], zero], -1)
-    dgb = torch.stack([_jvp(ctrl.gbar[0], x[:, :1].clone(), e1), zero], -1)
-    dbracket = -(dk * z[:, None] + k[:, None] * dz) - (dU1 / zs[:, None]
-                                                        - (step["U"] / zs ** 2)[:, None] * dzs)
+    x1 = x.narrow(1, 0, 1)
+    e1 = x1 * 0 + 1
+    ex = torch.cat([e1, x.narrow(1, 1, ctrl.n - 1) * 0], -1)
+    dU1 = torch.stack([first(_jvp(ctrl.U, x, ex)), zero], -1)
+    dgb = torch.stack([_jvp(ctrl.gbar[0], x1.clone(), e1), zero], -1)
+    dbracket = -(dk * col(z) + col(k) * dz) - (dU1 / col(zs) - col(step["U"] / zs ** 2) * dzs)
     if ctrl._nn_on:
         S = step["S"]
         grad = rbf_gradient(ctrl.nets[0], step["Z"], S, W)
-        dws = torch.stack([grad[:, 0], grad[:, 1] * yd1 + grad[:, 2] * yd2
+        dws = torch.stack([first(grad), grad.select(1, 1) * yd1 + grad.select(1, 2) * yd2
                            + (dW1 * S).sum(-1)], -1)
-        dbracket = dbracket - dws * use_nn[:, None]
+        dbracket = dbracket - dws * col(use_nn)
     scale = ctrl.sign[0] * p
-    dalpha = scale[:, None] * (dbracket / gb[:, None] - (bracket / gb ** 2)[:, None] * dgb)
-    return dalpha[:, :1], dalpha[:, 1]
+    dalpha = col(scale) * (dbracket / col(gb) - col(bracket / gb ** 2) * dgb)
+    return dalpha.narrow(1, 0, 1), dalpha.select(1, 1)
