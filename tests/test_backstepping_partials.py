@@ -135,7 +135,7 @@ def test_analytic_partials_with_state_dependent_bounds():
                                4.0],
                          g0=[1.0, 2.0],
                          rho=[[lambda xb: 0.2 + 0.1 * xb[..., 0] ** 2],
-                              [0.0, lambda xb: 0.2 + 0.05 * torch.cos(xb[..., 0])]])
+                              [0.0, lambda xb: 0.2 + 0.05 * torch.cos(xb[..., 0]) ** 2]])
     ctrl = AdaptiveBackstepping(plant, bounds, per_dim=2, c_z=0.05)
     sig = _random_signals(ctrl, 3)
     got = ctrl.design(*sig[:3], sig[3], *sig[4:])
