@@ -36,10 +36,6 @@ sim_entry = importlib.import_module("torchdnn.sim.simulate")
 
 #: Loops that do not capture whole, and why (each a strict xfail: the list stays true).
 NOT_CAPTURED: dict[str, str] = {
-    "delay-backstepping-order3":
-        "the third-order controller's nested torch.func.jvp partials: dynamo's fake-tensor "
-        "run of an in-place product under two jvp levels fails ('more than one element "
-        "of the written-to tensor refers to a single memory location'); eager is fine",
     **dict.fromkeys(
         ("column-openloop", "column-identification", "column-control"),
         "the column's bubble point (book 10.6, torchdnn.plants.distillation) checks its "
