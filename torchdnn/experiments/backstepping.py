@@ -156,11 +156,12 @@ def delay_backstepping(cfg: dict, ctx: RunContext) -> ExperimentResult:
     history 0.1), RBF grids of 3 centres per input on [-1, 1] (27 and 729 nodes).
     dt = 1e-3 as in ``backstepping.md``: the loop chatters at the band edge and at
     dt = 2e-3 the full controller diverges (t = 24.35 s with the autograd partials,
-    36.0 s with the forward-mode ones; a ramp of p over [c_z, 2 c_z] diverges at 8.8 s).
-    The chattering amplifies round-off (two runs equal to 1e-12 until t = 3 s part by
-    1e-6 at 3.9 s): at 1e-3 too, whether the full controller stays bounded over 40 s
-    depends on round-off (bounded here; 34.1 s with the autograd partials and one
-    thread), so metrics after ~3 s reproduce only to their chaotic spread."""
+    36.0 s with the forward-mode ones, 34.42 s with the analytic ones; a ramp of p over
+    [c_z, 2 c_z] diverges at 8.8 s). The chattering amplifies round-off (two runs equal
+    to 1e-12 until t = 3 s part by 1e-6 at 3.9 s): at 1e-3 too, whether the full
+    controller stays bounded over 40 s depends on round-off (34.14 s with the analytic
+    partials, the default; bounded with the forward-mode ones; 34.1 s with the autograd
+    ones and one thread), so metrics after ~3 s reproduce only to their chaotic spread."""
     plant = GeExamplePlant()
     tr, metrics, figs, status, message = _variant_run(plant, cfg, ctx, 3, 1.0)
     return ExperimentResult(trajectory=_traj(tr, plant.n), metrics=metrics, figures=figs,
