@@ -66,7 +66,7 @@ def _variant_run(plant, cfg: dict, ctx: RunContext, per_dim, box) -> tuple:
         plant, gamma=cfg["gamma"], sigma=cfg["sigma"], eps0=cfg["eps0"], c_z=cfg["c_z"],
         compensate=[True, False, True], use_nn=[True, True, False], per_dim=per_dim,
         box=box, width=cfg["width"],
-        integral_gain=cfg["integral_gain"])
+        integral_gain=cfg["integral_gain"], partials=cfg["partials"])
     ref = SineReference(cfg["ref_amplitude"], cfg["ref_omega"], order=n)
     tr = _run(plant, ctrl, ref, cfg, ctx, batch=len(VARIANTS))
     metrics: dict[str, float] = {}
@@ -96,7 +96,7 @@ def _variant_run(plant, cfg: dict, ctx: RunContext, per_dim, box) -> tuple:
 
 _COMMON = {"dt": 2e-3, "method": "rk4", "compile": "trace", "record_dt": 0.01, "transient": 10.0,
            "gamma": 2.0, "sigma": 0.2, "eps0": 1.0, "c_z": 0.02, "width": 2.0,
-           "integral_gain": None,
+           "integral_gain": None, "partials": "jvp",
            "ref_amplitude": [0.5, 0.5], "ref_omega": [1.0, 0.5]}
 
 # --show-config: one line per key, with its unit (see ``experiment(key_help=...)``);
@@ -115,6 +115,9 @@ BACKSTEPPING_HELP = {
     "width": "width eta of the Gaussian RBF nodes, same for every step (state units)",
     "integral_gain": "c_Ui weighting I_i / z_i^2 in k_i; null: 1/eps_i0 as in the proof "
                      "(-)",
+    "partials": "virtual-control partials: jvp (forward-mode AD, the recorded results of "
+                "the second-order runs) or analytic (step 1 by the chain rule, ~20 % faster; "
+                "the same maths in another rounding order) (-)",
     "ref_amplitude": "amplitudes a_k of y_d = sum_k a_k sin(w_k t), per tone (state units)",
     "ref_omega": "angular frequencies w_k of the reference tones, per tone (rad/s)",
 }
@@ -159,9 +162,11 @@ def delay_backstepping(cfg: dict, ctx: RunContext) -> ExperimentResult:
     36.0 s with the forward-mode ones, 34.42 s with the analytic ones; a ramp of p over
     [c_z, 2 c_z] diverges at 8.8 s). The chattering amplifies round-off (two runs equal
     to 1e-12 until t = 3 s part by 1e-6 at 3.9 s): at 1e-3 too, whether the full
-    controller stays bounded over 40 s depends on round-off (34.14 s with the analytic
-    partials, the default; bounded with the forward-mode ones; 34.1 s with the autograd
-    ones and one thread), so metrics after ~3 s reproduce only to their chaotic spread."""
+    controller stays bounded over 40 s depends on round-off (bounded with the forward-mode
+    partials, this experiment's default ``partials="jvp"``, which keeps its recorded
+    results; 34.14 s with the analytic ones, ``--set partials=analytic``; 34.1 s with the
+    autograd ones and one thread), so metrics after ~3 s reproduce only to their chaotic
+    spread."""
     plant = GeExamplePlant()
     tr, metrics, figs, status, message = _variant_run(plant, cfg, ctx, 3, 1.0)
     return ExperimentResult(trajectory=_traj(tr, plant.n), metrics=metrics, figures=figs,
@@ -174,7 +179,8 @@ def delay_backstepping(cfg: dict, ctx: RunContext) -> ExperimentResult:
             help="the same controller on a third-order delay plant of ours (one negative "
                  "g_i), showing order-n generality",
             defaults={**_COMMON, "t_end": 10.0, "dt": 5e-3, "gamma": 0.2,
-                      "ref_amplitude": [0.5], "ref_omega": [1.0], "transient": 5.0},
+                      "ref_amplitude": [0.5], "ref_omega": [1.0], "transient": 5.0,
+                      "partials": "analytic"},
             key_help=BACKSTEPPING_HELP)
 def delay_backstepping_order3(cfg: dict, ctx: RunContext) -> ExperimentResult:
     """GeThirdOrderPlant (tau = 0.5, 1, 1.5 s, tau_max = 2 s, signs +, -, +),
@@ -233,7 +239,7 @@ def delay_backstepping_sweep(cfg: dict, ctx: RunContext) -> ExperimentResult:
     col = lambda k: torch.tensor([[p[k]] for p in pts], dtype=torch.float64)  # noqa: E731
     ctrl = AdaptiveBackstepping(plant, gamma=col("gamma"), sigma=col("sigma"),
                                 eps0=col("eps0"), c_z=col("c_z"), width=cfg["width"],
-                                integral_gain=cfg["integral_gain"])
+                                integral_gain=cfg["integral_gain"], partials=cfg["partials"])
     ref = SineReference(cfg["ref_amplitude"], cfg["ref_omega"], order=plant.n)
     tr = _run(plant, ctrl, ref, cfg, ctx, batch=len(pts))
     metrics: dict[str, float] = {}
