@@ -180,7 +180,9 @@ class DistillationColumn(Plant):
         self.CS = math.pi * (column_diameter * IN_TO_DM / 2) ** 2 * weir_height * IN_TO_DM
         self._index = self._band_index()
         self._const_cache: dict[tuple, dict[str, Tensor]] = {}
-        self._s_warm: Tensor | None = None
+        #: last bubble-point solution ``1/T`` per (batch size, dtype): the stiff solvers
+        #: alternate B = 1 right-hand sides with batched Jacobians, and each keeps its own
+        self._s_warm: dict[tuple, Tensor] = {}
         self._t_fail = math.nan
 
     # ------------------------------------------------------------------ layout
@@ -293,10 +295,9 @@ class DistillationColumn(Plant):
         const = self._constants(x)
         Xall = torch.cat([X, z.unsqueeze(1)], 1)
         Pall = const["P_all"]
-        s0 = self._s_warm if (self._s_warm is not None and self._s_warm.shape == (b, n + 1)
-                              and self._s_warm.dtype == x.dtype) else None
-        Tall, W, resid = self.bubble_point(Xall, Pall, t, s0)
-        self._s_warm = Tall.reciprocal().detach()
+        key = (b, x.dtype, x.device)
+        Tall, W, resid = self.bubble_point(Xall, Pall, t, self._s_warm.get(key))
+        self._s_warm[key] = Tall.reciprocal().detach()
         Yall = W / W.sum(-1, keepdim=True)  # Raoult 10.7 normalised (= x p / P at the bubble pt)
         T, Y, TF, YF = Tall[:, :n], Yall[:, :n], Tall[:, n], Yall[:, n]
         if self.vapour_feed == "same":
