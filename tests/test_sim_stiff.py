@@ -91,6 +91,26 @@ def test_jacobian_matches_finite_differences_and_batches(mode):
         np.testing.assert_allclose(J[b].numpy(), fd.numpy(), rtol=1e-6, atol=1e-6)
 
 
+def test_forward_difference_jacobian_has_its_truncation_error():
+    """``"fd-forward"`` (N + 1 rows per sample): Robertson's only second derivative along
+    one axis is d^2 f / dy2^2 = (0, -6e7, 6e7), so column 2 is off by exactly
+    (0, -3e7, 3e7) h_2 (h_2 = sqrt(eps) max(|y2|, 1)) and columns 1, 3 are exact up to
+    round-off (eps |f| / h ~ 1e-8); B > 1 gives each sample's own block."""
+    loop = ClosedLoop({"r": Robertson()})
+    gen = torch.Generator().manual_seed(0)
+    x = torch.rand(3, 3, generator=gen, dtype=torch.float64) * torch.tensor([1.0, 1e-4, 1.0],
+                                                                            dtype=torch.float64)
+    t = torch.tensor(0.0, dtype=torch.float64)
+    J = loop_jacobian(loop, t, x, "fd-forward")
+    h2 = torch.finfo(torch.float64).eps ** 0.5
+    for b in range(3):
+        expected = robertson_jac(0.0, x[b].numpy())
+        expected[:, 1] += np.array([0.0, -3e7, 3e7]) * h2
+        np.testing.assert_allclose(J[b].numpy(), expected, rtol=1e-9, atol=1e-6)
+        J1 = loop_jacobian(loop, t, x[b:b + 1], "fd-forward")[0]  # the replicated-batch path
+        torch.testing.assert_close(J1, J[b], rtol=1e-12, atol=1e-6)
+
+
 def test_stiff_batch_matches_single_runs():
     loop = ClosedLoop({"r": Robertson()})
     x0 = torch.tensor([[1.0, 0.0, 0.0], [0.5, 0.0, 0.5]], dtype=torch.float64)

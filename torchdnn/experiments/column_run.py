@@ -23,8 +23,10 @@ from torchdnn.sim.segments import simulate_segments
 from torchdnn.sim.signals import Constant, Piecewise
 
 Y_NAMES = ["x_15,5 (bottom, heavy)", "x_1,1 (top, light)"]
-#: options of every column simulation (:mod:`torchdnn.sim.stiff`)
-STIFF_OPTIONS = {"inference_mode": True}
+#: options of every column simulation (:mod:`torchdnn.sim.stiff`): forward-difference
+#: Jacobians (76 rows instead of 150 per call; same solver call counts within a few %,
+#: results within the solver tolerance of the central ones, README Distillation column)
+STIFF_OPTIONS = {"inference_mode": True, "jacobian": "fd-forward"}
 
 
 def column_loop(col: DistillationColumn, blocks: dict, wiring: dict, *, feed, z) -> ClosedLoop:

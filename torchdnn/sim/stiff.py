@@ -10,7 +10,9 @@ recording, simulated-time progress, Ctrl-C and divergence handling.
 The Jacobian ``d(dx/dt)/dx`` of :meth:`ClosedLoop.rhs` comes from torch in one batched
 call (:func:`loop_jacobian`; scipy's own finite differences cost one call per state):
 ``options={"jacobian": "fd"}`` (default) central differences on the state replicated
-2N times in the batch, ``"ad"`` forward-mode AD (:mod:`torch.autograd.forward_ad`) on
+2N times in the batch, ``"fd-forward"`` forward differences on N + 1 rows (half the
+batch, error ``O(sqrt(eps))`` relative: enough for the solver's Newton iteration, which
+needs only an approximate Jacobian), ``"ad"`` forward-mode AD (:mod:`torch.autograd.forward_ad`) on
 the state replicated N times with unit tangents, ``"scipy"`` scipy's finite
 differences. ``"ad"`` is exact for a right-hand side in closed form, but an inner
 iterative solve that may stop before its first iteration from a warm start (the
@@ -47,10 +49,12 @@ def loop_jacobian(loop: ClosedLoop, t: Tensor, x: Tensor, mode: str = "fd") -> T
     cross-sample blocks are zero and not returned.
 
     ``mode="fd"``: central differences, step ``h_k = eps^(1/3) max(|x_k|, 1)`` (error
-    ``O(h^2)``, ~1e-10 relative in float64); ``"ad"``: forward-mode AD, exact for a
-    right-hand side in closed form. For one sample both evaluate all columns in one
-    batched right-hand-side call (the state replicated 2N or N times); for B > 1 one call
-    per column (per-sample parameters need the batch as it is)."""
+    ``O(h^2)``, ~1e-10 relative in float64); ``"fd-forward"``: forward differences, step
+    ``h_k = eps^(1/2) max(|x_k|, 1)`` (error ``h_k/2 d^2f/dx_k^2``, ~1e-8 relative);
+    ``"ad"``: forward-mode AD, exact for a right-hand side in closed form. For one sample
+    each evaluates all columns in one batched right-hand-side call (the state replicated
+    2N, N + 1 or N times); for B > 1 one call per column (per-sample parameters need the
+    batch as it is)."""
     batch, n = x.shape
     eye = torch.eye(n, dtype=x.dtype, device=x.device)
     if mode == "fd":
@@ -64,8 +68,18 @@ def loop_jacobian(loop: ClosedLoop, t: Tensor, x: Tensor, mode: str = "fd") -> T
             step = eye[k] * h[:, k:k + 1]
             out[:, :, k] = (loop.rhs(t, x + step) - loop.rhs(t, x - step)) / (2 * h[:, k:k + 1])
         return out
+    if mode == "fd-forward":
+        h = torch.finfo(x.dtype).eps ** 0.5 * x.abs().clamp_min(1.0)  # (B, N)
+        if batch == 1:
+            f = loop.rhs(t, torch.cat([x, x + eye * h]))  # (N + 1, N): f(x), f(x + h_k e_k)
+            return ((f[1:] - f[:1]) / h[0, :, None]).T.unsqueeze(0)
+        f0 = loop.rhs(t, x)
+        out = torch.empty(batch, n, n, dtype=x.dtype, device=x.device)
+        for k in range(n):
+            out[:, :, k] = (loop.rhs(t, x + eye[k] * h[:, k:k + 1]) - f0) / h[:, k:k + 1]
+        return out
     if mode != "ad":
-        raise ValueError(f"mode: expected 'fd' or 'ad', got {mode!r}")
+        raise ValueError(f"mode: expected 'fd', 'fd-forward' or 'ad', got {mode!r}")
     with fwAD.dual_level():
         if batch == 1:
             dual = fwAD.make_dual(x.expand(n, n).clone(), eye)  # (N, N)
@@ -98,15 +112,16 @@ def simulate_stiff(run, x: Tensor, method: str, record_every: int, on_divergence
     loop, n_steps = run.loop, run.n_steps
     opts = dict(options or {})
     jac_mode = opts.pop("jacobian", "fd")
-    if jac_mode not in ("fd", "ad", "scipy"):
-        raise ValueError(f"options['jacobian']: expected 'fd', 'ad' or 'scipy', got "
-                         f"{jac_mode!r}")
+    if jac_mode not in ("fd", "fd-forward", "ad", "scipy"):
+        raise ValueError(f"options['jacobian']: expected 'fd', 'fd-forward', 'ad' or "
+                         f"'scipy', got {jac_mode!r}")
     inference = opts.pop("inference_mode", False)
     if not isinstance(inference, bool):
         raise ValueError(f"options['inference_mode']: expected True or False, got "
                          f"{inference!r}")
     rhs_mode = torch.inference_mode if inference else nullcontext  # (no_grad already)
-    jac_grad = torch.inference_mode if inference and jac_mode == "fd" else nullcontext
+    jac_grad = (torch.inference_mode if inference and jac_mode.startswith("fd")
+                else nullcontext)
     rec_steps = list(range(0, n_steps, record_every)) + [n_steps]
     grid = [run.time_of(s) for s in rec_steps]
     batch, width = x.shape
