@@ -3,7 +3,8 @@
 :class:`~torchdnn.sim.steppers.Stepper`, records at every ``record_every``-th step,
 writes the history of delayed signals, and on a bad state locates it (re-running the
 chunk eagerly step by step) or, with ``on_divergence="freeze"``, freezes the diverged
-samples and goes on with the others."""
+samples and goes on with the others. Traced graphs replay under
+:func:`torch.inference_mode` where they may (:func:`replays_in_inference_mode`)."""
 
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ from torchdnn.sim.history import HistoryBuffer, InitialHistory
 from torchdnn.sim.loop import ClosedLoop
 from torchdnn.sim.probe import probe_signals
 from torchdnn.sim.recording import Run, all_good, bad_rows, first_bad
-from torchdnn.sim.steppers import AutoStepper, CompiledStepper, Stepper, rk_step
+from torchdnn.sim.steppers import AutoStepper, CompiledStepper, Stepper, TracedStepper, rk_step
 from torchdnn.sim.tracing import trace_stepper
 from torchdnn.sim.trajectory import SimulationDiverged, Trajectory
 
@@ -36,6 +37,36 @@ def choose_stepper(loop: ClosedLoop, method: str, clock: GridClock, compile: boo
         return compiled  # "auto": compiled code made for these settings costs nothing
     first = trace_stepper(eager, hdata, x, timings)
     return first if compile == "trace" else AutoStepper(first, compiled, n_steps)
+
+
+def replays_in_inference_mode(stepper: Stepper, hdata: Tensor | None, x: Tensor) -> bool:
+    """Whether ``stepper``'s chunks may run under :func:`torch.inference_mode` (no
+    autograd bookkeeping per operation: ~30 % less CPU per step for the book's loops,
+    the same operations): only a :class:`TracedStepper` whose records are graphs
+    (eager code may differentiate inside a component's own ``torch.enable_grad()``;
+    the few eager steps near t0 run outside, :func:`graphs_only`), and whose graphs run
+    there and give bit-identical results on the first step's inputs (a graph that
+    recorded forward-mode AD, say, may not)."""
+    if not isinstance(stepper, TracedStepper) or (
+            stepper.outputs_graph is None and stepper.loop.order):
+        return False
+    graphs = [g for g in (stepper.step_graph, stepper.outputs_graph) if g is not None]
+    args = TracedStepper.args(stepper.clock.step_time(0), 0, x, hdata)
+    try:
+        with torch.no_grad():
+            want = [g(*args) for g in graphs]
+        with torch.inference_mode():
+            got = [g(*args) for g in graphs]
+    except Exception:  # noqa: BLE001 - any failure means: replay under no_grad
+        return False
+    flat = [(a, b) for g, w in zip(got, want, strict=True)
+            for a, b in (zip(g, w, strict=True) if isinstance(w, tuple) else [(g, w)])]
+    return all(a.shape == b.shape and torch.equal(a, b) for a, b in flat)
+
+
+def graphs_only(stepper: Stepper, step: int, n: int) -> bool:
+    """Whether the chunk of ``n`` steps from grid point ``step`` runs no eager step."""
+    return not any(k in stepper.eager_steps for k in range(step, step + n + 1))
 
 
 def chunk_size(loop: ClosedLoop, dt: float, record_every: int) -> int:
@@ -72,6 +103,9 @@ def simulate_fixed(run: Run, x: Tensor, method: str, record_every: int, compile:
     stepper = choose_stepper(loop, method, clock, compile, reader,
                              None if history is None else history.data, x, k_chunk, n_steps,
                              run.timings)
+    inference = replays_in_inference_mode(stepper, None if history is None else history.data,
+                                          x)
+    run.timings["inference_mode"] = float(inference)
     run.diverged_at = torch.full((x.shape[0],), float("nan"), dtype=x.dtype)
 
     def body(run: Run, bar) -> Tensor:
@@ -83,7 +117,11 @@ def simulate_fixed(run: Run, x: Tensor, method: str, record_every: int, compile:
             step = run.step
             n = min(k_chunk, n_steps - step)
             hdata = None if history is None else history.data
-            x_new, xs, outs = stepper.chunk(step, n, x, hdata, run.timings)
+            graphs = inference and graphs_only(stepper, step, n)
+            with torch.inference_mode(graphs):
+                x_new, xs, outs = stepper.chunk(step, n, x, hdata, run.timings)
+            if graphs:  # an ordinary tensor for what follows (e.g. an eager re-run)
+                x_new = x_new.clone()
             if alive.all() and all_good(x_new, max_abs):
                 newly = None
             else:
