@@ -183,3 +183,22 @@ def test_record_times_come_from_the_step_count():
     tr = simulate(loop, (t0, t0 + 0.3), dt, record_every=7)
     steps = list(range(0, 300, 7)) + [300]
     assert tr.t.tolist() == [t0 + k * dt for k in steps]
+
+
+def test_inference_mode_replay_is_the_no_grad_replay(monkeypatch):
+    """The traced chunks replay under ``torch.inference_mode`` (the eager steps near t0
+    of the history reads under ``no_grad``): the same operations, so bit-identical to
+    the replay without it, and what the run returns is ordinary tensors."""
+    import torchdnn.sim.fixed as fixed
+
+    cfg = _defaults([1.0, -5.0, 0.0])
+    loop = identification_loop(Lorenz(), cfg)
+    kw = dict(method="heun", record_every=1, progress=False, compile="trace")
+    fast = simulate(loop, (0.0, 0.1), cfg["dt"], **kw)
+    assert fast.timings["inference_mode"] == 1.0
+    monkeypatch.setattr(fixed, "replays_in_inference_mode", lambda *args: False)
+    slow = simulate(loop, (0.0, 0.1), cfg["dt"], **kw)
+    assert slow.timings["inference_mode"] == 0.0
+    _same(slow, fast)
+    assert not any(v.is_inference() for v in fast.signals.values())
+    assert not fast.final.is_inference()

@@ -113,7 +113,8 @@ def simulate_fixed(run: Run, x: Tensor, method: str, record_every: int, compile:
         run.rec.add(run.t0, x, outs0)
         alive = torch.ones(x.shape[0], dtype=torch.bool, device=x.device)
         run.alive = alive
-        while run.step < n_steps and bool(alive.any()):
+        everyone = True  # alive.all(), kept as a number: no reduction per chunk
+        while run.step < n_steps and (everyone or bool(alive.any())):
             step = run.step
             n = min(k_chunk, n_steps - step)
             hdata = None if history is None else history.data
@@ -122,7 +123,7 @@ def simulate_fixed(run: Run, x: Tensor, method: str, record_every: int, compile:
                 x_new, xs, outs = stepper.chunk(step, n, x, hdata, run.timings)
             if graphs:  # an ordinary tensor for what follows (e.g. an eager re-run)
                 x_new = x_new.clone()
-            if alive.all() and all_good(x_new, max_abs):
+            if everyone and all_good(x_new, max_abs):
                 newly = None
             else:
                 newly = bad_rows(x_new, max_abs) & alive
@@ -135,7 +136,8 @@ def simulate_fixed(run: Run, x: Tensor, method: str, record_every: int, compile:
                 run.diverged_at[newly.cpu()] = times[newly].cpu()
                 alive = alive & ~newly
                 run.alive = alive
-            if not bool(alive.all()):  # frozen samples keep their last good state
+                everyone = False
+            if not everyone:  # frozen samples keep their last good state
                 x_new = torch.where(alive[:, None], x_new, x)
                 if xs is not None:
                     xs = torch.where(alive[None, :, None], xs, x.unsqueeze(0))
@@ -145,7 +147,7 @@ def simulate_fixed(run: Run, x: Tensor, method: str, record_every: int, compile:
             run.x = x
             run.step = step + n
             if run.step % record_every == 0 or run.step == n_steps:
-                run.rec.add(run.time_of(run.step), x, outs, alive)
+                run.rec.add(run.time_of(run.step), x, outs, None if everyone else alive)
             bar.update(n)
         return x
 

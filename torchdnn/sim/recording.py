@@ -30,8 +30,9 @@ class Recorder:
         """Record; samples not ``alive`` (frozen after divergence) are recorded as NaN."""
         self.t.append(t)
         batch = x.shape[0]
-        outs = {k: v.expand(batch, *v.shape[1:]) if v.dim() and v.shape[0] == 1 else v
-                for k, v in outs.items()}  # shared signals (1, m) -> (B, m)
+        if batch != 1:  # shared signals (1, m) -> (B, m)
+            outs = {k: v.expand(batch, *v.shape[1:]) if v.dim() and v.shape[0] == 1 else v
+                    for k, v in outs.items()}
         if alive is not None and not bool(alive.all()):
             x = mask_rows(x, alive)
             outs = {k: mask_rows(v, alive) if v.dim() and v.shape[0] == alive.shape[0] else v
