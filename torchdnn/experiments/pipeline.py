@@ -27,6 +27,7 @@ also frozen (no law), and a model-free PID (:class:`PIDController`).
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import math
 from pathlib import Path
@@ -58,7 +59,7 @@ DEFAULTS = {
     "tracking": True, "track_t_end": 20.0, "track_dt": 0.02, "track_transient": 5.0,
     "track_radius": 1.0, "track_x0": [0.0, 0.5], "track_K1": 20.0, "track_R": 0.3,
     "track_Lambda": 1.0, "track_Q": 1.0, "track_pid_Kp": 20.0, "track_pid_Ki": 50.0,
-    "resume": None,
+    "resume": None, "parallel_baselines": True,
 }
 
 # --show-config: one line per key, with its unit (see ``experiment(key_help=...)``)
@@ -113,6 +114,9 @@ PIPELINE_HELP = {
     "resume": "Lightning checkpoint the DNN's training resumes from (an interrupted run's "
               "OUT/dnn/checkpoints/interrupted.ckpt or last.ckpt; the hint printed on "
               "Ctrl-C) (path)",
+    "parallel_baselines": "train the MLP baseline in a background process while the DNN "
+                          "trains, where a core is free (same numbers; false: after the "
+                          "DNN, in this process) (bool)",
 }
 
 def resolve_recipe(path: str) -> Path:
@@ -261,7 +265,9 @@ def run_pipeline(cfg: dict, ctx: RunContext, name: str = "pipeline",
     notes: dict = {}
     status, message = "ok", ""
     try:
-        status, message = _stages(cfg, ctx, out, recipe, talk, metrics, traj, figs, notes)
+        with contextlib.ExitStack() as cleanup:  # stops a background training on any exit
+            status, message = _stages(cfg, ctx, out, recipe, talk, metrics, traj, figs, notes,
+                                      cleanup)
         talk.end()
         partial = ""
     except KeyboardInterrupt as exc:
@@ -287,7 +293,20 @@ def run_pipeline(cfg: dict, ctx: RunContext, name: str = "pipeline",
                             status=status, message=message)
 
 
-def _stages(cfg, ctx, out, recipe, talk, metrics, traj, figs, notes):
+def mlp_in_background(cfg: dict, out: Path, mcfg: dict, cleanup: contextlib.ExitStack):
+    """The MLP baseline's training started in a background process (``mcfg``: its
+    training config), or ``None`` where it would not pay or is off: no ``mlp`` baseline,
+    ``OUT/mlp/model.pt`` there already (the evaluation loads it), ``parallel_baselines``
+    false, or no core left beside this process's intra-op threads."""
+    from torchdnn.training.background import BackgroundTraining, spare_cores
+
+    if (not cfg["parallel_baselines"] or "mlp" not in cfg["baselines"]
+            or (out / "mlp" / "model.pt").exists() or not spare_cores(torch.get_num_threads())):
+        return None
+    return cleanup.enter_context(BackgroundTraining(mcfg, out, "MLP baseline"))
+
+
+def _stages(cfg, ctx, out, recipe, talk, metrics, traj, figs, notes, cleanup):
     # the training stack (Lightning) takes seconds to import: only after the first header
     from torchdnn.data.generate import ensure_dataset, generate_dataset
 
@@ -318,6 +337,11 @@ def _stages(cfg, ctx, out, recipe, talk, metrics, traj, figs, notes):
         train_from_config,
     )
 
+    mc = mlp_config(tcfg)
+    mlp_job = mlp_in_background(cfg, out, mc, cleanup)
+    if mlp_job is not None:
+        talk.say(f"the MLP baseline trains meanwhile in a background process (pid "
+                 f"{mlp_job.pid}, progress muted)")
     trained = train_from_config(tcfg, out=out, progress=progress, dataset=ds, force=True)
     model = trained["model"].to(device="cpu", dtype=torch.float64)  # trained in any precision
     s = trained["summary"]
@@ -328,11 +352,13 @@ def _stages(cfg, ctx, out, recipe, talk, metrics, traj, figs, notes):
     if s["best_val_loss"] is not None:
         metrics["best_val_loss"] = s["best_val_loss"]
     # -- 3. evaluation ---------------------------------------------------------------------
-    mc = mlp_config(tcfg)
     talk.header(3, "evaluation", "free run on the test split vs " + ", ".join(
         {"linear": "linear least squares", "mlp": f"an MLP neural ODE ({cfg['mlp_hidden']} x "
          f"{cfg['mlp_depth']} tanh, trained here with its own lr {mc['train']['lr']}, up to "
          f"{mc['train']['max_epochs']} epochs)"}.get(b, b) for b in cfg["baselines"]))
+    if mlp_job is not None:  # joined before its model is read (written atomically, last)
+        talk.say(f"MLP baseline trained in the background ({mlp_job.wait():.1f} s), loaded "
+                 f"from {out / 'mlp'}")
     ev = evaluate_from_config(tcfg, out=out, progress=progress, models={"dnn": model},
                               dataset=ds, weights="best validation checkpoint")
     report = ev["report"]["models"]

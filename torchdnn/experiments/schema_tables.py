@@ -90,7 +90,7 @@ _PIPELINE = {
     "track_transient": GE0, "track_radius": GT0, "track_x0": Rule(free_shape=True),
     "track_K1": GT0, "track_R": GT0, "track_Lambda": GT0, "track_Q": GT0,
     "track_pid_Kp": GE0, "track_pid_Ki": GE0, "resume": Rule(nullable=True, type=str),
-    "recipe": Rule(type=str),
+    "recipe": Rule(type=str), "parallel_baselines": Rule(choices=(True, False)),
 }
 _PIPELINE_CROSS = (
     Cross(("adapt_t_end", "adapt_dt"), lambda c: whole_steps(c["adapt_t_end"], c["adapt_dt"]),

@@ -1,0 +1,57 @@
+"""The pipeline's MLP baseline trained in a background process: the same numbers as
+trained in the main process, and a failing child reported by name, with no orphan."""
+
+import json
+
+import pytest
+
+from torchdnn.experiments import run_experiment
+
+SMALL = {"n_trajectories": 8, "horizon": 3.0, "max_epochs": 2, "mlp_epochs": 3, "k": 8,
+         "batch_size": 4, "mlp_batch_size": 4, "baselines": ["linear", "mlp"],
+         "tracking": False, "adapt_t_end": 2.0}
+
+
+def test_background_mlp_gives_the_sequential_metrics(tmp_path, monkeypatch, capsys, one_thread):
+    import torchdnn.training.background as bg
+
+    monkeypatch.setattr(bg, "usable_cores", lambda: 2)  # the parallel path on any machine
+    seq, _ = run_experiment("pipeline", out=tmp_path / "seq", progress=False,
+                            overrides=SMALL | {"parallel_baselines": False})
+    assert "background process" not in capsys.readouterr().out
+    par, out = run_experiment("pipeline", out=tmp_path / "par", progress=False,
+                              overrides=SMALL)
+    said = capsys.readouterr().out
+    assert "the MLP baseline trains meanwhile in a background process" in said, said
+    assert "MLP baseline trained in the background" in said
+    assert par.status == seq.status == "ok"
+    assert par.metrics == seq.metrics  # bit for bit: the child seeds its own training
+    assert par.metrics["mlp_fit_mean"] == json.loads(
+        (out / "eval_report.json").read_text())["models"]["mlp"]["fit_mean"]
+    assert json.loads((out / "mlp" / "model.json").read_text())["status"] == "ok"
+
+
+def test_failing_background_training_names_the_model(tmp_path, one_thread):
+    from torchdnn.training.background import BackgroundTraining, BaselineFailed
+    from torchdnn.training.settings import mlp_config
+
+    cfg = mlp_config({"dataset": {"recipe": None, "dir": str(tmp_path / "no-such-dataset")},
+                      "name": "dnn", "out": str(tmp_path)})
+    job = BackgroundTraining(cfg, tmp_path, "MLP baseline")
+    with pytest.raises(BaselineFailed, match=r"MLP baseline: its training in a background "
+                                             r"process failed: \w+Error: .*no-such-dataset"):
+        job.wait()
+    assert not job.alive and job._proc.exitcode == 0
+
+
+def test_stop_ends_a_running_child(tmp_path, one_thread):
+    """Ctrl-C or an error in the parent: leaving the context ends the child (no orphan)."""
+    from torchdnn.training.background import BackgroundTraining
+    from torchdnn.training.settings import mlp_config
+
+    cfg = mlp_config({"dataset": {"recipe": None, "dir": str(tmp_path / "none")},
+                      "name": "dnn", "out": str(tmp_path)})
+    with pytest.raises(KeyboardInterrupt), BackgroundTraining(cfg, tmp_path, "MLP") as job:
+        assert job.alive
+        raise KeyboardInterrupt
+    assert not job.alive and job._proc.exitcode is not None
