@@ -13,9 +13,9 @@ SMALL = {"n_trajectories": 8, "horizon": 3.0, "max_epochs": 2, "mlp_epochs": 3, 
 
 
 def test_background_mlp_gives_the_sequential_metrics(tmp_path, monkeypatch, capsys, one_thread):
-    import torchdnn.training.background as bg
+    import torchdnn.experiments.pipeline as pl
 
-    monkeypatch.setattr(bg, "usable_cores", lambda: 2)  # the parallel path on any machine
+    monkeypatch.setattr(pl, "background_pays", lambda cfg, ds: True)  # even at this budget
     seq, _ = run_experiment("pipeline", out=tmp_path / "seq", progress=False,
                             overrides=SMALL | {"parallel_baselines": False})
     assert "background process" not in capsys.readouterr().out
@@ -29,6 +29,25 @@ def test_background_mlp_gives_the_sequential_metrics(tmp_path, monkeypatch, caps
     assert par.metrics["mlp_fit_mean"] == json.loads(
         (out / "eval_report.json").read_text())["models"]["mlp"]["fit_mean"]
     assert json.loads((out / "mlp" / "model.json").read_text())["status"] == "ok"
+
+
+def test_background_pays_for_the_pipeline_not_for_a_few_epochs(monkeypatch):
+    """The main job's MLP (495 steps, ~20 s) outweighs a child's start; the 6 epochs of
+    gradient-identification (~2 s) do not; nor does a machine without a free core."""
+    import numpy as np
+
+    import torchdnn.training.background as bg
+    from torchdnn.experiments.pipeline import DEFAULTS, GRADIENT_DEFAULTS, background_pays
+
+    def split(n):  # the default recipe: 10 s sampled every 0.05 s, 75 % for training
+        return {"train": {"y": np.zeros((n, 201, 2))}}
+
+    monkeypatch.setattr(bg, "usable_cores", lambda: 2)
+    monkeypatch.setattr("torch.get_num_threads", lambda: 1)
+    assert background_pays(DEFAULTS, split(36))
+    assert not background_pays(GRADIENT_DEFAULTS, split(18))
+    monkeypatch.setattr(bg, "usable_cores", lambda: 1)
+    assert not background_pays(DEFAULTS, split(36))
 
 
 def test_failing_background_training_names_the_model(tmp_path, one_thread):

@@ -35,7 +35,12 @@ from pathlib import Path
 import torch
 
 from torchdnn.experiments.base import ExperimentResult, RunContext, experiment
-from torchdnn.experiments.pipeline_progress import STAGES, Talker, predicted_seconds
+from torchdnn.experiments.pipeline_progress import (
+    STAGES,
+    Talker,
+    mlp_training_seconds,
+    predicted_seconds,
+)
 from torchdnn.experiments.pipeline_tracking import (
     TRACK_LABELS,
     stop_if_interrupted,
@@ -293,15 +298,32 @@ def run_pipeline(cfg: dict, ctx: RunContext, name: str = "pipeline",
                             status=status, message=message)
 
 
-def mlp_in_background(cfg: dict, out: Path, mcfg: dict, cleanup: contextlib.ExitStack):
+#: quiet-machine seconds before a spawned child trains: the interpreter, torch and
+#: Lightning imports, the dataset read (~4 s of CPU on the 2-core machine, 6.5 s at load 3)
+CHILD_START_S = 5.0
+
+
+def background_pays(cfg: dict, ds) -> bool:
+    """The MLP baseline in a background process saves time: a core is free beside this
+    process's intra-op threads, and the predicted saving, min(MLP, DNN - the child's
+    start) (:func:`predicted_seconds`), is at least the child's start (not so for
+    ``gradient-identification``'s few epochs)."""
+    from torchdnn.training.background import spare_cores
+
+    dnn = predicted_seconds(cfg, ds)["training"]
+    return (spare_cores(torch.get_num_threads())
+            and min(mlp_training_seconds(cfg, ds), dnn - CHILD_START_S) >= CHILD_START_S)
+
+
+def mlp_in_background(cfg: dict, out: Path, mcfg: dict, ds, cleanup: contextlib.ExitStack):
     """The MLP baseline's training started in a background process (``mcfg``: its
-    training config), or ``None`` where it would not pay or is off: no ``mlp`` baseline,
+    training config), or ``None`` where it is off or would not pay: no ``mlp`` baseline,
     ``OUT/mlp/model.pt`` there already (the evaluation loads it), ``parallel_baselines``
-    false, or no core left beside this process's intra-op threads."""
-    from torchdnn.training.background import BackgroundTraining, spare_cores
+    false, or :func:`background_pays` says no."""
+    from torchdnn.training.background import BackgroundTraining
 
     if (not cfg["parallel_baselines"] or "mlp" not in cfg["baselines"]
-            or (out / "mlp" / "model.pt").exists() or not spare_cores(torch.get_num_threads())):
+            or (out / "mlp" / "model.pt").exists() or not background_pays(cfg, ds)):
         return None
     return cleanup.enter_context(BackgroundTraining(mcfg, out, "MLP baseline"))
 
@@ -338,10 +360,12 @@ def _stages(cfg, ctx, out, recipe, talk, metrics, traj, figs, notes, cleanup):
     )
 
     mc = mlp_config(tcfg)
-    mlp_job = mlp_in_background(cfg, out, mc, cleanup)
+    mlp_job = mlp_in_background(cfg, out, mc, ds, cleanup)
     if mlp_job is not None:
         talk.say(f"the MLP baseline trains meanwhile in a background process (pid "
                  f"{mlp_job.pid}, progress muted)")
+        w = talk.work  # the evaluation then waits only for what outlasts the DNN's training
+        w["evaluation"] = max(w["evaluation"] - w["training"], 0.5)
     trained = train_from_config(tcfg, out=out, progress=progress, dataset=ds, force=True)
     model = trained["model"].to(device="cpu", dtype=torch.float64)  # trained in any precision
     s = trained["summary"]

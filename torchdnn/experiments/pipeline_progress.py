@@ -60,19 +60,29 @@ class Talker:
 STAGE_COST = {"train_step": 0.04, "adapt_step": 8e-4, "track_step": 8e-4}
 
 
+def _batches(cfg: dict, ds) -> int:
+    """Training batches per epoch of the DNN (windows of the train split / batch size)."""
+    N, T = ds["train"]["y"].shape[:2]
+    return math.ceil(N * len(range(0, T - cfg["window"], cfg["stride"])) / cfg["batch_size"])
+
+
+def mlp_training_seconds(cfg: dict, ds) -> float:
+    """Predicted quiet-machine seconds of the MLP baseline's training (0 without it)."""
+    if "mlp" not in cfg["baselines"]:
+        return 0.0
+    return (cfg["mlp_epochs"] * _batches(cfg, ds) * cfg["batch_size"] / cfg["mlp_batch_size"]
+            * STAGE_COST["train_step"])
+
+
 def predicted_seconds(cfg: dict, ds) -> dict[str, float]:
     """Predicted quiet-machine seconds of the stages after the dataset (:data:`STAGE_COST`
     times the work the config asks for: epochs x batches, integration steps)."""
-    N, T = ds["train"]["y"].shape[:2]
-    batches = math.ceil(N * len(range(0, T - cfg["window"], cfg["stride"])) / cfg["batch_size"])
     c = STAGE_COST
-    mlp = (cfg["mlp_epochs"] * batches * cfg["batch_size"] / cfg["mlp_batch_size"]
-           * c["train_step"] if "mlp" in cfg["baselines"] else 0.0)
-    return {"training": cfg["max_epochs"] * batches * c["train_step"],
-            "evaluation": mlp + 0.5,
+    return {"training": cfg["max_epochs"] * _batches(cfg, ds) * c["train_step"],
+            "evaluation": mlp_training_seconds(cfg, ds) + 0.5,
             "adaptation": cfg["adapt_t_end"] / cfg["adapt_dt"] * c["adapt_step"],
             "tracking": (5 * cfg["track_t_end"] / cfg["track_dt"] * c["track_step"]
                          if cfg["tracking"] else 0.0)}
 
 
-__all__ = ["STAGES", "Talker", "STAGE_COST", "predicted_seconds"]
+__all__ = ["STAGES", "Talker", "STAGE_COST", "mlp_training_seconds", "predicted_seconds"]
