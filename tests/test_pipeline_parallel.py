@@ -74,3 +74,19 @@ def test_stop_ends_a_running_child(tmp_path, one_thread):
         assert job.alive
         raise KeyboardInterrupt
     assert not job.alive and job._proc.exitcode is not None
+
+
+def test_cli_reports_a_failed_background_training_in_one_line(tmp_path, monkeypatch, capsys):
+    import torchdnn.experiments as experiments
+    from torchdnn.cli import main
+    from torchdnn.training.background import BaselineFailed
+
+    def fail(*args, **kwargs):
+        raise BaselineFailed("MLP baseline: its training in a background process failed: "
+                             "RuntimeError: boom")
+
+    monkeypatch.setattr(experiments, "run_experiment", fail)
+    assert main(["run", "pipeline", "--out", str(tmp_path / "o"), "--quiet"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err == ("torchdnn run: error: MLP baseline: its training in a background process "
+                   "failed: RuntimeError: boom")

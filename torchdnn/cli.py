@@ -30,6 +30,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from torchdnn.experiments import run_experiment
     from torchdnn.experiments.base import format_config, get_experiment
     from torchdnn.io import OutputDirError, OutputExistsError
+    from torchdnn.training.background import BaselineFailed
 
     def error(msg: object, code: int) -> int:
         print(f"torchdnn run: error: {msg}", file=sys.stderr)
@@ -48,8 +49,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         return 130
     except (ValueError, OutputExistsError, OutputDirError, NotADirectoryError) as exc:
         return error(exc, 2)  # refused before computing
-    except OSError as exc:  # RunWriteError (says where the result went) or another fault
-        return error(exc, 1)
+    except (OSError, BaselineFailed) as exc:  # RunWriteError (says where the result went),
+        return error(exc, 1)  # a background training that failed, or another fault
     print(f"wrote {out}")
     if result.status != "ok":  # said before the numbers, so that none reads as a result
         print(f"status: {result.status}: {result.message}", file=sys.stderr)
