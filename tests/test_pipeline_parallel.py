@@ -90,3 +90,32 @@ def test_cli_reports_a_failed_background_training_in_one_line(tmp_path, monkeypa
     err = capsys.readouterr().err.strip()
     assert err == ("torchdnn run: error: MLP baseline: its training in a background process "
                    "failed: RuntimeError: boom")
+
+
+def test_the_child_does_not_rerun_the_parents_script(tmp_path):
+    """A user script without an ``if __name__ == "__main__"`` guard: spawn would import it
+    again in the child (running its top-level code twice); the child must not."""
+    import os
+    import subprocess
+    import sys
+
+    marker = tmp_path / "runs.txt"
+    script = tmp_path / "user_script.py"
+    script.write_text(f"""
+import pathlib
+pathlib.Path({str(marker)!r}).open("a").write("ran\\n")
+from torchdnn.training.background import BackgroundTraining, BaselineFailed
+from torchdnn.training.settings import mlp_config
+cfg = mlp_config({{"dataset": {{"recipe": None, "dir": {str(tmp_path / "none")!r}}},
+                  "name": "dnn", "out": {str(tmp_path)!r}}})
+try:
+    BackgroundTraining(cfg, {str(tmp_path)!r}, "MLP baseline").wait()
+except BaselineFailed as exc:
+    print("failed as expected:", exc)
+""")
+    env = {**os.environ, "PYTHONPATH": os.getcwd()}
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                          env=env, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "failed as expected: MLP baseline" in done.stdout, done.stdout + done.stderr
+    assert marker.read_text() == "ran\n"  # once: the parent only

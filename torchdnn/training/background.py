@@ -19,8 +19,10 @@ from __future__ import annotations
 import multiprocessing
 import os
 import signal
+import sys
 import threading
 import time
+import types
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -87,9 +89,15 @@ class BackgroundTraining:
                                  name=f"torchdnn {cfg['name']} training", daemon=True)
         main = threading.current_thread() is threading.main_thread()
         before = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+        # spawn re-imports the parent's __main__ script in the child, which would run a
+        # user script's unguarded top-level code (e.g. its own run_experiment) again; the
+        # child needs nothing from it, so it is shown a bare __main__ while it starts
+        parent_main = sys.modules["__main__"]
+        sys.modules["__main__"] = types.ModuleType("__main__")
         try:  # the child inherits SIG_IGN from its first instruction (no traceback noise)
             self._proc.start()
         finally:
+            sys.modules["__main__"] = parent_main
             if main:
                 signal.signal(signal.SIGINT, signal.default_int_handler if before is None
                               else before)
