@@ -3,13 +3,14 @@
 
 Prints the number of torch operations of one ``loop.rhs`` call (deterministic, so it
 compares checkouts on a busy machine) and the CPU time per ``loop.rhs`` call (B = 1)
-and per ``"fd"`` Jacobian (B = 150), median [min, max] of ``--rounds`` rounds, under
+and per Jacobian (``--jacobian``: ``"fd-forward"``, the column experiments' mode, B = 76, or
+``"fd"``, B = 150), median [min, max] of ``--rounds`` rounds, under
 ``torch.no_grad`` and under ``torch.inference_mode`` (the column experiments' mode).
 The state moves a little between calls, so the bubble-point Newton iteration works as
 in a solve.
 
-Usage: ``python benchmarks/column_rhs.py [--rounds 15]``; run it from two checkouts
-(e.g. ``PYTHONPATH=/path/to/other python benchmarks/column_rhs.py``) to compare.
+Usage: ``python benchmarks/column_rhs.py [--rounds 15] [--jacobian fd-forward]``; run it
+from two checkouts (e.g. ``PYTHONPATH=/path/to/other python benchmarks/column_rhs.py``) to compare.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ import time
 import torch
 from torch.profiler import profile
 
-from torchdnn.experiments.column_run import column_loop
+from torchdnn.experiments.column_run import STIFF_OPTIONS, column_loop
 from torchdnn.plants.distillation import DistillationColumn
 from torchdnn.sim.signals import Constant
 from torchdnn.sim.stiff import loop_jacobian
@@ -56,6 +57,7 @@ def fmt(v: list[float]) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--rounds", type=int, default=15)
+    ap.add_argument("--jacobian", choices=("fd-forward", "fd"), default=STIFF_OPTIONS["jacobian"])
     args = ap.parse_args()
     torch.set_num_threads(1)
     loop = openloop()
@@ -70,9 +72,10 @@ def main() -> None:
         for m, mode in modes.items():
             with mode():
                 rhs[m].append(cpu_ms(lambda i: loop.rhs(t, x0 * (1 + 1e-4 * i)), 40))
-                jac[m].append(cpu_ms(lambda i: loop_jacobian(loop, t, x0 * (1 + 1e-4 * i)), 3))
+                jac[m].append(cpu_ms(lambda i: loop_jacobian(loop, t, x0 * (1 + 1e-4 * i),
+                                                              args.jacobian), 3))
     for m in modes:
-        print(f"{m:15s} rhs (B = 1) {fmt(rhs[m])}   fd Jacobian (B = 150) {fmt(jac[m])}")
+        print(f"{m:15s} rhs (B = 1) {fmt(rhs[m])}   {args.jacobian} Jacobian {fmt(jac[m])}")
 
 
 if __name__ == "__main__":
