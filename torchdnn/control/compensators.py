@@ -19,6 +19,7 @@ from torch import Tensor
 from torchdnn.control.qp import (
     check_constraint_rows,
     constraint_violation,
+    lipschitz_step,
     one_sweep_exact,
     project_polyhedron,
     solve_local_optimal_qp,
@@ -220,7 +221,7 @@ class LocalOptimalCompensator(Component):
             self.sweeps = 1 if one_sweep_exact(A0_) else None
             Rs = 0.5 * (R_ + R_.T)
             self.isotropic = bool((Rs == Rs[0, 0] * torch.eye(n, dtype=Rs.dtype)).all())
-            self.tau0 = 1.0 / (2.0 * float(torch.linalg.eigvalsh(Rs)[-1]))
+            self.tau0 = lipschitz_step(R_)
         self.input_names = tuple(names)
         self.qp_iters, self.qp_tol, self.step_decay = int(qp_iters), float(qp_tol), step_decay
 

@@ -39,7 +39,7 @@ from torch import Tensor
 
 from torchdnn.control.differential_riccati import DifferentialRiccati
 from torchdnn.control.linearization import regularized_pinv
-from torchdnn.control.qp import box_constraints, solve_local_optimal_qp
+from torchdnn.control.qp import box_constraints, lipschitz_step, solve_local_optimal_qp
 from torchdnn.linalg.matrices import as_matrix, matvec
 from torchdnn.observers.dnn_observer import DNNObserver
 from torchdnn.observers.law import activation_slope
@@ -201,8 +201,7 @@ class ObserverTracker(Component):
             A0, B0 = box_constraints(u_bounds[0], u_bounds[1], m)
             self.register_buffer("A0", A0)
             self.register_buffer("B0", B0)
-            Rs = 0.5 * (Rc_ + Rc_.T)
-            self.tau0 = 1.0 / (2.0 * float(torch.linalg.eigvalsh(Rs)[-1]))
+            self.tau0 = lipschitz_step(Rc_)
         self.qp_iters, self.reg = int(qp_iters), float(reg)
         names = ["x_hat", "W1"] + (["W2"] if observer.input_mode == "phi" else [])
         self.input_names = (*names, "x_ref", "dx_ref", "P") + (

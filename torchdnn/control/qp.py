@@ -125,7 +125,7 @@ def solve_local_optimal_qp(q: Tensor, R: Tensor, A0: Tensor, b: Tensor, *,
     Rb = _batch_mat(R.to(q.dtype), batch)
     Rs = 0.5 * (Rb + Rb.transpose(-1, -2))
     if tau0 is None:
-        tau0 = 1.0 / (2.0 * float(torch.linalg.eigvalsh(Rs)[..., -1].max()))
+        tau0 = lipschitz_step(Rs)
     u = project_polyhedron(q.new_zeros(q.shape) if u0 is None else u0, A0, b, sweeps=sweeps,
                            box=box)
     converged: bool | Tensor = False
@@ -144,6 +144,14 @@ def solve_local_optimal_qp(q: Tensor, R: Tensor, A0: Tensor, b: Tensor, *,
     info = {"iterations": q.new_full((), k + 1, dtype=torch.int64),
             "violation": constraint_violation(u, A0, b), "converged": converged}
     return u, info
+
+
+def lipschitz_step(R: Tensor) -> float:
+    """The default step ``tau0 = 1 / (2 lambda_max(R))`` of :func:`solve_local_optimal_qp`
+    (the inverse Lipschitz constant of the gradient), for ``R`` (m, m) or (B, m, m)
+    symmetrised first: the largest over the batch."""
+    Rs = 0.5 * (R + R.transpose(-1, -2))
+    return 1.0 / (2.0 * float(torch.linalg.eigvalsh(Rs)[..., -1].max()))
 
 
 def constraint_violation(u: Tensor, A0: Tensor, b: Tensor) -> Tensor:
