@@ -235,3 +235,17 @@ def test_column_openloop_experiment(tmp_path):
     assert m["top_light_minus_max_other"] > -1e-6 and m["bottom_heavy_minus_max_other"] > 0.3
     assert m["RL_step_dx11"] > 0 and m["RV_step_dx155"] > 0
     assert m["book_energy_infeasible_at_s"] < 200.0
+
+
+def test_holdups_set_after_a_solve_are_seen():
+    """The per-batch-size constants of solve() follow M_D / M_B changed on the plant (to the
+    bubble point's Newton tolerance: the first solve warm-starts the second, the fresh
+    column starts cold)."""
+    col = DistillationColumn()
+    x = _random_state(col, 2, seed=3)
+    u, feed, z = _inputs(col, 2)
+    col.solve(0.0, x, u, feed, z, check=False)
+    col.M_D, col.M_B = 300.0, 800.0
+    got = col.solve(0.0, x, u, feed, z, check=False)["dx"]
+    want = DistillationColumn(M_D=300.0, M_B=800.0).solve(0.0, x, u, feed, z, check=False)["dx"]
+    assert torch.allclose(got, want, rtol=1e-9, atol=1e-15), float((got - want).abs().max())

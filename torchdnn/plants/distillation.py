@@ -432,9 +432,10 @@ class DistillationColumn(Plant):
         return got
 
     def _end_columns(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """(B, 1) columns 0, ``M_D`` and ``M_B`` (mol), made once per batch size."""
+        """(B, 1) columns 0, ``M_D`` and ``M_B`` (mol), made once per batch size and
+        holdups (so a holdup set after construction is seen)."""
         const = self._constants(x)
-        key = ("ends", x.shape[0])
+        key = ("ends", x.shape[0], self.M_D, self.M_B)
         if key not in const:
             zero = x.new_zeros(x.shape[0], 1)
             const[key] = (zero, zero + self.M_D, zero + self.M_B)
