@@ -43,7 +43,9 @@ from torchdnn.sim.steppers import Stepper, TracedStepper, grid_outputs, rk_step
 from torchdnn.sim.zero_tangents import materialise_zero_tangents
 
 #: The messages of the deprecation warnings that TorchScript emits in torch >= 2.13.
-_DEPRECATED = r"`torch\.jit\.\w+` is deprecated"
+#: torch 2.13's notice on every ``torch.jit.trace`` (module docstring), ignored around the
+#: library's own trace calls (here and in the training forward) and nowhere else
+TRACE_DEPRECATION = r"`torch\.jit\.\w+` is deprecated"
 
 
 class TraceFallbackWarning(RuntimeWarning):
@@ -116,7 +118,7 @@ def _trace(loop: ClosedLoop, fn: Callable, args: tuple, eager: Callable[[], Tens
             p.requires_grad_(False)
         with warnings.catch_warnings():
             # deliberate use of a deprecated API (module docstring): this warning only
-            warnings.filterwarnings("ignore", _DEPRECATED, DeprecationWarning)
+            warnings.filterwarnings("ignore", TRACE_DEPRECATION, DeprecationWarning)
             warnings.simplefilter("error", torch.jit.TracerWarning)
             graph = torch.jit.trace(fn, args, check_trace=False)
             materialise_zero_tangents(graph.graph)

@@ -191,10 +191,12 @@ class TracedWindows:
         if traced is None:
             import warnings
 
+            from torchdnn.sim.tracing import TRACE_DEPRECATION
+
             args = (y0, u) if not self.window.series_parallel else (y0, u, y)
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", torch.jit.TracerWarning)
-                warnings.simplefilter("ignore", DeprecationWarning)  # torch.jit's notice
+                warnings.filterwarnings("ignore", TRACE_DEPRECATION, DeprecationWarning)
                 traced = torch.jit.trace(self.window, args, check_trace=False)
             self.cache = {key: traced}  # one live trace: the training windows' length
         # unoptimised execution: optimising the unrolled graph (TorchScript's autodiff)
