@@ -231,6 +231,22 @@ def test_full_controller_beats_the_variant_without_delay_compensation():
     assert float(z1.pow(2).mean().sqrt()) < 0.1
 
 
+@pytest.mark.slow
+def test_full_controller_is_bounded_at_dt_2e3_with_the_tightened_tuning():
+    # issue 22: bounded at dt = 2e-3 over the experiment's 40 s with eps_i0 = 0.25
+    # (Remark 3.2's tightening, backstepping.md's "about 0.02"); the nominal eps_i0 = 1
+    # loses tracking at 2e-3 and 1e-3 alike, depending on round-off (README). Measured
+    # in `delay-backstepping --set dt=0.002 --set eps0=0.25`: RMS |z1| over t >= 10 s
+    # 0.0187 (jvp) / 0.0188 (analytic), max 0.031 / 0.033: the bounds leave ~1.6x and
+    # fail for the nominal tuning (RMS 0.073 where it stays bounded)
+    tr = _closed_loop(40.0, 2e-3, [True], [True], eps0=0.25)
+    assert tr.status == "ok" and math.isnan(float(tr.diverged_at[0])), tr.message
+    late = tr.t >= 10.0
+    z1 = tr["ctrl.z"][late, 0, 0]
+    assert float(z1.pow(2).mean().sqrt()) < 0.03
+    assert float(z1.abs().max()) < 0.05
+
+
 def test_batched_variants_are_independent_samples():
     # one batch (full controller; nocomp + nonn with eps0 = 0.5 through a (B, n)
     # parameter) against single runs: the samples must not see each other (round-off

@@ -103,7 +103,8 @@ _COMMON = {"dt": 2e-3, "method": "rk4", "compile": "trace", "record_dt": 0.01, "
 # the Ge-Hong-Lee examples are dimensionless: "state units" for x, z, y_d.
 BACKSTEPPING_HELP = {
     "t_end": "simulated horizon (s)",
-    "dt": "integration step; the loop chatters at the c_z band edge, keep it small (s)",
+    "dt": "integration step; at 2e-3 the nominal eps0 = 1 may lose tracking (so may 1e-3: "
+          "a margin of the tuning, not of the step), eps0 = 0.25 stays bounded (s)",
     "method": "integration method: euler, heun, rk4 or a torchdiffeq method (-)",
     "record_dt": "recording interval, rounded to a whole number of steps dt (s)",
     "transient": "initial interval left out of the rms/max |z1| metrics (s)",
@@ -157,11 +158,14 @@ _NOTES = {
 def delay_backstepping(cfg: dict, ctx: RunContext) -> ExperimentResult:
     """``y_d = 0.5 (sin t + sin 0.5 t)``, GeExamplePlant (tau = 1, 2 s, tau_max = 3 s,
     history 0.1), RBF grids of 3 centres per input on [-1, 1] (27 and 729 nodes).
-    dt = 1e-3 as in ``backstepping.md``: the loop chatters at the band edge and at
-    dt = 2e-3 the full controller diverges (t = 24.35 s with the autograd partials,
-    36.0 s with the forward-mode ones, 34.42 s with the analytic ones; a ramp of p over
-    [c_z, 2 c_z] diverges at 8.8 s). The chattering amplifies round-off (two runs equal
-    to 1e-12 until t = 3 s part by 1e-6 at 3.9 s): at 1e-3 too, whether the full
+    dt = 1e-3 as in ``backstepping.md``: at dt = 2e-3 the full controller diverges
+    (t = 24.35 s with the autograd partials, 36.0 s with the forward-mode ones, 34.42 s
+    with the analytic ones; a ramp of p over [c_z, 2 c_z] diverges at 8.8 s), but alone
+    it diverges at 1e-3 too (35.88 s) with no mode amplified by the RK4 step
+    (``benchmarks/backstepping_stability.py``): the nominal tuning's margin. With
+    ``eps0=0.25`` every variant stays bounded at 2e-3 over 40 s. The chattering at the
+    band edge amplifies round-off (two runs equal to 1e-12 until t = 3 s part by 1e-6 at
+    3.9 s): at 1e-3 too, whether the full
     controller stays bounded over 40 s depends on round-off (bounded with the forward-mode
     partials, this experiment's default ``partials="jvp"``, which keeps its recorded
     results; 34.14 s with the analytic ones, ``--set partials=analytic``; 34.1 s with the
