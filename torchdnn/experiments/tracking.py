@@ -13,6 +13,8 @@ model feedforward (model-based).
 
 from __future__ import annotations
 
+import torch
+
 from torchdnn.control.reference import (
     SetPointReference,
     circle_reference,
@@ -21,6 +23,7 @@ from torchdnn.experiments.base import ExperimentResult, RunContext, experiment
 from torchdnn.experiments.tracking_loops import (
     LAMBDA_CH7,
     baseline_loop,
+    compensator_variants_loop,
     neuro_tracking_loop,
     plant_input_matrix,
 )
@@ -309,33 +312,28 @@ def tracking_compensators(cfg: dict, ctx: RunContext) -> ExperimentResult:
                 "local-optimal-constrained": {"compensator": "local-optimal",
                                               "u_bounds": (-cfg["u_max"], cfg["u_max"])}}
     metrics, curves, inputs, errors, status, msg = {}, {}, {}, {}, "ok", ""
-    t = None
     names = list(variants) + (["pid", "lqr"] if cfg["baselines"] else [])
+    runs = _compensator_runs(cfg, ctx, variants)
+    if cfg["baselines"]:
+        runs |= _baseline_runs(cfg, ctx)
     for name in names:
-        kw = variants.get(name, {})
-        ref = circle_reference(3, held=(cfg["x3_ref"],))
-        if name in ("pid", "lqr"):
-            loop = baseline_loop(Lorenz(x0=cfg["x0"]), ref, name, x_op=ref.x0.tolist())
-        else:
-            loop = neuro_tracking_loop(Lorenz(x0=cfg["x0"]), ref, x_hat0=cfg["x_hat0"],
-                                       **_controller_kwargs(cfg), **kw)
-        tr = _run(loop, cfg, ctx)
-        t = tr.t
-        x, xr, u = _signals(tr)
+        run = runs[name]
+        t, x, xr, u = run["t"], run["x"], run["x_ref"], run["u"]
         e = x - xr
         metrics[f"{name}_rms_error_after_transient"] = rms_after(t, e, cfg["transient"], norm=True)
-        metrics[f"{name}_input_energy"] = float(tr["perf.int_u"][-1, 0] / 0.3)  # int |u|^2
+        metrics[f"{name}_input_energy"] = float(run["int_u"][-1] / 0.3)  # int |u|^2
         metrics[f"{name}_chattering_tv"] = _tv(u[t >= cfg["transient"]])
         metrics[f"{name}_peak_input"] = float(u.abs().max())
         curves[name], inputs[name], errors[name] = x, u, e.norm(dim=-1)
-        if "u_bounds" in kw:
-            u_req = tr["ctl.u"][:, 0]  # controller output before the saturation block
+        if "u_bounds" in variants.get(name, {}):
+            u_req = run["u_req"]  # controller output before the saturation block
             metrics[f"{name}_bound_active_fraction"] = float(
                 (u_req.abs().amax(-1) >= cfg["u_max"] * (1 - 1e-6)).double().mean())
-            metrics[f"{name}_qp_max_violation"] = float(tr["comp.violation"].max())
+            metrics[f"{name}_qp_max_violation"] = float(run["violation"].max())
             metrics[f"{name}_requested_peak_input"] = float(u_req.abs().max())
-        if tr.status != "ok":
-            status, msg = tr.status, f"{name}: {tr.message}"
+        if run["status"] != "ok":
+            status, msg = run["status"], f"{name}: {run['message']}"
+    t, xr = runs[names[-1]]["t"], runs[names[-1]]["x_ref"]  # the last run's, as before
     figures = {
         "errors": plot_signals(t, errors, ylabel="|x - x*|", logy=True,
                                title="tracking error per compensator"),
@@ -366,6 +364,69 @@ def tracking_compensators(cfg: dict, ctx: RunContext) -> ExperimentResult:
                      "saturation block; input energy = int |u|^2 dt; "
                      "chattering = total variation of u after the transient"),
     )
+
+
+#: the variant simulated as the batch's last sample. The batched loop computes per sample
+#: what that variant's own loop computes, operation for operation, but torch's SIMD and
+#: scalar kernels of ``sigmoid`` (the identifier's sigma) may differ in the last bit, and
+#: which one a sample gets depends on where its entries lie in the (B, n) tensor: the
+#: last sample's 3 entries lie in the scalar tail, as in its own (1, 3) run, so it is
+#: bit-identical. The boundary-layer sliding compensator amplifies such 1-ulp
+#: differences most (1.6e-12 relative in its metrics when it is not last, <= 2.4e-13
+#: for every metric with it last; measured against the separate runs).
+_BATCH_LAST = "sliding-bl"
+
+
+def _compensator_runs(cfg, ctx, variants) -> dict[str, dict]:
+    """All compensator variants in one batched simulation (sample b = the b-th variant,
+    :func:`compensator_variants_loop`); per variant the signals of its own loop."""
+    # batch order: the most sensitive variant last (see _BATCH_LAST)
+    variants = {k: v for k, v in variants.items() if k != _BATCH_LAST} | (
+        {_BATCH_LAST: variants[_BATCH_LAST]} if _BATCH_LAST in variants else {})
+    tags = {name: name.replace("-", "_") for name in variants}
+    loop = compensator_variants_loop(
+        Lorenz(x0=cfg["x0"]), circle_reference(3, held=(cfg["x3_ref"],)),
+        {tags[k]: v for k, v in variants.items()}, x_hat0=cfg["x_hat0"],
+        **_controller_kwargs(cfg))
+    tr = ctx.simulate(loop.to(ctx.dtype), cfg, batch=len(variants), on_divergence="freeze")
+    runs = {}
+    for b, (name, kw) in enumerate(variants.items()):
+        run = _sample_run(tr, b, {"x": "plant.x", "u": "u.value", "int_u": "perf.int_u"})
+        if "u_bounds" in kw:
+            run |= _sample_run(tr, b, {"u_req": "ctl.u",
+                                       "violation": f"comp_{tags[name]}.violation"})
+        runs[name] = run
+    return runs
+
+
+def _baseline_runs(cfg, ctx) -> dict[str, dict]:
+    """The PID and LQR baselines, one simulation each."""
+    runs = {}
+    for name in ("pid", "lqr"):
+        ref = circle_reference(3, held=(cfg["x3_ref"],))
+        loop = baseline_loop(Lorenz(x0=cfg["x0"]), ref, name, x_op=ref.x0.tolist())
+        tr = _run(loop, cfg, ctx)
+        runs[name] = _sample_run(tr, 0, {"x": "plant.x", "u": "ctl.u", "int_u": "perf.int_u"})
+    return runs
+
+
+def _sample_run(tr, b, keys) -> dict:
+    """Sample ``b`` of ``tr``: ``t``, ``x_ref``, ``status``, ``message`` and the signals
+    ``keys`` (name -> loop signal), up to its divergence when it diverged (a frozen
+    sample of ``on_divergence="freeze"``: what its own run would have returned)."""
+    t = tr.t
+    keep = torch.ones_like(t, dtype=torch.bool)
+    status, message = "ok", ""
+    if tr.diverged_at is not None and bool(torch.isfinite(tr.diverged_at[b])):
+        keep = t < tr.diverged_at[b]
+        status, message = "diverged", f"diverged at t = {float(tr.diverged_at[b]):.6g} s"
+    elif tr.diverged_at is None and tr.status != "ok":
+        status, message = tr.status, tr.message
+    run = {"t": t[keep], "x_ref": tr["ref.x"][:, 0][keep], "status": status,
+           "message": message}
+    for k, sig in keys.items():
+        run[k] = tr[sig][:, b][keep]
+    return run
 
 
 def _bar_table(metrics, names):

@@ -4,6 +4,8 @@ direct linearisation + compensator, and the PID / LQR baselines; see
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import torch
 
 from torchdnn.control.baselines import LQRController, PIDController
@@ -25,6 +27,7 @@ from torchdnn.identifiers.dnn import DNNIdentifier
 from torchdnn.laws.base import identifier_wiring
 from torchdnn.laws.riccati import RiccatiLaw
 from torchdnn.sim import ClosedLoop
+from torchdnn.sim.blocks import SampleSelect
 
 LAMBDA_CH7 = (0.84, 0.74, 0.84)  # book ch. 7 (as printed)
 
@@ -67,6 +70,41 @@ def neuro_tracking_loop(plant, ref, *, A: float = -8.0, x_hat0=None, law: str = 
     ``"differential_stable"`` the same right-hand side with reversed sign
     (:class:`~torchdnn.control.observer_tracking.StableDifferentialRiccati`).
     """
+    comp = {"compensator": compensator, "k_sliding": k_sliding, "boundary": boundary,
+            "comp_tau": comp_tau, "u_bounds": u_bounds}
+    return compensator_variants_loop(
+        plant, ref, {"": comp}, A=A, x_hat0=x_hat0, law=law, law_P=law_P, tau=tau,
+        law_boundary=law_boundary, K1=K1, R=R, Lambda=Lambda, Q=Q, gain=gain, Rc=Rc,
+        chain=chain, riccati=riccati, riccati_Lambda_w=riccati_Lambda_w)
+
+
+def compensator_variants_loop(plant, ref, variants: Mapping[str, Mapping], *,
+                              A: float = -8.0, x_hat0=None, law: str = "sliding",
+                              law_P: float = 20.0, tau: float = 0.01,
+                              law_boundary: float = 0.0, K1: float = 5000.0, R: float = 0.3,
+                              Lambda=LAMBDA_CH7, Q: float = 1.0, gain: float = 1.0,
+                              Rc: float = 0.3, chain: tuple | None = None,
+                              riccati: str = "algebraic",
+                              riccati_Lambda_w: float = 1e4) -> ClosedLoop:
+    """The loop of :func:`neuro_tracking_loop` with several compensators as one batch:
+    sample b runs the compensator of the b-th entry of ``variants`` (``tag -> {"compensator",
+    "k_sliding", "boundary", "comp_tau", "u_bounds"}``, as in :func:`neuro_tracking_loop`;
+    simulate with ``batch = len(variants)``).
+
+    Every sample carries the same identifier, law and blocks; a variant's compensator
+    ``comp_<tag>`` (and ``drift_<tag>``, ``sat_<tag>``, ...) is evaluated for every sample,
+    and :class:`~torchdnn.sim.blocks.SampleSelect` chains (``u2_<tag>``, ``usat_<tag>``) pick
+    per sample its ``u2`` (zero for ``"none"``) and, for a ``u_bounds`` variant, the
+    saturated input. The applied input is ``u.value`` (``sat.u`` or ``ctl.u`` of a single
+    variant). A single variant with tag ``""`` is :func:`neuro_tracking_loop` itself, with
+    its block names (``comp``, ``drift``, ``sat``, ``dre``, ...) and no select blocks.
+    """
+    if not variants:
+        raise ValueError("variants: expected at least one compensator variant")
+    single = len(variants) == 1
+    tags = list(variants)
+    if single and tags != [""]:
+        raise ValueError("variants: a single variant must have the tag ''")
     n, m = plant.n, plant.m
     B = plant_input_matrix(plant)
     dnn = DNNIdentifier(n, m, A=A, x_hat0=x_hat0 if x_hat0 is not None else torch.zeros(n),
@@ -79,10 +117,17 @@ def neuro_tracking_loop(plant, ref, *, A: float = -8.0, x_hat0=None, law: str = 
         w |= {"chain.x": "plant.x", "chain.x_ref": "ref.x", "chain.dx_ref": "ref.dx"}
         rx, rdx = "chain.x", "chain.dx"
     u_src = "ctl.u"
-    if u_bounds is not None:
-        comps["sat"] = Saturation(u_bounds[0], u_bounds[1])
-        w["sat.u"] = "ctl.u"
+    bounded = [t for t in tags if variants[t].get("u_bounds") is not None]
+    for t in bounded:
+        lo, hi = variants[t]["u_bounds"]
+        sat = _name("sat", t)
+        comps[sat] = Saturation(lo, hi)
+        w[f"{sat}.u"] = "ctl.u"
+    if single and bounded:
         u_src = "sat.u"
+    elif not single:
+        u_src = _select_chain(comps, w, "usat", tags, {t: f"{_name('sat', t)}.u"
+                                                      for t in bounded}, "ctl.u", "u")
     w |= identifier_wiring(u=u_src)  # the sliding-mode law reads the averaged u instead
     w |= {"lin.x_hat": "dnn.x_hat", "lin.W1": "law.W1", "lin.x_ref": rx, "lin.dx_ref": rdx,
           "ctl.u1": "lin.u1", "ctl.G_pinv": "lin.G_pinv", "plant.u": u_src,
@@ -99,18 +144,68 @@ def neuro_tracking_loop(plant, ref, *, A: float = -8.0, x_hat0=None, law: str = 
         raise ValueError(f"law: expected 'sliding' or 'riccati', got {law!r}")
     comps["lin"] = DirectLinearization(dnn)
     Am = A * torch.eye(n, dtype=torch.float64)
-    if compensator == "exact":
-        comps["drift"] = PlantDrift(plant)
-        comps["comp"] = ExactCompensator(dnn)
-        w |= {"drift.x": "plant.x", "comp.x": "plant.x", "comp.x_hat": "dnn.x_hat",
-              "comp.dx": "drift.dx", "comp.W1": "law.W1"}
-    elif compensator == "sliding":
-        comps["comp"] = SlidingModeCompensator(Am, k_sliding, boundary=boundary)
-        w |= {"comp.x": "plant.x", "comp.x_ref": rx}
-    elif compensator == "derivative":
-        comps["comp"] = DerivativeEstimateCompensator(Am, tau if comp_tau is None else comp_tau)
-        w |= {"comp.x": "plant.x", "comp.x_hat": "dnn.x_hat"}
-    elif compensator == "local-optimal":
+    u2 = {}
+    for t in tags:
+        v = variants[t]
+        kind = v.get("compensator", "local-optimal")
+        c = _compensator(kind, t, comps, w, plant, dnn, Am, B, rx, tau=tau, R=R,
+                         Lambda=Lambda, Q=Q, gain=gain, k_sliding=v.get("k_sliding", 10.0),
+                         boundary=v.get("boundary", 0.0), comp_tau=v.get("comp_tau"),
+                         u_bounds=v.get("u_bounds"), riccati=riccati,
+                         riccati_Lambda_w=riccati_Lambda_w)
+        if c is not None:
+            u2[t] = c
+    if single and u2:
+        w["ctl.u2"] = u2[""]
+    elif u2 and not single:
+        w["ctl.u2"] = _select_chain(comps, w, "u2", tags, u2, None, "u2sel")
+    comps["ctl"] = CompensatedInput()
+    comps["perf"] = PerformanceIndex(n, m, Qc=1.0, Rc=Rc)
+    return ClosedLoop(comps, w)
+
+
+def _name(block: str, tag: str) -> str:
+    """A variant's block name: ``block`` for the single variant (tag ``""``), else
+    ``block_tag``."""
+    return f"{block}_{tag}" if tag else block
+
+
+def _select_chain(comps, w, block, tags, chosen, default, last) -> str:
+    """Wire :class:`SampleSelect` blocks so that sample b reads ``chosen[tags[b]]`` (a
+    signal) where given, else ``default`` (a signal, or zero when ``None``); the last
+    block is named ``last``. Returns the selected signal."""
+    src = default
+    picked = [t for t in tags if t in chosen]
+    for i, t in enumerate(picked):
+        name = last if i == len(picked) - 1 else _name(block, t)
+        comps[name] = SampleSelect([u == t for u in tags])
+        w[f"{name}.a"] = chosen[t]
+        if src is not None:
+            w[f"{name}.b"] = src
+        src = f"{name}.value"
+    return src
+
+
+def _compensator(kind, tag, comps, w, plant, dnn, Am, B, rx, *, tau, R, Lambda, Q, gain,
+                 k_sliding, boundary, comp_tau, u_bounds, riccati,
+                 riccati_Lambda_w) -> str | None:
+    """Add the compensator ``kind`` of variant ``tag`` (blocks ``comp_<tag>``, ...) to
+    ``comps`` / ``w``; returns its ``u2`` signal (``None`` for ``"none"``)."""
+    n, m = plant.n, plant.m
+    comp = _name("comp", tag)
+    if kind == "exact":
+        drift = _name("drift", tag)
+        comps[drift] = PlantDrift(plant)
+        comps[comp] = ExactCompensator(dnn)
+        w |= {f"{drift}.x": "plant.x", f"{comp}.x": "plant.x", f"{comp}.x_hat": "dnn.x_hat",
+              f"{comp}.dx": f"{drift}.dx", f"{comp}.W1": "law.W1"}
+    elif kind == "sliding":
+        comps[comp] = SlidingModeCompensator(Am, k_sliding, boundary=boundary)
+        w |= {f"{comp}.x": "plant.x", f"{comp}.x_ref": rx}
+    elif kind == "derivative":
+        comps[comp] = DerivativeEstimateCompensator(Am, tau if comp_tau is None else comp_tau)
+        w |= {f"{comp}.x": "plant.x", f"{comp}.x_hat": "dnn.x_hat"}
+    elif kind == "local-optimal":
         lam = torch.as_tensor(Lambda, dtype=torch.float64)[:n] if not isinstance(
             Lambda, float) else Lambda
         kw = {}
@@ -118,9 +213,9 @@ def neuro_tracking_loop(plant, ref, *, A: float = -8.0, x_hat0=None, law: str = 
             # box on the plant input u = B^+ (u1 + u2): A0 = [B^+; -B^+] (= [I; -I] for Lorenz)
             A0, B0 = box_constraints(u_bounds[0], u_bounds[1], m)
             kw["A0"], kw["B0"] = A0 @ torch.linalg.pinv(B), B0
-            w["comp.u1"] = "lin.v1"
-        comps["comp"] = LocalOptimalCompensator(R=R, A=Am, Lambda=lam, Q=Q, gain=gain, **kw)
-        w |= {"comp.x": "plant.x", "comp.x_ref": rx}
+            w[f"{comp}.u1"] = "lin.v1"
+        comps[comp] = LocalOptimalCompensator(R=R, A=Am, Lambda=lam, Q=Q, gain=gain, **kw)
+        w |= {f"{comp}.x": "plant.x", f"{comp}.x_ref": rx}
         if riccati != "algebraic":
             from torchdnn.control.differential_riccati import DifferentialRiccati
             from torchdnn.control.observer_tracking import (
@@ -133,17 +228,16 @@ def neuro_tracking_loop(plant, ref, *, A: float = -8.0, x_hat0=None, law: str = 
                                  f"'differential_stable', got {riccati!r}")
             cls = DifferentialRiccati if riccati == "differential" else \
                 StableDifferentialRiccati
-            comps["pc_terms"] = WeightedRiccatiTerms(lam, Q, n=n, Lambda_w=riccati_Lambda_w)
-            comps["dre"] = cls(Am, lam, Q, P0=comps["comp"].P, n=n)
-            w |= {"pc_terms.W1": "law.W1", "dre.R": "pc_terms.R", "dre.Q": "pc_terms.Q",
-                  "comp.P": "dre.P"}
-    elif compensator != "none":
-        raise ValueError(f"compensator: unknown {compensator!r}")
-    if compensator != "none":
-        w["ctl.u2"] = "comp.u2"
-    comps["ctl"] = CompensatedInput()
-    comps["perf"] = PerformanceIndex(n, m, Qc=1.0, Rc=Rc)
-    return ClosedLoop(comps, w)
+            terms, dre = _name("pc_terms", tag), _name("dre", tag)
+            comps[terms] = WeightedRiccatiTerms(lam, Q, n=n, Lambda_w=riccati_Lambda_w)
+            comps[dre] = cls(Am, lam, Q, P0=comps[comp].P, n=n)
+            w |= {f"{terms}.W1": "law.W1", f"{dre}.R": f"{terms}.R", f"{dre}.Q": f"{terms}.Q",
+                  f"{comp}.P": f"{dre}.P"}
+    elif kind == "none":
+        return None
+    else:
+        raise ValueError(f"compensator: unknown {kind!r}")
+    return f"{comp}.u2"
 
 
 def baseline_loop(plant, ref, kind: str, *, x_op=None, Kp: float = 20.0, Ki: float = 50.0,
@@ -175,4 +269,5 @@ def baseline_loop(plant, ref, kind: str, *, x_op=None, Kp: float = 20.0, Ki: flo
                        "perf": PerformanceIndex(n, m, Qc=1.0, Rc=Rc)}, w)
 
 
-__all__ = ["plant_input_matrix", "neuro_tracking_loop", "baseline_loop", "LAMBDA_CH7"]
+__all__ = ["plant_input_matrix", "neuro_tracking_loop", "compensator_variants_loop",
+           "baseline_loop", "LAMBDA_CH7"]
