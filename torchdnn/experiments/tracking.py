@@ -389,9 +389,10 @@ def _compensator_runs(cfg, ctx, variants) -> dict[str, dict]:
         {tags[k]: v for k, v in variants.items()}, x_hat0=cfg["x_hat0"],
         **_controller_kwargs(cfg))
     tr = ctx.simulate(loop.to(ctx.dtype), cfg, batch=len(variants), on_divergence="freeze")
+    applied = "u.value" if "u" in loop.blocks else "ctl.u"  # u.value: a saturated variant's
     runs = {}
     for b, (name, kw) in enumerate(variants.items()):
-        run = _sample_run(tr, b, {"x": "plant.x", "u": "u.value", "int_u": "perf.int_u"})
+        run = _sample_run(tr, b, {"x": "plant.x", "u": applied, "int_u": "perf.int_u"})
         if "u_bounds" in kw:
             run |= _sample_run(tr, b, {"u_req": "ctl.u",
                                        "violation": f"comp_{tags[name]}.violation"})
@@ -400,14 +401,13 @@ def _compensator_runs(cfg, ctx, variants) -> dict[str, dict]:
 
 
 def _baseline_runs(cfg, ctx) -> dict[str, dict]:
-    """The PID and LQR baselines, one simulation each."""
-    runs = {}
-    for name in ("pid", "lqr"):
-        ref = circle_reference(3, held=(cfg["x3_ref"],))
-        loop = baseline_loop(Lorenz(x0=cfg["x0"]), ref, name, x_op=ref.x0.tolist())
-        tr = _run(loop, cfg, ctx)
-        runs[name] = _sample_run(tr, 0, {"x": "plant.x", "u": "ctl.u", "int_u": "perf.int_u"})
-    return runs
+    """The PID and LQR baselines as one batch (sample 0 PID, 1 LQR; :func:`baseline_loop`)."""
+    kinds = ("pid", "lqr")
+    ref = circle_reference(3, held=(cfg["x3_ref"],))
+    loop = baseline_loop(Lorenz(x0=cfg["x0"]), ref, kinds, x_op=ref.x0.tolist())
+    tr = ctx.simulate(loop.to(ctx.dtype), cfg, batch=len(kinds), on_divergence="freeze")
+    return {k: _sample_run(tr, b, {"x": "plant.x", "u": "u.value", "int_u": "perf.int_u"})
+            for b, k in enumerate(kinds)}
 
 
 def _sample_run(tr, b, keys) -> dict:

@@ -4,7 +4,7 @@ direct linearisation + compensator, and the PID / LQR baselines; see
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 
 import torch
 
@@ -240,15 +240,21 @@ def _compensator(kind, tag, comps, w, plant, dnn, Am, B, rx, *, tau, R, Lambda, 
     return f"{comp}.u2"
 
 
-def baseline_loop(plant, ref, kind: str, *, x_op=None, Kp: float = 20.0, Ki: float = 50.0,
-                  Kd: float = 0.0, Rc: float = 0.3, lqr_Q: float = 100.0, lqr_R: float = 1.0,
-                  chain_c: float = 2.0) -> ClosedLoop:
+def baseline_loop(plant, ref, kind: str | Sequence[str], *, x_op=None, Kp: float = 20.0,
+                  Ki: float = 50.0, Kd: float = 0.0, Rc: float = 0.3, lqr_Q: float = 100.0,
+                  lqr_R: float = 1.0, chain_c: float = 2.0) -> ClosedLoop:
     """Plant + reference + a baseline (``"pid"`` or ``"lqr"``) + performance index.
 
     PID: ``u = B^+ (-Kp e - Ki int e)``; for a single input on ``x2`` (Duffing) the PID acts
     on the same filtered error ``s = e2 + chain_c e1`` as the neuro-controller
     (:class:`FilteredErrorReference`), i.e. ``Kp``, ``Ki`` rows ``(chain_c, 1)``.
+    ``kind`` a sequence of several baselines: one batch, sample b driven by ``kind[b]``
+    (controllers ``ctl_<kind>``, the applied input picked by :class:`SampleSelect` as
+    ``u.value``; simulate with ``batch = len(kind)``); one kind: its controller is ``ctl``.
     """
+    kinds = (kind,) if isinstance(kind, str) else tuple(kind)
+    if not kinds:
+        raise ValueError("kind: expected a baseline or a sequence of them, got none")
     n, m = plant.n, plant.m
     B = plant_input_matrix(plant)
     Kp_m, Ki_m = Kp, Ki
@@ -256,17 +262,22 @@ def baseline_loop(plant, ref, kind: str, *, x_op=None, Kp: float = 20.0, Ki: flo
         row = torch.zeros(n, n, dtype=torch.float64)
         row[-1, -2], row[-1, -1] = chain_c, 1.0
         Kp_m, Ki_m = Kp * row, Ki * row
-    if kind == "pid":
-        ctl = PIDController(n, Kp=Kp_m, Ki=Ki_m, Kd=Kd, input_matrix=B)
-        w = {"ctl.x": "plant.x", "ctl.x_ref": "ref.x"}
-    elif kind == "lqr":
-        ctl = LQRController(plant, x_op, Q=lqr_Q, R=lqr_R)
-        w = {"ctl.x": "plant.x", "ctl.x_ref": "ref.x", "ctl.dx_ref": "ref.dx"}
-    else:
-        raise ValueError(f"baseline: expected 'pid' or 'lqr', got {kind!r}")
-    w |= {"plant.u": "ctl.u", "perf.x": "plant.x", "perf.x_ref": "ref.x", "perf.u": "ctl.u"}
-    return ClosedLoop({"plant": plant, "ref": ref, "ctl": ctl,
-                       "perf": PerformanceIndex(n, m, Qc=1.0, Rc=Rc)}, w)
+    comps, w = {"plant": plant, "ref": ref}, {}
+    for k in kinds:
+        name = "ctl" if len(kinds) == 1 else f"ctl_{k}"
+        if k == "pid":
+            comps[name] = PIDController(n, Kp=Kp_m, Ki=Ki_m, Kd=Kd, input_matrix=B)
+            w |= {f"{name}.x": "plant.x", f"{name}.x_ref": "ref.x"}
+        elif k == "lqr":
+            comps[name] = LQRController(plant, x_op, Q=lqr_Q, R=lqr_R)
+            w |= {f"{name}.x": "plant.x", f"{name}.x_ref": "ref.x", f"{name}.dx_ref": "ref.dx"}
+        else:
+            raise ValueError(f"baseline: expected 'pid' or 'lqr', got {k!r}")
+    u = "ctl.u" if len(kinds) == 1 else _select_chain(
+        comps, w, "u", kinds, {k: f"ctl_{k}.u" for k in kinds[1:]}, f"ctl_{kinds[0]}.u", "u")
+    w |= {"plant.u": u, "perf.x": "plant.x", "perf.x_ref": "ref.x", "perf.u": u}
+    comps["perf"] = PerformanceIndex(n, m, Qc=1.0, Rc=Rc)
+    return ClosedLoop(comps, w)
 
 
 __all__ = ["plant_input_matrix", "neuro_tracking_loop", "compensator_variants_loop",
