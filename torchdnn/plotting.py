@@ -147,12 +147,14 @@ def metric_bars(values: Mapping[str, float], *, ylabel: str, title: str = "", ax
 
     Linear axis from zero, unless all values are positive and ``max / min > LOG_SPREAD``
     (a log axis). Each bar is labelled with its value; ``ylabel`` should carry the unit.
-    Returns the figure."""
+    Draws on ``ax`` when given (its figure's layout is then left to the caller). Returns
+    the figure."""
     import matplotlib.pyplot as plt
 
     names = list(values)
     vals = np.array([float(values[k]) for k in names])
-    if ax is None:
+    own = ax is None  # a given ax's figure is laid out by its maker, once (not per panel)
+    if own:
         fig, ax = plt.subplots(figsize=(max(3.5, 0.7 * len(names) + 1.5), 3.4))
     else:
         fig = ax.figure
@@ -176,5 +178,6 @@ def metric_bars(values: Mapping[str, float], *, ylabel: str, title: str = "", ax
     ax.grid(alpha=0.3, axis="y")
     if title:
         ax.set_title(title, fontsize=9)
-    fig.tight_layout()
+    if own:
+        fig.tight_layout()
     return fig
