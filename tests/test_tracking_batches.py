@@ -27,6 +27,9 @@ VARIANTS = {"none": {"compensator": "none"}, "exact": {"compensator": "exact"},
             "sliding_bl": {"compensator": "sliding", "k_sliding": 2.0, "boundary": 0.05}}
 SIM = {"method": "heun", "record_every": 1, "on_divergence": "return"}
 T_END, DT = 0.25, 2.5e-3  # 100 steps: the constrained variant's bound is active
+# x86 SIMD kernels run 8 doubles a pass: the last sample's 3 entries of a (7, 3) tensor
+# lie in the scalar tail, as in its own (1, 3) run (other widths place the tail elsewhere)
+X86_SIMD = torch.backends.cpu.get_cpu_capability() in ("AVX2", "AVX512")
 
 
 def _ref():
@@ -55,7 +58,7 @@ def test_compensator_batch_equals_each_variants_own_loop():
             assert peak > 300.0
         for got, want in pairs.items():
             g, w = batch[got][:, b], own[want][:, 0]
-            if b == len(VARIANTS) - 1:  # the scalar tail of the SIMD kernels: bit for bit
+            if b == len(VARIANTS) - 1 and X86_SIMD:  # in the kernels' scalar tail: bit for bit
                 assert torch.equal(g, w), (tag, got)
             else:  # torch's SIMD and scalar sigmoid may differ in the last bit
                 scale = float(w.abs().max()) + 1e-300
