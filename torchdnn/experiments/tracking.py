@@ -388,6 +388,7 @@ def _compensator_runs(cfg, ctx, variants) -> dict[str, dict]:
         Lorenz(x0=cfg["x0"]), circle_reference(3, held=(cfg["x3_ref"],)),
         {tags[k]: v for k, v in variants.items()}, x_hat0=cfg["x_hat0"],
         **_controller_kwargs(cfg))
+    # a diverging sample stops alone ("freeze"; the loop's delays need a fixed step anyway)
     tr = ctx.simulate(loop.to(ctx.dtype), cfg, batch=len(variants), on_divergence="freeze")
     applied = "u.value" if "u" in loop.blocks else "ctl.u"  # u.value: a saturated variant's
     runs = {}
