@@ -413,8 +413,8 @@ def _baseline_runs(cfg, ctx) -> dict[str, dict]:
 
 def _sample_run(tr, b, keys) -> dict:
     """Sample ``b`` of ``tr``: ``t``, ``x_ref``, ``status``, ``message`` and the signals
-    ``keys`` (name -> loop signal), up to its divergence when it diverged (a frozen
-    sample of ``on_divergence="freeze"``: what its own run would have returned)."""
+    ``keys`` (name -> loop signal); a sample frozen by ``on_divergence="freeze"`` keeps
+    its records before its divergence time, as its own run would have stopped there."""
     t = tr.t
     keep = torch.ones_like(t, dtype=torch.bool)
     status, message = "ok", ""
