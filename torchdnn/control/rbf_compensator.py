@@ -12,7 +12,7 @@ from torch import Tensor
 
 from torchdnn.control.joint_tracking import JointTracking
 from torchdnn.linalg import solve_lyapunov
-from torchdnn.linalg.matrices import as_matrix, spd_matrix
+from torchdnn.linalg.matrices import as_matrix, cast, spd_matrix
 from torchdnn.sim.component import Signals, StateDict
 
 #: book 8.5.3 "P and Q are selected as" (4 x 4, n = 2), read row by row from the garbled
@@ -207,13 +207,13 @@ class RBFCompensator(JointTracking):
 
     def basis(self, zeta: Tensor) -> tuple[Tensor, Tensor]:
         """``Phi(zeta)`` (B, N) and ``D_sigma = dPhi/dzeta`` (B, N, k)."""
-        diff = zeta.unsqueeze(-2) - self.centres.to(zeta.dtype)
+        diff = zeta.unsqueeze(-2) - cast(self.centres, zeta)
         Phi = torch.exp(-(diff**2).sum(-1) / self.width**2)
         return Phi, -2.0 / self.width**2 * diff * Phi.unsqueeze(-1)
 
     def dead_zone_factor(self, s: Tensor) -> Tensor:
         """``d_t`` (B,): 1 outside the band ``|s|_R <= dead_zone``, else 0 (Remark 8.7)."""
-        norm = (s @ self.R.to(s.dtype) * s).sum(-1).clamp_min(0).sqrt()
+        norm = (s @ cast(self.R, s) * s).sum(-1).clamp_min(0).sqrt()
         return (norm > self.dead_zone).to(s.dtype)
 
     def learning_signal(self, inputs: Signals, s: Tensor) -> Tensor:
@@ -223,7 +223,7 @@ class RBFCompensator(JointTracking):
             return xi
         q = inputs["x"][..., :self.n]
         Minv = torch.linalg.inv(self.inertia(q))
-        corr = inputs["e_obs"] @ self.P21.to(s.dtype).T  # P21 (x1 - x1_hat)
+        corr = inputs["e_obs"] @ cast(self.P21, s).T  # P21 (x1 - x1_hat)
         gain = 2 * self.d * self.eps / (1 - self.d)
         return xi + gain * (Minv @ corr.unsqueeze(-1)).squeeze(-1)
 
@@ -250,6 +250,6 @@ class RBFCompensator(JointTracking):
         back = (Dsig.transpose(-1, -2) @ (W.transpose(-1, -2) @ xi.unsqueeze(-1)))  # (B,k,1)
         dV = -self.Kv * back * z.unsqueeze(-2)
         if self.l > 0:  # robustness term +2 d l Kv s s^T V Lambda3 (decision 2)
-            grow = (Vz @ self.Lambda3.to(Vz.dtype).T) * (self.l * self.Kv * dz).unsqueeze(-1)
+            grow = (Vz @ cast(self.Lambda3, Vz).T) * (self.l * self.Kv * dz).unsqueeze(-1)
             dV = dV + grow.unsqueeze(-1) * z.unsqueeze(-2)
         return {"W": dW, "V": dV}

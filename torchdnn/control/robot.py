@@ -79,7 +79,7 @@ from torchdnn.control.rbf_compensator import (
     default_centres,
     remark87_dead_zone,
 )
-from torchdnn.linalg.matrices import spd_matrix
+from torchdnn.linalg.matrices import cast, spd_matrix
 from torchdnn.plants.arm import TwoLinkArm
 from torchdnn.sim.component import Component, Signals, StateDict
 
@@ -114,7 +114,7 @@ class PDController(JointTracking):
     def outputs(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
         s = self.tracking_error(inputs)
         n = self.n
-        u = -s[..., :n] @ self.Kp.to(s.dtype).T - s[..., n:] @ self.Kd.to(s.dtype).T
+        u = -s[..., :n] @ cast(self.Kp, s).T - s[..., n:] @ cast(self.Kd, s).T
         return {"u": u + inputs["tau_c"]}
 
 
@@ -141,8 +141,8 @@ class ComputedTorque(JointTracking):
     def outputs(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
         s = self.tracking_error(inputs)
         q, qd = inputs["x"][..., :2], inputs["v"][..., 2:]
-        a = inputs["ddx_ref"] - s[..., :2] @ self.Kp.to(s.dtype).T \
-            - s[..., 2:] @ self.Kd.to(s.dtype).T
+        a = inputs["ddx_ref"] - s[..., :2] @ cast(self.Kp, s).T \
+            - s[..., 2:] @ cast(self.Kd, s).T
         p = self.plant
         u = (p.inertia(q) @ a.unsqueeze(-1)).squeeze(-1) \
             + (p.coriolis(q, qd) @ qd.unsqueeze(-1)).squeeze(-1) + p.gravity(q) \
@@ -176,9 +176,9 @@ class JointReference(Component):
             self.register_buffer(k, v)
 
     def outputs(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
-        a, w = self.amplitude.to(t.dtype), self.frequency.to(t.dtype)
-        arg = w * t + self.phase.to(t.dtype)
-        q = self.offset.to(t.dtype) + a * torch.sin(arg)
+        a, w = cast(self.amplitude, t), cast(self.frequency, t)
+        arg = w * t + cast(self.phase, t)
+        q = cast(self.offset, t) + a * torch.sin(arg)
         dq = a * w * torch.cos(arg)
         ddq = -a * w**2 * torch.sin(arg)
         return {"x": torch.cat([q, dq], -1).unsqueeze(0), "ddx": ddq.unsqueeze(0)}

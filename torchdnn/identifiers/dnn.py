@@ -14,7 +14,7 @@ from torchdnn.identifiers.base import (  # noqa: F401  (re-exported for the laws
     input_matrix_of,
     weight_shape_error,
 )
-from torchdnn.linalg.matrices import matvec
+from torchdnn.linalg.matrices import cast, matvec
 from torchdnn.sim.component import Signals, StateDict
 
 
@@ -95,14 +95,14 @@ class DNNIdentifier(Identifier):
         """``x_hat'`` for ``x_hat`` (B, n), ``u`` (B, m), weights (n, k) or (B, n, k)."""
         W1 = self.W1 if W1 is None else W1
         s = self.features(x_hat, x)
-        out = matvec(self.A.to(x_hat.dtype), x_hat) + _apply(W1, s)
+        out = matvec(cast(self.A, x_hat), x_hat) + _apply(W1, s)
         if u is None:  # no input (or the zero default)
             return out
         if self.input_mode == "phi":
             W2 = self.W2 if W2 is None else W2
             out = out + _apply(W2, self.input_features(x_hat, u, x))
         elif self.input_mode == "direct":
-            out = out + matvec(self.B.to(u.dtype), u)
+            out = out + matvec(cast(self.B, u), u)
         return out
 
     # -- Component ---------------------------------------------------------------------

@@ -19,7 +19,7 @@ import torch
 from torch import Tensor
 
 from torchdnn.laws.riccati import RiccatiLaw
-from torchdnn.linalg.matrices import as_matrix
+from torchdnn.linalg.matrices import as_matrix, cast
 from torchdnn.validation import finite_tensor
 
 
@@ -76,7 +76,7 @@ class DeadZoneRiccatiLaw(RiccatiLaw):
     def gain(self, D: Tensor) -> Tensor:
         """``s_t`` (B, 1, 1)."""
         if self.mu is not None:
-            norm = (D @ self.P_half.to(D.dtype)).norm(dim=-1)
+            norm = (D @ cast(self.P_half, D)).norm(dim=-1)
             s = (1.0 - self.mu / norm.clamp_min(torch.finfo(D.dtype).tiny)).clamp_min(0.0)
         else:
             s = (D.norm(dim=-1) > self.d0).to(D.dtype)
@@ -86,7 +86,7 @@ class DeadZoneRiccatiLaw(RiccatiLaw):
         """State part of the dead-zone Lyapunov function (B,): ``[|P^{1/2} D| - mu]_+^2``
         (ball), ``[|D| - d0]_+^2`` (switch, its Euclidean analogue)."""
         if self.mu is not None:
-            norm = (D @ self.P_half.to(D.dtype)).norm(dim=-1)
+            norm = (D @ cast(self.P_half, D)).norm(dim=-1)
             return (norm - self.mu).clamp_min(0.0) ** 2
         return (D.norm(dim=-1) - self.d0).clamp_min(0.0) ** 2
 

@@ -12,7 +12,7 @@ from torch import Tensor
 
 from torchdnn.identifiers.dnn import DNNIdentifier
 from torchdnn.laws.base import LearningLaw
-from torchdnn.linalg.matrices import as_matrix, matvec
+from torchdnn.linalg.matrices import as_matrix, cast, matvec
 from torchdnn.sim.component import Signals, StateDict
 from torchdnn.validation import positive
 
@@ -62,7 +62,7 @@ class RiccatiLaw(LearningLaw):
     def derivatives(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
         x_hat, x = inputs["x_hat"], inputs["x"]
         D = x_hat - x
-        PD = matvec(self.P.to(D.dtype), D).unsqueeze(-1)
+        PD = matvec(cast(self.P, D), D).unsqueeze(-1)
         s = self.gain(D)
         if s is not None:
             PD = s * PD
@@ -75,7 +75,7 @@ class RiccatiLaw(LearningLaw):
 
     def outputs(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
         D = inputs["x_hat"] - inputs["x"]
-        VD = (matvec(self.P.to(D.dtype), D) * D).sum(-1)
+        VD = (matvec(cast(self.P, D), D) * D).sum(-1)
         out = {"V_D": VD}
         if self.W_star:
             V = VD

@@ -25,7 +25,7 @@ from torch import Tensor
 
 from torchdnn.identifiers.dnn import DNNIdentifier
 from torchdnn.laws.base import LearningLaw
-from torchdnn.linalg.matrices import as_matrix, matvec
+from torchdnn.linalg.matrices import as_matrix, cast, matvec
 from torchdnn.sim.component import Signals, StateDict
 
 
@@ -84,14 +84,14 @@ class SlidingModeLaw(LearningLaw):
         ident = self.identifier
         x_hat, x = inputs["x_hat"], inputs["x"]
         D = x_hat - x
-        target = self.derivative_estimate(inputs) - matvec(ident.A.to(D.dtype), x_hat) \
-            - matvec(self.P.to(D.dtype), self.switching(D))
+        target = self.derivative_estimate(inputs) - matvec(cast(ident.A, D), x_hat) \
+            - matvec(cast(self.P, D), self.switching(D))
         u = inputs.get("u")
         if not inputs.is_default("u"):  # the default input is 0: no input term
             if ident.input_mode == "direct":
-                target = target - matvec(ident.B.to(D.dtype), u)
+                target = target - matvec(cast(ident.B, D), u)
             elif ident.input_mode == "phi":
-                target = target - matvec(ident.W2.to(D.dtype),
+                target = target - matvec(cast(ident.W2, D),
                                          ident.input_features(x_hat, u, x))
         s = ident.features(x_hat, x)
         return target.unsqueeze(-1) * (s / ((s * s).sum(-1, keepdim=True) + self.eps)

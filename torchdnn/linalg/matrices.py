@@ -51,3 +51,14 @@ def matvec(M: Tensor, x: Tensor) -> Tensor:
     if M.dim() == 2:
         return torch.nn.functional.linear(x, M)  # x M^T in one dispatch
     return (M @ x.unsqueeze(-1)).squeeze(-1)
+
+
+def cast(t: Tensor, like: Tensor) -> Tensor:
+    """``t`` (a gain or buffer) in ``like``'s dtype and device: ``t`` itself when it already
+    is. Inside a traced step a no-op ``t.to(...)`` is still an ``aten::to`` node run on every
+    replay, and, ``to`` returning the same tensor, the trace then reads ``t`` through that
+    node: equal computations on ``t`` (e.g. the same plant model evaluated by two blocks)
+    no longer share their inputs, and common-subexpression elimination cannot merge them."""
+    if t.dtype == like.dtype and t.device == like.device:
+        return t
+    return t.to(like)

@@ -30,7 +30,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
-from torchdnn.linalg.matrices import as_matrix
+from torchdnn.linalg.matrices import as_matrix, cast
 from torchdnn.sim.component import Component, Signals, StateDict
 from torchdnn.sim.shapes import static_shape
 
@@ -199,7 +199,8 @@ class HighGainObserver(Component):
 
     def _x1(self, y: Tensor) -> Tensor:
         if self.y_index is not None:
-            return y.index_select(-1, self.y_index.to(y.device))
+            return y.index_select(-1, self.y_index if self.y_index.device == y.device
+                                   else self.y_index.to(y.device))
         if static_shape(y)[-1] != self.n:
             raise ValueError(f"y: expected last dimension n = {self.n} (or give y_index), "
                              f"got {tuple(y.shape)}")
@@ -212,17 +213,17 @@ class HighGainObserver(Component):
         # V is a diagnostic: it needs the measured velocities too (y of width 2n)
         if self.y_index is not None and static_shape(y)[-1] == 2 * self.n:
             z = torch.cat([e, self.eps * (y[..., self.n:] - x2h)], -1)
-            V = (z @ self.P.to(z.dtype) * z).sum(-1)
+            V = (z @ cast(self.P, z) * z).sum(-1)
         else:
             V = torch.full_like(e[..., 0], float("nan"))
         return {"x_hat": torch.cat([x1h, x2h], -1), "e": e, "V": V}
 
     def derivatives(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
         e = self._x1(inputs["y"]) - state["x1_hat"]
-        K1, K2 = self.K1.to(e.dtype), self.K2.to(e.dtype)
+        K1, K2 = cast(self.K1, e), cast(self.K2, e)
         d1, d2 = state["x2_hat"] + (e @ K1.T) / self.eps, (e @ K2.T) / self.eps**2
         if self.input_matrix is not None:
-            Bu = inputs["u"] @ self.input_matrix.to(e.dtype).T
+            Bu = inputs["u"] @ cast(self.input_matrix, e).T
             d1, d2 = d1 + Bu[..., : self.n], d2 + Bu[..., self.n:]
         return {"x1_hat": d1, "x2_hat": d2}
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from torchdnn.linalg.matrices import cast
 from torchdnn.plants.base import Plant, register_plant
 from torchdnn.validation import positive
 
@@ -94,6 +95,7 @@ class TwoLinkArm(Plant):
                                  f"{viscous!r}")
             self.kappa0 = self.kappa0.clone()
             self.kappa0[0, 0], self.kappa0[1, 2] = v[0], v[1]
+        self._register_model_constants()
 
     @classmethod
     def without_w_factor(cls, **kwargs) -> TwoLinkArm:
@@ -102,29 +104,47 @@ class TwoLinkArm(Plant):
         return cls(variation="no-w", **kwargs)
 
     # ------------------------------------------------------------------ model terms
+    def _register_model_constants(self) -> None:
+        """The constant matrices of the model terms (non-persistent buffers, so that
+        ``to(dtype)`` casts them), so that each term is a few whole-tensor operations
+        (a traced step runs every operation with a fixed cost, issue 22) with the same
+        floating-point operations per entry as the formulas: ``M = M0 + Mc cos q2``,
+        ``C = h(q2) (q' Cv)`` reshaped, ``g = (cos(q Ga) * gv) Gs``. Fixed at
+        construction: the masses and lengths are not to be changed afterwards."""
+        m1, m2, a1, a2, g = self.m1, self.m2, self.a1, self.a2, self.g
+        kd, kh = m2 * a2**2, m2 * a1 * a2
+        consts = {
+            "_M0": [[(m1 + m2) * a1**2 + kd, kd], [kd, kd]],
+            "_Mc": [[2 * m2 * a1 * a2, kh], [kh, 0.0]],
+            # (M22, M11) = dg0 + dgc cos q2: the diagonal of M, swapped, for the 2x2 solve
+            "_dg0": [kd, (m1 + m2) * a1**2 + kd],
+            "_dgc": [0.0, 2 * m2 * a1 * a2],
+            # q' Cv = (-q2', -(q1' + q2'), q1', 0): the rows of C / h
+            "_Cv": [[0.0, -1.0, 1.0, 0.0], [-1.0, -1.0, 0.0, 0.0]],
+            # q Ga = (q1, q1 + q2); gv: the gravity coefficients; Gs: g1 = p1 + p2, g2 = p2
+            "_Ga": [[1.0, 1.0], [0.0, 1.0]],
+            "_gv": [(m1 + m2) * g * a1, m2 * g * a2],
+            "_Gs": [[1.0, 0.0], [1.0, 1.0]],
+        }
+        for name, value in consts.items():
+            self.register_buffer(name, torch.tensor(value, dtype=torch.float64),
+                                 persistent=False)
+
     def inertia(self, q: Tensor) -> Tensor:
         """Inertia matrix ``M(q)`` (book 8.1), ``q`` (B, 2) -> (B, 2, 2), kg m^2."""
-        c2 = torch.cos(q[..., 1])
-        m1, m2, a1, a2 = self.m1, self.m2, self.a1, self.a2
-        m11 = (m1 + m2) * a1**2 + m2 * a2**2 + 2 * m2 * a1 * a2 * c2
-        m12 = m2 * a2**2 + m2 * a1 * a2 * c2
-        m22 = torch.full_like(c2, m2 * a2**2)
-        return torch.stack([torch.stack([m11, m12], -1), torch.stack([m12, m22], -1)], -2)
+        c2 = torch.cos(q[..., 1:2]).unsqueeze(-1)
+        return cast(self._Mc, q) * c2 + cast(self._M0, q)
 
     def coriolis(self, q: Tensor, qd: Tensor) -> Tensor:
         """Coriolis/centrifugal matrix ``C(q, q')`` (B, 2, 2) with ``C q'`` the velocity part
         of ``W1`` (book 8.1) and ``M' - 2C`` skew-symmetric."""
-        h = self.m2 * self.a1 * self.a2 * torch.sin(q[..., 1])
-        d1, d2 = qd[..., 0], qd[..., 1]
-        row1 = torch.stack([-h * d2, -h * (d1 + d2)], -1)
-        row2 = torch.stack([h * d1, torch.zeros_like(h)], -1)
-        return torch.stack([row1, row2], -2)
+        h = self.m2 * self.a1 * self.a2 * torch.sin(q[..., 1:2])
+        return (h * (qd @ cast(self._Cv, qd))).reshape(*qd.shape[:-1], 2, 2)
 
     def gravity(self, q: Tensor) -> Tensor:
-        """Gravity torques (the ``g`` part of ``W1``, book 8.1), (B, 2) N m."""
-        c1, c12 = torch.cos(q[..., 0]), torch.cos(q[..., 0] + q[..., 1])
-        g2 = self.m2 * self.g * self.a2 * c12
-        return torch.stack([(self.m1 + self.m2) * self.g * self.a1 * c1 + g2, g2], -1)
+        """Gravity torques (the ``g`` part of ``W1``, book 8.1), (B, 2) N m:
+        ``g2 = m2 g a2 c12``, ``g1 = (m1 + m2) g a1 c1 + g2``."""
+        return (torch.cos(q @ cast(self._Ga, q)) * cast(self._gv, q)) @ cast(self._Gs, q)
 
     def potential(self, q: Tensor) -> Tensor:
         """Potential energy with ``gravity = dP/dq``, (B,) J."""
@@ -134,7 +154,7 @@ class TwoLinkArm(Plant):
     def kappa(self, t: Tensor | float) -> Tensor:
         """``kappa(t) = kappa0 + dkappa(t)`` (book 8.5), (2, 4); ``dkappa`` carries the
         factor ``w`` unless ``variation="no-w"``."""
-        t = t.to(self.kappa0.dtype) if isinstance(t, torch.Tensor) else \
+        t = cast(t, self.kappa0) if isinstance(t, torch.Tensor) else \
             torch.as_tensor(t, dtype=self.kappa0.dtype)
         amp = self.w if self.variation == "book" else 1.0
         return self.kappa0 + amp * (self.kappa_sin * torch.sin(self.w * t)
@@ -145,8 +165,8 @@ class TwoLinkArm(Plant):
         if self.friction_mode == "none":
             return torch.zeros_like(qd)
         sgn = torch.sign(qd) if self.friction_mode == "exact" else torch.tanh(qd / self.eps)
-        v = torch.stack([qd[..., 0], sgn[..., 0], qd[..., 1], sgn[..., 1]], -1)
-        k = self.kappa(t).to(qd)
+        v = torch.stack([qd, sgn], -1).reshape(*qd.shape[:-1], 4)
+        k = cast(self.kappa(t), qd)
         return v @ k.T
 
     def energy(self, x: Tensor) -> Tensor:
@@ -158,14 +178,15 @@ class TwoLinkArm(Plant):
     def equations(self, t: Tensor, x: Tensor, u: Tensor) -> Tensor:
         """``q'' = M^{-1} (tau - C q' - g - W2)`` (book 8.1)."""
         q, qd = x[..., :2], x[..., 2:]
-        M = self.inertia(q)
         rhs = (u - (self.coriolis(q, qd) @ qd.unsqueeze(-1)).squeeze(-1) - self.gravity(q)
                - self.friction(t, qd))
-        # closed-form 2x2 solve (faster than torch.linalg.solve for tiny batched systems)
-        det = M[..., 0, 0] * M[..., 1, 1] - M[..., 0, 1] ** 2
-        qdd1 = (M[..., 1, 1] * rhs[..., 0] - M[..., 0, 1] * rhs[..., 1]) / det
-        qdd2 = (M[..., 0, 0] * rhs[..., 1] - M[..., 0, 1] * rhs[..., 0]) / det
-        return torch.cat([qd, torch.stack([qdd1, qdd2], -1)], -1)
+        # closed-form 2x2 solve (faster than torch.linalg.solve for tiny batched systems):
+        # q'' = ((M22, M11) rhs - M12 (rhs2, rhs1)) / (M11 M22 - M12^2)
+        c2 = torch.cos(q[..., 1:2])
+        dg = c2 * cast(self._dgc, x) + cast(self._dg0, x)
+        m12 = self.m2 * self.a1 * self.a2 * c2 + self.m2 * self.a2**2
+        det = dg.prod(-1, keepdim=True) - m12 * m12
+        return torch.cat([qd, (dg * rhs - m12 * rhs.flip(-1)) / det], -1)
 
     def extra_repr(self) -> str:
         return f"n=4, m=2, friction={self.friction_mode!r}, variation={self.variation!r}"
