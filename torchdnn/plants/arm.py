@@ -108,14 +108,12 @@ class TwoLinkArm(Plant):
         """The constant matrices of the model terms (non-persistent buffers, so that
         ``to(dtype)`` casts them), so that each term is a few whole-tensor operations
         (a traced step runs every operation with a fixed cost, issue 22) with the same
-        floating-point operations per entry as the formulas: ``M = M0 + Mc cos q2``,
-        ``C = h(q2) (q' Cv)`` reshaped, ``g = (cos(q Ga) * gv) Gs``. Fixed at
-        construction: the masses and lengths are not to be changed afterwards."""
+        floating-point operations per entry as the formulas: ``C = h(q2) (q' Cv)``
+        reshaped, ``g = (cos(q Ga) * gv) Gs``, the diagonal of ``M`` as ``dg0 + dgc cos q2``.
+        Fixed at construction: the masses and lengths are not to be changed afterwards."""
         m1, m2, a1, a2, g = self.m1, self.m2, self.a1, self.a2, self.g
-        kd, kh = m2 * a2**2, m2 * a1 * a2
+        kd = m2 * a2**2
         consts = {
-            "_M0": [[(m1 + m2) * a1**2 + kd, kd], [kd, kd]],
-            "_Mc": [[2 * m2 * a1 * a2, kh], [kh, 0.0]],
             # (M22, M11) = dg0 + dgc cos q2: the diagonal of M, swapped, for the 2x2 solve
             "_dg0": [kd, (m1 + m2) * a1**2 + kd],
             "_dgc": [0.0, 2 * m2 * a1 * a2],
@@ -132,8 +130,12 @@ class TwoLinkArm(Plant):
 
     def inertia(self, q: Tensor) -> Tensor:
         """Inertia matrix ``M(q)`` (book 8.1), ``q`` (B, 2) -> (B, 2, 2), kg m^2."""
-        c2 = torch.cos(q[..., 1:2]).unsqueeze(-1)
-        return cast(self._Mc, q) * c2 + cast(self._M0, q)
+        c2 = torch.cos(q[..., 1:2])
+        m1, m2, a1, a2 = self.m1, self.m2, self.a1, self.a2
+        m11 = (m1 + m2) * a1**2 + m2 * a2**2 + 2 * m2 * a1 * a2 * c2
+        m12 = m2 * a2**2 + m2 * a1 * a2 * c2
+        m22 = torch.full_like(c2, m2 * a2**2)
+        return torch.cat([m11, m12, m12, m22], -1).reshape(*q.shape[:-1], 2, 2)
 
     def coriolis(self, q: Tensor, qd: Tensor) -> Tensor:
         """Coriolis/centrifugal matrix ``C(q, q')`` (B, 2, 2) with ``C q'`` the velocity part
