@@ -29,8 +29,12 @@ class JointTracking(Component):
             raise ValueError(f"n: expected an int >= 1 joints, got {n!r}")
         self.n = n
 
-    def tracking_error(self, inputs: Signals) -> Tensor:
+    def joint_state(self, inputs: Signals) -> Tensor:
+        """``(x1, v2)`` (2n,): the positions of ``x`` and the velocities of ``v``."""
         x1, _ = split_joints(inputs["x"], self.n)
         _, v2 = split_joints(inputs["v"], self.n)
-        r1, r2 = split_joints(inputs["x_ref"], self.n)
-        return torch.cat([x1 - r1, v2 - r2], -1)
+        return torch.cat([x1, v2], -1)
+
+    def tracking_error(self, inputs: Signals) -> Tensor:
+        split_joints(inputs["x_ref"], self.n)  # checks the width
+        return self.joint_state(inputs) - inputs["x_ref"]

@@ -203,12 +203,12 @@ class RBFCompensator(JointTracking):
         """``z`` (B, 2n): ``(x1, v2)`` or the tracking error ``s``."""
         if self.rbf_input == "error":
             return s
-        return torch.cat([inputs["x"][..., :self.n], inputs["v"][..., self.n:]], -1)
+        return self.joint_state(inputs)
 
     def basis(self, zeta: Tensor) -> tuple[Tensor, Tensor]:
         """``Phi(zeta)`` (B, N) and ``D_sigma = dPhi/dzeta`` (B, N, k)."""
         diff = zeta.unsqueeze(-2) - cast(self.centres, zeta)
-        Phi = torch.exp(-(diff**2).sum(-1) / self.width**2)
+        Phi = torch.exp((diff**2).sum(-1) / -self.width**2)
         return Phi, -2.0 / self.width**2 * diff * Phi.unsqueeze(-1)
 
     def dead_zone_factor(self, s: Tensor) -> Tensor:

@@ -76,11 +76,11 @@ class DeadZoneRiccatiLaw(RiccatiLaw):
     def gain(self, D: Tensor) -> Tensor:
         """``s_t`` (B, 1, 1)."""
         if self.mu is not None:
-            norm = (D @ cast(self.P_half, D)).norm(dim=-1)
+            norm = (D @ cast(self.P_half, D)).norm(dim=-1, keepdim=True)
             s = (1.0 - self.mu / norm.clamp_min(torch.finfo(D.dtype).tiny)).clamp_min(0.0)
         else:
-            s = (D.norm(dim=-1) > self.d0).to(D.dtype)
-        return s[:, None, None]
+            s = (D.norm(dim=-1, keepdim=True) > self.d0).to(D.dtype)
+        return s.unsqueeze(-1)
 
     def zone_energy(self, D: Tensor) -> Tensor:
         """State part of the dead-zone Lyapunov function (B,): ``[|P^{1/2} D| - mu]_+^2``

@@ -112,8 +112,11 @@ class HighGainObserver(Component):
             if len(idx) != n or any(i < 0 for i in idx):
                 raise ValueError(f"y_index: expected {n} non-negative indices, got {y_index}")
             self.register_buffer("y_index", torch.tensor(idx, dtype=torch.long))
+            # consecutive entries (e.g. the arm's (0, 1)): a slice, no index_select per call
+            self._y_span = (idx[0], idx[0] + n) if idx == list(range(idx[0], idx[0] + n)) \
+                else None
         else:
-            self.y_index = None
+            self.y_index, self._y_span = None, None
         if input_matrix is not None:
             Bu = torch.as_tensor(input_matrix, dtype=torch.float64)
             if Bu.dim() != 2 or Bu.shape[0] != 2 * n or Bu.shape[1] < 1:
@@ -198,6 +201,8 @@ class HighGainObserver(Component):
         return out
 
     def _x1(self, y: Tensor) -> Tensor:
+        if self._y_span is not None and static_shape(y)[-1] >= self._y_span[1]:
+            return y[..., self._y_span[0]:self._y_span[1]]
         if self.y_index is not None:
             return y.index_select(-1, self.y_index if self.y_index.device == y.device
                                    else self.y_index.to(y.device))
