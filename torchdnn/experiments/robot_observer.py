@@ -70,7 +70,11 @@ def pd_observer_rbf_loop(variants=PD_VARIANTS, *, eps: float = 0.003, K1=10.0, K
         "plant": arm,
         "ref": arm_reference(ref_amplitude, ref_frequency),
         "hgo": HighGainObserver(2, K1=K1, K2=K2, eps=eps, y_index=(0, 1)),
-        "vel": SampleSelect(hgo_mask),
+        # measured velocity where not observed: plant.x is input a (SampleSelect casts its
+        # input b to a's dtype, and in a traced step even a no-op cast hides later uses of
+        # b from common-subexpression elimination: the plant's model terms then would not
+        # merge with the computed-torque controller's)
+        "vel": SampleSelect([not h for h in hgo_mask]),
         "eobs": SampleSelect(hgo_mask),
         "rbf": RBFCompensator(2, N=10, Kw=Kw, Kv=Kv, width=width, dead_zone=dead_zone,
                               rbf_input=rbf_input, velocity_free=True, inertia=arm.inertia,
@@ -82,7 +86,7 @@ def pd_observer_rbf_loop(variants=PD_VARIANTS, *, eps: float = 0.003, K1=10.0, K
         "ctl": SampleSelect([v == "computed_torque" for v in variants]),
     }
     wiring = {
-        "hgo.y": "plant.x", "vel.a": "hgo.x_hat", "vel.b": "plant.x", "eobs.a": "hgo.e",
+        "hgo.y": "plant.x", "vel.a": "plant.x", "vel.b": "hgo.x_hat", "eobs.a": "hgo.e",
         "rbf.x": "plant.x", "rbf.v": "vel.value", "rbf.x_ref": "ref.x",
         "rbf.e_obs": "eobs.value", "comp.a": "rbf.tau_c",
         "pd.x": "plant.x", "pd.v": "vel.value", "pd.x_ref": "ref.x", "pd.tau_c": "comp.value",
