@@ -12,7 +12,7 @@ from torch import Tensor
 
 from torchdnn.control.joint_tracking import JointTracking
 from torchdnn.linalg import solve_lyapunov
-from torchdnn.linalg.matrices import as_matrix, cast, spd_matrix
+from torchdnn.linalg.matrices import as_matrix, batched_matvec, cast, spd_matrix
 from torchdnn.sim.component import Signals, StateDict
 
 #: book 8.5.3 "P and Q are selected as" (4 x 4, n = 2), read row by row from the garbled
@@ -225,29 +225,28 @@ class RBFCompensator(JointTracking):
         Minv = torch.linalg.inv(self.inertia(q))
         corr = inputs["e_obs"] @ cast(self.P21, s).T  # P21 (x1 - x1_hat)
         gain = 2 * self.d * self.eps / (1 - self.d)
-        return xi + gain * (Minv @ corr.unsqueeze(-1)).squeeze(-1)
+        return xi + gain * batched_matvec(Minv, corr)
 
     # ------------------------------------------------------------------ Component
     def outputs(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
         s = self.tracking_error(inputs)
-        zeta = (state["V"] @ self.rbf_argument(inputs, s).unsqueeze(-1)).squeeze(-1)
-        Phi, _ = self.basis(zeta)
-        tau = (state["W"] @ Phi.unsqueeze(-1)).squeeze(-1)
+        Phi, _ = self.basis(batched_matvec(state["V"], self.rbf_argument(inputs, s)))
+        tau = batched_matvec(state["W"], Phi)
         return {"tau_c": tau, "d": self.dead_zone_factor(s), "Phi": Phi}
 
     def derivatives(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
         s = self.tracking_error(inputs)
         z = self.rbf_argument(inputs, s)
         W, V = state["W"], state["V"]
-        Phi, Dsig = self.basis((V @ z.unsqueeze(-1)).squeeze(-1))
+        Vz = batched_matvec(V, z)
+        Phi, Dsig = self.basis(Vz)
         dz = self.dead_zone_factor(s)
         xi = self.learning_signal(inputs, s) * dz.unsqueeze(-1)
-        Vz = (V @ z.unsqueeze(-1)).squeeze(-1)
         if self.w_taylor != "none":  # D_sigma V z term of the printed 8.30 (decision 1)
             sign = 1.0 if self.w_taylor == "printed" else -1.0
-            Phi = Phi + sign * (Dsig @ Vz.unsqueeze(-1)).squeeze(-1)
+            Phi = Phi + sign * batched_matvec(Dsig, Vz)
         dW = -self.Kw * xi.unsqueeze(-1) * Phi.unsqueeze(-2)
-        back = (Dsig.transpose(-1, -2) @ (W.transpose(-1, -2) @ xi.unsqueeze(-1)))  # (B,k,1)
+        back = torch.bmm(Dsig.mT, torch.bmm(W.mT, xi.unsqueeze(-1)))  # (B, k, 1)
         dV = -self.Kv * back * z.unsqueeze(-2)
         if self.l > 0:  # robustness term +2 d l Kv s s^T V Lambda3 (decision 2)
             grow = (Vz @ cast(self.Lambda3, Vz).T) * (self.l * self.Kv * dz).unsqueeze(-1)

@@ -79,7 +79,7 @@ from torchdnn.control.rbf_compensator import (
     default_centres,
     remark87_dead_zone,
 )
-from torchdnn.linalg.matrices import cast, spd_matrix
+from torchdnn.linalg.matrices import batched_matvec, cast, spd_matrix
 from torchdnn.plants.arm import TwoLinkArm
 from torchdnn.sim.component import Component, Signals, StateDict
 
@@ -144,9 +144,8 @@ class ComputedTorque(JointTracking):
         a = inputs["ddx_ref"] - s[..., :2] @ cast(self.Kp, s).T \
             - s[..., 2:] @ cast(self.Kd, s).T
         p = self.plant
-        u = (p.inertia(q) @ a.unsqueeze(-1)).squeeze(-1) \
-            + (p.coriolis(q, qd) @ qd.unsqueeze(-1)).squeeze(-1) + p.gravity(q) \
-            + p.friction(t, qd)
+        u = batched_matvec(p.inertia(q), a) + batched_matvec(p.coriolis(q, qd), qd) \
+            + p.gravity(q) + p.friction(t, qd)
         return {"u": u}
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from torchdnn.linalg.matrices import cast
+from torchdnn.linalg.matrices import batched_matvec, cast
 from torchdnn.plants.base import Plant, register_plant
 from torchdnn.validation import positive
 
@@ -180,7 +180,7 @@ class TwoLinkArm(Plant):
     def equations(self, t: Tensor, x: Tensor, u: Tensor) -> Tensor:
         """``q'' = M^{-1} (tau - C q' - g - W2)`` (book 8.1)."""
         q, qd = x[..., :2], x[..., 2:]
-        rhs = (u - (self.coriolis(q, qd) @ qd.unsqueeze(-1)).squeeze(-1) - self.gravity(q)
+        rhs = (u - batched_matvec(self.coriolis(q, qd), qd) - self.gravity(q)
                - self.friction(t, qd))
         # closed-form 2x2 solve (faster than torch.linalg.solve for tiny batched systems):
         # q'' = ((M22, M11) rhs - M12 (rhs2, rhs1)) / (M11 M22 - M12^2)
