@@ -238,10 +238,12 @@ class RBFCompensator(JointTracking):
         s = self.tracking_error(inputs)
         z = self.rbf_argument(inputs, s)
         W, V = state["W"], state["V"]
-        Vz = batched_matvec(V, z)
-        Phi, Dsig = self.basis(Vz)
+        Phi, Dsig = self.basis(batched_matvec(V, z))
         dz = self.dead_zone_factor(s)
         xi = self.learning_signal(inputs, s) * dz.unsqueeze(-1)
+        # V z again (merged in a traced step): the autograd Jacobian of the step check
+        # (arm_step_factor) then sums its two paths as before, to the last bit
+        Vz = batched_matvec(V, z)
         if self.w_taylor != "none":  # D_sigma V z term of the printed 8.30 (decision 1)
             sign = 1.0 if self.w_taylor == "printed" else -1.0
             Phi = Phi + sign * batched_matvec(Dsig, Vz)
