@@ -110,7 +110,8 @@ class RBFCompensator(JointTracking):
 
     ``velocity_free=True`` (8.50): uses ``psi`` instead of ``x~2`` and needs the input
     ``e_obs = x1 - x1_hat`` (the observer's ``e``), the known inertia ``inertia(q)`` (B, n,
-    n) (Remark 8.6), the observer's ``eps``, ``K1``, ``K2`` (for P21 of 8.49 with ``Q``)
+    n) (Remark 8.6; or its inverse ``inverse_inertia(q)``, default
+    ``torch.linalg.inv`` of it), the observer's ``eps``, ``K1``, ``K2`` (for P21 of 8.49 with ``Q``)
     and ``d`` in (0, 1) (8.55); or ``P`` (2n, 2n), a given solution of 8.49 (e.g.
     :data:`BOOK_P`), whose symmetric part's lower-left block is used.
 
@@ -123,7 +124,9 @@ class RBFCompensator(JointTracking):
     def __init__(self, n: int = 2, *, N: int = 10, centres=None, width: float = 1.5,
                  W0=0.7, V0=0.7, Kw: float = 20.0, Kv: float = 1.0, dead_zone: float = 0.0,
                  R=None, rbf_input: str = "state", velocity_free: bool = False,
-                 inertia: Callable[[Tensor], Tensor] | None = None, eps: float | None = None,
+                 inertia: Callable[[Tensor], Tensor] | None = None,
+                 inverse_inertia: Callable[[Tensor], Tensor] | None = None,
+                 eps: float | None = None,
                  K1=2.0, K2=1.0, Q=1.0, P=None, d: float = 0.5, w_taylor: str = "none",
                  l: float = 0.0, Lambda3=1.0):
         super().__init__(n)
@@ -180,6 +183,7 @@ class RBFCompensator(JointTracking):
                 P = (P + P.T) / 2  # d(z^T P z)/dt = z^T (P + P^T) z'
             self.register_buffer("P21", P[n:, :n].clone())
             self.inertia, self.eps, self.d = inertia, float(eps), float(d)
+            self.inverse_inertia = inverse_inertia
             names.append("e_obs")
         self.input_names = tuple(names)
 
@@ -222,7 +226,8 @@ class RBFCompensator(JointTracking):
         if not self.velocity_free:
             return xi
         q = inputs["x"][..., :self.n]
-        Minv = torch.linalg.inv(self.inertia(q))
+        Minv = torch.linalg.inv(self.inertia(q)) if self.inverse_inertia is None \
+            else self.inverse_inertia(q)
         corr = inputs["e_obs"] @ cast(self.P21, s).T  # P21 (x1 - x1_hat)
         gain = 2 * self.d * self.eps / (1 - self.d)
         return xi + gain * batched_matvec(Minv, corr)

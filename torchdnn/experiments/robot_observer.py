@@ -78,6 +78,7 @@ def pd_observer_rbf_loop(variants=PD_VARIANTS, *, eps: float = 0.003, K1=10.0, K
         "eobs": SampleSelect(hgo_mask),
         "rbf": RBFCompensator(2, N=10, Kw=Kw, Kv=Kv, width=width, dead_zone=dead_zone,
                               rbf_input=rbf_input, velocity_free=True, inertia=arm.inertia,
+                              inverse_inertia=arm.inverse_inertia,
                               eps=eps, K1=K1, K2=K2, P=P, d=d, w_taylor=w_taylor, l=l,
                               Lambda3=Lambda3),
         "comp": SampleSelect([v in ("pd_rbf", "pd_rbf_hgo") for v in variants]),

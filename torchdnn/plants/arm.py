@@ -123,10 +123,17 @@ class TwoLinkArm(Plant):
             "_Ga": [[1.0, 1.0], [0.0, 1.0]],
             "_gv": [(m1 + m2) * g * a1, m2 * g * a2],
             "_Gs": [[1.0, 0.0], [1.0, 1.0]],
+            "_e1": [1.0, 0.0],
+            "_m22": [kd],
         }
         for name, value in consts.items():
             self.register_buffer(name, torch.tensor(value, dtype=torch.float64),
                                  persistent=False)
+        # M11 > |M12| for all q (both linear in cos q2: checked at cos q2 = -1, 1): the LU
+        # of M needs no row exchange (inverse_inertia)
+        m11 = [(m1 + m2) * a1**2 + kd + 2 * m2 * a1 * a2 * c for c in (-1.0, 1.0)]
+        m12 = [kd + m2 * a1 * a2 * c for c in (-1.0, 1.0)]
+        self._lu_keeps_rows = all(x > abs(y) for x, y in zip(m11, m12, strict=True))
 
     def inertia(self, q: Tensor) -> Tensor:
         """Inertia matrix ``M(q)`` (book 8.1), ``q`` (B, 2) -> (B, 2, 2), kg m^2."""
@@ -136,6 +143,27 @@ class TwoLinkArm(Plant):
         m12 = m2 * a2**2 + m2 * a1 * a2 * c2
         m22 = torch.full_like(c2, m2 * a2**2)
         return torch.cat([m11, m12, m12, m22], -1).reshape(*q.shape[:-1], 2, 2)
+
+    def inverse_inertia(self, q: Tensor) -> Tensor:
+        """``M(q)^-1`` (B, 2, 2), 1/(kg m^2), equal to ``torch.linalg.inv(inertia(q))``.
+
+        Where ``M11 > |M12|`` for every q (checked once from the masses and lengths; true
+        for the book's arm) LAPACK's LU factorisation keeps the row order, and its
+        operations are written out: ``l = M12 / M11``, ``u = M22 - l M12``, second row
+        ``(-l, 1) / u``, first row ``((1, 0) - M12 row2) / M11`` (the reciprocals as
+        LAPACK forms them): a dozen elementwise operations instead of a batched LU (~50 us
+        per call in a traced step). Otherwise ``torch.linalg.inv``."""
+        if not self._lu_keeps_rows:
+            return torch.linalg.inv(self.inertia(q))
+        c2 = torch.cos(q[..., 1:2])
+        m1, m2, a1, a2 = self.m1, self.m2, self.a1, self.a2
+        m11 = (m1 + m2) * a1**2 + m2 * a2**2 + 2 * m2 * a1 * a2 * c2  # as in inertia
+        m12 = m2 * a2**2 + m2 * a1 * a2 * c2
+        ell = m12 / m11
+        inv_u = 1 / (cast(self._m22, q) - ell * m12)
+        row2 = torch.cat([-ell * inv_u, inv_u], -1)
+        row1 = (cast(self._e1, q) - m12 * row2) * (1 / m11)
+        return torch.cat([row1, row2], -1).reshape(*q.shape[:-1], 2, 2)
 
     def coriolis(self, q: Tensor, qd: Tensor) -> Tensor:
         """Coriolis/centrifugal matrix ``C(q, q')`` (B, 2, 2) with ``C q'`` the velocity part
