@@ -392,3 +392,17 @@ def test_differential_riccati_component_matches_scipy():
     # started at the algebraic solution it stays there (P' = 0)
     still = simulate(ClosedLoop({"dre": DifferentialRiccati(A, R, Q)}), (0.0, 1.0), 1e-2)
     torch.testing.assert_close(still["dre.P"][-1, 0], P_star, atol=1e-10, rtol=0)
+
+
+def test_cast_only_when_needed_and_batched_matvec_equals_matmul() -> None:
+    from torchdnn.linalg.matrices import batched_matvec, cast
+
+    P = torch.eye(2, dtype=torch.float64)
+    assert cast(P, torch.zeros(3, dtype=torch.float64)) is P  # no aten::to in a trace
+    assert cast(P, torch.zeros(3, dtype=torch.float32)).dtype == torch.float32
+    g = torch.Generator().manual_seed(0)
+    M = torch.randn(5, 3, 4, generator=g, dtype=torch.float64)
+    x = torch.randn(5, 4, generator=g, dtype=torch.float64)
+    assert torch.equal(batched_matvec(M, x), (M @ x.unsqueeze(-1)).squeeze(-1))
+    assert torch.equal(batched_matvec(M.mT.contiguous().mT, x), batched_matvec(M, x))
+    assert torch.equal(batched_matvec(M[:1], x), (M[:1] @ x.unsqueeze(-1)).squeeze(-1))

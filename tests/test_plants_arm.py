@@ -34,6 +34,22 @@ def test_inertia_symmetric_positive_definite():
     assert float(det.min()) >= 1.53 * 1.53 * 0.365**4 * (1 - 1e-12)
 
 
+def test_inverse_inertia_equals_lapack_inverse():
+    """The written-out LU of inverse_inertia reproduces torch.linalg.inv to the last bit
+    (the saved robot-pd-observer-rbf metrics rely on it); an arm whose M12 can exceed
+    M11 (the LU would exchange rows) takes torch.linalg.inv itself."""
+    q, _ = _random_states(2000, seed=7)
+    for arm, keeps in ((TwoLinkArm(), True), (TwoLinkArm(m1=0.5, m2=3.0, l1=0.3, l2=0.6), False)):
+        assert arm._lu_keeps_rows is keeps
+        for batch in (1, 4):
+            got = torch.cat([arm.inverse_inertia(q[i:i + batch]) for i in range(0, 2000, batch)])
+            want = torch.cat([torch.linalg.inv(arm.inertia(q[i:i + batch]))
+                              for i in range(0, 2000, batch)])
+            assert torch.equal(got, want)
+    eye = TwoLinkArm().inverse_inertia(q) @ TwoLinkArm().inertia(q)
+    torch.testing.assert_close(eye, torch.eye(2, dtype=DT).expand(2000, 2, 2), rtol=0, atol=1e-14)
+
+
 def test_w1_matches_book_formula():
     arm = TwoLinkArm()
     q, qd = _random_states(100, seed=1)
