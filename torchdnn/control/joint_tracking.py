@@ -30,7 +30,10 @@ class JointTracking(Component):
         self.n = n
 
     def joint_state(self, inputs: Signals) -> Tensor:
-        """``(x1, v2)`` (2n,): the positions of ``x`` and the velocities of ``v``."""
+        """``(x1, v2)`` (2n,): the positions of ``x`` and the velocities of ``v`` (``x``
+        itself where both inputs are wired to the same signal)."""
+        if inputs["x"] is inputs["v"] and static_shape(inputs["x"])[-1] == 2 * self.n:
+            return inputs["x"]
         x1, _ = split_joints(inputs["x"], self.n)
         _, v2 = split_joints(inputs["v"], self.n)
         return torch.cat([x1, v2], -1)

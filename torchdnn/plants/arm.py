@@ -124,6 +124,8 @@ class TwoLinkArm(Plant):
             "_gv": [(m1 + m2) * g * a1, m2 * g * a2],
             "_Gs": [[1.0, 0.0], [1.0, 1.0]],
             "_e1": [1.0, 0.0],
+            "_neg_e1": [-1.0, 0.0],
+            "_e2": [0.0, 1.0],
             "_m22": [kd],
         }
         for name, value in consts.items():
@@ -161,7 +163,7 @@ class TwoLinkArm(Plant):
         m12 = m2 * a2**2 + m2 * a1 * a2 * c2
         ell = m12 / m11
         inv_u = 1 / (cast(self._m22, q) - ell * m12)
-        row2 = torch.cat([-ell * inv_u, inv_u], -1)
+        row2 = (ell * cast(self._neg_e1, q) + cast(self._e2, q)) * inv_u  # (-l, 1) / u
         row1 = (cast(self._e1, q) - m12 * row2) * (1 / m11)
         return torch.cat([row1, row2], -1).reshape(*q.shape[:-1], 2, 2)
 
