@@ -12,7 +12,7 @@ from torch import Tensor
 
 from torchdnn.control.joint_tracking import JointTracking
 from torchdnn.linalg import solve_lyapunov
-from torchdnn.linalg.matrices import as_matrix, spd_matrix
+from torchdnn.linalg.matrices import as_matrix, batched_matvec, cast, spd_matrix
 from torchdnn.sim.component import Signals, StateDict
 
 #: book 8.5.3 "P and Q are selected as" (4 x 4, n = 2), read row by row from the garbled
@@ -110,7 +110,8 @@ class RBFCompensator(JointTracking):
 
     ``velocity_free=True`` (8.50): uses ``psi`` instead of ``x~2`` and needs the input
     ``e_obs = x1 - x1_hat`` (the observer's ``e``), the known inertia ``inertia(q)`` (B, n,
-    n) (Remark 8.6), the observer's ``eps``, ``K1``, ``K2`` (for P21 of 8.49 with ``Q``)
+    n) (Remark 8.6; or its inverse ``inverse_inertia(q)``, default
+    ``torch.linalg.inv`` of it), the observer's ``eps``, ``K1``, ``K2`` (for P21 of 8.49 with ``Q``)
     and ``d`` in (0, 1) (8.55); or ``P`` (2n, 2n), a given solution of 8.49 (e.g.
     :data:`BOOK_P`), whose symmetric part's lower-left block is used.
 
@@ -123,7 +124,9 @@ class RBFCompensator(JointTracking):
     def __init__(self, n: int = 2, *, N: int = 10, centres=None, width: float = 1.5,
                  W0=0.7, V0=0.7, Kw: float = 20.0, Kv: float = 1.0, dead_zone: float = 0.0,
                  R=None, rbf_input: str = "state", velocity_free: bool = False,
-                 inertia: Callable[[Tensor], Tensor] | None = None, eps: float | None = None,
+                 inertia: Callable[[Tensor], Tensor] | None = None,
+                 inverse_inertia: Callable[[Tensor], Tensor] | None = None,
+                 eps: float | None = None,
                  K1=2.0, K2=1.0, Q=1.0, P=None, d: float = 0.5, w_taylor: str = "none",
                  l: float = 0.0, Lambda3=1.0):
         super().__init__(n)
@@ -180,6 +183,7 @@ class RBFCompensator(JointTracking):
                 P = (P + P.T) / 2  # d(z^T P z)/dt = z^T (P + P^T) z'
             self.register_buffer("P21", P[n:, :n].clone())
             self.inertia, self.eps, self.d = inertia, float(eps), float(d)
+            self.inverse_inertia = inverse_inertia
             names.append("e_obs")
         self.input_names = tuple(names)
 
@@ -203,17 +207,17 @@ class RBFCompensator(JointTracking):
         """``z`` (B, 2n): ``(x1, v2)`` or the tracking error ``s``."""
         if self.rbf_input == "error":
             return s
-        return torch.cat([inputs["x"][..., :self.n], inputs["v"][..., self.n:]], -1)
+        return self.joint_state(inputs)
 
     def basis(self, zeta: Tensor) -> tuple[Tensor, Tensor]:
         """``Phi(zeta)`` (B, N) and ``D_sigma = dPhi/dzeta`` (B, N, k)."""
-        diff = zeta.unsqueeze(-2) - self.centres.to(zeta.dtype)
-        Phi = torch.exp(-(diff**2).sum(-1) / self.width**2)
+        diff = zeta.unsqueeze(-2) - cast(self.centres, zeta)
+        Phi = torch.exp((diff**2).sum(-1) / -self.width**2)
         return Phi, -2.0 / self.width**2 * diff * Phi.unsqueeze(-1)
 
     def dead_zone_factor(self, s: Tensor) -> Tensor:
         """``d_t`` (B,): 1 outside the band ``|s|_R <= dead_zone``, else 0 (Remark 8.7)."""
-        norm = (s @ self.R.to(s.dtype) * s).sum(-1).clamp_min(0).sqrt()
+        norm = (s @ cast(self.R, s) * s).sum(-1).clamp_min(0).sqrt()
         return (norm > self.dead_zone).to(s.dtype)
 
     def learning_signal(self, inputs: Signals, s: Tensor) -> Tensor:
@@ -222,34 +226,36 @@ class RBFCompensator(JointTracking):
         if not self.velocity_free:
             return xi
         q = inputs["x"][..., :self.n]
-        Minv = torch.linalg.inv(self.inertia(q))
-        corr = inputs["e_obs"] @ self.P21.to(s.dtype).T  # P21 (x1 - x1_hat)
+        Minv = torch.linalg.inv(self.inertia(q)) if self.inverse_inertia is None \
+            else self.inverse_inertia(q)
+        corr = inputs["e_obs"] @ cast(self.P21, s).T  # P21 (x1 - x1_hat)
         gain = 2 * self.d * self.eps / (1 - self.d)
-        return xi + gain * (Minv @ corr.unsqueeze(-1)).squeeze(-1)
+        return xi + gain * batched_matvec(Minv, corr)
 
     # ------------------------------------------------------------------ Component
     def outputs(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
         s = self.tracking_error(inputs)
-        zeta = (state["V"] @ self.rbf_argument(inputs, s).unsqueeze(-1)).squeeze(-1)
-        Phi, _ = self.basis(zeta)
-        tau = (state["W"] @ Phi.unsqueeze(-1)).squeeze(-1)
+        Phi, _ = self.basis(batched_matvec(state["V"], self.rbf_argument(inputs, s)))
+        tau = batched_matvec(state["W"], Phi)
         return {"tau_c": tau, "d": self.dead_zone_factor(s), "Phi": Phi}
 
     def derivatives(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
         s = self.tracking_error(inputs)
         z = self.rbf_argument(inputs, s)
         W, V = state["W"], state["V"]
-        Phi, Dsig = self.basis((V @ z.unsqueeze(-1)).squeeze(-1))
+        Phi, Dsig = self.basis(batched_matvec(V, z))
         dz = self.dead_zone_factor(s)
         xi = self.learning_signal(inputs, s) * dz.unsqueeze(-1)
-        Vz = (V @ z.unsqueeze(-1)).squeeze(-1)
+        # V z again (merged in a traced step): the autograd Jacobian of the step check
+        # (arm_step_factor) then sums its two paths as before, to the last bit
+        Vz = batched_matvec(V, z)
         if self.w_taylor != "none":  # D_sigma V z term of the printed 8.30 (decision 1)
             sign = 1.0 if self.w_taylor == "printed" else -1.0
-            Phi = Phi + sign * (Dsig @ Vz.unsqueeze(-1)).squeeze(-1)
+            Phi = Phi + sign * batched_matvec(Dsig, Vz)
         dW = -self.Kw * xi.unsqueeze(-1) * Phi.unsqueeze(-2)
-        back = (Dsig.transpose(-1, -2) @ (W.transpose(-1, -2) @ xi.unsqueeze(-1)))  # (B,k,1)
+        back = torch.bmm(Dsig.mT, torch.bmm(W.mT, xi.unsqueeze(-1)))  # (B, k, 1)
         dV = -self.Kv * back * z.unsqueeze(-2)
         if self.l > 0:  # robustness term +2 d l Kv s s^T V Lambda3 (decision 2)
-            grow = (Vz @ self.Lambda3.to(Vz.dtype).T) * (self.l * self.Kv * dz).unsqueeze(-1)
+            grow = (Vz @ cast(self.Lambda3, Vz).T) * (self.l * self.Kv * dz).unsqueeze(-1)
             dV = dV + grow.unsqueeze(-1) * z.unsqueeze(-2)
         return {"W": dW, "V": dV}

@@ -5,6 +5,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from torchdnn.linalg.matrices import batched_matvec, cast
 from torchdnn.plants.base import Plant, register_plant
 from torchdnn.validation import positive
 
@@ -94,6 +95,7 @@ class TwoLinkArm(Plant):
                                  f"{viscous!r}")
             self.kappa0 = self.kappa0.clone()
             self.kappa0[0, 0], self.kappa0[1, 2] = v[0], v[1]
+        self._register_model_constants()
 
     @classmethod
     def without_w_factor(cls, **kwargs) -> TwoLinkArm:
@@ -102,29 +104,79 @@ class TwoLinkArm(Plant):
         return cls(variation="no-w", **kwargs)
 
     # ------------------------------------------------------------------ model terms
+    def _register_model_constants(self) -> None:
+        """The constant matrices of the model terms (non-persistent buffers, so that
+        ``to(dtype)`` casts them), so that each term is a few whole-tensor operations
+        (a traced step runs every operation with a fixed cost, issue 22) with the same
+        floating-point operations per entry as the formulas: ``C = h(q2) (q' Cv)``
+        reshaped, ``g = (cos(q Ga) * gv) Gs``, the diagonal of ``M`` as ``dg0 + dgc cos q2``.
+        Fixed at construction: the masses and lengths are not to be changed afterwards."""
+        m1, m2, a1, a2, g = self.m1, self.m2, self.a1, self.a2, self.g
+        kd = m2 * a2**2
+        consts = {
+            # (M22, M11) = dg0 + dgc cos q2: the diagonal of M, swapped, for the 2x2 solve
+            "_dg0": [kd, (m1 + m2) * a1**2 + kd],
+            "_dgc": [0.0, 2 * m2 * a1 * a2],
+            # q' Cv = (-q2', -(q1' + q2'), q1', 0): the rows of C / h
+            "_Cv": [[0.0, -1.0, 1.0, 0.0], [-1.0, -1.0, 0.0, 0.0]],
+            # q Ga = (q1, q1 + q2); gv: the gravity coefficients; Gs: g1 = p1 + p2, g2 = p2
+            "_Ga": [[1.0, 1.0], [0.0, 1.0]],
+            "_gv": [(m1 + m2) * g * a1, m2 * g * a2],
+            "_Gs": [[1.0, 0.0], [1.0, 1.0]],
+            "_e1": [1.0, 0.0],
+            "_neg_e1": [-1.0, 0.0],
+            "_e2": [0.0, 1.0],
+            "_m22": [kd],
+        }
+        for name, value in consts.items():
+            self.register_buffer(name, torch.tensor(value, dtype=torch.float64),
+                                 persistent=False)
+        # M11 > |M12| for all q (both linear in cos q2: checked at cos q2 = -1, 1): the LU
+        # of M needs no row exchange (inverse_inertia)
+        m11 = [(m1 + m2) * a1**2 + kd + 2 * m2 * a1 * a2 * c for c in (-1.0, 1.0)]
+        m12 = [kd + m2 * a1 * a2 * c for c in (-1.0, 1.0)]
+        self._lu_keeps_rows = all(x > abs(y) for x, y in zip(m11, m12, strict=True))
+
     def inertia(self, q: Tensor) -> Tensor:
         """Inertia matrix ``M(q)`` (book 8.1), ``q`` (B, 2) -> (B, 2, 2), kg m^2."""
-        c2 = torch.cos(q[..., 1])
+        c2 = torch.cos(q[..., 1:2])
         m1, m2, a1, a2 = self.m1, self.m2, self.a1, self.a2
         m11 = (m1 + m2) * a1**2 + m2 * a2**2 + 2 * m2 * a1 * a2 * c2
         m12 = m2 * a2**2 + m2 * a1 * a2 * c2
         m22 = torch.full_like(c2, m2 * a2**2)
-        return torch.stack([torch.stack([m11, m12], -1), torch.stack([m12, m22], -1)], -2)
+        return torch.cat([m11, m12, m12, m22], -1).reshape(*q.shape[:-1], 2, 2)
+
+    def inverse_inertia(self, q: Tensor) -> Tensor:
+        """``M(q)^-1`` (B, 2, 2), 1/(kg m^2), equal to ``torch.linalg.inv(inertia(q))``.
+
+        Where ``M11 > |M12|`` for every q (checked once from the masses and lengths; true
+        for the book's arm) LAPACK's LU factorisation keeps the row order, and its
+        operations are written out: ``l = M12 / M11``, ``u = M22 - l M12``, second row
+        ``(-l, 1) / u``, first row ``((1, 0) - M12 row2) / M11`` (the reciprocals as
+        LAPACK forms them): a dozen elementwise operations instead of a batched LU (~50 us
+        per call in a traced step). Otherwise ``torch.linalg.inv``."""
+        if not self._lu_keeps_rows:
+            return torch.linalg.inv(self.inertia(q))
+        c2 = torch.cos(q[..., 1:2])
+        m1, m2, a1, a2 = self.m1, self.m2, self.a1, self.a2
+        m11 = (m1 + m2) * a1**2 + m2 * a2**2 + 2 * m2 * a1 * a2 * c2  # as in inertia
+        m12 = m2 * a2**2 + m2 * a1 * a2 * c2
+        ell = m12 / m11
+        inv_u = 1 / (cast(self._m22, q) - ell * m12)
+        row2 = (ell * cast(self._neg_e1, q) + cast(self._e2, q)) * inv_u  # (-l, 1) / u
+        row1 = (cast(self._e1, q) - m12 * row2) * (1 / m11)
+        return torch.cat([row1, row2], -1).reshape(*q.shape[:-1], 2, 2)
 
     def coriolis(self, q: Tensor, qd: Tensor) -> Tensor:
         """Coriolis/centrifugal matrix ``C(q, q')`` (B, 2, 2) with ``C q'`` the velocity part
         of ``W1`` (book 8.1) and ``M' - 2C`` skew-symmetric."""
-        h = self.m2 * self.a1 * self.a2 * torch.sin(q[..., 1])
-        d1, d2 = qd[..., 0], qd[..., 1]
-        row1 = torch.stack([-h * d2, -h * (d1 + d2)], -1)
-        row2 = torch.stack([h * d1, torch.zeros_like(h)], -1)
-        return torch.stack([row1, row2], -2)
+        h = self.m2 * self.a1 * self.a2 * torch.sin(q[..., 1:2])
+        return (h * (qd @ cast(self._Cv, qd))).reshape(*qd.shape[:-1], 2, 2)
 
     def gravity(self, q: Tensor) -> Tensor:
-        """Gravity torques (the ``g`` part of ``W1``, book 8.1), (B, 2) N m."""
-        c1, c12 = torch.cos(q[..., 0]), torch.cos(q[..., 0] + q[..., 1])
-        g2 = self.m2 * self.g * self.a2 * c12
-        return torch.stack([(self.m1 + self.m2) * self.g * self.a1 * c1 + g2, g2], -1)
+        """Gravity torques (the ``g`` part of ``W1``, book 8.1), (B, 2) N m:
+        ``g2 = m2 g a2 c12``, ``g1 = (m1 + m2) g a1 c1 + g2``."""
+        return (torch.cos(q @ cast(self._Ga, q)) * cast(self._gv, q)) @ cast(self._Gs, q)
 
     def potential(self, q: Tensor) -> Tensor:
         """Potential energy with ``gravity = dP/dq``, (B,) J."""
@@ -134,7 +186,7 @@ class TwoLinkArm(Plant):
     def kappa(self, t: Tensor | float) -> Tensor:
         """``kappa(t) = kappa0 + dkappa(t)`` (book 8.5), (2, 4); ``dkappa`` carries the
         factor ``w`` unless ``variation="no-w"``."""
-        t = t.to(self.kappa0.dtype) if isinstance(t, torch.Tensor) else \
+        t = cast(t, self.kappa0) if isinstance(t, torch.Tensor) else \
             torch.as_tensor(t, dtype=self.kappa0.dtype)
         amp = self.w if self.variation == "book" else 1.0
         return self.kappa0 + amp * (self.kappa_sin * torch.sin(self.w * t)
@@ -145,8 +197,8 @@ class TwoLinkArm(Plant):
         if self.friction_mode == "none":
             return torch.zeros_like(qd)
         sgn = torch.sign(qd) if self.friction_mode == "exact" else torch.tanh(qd / self.eps)
-        v = torch.stack([qd[..., 0], sgn[..., 0], qd[..., 1], sgn[..., 1]], -1)
-        k = self.kappa(t).to(qd)
+        v = torch.stack([qd, sgn], -1).reshape(*qd.shape[:-1], 4)
+        k = cast(self.kappa(t), qd)
         return v @ k.T
 
     def energy(self, x: Tensor) -> Tensor:
@@ -158,14 +210,15 @@ class TwoLinkArm(Plant):
     def equations(self, t: Tensor, x: Tensor, u: Tensor) -> Tensor:
         """``q'' = M^{-1} (tau - C q' - g - W2)`` (book 8.1)."""
         q, qd = x[..., :2], x[..., 2:]
-        M = self.inertia(q)
-        rhs = (u - (self.coriolis(q, qd) @ qd.unsqueeze(-1)).squeeze(-1) - self.gravity(q)
+        rhs = (u - batched_matvec(self.coriolis(q, qd), qd) - self.gravity(q)
                - self.friction(t, qd))
-        # closed-form 2x2 solve (faster than torch.linalg.solve for tiny batched systems)
-        det = M[..., 0, 0] * M[..., 1, 1] - M[..., 0, 1] ** 2
-        qdd1 = (M[..., 1, 1] * rhs[..., 0] - M[..., 0, 1] * rhs[..., 1]) / det
-        qdd2 = (M[..., 0, 0] * rhs[..., 1] - M[..., 0, 1] * rhs[..., 0]) / det
-        return torch.cat([qd, torch.stack([qdd1, qdd2], -1)], -1)
+        # closed-form 2x2 solve (faster than torch.linalg.solve for tiny batched systems):
+        # q'' = ((M22, M11) rhs - M12 (rhs2, rhs1)) / (M11 M22 - M12^2)
+        c2 = torch.cos(q[..., 1:2])
+        dg = c2 * cast(self._dgc, x) + cast(self._dg0, x)
+        m12 = self.m2 * self.a1 * self.a2 * c2 + self.m2 * self.a2**2
+        det = dg.prod(-1, keepdim=True) - m12 * m12
+        return torch.cat([qd, (dg * rhs - m12 * rhs.flip(-1)) / det], -1)
 
     def extra_repr(self) -> str:
         return f"n=4, m=2, friction={self.friction_mode!r}, variation={self.variation!r}"
