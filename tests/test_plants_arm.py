@@ -36,8 +36,12 @@ def test_inertia_symmetric_positive_definite():
 
 def test_inverse_inertia_equals_lapack_inverse():
     """The written-out LU of inverse_inertia reproduces torch.linalg.inv to the last bit
-    (the saved robot-pd-observer-rbf metrics rely on it); an arm whose M12 can exceed
-    M11 (the LU would exchange rows) takes torch.linalg.inv itself."""
+    (the saved robot-pd-observer-rbf metrics rely on it) with MKL's LAPACK, torch's
+    x86 CPU build; another LAPACK may order its LU differently, so elsewhere to 1e-14;
+    an arm whose M12 can exceed M11 (the LU would exchange rows) takes torch.linalg.inv
+    itself."""
+    same = torch.equal if torch.backends.mkl.is_available() else \
+        lambda a, b: torch.allclose(a, b, rtol=1e-14, atol=0)
     q, _ = _random_states(2000, seed=7)
     for arm, keeps in ((TwoLinkArm(), True), (TwoLinkArm(m1=0.5, m2=3.0, l1=0.3, l2=0.6), False)):
         assert arm._lu_keeps_rows is keeps
@@ -45,7 +49,7 @@ def test_inverse_inertia_equals_lapack_inverse():
             got = torch.cat([arm.inverse_inertia(q[i:i + batch]) for i in range(0, 2000, batch)])
             want = torch.cat([torch.linalg.inv(arm.inertia(q[i:i + batch]))
                               for i in range(0, 2000, batch)])
-            assert torch.equal(got, want)
+            assert same(got, want)
     eye = TwoLinkArm().inverse_inertia(q) @ TwoLinkArm().inertia(q)
     torch.testing.assert_close(eye, torch.eye(2, dtype=DT).expand(2000, 2, 2), rtol=0, atol=1e-14)
 

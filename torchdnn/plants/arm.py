@@ -73,9 +73,9 @@ class TwoLinkArm(Plant):
                  eps: float = 0.01, w: float = 2.0, kappa0=KAPPA0, kappa_sin=KAPPA_SIN,
                  kappa_cos=KAPPA_COS, variation: str = "book", viscous=None, x0=None):
         super().__init__(x0)
-        self.m1, self.m2 = positive("m1", m1), positive("m2", m2)
-        self.a1, self.a2 = positive("l1", l1), positive("l2", l2)
-        self.g = float(g)
+        # read-only (properties below): the model constants are made from them once
+        self._params = {"m1": positive("m1", m1), "m2": positive("m2", m2),
+                        "a1": positive("l1", l1), "a2": positive("l2", l2), "g": float(g)}
         if friction not in ("exact", "tanh", "none"):
             raise ValueError(f"friction: expected 'exact', 'tanh' or 'none', got {friction!r}")
         self.friction_mode = friction
@@ -97,6 +97,12 @@ class TwoLinkArm(Plant):
             self.kappa0[0, 0], self.kappa0[1, 2] = v[0], v[1]
         self._register_model_constants()
 
+    m1 = property(lambda self: self._params["m1"], doc="link 1 mass (kg), read-only")
+    m2 = property(lambda self: self._params["m2"], doc="link 2 mass (kg), read-only")
+    a1 = property(lambda self: self._params["a1"], doc="link 1 length (m), read-only")
+    a2 = property(lambda self: self._params["a2"], doc="link 2 length (m), read-only")
+    g = property(lambda self: self._params["g"], doc="gravity (m/s^2), read-only")
+
     @classmethod
     def without_w_factor(cls, **kwargs) -> TwoLinkArm:
         """Preset: the earlier friction variation ``dkappa = KAPPA_SIN sin wt + KAPPA_COS
@@ -110,7 +116,7 @@ class TwoLinkArm(Plant):
         (a traced step runs every operation with a fixed cost, issue 22) with the same
         floating-point operations per entry as the formulas: ``C = h(q2) (q' Cv)``
         reshaped, ``g = (cos(q Ga) * gv) Gs``, the diagonal of ``M`` as ``dg0 + dgc cos q2``.
-        Fixed at construction: the masses and lengths are not to be changed afterwards."""
+        Made once: the masses, lengths and g are read-only properties."""
         m1, m2, a1, a2, g = self.m1, self.m2, self.a1, self.a2, self.g
         kd = m2 * a2**2
         consts = {

@@ -36,8 +36,11 @@ class SampleSelect(Component):
         if static_shape(a)[0] not in (1, static_shape(self.mask)[0]):
             raise ValueError(f"a: batch {a.shape[0]} does not match mask of "
                              f"{self.mask.shape[0]} samples")
-        m = self.mask.to(a.device).reshape(-1, *([1] * (a.dim() - 1)))
-        return {"value": torch.where(m, a, b.to(a.dtype))}
+        # casts only where needed: in a traced step a no-op ``to`` is still a node on
+        # every replay, and it hides its input from common-subexpression elimination
+        m = self.mask if self.mask.device == a.device else self.mask.to(a.device)
+        b = b if b.dtype == a.dtype else b.to(a.dtype)
+        return {"value": torch.where(m.reshape(-1, *([1] * (a.dim() - 1))), a, b)}
 
 
 class StateTap(Component):
