@@ -202,3 +202,40 @@ def test_inference_mode_replay_is_the_no_grad_replay(monkeypatch):
     _same(slow, fast)
     assert not any(v.is_inference() for v in fast.signals.values())
     assert not fast.final.is_inference()
+
+
+class _TwoRates(Component):
+    """``x' = -(a x + b x)`` with two Python-number rates (trace constants)."""
+
+    state_shapes = {"x": (1,)}
+
+    def __init__(self, a: float, b: float):
+        super().__init__()
+        self.a, self.b = a, b
+
+    def initial_state(self, batch, dtype, device):
+        return {"x": torch.ones(batch, 1, dtype=dtype, device=device)}
+
+    def derivatives(self, t, state, inputs):
+        x = state["x"]
+        return {"x": -(x * self.a + x * self.b)}
+
+
+@pytest.mark.parametrize("rel", [1e-9, 1e-16])
+def test_trace_constants_close_in_float32_are_not_merged(rel):
+    """TorchScript's optimised executor merges tensor constants that agree to about float32
+    precision (0.3 and 0.3 (1 + 1e-9): the step then runs 2 a x, 1.6e-10 off the eager
+    run over 100 steps, which the trace's 1e-12 check does not see): such a graph
+    replays unoptimised and is the eager run to the last bit; one value rounded two
+    ways (1e-16 apart) stays optimised, the merge being round-off."""
+    from torchdnn.sim.tracing import Unoptimised, mergeable_constants
+
+    loop = ClosedLoop({"p": _TwoRates(0.3, 0.3 * (1 + rel))}, {})
+    eager = simulate(loop, (0.0, 1.0), 1e-2, compile=False, progress=False)
+    traced = simulate(loop, (0.0, 1.0), 1e-2, compile="trace", progress=False)
+    assert traced.timings["traced"] == 1.0
+    _same(eager, traced)
+    g = torch.jit.trace(lambda x: x * 0.3 + x * (0.3 * (1 + rel)),
+                        (torch.ones(2, dtype=torch.float64),))
+    assert bool(mergeable_constants(g.graph)) is (rel > 1e-14)
+    assert isinstance(Unoptimised(g)(torch.ones(2, dtype=torch.float64)), torch.Tensor)

@@ -48,6 +48,17 @@ from torchdnn.sim.zero_tangents import materialise_zero_tangents
 TRACE_DEPRECATION = r"`torch\.jit\.\w+` is deprecated"
 
 
+#: TorchScript's optimised executor merges a trace's tensor constants that agree to about
+#: float32 precision, not float64 (``0.3`` and ``0.3 (1 + 1e-9)`` become one constant,
+#: so ``x a + x b`` runs as ``2 x a``; measured in torch 2.13: merged up to ~1e-8
+#: relative, kept apart from 1e-7). A graph with two such constants closer than
+#: :data:`MERGE_RTOL` replays unoptimised (exact, without common-subexpression
+#: elimination); closer than :data:`ROUNDOFF_RTOL` they are one value rounded two ways
+#: (e.g. ``m a1 a2`` and ``m a2^2`` for equal lengths), and merging them is round-off
+MERGE_RTOL = 1e-6
+ROUNDOFF_RTOL = 1e-14
+
+
 class TraceFallbackWarning(RuntimeWarning):
     """The traced step could not reproduce the loop: the run steps eagerly."""
 
@@ -122,6 +133,8 @@ def _trace(loop: ClosedLoop, fn: Callable, args: tuple, eager: Callable[[], Tens
             warnings.simplefilter("error", torch.jit.TracerWarning)
             graph = torch.jit.trace(fn, args, check_trace=False)
             materialise_zero_tangents(graph.graph)
+            if mergeable_constants(graph.graph):
+                graph = Unoptimised(graph)
             got, want = graph(*args), eager()
     except Exception as exc:  # noqa: BLE001 - any failure means: run eagerly
         raise _Refused(_reason(loop, exc)) from None
@@ -134,6 +147,30 @@ def _trace(loop: ClosedLoop, fn: Callable, args: tuple, eager: Callable[[], Tens
             raise _Refused(f"the traced {what} does not reproduce the eager {what}"
                            f"{_where(loop, g, w) if what == 'step' else ''}")
     return graph
+
+
+def mergeable_constants(graph: torch.Graph) -> list[tuple[float, float]]:
+    """Pairs of the graph's scalar tensor constants that differ by more than round-off
+    (:data:`ROUNDOFF_RTOL`) but less than :data:`MERGE_RTOL`, relative: the optimised
+    executor would merge them."""
+    values = sorted({float(n.t("value")) for n in graph.nodes()
+                     if n.kind() == "prim::Constant" and n.hasAttribute("value")
+                     and n.kindOf("value") == "t" and n.t("value").dim() == 0
+                     and n.t("value").is_floating_point()})
+    return [(a, b) for a, b in zip(values, values[1:], strict=False)
+            if ROUNDOFF_RTOL * max(abs(a), abs(b)) < b - a < MERGE_RTOL * max(abs(a), abs(b))]
+
+
+class Unoptimised:
+    """A traced graph replayed by TorchScript's unoptimised executor (the exact
+    operations of the trace; see :data:`MERGE_RTOL`)."""
+
+    def __init__(self, module: torch.jit.ScriptModule):
+        self.module, self.graph = module, module.graph
+
+    def __call__(self, *args: Tensor):
+        with torch.jit.optimized_execution(False):
+            return self.module(*args)
 
 
 def _same(g: Tensor, w: Tensor) -> bool:
