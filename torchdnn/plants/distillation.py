@@ -365,7 +365,8 @@ class DistillationColumn(Plant):
                 const[key] = (torch.zeros_like(ones), -ones, -ones, torch.zeros_like(TF),
                               -torch.ones_like(TF))
             return const[key]
-        C1, C2, C3 = self.C1.to(X), self.C2.to(X), self.C3.to(X)
+        const = self._constants(X)
+        C1, C2, C3 = const["C1"], const["C2"], const["C3"]
         cL = (X * C3).sum(-1)
         h = T * cL                                      # 10.4
         H = (Y * (C1 + C2 * T.unsqueeze(-1))).sum(-1)
@@ -373,8 +374,8 @@ class DistillationColumn(Plant):
         HF = (YF * (C1 + C2 * TF.unsqueeze(-1))).sum(-1)
         gE = T.unsqueeze(-1) * C3                       # dh_i/dx_ij (book: T frozen)
         if self.enthalpy == "exact":
-            Bv = self.B_vp.to(X)
-            pp = torch.exp(self.A_vp.to(X) + Bv / T.unsqueeze(-1))  # p_j(T_i)
+            Bv = const["B_vp"]
+            pp = torch.exp(const["A_vp"] + Bv / T.unsqueeze(-1))  # p_j(T_i)
             dT = pp * (T**2).unsqueeze(-1) / (W * Bv).sum(-1, keepdim=True)
             gE = gE + cL.unsqueeze(-1) * dT
         k = slice(1, n - 1)
@@ -417,14 +418,16 @@ class DistillationColumn(Plant):
     def _constants(self, x: Tensor) -> dict[str, Tensor]:
         """The buffers :meth:`solve` uses, in ``x``'s dtype and device, made once per
         dtype/device (``.to()`` of the module clears them): ``A_vp``, ``B_vp``, ``MW``,
-        ``rho_molar``, ``P_all`` (the stage pressures and the feed's, (n + 1,)), the flat
-        band positions of A and the rows of B that take the known flows."""
+        ``rho_molar``, the enthalpy coefficients ``C1``-``C3``, ``P_all`` (the stage
+        pressures and the feed's, (n + 1,)), the flat band positions of A and the rows of
+        B that take the known flows."""
         key = (x.dtype, x.device)
         got = self._const_cache.get(key)
         if got is None:
             f = self.feed_stage - 1
             got = {name: getattr(self, name).to(x) for name in ("A_vp", "B_vp", "MW",
-                                                                  "rho_molar")}
+                                                                  "rho_molar", "C1", "C2",
+                                                                  "C3")}
             got["P_all"] = torch.cat([self.P, self.P[f:f + 1]]).to(x)
             got["band"] = self._band_positions().to(x.device)
             got["rhs_rows"] = torch.tensor([0, self.stages - 3, f - 1], device=x.device)
