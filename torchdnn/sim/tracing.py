@@ -162,8 +162,10 @@ def mergeable_constants(graph: torch.Graph) -> list[tuple[float, float]]:
 
 
 class Unoptimised:
-    """A traced graph replayed by TorchScript's unoptimised executor (the exact
-    operations of the trace; see :data:`MERGE_RTOL`)."""
+    """A traced graph replayed by TorchScript's unoptimised executor: the exact
+    operations of the trace, with no optimisation pass before the first call (the
+    simulator's step where constants would merge, :data:`MERGE_RTOL`; the training
+    forward, :class:`~torchdnn.training.module.TracedWindows`)."""
 
     def __init__(self, module: torch.jit.ScriptModule):
         self.module, self.graph = module, module.graph

@@ -182,7 +182,7 @@ class TracedWindows:
 
     def __init__(self, model: nn.Module, period: float, series_parallel: bool, substeps: int):
         self.window = WindowRK4(model, period, series_parallel, substeps)
-        self.cache: dict[tuple, torch.jit.ScriptModule] = {}
+        self.cache: dict[tuple, Callable[..., Tensor]] = {}
 
     def __call__(self, y0: Tensor, u: Tensor, y: Tensor | None = None) -> Tensor:
         params = tuple(p.data_ptr() for p in self.window.parameters())
@@ -191,18 +191,18 @@ class TracedWindows:
         if traced is None:
             import warnings
 
-            from torchdnn.sim.tracing import TRACE_DEPRECATION
+            from torchdnn.sim.tracing import TRACE_DEPRECATION, Unoptimised
 
             args = (y0, u) if not self.window.series_parallel else (y0, u, y)
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", torch.jit.TracerWarning)
                 warnings.filterwarnings("ignore", TRACE_DEPRECATION, DeprecationWarning)
-                traced = torch.jit.trace(self.window, args, check_trace=False)
+                # unoptimised execution: optimising the unrolled graph (TorchScript's
+                # autodiff) took ~20 s of CPU before the first step; eager autograd
+                # records each op instead
+                traced = Unoptimised(torch.jit.trace(self.window, args, check_trace=False))
             self.cache = {key: traced}  # one live trace: the training windows' length
-        # unoptimised execution: optimising the unrolled graph (TorchScript's autodiff)
-        # took ~20 s of CPU before the first step; eager autograd records each op instead
-        with torch.jit.optimized_execution(False):
-            return traced(y0, u) if not self.window.series_parallel else traced(y0, u, y)
+        return traced(y0, u) if not self.window.series_parallel else traced(y0, u, y)
 
 
 class ObservedIdentifier(nn.Module):
