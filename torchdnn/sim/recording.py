@@ -4,7 +4,6 @@
 
 from __future__ import annotations
 
-import sys
 import time
 from collections.abc import Callable, Mapping
 
@@ -14,7 +13,7 @@ from torch import Tensor
 from torchdnn.sim import guards
 from torchdnn.sim.clock import GridClock
 from torchdnn.sim.loop import ClosedLoop
-from torchdnn.sim.progress import SimTimeProgress
+from torchdnn.sim.progress import SimTimeProgress, step_bar
 from torchdnn.sim.trajectory import SimulationDiverged, Trajectory
 
 
@@ -148,9 +147,5 @@ def first_bad(x: Tensor, max_abs: float) -> tuple[int, int] | None:
 
 
 def progress_bar(total: int, enabled: bool):
-    """tqdm bar shown after 1 s; off a terminal it prints at most every 30 s."""
-    from tqdm.auto import tqdm
-
-    tty = sys.stderr.isatty()
-    return tqdm(total=total, disable=not enabled, unit="step", delay=1.0, leave=False,
-                mininterval=0.1 if tty else 30.0)
+    """tqdm bar shown after 1 s, only on a terminal (:func:`torchdnn.sim.progress.step_bar`)."""
+    return step_bar(total, enabled)

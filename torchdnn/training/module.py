@@ -307,8 +307,15 @@ def epoch_label(epoch: int, max_epochs: int) -> str:
 
 def epoch_progress_bar() -> L.Callback:
     """Lightning's tqdm bar, its description the epoch counter with its total
-    (:func:`epoch_label`, e.g. ``epoch 3/45``) instead of the bare 0-based ``Epoch 2``."""
+    (:func:`epoch_label`, e.g. ``epoch 3/45``) instead of the bare 0-based ``Epoch 2``;
+    off a terminal, one line per epoch (:class:`~torchdnn.training.epoch_lines.EpochLines`)."""
     from lightning.pytorch.callbacks import TQDMProgressBar
+
+    from torchdnn.sim.progress import on_terminal
+    from torchdnn.training.epoch_lines import EpochLines
+
+    if not on_terminal():
+        return EpochLines()
 
     class EpochBar(TQDMProgressBar):
         def on_train_epoch_start(self, trainer, *args) -> None:
