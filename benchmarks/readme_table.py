@@ -1,4 +1,5 @@
-"""Rebuild the README's experiment table from the experiments' own metrics, and check it.
+"""Rebuild the experiment table of ``docs/experiments.md`` from the experiments' own
+metrics, and check it.
 
 Each row of the table (``| `name` | source | what it shows (defaults) |``) is made from a
 template in :data:`ROWS`: the text between ``{{`` and ``}}`` is a Python expression over
@@ -11,7 +12,7 @@ from a run of the command that the row names.
 Usage::
 
     python benchmarks/readme_table.py --check            # run, compare, exit 1 on a change
-    python benchmarks/readme_table.py --write            # run, rewrite the README's rows
+    python benchmarks/readme_table.py --write            # run, rewrite the table's rows
     python benchmarks/readme_table.py --check --only lorenz-identification chua-tracking
     python benchmarks/readme_table.py --check --reuse    # reuse runs of an earlier call
 
@@ -19,7 +20,8 @@ Runs go to ``--runs DIR`` (default ``runs/readme-table``), one folder per run
 (``NAME`` or ``NAME@VARIANT``); ``--reuse`` takes a folder's ``metrics.json`` again when its
 ``config.json`` says the run finished with the configuration the row's overrides resolve
 to today. The slow experiments
-(column, backstepping, pipeline) take minutes each: see the README's experiment times.
+(column, backstepping, pipeline) take minutes each: see the experiment times in
+``docs/benchmarks.md``.
 ``tests/test_readme_table.py`` runs the check on fast experiments.
 """
 
@@ -35,7 +37,8 @@ import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+#: the page that holds the experiment table
+TABLE = Path(__file__).resolve().parents[1] / "docs" / "experiments.md"
 
 #: extra runs of an experiment, by name: their ``--set`` overrides
 VARIANTS: dict[str, dict[str, list[str]]] = {
@@ -250,7 +253,7 @@ ROWS: dict[str, tuple[str, str]] = {
         '{{spread(runs, "track_pretraining_gain", "3", "x")}}), PID '
         '{{spread(runs, "track_rms_error_pid")}}'),
     "gradient-identification": (
-        "experiments.md",
+        "design card",
         'the pipeline with a small budget (6 epochs each, 24 trajectories, 20 s adaptation, '
         '10 s tracking): fit DNN {{m["dnn_fit_mean"]|.1f}} %, linear '
         '{{m["linear_fit_mean"]|.1f}} %, MLP {{m["mlp_fit_mean"]|.1f}} % at that budget; '
@@ -262,7 +265,7 @@ _ROW = re.compile(r"^\| `([a-z0-9-]+)` \| (.*?) \| (.*) \|$")
 
 
 def fmt(x: float, spec: str = "") -> str:
-    """A number as the README prints it.
+    """A number as the table prints it.
 
     ``spec``: ``""`` or a digit ``n``: ``n`` significant digits (default 2), fixed point
     for ``1e-2 <= |x| < 1e4`` and ``1.4e-3`` style otherwise; ``int``: rounded, thousands
@@ -320,7 +323,7 @@ def render(template: str, m: Mapping[str, float], v: Mapping[str, Mapping[str, f
 
 
 def readme_rows(text: str) -> dict[str, tuple[str, str]]:
-    """``name -> (source, what it shows)`` of the README's experiment table."""
+    """``name -> (source, what it shows)`` of the experiment table."""
     rows = {}
     for line in text.splitlines():
         hit = _ROW.match(line)
@@ -354,7 +357,7 @@ def run_metrics(name: str, variant: str | None, runs: Path, reuse: bool) -> dict
 
 
 def build_rows(names: Sequence[str], runs: Path, reuse: bool) -> dict[str, str]:
-    """``name -> rendered README line`` for ``names``."""
+    """``name -> rendered table line`` for ``names``."""
     lines = {}
     for name in names:
         source, template = ROWS[name]
@@ -366,13 +369,13 @@ def build_rows(names: Sequence[str], runs: Path, reuse: bool) -> dict[str, str]:
 
 
 def compare(text: str, lines: Mapping[str, str]) -> list[str]:
-    """Unified diffs of the README rows that differ from ``lines`` (empty: all agree)."""
+    """Unified diffs of the table rows that differ from ``lines`` (empty: all agree)."""
     have = readme_rows(text)
     diffs = []
     for name, want in lines.items():
         got = row_line(name, *have[name]) if name in have else "(no row)"
         if got != want:
-            diffs.append("\n".join(difflib.unified_diff([got], [want], "README.md",
+            diffs.append("\n".join(difflib.unified_diff([got], [want], "docs/experiments.md",
                                                         "rebuilt", lineterm="")))
     return diffs
 
@@ -394,7 +397,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     mode = p.add_mutually_exclusive_group(required=True)
     mode.add_argument("--check", action="store_true", help="exit 1 when a row differs")
-    mode.add_argument("--write", action="store_true", help="rewrite the README's rows")
+    mode.add_argument("--write", action="store_true", help="rewrite the table's rows")
     p.add_argument("--only", nargs="+", default=None, metavar="NAME")
     p.add_argument("--runs", type=Path, default=Path("runs/readme-table"))
     p.add_argument("--reuse", action="store_true",
@@ -405,17 +408,17 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         p.error(f"--only: no template for {unknown}; templates: {sorted(ROWS)}")
     lines = build_rows(names, args.runs, args.reuse)
-    text = README.read_text()
+    text = TABLE.read_text()
     if args.write:
         from torchdnn.io import atomic_write_bytes
 
-        atomic_write_bytes(README, rewrite(text, lines).encode())
-        print(f"rewrote {len(lines)} rows of {README}")
+        atomic_write_bytes(TABLE, rewrite(text, lines).encode())
+        print(f"rewrote {len(lines)} rows of {TABLE}")
         return 0
     diffs = compare(text, lines)
     for d in diffs:
         print(d)
-    print(f"{len(lines) - len(diffs)} of {len(lines)} rows agree with the README")
+    print(f"{len(lines) - len(diffs)} of {len(lines)} rows agree with {TABLE.name}")
     return 1 if diffs else 0
 
 

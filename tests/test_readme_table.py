@@ -1,6 +1,6 @@
-"""The README's experiment table is rebuilt from the experiments' metrics
+"""The experiment table of ``docs/experiments.md`` is rebuilt from the experiments' metrics
 (``benchmarks/readme_table.py``): every experiment has a row and a template, the number
-format is the README's, and the rows of the fast experiments equal a fresh run's."""
+format is the table's, and the rows of the fast experiments equal a fresh run's."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import readme_table as rt  # noqa: E402
 
 from torchdnn.experiments import load_all  # noqa: E402
 
-TEXT = rt.README.read_text()
+TEXT = rt.TABLE.read_text()
 #: quick at their defaults (a few seconds each on a quiet 2-core machine)
 FAST = ("delay-openloop", "duffing-tracking", "chua-identification")
 
@@ -34,7 +34,7 @@ def test_every_experiment_has_a_row_and_a_template():
     (41714.2, "int", "41 714"), (0.062, "+.3f", "+0.062"), (-0.907, "%", "-91 %"),
     (347.3, "3", "347"), (0.0995, "", "0.10"), (0.0, "", "0"),
 ])
-def test_numbers_print_as_in_the_readme(x, spec, text):
+def test_numbers_print_as_in_the_table(x, spec, text):
     assert rt.fmt(x, spec) == text
 
 
