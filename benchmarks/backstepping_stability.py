@@ -1,4 +1,4 @@
-"""Is the full Ge-Hong-Lee controller's loss of tracking a step-size instability? (issue 22)
+"""Is the full Ge-Hong-Lee controller's loss of tracking a step-size instability?
 
 ``python benchmarks/backstepping_stability.py [--dt 2e-3] [--eps0 1.0] [--t-end 40]
 [--partials jvp|analytic] [--every 10] [--tail 150]`` simulates the full controller of

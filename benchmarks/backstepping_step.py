@@ -1,4 +1,4 @@
-"""Ops and time per traced step of the backstepping loops (issue 22).
+"""Ops and time per traced step of the backstepping loops.
 
 ``python benchmarks/backstepping_step.py [--order 2|3] [--steps N] [--partials analytic|jvp]``
 prints the aten nodes of the traced RK4 step and the traced ms per step (median of the

@@ -1,5 +1,5 @@
 """Compare the ``metrics.json`` of two folders of experiment runs, experiment by experiment
-(issue 23's check that a refactor leaves every result as it was).
+(the check that a refactor leaves every result as it was).
 
 Make the runs from two checkouts (e.g. ``git worktree add /tmp/before <commit> --detach``)
 with the same environment, one folder per experiment::

@@ -38,7 +38,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 #: the page that holds the experiment table
-TABLE = Path(__file__).resolve().parents[1] / "docs" / "experiments.md"
+TABLE = Path(__file__).resolve().parents[1] / "docs/experiments.md"
 
 #: extra runs of an experiment, by name: their ``--set`` overrides
 VARIANTS: dict[str, dict[str, list[str]]] = {
@@ -242,7 +242,7 @@ ROWS: dict[str, tuple[str, str]] = {
         ' % (9.7.1), {{100 * v["book_p972"]["k1_rel_error"]|.0f}} % / '
         '{{100 * v["book_p972"]["k2_rel_error"]|.0f}} % (9.7.2)'),
     "pipeline": (
-        "design card",
+        "torchdnn",
         "3 seeds, mean ± sd (default run, seed 0, in brackets): test-split free-run fit DNN "
         '(k = 320, {{m["dnn_parameters"]|.0f}} parameters) '
         '{{spread(runs, "dnn_fit_mean", ".1f", " %")}}, MLP ODE '
@@ -253,7 +253,7 @@ ROWS: dict[str, tuple[str, str]] = {
         '{{spread(runs, "track_pretraining_gain", "3", "x")}}), PID '
         '{{spread(runs, "track_rms_error_pid")}}'),
     "gradient-identification": (
-        "design card",
+        "torchdnn",
         'the pipeline with a small budget (6 epochs each, 24 trajectories, 20 s adaptation, '
         '10 s tracking): fit DNN {{m["dnn_fit_mean"]|.1f}} %, linear '
         '{{m["linear_fit_mean"]|.1f}} %, MLP {{m["mlp_fit_mean"]|.1f}} % at that budget; '

@@ -1,4 +1,4 @@
-"""What a traced step costs: the operations of every traced graph of an experiment (issue 22).
+"""What a traced step costs: the operations of every traced graph of an experiment.
 
 ``PYTHONPATH=. python benchmarks/traced_ops.py NAME [key=value ...] [--first] [--calls N]``
 runs experiment ``NAME`` (with the ``--set``-style overrides) and, for each graph the

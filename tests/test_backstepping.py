@@ -1,4 +1,4 @@
-"""Adaptive NN backstepping for strict-feedback delay plants (Ge, Hong & Lee 2003, issue 14)."""
+"""Adaptive NN backstepping for strict-feedback delay plants (Ge, Hong & Lee 2003)."""
 
 import math
 
@@ -198,7 +198,7 @@ def _closed_loop(t_end, dt, compensate, use_nn, **kw):
 
 
 def test_closed_loop_is_bounded_and_the_error_shrinks_over_the_first_seconds():
-    # 3 s of the spec example (dt = 1e-2 to keep the default suite short), the full
+    # 3 s of the second-order example (dt = 1e-2 to keep the default suite short), the full
     # controller and the variant without networks in one batch: z1(0) = 0.1; the full
     # controller brings |z1| to the band (c_z = 0.02). Measured: max |z1| on [2.5, 3] s
     # 0.034 (no networks: 0.35), max |x| 1.16, max |u| 4.5, max |W2| 1.7 (at dt = 5e-3:
@@ -217,7 +217,7 @@ def test_closed_loop_is_bounded_and_the_error_shrinks_over_the_first_seconds():
 
 @pytest.mark.slow
 def test_full_controller_beats_the_variant_without_delay_compensation():
-    # backstepping.md: without the delay-window term the loop diverges at eps_i0 = 1
+    # docs/theory/backstepping.md: without the delay-window term the loop diverges at eps_i0 = 1
     # (measured here at t = 7.19 s for dt = 2e-3 and 7.20 s for 5e-3); the full
     # controller stays bounded over these 9 s with |z1| near the band
     tr = _closed_loop(9.0, 2e-3, [True, False], [True, True])
@@ -233,8 +233,8 @@ def test_full_controller_beats_the_variant_without_delay_compensation():
 
 @pytest.mark.slow
 def test_full_controller_is_bounded_at_dt_2e3_with_the_tightened_tuning():
-    # issue 22: bounded at dt = 2e-3 over the experiment's 40 s with eps_i0 = 0.25
-    # (Remark 3.2's tightening, backstepping.md's "about 0.02"); the nominal eps_i0 = 1
+    # bounded at dt = 2e-3 over the experiment's 40 s with eps_i0 = 0.25
+    # (Remark 3.2's tightening, docs/theory/backstepping.md's "about 0.02"); the nominal eps_i0 = 1
     # loses tracking at 2e-3 and 1e-3 alike, depending on round-off (README). Measured
     # in `delay-backstepping --set dt=0.002 --set eps0=0.25`: RMS |z1| over t >= 10 s
     # 0.0187 (jvp) / 0.0188 (analytic), max 0.031 / 0.033: the bounds leave ~1.6x and

@@ -1,4 +1,4 @@
-"""The backstepping partials (forward-mode AD through the RBF layers, issue 22) against
+"""The backstepping partials (forward-mode AD through the RBF layers) against
 reverse-mode autograd with ``create_graph`` (the implementation they replaced), and the
 traced closed-loop step against the eager one."""
 

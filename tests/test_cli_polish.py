@@ -13,7 +13,7 @@ from torchdnn.cli import build_parser, main
 from torchdnn.experiments import load_all
 from torchdnn.experiments.base import EXPERIMENTS, experiment
 
-# the experiments present when issue 17 was worked on: each key has a description
+# the experiments present when the descriptions were written: each key has a description
 DOCUMENTED = ("arm-openloop", "chua-identification", "chua-tracking", "delay-openloop",
               "duffing-identification", "duffing-tracking", "gradient-identification",
               "lorenz-identification", "lorenz-regulation", "lorenz-tracking",

@@ -1,4 +1,4 @@
-"""The experiments' configuration schema (torchdnn.experiments.schema, issue 26): every
+"""The experiments' configuration schema (torchdnn.experiments.schema): every
 config is checked as a whole before any work, the messages name the key as typed."""
 
 from __future__ import annotations
@@ -146,7 +146,7 @@ def test_common_rules_apply_by_key_name():
     assert COMMON_RULES["t_end"].gt == 0.0
 
 
-# ---------------------------------------------------------- the probes of issue 26
+# ---------------------------------------------------------- hostile-input probes
 @pytest.fixture
 def no_work(monkeypatch):
     """Replace every experiment's function: a config that reaches it fails the test."""

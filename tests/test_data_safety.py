@@ -151,7 +151,7 @@ def test_ensure_dataset_never_regenerates_over_another_dataset(tmp_path, tiny):
     data = bytearray((out / "val.npz").read_bytes())
     data[len(data) // 2] ^= 0xFF
     (out / "val.npz").write_bytes(bytes(data))
-    with pytest.warns(RuntimeWarning, match=r"val\.npz.*regenerating"):  # said (issue 26)
+    with pytest.warns(RuntimeWarning, match=r"val\.npz.*regenerating"):  # said
         ensure_dataset(tiny, out)
     assert sha256_file(out / "val.npz") == digests["val.npz"]  # same recipe, same bytes
     # force=True replaces the other dataset

@@ -1,4 +1,4 @@
-"""Issue 26 guards: one interrupt path (the first interrupted simulate stops the
+"""Simulation guards: one interrupt path (the first interrupted simulate stops the
 experiment or sweep, partial files, exit 130), a step-check hook, the memory estimate,
 the adaptive right-hand-side budget, sweeps that fail at variant k."""
 

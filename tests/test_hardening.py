@@ -1,4 +1,4 @@
-"""Hardening (issue 17): non-finite matrix parameters fail fast and name the parameter;
+"""Hardening: non-finite matrix parameters fail fast and name the parameter;
 the linear-algebra solvers name a non-finite or empty argument; the run contract checks
 its destination before computing, keeps a result it could not write, treats a documented
 divergence as a result; every file written follows the umask."""

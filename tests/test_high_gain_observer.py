@@ -114,7 +114,7 @@ def test_step_check_agrees_with_the_simulator():
                         overrides={"o.x1_hat": [0.5]})
 
     with pytest.raises(UnstableStepError, match=r"'o' refuses the step.*dt <= 0.00836"):
-        run(9e-3)  # simulate asks the observer (issue 26)
+        run(9e-3)  # simulate asks the observer
     stable, unstable = run(8e-3), run(9e-3, Unchecked)
     assert stable.status == "ok"
     # near the limit |R| ~ 0.9 per step: the initial error 0.5 has shrunk below 1 % (1.1e-3)

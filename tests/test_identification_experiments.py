@@ -15,7 +15,7 @@ from torchdnn.sim import simulate
 @pytest.mark.parametrize("name", ["lorenz-identification", "duffing-identification",
                                   "chua-identification"])
 def test_sliding_mode_identification_below_0_2(name, tmp_path):
-    """Done-criterion of issue 3: RMS identification error after 1 s below 0.2 with the
+    """The book's claim: RMS identification error after 1 s below 0.2 with the
     sliding-mode law (shortened horizon: 3 s instead of 10 s)."""
     res, out = run_experiment(name, out=tmp_path, overrides={"t_end": 3.0}, progress=False)
     assert res.status == "ok"

@@ -1,4 +1,4 @@
-"""observer-estimation (issue 21): the chain-form DNN observer (ours) against the book's
+"""observer-estimation: the chain-form DNN observer (ours) against the book's
 design, the high-gain observer 8.12 and the EKF reference; the chain-form pieces and the
 EKF checked against known results."""
 
@@ -68,7 +68,7 @@ def test_measured_bandwidth_of_the_van_der_pol_output(bandwidth):
 
 
 def test_chain_dnn_observer_meets_the_10_percent_target(bandwidth):
-    """Issue 21 target, noise-free: RMS error of the unmeasured x2 over the second half of
+    """The target, noise-free: RMS error of the unmeasured x2 over the second half of
     the 20 s run <= 10 % of x2's RMS. Measured 0.060 (the high-gain observer with the
     same poles and no network: 0.224); the network's learning is what brings it below."""
     _, dnn, hg = _chain_run(CFG, bandwidth)

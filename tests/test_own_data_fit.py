@@ -137,7 +137,7 @@ def test_import_light():
 
 @pytest.mark.slow
 def test_fit_quality_on_the_scipy_fixture_at_the_default_budget(tmp_path):
-    """Done-when of issue 24: 7 runs of 60 s (1 % noise), default `torchdnn fit`: the
+    """The acceptance case: 7 runs of 60 s (1 % noise), default `torchdnn fit`: the
     DNN's held-out fit >= 80 % and not below the MLP's by more than 2 points."""
     files = write_fixture(tmp_path / "csv")
     import_records(files, out=tmp_path / "ds", **IMPORT_ARGS)

@@ -104,7 +104,7 @@ def test_matches_scipy_reference(plant):
 
 
 def test_lorenz_largest_lyapunov_exponent():
-    """Published value 0.9056 for s = 10, r = 28, b = 8/3; spec tolerance +-0.02."""
+    """Published value 0.9056 for s = 10, r = 28, b = 8/3; tolerance +-0.02."""
     mean, sem = largest_lyapunov(Lorenz(), (1.0, 1.0, 1.0), horizon=150.0, transient=10.0)
     assert abs(mean - 0.906) < 0.02, (mean, sem)
 
@@ -126,7 +126,7 @@ def test_chua_double_scroll():
     assert 2.0 < x1.abs().max() < 2.5  # |x1| up to about 2.2
     assert 0.3 < float((x1 > 0).double().mean()) < 0.7
     lam, _ = largest_lyapunov(plant, (0.1, 0.1, 0.1), horizon=150.0, batch=8)
-    # spec: "about 0.26"; we measure 0.23 +- 0.01 for these parameters (tolerance 0.05)
+    # expected "about 0.26"; we measure 0.23 +- 0.01 for these parameters (tolerance 0.05)
     assert 0.18 < lam < 0.31, lam
 
 

@@ -435,7 +435,7 @@ def test_robot_neuro_control_experiment(tmp_path):
     assert all(m[f"{n}_uses_known_inertia"] == 1.0 for n in NEURO_VARIANTS)
 
 
-# ---------------------------------------------------------------------------- issue 25
+# ------------------------------------------------------------ printed terms and readings
 def test_printed_P_and_Q_solve_the_observer_lyapunov_equation():
     # the row-by-row reading of 8.5.3's P, Q solves 8.49 exactly for K1 = K2 = 10 and has
     # |Q| (largest real part of an eigenvalue, the book's norm) = 45 = a2 of 8.65

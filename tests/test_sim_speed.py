@@ -1,4 +1,4 @@
-"""The fast paths of the simulator compute what the general paths compute (issue 16):
+"""The fast paths of the simulator compute what the general paths compute:
 O(1) history reads, the matmul form of ``matvec``, one adaptive solve per run,
 ``compile="auto"`` and no_grad stepping that still returns ordinary tensors."""
 

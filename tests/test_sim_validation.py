@@ -1,5 +1,5 @@
 """Bad inputs to ``simulate`` and to the loop wiring: a ``ValueError`` naming the parameter
-(issue 17: no silent wrong result, e.g. ``dt = inf`` used to return status ok)."""
+(no silent wrong result, e.g. ``dt = inf`` used to return status ok)."""
 
 from __future__ import annotations
 

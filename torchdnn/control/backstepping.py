@@ -1,5 +1,5 @@
 """Adaptive NN backstepping for strict-feedback systems with unknown delays (Ge, Hong & Lee
-2003, eqs. 4-41; ``backstepping.md``).
+2003, eqs. 4-41; ``docs/theory/backstepping.md``).
 
 Plant (Ge eq. 1, :class:`~torchdnn.plants.delay.StrictFeedbackDelayPlant`)
 ``x_i' = g_i(xbar_i) x_{i+1} + f_i(xbar_i) + h_i(xbar_i(t - tau_i))``, ``x_n' = g_n u + ...``;
@@ -22,7 +22,7 @@ Step i (1-based, ``alpha_0 = y_d``, ``omega_0 = y_d'``, ``s_i = sign g_i``):
   ``k_i = (1/eps_i0) [1 + int_0^1 gbar_i(xbar_{i-1}, th z_i + alpha_{i-1}) dth]
   + c_Ui I_i(t) / z_i^2``, ``I_i(t) = int_{t - tau_max}^t U_i(x(s)) ds``,
   ``c_Ui = 1/eps_i0`` (default, the paper's proof) or a given constant (1: the form
-  printed in ``backstepping.md``; both agree at eps_i0 = 1).
+  printed in the notes, ``docs/theory/backstepping.md``; both agree at eps_i0 = 1).
 
 **Derivation of the gain from eqs. 12-16 (the printed 26/35/41 are garbled).** With the
 weighting ``alpha_i = gbar_i`` the integral Lyapunov function (eqs. 7-8)
@@ -53,8 +53,8 @@ reads would need reads at every ``s in (0, tau_max]``: a declared delay range st
 stage; the state costs one read, and its RK4 error does not accumulate faster than the
 plant's. ``I_i`` is clamped at 0 in ``k_i`` (it is >= 0 exactly).
 
-**Partial derivatives** (the spec asks for torch AD, not hand derivatives; issue 22 asks
-for a smaller step). ``partials="analytic"`` (default): step 1's ``d alpha_1/d x_1`` and
+**Partial derivatives** (torch AD, not hand derivatives, is the reference; the analytic form
+makes the step smaller). ``partials="analytic"`` (default): step 1's ``d alpha_1/d x_1`` and
 ``omega_1`` by the analytic chain rule through the RBF layer and the gain
 (:mod:`torchdnn.control.backstepping_partials`; torch AD only through the small bound
 functions ``gbar_1`` and ``U``), and the later steps' partials (order >= 3) by the

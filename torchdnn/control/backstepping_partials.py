@@ -1,4 +1,4 @@
-"""The first step's partials of the backstepping design by the analytic chain rule (issue 22):
+"""The first step's partials of the backstepping design by the analytic chain rule:
 ``d alpha_1 / d x_1`` and ``omega_1`` without forward-mode AD through the step, only
 through the user's small bound functions ``gbar_1`` and ``U`` (:func:`torch.func.jvp`).
 

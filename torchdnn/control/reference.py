@@ -43,8 +43,9 @@ class ReferenceModel(Component):
 
 
 def circle_reference(n: int = 3, x0=(1.0, 0.0), held: Sequence[float] = (50.0,)) -> ReferenceModel:
-    """Book 7.6 "circle" (reconstructed, control.md): ``x1*' = x2*``, ``x2*' = -sin(x1*)``;
-    states 3..n are held at ``held`` (x3* = 50 for Lorenz). x*(0) = (x0, held)."""
+    """Book 7.6 "circle" (reconstructed, ``docs/theory/control.md``): ``x1*' = x2*``,
+    ``x2*' = -sin(x1*)``; states 3..n are held at ``held`` (x3* = 50 for Lorenz).
+    x*(0) = (x0, held)."""
     extra = tuple(held)[: n - 2]
     if len(extra) != n - 2:
         raise ValueError(f"held: expected {n - 2} values for n={n}, got {held}")

@@ -28,7 +28,7 @@ first-order Taylor step ``Phi(V* z) = Phi(V z) + D_sigma V~ z + nu`` (Property 3
 residual can dominate.
 
 The printed 8.30 has two more terms; both are options of :class:`RBFCompensator`
-(numbered decisions, issue 25):
+(numbered decisions):
 
 1. W law, ``-2 d_t Kw D_sigma V^T s x~2^T`` (``w_taylor="printed"``:
    ``W' = -d_t Kw x~2 (Phi + D_sigma V z)^T``). The printed 8.37 keeps only

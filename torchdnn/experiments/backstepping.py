@@ -1,5 +1,5 @@
 """Adaptive NN backstepping of strict-feedback plants with unknown delays (Ge, Hong & Lee
-2003; ``backstepping.md``): the second-order example with its comparison variants, a
+2003; ``docs/theory/backstepping.md``): the second-order example with its comparison variants, a
 third-order example of ours, and a batched sweep of the design parameters (Remark 3.2).
 
 Every run is one batched simulation: the variants (``backstepping_`` = the full
@@ -153,12 +153,12 @@ _NOTES = {
 
 @experiment("delay-backstepping",
             help="Ge-Hong-Lee adaptive NN backstepping on the second-order delay example, "
-                 "with the nocomp_ and nonn_ variants in one batch (backstepping.md)",
+                 "with the nocomp_ and nonn_ variants in one batch (docs/theory/backstepping.md)",
             defaults={**_COMMON, "t_end": 40.0, "dt": 1e-3}, key_help=BACKSTEPPING_HELP)
 def delay_backstepping(cfg: dict, ctx: RunContext) -> ExperimentResult:
     """``y_d = 0.5 (sin t + sin 0.5 t)``, GeExamplePlant (tau = 1, 2 s, tau_max = 3 s,
     history 0.1), RBF grids of 3 centres per input on [-1, 1] (27 and 729 nodes).
-    dt = 1e-3 as in ``backstepping.md``: at dt = 2e-3 the full controller diverges
+    dt = 1e-3 as in ``docs/theory/backstepping.md``: at dt = 2e-3 the full controller diverges
     (t = 24.35 s with the autograd partials, 36.0 s with the forward-mode ones, 34.42 s
     with the analytic ones; a ramp of p over [c_z, 2 c_z] diverges at 8.8 s), but alone
     it diverges at 1e-3 too (35.88 s) with no mode amplified by the RK4 step
@@ -175,7 +175,8 @@ def delay_backstepping(cfg: dict, ctx: RunContext) -> ExperimentResult:
     tr, metrics, figs, status, message = _variant_run(plant, cfg, ctx, 3, 1.0)
     return ExperimentResult(trajectory=_traj(tr, plant.n), metrics=metrics, figures=figs,
                             status=status, message=message,
-                            notes={**_NOTES, "plant": "GeExamplePlant (backstepping.md)",
+                            notes={**_NOTES,
+                                   "plant": "GeExamplePlant (docs/theory/backstepping.md)",
                                    "batch": list(VARIANTS)})
 
 

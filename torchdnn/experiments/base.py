@@ -366,7 +366,7 @@ def _run_stopping_on_interrupt(exp: Experiment, cfg: dict, ctx: RunContext) -> E
     """``exp.fn(cfg, ctx)``, where the first interrupted simulate (Ctrl-C) stops the
     whole experiment: the result is then that simulation's partial trajectory (``t``
     and its signals by loop name, :func:`~torchdnn.sim.guards.partial_arrays`), no
-    metrics, status ``"interrupted"`` (issue 26). A Ctrl-C outside every simulation
+    metrics, status ``"interrupted"``. A Ctrl-C outside every simulation
     (metrics, plots) after at least one finished saves the last finished simulation the
     same way; before any simulation finished it propagates (nothing to save)."""
     from torchdnn.sim.guards import SimulationInterrupted, partial_arrays, stop_on_interrupt

@@ -114,7 +114,7 @@ _NOTES = {
     "identifier": "x_hat' = A x_hat + W1 sigma(x_hat) + B u, A = -8 I, u = 0 (free plant)",
     "sliding_mode": "W1 = [xdot_est - A x_hat - B u - P sgn(D)] sigma^T / |sigma|^2, "
                     "xdot_est = (x(t) - x(t - tau)) / tau from the loop history "
-                    "(identification.md reconstruction notes); P is a gain",
+                    "(docs/theory/identification.md, reconstructions); P is a gain",
     "history": "x(t) = x(0) for t < 0, so xdot_est = 0 during the first tau seconds",
     "integrator": "fixed step (heun by default); sgn(D) makes the law discontinuous, "
                   "the step bounds the chattering amplitude (~ dt * P)",

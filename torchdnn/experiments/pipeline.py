@@ -484,7 +484,7 @@ GRADIENT_DEFAULTS = DEFAULTS | {"n_trajectories": 24, "max_epochs": 6, "mlp_epoc
 
 
 @experiment("gradient-identification",
-            help="design card: off-line torchdiffeq training of a DNN, then on-line adaptation "
+            help="the main job: off-line torchdiffeq training of a DNN, then on-line adaptation "
                  "(the pipeline with a smaller budget)",
             defaults=GRADIENT_DEFAULTS, key_help=PIPELINE_HELP)
 def gradient_identification(cfg: dict, ctx: RunContext) -> ExperimentResult:

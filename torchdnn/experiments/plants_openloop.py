@@ -1,5 +1,5 @@
 """Open-loop runs of the two-link arm (book ch. 8), the ozonation reactor (book 9.7.1) and
-the strict-feedback delay example (``backstepping.md``)."""
+the strict-feedback delay example (``docs/theory/backstepping.md``)."""
 
 from __future__ import annotations
 
@@ -188,7 +188,7 @@ def delay_openloop(cfg: dict, ctx: RunContext) -> ExperimentResult:
         trajectory={"t": t, "x": x, "u": torch.zeros(len(t), 1, dtype=x.dtype),
                     "y": tr["plant.y"][:, 0]},
         metrics=metrics, figures=figures, status=tr.status, message=tr.message,
-        notes={"plant": "backstepping.md example (Ge eq. 1 form), tau1, tau2, tau_max",
+        notes={"plant": "docs/theory/backstepping.md example (Ge eq. 1 form), tau1, tau2, tau_max",
                "history": "constant on [-tau_max, 0], x(0) = history",
                "delays": "linear interpolation in the loop's history buffer: global order 2 "
                          "in dt (measured), so dt = 5e-3 gives about 4e-7 on [0, 3]",

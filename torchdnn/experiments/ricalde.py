@@ -30,7 +30,8 @@ NOTES = {
     "A": "A = -lambda I with lambda = 5 (paper: A = -5 I)",
     "terms": "z(x_p): the 12 tanh terms of section V (t_k = tanh(x_pk))",
     "law": "robust law (13), switching sigma-modification row-wise, e_i = x_hat - x_p",
-    "control": "law (22) as reconstructed in spec/inverse_optimal.md, followed by the radial "
+    "control": "law (22) as reconstructed in docs/theory/inverse_optimal.md, followed by the "
+               "radial "
                "projection onto |u| <= umax (inactive inside Lf2 <= umax |e|), so |u| <= umax "
                "(Euclidean) by construction; u = 0 before t_on (identification alone)",
     "not_in_paper": "w_b = 0.5, W(0) = 0, x_hat(0) = 0 (our choices); plant x_p(0) = (0, 0.5), "

@@ -114,7 +114,7 @@ def neuro_control_loop(cfg: dict | None = None, variants=NEURO_VARIANTS) -> Clos
       ``P_t`` from the differential Riccati ``A^T P + P A + P Lambda P + Q = -P'``
       (:class:`DifferentialRiccati`), ``Lambda = 4.5 I`` (book), started on the
       algebraic root ``P = (-a - sqrt(a^2 - 4.5 Q)) / 4.5`` (A = a I; real for
-      Q <= a^2 / 4.5 = 0.5). **Reading of R (decision, issue 25):** the book prints
+      Q <= a^2 / 4.5 = 0.5). **Reading of R (decision):** the book prints
       ``R = 1/4``, ``P ~ 0.33`` and the law ``u2 = -20 (theta - theta*)``; with its own
       ``u2 = -2 R^-1 P D`` R = 1/4 gives -2.7, not -20. ``R = 1/30`` with ``Q = 0.5``
       (the book gives no Q; 0.5 is the double root, ``P = 1/3``) gives every printed

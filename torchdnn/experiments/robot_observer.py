@@ -145,7 +145,7 @@ RBF_ABLATIONS = {"w_printed": ("w_taylor", "printed"), "w_derived": ("w_taylor",
                                                                    "remark-8.7"),
                  "p21_book": ("P21", "book"), "viscous_book": ("viscous", [0.4, 0.4])}
 _ABLATION_VARIANTS = ("pd", "pd_rbf", "pd_rbf_hgo")
-#: the "off" side of each ablated key (the library's form before issue 25)
+#: the "off" side of each ablated key (the library's earlier form)
 _RBF_OFF = {"w_taylor": "none", "l": 0.0, "dead_zone_rule": "fixed", "P21": "lyapunov",
             "viscous": [KAPPA0[0][0], KAPPA0[1][2]]}
 

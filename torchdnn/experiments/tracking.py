@@ -252,7 +252,8 @@ def _tracking_experiment(cfg, ctx, make_plant, ref_fn, title, names=None, neuro_
                                            title="phase portrait (x1, x2)"),
         error_title="tracking error",
         notes=_notes(cfg, "reference 'circle' x1*' = x2*, x2*' = -sin(x1*), x*(0) = (1, 0) "
-                     "(reconstructed, control.md); errors after `transient` s. " + extra_note))
+                     "(reconstructed, docs/theory/control.md); errors after `transient` s. "
+                     + extra_note))
 
 
 TRACK_DEFAULTS = {"t_end": 10.0, "transient": 1.0, **NEURO_DEFAULTS}

@@ -10,7 +10,7 @@ class Sigmoid(nn.Module):
     """``sigma(x) = a / (1 + exp(-b x)) - c`` elementwise (book 7.3, 8.5.1, 10.14).
 
     Book ch. 7 prints an unreadable (7.3); we use the ch. 8/10 form a = 2, b = 2, c = 0.5
-    by default (spec: identification.md, reconstruction notes). Range ``(-c, a - c)``.
+    by default (``docs/theory/identification.md``, reconstructions). Range ``(-c, a - c)``.
     """
 
     def __init__(self, a: float = 2.0, b: float = 2.0, c: float = 0.5):

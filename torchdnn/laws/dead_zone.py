@@ -32,7 +32,8 @@ def _sqrtm_spd(P: Tensor, inverse: bool = False) -> Tensor:
 
 
 def dead_zone_radius(P, Q0, eta_bar: float) -> float:
-    """``mu = sqrt(eta_bar / lambda_min(P^{-1/2} Q0 P^{-1/2}))`` (identification.md).
+    """``mu = sqrt(eta_bar / lambda_min(P^{-1/2} Q0 P^{-1/2}))``
+    (``docs/theory/identification.md``).
 
     ``P`` (n, n) SPD, ``Q0`` (n, n) SPD (scalar/vector accepted), ``eta_bar >= 0`` the
     bound of the unmodelled-dynamics term in ``V'``.

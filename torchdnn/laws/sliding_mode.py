@@ -1,5 +1,5 @@
 """Sliding-mode learning of the DNN weights (book ch. 3 and 7; Poznyak, Yu, Sira-Ramirez &
-Sanchez 1998), reconstructed as in ``identification.md`` (reconstruction notes).
+Sanchez 1998), reconstructed as in ``docs/theory/identification.md`` (reconstructions).
 
 With ``D = x_hat - x`` and the backward-difference derivative estimate
 ``xdot_est = (x_t - x_{t-tau}) / tau`` the weights are chosen *algebraically*:

@@ -1,4 +1,5 @@
-"""Riccati and Lyapunov equations in the source's sign convention (see ``riccati.md``)."""
+"""Riccati and Lyapunov equations in the source's sign convention
+(see ``docs/theory/riccati.md``)."""
 
 from .lyapunov import solve_lyapunov
 from .riccati import (

@@ -45,7 +45,7 @@ def matvec(M: Tensor, x: Tensor) -> Tensor:
     Eagerly one ``matmul`` (a single dispatch; at B = 1024 the broadcast product and
     sum over a length-3 axis is ~50x slower than the GEMM); inside :func:`torch.compile`
     a broadcast product and a sum, which inductor fuses with the surrounding pointwise
-    work instead of calling an external GEMM per stage (issue 16 benchmark). Mixed or
+    work instead of calling an external GEMM per stage (measured). Mixed or
     non-floating dtypes take the broadcast form too (it promotes)."""
     if torch.compiler.is_compiling() or M.dtype != x.dtype or not x.dtype.is_floating_point:
         return (M * x.unsqueeze(-2)).sum(-1)

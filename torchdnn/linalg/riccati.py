@@ -38,9 +38,9 @@ Book values (checked numerically, see ``tests/test_linalg.py``):
   ``A0 = a I``, ``a = -(0.84^2 + q) / 1.68`` (``q = 4``: ``a = -2.80``; ``q = 1``:
   ``a = -1.015``).
 * ch. 7, ``A = -8 I``, ``Q = Qc = I``, reading the printed ``diag(0.84, 0.74, 0.84)`` as the
-  ``Lambda`` of (6.25) (as control.md does): ``P = diag(0.062706, 0.062682, 0.062706)``. (Read
-  as ``P`` instead, it would need ``Lambda = (16 p - 1) / p^2``, about ``17.6`` for
-  ``p = 0.84``.)
+  ``Lambda`` of (6.25) (as ``docs/theory/control.md`` does):
+  ``P = diag(0.062706, 0.062682, 0.062706)``. (Read as ``P`` instead, it would need
+  ``Lambda = (16 p - 1) / p^2``, about ``17.6`` for ``p = 0.84``.)
 """
 
 from __future__ import annotations
@@ -158,7 +158,8 @@ def _sym_pd(M: Tensor) -> tuple[Tensor, Tensor, Tensor]:
 
 
 def check_riccati_conditions(A: Tensor, R: Tensor, Q: Tensor) -> dict[str, Tensor]:
-    """Report the existence conditions for ``A^T P + P A + P R P + Q = 0`` (riccati.md).
+    """Report the existence conditions for ``A^T P + P A + P R P + Q = 0``
+    (``docs/theory/riccati.md``).
 
     Conditions of appendix A, Theorem 12.1 (``A`` Hurwitz, ``R > 0``, ``Q > 0``, frequency
     condition, here via the Hamiltonian) and the sufficient matrix inequality of Lemma 12.3,

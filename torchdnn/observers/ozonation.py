@@ -8,7 +8,7 @@ same units (``OzonationMeasurement.y``). ``A`` and ``K`` are linear, so they mea
 any units; the sigmoid does not: in mol/l, ``sigma(x) ~ x/2 ~ 5e-6`` and ``W sigma(x)`` is
 ~1e-11 mol/(l s) against ``A x ~ 1.5e-5``, so the network would be inert.
 
-What the printed design can and cannot do (see ``note_12.md``): ``y = sum_i c_i`` with
+What the printed design can and cannot do (``docs/studies/ozonation.md``): ``y = sum_i c_i`` with
 ``c_1(0) = c_2(0)`` is the same signal for ``(k_1, k_2)`` and ``(k_2, k_1)``, so nothing that
 does not know the ``k_i`` can tell which compound is the fast one. In (9.18)-(9.21) the only
 asymmetric datum is ``W*``: with ``A = -1.5 I``, ``K = (3, 3)``, ``x(0) = (1, 1)`` and a

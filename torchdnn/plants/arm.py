@@ -21,7 +21,7 @@ VISCOUS_BOOK = (0.4, 0.4)
 KAPPA_SIN = ((0.5, 0.0, 0.0, 0.0), (0.0, 0.0, 0.2, 0.0))
 KAPPA_COS = ((0.0, 0.9, 0.0, 0.0), (0.0, 0.0, 0.0, 0.6))
 #: ``variation`` presets: ``"book"`` multiplies dkappa by w (book 8.5, default); ``"no-w"``
-#: is the earlier form of this library/spec without it (half the variation for w = 2)
+#: is the earlier form of this library without it (half the variation for w = 2)
 VARIATIONS = ("book", "no-w")
 
 
@@ -50,7 +50,7 @@ class TwoLinkArm(Plant):
     Defaults m1 = m2 = 1.53 kg, l1 = l2 = 0.365 m, g = 9.81 m/s^2 (book 8.5; the book's
     r1 = r2 = 0.1 enters no equation and is left out). x(0) = 0.
 
-    Decisions on the printed friction data (issue 25):
+    Decisions on the printed friction data:
 
     1. **Assumed entry.** The last entry of kappa0 (joint 2's Coulomb coefficient) prints
        illegibly ("0.8 O.i"); ``KAPPA0_LAST_ASSUMED = 0.8`` (as its three neighbours) is
@@ -113,7 +113,7 @@ class TwoLinkArm(Plant):
     def _register_model_constants(self) -> None:
         """The constant matrices of the model terms (non-persistent buffers, so that
         ``to(dtype)`` casts them), so that each term is a few whole-tensor operations
-        (a traced step runs every operation with a fixed cost, issue 22) with the same
+        (a traced step runs every operation with a fixed cost) with the same
         floating-point operations per entry as the formulas: ``C = h(q2) (q' Cv)``
         reshaped, ``g = (cos(q Ga) * gv) Gs``, the diagonal of ``M`` as ``dg0 + dgc cos q2``.
         Made once: the masses, lengths and g are read-only properties."""

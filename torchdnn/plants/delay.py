@@ -166,7 +166,7 @@ class StrictFeedbackDelayPlant(Plant):
 
 @register_plant("ge-delay-example")
 class GeExamplePlant(StrictFeedbackDelayPlant):
-    """Second-order example of ``backstepping.md`` (satisfies Ge A2.2-A2.5):
+    """Second-order example of ``docs/theory/backstepping.md`` (satisfies Ge A2.2-A2.5):
 
     ``x1' = (1 + x1^2) x2 + x1 exp(-0.5 x1) + 0.2 x1(t - tau1) sin(x1(t - tau1))``,
     ``x2' = (3 + cos(x1 x2)) u + x1 x2^2 + 0.2 x2(t - tau2) sin(x1(t - tau2))``,
@@ -202,7 +202,7 @@ class GeExamplePlant(StrictFeedbackDelayPlant):
 
 @register_plant("ge-delay-third-order")
 class GeThirdOrderPlant(StrictFeedbackDelayPlant):
-    """Third-order example (ours, for the order-n backstepping of issue 14; A2.2-A2.5 hold
+    """Third-order example (ours, for the order-n backstepping; A2.2-A2.5 hold
     with the bounds below, one control coefficient negative):
 
     ``x1' = (1.5 + sin x1) x2 + 0.5 x1 + 0.1 x1(t - tau1) sin(x1(t - tau1))``,

@@ -1,4 +1,4 @@
-"""Guards of :func:`torchdnn.sim.simulate` (issue 26): what refuses a run before any work,
+"""Guards of :func:`torchdnn.sim.simulate`: what refuses a run before any work,
 or stops one that would never end.
 
 * :func:`preflight`: every component's step check (the one hook

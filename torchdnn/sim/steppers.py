@@ -175,7 +175,7 @@ class CompiledStepper(Stepper):
     run's last chunk, eagerly). The compiled chunk is cached on the loop for later runs
     of the same settings. On CPU inductor's C++ wrapper calls the kernels
     (``cpp_wrapper``: a chunk of small kernels runs ~1.4x faster than from the Python
-    wrapper, for a longer first compilation, issue 16); if that fails, the Python
+    wrapper, for a longer first compilation); if that fails, the Python
     wrapper is tried. If that fails too, ``strict`` (``compile=True``) re-raises, else
     the run steps eagerly with a warning."""
 

@@ -1,4 +1,5 @@
-"""Gradient (off-line) training of identifiers with torchdiffeq (spec "Gradient training").
+"""Gradient (off-line) training of identifiers with torchdiffeq
+(``docs/theory/identification.md``, gradient training).
 
 For every window (multiple-shooting segment) of ``L + 1`` samples, integrate
 ``x_hat' = f_theta(x_hat, u(t)[, x(t)])`` from the measured ``x_hat(0) = y(0)`` over the
@@ -212,8 +213,8 @@ class ObservedIdentifier(nn.Module):
     linear map (``encoder``, trained with the model) of the first ``h = samples``
     normalised samples of the window; ``x_hat' = f(x_hat, u)`` (the wrapped ``model``);
     output ``y_hat = C x_hat`` with the known ``C`` (p, n). The encoder starts at
-    ``x_hat(0) = C^+ y_0`` (unmeasured directions zero). Choice (spec "partial
-    observation", not in the book's gradient setting): a linear encoder over a short
+    ``x_hat(0) = C^+ y_0`` (unmeasured directions zero). Choice (partial
+    observation, not in the book's gradient setting): a linear encoder over a short
     window is the discrete analogue of an observer's finite-time state reconstruction
     (for ``y = x1`` of a second-order plant it can learn ``x2 ~ (y_1 - y_0) / T``).
     """
