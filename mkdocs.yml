@@ -22,6 +22,9 @@ markdown_extensions:
   - pymdownx.highlight
   - pymdownx.inlinehilite
   - pymdownx.details
+  - pymdownx.snippets:
+      base_path: [.]
+      check_paths: true
 
 plugins:
   - search
