@@ -28,6 +28,18 @@ def test_every_experiment_has_a_row_and_a_template():
         assert rows[name][0] == source, name
 
 
+def test_the_study_pages_quote_the_table_as_it_is():
+    """The study pages repeat their experiments' rows: each copy equals the table's row."""
+    rows = rt.readme_rows(TEXT)
+    pages = sorted((rt.TABLE.parent / "studies").glob("*.md"))
+    quoted = 0
+    for page in pages:
+        for name, (source, shows) in rt.readme_rows(page.read_text()).items():
+            assert rows.get(name) == (source, shows), f"{page.name}: row of {name}"
+            quoted += 1
+    assert quoted >= len(rows) - 5  # nearly every experiment appears on a study page
+
+
 @pytest.mark.parametrize(("x", "spec", "text"), [
     (0.024061, "", "0.024"), (0.1706, "", "0.17"), (292.7, "int", "293"),
     (0.5671, "3", "0.567"), (1.438e-3, "", "1.4e-3"), (4.6e-7, "1", "5e-7"),
