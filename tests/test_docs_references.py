@@ -4,7 +4,9 @@ particular workplace or machine.
 * Every ``*.md`` note that a Python file (docstring, comment, string) names resolves to a
   file of the repository (e.g. ``docs/theory/backstepping.md``, ``datasets/README.md``),
   except the names of files the code itself writes (:data:`WRITTEN`).
-* Every ``docs/...`` path named anywhere exists.
+* Every ``docs/...`` path named anywhere exists, and so does every path of the code,
+  tests and benchmarks (``torchdnn/...``, ``tests/...``, ``benchmarks/...``) and every
+  recipe or config file (``datasets/*.yaml``, ``training/**/*.yaml``) the text names.
 * Every relative link of the README and of the documentation pages resolves, and so does
   its ``#anchor`` when it points into a Markdown page.
 * No text names an issue number, a tool of the workplace the code was written in, or a
@@ -43,6 +45,8 @@ FORBIDDEN: list[tuple[str, re.Pattern[str]]] = [
 
 MD_NOTE = re.compile(r"(?<![\w/.-])([\w.-][\w./-]*\.md)\b")
 DOCS_PATH = re.compile(r"(?<![\w/.-])(docs/[\w./-]*[\w/])")
+REPO_PATH = re.compile(r"(?<![\w/.~-])((?:torchdnn|tests|benchmarks)/[\w./-]*\w"
+                       r"|(?:datasets|training)/[\w./-]*\.(?:ya?ml|py|md))\b")
 MD_LINK = re.compile(r"!?\[[^\]]*\]\(\s*([^)\s]+)(?:\s+\"[^\"]*\")?\s*\)")
 FENCE = re.compile(r"^```.*?^```", re.S | re.M)
 
@@ -61,6 +65,11 @@ PY = _files(("torchdnn/**/*.py", "tests/**/*.py", "benchmarks/**/*.py", "trainin
 PAGES = _files(("README.md", "docs/**/*.md", "datasets/**/*.md"))
 TEXT = PY + PAGES + _files(("mkdocs.yml", "pyproject.toml", ".ci/*", "datasets/**/*.yaml",
                             "training/**/*.yaml", ".gitignore"))
+
+
+def _placeholder(name: str) -> bool:
+    """``docs/tutorials/NAME.py``, ``training/configs/X.yaml``: a name to fill in."""
+    return any(re.fullmatch(r"[A-Z][A-Z0-9_]*", part.split(".")[0]) for part in name.split("/"))
 
 
 def _rel(path: Path) -> str:
@@ -105,9 +114,19 @@ def test_docs_paths_exist():
     for path in TEXT:
         for n, line in enumerate(path.read_text().splitlines(), 1):
             for name in DOCS_PATH.findall(line):
-                if not (ROOT / name).exists():
+                if not _placeholder(name) and not (ROOT / name).exists():
                     bad.append(f"{_rel(path)}:{n}: {name}")
     assert not bad, "paths into docs/ that do not exist:\n" + "\n".join(bad)
+
+
+def test_repository_paths_exist():
+    bad = []
+    for path in TEXT:
+        for n, line in enumerate(path.read_text().splitlines(), 1):
+            for name in REPO_PATH.findall(line):
+                if not _placeholder(name) and not (ROOT / name).exists():
+                    bad.append(f"{_rel(path)}:{n}: {name}")
+    assert not bad, "paths that do not exist:\n" + "\n".join(bad)
 
 
 def test_relative_links_resolve():
@@ -153,6 +172,13 @@ def test_forbidden_patterns_catch(text):
 ])
 def test_forbidden_patterns_spare_ordinary_text(text):
     assert not forbidden_hits(text), forbidden_hits(text)
+
+
+def test_path_patterns():
+    assert REPO_PATH.findall("see tests/test_sim.py and `torchdnn/sim/loop.py:ClosedLoop`, "
+                             "datasets/van_der_pol.yaml, datasets/generated/x") == [
+        "tests/test_sim.py", "torchdnn/sim/loop.py", "datasets/van_der_pol.yaml"]
+    assert _placeholder("training/configs/X.yaml") and not _placeholder("tests/test_sim.py")
 
 
 def test_md_note_pattern_and_slugs():
