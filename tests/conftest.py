@@ -6,9 +6,27 @@ from __future__ import annotations
 import copy
 
 import pytest
+import torch
 
 from torchdnn.data.generate import generate_dataset, load_dataset
 from torchdnn.threads import policy_threads
+
+# The suite was written for float64 modules (the library's precision, and its default
+# before the modules followed torch's default dtype); tests of that default set it
+# themselves (the ``default_float32`` fixture).
+torch.set_default_dtype(torch.float64)
+
+
+@pytest.fixture
+def default_float32():
+    """torch's own default dtype, float32, for the test (restored after)."""
+    before = torch.get_default_dtype()
+    torch.set_default_dtype(torch.float32)
+    try:
+        yield
+    finally:
+        torch.set_default_dtype(before)
+
 
 #: Van der Pol, all three excitation kinds, 8 runs of 2 s (the dataset tests)
 TINY_RECIPE = {"name": "tiny", "plant": "van-der-pol", "params": {"a": 0.0},

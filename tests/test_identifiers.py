@@ -88,7 +88,7 @@ def test_rbf_basis_values_and_approximation():
 
 def test_rbf_gradient_training_float32():
     net = RBFNetwork(grid_centres([-1.0], [1.0], [7]), widths=0.4).float()
-    z = torch.linspace(-1, 1, 50).unsqueeze(-1)
+    z = torch.linspace(-1, 1, 50, dtype=torch.float32).unsqueeze(-1)
     opt = torch.optim.Adam(net.parameters(), lr=0.1)
     for _ in range(200):
         opt.zero_grad()

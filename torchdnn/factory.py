@@ -14,6 +14,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
+import torch
 from torch import nn
 
 from torchdnn.identifiers.dnn import DNNIdentifier
@@ -58,8 +59,14 @@ def _split(cfg: Mapping[str, Any], what: str, table: Mapping[str, type]
 
 
 def build_identifier(cfg: Mapping[str, Any]) -> nn.Module:
-    """``{"type": "dnn"|"multilayer"|"rbf"|"rhonn", **kwargs}`` -> identifier module."""
+    """``{"type": "dnn"|"multilayer"|"rbf"|"rhonn", **kwargs}`` -> identifier module.
+
+    A config builds in float64 unless it names a ``dtype`` (a torch dtype or its name,
+    ``"float32"``): the precision of the experiments and of ``torchdnn fit``, whatever
+    torch's default dtype (the default of the classes themselves)."""
     kind, cls, kwargs = _split(cfg, "identifier", IDENTIFIERS)
+    dtype = kwargs.get("dtype", torch.float64)
+    kwargs["dtype"] = getattr(torch, dtype) if isinstance(dtype, str) else dtype
     if kind == "rbf":
         grid = kwargs.pop("grid", None)
         if grid is not None:

@@ -213,7 +213,8 @@ class AdaptiveBackstepping(Component):
         if not width > 0:
             raise ValueError(f"width: expected > 0, got {width}")
         self.nets = torch.nn.ModuleList([
-            RBFNetwork(grid_centres(-boxes[i], boxes[i], per[i], dim=3 * (i + 1)), width)
+            RBFNetwork(grid_centres(-boxes[i], boxes[i], per[i], dim=3 * (i + 1)), width,
+                       dtype=torch.float64)
             for i in range(n)])
         if not (isinstance(quadrature, int) and quadrature >= 1):
             raise ValueError(f"quadrature: expected an int >= 1, got {quadrature!r}")

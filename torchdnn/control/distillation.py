@@ -85,7 +85,7 @@ def column_identifier(y0, *, A: float = -2.8, W1=None, W2=None) -> DNNIdentifier
     ``y0`` (2,): initial ``y_hat`` (the measured outputs at t = 0)."""
     return DNNIdentifier(2, 2, A=A, sigma=Sigmoid(**BOOK_SIGMOID), phi=Sigmoid(**BOOK_SIGMOID),
                          input_mode="phi", W1=W1, W2=W2 if W2 is not None else torch.eye(2),
-                         x_hat0=y0)
+                         x_hat0=y0, dtype=torch.float64)
 
 
 def equilibrium_identifier(y0, u0, *, A: float = -2.8, W2=None) -> DNNIdentifier:

@@ -75,8 +75,11 @@ class RunContext:
         read from ``cfg``."""
         from torchdnn.sim import simulate
 
+        # convert=True: the experiment built the loop's modules itself (in float64), and
+        # ``--dtype`` / ``--device`` move them
         kw: dict[str, Any] = {"progress": self.progress, "dtype": self.dtype,
-                              "device": self.device, "on_divergence": "return"}
+                              "device": self.device, "on_divergence": "return",
+                              "convert": True}
         for key in SIMULATOR_KEYS:
             if key not in overrides and key in cfg:
                 kw[key] = cfg[key]

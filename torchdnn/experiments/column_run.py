@@ -73,7 +73,7 @@ def run_segments(loop, t_end, record_dt, cfg, ctx, x0=None, overrides=None):
                              stop=(InfeasibleOperation, BubblePointError), x0=x0,
                              overrides=overrides, method=solver.lower(), rtol=cfg["rtol"],
                              atol=cfg["atol"], progress=ctx.progress, dtype=ctx.dtype,
-                             device=ctx.device, options=opts)
+                             device=ctx.device, options=opts, convert=True)
 
 
 def balance_metrics(a: dict, prefix: str = "") -> dict[str, float]:
@@ -179,7 +179,8 @@ def book_energy_failure(cfg, ctx, u, feed) -> float:
                        feed=Constant(list(feed)), z=Constant(col.z_nominal))
     try:
         simulate(loop, (0.0, 2000.0), 100.0, method="lsoda", rtol=cfg["rtol"],
-                 atol=cfg["atol"], progress=False, dtype=ctx.dtype, options=STIFF_OPTIONS)
+                 atol=cfg["atol"], progress=False, dtype=ctx.dtype, convert=True,
+                 options=STIFF_OPTIONS)
     except InfeasibleOperation as err:
         return err.time
     return math.nan

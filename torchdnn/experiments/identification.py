@@ -51,7 +51,8 @@ def lorenz_identification_loop(*, A: float = -8.0, K1: float = 20000.0, R: float
                                series_parallel: bool = False) -> ClosedLoop:
     """Lorenz plant + single-layer DNN ``x_hat' = A x_hat + W1 sigma(x_hat)`` + Riccati law
     (book ch. 7 identifier with A = -8 I, x_hat(0) = (1, -5, 0); P solves 6.25 with R, Q)."""
-    dnn = DNNIdentifier(3, 3, A=A, x_hat0=x_hat0, series_parallel=series_parallel)
+    dnn = DNNIdentifier(3, 3, A=A, x_hat0=x_hat0, series_parallel=series_parallel,
+                        dtype=torch.float64)
     law = RiccatiLaw(dnn, K1=K1, R=R, Q=Q)
     wiring = identifier_wiring()
     if series_parallel:
@@ -66,7 +67,7 @@ def identification_loop(plant: Plant, cfg: dict) -> ClosedLoop:
     B = torch.eye(n, m, dtype=torch.float64) if m == n else \
         torch.cat([torch.zeros(n - m, m), torch.eye(m)]).to(torch.float64)
     dnn = DNNIdentifier(n, m, A=cfg["A"], x_hat0=cfg["x_hat0"], input_matrix=B,
-                        series_parallel=cfg["series_parallel"])
+                        series_parallel=cfg["series_parallel"], dtype=torch.float64)
     law_name = cfg["law"]
     if law_name not in LAWS:
         raise ValueError(f"law: expected one of {LAWS}, got {law_name!r}")

@@ -55,7 +55,7 @@ def ricalde_loop(*, gamma: float = 25.0, w_max: float = 5.0, sigma: float = 5.0,
     Controller parameters may be per-sample tensors (B,) for batched scenarios."""
     plant = ModifiedVanDerPol(umax=plant_umax)
     ref = DuffingReference()
-    rhonn = RHONN(2, A=-lam)
+    rhonn = RHONN(2, A=-lam, dtype=torch.float64)
     law = SigmaModificationLaw(rhonn, gamma=gamma, w_max=w_max, sigma=sigma, mode=law_mode)
     ctrl = BoundedInverseOptimalControl(rhonn, ref, chi=chi, phi=phi, w_b=w_b, umax=umax,
                                         eps=eps, t_on=t_on)

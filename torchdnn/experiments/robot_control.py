@@ -158,7 +158,8 @@ def neuro_control_loop(cfg: dict | None = None, variants=NEURO_VARIANTS) -> Clos
     st = cfg["step_time"]
     arm = arm_from_config(cfg)
     A = float(cfg["A"])
-    dnn = DNNIdentifier(2, 2, A=A, input_mode="direct", x_hat0=torch.zeros(2))
+    dnn = DNNIdentifier(2, 2, A=A, input_mode="direct", x_hat0=torch.zeros(2),
+                        dtype=torch.float64)
     Am = A * torch.eye(2, dtype=torch.float64)
     lam = cfg["Lambda_s"] if composite else 0.0
     comps = {

@@ -28,7 +28,7 @@ def arm_identifier() -> DNNIdentifier:
     return DNNIdentifier(2, 2, A=-2.0, sigma=Sigmoid(2.0, 2.0, 0.5),
                          phi=Sigmoid(0.2, 0.2, 0.05), input_mode="phi",
                          W1=torch.tensor([[1.0, 10.0], [10.0, 1.0]]), W2=0.1 * torch.eye(2),
-                         x_hat0=torch.zeros(2))
+                         x_hat0=torch.zeros(2), dtype=torch.float64)
 
 
 @experiment("robot-identification",

@@ -108,7 +108,7 @@ def compensator_variants_loop(plant, ref, variants: Mapping[str, Mapping], *,
     n, m = plant.n, plant.m
     B = plant_input_matrix(plant)
     dnn = DNNIdentifier(n, m, A=A, x_hat0=x_hat0 if x_hat0 is not None else torch.zeros(n),
-                        input_matrix=B)
+                        input_matrix=B, dtype=torch.float64)
     comps = {"plant": plant, "ref": ref, "dnn": dnn}
     rx, rdx = "ref.x", "ref.dx"
     w = {}

@@ -60,6 +60,38 @@ def initial_vector(name: str, value, n: int) -> Tensor:
     return finite_tensor(name, v.to(torch.float64))
 
 
+def place(module: nn.Module, dtype: torch.dtype | None, device: torch.device | str | None
+          ) -> None:
+    """Move a freshly built module's floating parameters and buffers to ``dtype``
+    (default: torch's default dtype, :func:`torch.get_default_dtype`) and ``device``
+    (default: cpu). The values are built in float64 first, so ``dtype=torch.float64``
+    keeps them exactly."""
+    dt = torch.get_default_dtype() if dtype is None else dtype
+    if not isinstance(dt, torch.dtype) or not dt.is_floating_point:
+        raise ValueError(f"dtype: expected a floating torch dtype, got {dtype!r}")
+    module.to(dtype=dt, device=device)
+
+
+def module_dtype(module: nn.Module) -> torch.dtype | None:
+    """The dtype of ``module``'s first floating parameter or buffer (None: it has none)."""
+    for t in (*module.parameters(), *module.buffers()):
+        if t.is_floating_point():
+            return t.dtype
+    return None
+
+
+def check_input_dtype(module: nn.Module, name: str, value: Tensor) -> None:
+    """``TypeError`` naming ``name`` unless ``value`` is a tensor of ``module``'s dtype
+    (torch modules do not promote silently; mixing float32 and float64 would)."""
+    if not isinstance(value, Tensor):
+        raise TypeError(f"{name}: expected a tensor, got {type(value).__name__}")
+    dtype = module_dtype(module)
+    if dtype is not None and value.dtype != dtype:
+        raise TypeError(f"{name}: dtype {value.dtype} but {type(module).__name__} holds "
+                        f"{dtype}; convert the input ({name}.to({dtype})) or the module "
+                        f"(module.to({value.dtype}))")
+
+
 class Identifier(Component):
     """Base of the identifiers. Subclasses set ``n``, ``m``, ``series_parallel``,
     ``weight_names`` (their ``nn.Parameter`` weights) and the buffer ``x_hat0``.
@@ -69,6 +101,21 @@ class Identifier(Component):
     """
 
     weight_names: tuple[str, ...] = ()
+
+    def forward(self, x_hat: Tensor, u: Tensor | None = None,
+                x: Tensor | None = None) -> Tensor:
+        """``dx_hat/dt`` (B, n) in state units per second at ``x_hat`` (B, n), input ``u``
+        (B, m; None: zero) and, series-parallel only, the measured plant state ``x``
+        (B, n), with the module's own weights: :meth:`vector_field`, so
+        ``model(x_hat, u)`` is the right-hand side a ``torchdiffeq.odeint`` needs (see
+        :func:`torchdnn.odefunc`). Inputs must have the module's dtype and device
+        (``model.to(...)`` converts the module, as for any ``nn.Module``)."""
+        check_input_dtype(self, "x_hat", x_hat)
+        if u is None and self.m:
+            u = x_hat.new_zeros(*x_hat.shape[:-1], self.m)
+        elif u is not None:
+            check_input_dtype(self, "u", u)
+        return self.vector_field(x_hat, u, x)
 
     def _z(self, x_hat: Tensor, x: Tensor | None) -> Tensor:
         """The network's input: the plant state (series-parallel) or ``x_hat``."""

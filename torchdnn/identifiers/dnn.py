@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import torch
 from torch import Tensor, nn
 
 from torchdnn.identifiers.activations import Sigmoid, make_activation
@@ -12,6 +13,7 @@ from torchdnn.identifiers.base import (  # noqa: F401  (re-exported for the laws
     init_weight,
     initial_vector,
     input_matrix_of,
+    place,
     weight_shape_error,
 )
 from torchdnn.linalg.matrices import cast, matvec
@@ -44,7 +46,8 @@ class DNNIdentifier(Identifier):
     def __init__(self, n: int, m: int = 0, *, A=-1.0, sigma: nn.Module | str | dict | None = None,
                  phi: nn.Module | str | dict | None = None, input_mode: str = "direct",
                  input_matrix=None, series_parallel: bool = False, W1=None, W2=None,
-                 x_hat0=None):
+                 x_hat0=None,
+                 dtype: torch.dtype | None = None, device: torch.device | str | None = None):
         super().__init__()
         if n < 1:
             raise ValueError(f"n: expected >= 1, got {n}")
@@ -80,6 +83,7 @@ class DNNIdentifier(Identifier):
         self.input_shapes = {"x": (n,), "u": (m,), "W1": (n, n), "W2": (n, n)}
         self.weight_names = ("W1", "W2") if self.W2 is not None else ("W1",)
         self.feedthrough = ()
+        place(self, dtype, device)
 
     # -- pieces the learning laws and controllers reuse ---------------------------------
     def features(self, x_hat: Tensor, x: Tensor | None = None) -> Tensor:

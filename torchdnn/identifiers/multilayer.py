@@ -7,10 +7,13 @@
 
 from __future__ import annotations
 
+import math
+
+import torch
 from torch import Tensor, nn
 
 from torchdnn.identifiers.activations import Sigmoid, make_activation
-from torchdnn.identifiers.base import Identifier, hurwitz_matrix, init_weight
+from torchdnn.identifiers.base import Identifier, hurwitz_matrix, init_weight, place
 from torchdnn.identifiers.dnn import (
     _apply,
     initial_vector,
@@ -32,8 +35,14 @@ class MultilayerDNN(Identifier):
     * ``"direct"``: ``B u`` with known ``input_matrix`` (n, m), default identity;
     * ``"none"``.
 
-    Defaults: ``V1 = I`` (k = n) so that ``V1 = I`` reduces to the single-layer DNN,
-    ``W1 = 0``, ``W2 = I``, ``V2 = I``. State ``x_hat`` (n,); inputs ``x``
+    Defaults: ``k = n``; ``V1`` by ``V_init``: ``"random"`` (default) draws
+    ``V1 = V_scale * N(0, 1) / sqrt(n)`` (k, n) from a generator seeded by ``seed``
+    (default 0), so that ``V1 z`` is O(V_scale) for z = O(1) and every hidden unit gets
+    its own feature and gradient; ``"identity"`` is ``V1 = I`` (k = n: the single-layer
+    DNN), padded with zero rows for k > n (those units then share a zero feature and
+    gradient, and never differentiate). ``W1 = 0``, ``W2 = I``, ``V2 = I``; ``A = -I``.
+    ``dtype`` (default: torch's default dtype) and ``device`` (default cpu) of the
+    parameters and buffers. State ``x_hat`` (n,); inputs ``x``
     (series-parallel), ``u``, and the weights ``W1, V1 (, W2, V2)`` as per-sample loop
     signals (B, ...) from a learning law; unwired weights fall back to the parameters.
     """
@@ -42,7 +51,9 @@ class MultilayerDNN(Identifier):
                  sigma: nn.Module | str | dict | None = None,
                  phi: nn.Module | str | dict | None = None, input_mode: str = "direct",
                  input_matrix=None, series_parallel: bool = False, W1=None, V1=None,
-                 W2=None, V2=None, x_hat0=None):
+                 W2=None, V2=None, x_hat0=None, V_init: str = "random",
+                 V_scale: float = 1.0, seed: int = 0,
+                 dtype: torch.dtype | None = None, device: torch.device | str | None = None):
         super().__init__()
         if n < 1:
             raise ValueError(f"n: expected >= 1, got {n}")
@@ -61,6 +72,12 @@ class MultilayerDNN(Identifier):
         self.sigma = make_activation(sigma if sigma is not None else Sigmoid())
         self.phi = make_activation(phi if phi is not None else Sigmoid(0.2, 0.2, 0.05))
         self.W1 = nn.Parameter(init_weight("W1", W1, (n, k)))
+        if V1 is None and V_init == "random":
+            g = torch.Generator().manual_seed(int(seed))
+            V1 = (float(V_scale) / math.sqrt(n)) * torch.randn(k, n, generator=g,
+                                                                 dtype=torch.float64)
+        elif V_init not in ("random", "identity"):
+            raise ValueError(f"V_init: expected 'random' or 'identity', got {V_init!r}")
         self.V1 = nn.Parameter(init_weight("V1", V1, (k, n), eye=True))
         self.W2 = self.V2 = None
         if input_mode == "phi":
@@ -73,6 +90,7 @@ class MultilayerDNN(Identifier):
         names = (["x"] if series_parallel else []) + (["u"] if m else [])
         self.input_names = tuple(names + list(self.weight_names))
         self.feedthrough = ()
+        place(self, dtype, device)
 
     @property
     def weight_names(self) -> tuple[str, ...]:
@@ -113,9 +131,6 @@ class MultilayerDNN(Identifier):
         elif self.input_mode == "direct":
             out = out + u @ self.B.to(u.dtype).T
         return out
-
-    def forward(self, x_hat: Tensor, u: Tensor | None = None, x: Tensor | None = None) -> Tensor:
-        return self.vector_field(x_hat, u, x)
 
     # -- Component ---------------------------------------------------------------------
     def derivatives(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:

@@ -11,6 +11,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
+from torchdnn.identifiers.base import place
 from torchdnn.sim.shapes import static_shape
 
 
@@ -51,10 +52,13 @@ class RBFNetwork(nn.Module):
     ``centres`` (N, d); ``widths`` ``eta_i`` scalar or (N,), > 0; ``W`` (N, q) parameter
     (default zeros). ``trainable_centres`` makes centres and widths parameters too.
     ``forward(Z, W=None)`` accepts per-sample weights ``W`` (B, N, q) from a learning law.
+    ``dtype`` (default: torch's default dtype) and ``device`` (default cpu) of the
+    parameters and buffers.
     """
 
     def __init__(self, centres, widths=1.0, q: int = 1, *, W=None,
-                 trainable_centres: bool = False):
+                 trainable_centres: bool = False, dtype: torch.dtype | None = None,
+                 device: torch.device | str | None = None):
         super().__init__()
         c = torch.as_tensor(centres, dtype=torch.float64)
         if c.dim() != 2:
@@ -79,6 +83,7 @@ class RBFNetwork(nn.Module):
             self.register_buffer("centres", c)
             self.register_buffer("widths", w)
         self.W = nn.Parameter(W0)
+        place(self, dtype, device)
 
     @classmethod
     def on_grid(cls, low, high, per_dim, widths=None, q: int = 1, **kwargs) -> RBFNetwork:

@@ -15,7 +15,13 @@ import torch
 from torch import Tensor, nn
 
 from torchdnn.identifiers.activations import make_activation
-from torchdnn.identifiers.base import Identifier, hurwitz_matrix, init_weight, initial_vector
+from torchdnn.identifiers.base import (
+    Identifier,
+    hurwitz_matrix,
+    init_weight,
+    initial_vector,
+    place,
+)
 from torchdnn.identifiers.dnn import _apply
 from torchdnn.sim.component import Signals, StateDict
 from torchdnn.sim.shapes import static_shape
@@ -116,7 +122,8 @@ class RHONN(Identifier):
 
     def __init__(self, n: int = 2, terms: HighOrderTerms | Sequence[Term] | None = None, *,
                  activation: str | dict | nn.Module = "tanh", A=-5.0,
-                 series_parallel: bool = True, W=None, x_hat0=None):
+                 series_parallel: bool = True, W=None, x_hat0=None,
+                 dtype: torch.dtype | None = None, device: torch.device | str | None = None):
         super().__init__()
         if n < 1:
             raise ValueError(f"n: expected >= 1, got {n}")
@@ -135,6 +142,7 @@ class RHONN(Identifier):
         self.state_shapes = {"x_hat": (n,)}
         self.input_names = ("x", "u", "W") if self.series_parallel else ("u", "W")
         self.feedthrough = ()
+        place(self, dtype, device)
 
     # -- pieces reused by the learning laws and controllers ----------------------------
     def features(self, x_hat: Tensor, x: Tensor | None = None) -> Tensor:

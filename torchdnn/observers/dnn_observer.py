@@ -215,6 +215,11 @@ class DNNObserver(Identifier):
         else:
             self.delays = {}
 
+    # the observer reads the plant state and weights besides (x_hat, u): called as any
+    # component, ``obs(t, {"x_hat": ...}, {"x": ..., "u": ...})`` -> (derivatives, outputs
+    # ``y``, ``y_hat``, ``e``)
+    forward = Component.forward
+
     # -- checks -------------------------------------------------------------------------
     def check_step(self, dt: float) -> None:
         """Raise if the delay ``h`` is shorter than one integration step ``dt`` (s)."""

@@ -11,6 +11,7 @@ import torch
 from torch import Tensor
 
 from torchdnn.sim.loop import ClosedLoop
+from torchdnn.sim.placement import resolve_placement
 from torchdnn.sim.steppers import TABLEAUX
 from torchdnn.sim.stiff import STIFF_METHODS
 from torchdnn.validation import real
@@ -46,7 +47,7 @@ def torchdiffeq_methods() -> set[str]:
 
 def check_arguments(loop, t_span, dt, *, method, batch, x0, overrides, record_every,
                     compile, max_abs, on_divergence, interpolation, dtype, device, rtol,
-                    atol, options) -> tuple[RunSpec, dict]:
+                    atol, options, convert: bool = False) -> tuple[RunSpec, dict]:
     """``(spec, overrides)``: the checked settings and state overrides, or a
     ``ValueError`` (``TypeError`` for ``loop``) naming the first bad argument."""
     if not isinstance(loop, ClosedLoop):
@@ -72,10 +73,13 @@ def check_arguments(loop, t_span, dt, *, method, batch, x0, overrides, record_ev
     atol = real("atol", atol, positive=True, allow_zero=True)
     if rtol == 0 and atol == 0:
         raise ValueError("rtol, atol: expected at least one of them > 0")
-    if not isinstance(dtype, torch.dtype) or not dtype.is_floating_point:
+    if dtype is not None and (not isinstance(dtype, torch.dtype)
+                              or not dtype.is_floating_point):
         raise ValueError(f"dtype: expected a floating torch dtype (torch.float64 or "
                          f"torch.float32), got {dtype!r}")
-    device = check_device(device)
+    device = None if device is None else check_device(device)
+    if not isinstance(convert, bool):
+        raise ValueError(f"convert: expected True or False, got {convert!r}")
     if not isinstance(method, str):
         raise ValueError(f"method: expected a string, got {method!r}")
     fixed = method in TABLEAUX
@@ -105,6 +109,7 @@ def check_arguments(loop, t_span, dt, *, method, batch, x0, overrides, record_ev
     if n_steps < 1 or abs(n_steps * dt - (t1 - t0)) > 1e-9 * max(1.0, abs(t1 - t0)):
         raise ValueError(f"dt={dt}: the horizon {t1 - t0} s is not a whole number of steps")
     kind = "fixed" if fixed else "stiff" if stiff else "adaptive"
+    dtype, device = resolve_placement(loop, dtype, device, convert)
     spec = RunSpec(t0, t1, dt, n_steps, method, kind, record_every, compile, on_divergence,
                    interpolation, max_abs, rtol, atol, options, dtype, device)
     return spec, overrides
@@ -113,10 +118,9 @@ def check_arguments(loop, t_span, dt, *, method, batch, x0, overrides, record_ev
 def initial_state(loop: ClosedLoop, spec: RunSpec, batch: int | None, x0,
                   overrides: dict) -> Tensor:
     """The flat initial state ``(B, N)``: ``x0`` checked, or built from the components
-    and ``overrides``. Moves the loop's parameters and buffers to the run's dtype and
-    device first (in place, as :meth:`torch.nn.Module.to`)."""
+    and ``overrides``, in the run's dtype and device (those of the loop, see
+    :mod:`torchdnn.sim.placement`)."""
     dtype, device = spec.dtype, spec.device
-    loop.to(device=device, dtype=dtype)
     if x0 is None:
         x = loop.initial_state(1 if batch is None else int(batch), dtype=dtype, device=device,
                                overrides=overrides)

@@ -20,12 +20,19 @@ signals, ``inputs.delayed("x", tau)`` = ``x(t - tau)``, for inputs declared in `
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from typing import ClassVar
+from typing import NamedTuple
 
 import torch
 from torch import Tensor, nn
 
 StateDict = dict[str, Tensor]
+
+
+class ComponentStep(NamedTuple):
+    """What calling a component returns: its state ``derivatives`` and its ``outputs``."""
+
+    derivatives: StateDict
+    outputs: StateDict
 
 
 class Signals(dict):
@@ -78,13 +85,15 @@ class Component(nn.Module):
     dimension B.
     """
 
-    state_shapes: ClassVar[dict[str, tuple[int, ...]]] = {}
-    input_names: ClassVar[tuple[str, ...]] = ()
-    output_names: ClassVar[tuple[str, ...]] = ()
-    feedthrough: ClassVar[tuple[str, ...] | None] = None
-    delays: ClassVar[dict[str, float | tuple[float, float]]] = {}
-    input_shapes: ClassVar[dict[str, tuple[int, ...]]] = {}
-    output_shapes: ClassVar[dict[str, tuple[int, ...]]] = {}
+    # class defaults that subclasses override per class or per instance (not ClassVar:
+    # most components set them in __init__ from their sizes)
+    state_shapes: dict[str, tuple[int, ...]] = {}
+    input_names: tuple[str, ...] = ()
+    output_names: tuple[str, ...] = ()
+    feedthrough: tuple[str, ...] | None = None
+    delays: dict[str, float | tuple[float, float]] = {}
+    input_shapes: dict[str, tuple[int, ...]] = {}
+    output_shapes: dict[str, tuple[int, ...]] = {}
 
     def initial_state(self, batch: int, dtype: torch.dtype, device: torch.device) -> StateDict:
         """States at ``t0``, each ``(batch, *state_shapes[name])``."""
@@ -114,6 +123,33 @@ class Component(nn.Module):
         naming the limit), or None (default: no check). ``simulate`` asks every
         component before any work and refuses the step on a message."""
         return None
+
+    def forward(self, t: Tensor | float, state: Mapping[str, Tensor] | None = None,
+                inputs: Mapping[str, Tensor] | None = None) -> ComponentStep:
+        """One evaluation of the component outside a loop, the torch way:
+        ``(derivatives, outputs)`` of :meth:`derivatives` and :meth:`outputs` at time
+        ``t`` (s), states ``state`` (name -> (B, *state_shapes[name]); None: the
+        :meth:`initial_state` of a batch of 1) and ``inputs`` (local input name ->
+        (B, ...)); an input left out is the component's :meth:`default_input` where it
+        has one. Delayed inputs need a loop (:func:`torchdnn.simulate`)."""
+        given = dict(inputs or {})
+        ref = next(iter((*given.values(), *(state or {}).values())), None)
+        dtype = ref.dtype if ref is not None else torch.get_default_dtype()
+        device = ref.device if ref is not None else torch.device("cpu")
+        st = dict(state) if state is not None else self.initial_state(1, dtype, device)
+        batch = next(iter(st.values())).shape[0] if st else \
+            (next(iter(given.values())).shape[0] if given else 1)
+        defaults = set()
+        for name in self.input_names:
+            if name not in given:
+                if not self.has_default_input(name):
+                    raise ValueError(f"inputs: {type(self).__name__} needs input {name!r} "
+                                     f"(inputs are {tuple(self.input_names)})")
+                given[name] = self.default_input(name, batch, dtype, device)
+                defaults.add(name)
+        t_ = torch.as_tensor(t, dtype=dtype, device=device)
+        sig = Signals(given, defaults=frozenset(defaults))
+        return ComponentStep(self.derivatives(t_, st, sig), self.outputs(t_, st, sig))
 
     def output_dependencies(self) -> tuple[str, ...]:
         return tuple(self.input_names) if self.feedthrough is None else tuple(self.feedthrough)

@@ -24,6 +24,7 @@ from torch import Tensor
 
 from torchdnn.sim import guards
 from torchdnn.sim.adaptive import simulate_adaptive
+from torchdnn.sim.batching import infer_batch
 from torchdnn.sim.checks import check_arguments, initial_state
 from torchdnn.sim.fixed import simulate_fixed
 from torchdnn.sim.history import InitialHistory
@@ -52,8 +53,9 @@ def simulate(
     on_divergence: str = "raise",
     initial_history: InitialHistory | None = None,
     interpolation: str = "cubic",
-    dtype: torch.dtype = torch.float64,
-    device: torch.device | str = "cpu",
+    dtype: torch.dtype | None = None,
+    device: torch.device | str | None = None,
+    convert: bool = False,
     rtol: float = 1e-7,
     atol: float = 1e-9,
     options: Mapping[str, object] | None = None,
@@ -61,11 +63,13 @@ def simulate(
     """Integrate ``loop`` over ``t_span`` (s) and record every ``record_every`` steps.
 
     ``dt`` is the step (fixed-step methods) or the record spacing divided by
-    ``record_every`` (adaptive methods), s. ``batch`` (default 1, or ``x0``'s batch) is
-    the number of scenarios B. ``x0`` is a flat initial state ``(B, N)``, otherwise it is
-    built from the components and ``overrides``. ``initial_history`` gives delayed state
-    signals before ``t0`` (default: constant); ``interpolation`` (``"cubic"`` or
-    ``"linear"``) is how the history buffer interpolates between steps.
+    ``record_every`` (adaptive methods), s. ``batch`` is the number of scenarios B:
+    default ``x0``'s, else the one the batched ``overrides`` (``(B, *shape)``) share,
+    else 1; values that disagree are refused naming them. ``x0`` is a flat initial state
+    ``(B, N)``, otherwise it is built from the components and ``overrides``.
+    ``initial_history`` gives delayed state signals before ``t0`` (default: constant);
+    ``interpolation`` (``"cubic"`` or ``"linear"``) is how the history buffer
+    interpolates between steps.
     ``compile``: ``"trace"`` (default: a TorchScript trace of one step, made for this
     run; a loop it cannot reproduce steps eagerly with a warning naming the component,
     :mod:`torchdnn.sim.steppers`), ``False`` (eager), ``True`` (:func:`torch.compile`
@@ -92,15 +96,20 @@ def simulate(
     ``dt`` and a run whose state and records would not fit in memory is refused
     (:mod:`torchdnn.sim.guards`); ``options["max_rhs_calls"]`` (adaptive methods,
     default :data:`~torchdnn.sim.guards.MAX_RHS_CALLS`) bounds a solve's right-hand
-    sides. The loop's parameters and buffers are moved to ``dtype``/``device`` in place,
-    as :meth:`torch.nn.Module.to` does. Every argument is checked first; a bad one raises
-    a ``ValueError`` naming it.
+    sides. ``dtype`` / ``device`` (default None): the loop's own, the one all its
+    floating parameters and buffers share (float64 on the cpu for a loop without any);
+    a loop that disagrees with itself or with a given ``dtype``/``device`` is refused
+    with a message naming each component and how to convert it, unless ``convert=True``,
+    which moves the loop's parameters and buffers in place (:meth:`torch.nn.Module.to`);
+    the loop is never changed otherwise (:mod:`torchdnn.sim.placement`). Every argument
+    is checked first; a bad one raises a ``ValueError`` naming it.
     """
     spec, overrides = check_arguments(
         loop, t_span, dt, method=method, batch=batch, x0=x0, overrides=overrides,
         record_every=record_every, compile=compile, max_abs=max_abs,
         on_divergence=on_divergence, interpolation=interpolation, dtype=dtype,
-        device=device, rtol=rtol, atol=atol, options=options)
+        device=device, rtol=rtol, atol=atol, options=options, convert=convert)
+    batch = infer_batch(loop, batch, x0, overrides)
     # the components' step checks and the memory estimate, before allocating
     guards.preflight(loop, spec.dt, spec.method, batch, x0, spec.n_steps, spec.record_every,
                      spec.dtype, spec.device)

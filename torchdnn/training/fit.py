@@ -243,7 +243,7 @@ def online_identification(ds, law: str, out: Path, cfg: dict[str, Any], *,
     u = torch.as_tensor(sp["u"], dtype=torch.float64)
     t = torch.as_tensor(sp["t"], dtype=torch.float64)
     dnn = DNNIdentifier(n, m, A=DEFAULTS["A"], input_mode="direct" if m else "none",
-                        input_matrix=cfg["model"].get("input_matrix"))
+                        input_matrix=cfg["model"].get("input_matrix"), dtype=torch.float64)
     gains = ONLINE[law]
     rule = build_law({"type": ONLINE_TYPES[law], **gains}, dnn)
     loop = ClosedLoop({"plant": Playback(t, x, u), "dnn": dnn, "law": rule},

@@ -105,6 +105,8 @@ def build_model(mcfg: Mapping[str, Any], n: int, m: int, norm: Normalization | N
                 torch.ones(n, dtype=torch.float64)
             extra["V1"] = (float(mcfg["V_scale"]) / math.sqrt(n)) * torch.randn(
                 k, n, generator=g, dtype=torch.float64) / s
+        elif "V1" not in extra:
+            extra["V_init"] = "identity"
         return build_identifier(dict(type="multilayer", n=n, m=m, k=k, A=mcfg["A"],
                                      input_mode=mcfg["input_mode"], series_parallel=sp,
                                      **kw, **extra))
