@@ -139,7 +139,8 @@ def _extra_commands():
     import importlib
 
     out = []
-    for mod in ("torchdnn.data.cli", "torchdnn.training.cli", "torchdnn.experiments.sweep_cli"):
+    for mod in ("torchdnn.data.cli", "torchdnn.training.cli", "torchdnn.experiments.sweep_cli",
+                "torchdnn.export_cli"):
         try:
             out.append(importlib.import_module(mod).register)
         except ModuleNotFoundError as exc:
