@@ -56,6 +56,14 @@ def apply(threads: int | None = None) -> int:
     return torch.get_num_threads()
 
 
+def set_threads(threads: int | None = None) -> int:
+    """The library's thread policy for your own scripts, in one line:
+    ``torchdnn.set_threads()`` sets torch's intra-op threads to one (or
+    ``$TORCHDNN_THREADS``), ``set_threads(n)`` to ``n`` (``0``: torch's default, one per
+    core). Returns the count in force. The command line does this itself."""
+    return apply(threads)
+
+
 @contextlib.contextmanager
 def policy_threads() -> Iterator[int]:
     """Run a block under the policy's thread count (the one :func:`apply` chose, else

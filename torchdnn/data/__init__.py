@@ -1,1 +1,56 @@
-"""Datasets from simulated plants: recipes, generation, trajectory windows."""
+"""Datasets from simulated plants: recipes, generation, trajectory windows.
+
+The names below are imported on first use (PEP 562): the windows need Lightning, which
+the command line's ``data`` commands do not import.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+_LAZY: dict[str, str] = {}
+for _module, _names in {
+    "torchdnn.data.recipe": ("Recipe", "RecipeError", "load_recipe", "validate_recipe"),
+    "torchdnn.data.generate": ("DatasetError", "GenerationFailed", "LoadedDataset",
+                               "generate_dataset", "load_dataset", "ensure_dataset",
+                               "simulate_recipe"),
+    "torchdnn.data.importer": ("RecordError", "import_records"),
+    "torchdnn.data.windows": ("Normalization", "TrajectoryWindows", "WindowDataModule"),
+}.items():
+    _LAZY.update(dict.fromkeys(_names, _module))
+
+__all__ = list(_LAZY)
+
+if TYPE_CHECKING:
+    from torchdnn.data.generate import (  # noqa: F401
+        DatasetError,
+        GenerationFailed,
+        LoadedDataset,
+        ensure_dataset,
+        generate_dataset,
+        load_dataset,
+        simulate_recipe,
+    )
+    from torchdnn.data.importer import RecordError, import_records  # noqa: F401
+    from torchdnn.data.recipe import (  # noqa: F401
+        Recipe,
+        RecipeError,
+        load_recipe,
+        validate_recipe,
+    )
+    from torchdnn.data.windows import (  # noqa: F401
+        Normalization,
+        TrajectoryWindows,
+        WindowDataModule,
+    )
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

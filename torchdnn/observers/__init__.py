@@ -24,3 +24,9 @@ from torchdnn.observers.ozonation import (  # noqa: F401
     check_observability,
     neuro_observer_riccati,
 )
+
+__all__ = ["DNNObserver", "MeasurementNoise", "observer_wiring", "ExtendedKalmanFilter",
+           "HighGainObserver", "StiffStepError", "ObserverDesign", "ObserverLaw",
+           "observer_riccati", "pseudo_inverse", "quasi_static_inverse", "chain_gains",
+           "output_bandwidth", "ObservabilityError", "OzonationNeuroObserver",
+           "RateRegressor", "check_observability", "neuro_observer_riccati"]
