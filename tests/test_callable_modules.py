@@ -32,7 +32,7 @@ def test_forward_is_the_vector_field(make):
 def test_forward_refuses_a_mixed_dtype_naming_the_conversion():
     model = DNNIdentifier(2, 2, dtype=F64)
     with pytest.raises(TypeError, match=r"x_hat: dtype torch.float32 .*module.to"):
-        model(torch.zeros(1, 2), torch.zeros(1, 2))
+        model(torch.zeros(1, 2, dtype=torch.float32), torch.zeros(1, 2, dtype=torch.float32))
 
 
 def _data(K=41):

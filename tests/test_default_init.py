@@ -54,6 +54,6 @@ def test_default_start_is_seeded_and_scaled():
     c = MultilayerDNN(3, 1, k=200, seed=1, dtype=F64)
     assert torch.equal(a.V1, b.V1) and not torch.equal(a.V1, c.V1)
     # V_scale * N(0, 1) / sqrt(n): row norms ~ V_scale (sampling error ~ 1/sqrt(2 k n))
-    assert abs(float(a.V1.pow(2).sum(-1).mean()) - 1.0) < 0.15
+    assert abs(float(a.V1.detach().pow(2).sum(-1).mean()) - 1.0) < 0.15
     d = MultilayerDNN(3, 1, k=200, V_scale=0.1, dtype=F64)
     assert torch.allclose(d.V1, 0.1 * a.V1, rtol=1e-15, atol=0)

@@ -20,7 +20,7 @@ def test_multilayer_with_identity_hidden_layer_equals_single_layer():
     torch.manual_seed(0)
     W1, W2 = torch.randn(3, 3, dtype=F64), torch.randn(3, 3, dtype=F64)
     single = DNNIdentifier(3, 3, A=-2.0, input_mode="phi", W1=W1, W2=W2)
-    multi = MultilayerDNN(3, 3, A=-2.0, input_mode="phi", W1=W1, W2=W2)
+    multi = MultilayerDNN(3, 3, A=-2.0, input_mode="phi", W1=W1, W2=W2, V_init="identity")
     x_hat, u = torch.randn(5, 3, dtype=F64), torch.randn(5, 3, dtype=F64)
     torch.testing.assert_close(multi.vector_field(x_hat, u), single.vector_field(x_hat, u))
 

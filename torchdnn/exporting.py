@@ -95,9 +95,9 @@ def _build(field: VectorField, fmt: str, x: Tensor, u: Tensor, meta: str):
         data = buf.getvalue()
         loaded = torch.jit.load(io.BytesIO(data))
 
-        def write(p: str) -> None:
+        def write_ts(p: str) -> None:
             Path(p).write_bytes(data)
-        return write, loaded
+        return write_ts, loaded
     if fmt == "exported":
         batch = torch.export.Dim("batch", min=1)
         ep = torch.export.export(field, (x, u), dynamic_shapes={"x": {0: batch},
@@ -107,18 +107,18 @@ def _build(field: VectorField, fmt: str, x: Tensor, u: Tensor, meta: str):
         data = buf.getvalue()
         loaded = torch.export.load(io.BytesIO(data)).module()
 
-        def write(p: str) -> None:
+        def write_ep(p: str) -> None:
             Path(p).write_bytes(data)
-        return write, loaded
+        return write_ep, loaded
     try:
         import onnx  # noqa: F401
-        import onnxruntime  # type: ignore[import-not-found]  # optional extra
+        import onnxruntime
     except ModuleNotFoundError as exc:
         raise ValueError(f"format='onnx': needs the optional packages onnx and onnxruntime "
                          f"(pip install torchdnn[onnx]); {exc.name} is not installed"
                          ) from None
     buf = io.BytesIO()
-    torch.onnx.export(field, (x, u), buf, input_names=["x", "u"], output_names=["dxdt"],
+    torch.onnx.export(field, (x, u), buf,  # type: ignore[arg-type]  # a file object works input_names=["x", "u"], output_names=["dxdt"],
                       dynamic_axes={"x": {0: "batch"}, "u": {0: "batch"},
                                     "dxdt": {0: "batch"}})
     data = buf.getvalue()
@@ -128,9 +128,9 @@ def _build(field: VectorField, fmt: str, x: Tensor, u: Tensor, meta: str):
         out = sess.run(["dxdt"], {"x": xx.numpy(), "u": uu.numpy()})[0]
         return torch.as_tensor(out)
 
-    def write(p: str) -> None:
+    def write_onnx(p: str) -> None:
         Path(p).write_bytes(data)
-    return write, call
+    return write_onnx, call
 
 
 def export(model_or_dir: nn.Module | str | Path, path: str | Path,

@@ -46,6 +46,9 @@ class SampledInput(nn.Module):
     """``u(t)`` from samples ``values`` (K, ...) at increasing times ``times`` (K,) s,
     linear between samples or held (``"hold"``), constant outside ``[t_0, t_K-1]``."""
 
+    values: Tensor
+    times: Tensor
+
     def __init__(self, values: Tensor, times: Tensor, interpolation: str = "linear"):
         super().__init__()
         self.register_buffer("values", values)
@@ -58,8 +61,8 @@ class SampledInput(nn.Module):
             return self.values[0]
         s = float(t.detach())  # time is not differentiated (as in the library's training)
         times = self.times
-        i = int(torch.searchsorted(times, torch.tensor(s, dtype=times.dtype), right=True)) - 1
-        i = min(max(i, 0), K - 2)
+        i = int(torch.searchsorted(times, torch.tensor(s, dtype=times.dtype), right=True))
+        i = min(max(i - 1, 0), K - 2)
         v0 = self.values[i]
         if self.interpolation == "hold":
             return v0 if s < float(times[i + 1]) else self.values[i + 1]

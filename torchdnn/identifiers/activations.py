@@ -85,8 +85,9 @@ def make_activation(spec: str | dict | nn.Module) -> nn.Module:
 def activation_derivative(act: nn.Module, v: Tensor) -> Tensor:
     """Elementwise derivative ``act'(v)``: the activation's own ``derivative`` where it has
     one, else by autograd (works inside the simulator's ``no_grad`` stepping)."""
-    if hasattr(act, "derivative"):
-        return act.derivative(v)
+    derivative = getattr(act, "derivative", None)
+    if callable(derivative):
+        return derivative(v)
     with torch.enable_grad():
         vv = v.detach().requires_grad_(True)
         (g,) = torch.autograd.grad(act(vv).sum(), vv)

@@ -101,8 +101,14 @@ class Identifier(Component):
     """
 
     weight_names: tuple[str, ...] = ()
+    n: int
+    m: int
+    series_parallel: bool
+    x_hat0: Tensor
 
-    def forward(self, x_hat: Tensor, u: Tensor | None = None,
+    # the torch way for an identifier is model(x_hat, u), not a component's generic
+    # (t, state, inputs) call: a deliberate narrowing of Component.forward
+    def forward(self, x_hat: Tensor, u: Tensor | None = None,  # type: ignore[override]
                 x: Tensor | None = None) -> Tensor:
         """``dx_hat/dt`` (B, n) in state units per second at ``x_hat`` (B, n), input ``u``
         (B, m; None: zero) and, series-parallel only, the measured plant state ``x``
@@ -136,6 +142,11 @@ class Identifier(Component):
         if name == "u":
             return torch.zeros(batch, self.m, dtype=dtype, device=device)
         return getattr(self, name).to(dtype=dtype, device=device)
+
+    def vector_field(self, x_hat: Tensor, u: Tensor | None = None,
+                     x: Tensor | None = None) -> Tensor:
+        """``dx_hat/dt`` (B, n); every identifier defines it."""
+        raise NotImplementedError
 
     @torch.no_grad()
     def load_weights(self, weights: dict[str, Tensor] | Tensor, sample: int = 0) -> None:

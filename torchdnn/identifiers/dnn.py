@@ -43,6 +43,11 @@ class DNNIdentifier(Identifier):
     ``V1`` (k, n)), which the Riccati and multilayer laws and gradient training accept.
     """
 
+    A: Tensor
+    B: Tensor
+    W1: nn.Parameter
+    W2: nn.Parameter | None
+
     def __init__(self, n: int, m: int = 0, *, A=-1.0, sigma: nn.Module | str | dict | None = None,
                  phi: nn.Module | str | dict | None = None, input_mode: str = "direct",
                  input_matrix=None, series_parallel: bool = False, W1=None, W2=None,
@@ -104,6 +109,7 @@ class DNNIdentifier(Identifier):
             return out
         if self.input_mode == "phi":
             W2 = self.W2 if W2 is None else W2
+            assert W2 is not None  # phi mode has W2
             out = out + _apply(W2, self.input_features(x_hat, u, x))
         elif self.input_mode == "direct":
             out = out + matvec(cast(self.B, u), u)

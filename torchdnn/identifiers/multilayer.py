@@ -47,6 +47,13 @@ class MultilayerDNN(Identifier):
     signals (B, ...) from a learning law; unwired weights fall back to the parameters.
     """
 
+    A: Tensor
+    B: Tensor
+    W1: nn.Parameter
+    V1: nn.Parameter
+    W2: nn.Parameter | None
+    V2: nn.Parameter | None
+
     def __init__(self, n: int, m: int = 0, *, k: int | None = None, A=-1.0,
                  sigma: nn.Module | str | dict | None = None,
                  phi: nn.Module | str | dict | None = None, input_mode: str = "direct",
@@ -92,8 +99,8 @@ class MultilayerDNN(Identifier):
         self.feedthrough = ()
         place(self, dtype, device)
 
-    @property
-    def weight_names(self) -> tuple[str, ...]:
+    @property  # derived from input_mode: read-only here, a plain attribute in the base
+    def weight_names(self) -> tuple[str, ...]:  # type: ignore[override]
         return WEIGHTS if self.input_mode == "phi" else WEIGHTS[:2]
 
     def weight_shapes(self) -> dict[str, tuple[int, ...]]:
@@ -112,7 +119,9 @@ class MultilayerDNN(Identifier):
     def input_hidden(self, x_hat: Tensor, x: Tensor | None = None,
                      V2: Tensor | None = None) -> Tensor:
         """``V2 z`` (B, m)."""
-        return _apply(self.V2 if V2 is None else V2, self._z(x_hat, x))
+        V = self.V2 if V2 is None else V2
+        assert V is not None  # only phi mode (which has V2) reads the input layer
+        return _apply(V, self._z(x_hat, x))
 
     def input_features(self, x_hat: Tensor, u: Tensor, x: Tensor | None = None,
                        V2: Tensor | None = None) -> Tensor:
@@ -127,8 +136,10 @@ class MultilayerDNN(Identifier):
         out = x_hat @ self.A.to(x_hat.dtype).T + _apply(W1, self.features(x_hat, x, V1))
         if self.input_mode == "phi":
             W2 = self.W2 if W2 is None else W2
+            assert W2 is not None and u is not None  # phi mode: W2 exists, u defaults to 0
             out = out + _apply(W2, self.input_features(x_hat, u, x, V2))
         elif self.input_mode == "direct":
+            assert u is not None  # direct mode has m >= 1 inputs
             out = out + u @ self.B.to(u.dtype).T
         return out
 

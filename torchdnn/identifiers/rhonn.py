@@ -54,6 +54,9 @@ class HighOrderTerms(nn.Module):
     Input ``x`` (B, n) -> ``z`` (B, L).
     """
 
+    powers: Tensor
+    factors: Tensor
+
     def __init__(self, index_sets: Sequence[Term], activation: str | dict | nn.Module = "tanh",
                  n: int | None = None):
         super().__init__()
@@ -119,6 +122,9 @@ class RHONN(Identifier):
     :class:`torchdnn.laws.projection.SigmaModificationLaw`; when unwired the module's
     parameter is used).
     """
+
+    A: Tensor
+    W: nn.Parameter
 
     def __init__(self, n: int = 2, terms: HighOrderTerms | Sequence[Term] | None = None, *,
                  activation: str | dict | nn.Module = "tanh", A=-5.0,
