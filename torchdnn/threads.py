@@ -21,6 +21,12 @@ ENV = "TORCHDNN_THREADS"
 DEFAULT = 1
 
 _chosen: int | None = None  # set by apply(); None: the policy was not applied yet
+_warned = False  # oversubscription_warning() warns once per process
+
+
+class ThreadsWarning(UserWarning):
+    """More intra-op threads than free cores: a run of small tensors slows down many times
+    (see the module docstring); :func:`set_threads` fixes it."""
 
 
 def _parse(value: object, what: str) -> int:
@@ -62,6 +68,35 @@ def set_threads(threads: int | None = None) -> int:
     ``$TORCHDNN_THREADS``), ``set_threads(n)`` to ``n`` (``0``: torch's default, one per
     core). Returns the count in force. The command line does this itself."""
     return apply(threads)
+
+
+def oversubscription_warning(what: str) -> str | None:
+    """Warn (once per process, :class:`ThreadsWarning`) when torch uses more intra-op
+    threads than the machine has free cores, i.e. cores less the 1-minute load average
+    (``os.getloadavg``); ``what`` names the long run about to start. Returns the
+    message, or None. Cheap: one system call, nothing after the first warning."""
+    global _warned
+    if _warned:
+        return None
+    threads = torch.get_num_threads()
+    if threads <= 1:
+        return None
+    try:
+        load = os.getloadavg()[0]
+    except (OSError, AttributeError):  # not on this platform
+        return None
+    cores = os.cpu_count() or 1
+    free = max(cores - load, 1.0)
+    if threads <= free:
+        return None
+    _warned = True
+    msg = (f"{what} runs with {threads} intra-op threads but only {free:.1f} of {cores} "
+           f"cores are free (load {load:.1f}): small-tensor work can run many times slower; "
+           "call torchdnn.set_threads() (one thread) or set TORCHDNN_THREADS")
+    import warnings
+
+    warnings.warn(msg, ThreadsWarning, stacklevel=3)
+    return msg
 
 
 @contextlib.contextmanager

@@ -36,6 +36,9 @@ from torchdnn.sim.trajectory import SimulationDiverged, Trajectory
 
 __all__ = ["TABLEAUX", "SimulationDiverged", "Trajectory", "simulate"]
 
+#: runs of at least this many steps check the thread count against the free cores
+LONG_RUN_STEPS = 10_000
+
 
 def simulate(
     loop: ClosedLoop,
@@ -114,6 +117,10 @@ def simulate(
     guards.preflight(loop, spec.dt, spec.method, batch, x0, spec.n_steps, spec.record_every,
                      spec.dtype, spec.device)
     x = initial_state(loop, spec, batch, x0, overrides)
+    if spec.n_steps >= LONG_RUN_STEPS:
+        from torchdnn.threads import oversubscription_warning
+
+        oversubscription_warning(f"simulate ({spec.n_steps} steps)")
     if progress is None:
         progress = sys.stderr.isatty()
     run = Run(loop, spec.t0, spec.dt, spec.n_steps, bool(progress), spec.max_abs)

@@ -204,6 +204,9 @@ def train_from_config(cfg: Mapping[str, Any], *, out: str | Path | None = None,
     except (ValueError, TypeError, RuntimeError) as exc:  # Lightning's checks of the options
         raise ValueError(f"train (accelerator/devices/strategy/num_nodes): {exc}") from None
     try:
+        from torchdnn.threads import oversubscription_warning
+
+        oversubscription_warning("training")
         trainer.fit(module, datamodule=dm, ckpt_path=resume)
     except SystemExit:
         if not watch.interrupted:
