@@ -95,6 +95,23 @@ def test_sampled_input_is_the_library_linear_interpolation():
     assert torch.equal(hold.u(torch.tensor(1.05, dtype=F64)), u[10])
 
 
+def test_odefunc_reproduces_the_library_free_run():
+    """load_model's reported fit integrates rk4 with linear inputs: odefunc + odeint gives
+    the same prediction (to round-off: the same arithmetic in another order)."""
+    from torchdnn.training.module import integrate
+
+    t, u, x0, _ = _data()
+    model = DNNIdentifier(2, 2, A=-2.0, W1=[[0.5, -0.2], [0.1, 0.3]], dtype=F64)
+    period = float(t[1] - t[0])
+    ub = torch.stack([u, 0.5 * u], 1)  # (K, B=2, m)
+    x0b = torch.cat([x0, -x0])
+    with torch.no_grad():
+        lib = integrate(model, x0b, ub.transpose(0, 1), period, method="rk4", substeps=2)
+        ours = odeint(odefunc(model, ub, t), x0b, t, method="rk4",
+                      options={"step_size": period / 2})
+    assert torch.allclose(ours.transpose(0, 1), lib, rtol=0, atol=1e-12)
+
+
 def test_callable_input_and_batched_samples():
     model = DNNIdentifier(2, 2, A=-1.0, dtype=F64)
     x0 = torch.zeros(3, 2, dtype=F64)

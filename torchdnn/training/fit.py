@@ -280,7 +280,14 @@ def load_model(path: str | Path, *, model: str = "dnn", series_parallel: bool = 
     """The trained identifier of a ``torchdnn fit`` (or ``torchdnn train``) output as an
     ``nn.Module`` (float64, eval mode): ``path`` is the fit folder (``model`` picks
     ``OUT/<model>``) or a model folder. ``series_parallel``: the twin whose features
-    read the measured state (same weights), as direct linearisation (book 6.9) uses it."""
+    read the measured state (same weights), as direct linearisation (book 6.9) uses it.
+
+    The fit that ``torchdnn fit`` reports is the free run of ``model(x, u)`` with
+    torchdiffeq's ``rk4`` (Kutta's 3/8 rule) at ``substeps`` steps per sample period and
+    the input interpolated linearly between samples (:func:`~torchdnn.training.module.
+    interp_linear`); ``odeint(torchdnn.odefunc(model, u, t), x0, t, method="rk4",
+    options={"step_size": period / substeps})`` reproduces it (``u`` (K, B, m) at the
+    sample times ``t``; linear is odefunc's default)."""
     from torchdnn.training.config import build_model, load_trained
 
     path = Path(path)
