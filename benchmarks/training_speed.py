@@ -31,7 +31,8 @@ def make_batch(B=32, L=20, n=2, seed=0):
 
 
 def make_model():
-    return DNNIdentifier(2, 2, A=-2.0, W1=0.3 * torch.ones(2, 2, dtype=torch.float64))
+    return DNNIdentifier(2, 2, A=-2.0, W1=0.3 * torch.ones(2, 2, dtype=torch.float64),
+                         dtype=torch.float64)
 
 
 def bare_step(model, opt, batch, period):
@@ -76,7 +77,8 @@ def traced_vs_eager(batch, period, steps, rounds=5):
     from torchdnn.training.baselines import MLPODE
 
     V1 = torch.randn(320, 2, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
-    models = {"DNN k = 320": lambda: MultilayerDNN(2, 2, k=320, A=-2.0, V1=V1),
+    models = {"DNN k = 320": lambda: MultilayerDNN(2, 2, k=320, A=-2.0, V1=V1,
+                                                      dtype=torch.float64),
               "MLP 32 x 2": lambda: MLPODE(2, 2, hidden=32)}
     for name, make in models.items():
         times = {"traced": [], "eager": []}
