@@ -20,7 +20,7 @@ def test_multilayer_with_identity_hidden_layer_equals_single_layer():
     torch.manual_seed(0)
     W1, W2 = torch.randn(3, 3, dtype=F64), torch.randn(3, 3, dtype=F64)
     single = DNNIdentifier(3, 3, A=-2.0, input_mode="phi", W1=W1, W2=W2)
-    multi = MultilayerDNN(3, 3, A=-2.0, input_mode="phi", W1=W1, W2=W2)
+    multi = MultilayerDNN(3, 3, A=-2.0, input_mode="phi", W1=W1, W2=W2, V_init="identity")
     x_hat, u = torch.randn(5, 3, dtype=F64), torch.randn(5, 3, dtype=F64)
     torch.testing.assert_close(multi.vector_field(x_hat, u), single.vector_field(x_hat, u))
 
@@ -88,7 +88,7 @@ def test_rbf_basis_values_and_approximation():
 
 def test_rbf_gradient_training_float32():
     net = RBFNetwork(grid_centres([-1.0], [1.0], [7]), widths=0.4).float()
-    z = torch.linspace(-1, 1, 50).unsqueeze(-1)
+    z = torch.linspace(-1, 1, 50, dtype=torch.float32).unsqueeze(-1)
     opt = torch.optim.Adam(net.parameters(), lr=0.1)
     for _ in range(200):
         opt.zero_grad()
