@@ -64,17 +64,27 @@ def _cmd_import(args: argparse.Namespace) -> int:
         return code
 
     try:
-        man = import_records(
-            args.files, time=args.time, states=args.states, inputs=args.inputs,
-            outputs=args.outputs, run=args.run, out=args.out, split=args.split,
-            fill=None if args.fill == "none" else args.fill, period=args.period,
-            states_resampling=args.states_resampling,
-            inputs_resampling=args.inputs_resampling, window=args.window, seed=args.seed,
-            name=args.name, force=args.force)
+        if args.states is None or args.order is not None or args.val or args.test:
+            from torchdnn.data.io_records import import_io_records, io_arguments
+
+            man = import_io_records(**io_arguments(args))
+        else:
+            man = import_records(
+                args.files, time=args.time, states=args.states, inputs=args.inputs,
+                outputs=args.outputs, run=args.run, out=args.out, split=args.split,
+                fill=None if args.fill == "none" else args.fill, period=args.period,
+                states_resampling=args.states_resampling,
+                inputs_resampling=args.inputs_resampling, window=args.window,
+                seed=args.seed, name=args.name, force=args.force)
     except (RecordError, OutputExistsError, OutputDirError, NotADirectoryError) as exc:
         return error(exc, 2)
     except OSError as exc:
         return error(exc, 1)
+    if man.get("latent"):
+        from torchdnn.data.io_records import describe
+
+        print(describe(args.out, man))
+        return 0
     src = man["source"]
     n_runs = sum(len(v) for v in src["runs"].values())
     how = (f"resampled onto a uniform grid (states {src['resampling']['states']}, inputs "
@@ -106,11 +116,23 @@ def _register_dataset(subparsers) -> None:
     i.add_argument("files", nargs="+", metavar="FILE", help="CSV or .npz files (one run "
                    "each, or several told apart by --run)")
     i.add_argument("--time", required=True, metavar="COL", help="time column (s)")
-    i.add_argument("--states", required=True, metavar="COLS",
-                   help="state columns, comma-separated (e.g. 'h1 [m],h2 [m]')")
+    i.add_argument("--states", default=None, metavar="COLS",
+                   help="state columns, comma-separated (e.g. 'h1 [m],h2 [m]'); without "
+                        "it the records are input-output logs of a latent state (--order)")
     i.add_argument("--inputs", required=True, metavar="COLS", help="input columns")
     i.add_argument("--outputs", default=None, metavar="COLS",
                    help="measured subset of the state columns (p < n: partial observation)")
+    i.add_argument("--order", type=int, default=None, metavar="N",
+                   help="input-output records (no --states): latent state dimension "
+                        "N >= number of outputs")
+    i.add_argument("--val", nargs="+", default=[], metavar="FILE",
+                   help="input-output records: whole records for the validation split "
+                        "(default: the last --val-fraction of each training FILE)")
+    i.add_argument("--test", nargs="+", default=[], metavar="FILE",
+                   help="input-output records: whole records for the test split (never cut)")
+    i.add_argument("--val-fraction", type=float, default=0.2, metavar="F",
+                   help="input-output records without --val: the end of each training "
+                        "record, in time, kept for validation (default 0.2)")
     i.add_argument("--run", default=None, metavar="COL", help="run label column")
     i.add_argument("--out", required=True, metavar="DIR", help="dataset folder (new or "
                    "empty unless --force)")
