@@ -31,7 +31,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 K1, K2, K3, K4, X_MAX = 0.06, 0.05, 0.05, 0.03, 10.0
-TANK_TS, TANK_N, TANK_HARMONICS, TANK_NOISE = 4.0, 1024, 40, 0.02
+TANK_TS, TANK_N, TANK_HARMONICS, TANK_NOISE = 4.0, 1024, 15, 0.02
 TANK_COLUMNS = ["time [s]", "pump [V]", "level [V]"]
 OSC_C, OSC_K, OSC_K3 = 0.3, 1.0, 2.0
 OSC_TS, OSC_N, OSC_HARMONICS, OSC_NOISE = 0.1, 1000, 60, 0.005
@@ -78,7 +78,7 @@ def duffing(t: float, x: np.ndarray, u: float) -> np.ndarray:
 def tank_record(seed: int) -> dict[str, np.ndarray]:
     """One record ``{t, u, y (measured), x (true states, (T, 2))}``."""
     rng = np.random.default_rng(seed)
-    u = np.clip(multisine(rng, TANK_N, TANK_HARMONICS, 5.0, 1.6), 0.0, 10.0)
+    u = np.clip(multisine(rng, TANK_N, TANK_HARMONICS, 4.5, 2.0), 0.0, 10.0)
     x0 = rng.uniform([3.0, 3.0], [7.0, 7.0])
     x = _zoh(tanks, x0, u, TANK_TS, clip=(0.0, X_MAX))
     y = x[:, 1] + TANK_NOISE * rng.standard_normal(TANK_N)
@@ -106,10 +106,12 @@ def write_record(path: Path, rec: dict[str, np.ndarray], header: list[str]) -> P
 
 
 def write_tanks(folder: Path) -> tuple[Path, Path]:
-    """``est.csv`` (seed 1) and ``val.csv`` (seed 2) of the cascaded tanks."""
+    """``est.csv`` (seed 4) and ``val.csv`` (seed 5) of the cascaded tanks (seeds whose
+    estimation record spans the validation record's levels, 0.24-9.3 V against
+    0.65-9.1 V: a model is validated inside the range it was estimated on)."""
     folder.mkdir(parents=True, exist_ok=True)
-    return (write_record(folder / "est.csv", tank_record(1), TANK_COLUMNS),
-            write_record(folder / "val.csv", tank_record(2), TANK_COLUMNS))
+    return (write_record(folder / "est.csv", tank_record(4), TANK_COLUMNS),
+            write_record(folder / "val.csv", tank_record(5), TANK_COLUMNS))
 
 
 def write_oscillator(folder: Path) -> tuple[Path, Path]:

@@ -183,7 +183,9 @@ def _cmd_fit(args: argparse.Namespace) -> int:
     try:
         met = fit_dataset(args.data, args.out, model=args.model, hidden=args.hidden,
                           epochs=args.epochs, online=args.online, seed=args.seed,
-                          force=args.force, progress=not args.quiet)
+                          force=args.force, progress=not args.quiet, budget=args.budget,
+                          substeps=args.substeps, init_samples=args.init_samples,
+                          window=args.window)
     except TrainingInterrupted as exc:
         print(f"torchdnn fit: interrupted: {exc.message}", file=sys.stderr)
         return 130
@@ -191,6 +193,11 @@ def _cmd_fit(args: argparse.Namespace) -> int:
             NotADirectoryError) as exc:
         print(f"torchdnn fit: error: {exc}", file=sys.stderr)
         return 2
+    if "scored_split" in met:  # input-output records: a latent state
+        from torchdnn.training.latent_fit import summary_lines
+
+        print("\n".join(summary_lines(args.out, met)))
+        return 0
     print(f"wrote {args.out} ({met['seconds']:.0f} s); held-out free-run fit on "
           f"{met['test_runs']} test trajectories (100 (1 - |y - y_hat| / |y - mean y|), mean "
           "over outputs):")
@@ -222,6 +229,16 @@ def _register_fit(subparsers) -> None:
                    help="training epochs of the DNN and the MLP (default 20)")
     f.add_argument("--online", default=None, choices=["riccati", "sliding"],
                    help="also run this on-line learning law on the recorded test runs")
+    f.add_argument("--budget", type=float, default=None, metavar="S",
+                   help="input-output datasets: wall-time budget of all models (default 120)")
+    f.add_argument("--substeps", type=int, default=None, metavar="N",
+                   help="input-output datasets: RK4 steps per sample (default: chosen from "
+                        "the linear model's fastest mode; too few is refused)")
+    f.add_argument("--init-samples", type=int, default=None, metavar="K",
+                   help="input-output datasets: the initial state of every scored record is "
+                        "estimated from its first K samples (default 20)")
+    f.add_argument("--window", type=int, default=None, metavar="SAMPLES",
+                   help="input-output datasets: training window length (default 128)")
     f.add_argument("--seed", type=int, default=0)
     f.add_argument("--force", action="store_true", help="write into a non-empty --out")
     f.add_argument("--quiet", action="store_true", help="no progress bar")

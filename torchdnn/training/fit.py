@@ -133,9 +133,12 @@ def fit_config(ds, out: Path, *, hidden: int, epochs: int, seed: int = 0) -> dic
 def fit_dataset(data_dir: str | Path, out: str | Path, *, model: str = "all",
                 hidden: int | None = None, epochs: int | None = None,
                 online: str | None = None, seed: int = 0, force: bool = False,
-                progress: bool = False) -> dict[str, Any]:
+                progress: bool = False, **io_options: Any) -> dict[str, Any]:
     """Train and score the ``model`` identifiers on ``data_dir``; returns the metrics
     (also in ``OUT/metrics.json``). The output folder is checked before any training.
+    A dataset of input-output records (``dataset import --order``) goes to
+    :func:`torchdnn.training.latent_fit.fit_latent`, which alone takes ``io_options``
+    (``budget``, ``substeps``, ``init_samples``, ``window``).
     Runs with one intra-op thread (batches of a few thousand numbers: torch's thread pool
     only adds overhead, and on a loaded machine it stalls: 8 min instead of 1 at load 8
     on 2 cores), restored afterwards."""
@@ -143,11 +146,11 @@ def fit_dataset(data_dir: str | Path, out: str | Path, *, model: str = "all",
 
     with policy_threads():
         return _fit(data_dir, out, model=model, hidden=hidden, epochs=epochs, online=online,
-                    seed=seed, force=force, progress=progress)
+                    seed=seed, force=force, progress=progress, **io_options)
 
 
-def _fit(data_dir, out, *, model, hidden, epochs, online, seed, force, progress
-         ) -> dict[str, Any]:
+def _fit(data_dir, out, *, model, hidden, epochs, online, seed, force, progress,
+         **io_options) -> dict[str, Any]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -159,14 +162,27 @@ def _fit(data_dir, out, *, model, hidden, epochs, online, seed, force, progress
     from torchdnn.validation import integer
 
     t_start = time.perf_counter()
+    hidden_given, epochs_given = hidden, epochs
     names = list(MODELS) if model == "all" else [model]
     if model != "all" and model not in MODELS:
         raise ValueError(f"--model: expected dnn, mlp, linear or all, got {model!r}")
     hidden = integer("--hidden", DEFAULTS["hidden"] if hidden is None else hidden, 1)
     epochs = integer("--epochs", DEFAULTS["epochs"] if epochs is None else epochs, 1)
+    ds = load_dataset(data_dir)
+    if ds.manifest.get("latent"):
+        from torchdnn.training.latent_fit import fit_latent
+
+        if epochs_given is not None:
+            raise ValueError("--epochs: input-output datasets train for a wall-time budget; "
+                             "give --budget SECONDS")
+        return fit_latent(ds, out, model=model, hidden=hidden_given, online=online,
+                          seed=seed, force=force, progress=progress, **io_options)
     if online not in (None, *ONLINE):
         raise ValueError(f"--online: expected riccati or sliding, got {online!r}")
-    ds = load_dataset(data_dir)
+    given = sorted(k for k, v in io_options.items() if v is not None)
+    if given:
+        raise ValueError(f"--{given[0].replace('_', '-')}: only for input-output datasets "
+                         f"(`dataset import --order`); {data_dir} holds measured states")
     empty = [k for k in ("train", "val", "test") if not ds.manifest["splits"].get(k)]
     if empty:
         raise ValueError(f"{data_dir}: the {empty[0]} split is empty; fit needs train, val "
@@ -288,6 +304,10 @@ def load_model(path: str | Path, *, model: str = "dnn", series_parallel: bool = 
     if not (mdir / "model.json").exists():
         raise ValueError(f"{path}: no trained model (expected {path / model}/model.json from "
                          "`torchdnn fit`, or a `torchdnn train` model folder)")
+    if '"latent": true' in (mdir / "model.json").read_text():
+        from torchdnn.training.latent import load_latent
+
+        return load_latent(mdir)  # model(u, y_init): the fit's free run and score
     loaded, meta = load_trained(mdir)
     if series_parallel:
         twin = build_model(meta["model"], meta["n"], meta["m"], series_parallel=True)
