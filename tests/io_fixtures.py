@@ -33,7 +33,7 @@ from scipy.integrate import solve_ivp
 K1, K2, K3, K4, X_MAX = 0.06, 0.05, 0.05, 0.03, 10.0
 TANK_TS, TANK_N, TANK_HARMONICS, TANK_NOISE = 4.0, 1024, 15, 0.02
 TANK_COLUMNS = ["time [s]", "pump [V]", "level [V]"]
-OSC_C, OSC_K, OSC_K3 = 0.3, 1.0, 2.0
+OSC_C, OSC_K, OSC_K3 = 0.6, 1.0, 2.0
 OSC_TS, OSC_N, OSC_HARMONICS, OSC_NOISE = 0.1, 1000, 60, 0.005
 OSC_COLUMNS = ["time [s]", "force [N]", "position [m]"]
 TANK_IMPORT = {"time": "time [s]", "inputs": "pump [V]", "outputs": "level [V]", "order": 2}
@@ -88,7 +88,7 @@ def tank_record(seed: int) -> dict[str, np.ndarray]:
 def oscillator_record(seed: int) -> dict[str, np.ndarray]:
     """One record ``{t, u, y (measured position), x (true states, (T, 2))}``."""
     rng = np.random.default_rng(seed)
-    u = multisine(rng, OSC_N, OSC_HARMONICS, 0.0, 1.5)
+    u = multisine(rng, OSC_N, OSC_HARMONICS, 0.0, 2.0)
     x0 = rng.uniform([-0.5, -0.5], [0.5, 0.5])
     x = _zoh(duffing, x0, u, OSC_TS)
     y = x[:, 0] + OSC_NOISE * rng.standard_normal(OSC_N)

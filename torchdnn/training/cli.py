@@ -230,7 +230,8 @@ def _register_fit(subparsers) -> None:
     f.add_argument("--online", default=None, choices=["riccati", "sliding"],
                    help="also run this on-line learning law on the recorded test runs")
     f.add_argument("--budget", type=float, default=None, metavar="S",
-                   help="input-output datasets: wall-time budget of all models (default 120)")
+                   help="input-output datasets: wall-time budget of the fit, all models "
+                        "(default 100)")
     f.add_argument("--substeps", type=int, default=None, metavar="N",
                    help="input-output datasets: RK4 steps per sample (default: chosen from "
                         "the linear model's fastest mode; too few is refused)")
@@ -238,7 +239,7 @@ def _register_fit(subparsers) -> None:
                    help="input-output datasets: the initial state of every scored record is "
                         "estimated from its first K samples (default 20)")
     f.add_argument("--window", type=int, default=None, metavar="SAMPLES",
-                   help="input-output datasets: training window length (default 128)")
+                   help="input-output datasets: training window length (default 64)")
     f.add_argument("--seed", type=int, default=0)
     f.add_argument("--force", action="store_true", help="write into a non-empty --out")
     f.add_argument("--quiet", action="store_true", help="no progress bar")

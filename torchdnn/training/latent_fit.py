@@ -30,9 +30,11 @@ Pipeline (ours):
 5. Scoring: every validation and test record simulated in free run over its whole length
    from the encoder's initial state (its first ``init_samples`` samples only).
 
-The budget (seconds, default 120 for all models together) is shared: linear 20 %, dnn
-40 %, mlp 40 % (renormalised over the models asked for; the dnn and mlp always need the
-linear model first).
+The budget (wall seconds of the whole fit, default 100, so that ``torchdnn fit`` with
+its start-up stays within 120 s) is shared after the subspace step and a reserve of
+``RESERVE`` s for scoring: linear 10 %, dnn 45 %, mlp 45 % (renormalised over the models
+asked for; the dnn and mlp always need the linear model first). The training stops on
+wall time, so its result depends on the machine's speed and load.
 """
 
 from __future__ import annotations
@@ -54,10 +56,12 @@ from torchdnn.training.latent import (
     save_latent,
 )
 
-LATENT_DEFAULTS: dict[str, Any] = {"budget": 120.0, "hidden": 32, "init_samples": 20,
-                                   "window": 128, "stride": 4, "batch": 32, "eval_every": 25,
+LATENT_DEFAULTS: dict[str, Any] = {"budget": 100.0, "hidden": 32, "init_samples": 20,
+                                   "window": 64, "stride": 4, "batch": 32, "eval_every": 25,
                                    "lr": {"linear": 5e-3, "dnn": 2e-3, "mlp": 5e-3}}
-SHARES = {"linear": 0.2, "dnn": 0.4, "mlp": 0.4}
+SHARES = {"linear": 0.1, "dnn": 0.45, "mlp": 0.45}
+#: seconds of the budget kept for scoring, plots and saving
+RESERVE = 8.0
 #: RK4's stability boundary on the negative real axis is 2.785 (and ~2.6 at worst angle)
 RK4_BOUNDARY = 2.6
 INITIAL_STATE = ("x(t0) = E [y(t0..t_{K-1}); u(t0..t_{K-1})] + e: a linear map of the first "
@@ -288,7 +292,7 @@ def fit_latent(ds, out: str | Path, *, model: str = "all", hidden: int | None = 
     shares = {k: SHARES[k] for k in ("linear", *[x for x in names if x != "linear"])}
     total = sum(shares.values())
     setup = time.perf_counter() - t_start
-    seconds = {k: max(0.5, (budget - setup - 3.0) * v / total) for k, v in shares.items()}
+    seconds = {k: max(0.5, (budget - setup - RESERVE) * v / total) for k, v in shares.items()}
     cfg = {"period": T, "substeps": s, "init_samples": K, "norm": norm, "hidden": hidden,
            "seed": seed}
     common = {"window": W, "stride": d["stride"], "batch": d["batch"],
