@@ -239,3 +239,21 @@ def test_io_options_refused_on_full_state_data(ds_dir, tmp_path, capsys):
     rc = main(["fit", str(ds_dir), "--out", str(tmp_path / "o"), "--budget", "5"])
     assert rc == 2
     assert "--budget: only for input-output datasets" in capsys.readouterr().err
+
+
+def test_online_observer_converges(short_tanks, tmp_path, capsys):
+    """The trained dnn as a Luenberger DNN observer from x_hat(0) = 0 on the test
+    record: a gain from the data, an output error that starts large (the origin of the
+    normalised state is ~1 output std away) and converges below 2 x the free-run RMS,
+    the last tenth's RMS below the first's."""
+    out = tmp_path / "fit"
+    rc = main(["fit", str(short_tanks), "--out", str(out), "--model", "dnn", "--budget", "5",
+               "--online", "observer", "--quiet"])
+    cap = capsys.readouterr()
+    assert rc == 0, cap.err
+    on = json.loads((out / "metrics.json").read_text())["online"]
+    assert on["model"] == "dnn" and np.all(np.isfinite(on["gain_L_per_s"]))
+    assert on["t_converged"] is not None and on["t_converged"] < 200 * 4.0
+    assert on["rms_over_time"][-1]["rms"] < on["rms_over_time"][0]["rms"]
+    assert "observer from x_hat(0) = 0" in cap.out
+    assert (out / "online.png").exists() and (out / "online.json").exists()

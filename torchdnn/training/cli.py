@@ -227,8 +227,10 @@ def _register_fit(subparsers) -> None:
                    help="hidden width of the DNN (default 64)")
     f.add_argument("--epochs", type=int, default=None, metavar="N",
                    help="training epochs of the DNN and the MLP (default 20)")
-    f.add_argument("--online", default=None, choices=["riccati", "sliding"],
-                   help="also run this on-line learning law on the recorded test runs")
+    f.add_argument("--online", default=None, choices=["riccati", "sliding", "observer"],
+                   help="also run this on-line learning law on the recorded test runs "
+                        "(observer: input-output datasets, the trained model as a DNN "
+                        "observer from a wrong initial state)")
     f.add_argument("--budget", type=float, default=None, metavar="S",
                    help="input-output datasets: wall-time budget of the fit, all models "
                         "(default 100)")

@@ -122,8 +122,9 @@ def free_run(model: LatentModel, u: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 
 def _val_rms(model: LatentModel, recs) -> float:
-    err = [((free_run(model, u, y) - y) / model.y_std.numpy()) ** 2 for u, y in recs]
-    v = float(np.sqrt(np.concatenate(err).mean()))
+    with np.errstate(over="ignore", invalid="ignore"):  # a diverged run scores inf
+        err = [((free_run(model, u, y) - y) / model.y_std.numpy()) ** 2 for u, y in recs]
+        v = float(np.sqrt(np.concatenate(err).mean()))
     return v if math.isfinite(v) else math.inf
 
 
@@ -251,10 +252,11 @@ def fit_latent(ds, out: str | Path, *, model: str = "all", hidden: int | None = 
     budget = float(d["budget"] if budget is None else budget)
     if not math.isfinite(budget) or budget <= 0:
         raise LatentFitError(f"--budget: expected seconds > 0, got {budget!r}")
-    if online is not None:
+    if online not in (None, "observer"):
         raise LatentFitError(f"--online {online}: the on-line laws identify a measured full "
                              f"state; {ds.path} holds input-output records of a latent "
-                             f"state (order {ds.manifest['n']}); not available for them")
+                             f"state (order {ds.manifest['n']}); not available for them "
+                             "(--online observer runs the trained model as an observer)")
     man = ds.manifest
     n, p, T = man["n"], man["p"], float(man["sample_period"])
     cols = man["source"]["columns"]["y"]
@@ -355,6 +357,13 @@ def fit_latent(ds, out: str | Path, *, model: str = "all", hidden: int | None = 
                                for z in np.linalg.eigvals(lin["A"])],
                            "subspace_adjusted_discrete_eigenvalues": lin["adjusted_eigenvalues"]}
     metrics["training"] = summaries
+    if online == "observer":
+        from torchdnn.training.latent_observer import online_observer
+
+        obs = models["dnn"] if "dnn" in names else models[names[-1]]
+        A = (obs.A.detach().numpy() / T) if obs.kind != "mlp" else lin["A"]
+        metrics["online"] = online_observer(obs, A, train, scored, out, T, cols,
+                                            man["units"]["t"])
     metrics["seconds"] = time.perf_counter() - t_start
     atomic_write_json(out / "metrics.json", metrics)
     return metrics
@@ -398,4 +407,13 @@ def summary_lines(out, met: dict[str, Any]) -> list[str]:
                          f"{met[f'fit_percent_{name}']:6.1f} %")
     lines.append(f"RK4 with {met['settings']['substeps']} substep(s) per sample, zero-order-"
                  "hold input")
+    if "online" in met:
+        on = met["online"]
+        tc = on["t_converged"]
+        lines.append(f"{on['model']} observer from x_hat(0) = 0 on the first {sp} record: "
+                     f"output error {on['initial_output_error']:.4g} at t = 0, "
+                     + (f"within {on['tolerance']:.3g} (2 x free-run RMS) from t = {tc:.4g} "
+                        if tc is not None else "never within 2 x the free-run RMS; ")
+                     + "RMS per tenth of the record:")
+        lines.append("  " + " ".join(f"{r['rms']:.3g}" for r in on["rms_over_time"]))
     return lines
