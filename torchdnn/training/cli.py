@@ -206,6 +206,11 @@ def _cmd_fit(args: argparse.Namespace) -> int:
             print(f"  {k.removeprefix('fit_percent_'):<7} {v:6.1f} %")
     if "online" in met:
         on = met["online"]
+        sel = on.get("gain_selection")
+        if sel is not None:
+            print(f"gain K1 = {sel['chosen_K1']:g} chosen on the training runs" if
+                  sel["learning"] else "learning off: every gain tried made the replay on "
+                  "the training runs worse than the initial model (online.json: tried)")
         print(f"on-line {on['law']} law on the recorded {on['split']} runs, RMS x_hat - x:")
         for r in on["rms_over_time"]:
             print(f"  t {r['t_from']:8.3g} .. {r['t_to']:8.3g} s   {r['rms']:.4g}")

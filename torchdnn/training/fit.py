@@ -228,7 +228,11 @@ def _fit(data_dir, out, *, model, hidden, epochs, online, seed, force, progress,
                            "input_matrix": cfg["model"].get("input_matrix"),
                            "observe_C": cfg["observe"]["C"]}
     metrics["training"] = summaries
-    if online:
+    if online == "riccati":  # the gain chosen from the training runs
+        from torchdnn.training.online_gains import online_riccati
+
+        metrics["online"] = online_riccati(ds, out, cfg)
+    elif online:
         metrics["online"] = online_identification(ds, online, out, cfg)
     metrics["seconds"] = time.perf_counter() - t_start
     atomic_write_json(out / "metrics.json", metrics)
@@ -236,7 +240,8 @@ def _fit(data_dir, out, *, model, hidden, epochs, online, seed, force, progress,
 
 
 def online_identification(ds, law: str, out: Path, cfg: dict[str, Any], *,
-                          bins: int = 10, split: str = "test") -> dict[str, Any]:
+                          bins: int = 10, split: str = "test", gains: dict | None = None,
+                          write: bool = True) -> dict[str, Any]:
     """The on-line law ``law`` (``riccati``: book ch. 2 gradient law, ``sliding``: book
     ch. 3 sliding-mode learning) identifying the recorded runs of ``split`` (one batch,
     :class:`~torchdnn.sim.playback.Playback` as the plant), single-layer DNN
@@ -245,7 +250,9 @@ def online_identification(ds, law: str, out: Path, cfg: dict[str, Any], *,
     6.25 of the law without a solution at ``R = Q = I``), ``B`` as for training;
     rk4 at a tenth of the sampling period (and <= the sliding law's tau). Returns the
     RMS of ``x_hat - x`` (pooled over runs and states) in ``bins`` equal time bins;
-    writes ``OUT/online.json`` and ``OUT/online.png``."""
+    writes ``OUT/online.json`` and ``OUT/online.png`` (with ``write``). ``gains``
+    replaces :data:`ONLINE`'s (``--online riccati`` chooses ``K1`` from the data:
+    :mod:`torchdnn.training.online_gains`)."""
     from torchdnn.factory import build_law
     from torchdnn.identifiers.dnn import DNNIdentifier
     from torchdnn.io import atomic_save_figure, atomic_write_json
@@ -260,7 +267,7 @@ def online_identification(ds, law: str, out: Path, cfg: dict[str, Any], *,
     t = torch.as_tensor(sp["t"], dtype=torch.float64)
     dnn = DNNIdentifier(n, m, A=DEFAULTS["A"], input_mode="direct" if m else "none",
                         input_matrix=cfg["model"].get("input_matrix"))
-    gains = ONLINE[law]
+    gains = ONLINE[law] if gains is None else gains
     rule = build_law({"type": ONLINE_TYPES[law], **gains}, dnn)
     loop = ClosedLoop({"plant": Playback(t, x, u), "dnn": dnn, "law": rule},
                       rule.wiring(u="plant.u" if m else None))
@@ -281,6 +288,8 @@ def online_identification(ds, law: str, out: Path, cfg: dict[str, Any], *,
            "rms_over_time": rows, "rms_last_bin": rows[-1]["rms"],
            "rms_all": float(err.mean().sqrt()),
            "definition": "RMS of x_hat - x over the runs and states of each time bin"}
+    if not write:
+        return res
     atomic_write_json(out / "online.json", res)
     fig = plot_signals(tr.t, {f"{law} law": err.sqrt().clamp_min(1e-12)}, ylabel="RMS x_hat - x",
                        logy=True, title=f"on-line identification on the recorded {split} runs")

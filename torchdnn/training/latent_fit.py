@@ -412,7 +412,7 @@ def summary_lines(out, met: dict[str, Any]) -> list[str]:
         tc = on["t_converged"]
         lines.append(f"{on['model']} observer from x_hat(0) = 0 on the first {sp} record: "
                      f"output error {on['initial_output_error']:.4g} at t = 0, "
-                     + (f"within {on['tolerance']:.3g} (2 x free-run RMS) from t = {tc:.4g} "
+                     + (f"within {on['tolerance']:.3g} (2 x free-run RMS) from t = {tc:.4g} s; "
                         if tc is not None else "never within 2 x the free-run RMS; ")
                      + "RMS per tenth of the record:")
         lines.append("  " + " ".join(f"{r['rms']:.3g}" for r in on["rms_over_time"]))
