@@ -239,6 +239,9 @@ def test_io_options_refused_on_full_state_data(ds_dir, tmp_path, capsys):
     rc = main(["fit", str(ds_dir), "--out", str(tmp_path / "o"), "--budget", "5"])
     assert rc == 2
     assert "--budget: only for input-output datasets" in capsys.readouterr().err
+    rc = main(["fit", str(ds_dir), "--out", str(tmp_path / "o"), "--online", "observer"])
+    assert rc == 2
+    assert "the observer runs on input-output datasets" in capsys.readouterr().err
 
 
 def test_online_observer_converges(short_tanks, tmp_path, capsys):

@@ -178,7 +178,9 @@ def _fit(data_dir, out, *, model, hidden, epochs, online, seed, force, progress,
         return fit_latent(ds, out, model=model, hidden=hidden_given, online=online,
                           seed=seed, force=force, progress=progress, **io_options)
     if online not in (None, *ONLINE):
-        raise ValueError(f"--online: expected riccati or sliding, got {online!r}")
+        raise ValueError(f"--online: expected riccati or sliding, got {online!r}"
+                         + ("; the observer runs on input-output datasets (`dataset import "
+                            "--order`)" if online == "observer" else ""))
     given = sorted(k for k, v in io_options.items() if v is not None)
     if given:
         raise ValueError(f"--{given[0].replace('_', '-')}: only for input-output datasets "
