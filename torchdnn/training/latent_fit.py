@@ -57,7 +57,7 @@ from torchdnn.training.latent import (
 )
 
 LATENT_DEFAULTS: dict[str, Any] = {"budget": 100.0, "hidden": 32, "init_samples": 20,
-                                   "window": 64, "stride": 4, "batch": 32, "eval_every": 25,
+                                   "window": 64, "stride": 4, "batch": 64, "eval_every": 50,
                                    "lr": {"linear": 5e-3, "dnn": 2e-3, "mlp": 5e-3}}
 SHARES = {"linear": 0.1, "dnn": 0.45, "mlp": 0.45}
 #: seconds of the budget kept for scoring, plots and saving
