@@ -1,8 +1,8 @@
 """The full default-budget fit on the two input-output fixtures (slow: ~2 min each on
 2 cores): the DNN's free-run RMS on the validation record at most half the linear
 model's of the same order, and below the MLP's. Training stops on wall time, so a
-heavily loaded machine trains fewer steps; the margins measured (notes) were ratio
-0.42 and MLP 1.5x the DNN's at load ~9 on 2 cores."""
+heavily loaded machine trains fewer steps; measured at load 5-6.5 on 2 cores: dnn /
+linear 0.39 (tanks) and 0.32 (oscillator), the MLP's RMS 1.4x and 2.0x the DNN's."""
 
 from __future__ import annotations
 
