@@ -4,7 +4,8 @@ and control of nonlinear plants.
 Exit status of every command: 0 done (a run whose documented divergence happened is a
 result: status "diverged" is printed, exit 0 unless --fail-on-divergence); 1 a failure
 while computing or writing; 2 a bad argument or a refused output folder; 130 interrupted
-(Ctrl-C).
+by Ctrl-C (SIGINT), 143 by SIGTERM (``kill``, a batch scheduler): both stop the same way,
+with the same partial or resumable result marked interrupted (:mod:`torchdnn.interrupts`).
 """
 
 from __future__ import annotations
@@ -171,9 +172,17 @@ def _library_warnings(command: str):
 
 
 def main(argv: list[str] | None = None) -> int:
+    from torchdnn import interrupts
+
     args = build_parser().parse_args(argv)
-    with _library_warnings(args.command):
-        return _main(args)
+    installed = interrupts.install()
+    try:
+        with _library_warnings(args.command):
+            code = _main(args)
+    finally:
+        if installed:
+            interrupts.uninstall()
+    return interrupts.exit_code() if code == interrupts.EXIT_SIGINT else code
 
 
 def _main(args: argparse.Namespace) -> int:

@@ -91,6 +91,12 @@ def atomic_save_figure(path: str | Path, fig, dpi: int = 110) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
+def inside(path: str | Path, folder: str | Path) -> bool:
+    """Whether ``path`` (resolved, links followed) is ``folder`` or lies below it."""
+    p, d = Path(path).resolve(), Path(folder).resolve()
+    return p == d or d in p.parents
+
+
 def prepare_output_dir(path: str | Path, *, force: bool = False, what: str = "--out") -> Path:
     """Check (before any computing) that ``path`` can receive outputs, and create it.
 

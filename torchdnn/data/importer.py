@@ -111,10 +111,18 @@ class Run:
 
 
 def parse_columns(spec: str | Sequence[str] | None, what: str) -> list[str]:
-    """``"a,b [m]"`` or ``["a", "b [m]"]`` -> stripped names; duplicates refused."""
+    """``"a,b [m]"`` or ``["a", "b [m]"]`` -> stripped names; duplicates refused. A name
+    holding a comma is quoted as in CSV: ``'"flow, in [l/s]",h2'``."""
     if spec is None:
         return []
-    names = [s.strip() for s in (spec.split(",") if isinstance(spec, str) else spec)]
+    if isinstance(spec, str):
+        try:
+            parts = next(csv.reader([spec], skipinitialspace=True), [])
+        except csv.Error:
+            parts = spec.split(",")
+    else:
+        parts = list(spec)
+    names = [s.strip() for s in parts]
     if not names or any(not s for s in names):
         raise RecordError(f"{what}: expected comma-separated column names, got {spec!r}")
     dup = sorted({s for s in names if names.count(s) > 1})
@@ -163,6 +171,11 @@ def read_csv(path: Path, columns: Sequence[str], run: str | None) -> Table:
     reader = csv.reader(lines, delimiter=delim)
     header = [h.strip() for h in next(reader)]
     _check_present(path, header, [*columns, *([run] if run else [])], "CSV header (line 1)")
+    for c in [*columns, *([run] if run else [])]:
+        at = [i + 1 for i, h in enumerate(header) if h == c]
+        if len(at) > 1:
+            raise RecordError(f"{path}: column {c!r} appears {len(at)} times in the CSV header "
+                              f"(line 1, columns {at}); rename the duplicates")
     idx = {c: header.index(c) for c in columns}
     ridx = header.index(run) if run else None
     vals: dict[str, list[float]] = {c: [] for c in columns}
@@ -192,6 +205,11 @@ def read_csv(path: Path, columns: Sequence[str], run: str | None) -> Table:
 
 def read_npz(path: Path, columns: Sequence[str], run: str | None) -> Table:
     """The ``columns`` (and ``run``) of an npz file of 1-D arrays named by column."""
+    with open(path, "rb") as f:
+        head = f.read(4)
+    if head != b"PK\x03\x04" and head != b"PK\x05\x06":
+        raise RecordError(f"{path}: named .npz but not an npz (zip) archive (starts with "
+                          f"{head!r}); a CSV file must be named .csv")
     try:
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
@@ -353,6 +371,8 @@ def import_records(files: Sequence[str | Path], *, time: str, states: str | Sequ
         raise RecordError(f"--period: expected a time step > 0 s, got {period!r}")
     if isinstance(window, bool) or not isinstance(window, int) or window < 1:
         raise RecordError(f"--window: expected an integer >= 1 samples, got {window!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2 ** 63:
+        raise RecordError(f"--seed: expected an integer 0 <= seed < 2**63, got {seed!r}")
     extra = [c for c in ys if c not in xs]
     if extra:
         raise RecordError(f"--outputs: column {extra[0]!r} is not a --states column; the "
@@ -364,6 +384,12 @@ def import_records(files: Sequence[str | Path], *, time: str, states: str | Sequ
     if not files:
         raise RecordError("FILE: give at least one CSV or npz file")
     out = Path(out)
+    from torchdnn.io import inside
+
+    for f in files:  # before --force could replace an input by the dataset read from it
+        if inside(f, out):
+            raise RecordError(f"{f}: input file inside --out {str(out)!r}; the import "
+                              "would replace its own input, choose another --out")
     created = not out.exists()
     prepare_output_dir(out, force=force, what="--out")
     try:
@@ -377,18 +403,87 @@ def import_records(files: Sequence[str | Path], *, time: str, states: str | Sequ
     return manifest
 
 
+def _check_files(files: Sequence[str | Path]) -> None:
+    """Each FILE an existing file (not a folder), given once."""
+    seen: dict[Path, str] = {}
+    for f in files:
+        path = Path(f)
+        if path.is_dir():
+            raise RecordError(f"{path}: is a folder; FILE must be a CSV or .npz file (give "
+                              "the files inside it)")
+        if not path.is_file():
+            raise RecordError(f"{path}: no such file")
+        key = path.resolve()
+        if key in seen:
+            raise RecordError(f"{path}: given twice (also as {seen[key]}); each run would "
+                              "land in several splits")
+        seen[key] = str(f)
+
+
+def _check_finite(runs: Sequence[Run], columns: Sequence[str]) -> None:
+    """Refuse infinite cells (``inf``, ``Infinity``, ``1e400``) with file, row and column;
+    NaN is a missing cell (:func:`missing_cells`)."""
+    for run in runs:
+        tab = run.table
+        for c in columns:
+            v = tab.cells[c][run.rows]
+            k = np.flatnonzero(np.isinf(v))
+            if k.size:
+                raise RecordError(f"{tab.path}: {tab.where(run.rows[k[0]])}, column {c!r}: "
+                                  f"infinite value {float(v[k[0]])} ({k.size} such cell(s) in "
+                                  f"{run.name}); data must be finite")
+
+
+def _estimate_grid(runs: Sequence[Run], T: float, n_cols: int) -> None:
+    """Refuse (before allocating) a resampling grid that cannot fit in memory."""
+    from torchdnn.limits import TooLargeError, check_allocation
+
+    samples = sum(math.floor(r.t[-1] / T) + 1 for r in runs)
+    # per sample and column: the grid, the resampled values, the stacked segments,
+    # the split arrays (x, y) and their compressed copy: about 6 float64
+    try:
+        check_allocation(f"--period {T:g}", 6 * 8 * samples * (n_cols + 1),
+                         hint=f"{samples:.3g} samples on the grid; give a larger --period")
+    except TooLargeError as exc:
+        raise RecordError(str(exc)) from None
+
+
+class UnequalRunsWarning(UserWarning):
+    """Runs of very unequal length: the splits' shares of the data differ from --split."""
+
+
+def _warn_unequal_shares(arrays, n_runs: dict[str, int], lengths) -> None:
+    """Warn when runs cut into segments of the shortest run's length give splits whose
+    shares of the segments are far (> 0.2 absolute) from their shares of the runs."""
+    import warnings
+
+    counts = [int(arrays[sp]["x"].shape[0]) for sp in SPLITS]
+    total = sum(counts)
+    asked = {sp: n_runs[sp] / sum(n_runs.values()) for sp in SPLITS}
+    shares = {sp: c / total for sp, c in zip(SPLITS, counts, strict=True)} if total else {}
+    off = [sp for sp in shares if abs(shares[sp] - asked[sp]) > 0.2]
+    if off:
+        got = ", ".join(f"{sp} {100 * shares[sp]:.0f} %" for sp in SPLITS)
+        want = ", ".join(f"{sp} {100 * asked[sp]:.0f} %" for sp in SPLITS)
+        warnings.warn(UnequalRunsWarning(
+            f"runs of very unequal length ({min(lengths)} to {max(lengths)} samples, cut into "
+            f"segments of {min(lengths)}): the splits hold {got} of the data but {want} "
+            f"of the runs; drop or cut the long runs, or choose the split by --run labels"),
+            stacklevel=3)
+
+
 def _import(files, time, xs, us, ys, run_col, out, fractions, fill, period, x_how, u_how,
             window, seed, name, version) -> dict[str, Any]:
     cols = [time, *xs, *us]
     runs: list[Run] = []
+    _check_files(files)
     for f in files:
         path = Path(f)
-        if not path.is_file():
-            raise RecordError(f"{path}: no such file")
-        reader = read_npz if path.suffix == ".npz" else read_csv
+        reader = read_npz if path.suffix.lower() == ".npz" else read_csv
         for r in runs_of(reader(path, cols, run_col)):
             check_time(r, time)
             runs.append(r)
+    _check_finite(runs, [*xs, *us])
     missing = missing_cells(runs, [*xs, *us])
     if missing and fill is None:
         total = sum(v["count"] for v in missing.values())
@@ -407,6 +502,8 @@ def _import(files, time, xs, us, ys, run_col, out, fractions, fill, period, x_ho
     if period is not None:
         uniform = uniform and abs(period - T) <= UNIFORM_RTOL * T
         T = float(period)
+    if not uniform:
+        _estimate_grid(runs, T, len(xs) + len(us))
     lengths = []
     for r in runs:
         if not uniform:
@@ -442,6 +539,7 @@ def _import(files, time, xs, us, ys, run_col, out, fractions, fill, period, x_ho
         x, y, u = (np.stack(segs[k]) if segs[k] else np.zeros((0, L, width[k]))
                    for k in ("x", "y", "u"))
         arrays[sp] = {"t": np.arange(L) * T, "x": x, "y": y, "u": u, "x0": x[:, 0].copy()}
+    _warn_unequal_shares(arrays, {sp: len(parts[sp]) for sp in SPLITS}, lengths)
     manifest = _write(out, arrays, {
         "format_version": FORMAT_VERSION, "name": name, "torchdnn_version": version,
         "recipe": None, "n": len(xs), "m": len(us), "p": len(ys), "n_samples": L,
@@ -449,7 +547,7 @@ def _import(files, time, xs, us, ys, run_col, out, fractions, fill, period, x_ho
         "units": {"t": unit_of(time) if unit_of(time) != "-" else "s",
                   "x": [unit_of(c) for c in xs], "y": [unit_of(c) for c in ys],
                   "u": [unit_of(c) for c in us]},
-        "C": C.tolist() if len(ys) < len(xs) else None,
+        "C": None if ys == xs else C.tolist(),
         "source": {"files": [str(Path(f)) for f in files], "columns": {
             "time": time, "x": xs, "u": us, "y": ys, "run": run_col},
             "runs": members, "dropped_samples": dropped,
