@@ -182,6 +182,9 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         if installed:
             interrupts.uninstall()
+        from torchdnn.io import release_locks
+
+        release_locks()  # the output folders this command claimed
     return interrupts.exit_code() if code == interrupts.EXIT_SIGINT else code
 
 

@@ -1,8 +1,8 @@
 """``torchdnn generate RECIPE [--out DIR] [--force]``: simulate a recipe, write the dataset.
 
 Exit status: 0 written; 1 the simulation diverged or a file could not be written;
-2 a bad recipe or an output folder that is refused; 130 interrupted (Ctrl-C). In every
-case but 0 nothing that loads as a dataset was written.
+2 a bad recipe or an output folder that is refused; 130 interrupted (Ctrl-C), 143 by
+SIGTERM. In every case but 0 nothing that loads as a dataset was written.
 """
 
 from __future__ import annotations

@@ -28,7 +28,6 @@ import json
 import math
 import os
 import shutil
-import tempfile
 import warnings
 import zipfile
 from collections.abc import Mapping
@@ -41,7 +40,7 @@ import torch
 from torch import Tensor
 
 from torchdnn.data.recipe import Recipe, as_recipe
-from torchdnn.io import atomic_write_json, prepare_output_dir, umask
+from torchdnn.io import atomic_write_json, prepare_output_dir, staging_dir
 from torchdnn.sim.signals import Chirp, RandomSteps, SignalGenerator, SumOfSines
 
 SPLITS = ("train", "val", "test")
@@ -133,6 +132,40 @@ def chunk_trajectories(recipe: Recipe, n: int, m: int, p: int) -> int:
     draws per chunk, hence the bytes, are reproducible."""
     per = 8 * 4 * (2 * n + m + p + 1) * recipe.n_samples
     return max(1, min(recipe["n_trajectories"], CHUNK_BYTES // per))
+
+
+def check_size(recipe: Recipe, out: Path | None = None) -> None:
+    """Refuse (:class:`~torchdnn.limits.TooLargeError`, before allocating) a recipe whose
+    per-trajectory draws (initial states, excitation parameters: held for all
+    ``n_trajectories`` at once, twice while drawn) exceed the memory available, or whose
+    dataset (float64 ``x, y, u``: staged ``.npy`` files plus their npz) cannot fit on the
+    disk of ``out``."""
+    from torchdnn.limits import TooLargeError, check_allocation, format_bytes
+    from torchdnn.plants import make_plant
+
+    plant = make_plant(recipe["plant"], **recipe["params"])
+    n, m = plant.n, plant.m
+    N = recipe["n_trajectories"]
+    per = n
+    for term in (recipe["excitation"] or []) if m else []:
+        if term["kind"] == "sines":
+            per += 3 * m * term["n_sines"]
+        elif term["kind"] == "prbs":
+            per += m * (math.ceil(recipe["horizon"] / term["hold"]) + 2)
+        else:
+            per += m
+    check_allocation("n_trajectories", 2 * 8 * per * N,
+                     hint=f"{N} trajectories drawn at once; lower n_trajectories")
+    if out is None:
+        return
+    need = 2 * 8 * N * recipe.n_samples * (2 * n + m)
+    probe = next((p for p in (out, *out.parents) if p.exists()), None)
+    if probe is not None:
+        free = shutil.disk_usage(probe).free
+        if need > free:
+            raise TooLargeError(f"n_trajectories: the dataset needs about {format_bytes(need)} "
+                                f"of disk for {N} trajectories, {probe} has "
+                                f"{format_bytes(free)} free; refused before simulating")
 
 
 def _simulate_chunks(recipe: Recipe, *, progress: bool = False):
@@ -270,10 +303,10 @@ def generate_dataset(recipe: Recipe | Mapping | str | Path, out: str | Path | No
 
     recipe = as_recipe(recipe)
     out = Path(out) if out is not None else Path("datasets") / "generated" / recipe.name
+    check_size(recipe, out)
     created = not out.exists()
     prepare_output_dir(out, force=force, what=what)
-    staging = Path(tempfile.mkdtemp(dir=out, prefix=".partial-"))
-    os.chmod(staging, 0o777 & ~umask())
+    staging = staging_dir(out)
     maps: dict[str, dict[str, np.ndarray]] = {}
     try:
         counts = recipe.split_counts()
@@ -356,7 +389,8 @@ class LoadedDataset:
 
 
 def load_dataset(path: str | Path) -> LoadedDataset:
-    """Load a dataset folder, verifying every file's sha256, array shapes and dtypes.
+    """Load a dataset folder, verifying every file's sha256, array shapes and dtypes,
+    and that every float array is finite.
 
     Raises :class:`DatasetError` naming the file and what does not match.
     """
@@ -394,6 +428,12 @@ def load_dataset(path: str | Path) -> LoadedDataset:
                 raise DatasetError(f"{fpath}: array {k!r} has shape {list(arrays[k].shape)} "
                                    f"{arrays[k].dtype}, manifest says {spec['shape']} "
                                    f"{spec['dtype']}")
+            a = arrays[k]
+            if a.dtype.kind in "fc" and a.size and not np.isfinite(a).all():
+                at = tuple(int(i) for i in np.argwhere(~np.isfinite(a))[0])
+                raise DatasetError(f"{fpath}: array {k!r} has a non-finite value "
+                                   f"{a[at]} at index {list(at)}; the dataset must be finite "
+                                   "(re-import it: the import refuses such cells)")
         splits[fname.removesuffix(".npz")] = arrays
     return LoadedDataset(path, manifest, splits)
 

@@ -43,10 +43,8 @@ from __future__ import annotations
 
 import csv
 import math
-import os
 import re
 import shutil
-import tempfile
 import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -63,7 +61,12 @@ from torchdnn.data.generate import (
     npz_bytes,
     sha256,
 )
-from torchdnn.io import atomic_write_bytes, atomic_write_json, prepare_output_dir, umask
+from torchdnn.io import (
+    atomic_write_bytes,
+    atomic_write_json,
+    prepare_output_dir,
+    staging_dir,
+)
 
 MISSING = frozenset({"", "nan", "na", "n/a", "null", "none"})
 RESAMPLING = ("linear", "zoh")
@@ -559,8 +562,7 @@ def _import(files, time, xs, us, ys, run_col, out, fractions, fill, period, x_ho
 
 def _write(out: Path, arrays: dict[str, dict[str, np.ndarray]], manifest: dict) -> dict:
     """Stage the split files and the manifest, then publish them (manifest last)."""
-    staging = Path(tempfile.mkdtemp(dir=out, prefix=".partial-"))
-    os.chmod(staging, 0o777 & ~umask())
+    staging = staging_dir(out)
     try:
         files = {}
         for sp in SPLITS:

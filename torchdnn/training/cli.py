@@ -1,7 +1,7 @@
 """``torchdnn train CONFIG`` and ``torchdnn eval CONFIG|MODEL_DIR|CKPT``.
 
-Exit codes: 0 done, 2 bad input (a one-line error naming the key or file), 130 Ctrl-C
-(``model.json`` then says ``"status": "interrupted"``).
+Exit codes: 0 done, 2 bad input (a one-line error naming the key or file), 130 Ctrl-C,
+143 SIGTERM (``model.json`` then says ``"status": "interrupted"``).
 """
 
 from __future__ import annotations
@@ -184,8 +184,12 @@ def _cmd_fit(args: argparse.Namespace) -> int:
         met = fit_dataset(args.data, args.out, model=args.model, hidden=args.hidden,
                           epochs=args.epochs, online=args.online, seed=args.seed,
                           force=args.force, progress=not args.quiet)
-    except TrainingInterrupted as exc:
-        print(f"torchdnn fit: interrupted: {exc.message}", file=sys.stderr)
+    except TrainingInterrupted as exc:  # fit has no --resume: say so, not train's hint
+        status = exc.model_dir / "model.json"
+        print(f"torchdnn fit: interrupted: training of {exc.model_dir.name!r} stopped at step "
+              f"{exc.step}; no trained model and no metrics.json written ({status} says "
+              f"status interrupted); fit does not resume: rerun it with --force into "
+              f"{args.out}", file=sys.stderr)
         return 130
     except (ValueError, DatasetError, OutputExistsError, OutputDirError,
             NotADirectoryError) as exc:

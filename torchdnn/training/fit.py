@@ -130,6 +130,20 @@ def fit_config(ds, out: Path, *, hidden: int, epochs: int, seed: int = 0) -> dic
         "name": "dnn", "out": str(out)}
 
 
+def _check_fit_size(ds, hidden: int, names: list[str]) -> None:
+    """Refuse (before allocating) a DNN width whose structured start (features ``phi``
+    (K, k) twice and four (k, k) matrices of the ridge solve, :func:`structured_init`,
+    K training samples) cannot fit in memory."""
+    from torchdnn.limits import check_allocation
+
+    if "dnn" not in names:
+        return
+    y = ds["train"]["y"]
+    K = int(np.prod(y.shape[:-1]))
+    check_allocation(f"--hidden {hidden}", 8 * (2 * K * hidden + 4 * hidden ** 2),
+                     hint=f"{K} training samples x {hidden} hidden units; lower --hidden")
+
+
 def fit_dataset(data_dir: str | Path, out: str | Path, *, model: str = "all",
                 hidden: int | None = None, epochs: int | None = None,
                 online: str | None = None, seed: int = 0, force: bool = False,
@@ -152,7 +166,7 @@ def _fit(data_dir, out, *, model, hidden, epochs, online, seed, force, progress
 
     matplotlib.use("Agg")
     from torchdnn.data.generate import load_dataset
-    from torchdnn.io import atomic_save_figure, atomic_write_json, prepare_output_dir
+    from torchdnn.io import atomic_save_figure, atomic_write_json, inside, prepare_output_dir
     from torchdnn.training.baselines import LinearStateSpace
     from torchdnn.training.config import evaluate_from_config, mlp_config, train_from_config
     from torchdnn.training.evaluate import prediction_figure
@@ -174,6 +188,10 @@ def _fit(data_dir, out, *, model, hidden, epochs, online, seed, force, progress
     if online and ds.manifest["p"] < ds.manifest["n"]:
         raise ValueError(f"--online: the on-line laws need the full state; {data_dir} "
                          f"measures p = {ds.manifest['p']} of n = {ds.manifest['n']}")
+    _check_fit_size(ds, hidden, names)
+    if inside(data_dir, out):
+        raise ValueError(f"--out {str(out)!r}: is or holds DATA_DIR {str(data_dir)!r}; fit "
+                         "would write over its dataset, choose another --out")
     out = prepare_output_dir(out, force=force, what="--out")
     cfg = fit_config(ds, out, hidden=hidden, epochs=epochs, seed=seed)
     models: dict[str, nn.Module] = {}
