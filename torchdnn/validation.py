@@ -12,6 +12,15 @@ import numbers
 from typing import Any
 
 
+def excerpt(value: Any, limit: int = 60) -> str:
+    """``repr(value)`` cut to at most ``limit`` characters (with ``...`` and the full
+    length): error messages never print a huge value in full."""
+    text = repr(value)
+    if len(text) <= limit:
+        return text
+    return f"{text[:limit - 3]}... ({len(text)} characters)"
+
+
 def real(name: str, value: Any, *, positive: bool = False, allow_zero: bool = False,
          error: type[ValueError] = ValueError) -> float:
     """``float(value)`` for a finite real number (not a bool or a string; a one-element

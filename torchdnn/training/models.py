@@ -233,8 +233,30 @@ def load_trained(path: str | Path, *, parallel: bool = True) -> tuple[nn.Module,
         first = str(exc).splitlines()[1].strip() if len(str(exc).splitlines()) > 1 else ""
         raise ValueError(f"{wfile}: its weights do not match the model in {mjson.name} "
                          f"({first})") from None
+    for k, v in state.items():
+        if isinstance(v, torch.Tensor) and v.is_floating_point() and \
+                not bool(torch.isfinite(v).all()):
+            raise ValueError(f"{wfile}: weight {k!r} holds non-finite values (NaN or inf); "
+                             "these weights cannot be scored")
     meta["weights_file"] = str(wfile)
+    meta["weights_match_best"] = _same_as_best(state, meta)
     return model.double(), meta
+
+
+def _same_as_best(state: Mapping[str, Any], meta: Mapping[str, Any]) -> bool | None:
+    """Whether ``state`` equals the model weights of the best checkpoint named in
+    ``meta`` (None when there is none to compare with)."""
+    best = meta.get("summary", {}).get("best_checkpoint")
+    if not best or not Path(best).is_file():
+        return None
+    try:
+        ref = {k.removeprefix("model."): v for k, v in
+               read_checkpoint(Path(best))["state_dict"].items() if k.startswith("model.")}
+    except ValueError:
+        return None
+    if set(ref) != set(state):  # another layout (e.g. a wrapped model): not comparable
+        return None
+    return all(torch.equal(ref[k].to(state[k].dtype), state[k]) for k in ref)
 
 
 def describe_weights(meta: Mapping[str, Any]) -> str:
@@ -243,6 +265,8 @@ def describe_weights(meta: Mapping[str, Any]) -> str:
     s = meta.get("summary", {})
     if wf.suffix == ".ckpt":
         return f"checkpoint {wf}"
+    if meta.get("weights_match_best") is False:
+        return f"weights of {wf} (they differ from {Path(s['best_checkpoint']).name})"
     if s.get("weights") == "best" or s.get("best_checkpoint"):
         loss = s.get("best_val_loss")
         at = f", val/loss {loss:.4g}" if isinstance(loss, float) else ""

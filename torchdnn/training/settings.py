@@ -79,6 +79,16 @@ def validate_optimiser(sec: Mapping[str, Any], prefix: str) -> None:
 
 def validate_config(cfg: Mapping[str, Any]) -> None:
     """Check every training hyperparameter up front (errors name the key)."""
+    from torchdnn.validation import excerpt
+
+    name = cfg.get("name")
+    if not isinstance(name, str) or not name.strip() or name in (".", "..") or \
+            "/" in name or "\\" in name or "\0" in name:
+        raise ValueError(f"name: expected a non-empty folder name (a string without '/'), "
+                         f"got {excerpt(name)} ({type(name).__name__})")
+    if cfg.get("out") is not None and not isinstance(cfg["out"], str):
+        raise ValueError(f"out: expected a folder path (a string), got {excerpt(cfg['out'])} "
+                         f"({type(cfg['out']).__name__})")
     tc, w, mc = cfg["train"], cfg["windows"], cfg["model"]
     validate_optimiser(tc, "train.")
     integer("train.substeps", tc["substeps"], 1)
