@@ -197,7 +197,14 @@ def _main(args: argparse.Namespace) -> int:
         print(f"torchdnn {args.command}: error: {exc}", file=sys.stderr)
         return 2
     try:
-        return args.func(args)
+        with threads.thread_write_errors() as failed:  # e.g. a logger's writer thread
+            code = args.func(args)
+        if failed:  # the command's own handling did not see it: one line, exit 1
+            print(f"torchdnn {args.command}: error: a background writer failed "
+                  f"({failed[0].strerror or failed[0]}); the outputs are incomplete",
+                  file=sys.stderr)
+            return code if code else 1
+        return code
     except KeyboardInterrupt:  # commands that do not handle Ctrl-C themselves
         print(f"torchdnn {args.command}: interrupted", file=sys.stderr)
         return 130

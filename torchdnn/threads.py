@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import threading
 from collections.abc import Iterator
 
 import torch
@@ -68,3 +69,25 @@ def policy_threads() -> Iterator[int]:
         yield torch.get_num_threads()
     finally:
         torch.set_num_threads(before)
+
+
+@contextlib.contextmanager
+def thread_write_errors() -> Iterator[list[OSError]]:
+    """While active, an ``OSError`` escaping a background thread (e.g. TensorBoard's
+    event-writer thread on a full disk) is recorded in the yielded list instead of
+    printing a traceback; the caller reports it in one line. Other exceptions go to the
+    previous ``threading.excepthook``."""
+    found: list[OSError] = []
+    before = threading.excepthook
+
+    def hook(args) -> None:
+        if isinstance(args.exc_value, OSError):
+            found.append(args.exc_value)
+        else:
+            before(args)
+
+    threading.excepthook = hook
+    try:
+        yield found
+    finally:
+        threading.excepthook = before

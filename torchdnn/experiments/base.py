@@ -27,6 +27,7 @@ Files are written atomically (temporary file + rename).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import time
@@ -300,11 +301,9 @@ def _check_destination(out: Path, force: bool) -> None:
 
 def _write_contract(out_dir: Path, result: ExperimentResult, metrics: Mapping[str, float],
                     config: Mapping[str, Any], tensorboard: bool = True) -> None:
+    """The contract files; metrics.json and config.json (its status) last, so that a
+    write failure never leaves a folder that reads as a finished run."""
     atomic_save_npz(out_dir / "trajectory.npz", result.trajectory)
-    atomic_write_json(out_dir / "metrics.json", metrics if result.status != "interrupted" else
-                      {"status": "interrupted", "partial": True, "message": result.message,
-                       "partial_metrics": dict(metrics)})
-    atomic_write_json(out_dir / "config.json", config)
     for fname, fig in result.figures.items():
         atomic_save_figure(out_dir / f"{fname}.png", fig)
     if tensorboard:
@@ -313,6 +312,10 @@ def _write_contract(out_dir: Path, result: ExperimentResult, metrics: Mapping[st
             old.unlink()
         write_tensorboard(out_dir / "tb", result.trajectory, metrics, result.figures,
                            pngs={k: out_dir / f"{k}.png" for k in result.figures})
+    atomic_write_json(out_dir / "metrics.json", metrics if result.status != "interrupted" else
+                      {"status": "interrupted", "partial": True, "message": result.message,
+                       "partial_metrics": dict(metrics)})
+    atomic_write_json(out_dir / "config.json", config)
 
 
 def _save_elsewhere(name: str, result: ExperimentResult, metrics, config) -> Path | None:
@@ -453,6 +456,9 @@ def run_experiment(name: str, *, out: str | Path | None = None,
     try:
         _write_contract(out_dir, result, metrics, config)
     except OSError as exc:
+        for stale in ("metrics.json", "config.json"):  # from an earlier run (--force)
+            with contextlib.suppress(OSError):
+                (out_dir / stale).unlink(missing_ok=True)
         saved = _save_elsewhere(name, result, metrics, config)
         where = (f"the computed result was saved to {saved}" if saved is not None else
                  "saving it to a temporary folder failed too; the result is lost")

@@ -26,10 +26,20 @@ def write_tensorboard(logdir: Path, traj: Mapping[str, Any], metrics: Mapping[st
     the figures. One event per recorded time carries all signals' values (not one event
     per value), and a figure already saved as a PNG (``pngs``) is logged from that file
     instead of being drawn a second time."""
-    from tensorboard.compat.proto.summary_pb2 import Summary
     from torch.utils.tensorboard import SummaryWriter
 
-    writer = SummaryWriter(log_dir=str(logdir))
+    from torchdnn.threads import thread_write_errors
+
+    with thread_write_errors() as failed:  # the writer thread's OSError: raised here
+        _write_events(SummaryWriter(log_dir=str(logdir)), traj, metrics, figures,
+                      max_points, pngs)
+    if failed:
+        raise failed[0]
+
+
+def _write_events(writer, traj, metrics, figures, max_points, pngs) -> None:
+    from tensorboard.compat.proto.summary_pb2 import Summary
+
     try:
         fw = writer._get_file_writer()
         t = to_numpy(traj["t"]) if "t" in traj else None

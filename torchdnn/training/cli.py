@@ -72,6 +72,11 @@ def _cmd_train(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"torchdnn train: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # writing failed (disk full, permission lost)
+        print(f"torchdnn train: error: writing failed ({exc.strerror or exc}: "
+              f"{getattr(exc, 'filename', None) or '?'}); the model folder is incomplete",
+              file=sys.stderr)
+        return 1
     return 0
 
 
@@ -195,6 +200,11 @@ def _cmd_fit(args: argparse.Namespace) -> int:
             NotADirectoryError) as exc:
         print(f"torchdnn fit: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # writing failed (disk full, permission lost): no metrics.json
+        print(f"torchdnn fit: error: writing into {args.out} failed "
+              f"({exc.strerror or exc}); no metrics.json written, the run is incomplete",
+              file=sys.stderr)
+        return 1
     print(f"wrote {args.out} ({met['seconds']:.0f} s); held-out free-run fit on "
           f"{met['test_runs']} test trajectories (100 (1 - |y - y_hat| / |y - mean y|), mean "
           "over outputs):")
