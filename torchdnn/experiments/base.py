@@ -49,6 +49,7 @@ from torchdnn.io import (
     prepare_output_dir,
     umask,
 )
+from torchdnn.validation import excerpt
 
 EXPERIMENTS: dict[str, Experiment] = {}
 
@@ -240,7 +241,7 @@ def parse_overrides(exp: Experiment, items: list[str] | None) -> dict[str, Any]:
         try:
             value = yaml_loader.safe_load(raw)
         except yaml_loader.YAMLError as exc:
-            raise ValueError(f"--set {key}: cannot parse {raw!r}: {exc}") from None
+            raise ValueError(f"--set {key}: cannot parse {excerpt(raw)}: {exc}") from None
         cfg[key] = _coerce(key, value, exp.defaults[key], valid)
     return cfg
 
@@ -251,7 +252,7 @@ def _coerce(key: str, value: Any, default: Any, valid: str) -> Any:
     if key == "compile":  # simulate's compile argument
         if isinstance(value, bool) or value in ("trace", "auto"):
             return value
-        raise ValueError(f"--set compile={value!r}: expected trace, auto, true or false; "
+        raise ValueError(f"--set compile={excerpt(value)}: expected trace, auto, true or false; "
                          f"valid keys: {valid}")
     kind = type(default)
     if kind is float and isinstance(value, int) and not isinstance(value, bool):
@@ -259,7 +260,7 @@ def _coerce(key: str, value: Any, default: Any, valid: str) -> Any:
     if kind is list and isinstance(value, (list, tuple)):
         return list(value)
     if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
-        raise ValueError(f"--set {key}={value!r}: expected {kind.__name__} like the default "
+        raise ValueError(f"--set {key}={excerpt(value)}: expected {kind.__name__} like the default "
                          f"{default!r}; valid keys: {valid}")
     return value
 

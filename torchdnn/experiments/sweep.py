@@ -113,6 +113,7 @@ def parse_grid(exp: Experiment, items: Sequence[str]) -> dict[str, list[Any]]:
     type-checked as ``--set key=value`` would; a value that is itself a list is written
     as a YAML list of values, ``key=[[1,0],[0,1]]``."""
     from torchdnn import yaml_loader
+    from torchdnn.validation import excerpt
 
     if not items:
         raise ValueError(f"--grid: expected at least one KEY=V1,V2,... for {exp.name!r}; "
@@ -132,11 +133,11 @@ def parse_grid(exp: Experiment, items: Sequence[str]) -> dict[str, list[Any]]:
             try:
                 values = yaml_loader.safe_load(raw)
             except yaml_loader.YAMLError as exc:
-                raise ValueError(f"--grid {key}: cannot parse {raw!r}: {exc}") from None
+                raise ValueError(f"--grid {key}: cannot parse {excerpt(raw)}: {exc}") from None
             if not (isinstance(values, list) and values and all(isinstance(v, list)
                                                                  for v in values)):
                 raise ValueError(f"--grid {key}: expected a list of lists like "
-                                 f"[{exp.defaults[key]}, ...], got {raw!r}")
+                                 f"[{exp.defaults[key]}, ...], got {excerpt(raw)}")
             texts = [json.dumps(v) for v in values]
         else:
             texts = [v.strip() for v in raw.split(",")]
@@ -170,6 +171,31 @@ def check_variants(exp: Experiment, base: Mapping[str, Any],
             bad += [f"variant {i} ({values}): {p}" for p in found]
     if bad:
         raise ConfigError(exp.name, bad)
+
+
+def _warn_unread_grid(grid: Mapping[str, Any], out_dir: Path,
+                      rows: Sequence[Mapping[str, Any]]) -> None:
+    """Warn once per swept key that no finished variant read (its rows can differ only
+    by chance: the key has no effect with these settings)."""
+    import warnings
+
+    from torchdnn.experiments.config_reads import UnreadConfigWarning
+
+    unread: list[set[str]] = []
+    for r in rows:
+        if r.get("status") != "ok":
+            continue
+        try:
+            cfg = json.loads((out_dir / f"variant-{r['variant']:03d}" / "config.json")
+                             .read_text())
+        except (OSError, ValueError):
+            return
+        unread.append(set(cfg.get("unread_keys", [])))
+    for k in grid:
+        if unread and all(k in u for u in unread):
+            warnings.warn(UnreadConfigWarning(
+                f"--grid {k}: no variant read this key (it has no effect with these "
+                "settings); the rows differ in its value only"), stacklevel=3)
 
 
 def run_sweep(name: str, grid_items: Sequence[str], *, overrides: Sequence[str] = (),
@@ -223,9 +249,13 @@ def run_sweep(name: str, grid_items: Sequence[str], *, overrides: Sequence[str] 
         else:
             for i, (v, m, s) in enumerate(zip(variants, metrics, statuses, strict=True)):
                 rows.append({"variant": i, **v, "status": s, **m})
-    else:
-        rows, failure = _run_sequential(name, variants, base, out_dir, dtype, device, seed,
+    else:  # only the keys the user set (the rest are defaults): no "had no effect"
+        from torchdnn.experiments.config_reads import given_keys
+
+        given = {k: base[k] for k in given_keys(list(overrides)) if k in base}
+        rows, failure = _run_sequential(name, variants, given, out_dir, dtype, device, seed,
                                         progress, force)
+        _warn_unread_grid(grid, out_dir, rows)
     wall = time.perf_counter() - start
     res = SweepResult(name, grid, rows, "batched" if use_batch else "sequential", out_dir,
                       wall, _metric_names(rows, grid))
@@ -251,12 +281,20 @@ def _run_sequential(name, variants, base, out_dir, dtype, device, seed, progress
     first variant that is interrupted (Ctrl-C: its partial files are written, or none
     when the interrupt came outside a simulation) or raises. Returns ``(rows,
     exception or None)``."""
+    import warnings
+
+    from torchdnn.experiments.config_reads import UnreadConfigWarning
+
     rows: list[dict[str, Any]] = []
     for i, v in enumerate(variants):
         try:
-            result, _ = run_experiment(name, out=out_dir / f"variant-{i:03d}",
-                                       overrides=base | v, dtype=dtype, device=device,
-                                       seed=seed, progress=progress, force=force)
+            with warnings.catch_warnings():  # a swept key never read: said once, by run_sweep
+                for k in v:
+                    warnings.filterwarnings("ignore", f"--set {k} had no effect",
+                                            UnreadConfigWarning)
+                result, _ = run_experiment(name, out=out_dir / f"variant-{i:03d}",
+                                           overrides=base | v, dtype=dtype, device=device,
+                                           seed=seed, progress=progress, force=force)
         except KeyboardInterrupt:
             rows.append({"variant": i, **v, "status": "interrupted",
                          "error": "interrupted (Ctrl-C) before its files were written"})

@@ -15,6 +15,7 @@ from pathlib import Path
 def _overrides(cfg: dict, items: list[str]) -> dict:
     """``section.key=value`` (YAML value) into the nested config (``eval.mlp.lr=...``)."""
     from torchdnn import yaml_loader
+    from torchdnn.validation import excerpt
 
     for item in items:
         key, sep, raw = item.partition("=")
@@ -32,8 +33,8 @@ def _overrides(cfg: dict, items: list[str]) -> dict:
             raise ValueError(f"--set {key}=: empty value; write null for none")
         try:
             node[k] = yaml_loader.safe_load(raw)
-        except yaml_loader.YAMLError:
-            raise ValueError(f"--set {key}: cannot parse value {raw!r}") from None
+        except yaml_loader.YAMLError as exc:
+            raise ValueError(f"--set {key}: cannot parse value {excerpt(raw)}: {exc}") from None
     return cfg
 
 
