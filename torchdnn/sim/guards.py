@@ -231,3 +231,18 @@ def partial_arrays(traj: Trajectory) -> dict[str, torch.Tensor]:
     for name, v in traj.signals.items():
         out[name] = v[:, 0] if v.dim() >= 2 and v.shape[1] == 1 else v
     return out
+
+
+def keep_partial(exc: BaseException, trajectory: Any) -> None:
+    """Attach to ``exc`` (raised by a component inside a step, then re-raised unchanged)
+    the trajectory recorded up to that step: ``exc.partial_trajectory`` with status
+    ``"failed"``, as :class:`SimulationDiverged` carries its ``trajectory``; a note on
+    the exception says so. Exceptions that take no attributes are left as they are."""
+    try:
+        exc.partial_trajectory = trajectory  # type: ignore[attr-defined]
+    except AttributeError:
+        return
+    n = int(trajectory.t.shape[0])
+    upto = f"up to t = {float(trajectory.t[-1]):.6g} s" if n else "(none recorded)"
+    exc.add_note(f"simulate: the {n} recorded sample(s) {upto} are kept in this "
+                 "exception's partial_trajectory")

@@ -109,6 +109,13 @@ class Run:
         except KeyboardInterrupt:
             status = "interrupted"
             message = f"interrupted at t = {self.time_of(self.step):.6g} s"
+        except SimulationDiverged:
+            raise
+        except Exception as exc:  # a component raised inside a step: keep what was recorded
+            guards.keep_partial(exc, self.rec.result(
+                self.x, "failed", f"{type(exc).__name__} at t = "
+                f"{self.time_of(self.step):.6g} s: {exc}", self.timings))
+            raise
         finally:
             bar.close()
         self.timings["run_s"] = (time.perf_counter() - start - self.timings["compile_s"])
