@@ -155,3 +155,19 @@ def test_eval_of_untouched_weights_still_says_best(tmp_path, fitted, capsys):
     assert main(["eval", str(fitted / "dnn"), "--out", str(tmp_path / "rep"),
                  "--quiet"]) == 0
     assert "= best.ckpt" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_disk_full_fit_is_one_line_exit_1_and_no_metrics(tmp_path, dataset):
+    """`ulimit -f` 40 KB per file: a checkpoint or the event file cannot be written;
+    one error line, exit 1, no traceback and no metrics.json (the finished-fit marker)."""
+    out = tmp_path / "o"
+    cmd = textwrap.dedent(f"""\
+        ulimit -f 40; exec {sys.executable} -m torchdnn.cli fit '{dataset}' --out '{out}' \
+        --epochs 1 --hidden 8 --quiet""")
+    proc = subprocess.run(["bash", "-c", cmd], capture_output=True, text=True, timeout=300,
+                          cwd=ROOT, env=cli_env())
+    assert proc.returncode == 1, proc.stderr[-3000:]
+    assert "Traceback" not in proc.stderr, proc.stderr[-3000:]
+    assert proc.stderr.strip().splitlines()[-1].startswith("torchdnn fit: error: writing")
+    assert not (out / "metrics.json").exists()

@@ -178,3 +178,26 @@ def test_nan_still_reported_as_missing_not_infinite(tmp_path, runs, clean):
     bad = _with_cell(tmp_path, runs, "nan")
     with pytest.raises(RecordError, match="missing \\(NaN\\) cells"):
         import_records([*clean[1:], bad], out=tmp_path / "ds", **IMPORT_ARGS)
+
+
+@pytest.mark.slow
+def test_sigterm_during_import_writes_nothing_and_exits_143(tmp_path):
+    """SIGTERM while a large CSV is being read: exit 143, no folder left behind (it was
+    created empty by the import), no lock or staging leftover; a rerun is possible."""
+    from hostile_helpers import signal_when
+
+    from torchdnn.io import lock_path
+
+    t = np.arange(600_000) * 0.01
+    table = np.column_stack([t, np.sin(t), np.cos(t), np.sin(2 * t), np.cos(3 * t)])
+    files = []
+    for i in range(3):
+        path = tmp_path / f"big{i}.csv"
+        np.savetxt(path, table, delimiter=",", fmt="%.6f", header=",".join(COLUMNS),
+                   comments="")
+        files.append(str(path))
+    out = tmp_path / "ds"
+    proc = signal_when(["dataset", "import", *files, *ARGS, "--out", str(out)],
+                       lambda: out.is_dir(), delay=1.0)
+    assert proc.returncode == 143, proc.stderr[-2000:]
+    assert not out.exists() and not lock_path(out).exists()
