@@ -4,8 +4,9 @@ and control of nonlinear plants.
 Exit status of every command: 0 done (a run whose documented divergence happened is a
 result: status "diverged" is printed, exit 0 unless --fail-on-divergence); 1 a failure
 while computing or writing; 2 a bad argument or a refused output folder; 130 interrupted
-by Ctrl-C (SIGINT), 143 by SIGTERM (``kill``, a batch scheduler): both stop the same way,
-with the same partial or resumable result marked interrupted (:mod:`torchdnn.interrupts`).
+by Ctrl-C (SIGINT), 143 by SIGTERM (kill, a batch scheduler): both stop the same way,
+with the same partial or resumable result marked interrupted. A second command writing
+into a folder a running one writes into is refused (exit 2) with the first one's pid.
 """
 
 from __future__ import annotations

@@ -109,7 +109,7 @@ def inside(path: str | Path, folder: str | Path) -> bool:
 # stale and taken over. Locks are released when the command ends (``release_locks``,
 # also at interpreter exit); a folder inside one this process holds needs no own lock.
 LOCK_SUFFIX = ".torchdnn-lock"
-_held: dict[Path, Path] = {}  # resolved folder -> its lock file
+_held: dict[Path, Path | None] = {}  # resolved folder -> its lock file (None: see below)
 
 
 def lock_path(folder: str | Path) -> Path:
@@ -184,6 +184,12 @@ def time_since(path: Path) -> float:
         return time.time() - path.stat().st_mtime
     except OSError:
         return float("inf")
+
+
+def claimed_by_parent(path: str | Path) -> None:
+    """Treat ``path`` as claimed: a child process writing into a folder its parent
+    process holds (e.g. a background training inside the parent's run folder)."""
+    _held.setdefault(Path(path).resolve(), None)
 
 
 def release_output_dir(path: str | Path) -> None:

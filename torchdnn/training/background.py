@@ -60,8 +60,10 @@ def _train(cfg: Mapping[str, Any], out: str, threads: int, conn) -> None:
         import torch
 
         torch.set_num_threads(threads)
+        from torchdnn.io import claimed_by_parent
         from torchdnn.training.trainer import train_from_config
 
+        claimed_by_parent(out)  # the parent holds the run folder (no lock file of ours)
         train_from_config(cfg, out=out, progress=False, force=True)
         conn.send(("ok", time.perf_counter() - t0))
     except BaseException as exc:  # noqa: BLE001 - every failure goes back to the parent
