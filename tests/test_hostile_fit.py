@@ -127,6 +127,13 @@ def test_train_config_with_a_bad_name_is_a_clean_error(tmp_path, dataset, capsys
     assert len(err.strip().splitlines()) == 1
 
 
+@pytest.mark.parametrize("name", [5, ["a", "b"]])
+def test_eval_config_with_a_bad_name_is_a_clean_error(tmp_path, dataset, capsys, name):
+    assert main(["eval", _train_config(tmp_path, dataset, name=name), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("torchdnn eval: error: name: expected a non-empty folder name"), err
+
+
 def test_eval_of_nan_weights_is_refused(tmp_path, fitted, capsys):
     mdir = tmp_path / "dnn"
     shutil.copytree(fitted / "dnn", mdir)

@@ -114,6 +114,9 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         path = Path(args.target)
         if path.suffix in (".yaml", ".yml"):
             cfg = _overrides(load_config(path), args.set)
+            from torchdnn.training.settings import validate_names
+
+            validate_names(cfg)
             mdir = Path(cfg["out"]) / cfg["name"]
             target = mdir
         else:

@@ -77,8 +77,8 @@ def validate_optimiser(sec: Mapping[str, Any], prefix: str) -> None:
                          f"got {sec['scheduler']!r}")
 
 
-def validate_config(cfg: Mapping[str, Any]) -> None:
-    """Check every training hyperparameter up front (errors name the key)."""
+def validate_names(cfg: Mapping[str, Any]) -> None:
+    """``name``: a non-empty folder name (a string without '/'); ``out``: a path string."""
     from torchdnn.validation import excerpt
 
     name = cfg.get("name")
@@ -89,6 +89,11 @@ def validate_config(cfg: Mapping[str, Any]) -> None:
     if cfg.get("out") is not None and not isinstance(cfg["out"], str):
         raise ValueError(f"out: expected a folder path (a string), got {excerpt(cfg['out'])} "
                          f"({type(cfg['out']).__name__})")
+
+
+def validate_config(cfg: Mapping[str, Any]) -> None:
+    """Check every training hyperparameter up front (errors name the key)."""
+    validate_names(cfg)
     tc, w, mc = cfg["train"], cfg["windows"], cfg["model"]
     validate_optimiser(tc, "train.")
     integer("train.substeps", tc["substeps"], 1)
