@@ -144,3 +144,24 @@ def test_write_permission_lost_mid_run(tmp_path, monkeypatch, capsys):
     err = capsys.readouterr().err
     assert rc == 1 and err.startswith("torchdnn run: error:"), err
     assert not (out / "metrics.json").exists()
+
+
+def test_a_new_nested_folder_is_claimed_too(tmp_path):
+    from torchdnn.io import OutputBusyError, claim_output_dir, release_output_dir
+
+    out = tmp_path / "a" / "b" / "run"
+    assert claim_output_dir(out)
+    try:
+        assert lock_path(out).is_file()
+        info = json.loads(lock_path(out).read_text())
+        assert info["pid"] == os.getpid()
+        # another live process's lock (the parent of this test process stands in for it)
+        lock_path(out).write_text(json.dumps({"pid": os.getppid(), "command": "other"}))
+        from torchdnn.io import _held
+
+        _held.pop(out.resolve())
+        with pytest.raises(OutputBusyError, match=f"pid {os.getppid()} \\(other\\)"):
+            claim_output_dir(out)
+    finally:
+        release_output_dir(out)
+        lock_path(out).unlink(missing_ok=True)

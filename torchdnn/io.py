@@ -146,6 +146,10 @@ def claim_output_dir(path: str | Path, *, what: str = "--out") -> bool:
     if folder in _held or any(p in _held for p in folder.parents):
         return False
     lock = lock_path(folder)
+    try:  # a new nested --out: its parent must exist to hold the lock
+        lock.parent.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return False  # prepare_output_dir reports the folder as not creatable
     for _ in range(3):
         try:
             fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666 & ~umask())
