@@ -78,6 +78,7 @@ def test_right_derivative_still_integrates():
     assert float(tr["m.w"][-1].max()) == pytest.approx(math.exp(-1.0), abs=1e-8)
 
 
+@pytest.mark.filterwarnings("ignore::torchdnn.sim.TraceFallbackWarning")  # float(t)
 @pytest.mark.parametrize("method, kw", [("rk4", {"compile": False}), ("rk4", {}),
                                         ("dopri5", {}), ("bdf", {})])
 def test_component_raising_inside_a_step_keeps_the_partial_trajectory(method, kw):
