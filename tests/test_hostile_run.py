@@ -20,11 +20,9 @@ from torchdnn.io import lock_path
 LONG = ["highgain-observer", "--set", "t_end=400", "--set", "eps=[0.012]", "--quiet"]
 
 
-@pytest.mark.slow
 def test_sigterm_during_run_keeps_the_partial_trajectory(tmp_path):
     out = tmp_path / "run"
-    proc = signal_when(["run", *LONG, "--out", str(out)], lambda: (out / "tb").is_dir(),
-                       delay=1.5)
+    proc = signal_when(["run", *LONG, "--out", str(out)], lambda: out.is_dir(), delay=2.0)
     assert proc.returncode == 143, proc.stderr[-3000:]
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["status"] == "interrupted" and metrics["partial"] is True
@@ -38,7 +36,7 @@ def test_sigterm_stops_a_sequential_sweep(tmp_path):
     out = tmp_path / "sw"
     proc = signal_when(["sweep", "highgain-observer", "--grid", "K1=2,3", "--set",
                         "t_end=400", "--set", "eps=[0.012]", "--out", str(out), "--quiet"],
-                       lambda: (out / "variant-000" / "tb").is_dir(), delay=1.5)
+                       lambda: (out / "variant-000").is_dir(), delay=2.0)
     assert proc.returncode == 143, proc.stderr[-3000:]
     rows = json.loads((out / "sweep.json").read_text())["rows"]
     assert [r["status"] for r in rows] == ["interrupted"], rows
