@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import torch
 import yaml
-from hostile_helpers import ROOT, cli_env, signal_when
+from hostile_subprocess import ROOT, cli_env, signal_when
 from own_data_fixture import IMPORT_ARGS, write_fixture
 
 from torchdnn.cli import main

@@ -10,7 +10,7 @@ import sys
 
 import pytest
 import yaml
-from hostile_helpers import signal_when
+from hostile_subprocess import signal_when
 
 from torchdnn.cli import main
 from torchdnn.data.generate import load_dataset

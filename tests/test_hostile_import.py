@@ -184,7 +184,7 @@ def test_nan_still_reported_as_missing_not_infinite(tmp_path, runs, clean):
 def test_sigterm_during_import_writes_nothing_and_exits_143(tmp_path):
     """SIGTERM while a large CSV is being read: exit 143, no folder left behind (it was
     created empty by the import), no lock or staging leftover; a rerun is possible."""
-    from hostile_helpers import signal_when
+    from hostile_subprocess import signal_when
 
     from torchdnn.io import lock_path
 

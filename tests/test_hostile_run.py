@@ -12,7 +12,7 @@ import textwrap
 import time
 
 import pytest
-from hostile_helpers import ROOT, cli_env, signal_when
+from hostile_subprocess import ROOT, cli_env, signal_when
 
 from torchdnn.cli import main
 from torchdnn.io import lock_path
