@@ -27,6 +27,7 @@ Files are written atomically (temporary file + rename).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import time
@@ -48,6 +49,7 @@ from torchdnn.io import (
     prepare_output_dir,
     umask,
 )
+from torchdnn.validation import excerpt
 
 EXPERIMENTS: dict[str, Experiment] = {}
 
@@ -242,7 +244,7 @@ def parse_overrides(exp: Experiment, items: list[str] | None) -> dict[str, Any]:
         try:
             value = yaml_loader.safe_load(raw)
         except yaml_loader.YAMLError as exc:
-            raise ValueError(f"--set {key}: cannot parse {raw!r}: {exc}") from None
+            raise ValueError(f"--set {key}: cannot parse {excerpt(raw)}: {exc}") from None
         cfg[key] = _coerce(key, value, exp.defaults[key], valid)
     return cfg
 
@@ -253,7 +255,7 @@ def _coerce(key: str, value: Any, default: Any, valid: str) -> Any:
     if key == "compile":  # simulate's compile argument
         if isinstance(value, bool) or value in ("trace", "auto"):
             return value
-        raise ValueError(f"--set compile={value!r}: expected trace, auto, true or false; "
+        raise ValueError(f"--set compile={excerpt(value)}: expected trace, auto, true or false; "
                          f"valid keys: {valid}")
     kind = type(default)
     if kind is float and isinstance(value, int) and not isinstance(value, bool):
@@ -261,7 +263,7 @@ def _coerce(key: str, value: Any, default: Any, valid: str) -> Any:
     if kind is list and isinstance(value, (list, tuple)):
         return list(value)
     if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
-        raise ValueError(f"--set {key}={value!r}: expected {kind.__name__} like the default "
+        raise ValueError(f"--set {key}={excerpt(value)}: expected {kind.__name__} like the default "
                          f"{default!r}; valid keys: {valid}")
     return value
 
@@ -303,11 +305,9 @@ def _check_destination(out: Path, force: bool) -> None:
 
 def _write_contract(out_dir: Path, result: ExperimentResult, metrics: Mapping[str, float],
                     config: Mapping[str, Any], tensorboard: bool = True) -> None:
+    """The contract files; metrics.json and config.json (its status) last, so that a
+    write failure never leaves a folder that reads as a finished run."""
     atomic_save_npz(out_dir / "trajectory.npz", result.trajectory)
-    atomic_write_json(out_dir / "metrics.json", metrics if result.status != "interrupted" else
-                      {"status": "interrupted", "partial": True, "message": result.message,
-                       "partial_metrics": dict(metrics)})
-    atomic_write_json(out_dir / "config.json", config)
     for fname, fig in result.figures.items():
         atomic_save_figure(out_dir / f"{fname}.png", fig)
     if tensorboard:
@@ -316,6 +316,10 @@ def _write_contract(out_dir: Path, result: ExperimentResult, metrics: Mapping[st
             old.unlink()
         write_tensorboard(out_dir / "tb", result.trajectory, metrics, result.figures,
                            pngs={k: out_dir / f"{k}.png" for k in result.figures})
+    atomic_write_json(out_dir / "metrics.json", metrics if result.status != "interrupted" else
+                      {"status": "interrupted", "partial": True, "message": result.message,
+                       "partial_metrics": dict(metrics)})
+    atomic_write_json(out_dir / "config.json", config)
 
 
 def _save_elsewhere(name: str, result: ExperimentResult, metrics, config) -> Path | None:
@@ -456,6 +460,9 @@ def run_experiment(name: str, *, out: str | Path | None = None,
     try:
         _write_contract(out_dir, result, metrics, config)
     except OSError as exc:
+        for stale in ("metrics.json", "config.json"):  # from an earlier run (--force)
+            with contextlib.suppress(OSError):
+                (out_dir / stale).unlink(missing_ok=True)
         saved = _save_elsewhere(name, result, metrics, config)
         where = (f"the computed result was saved to {saved}" if saved is not None else
                  "saving it to a temporary folder failed too; the result is lost")

@@ -1,7 +1,7 @@
 """``torchdnn train CONFIG`` and ``torchdnn eval CONFIG|MODEL_DIR|CKPT``.
 
-Exit codes: 0 done, 2 bad input (a one-line error naming the key or file), 130 Ctrl-C
-(``model.json`` then says ``"status": "interrupted"``).
+Exit codes: 0 done, 2 bad input (a one-line error naming the key or file), 130 Ctrl-C,
+143 SIGTERM (``model.json`` then says ``"status": "interrupted"``).
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ from pathlib import Path
 def _overrides(cfg: dict, items: list[str]) -> dict:
     """``section.key=value`` (YAML value) into the nested config (``eval.mlp.lr=...``)."""
     from torchdnn import yaml_loader
+    from torchdnn.validation import excerpt
 
     for item in items:
         key, sep, raw = item.partition("=")
@@ -32,8 +33,8 @@ def _overrides(cfg: dict, items: list[str]) -> dict:
             raise ValueError(f"--set {key}=: empty value; write null for none")
         try:
             node[k] = yaml_loader.safe_load(raw)
-        except yaml_loader.YAMLError:
-            raise ValueError(f"--set {key}: cannot parse value {raw!r}") from None
+        except yaml_loader.YAMLError as exc:
+            raise ValueError(f"--set {key}: cannot parse value {excerpt(raw)}: {exc}") from None
     return cfg
 
 
@@ -72,6 +73,11 @@ def _cmd_train(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"torchdnn train: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # writing failed (disk full, permission lost)
+        print(f"torchdnn train: error: writing failed ({exc.strerror or exc}: "
+              f"{getattr(exc, 'filename', None) or '?'}); the model folder is incomplete",
+              file=sys.stderr)
+        return 1
     return 0
 
 
@@ -108,6 +114,9 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         path = Path(args.target)
         if path.suffix in (".yaml", ".yml"):
             cfg = _overrides(load_config(path), args.set)
+            from torchdnn.training.settings import validate_names
+
+            validate_names(cfg)
             mdir = Path(cfg["out"]) / cfg["name"]
             target = mdir
         else:
@@ -186,13 +195,22 @@ def _cmd_fit(args: argparse.Namespace) -> int:
                           force=args.force, progress=not args.quiet, budget=args.budget,
                           substeps=args.substeps, init_samples=args.init_samples,
                           window=args.window)
-    except TrainingInterrupted as exc:
-        print(f"torchdnn fit: interrupted: {exc.message}", file=sys.stderr)
+    except TrainingInterrupted as exc:  # fit has no --resume: say so, not train's hint
+        status = exc.model_dir / "model.json"
+        print(f"torchdnn fit: interrupted: training of {exc.model_dir.name!r} stopped at step "
+              f"{exc.step}; no trained model and no metrics.json written ({status} says "
+              f"status interrupted); fit does not resume: rerun it with --force into "
+              f"{args.out}", file=sys.stderr)
         return 130
     except (ValueError, DatasetError, OutputExistsError, OutputDirError,
             NotADirectoryError) as exc:
         print(f"torchdnn fit: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # writing failed (disk full, permission lost): no metrics.json
+        print(f"torchdnn fit: error: writing into {args.out} failed "
+              f"({exc.strerror or exc}); no metrics.json written, the run is incomplete",
+              file=sys.stderr)
+        return 1
     if "scored_split" in met:  # input-output records: a latent state
         from torchdnn.training.latent_fit import summary_lines
 
