@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from torchdnn.control.backstepping import AdaptiveBackstepping, SineReference, backstepping_loop
+from torchdnn.control.backstepping_fused import FusedStep
 from torchdnn.experiments.base import ExperimentResult, RunContext, experiment
 from torchdnn.plants.delay import GeExamplePlant, GeThirdOrderPlant
 from torchdnn.plotting import plot_signals
@@ -28,9 +29,13 @@ SYMBOLS = {"gamma": "Gamma", "sigma": "sigma", "eps0": "eps_i0", "c_z": "c_z"}
 def _run(plant, ctrl, ref, cfg: dict, ctx: RunContext, batch: int):
     loop = backstepping_loop(plant, ctrl, ref).to(ctx.dtype)
     record = max(1, int(round(cfg["record_dt"] / cfg["dt"])))
+    step = cfg.get("step", "loop")
+    if step not in ("fused", "loop"):
+        raise ValueError(f"step: expected 'fused' or 'loop', got {step!r}")
+    own = {"compile": FusedStep()} if step == "fused" else {}
     return ctx.simulate(loop, cfg, batch=batch, record_every=record,
                         initial_history=plant.history_function("plant"),
-                        on_divergence="freeze")
+                        on_divergence="freeze", **own)
 
 
 def _sample_metrics(tr, b: int, n: int, transient: float) -> dict[str, float]:
@@ -96,7 +101,7 @@ def _variant_run(plant, cfg: dict, ctx: RunContext, per_dim, box) -> tuple:
 
 _COMMON = {"dt": 2e-3, "method": "rk4", "compile": "trace", "record_dt": 0.01, "transient": 10.0,
            "gamma": 2.0, "sigma": 0.2, "eps0": 1.0, "c_z": 0.02, "width": 2.0,
-           "integral_gain": None, "partials": "jvp",
+           "integral_gain": None, "partials": "jvp", "step": "fused",
            "ref_amplitude": [0.5, 0.5], "ref_omega": [1.0, 0.5]}
 
 # --show-config: one line per key, with its unit (see ``experiment(key_help=...)``);
@@ -119,6 +124,9 @@ BACKSTEPPING_HELP = {
     "partials": "virtual-control partials: jvp (forward-mode AD, the recorded results of "
                 "the second-order runs) or analytic (step 1 by the chain rule, ~20 % faster; "
                 "the same maths in another rounding order) (-)",
+    "step": "fused: the order-2 loop's fused RK4 step, compiled ahead of time once and "
+            "cached on disk (torchdnn.sim.aot; equal to the loop to round-off); loop: the "
+            "loop stepped as `compile` says (-)",
     "ref_amplitude": "amplitudes a_k of y_d = sum_k a_k sin(w_k t), per tone (state units)",
     "ref_omega": "angular frequencies w_k of the reference tones, per tone (rad/s)",
 }
@@ -184,7 +192,7 @@ def delay_backstepping(cfg: dict, ctx: RunContext) -> ExperimentResult:
                  "g_i), showing order-n generality",
             defaults={**_COMMON, "t_end": 10.0, "dt": 5e-3, "gamma": 0.2,
                       "ref_amplitude": [0.5], "ref_omega": [1.0], "transient": 5.0,
-                      "partials": "analytic"},
+                      "partials": "analytic", "step": "loop"},
             key_help=BACKSTEPPING_HELP)
 def delay_backstepping_order3(cfg: dict, ctx: RunContext) -> ExperimentResult:
     """GeThirdOrderPlant (tau = 0.5, 1, 1.5 s, tau_max = 2 s, signs +, -, +),

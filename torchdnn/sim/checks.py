@@ -63,7 +63,8 @@ def check_arguments(loop, t_span, dt, *, method, batch, x0, overrides, record_ev
     if on_divergence not in ("raise", "return", "freeze"):
         raise ValueError("on_divergence: expected 'raise', 'return' or 'freeze', got "
                          f"{on_divergence!r}")
-    if compile not in (True, False, "auto", "trace"):
+    if not callable(getattr(compile, "make_stepper", None)) and \
+            compile not in (True, False, "auto", "trace"):  # or a loop's own stepper
         raise ValueError(f"compile: expected True, False, 'trace' or 'auto', got {compile!r}")
     if interpolation not in ("cubic", "linear"):
         raise ValueError(f"interpolation: expected 'cubic' or 'linear', got {interpolation!r}")

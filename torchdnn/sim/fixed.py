@@ -29,6 +29,12 @@ def choose_stepper(loop: ClosedLoop, method: str, clock: GridClock, compile: boo
     """The run's stepper for ``compile`` (see :mod:`torchdnn.sim.steppers`); tries the
     trace once."""
     eager = Stepper(loop, method, clock, reader, reader is not None)
+    make = getattr(compile, "make_stepper", None)
+    if make is not None:  # a loop's own stepper (e.g. a fused step); None: traced
+        own = make(eager, hdata, x, size, timings)
+        if own is not None:
+            return own
+        compile = "trace"
     if compile is False:
         return eager
     compiled = CompiledStepper(eager, size, x, strict=compile is True)

@@ -73,7 +73,10 @@ def simulate(
     keeps its kernels in its on-disk cache across processes) or ``"auto"`` (traced,
     compiled only when the measured speed projects more than
     ``AUTO_COMPILE_BREAK_EVEN_S`` for the rest of the run; a compilation failure then
-    falls back with a warning). ``Trajectory.timings`` has ``traced`` (1.0 / 0.0) and
+    falls back with a warning), or an object with ``make_stepper(eager, hdata, x, size,
+    timings)`` returning the fixed-step run's own :class:`~torchdnn.sim.steppers.Stepper`
+    (or ``None``: traced), e.g. :class:`torchdnn.control.backstepping_fused.FusedStep`.
+    ``Trajectory.timings`` has ``traced`` (1.0 / 0.0) and
     ``trace_s``.
     ``on_divergence``:
     ``"raise"`` a :class:`SimulationDiverged` carrying the partial trajectory, or

@@ -1,0 +1,247 @@
+"""The fused closed-loop RK4 step of the order-2 backstepping loop
+(:func:`~torchdnn.control.backstepping.backstepping_loop`): the plant, the reference, the
+derivative sensor and the controller's design written as one function of plain tensors,
+no :class:`~torchdnn.sim.loop.ClosedLoop` bookkeeping and no AD at run time (step 1's
+partials by the analytic chain rule, :mod:`torchdnn.control.backstepping_partials`; an
+order-2 design needs no later partials). Being one pure function of its inputs, it is
+exported and compiled ahead of time (:mod:`torchdnn.sim.aot`), and the compiled step is
+reused by later runs and processes.
+
+The delayed reads ``x(t - tau)`` come in as inputs, made by :class:`FusedStepper` for a
+whole chunk at once with the history buffer's stencil (cubic Lagrange, linear in the two
+cells after t0, :func:`torchdnn.sim.history.stencil`), so the step holds no index
+arithmetic. Equal to the traced loop up to round-off (``tests/test_backstepping_fused.py``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import warnings
+
+import torch
+from torch import Tensor
+
+from torchdnn.control.backstepping import AdaptiveBackstepping
+from torchdnn.sim.aot import aot_compiled
+from torchdnn.sim.history import HistoryBuffer, stencil
+from torchdnn.sim.loop import ClosedLoop
+from torchdnn.sim.steppers import TABLEAUX, Stepper
+
+#: names of the loop's recorded outputs, in the order the fused step returns them
+OUTPUTS = ("ref.value", "ctrl.u", "ctrl.z", "ctrl.alpha", "ctrl.k", "ctrl.p", "plant.y",
+           "sensor.dx")
+
+
+class FusedOrder2Step(torch.nn.Module):
+    """One RK4 step of the order-2 backstepping loop, ``forward(t4, x, lag) -> (x_next,
+    *outputs at stage 1)``: ``t4`` (4,) the stage times (s), ``x`` (B, N) the loop's
+    flat state (``plant.x``, ``ctrl.W1``, ``ctrl.W2``, ``ctrl.I``), ``lag`` (4, 3, B, 2)
+    the plant state at ``t_i - tau_1``, ``t_i - tau_2`` and ``t_i - tau_max`` per stage.
+    The outputs are those of :data:`OUTPUTS` at ``(t4[0], x)``."""
+
+    def __init__(self, loop: ClosedLoop, dt: float):
+        super().__init__()
+        check_fusable(loop)
+        self.plant, self.ref, self.ctrl = (loop.blocks[k] for k in ("plant", "ref", "ctrl"))
+        self.dt = float(dt)
+        self.sizes = [s.stop - s.start for s in loop.slots]
+
+    def rhs(self, t: Tensor, x: Tensor, lag: Tensor):
+        """The loop's derivative (B, N) and outputs at time ``t``, state ``x``, delayed
+        reads ``lag`` (3, B, 2) (module docstring)."""
+        plant, ctrl = self.plant, self.ctrl
+        xp, W1, W2, I = x.split_with_sizes(self.sizes, 1)
+        B = x.shape[0]
+        x_tau = [lag[0], lag[1]]
+        xd = self.ref.value(t)
+        dx = plant.vector_field(t, xp, xp.new_zeros(B, 1), x_tau).narrow(1, 0, 1)
+        dI = ctrl.U(xp) - ctrl.U(lag[2])
+        d = ctrl.design(xp, xd.reshape(1, -1), dx, [W1, W2], I, dI)
+        alpha = d["alpha"]
+        u = alpha.narrow(1, 1, 1)
+        dxp = plant.vector_field(t, xp, u, x_tau)
+        deriv = torch.cat([dxp, d["dW"][0], d["dW"][1], dI], -1)
+        return deriv, (xd.reshape(1, -1), u, d["z"], alpha, d["k"], d["p"],
+                       plant.measure(xp), dx)
+
+    def forward(self, t4: Tensor, x: Tensor, lag: Tensor):
+        a, b, _ = TABLEAUX["rk4"]
+        dt = self.dt
+        ks: list[Tensor] = []
+        outs: tuple = ()
+        for i in range(4):
+            xi = x
+            for j, aij in enumerate(a[i]):
+                if aij != 0.0:
+                    xi = torch.add(xi, ks[j], alpha=dt * aij)
+            k, o = self.rhs(t4[i], xi, lag[i])
+            if i == 0:
+                outs = o
+            ks.append(k)
+        out = x
+        for bi, k in zip(b, ks, strict=True):
+            out = torch.add(out, k, alpha=dt * bi)
+        return (out, *outs)
+
+
+def check_fusable(loop: ClosedLoop) -> None:
+    """Raise ``ValueError`` unless ``loop`` is an order-2 :func:`backstepping_loop` with
+    the analytic partials and constant ``rho`` (what :class:`FusedOrder2Step` writes
+    out)."""
+    ctrl = loop.blocks["ctrl"] if "ctrl" in loop.blocks else None
+    if not isinstance(ctrl, AdaptiveBackstepping) or set(loop.blocks) != {
+            "plant", "ref", "ctrl", "sensor"}:
+        raise ValueError("loop: expected a backstepping_loop (plant, ref, sensor, ctrl)")
+    if ctrl.n != 2:
+        raise ValueError(f"loop: the fused step is written for order n = 2, got {ctrl.n}")
+    names = [(s.component, s.name) for s in loop.slots]
+    if names != [("plant", "x"), ("ctrl", "W1"), ("ctrl", "W2"), ("ctrl", "I")]:
+        raise ValueError(f"loop: unexpected state layout {names}")
+    if not hasattr(loop.blocks["ref"], "value"):
+        raise ValueError("loop: the reference must be a SignalGenerator (value(t))")
+
+
+def fused_controller(ctrl: AdaptiveBackstepping) -> AdaptiveBackstepping:
+    """``ctrl`` itself when it already uses the analytic partials; otherwise a shallow
+    copy with ``partials="analytic"`` (the same maths, equal to the forward-mode partials
+    to 1e-12; :mod:`torchdnn.control.backstepping_partials`)."""
+    if ctrl.partials == "analytic":
+        return ctrl
+    import copy
+    twin = copy.copy(ctrl)
+    twin.partials = "analytic"
+    twin._cache = None
+    return twin
+
+
+
+
+class LagPlan:
+    """The history reads of one fixed-step run as one gather: for grid step ``s`` and
+    stage fraction ``c`` the read at ``s + c - tau / dt`` uses the buffer rows and weights
+    of :meth:`HistoryBuffer.reader <torchdnn.sim.history.HistoryBuffer.reader>` (cubic,
+    linear in the two cells after t0)."""
+
+    def __init__(self, taus: tuple[float, ...], dt: float, size: int, cubic: bool,
+                 dtype: torch.dtype):
+        self.size, self.cubic = size, cubic
+        fracs = TABLEAUX["rk4"][2]
+        self.rel: list[list[tuple[int, float]]] = []
+        for c in fracs:
+            row = []
+            for tau in taus:
+                rel = c - tau / dt
+                i_rel = math.floor(rel + 1e-9)
+                row.append((i_rel, min(max(rel - i_rel, 0.0), 1.0)))
+            self.rel.append(row)
+        self.dtype = dtype
+
+    def rows_weights(self, step: int, n: int) -> tuple[Tensor, Tensor]:
+        """Row indices and weights (n, 4, T, 4) of the reads of steps ``step..step+n-1``."""
+        idx, wts = [], []
+        for k in range(step, step + n):
+            ri, rw = [], []
+            for row in self.rel:
+                si, sw = [], []
+                for i_rel, w in row:
+                    i0 = k + i_rel
+                    offs, weights = stencil(w, self.cubic and not 0 <= i0 < 2)
+                    offs, weights = list(offs), list(weights)
+                    while len(offs) < 4:
+                        offs.insert(0, 0)
+                        weights.insert(0, 0.0)
+                    si.append([(i0 + o) % self.size for o in offs])
+                    sw.append(weights)
+                ri.append(si)
+                rw.append(sw)
+            idx.append(ri)
+            wts.append(rw)
+        return torch.tensor(idx), torch.tensor(wts, dtype=self.dtype)
+
+
+class FusedStepper(Stepper):
+    """A :class:`~torchdnn.sim.steppers.Stepper` running :class:`FusedOrder2Step` (or
+    its compiled form ``step_fn``), the history reads of a chunk gathered at once
+    (:class:`LagPlan`)."""
+
+    kind = "fused"
+
+    def __init__(self, base: Stepper, step_fn, plan: LagPlan):
+        super().__init__(base.loop, base.method, base.clock, base.reader, base.keep_all)
+        self.step_fn, self.plan = step_fn, plan
+
+    def lags(self, step: int, n: int, hdata: Tensor) -> Tensor:
+        """The delayed plant states (n, 4, T, B, 2) of steps ``step..step+n-1``."""
+        rows, w = self.plan.rows_weights(step, n)
+        gathered = hdata[rows.reshape(-1)].reshape(*rows.shape, *hdata.shape[1:])
+        return (w.to(hdata.device)[..., None, None] * gathered).sum(3)
+
+    def chunk(self, step: int, n: int, x: Tensor, hdata: Tensor | None, timings: dict):
+        clock = self.clock
+        c = TABLEAUX["rk4"][2]
+        lags = self.lags(step, n + 1, hdata)
+        xs = []
+        start = time.perf_counter()
+        for k in range(n):
+            t = clock.step_time(step + k)
+            t4 = torch.tensor([clock.at(t, ci) for ci in c], dtype=x.dtype, device=x.device)
+            x = self.step_fn(t4, x, lags[k])[0]
+            xs.append(x)
+        t_end = clock.step_time(step + n, end=True)
+        t4 = torch.tensor([clock.at(t_end, ci) for ci in c], dtype=x.dtype, device=x.device)
+        got = self.step_fn(t4, x, lags[n])
+        timings["fused_s"] = timings.get("fused_s", 0.0) + time.perf_counter() - start
+        outs = dict(zip(OUTPUTS, got[1:], strict=True))
+        return x, torch.stack(xs), outs
+
+
+class FusedStep:
+    """``simulate(..., compile=FusedStep())`` for an order-2 backstepping loop: the run
+    steps by :class:`FusedOrder2Step`, compiled ahead of time and cached on disk
+    (``mode="aot"``, :func:`torchdnn.sim.aot.aot_compiled`) or eager (``mode="eager"``,
+    slow: for checks). Where the loop, method or history does not fit, or the
+    compilation fails, it warns once and the run is traced as by ``compile="trace"``.
+    Sets ``timings["fused"]`` (1/0) and the ``aot_*`` timings."""
+
+    def __init__(self, mode: str = "aot"):
+        if mode not in ("aot", "eager"):
+            raise ValueError(f"mode: expected 'aot' or 'eager', got {mode!r}")
+        self.mode = mode
+
+    def make_stepper(self, eager: Stepper, hdata: Tensor | None, x: Tensor, size: int,
+                     timings: dict) -> Stepper | None:
+        timings["fused"] = 0.0
+        try:
+            step_fn, plan = self._build(eager, hdata, x, timings)
+        except Exception as exc:  # noqa: BLE001 - reported, then traced
+            warnings.warn(f"FusedStep: {exc}; tracing the loop instead", RuntimeWarning,
+                          stacklevel=6)
+            return None
+        timings["fused"] = 1.0
+        return FusedStepper(eager, step_fn, plan)
+
+    def _build(self, eager: Stepper, hdata: Tensor | None, x: Tensor, timings: dict):
+        if eager.method != "rk4":
+            raise ValueError(f"method {eager.method!r}: the fused step is RK4")
+        loop = eager.loop
+        check_fusable(loop)
+        history = getattr(eager.reader, "__self__", None)
+        if not isinstance(history, HistoryBuffer) or hdata is None or [
+                s.signal for s in history.slots] != ["plant.x"]:
+            raise ValueError("the loop's history must hold plant.x only")
+        plant, ctrl = loop.blocks["plant"], loop.blocks["ctrl"]
+        taus = (*plant.tau, ctrl.tau_max)
+        twin = ClosedLoop({"plant": plant, "ref": loop.blocks["ref"],
+                           "ctrl": fused_controller(ctrl), "sensor": loop.blocks["sensor"]},
+                          loop.wiring)
+        module = FusedOrder2Step(twin, eager.clock.dt)
+        plan = LagPlan(taus, eager.clock.dt, history.size, history.cubic, x.dtype)
+        lag = FusedStepper(eager, module, plan).lags(0, 1, hdata)[0]
+        t4 = torch.tensor([eager.clock.at(eager.clock.step_time(0), c)
+                           for c in TABLEAUX["rk4"][2]], dtype=x.dtype, device=x.device)
+        if self.mode == "eager":
+            return module, plan
+        fn = aot_compiled(module, (t4, x, lag), name="backstepping2",
+                          tag=f"dt={eager.clock.dt!r}", timings=timings)
+        return fn, plan
