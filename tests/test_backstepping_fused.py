@@ -59,17 +59,18 @@ def test_lag_plan_equals_the_history_reader_near_and_after_t0():
     x0 = loop.initial_state(3)
     hb = HistoryBuffer(loop.history_slots, x0, 0.0, 1e-3, loop.max_delay,
                        plant.history_function("plant"))
-    hb.write(torch.randn(1003, 3, x0.shape[1], dtype=torch.float64))
+    hb.write(torch.randn(2002, 3, x0.shape[1], dtype=torch.float64))
     plan = LagPlan((1.0, 2.0, 3.0), 1e-3, hb.size, True, torch.float64)
     read = hb.reader(hb.data)
-    for step in (0, 998, 999, 1000, 1001, 1002):
+    for step in (998, 999, 1000, 1001, 1002, 1003, 1999, 2000, 2001):
         rows, w = plan.rows_weights(step, 1)
         got = (w[..., None, None] * hb.data[rows.reshape(-1)].reshape(
             *rows.shape, 3, 2)).sum(3)[0]
         for i, frac in enumerate((0.0, 0.5, 0.5, 1.0)):
             for j, tau in enumerate((1.0, 2.0, 3.0)):
-                if step + frac - tau / 1e-3 > hb.count:
-                    continue
+                pos = step + frac - tau / 1e-3
+                if not hb.count - hb.size + 4 <= pos <= hb.count:
+                    continue  # outside the written part of the ring
                 torch.testing.assert_close(got[i, j], read("plant.x", tau, step, frac),
                                            rtol=1e-14, atol=1e-15)
 

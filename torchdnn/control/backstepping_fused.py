@@ -120,44 +120,39 @@ def fused_controller(ctrl: AdaptiveBackstepping) -> AdaptiveBackstepping:
 class LagPlan:
     """The history reads of one fixed-step run as one gather: for grid step ``s`` and
     stage fraction ``c`` the read at ``s + c - tau / dt`` uses the buffer rows and weights
-    of :meth:`HistoryBuffer.reader <torchdnn.sim.history.HistoryBuffer.reader>` (cubic,
-    linear in the two cells after t0)."""
+    of :meth:`HistoryBuffer.reader <torchdnn.sim.history.HistoryBuffer.reader>`: the
+    cubic stencil on the nodes -2..1 of its cell, linear (weights ``(0, 0, 1 - w, w)``
+    on the same nodes) in the two cells after t0 or when ``cubic`` is off."""
 
     def __init__(self, taus: tuple[float, ...], dt: float, size: int, cubic: bool,
                  dtype: torch.dtype):
         self.size, self.cubic = size, cubic
-        fracs = TABLEAUX["rk4"][2]
-        self.rel: list[list[tuple[int, float]]] = []
-        for c in fracs:
-            row = []
+        i_rel, cub, lin = [], [], []
+        for c in TABLEAUX["rk4"][2]:
+            ri, rc, rl = [], [], []
             for tau in taus:
                 rel = c - tau / dt
-                i_rel = math.floor(rel + 1e-9)
-                row.append((i_rel, min(max(rel - i_rel, 0.0), 1.0)))
-            self.rel.append(row)
-        self.dtype = dtype
+                i = math.floor(rel + 1e-9)
+                w = min(max(rel - i, 0.0), 1.0)
+                ri.append(i)
+                rc.append(list(stencil(w, True)[1]))
+                rl.append([0.0, 0.0, 1 - w, w])
+            i_rel.append(ri)
+            cub.append(rc)
+            lin.append(rl)
+        self.i_rel = torch.tensor(i_rel)  # (4, T)
+        self.offs = torch.tensor(stencil(0.0, True)[0])  # (4,) = -2, -1, 0, 1
+        self.cub = torch.tensor(cub, dtype=dtype)  # (4, T, 4)
+        self.lin = torch.tensor(lin, dtype=dtype)
 
     def rows_weights(self, step: int, n: int) -> tuple[Tensor, Tensor]:
         """Row indices and weights (n, 4, T, 4) of the reads of steps ``step..step+n-1``."""
-        idx, wts = [], []
-        for k in range(step, step + n):
-            ri, rw = [], []
-            for row in self.rel:
-                si, sw = [], []
-                for i_rel, w in row:
-                    i0 = k + i_rel
-                    offs, weights = stencil(w, self.cubic and not 0 <= i0 < 2)
-                    offs, weights = list(offs), list(weights)
-                    while len(offs) < 4:
-                        offs.insert(0, 0)
-                        weights.insert(0, 0.0)
-                    si.append([(i0 + o) % self.size for o in offs])
-                    sw.append(weights)
-                ri.append(si)
-                rw.append(sw)
-            idx.append(ri)
-            wts.append(rw)
-        return torch.tensor(idx), torch.tensor(wts, dtype=self.dtype)
+        i0 = torch.arange(step, step + n)[:, None, None] + self.i_rel  # (n, 4, T)
+        rows = torch.remainder(i0.unsqueeze(-1) + self.offs, self.size)
+        if not self.cubic:
+            return rows, self.lin.expand(n, -1, -1, -1)
+        near = ((i0 >= 0) & (i0 < 2)).unsqueeze(-1)
+        return rows, torch.where(near, self.lin, self.cub)
 
 
 class FusedStepper(Stepper):
@@ -177,20 +172,35 @@ class FusedStepper(Stepper):
         gathered = hdata[rows.reshape(-1)].reshape(*rows.shape, *hdata.shape[1:])
         return (w.to(hdata.device)[..., None, None] * gathered).sum(3)
 
+    def times(self, step: int, n: int, x: Tensor) -> Tensor:
+        """The stage times (n, 4) of grid steps ``step..step+n-1``, as the loop's
+        stepper makes them (:meth:`GridClock.step_time`, :meth:`GridClock.at`)."""
+        clock, fracs = self.clock, TABLEAUX["rk4"][2]
+        return torch.tensor([[clock.at(t, c) for c in fracs] for t in
+                             (clock.step_time(k) for k in range(step, step + n))],
+                            dtype=x.dtype, device=x.device)
+
     def chunk(self, step: int, n: int, x: Tensor, hdata: Tensor | None, timings: dict):
-        clock = self.clock
-        c = TABLEAUX["rk4"][2]
+        """``n`` steps; the outputs at the end come from the stage 1 of the next step,
+        whose result is kept for the next chunk when it starts from the same state (the
+        driver hands it back unless it froze a sample). That step's time is the one the
+        loop's stepper steps it at (:meth:`GridClock.step_time`), which may differ from
+        the recording time of the traced loop by a rounding of ``t0 + k dt``: the
+        recorded outputs differ at round-off level only."""
         lags = self.lags(step, n + 1, hdata)
+        times = self.times(step, n + 1, x)
         xs = []
         start = time.perf_counter()
+        pending, self._pending = getattr(self, "_pending", None), None
         for k in range(n):
-            t = clock.step_time(step + k)
-            t4 = torch.tensor([clock.at(t, ci) for ci in c], dtype=x.dtype, device=x.device)
-            x = self.step_fn(t4, x, lags[k])[0]
+            if k == 0 and pending is not None and pending[0] == step and pending[1] is x:
+                got = pending[2]
+            else:
+                got = self.step_fn(times[k], x, lags[k])
+            x = got[0]
             xs.append(x)
-        t_end = clock.step_time(step + n, end=True)
-        t4 = torch.tensor([clock.at(t_end, ci) for ci in c], dtype=x.dtype, device=x.device)
-        got = self.step_fn(t4, x, lags[n])
+        got = self.step_fn(times[n], x, lags[n])
+        self._pending = (step + n, x, got)
         timings["fused_s"] = timings.get("fused_s", 0.0) + time.perf_counter() - start
         outs = dict(zip(OUTPUTS, got[1:], strict=True))
         return x, torch.stack(xs), outs
@@ -237,9 +247,8 @@ class FusedStep:
                           loop.wiring)
         module = FusedOrder2Step(twin, eager.clock.dt)
         plan = LagPlan(taus, eager.clock.dt, history.size, history.cubic, x.dtype)
-        lag = FusedStepper(eager, module, plan).lags(0, 1, hdata)[0]
-        t4 = torch.tensor([eager.clock.at(eager.clock.step_time(0), c)
-                           for c in TABLEAUX["rk4"][2]], dtype=x.dtype, device=x.device)
+        probe = FusedStepper(eager, module, plan)
+        lag, t4 = probe.lags(0, 1, hdata)[0], probe.times(0, 1, x)[0]
         if self.mode == "eager":
             return module, plan
         fn = aot_compiled(module, (t4, x, lag), name="backstepping2",
