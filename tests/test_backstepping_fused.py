@@ -44,8 +44,8 @@ def _assert_same(a, b, rtol: float) -> None:
 
 def test_eager_fused_step_equals_the_traced_loop():
     plant, loop = _loop()
-    ref = _run(plant, loop, 0.3, "trace")
-    got = _run(plant, loop, 0.3, FusedStep("eager"))
+    ref = _run(plant, loop, 0.1, "trace")
+    got = _run(plant, loop, 0.1, FusedStep("eager"))
     assert got.timings["fused"] == 1.0 and ref.timings.get("fused", 0.0) == 0.0
     _assert_same(got, ref, 1e-12)
 

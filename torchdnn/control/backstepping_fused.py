@@ -1,9 +1,9 @@
 """The fused closed-loop RK4 step of the order-2 backstepping loop
 (:func:`~torchdnn.control.backstepping.backstepping_loop`): the plant, the reference, the
 derivative sensor and the controller's design written as one function of plain tensors,
-no :class:`~torchdnn.sim.loop.ClosedLoop` bookkeeping and no AD at run time (step 1's
-partials by the analytic chain rule, :mod:`torchdnn.control.backstepping_partials`; an
-order-2 design needs no later partials). Being one pure function of its inputs, it is
+no :class:`~torchdnn.sim.loop.ClosedLoop` bookkeeping, the design in closed form with
+analytic partials (:mod:`torchdnn.control.backstepping_closed`; no AD at run time but
+one forward derivative of the bound ``gbar_1``). Being one pure function of its inputs, it is
 exported and compiled ahead of time (:mod:`torchdnn.sim.aot`), and the compiled step is
 reused by later runs and processes.
 
@@ -23,6 +23,7 @@ import torch
 from torch import Tensor
 
 from torchdnn.control.backstepping import AdaptiveBackstepping
+from torchdnn.control.backstepping_closed import ClosedFormDesign2
 from torchdnn.sim.aot import aot_compiled
 from torchdnn.sim.history import HistoryBuffer, stencil
 from torchdnn.sim.loop import ClosedLoop
@@ -44,6 +45,7 @@ class FusedOrder2Step(torch.nn.Module):
         super().__init__()
         check_fusable(loop)
         self.plant, self.ref, self.ctrl = (loop.blocks[k] for k in ("plant", "ref", "ctrl"))
+        self.design = ClosedFormDesign2(self.ctrl)
         self.dt = float(dt)
         self.sizes = [s.stop - s.start for s in loop.slots]
 
@@ -57,13 +59,11 @@ class FusedOrder2Step(torch.nn.Module):
         xd = self.ref.value(t)
         dx = plant.vector_field(t, xp, xp.new_zeros(B, 1), x_tau).narrow(1, 0, 1)
         dI = ctrl.U(xp) - ctrl.U(lag[2])
-        d = ctrl.design(xp, xd.reshape(1, -1), dx, [W1, W2], I, dI)
-        alpha = d["alpha"]
+        z, p, k, alpha, dW1, dW2 = self.design(xp, xd.reshape(1, -1), dx, W1, W2, I, dI)
         u = alpha.narrow(1, 1, 1)
         dxp = plant.vector_field(t, xp, u, x_tau)
-        deriv = torch.cat([dxp, d["dW"][0], d["dW"][1], dI], -1)
-        return deriv, (xd.reshape(1, -1), u, d["z"], alpha, d["k"], d["p"],
-                       plant.measure(xp), dx)
+        deriv = torch.cat([dxp, dW1, dW2, dI], -1)
+        return deriv, (xd.reshape(1, -1), u, z, alpha, k, p, plant.measure(xp), dx)
 
     def forward(self, t4: Tensor, x: Tensor, lag: Tensor):
         a, b, _ = TABLEAUX["rk4"]
@@ -87,8 +87,8 @@ class FusedOrder2Step(torch.nn.Module):
 
 def check_fusable(loop: ClosedLoop) -> None:
     """Raise ``ValueError`` unless ``loop`` is an order-2 :func:`backstepping_loop` with
-    the analytic partials and constant ``rho`` (what :class:`FusedOrder2Step` writes
-    out)."""
+    constant ``rho`` (what :class:`FusedOrder2Step` writes out; the loop's own
+    ``partials`` setting is the same maths, so it does not matter here)."""
     ctrl = loop.blocks["ctrl"] if "ctrl" in loop.blocks else None
     if not isinstance(ctrl, AdaptiveBackstepping) or set(loop.blocks) != {
             "plant", "ref", "ctrl", "sensor"}:
@@ -98,23 +98,10 @@ def check_fusable(loop: ClosedLoop) -> None:
     names = [(s.component, s.name) for s in loop.slots]
     if names != [("plant", "x"), ("ctrl", "W1"), ("ctrl", "W2"), ("ctrl", "I")]:
         raise ValueError(f"loop: unexpected state layout {names}")
+    if ctrl.rho2 is None:
+        raise ValueError("loop: the fused step needs constant rho bounds")
     if not hasattr(loop.blocks["ref"], "value"):
         raise ValueError("loop: the reference must be a SignalGenerator (value(t))")
-
-
-def fused_controller(ctrl: AdaptiveBackstepping) -> AdaptiveBackstepping:
-    """``ctrl`` itself when it already uses the analytic partials; otherwise a shallow
-    copy with ``partials="analytic"`` (the same maths, equal to the forward-mode partials
-    to 1e-12; :mod:`torchdnn.control.backstepping_partials`)."""
-    if ctrl.partials == "analytic":
-        return ctrl
-    import copy
-    twin = copy.copy(ctrl)
-    twin.partials = "analytic"
-    twin._cache = None
-    return twin
-
-
 
 
 class LagPlan:
@@ -242,10 +229,7 @@ class FusedStep:
             raise ValueError("the loop's history must hold plant.x only")
         plant, ctrl = loop.blocks["plant"], loop.blocks["ctrl"]
         taus = (*plant.tau, ctrl.tau_max)
-        twin = ClosedLoop({"plant": plant, "ref": loop.blocks["ref"],
-                           "ctrl": fused_controller(ctrl), "sensor": loop.blocks["sensor"]},
-                          loop.wiring)
-        module = FusedOrder2Step(twin, eager.clock.dt)
+        module = FusedOrder2Step(loop, eager.clock.dt)
         plan = LagPlan(taus, eager.clock.dt, history.size, history.cubic, x.dtype)
         probe = FusedStepper(eager, module, plan)
         lag, t4 = probe.lags(0, 1, hdata)[0], probe.times(0, 1, x)[0]
