@@ -89,7 +89,7 @@ def check_fusable(loop: ClosedLoop) -> None:
     """Raise ``ValueError`` unless ``loop`` is an order-2 :func:`backstepping_loop` with
     constant ``rho`` (what :class:`FusedOrder2Step` writes out; the loop's own
     ``partials`` setting is the same maths, so it does not matter here)."""
-    ctrl = loop.blocks["ctrl"] if "ctrl" in loop.blocks else None
+    ctrl = dict(loop.blocks).get("ctrl")
     if not isinstance(ctrl, AdaptiveBackstepping) or set(loop.blocks) != {
             "plant", "ref", "ctrl", "sensor"}:
         raise ValueError("loop: expected a backstepping_loop (plant, ref, sensor, ctrl)")
