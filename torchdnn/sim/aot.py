@@ -186,15 +186,16 @@ def aot_compiled(module: torch.nn.Module, args: tuple[Tensor, ...], *, name: str
     try:
         torch._inductor.aoti_compile_and_package(ep, package_path=tmp)
         digest = _sha256_file(Path(tmp))
+        fn = torch._inductor.aoti_load_package(tmp)  # checked before it is published
+        with torch.no_grad():
+            if not _same(fn(*args), want):
+                raise RuntimeError(f"aot_compiled({name}): the compiled package does not "
+                                   "reproduce the eager function")
         os.replace(tmp, path)
     finally:
         Path(tmp).unlink(missing_ok=True)
     atomic_write_bytes(path.with_suffix(".sha256"), (digest + "\n").encode())
     timings["aot_compile_s"] = time.perf_counter() - start
-    fn = _load(path, args, want)
-    if fn is None:
-        raise RuntimeError(f"aot_compiled({name}): the package just built at {path} does not "
-                           "reproduce the eager function")
     return fn
 
 
