@@ -59,6 +59,8 @@ CONDITIONAL = {
     **{name: _TRACKING for name in ("lorenz-regulation", "lorenz-tracking", "duffing-tracking",
                                     "chua-tracking", "tracking-compensators")},
     **{f"{p}-identification": _RICCATI_LAW for p in ("lorenz", "duffing", "chua")},
+    **{name: {"compile": "step=loop"} for name in ("delay-backstepping",
+                                                   "delay-backstepping-sweep")},
     "ozonation-estimation": {k: "observer=book" for k in
                              ("q_source", "h", "t_on", "eta", "K0", "c_plus", "transient")},
 }

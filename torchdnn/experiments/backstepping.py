@@ -125,8 +125,9 @@ BACKSTEPPING_HELP = {
                 "the second-order runs) or analytic (step 1 by the chain rule, ~20 % faster; "
                 "the same maths in another rounding order) (-)",
     "step": "fused: the order-2 loop's fused RK4 step, compiled ahead of time once and "
-            "cached on disk (torchdnn.sim.aot; equal to the loop to round-off); loop: the "
-            "loop stepped as `compile` says (-)",
+            "cached on disk (torchdnn.sim.aot; the analytic partials' maths, equal to the "
+            "loop to round-off; `partials` and `compile` do not apply); loop: the loop "
+            "stepped as `compile` says, with `partials` (-)",
     "ref_amplitude": "amplitudes a_k of y_d = sum_k a_k sin(w_k t), per tone (state units)",
     "ref_omega": "angular frequencies w_k of the reference tones, per tone (rad/s)",
 }
