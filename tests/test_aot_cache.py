@@ -17,7 +17,7 @@ class Affine(torch.nn.Module):
         self.register_buffer("bias", torch.full((3,), bias, dtype=torch.float64))
 
     def forward(self, x):
-        return torch.sin(x) * self.scale + self.bias @ torch.ones(3, 3, dtype=x.dtype)
+        return torch.sin(x) * self.scale + self.bias.to(x.dtype) @ torch.ones(3, 3, dtype=x.dtype)
 
 
 def _args(rows: int = 2):
@@ -75,8 +75,7 @@ def test_compile_hit_and_corrupt_package_rebuilt(cache):
     t1: dict = {}
     f = aot.aot_compiled(m, args, name="affine", timings=t1)
     assert t1["aot_hit"] == 0.0 and "aot_compile_s" in t1
-    torch.testing.assert_close(f(*args)[0] if isinstance(f(*args), (list, tuple))
-                               else f(*args), want, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(f(*args)[0], want, rtol=1e-12, atol=1e-12)
     (pkg,) = cache.glob("affine-*.pt2")
     t2: dict = {}
     aot.aot_compiled(m, args, name="affine", timings=t2)
@@ -87,6 +86,4 @@ def test_compile_hit_and_corrupt_package_rebuilt(cache):
     t3: dict = {}
     g = aot.aot_compiled(m, args, name="affine", timings=t3)
     assert t3["aot_hit"] == 0.0 and "aot_compile_s" in t3
-    got = g(*args)
-    torch.testing.assert_close(got[0] if isinstance(got, (list, tuple)) else got, want,
-                               rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(g(*args)[0], want, rtol=1e-12, atol=1e-12)

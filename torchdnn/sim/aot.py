@@ -140,13 +140,29 @@ def _same(got, want) -> bool:
     return True
 
 
+class _Flat:
+    """A loaded package called with flat tensor inputs, returning its flat outputs (a
+    list): the package's own ``__call__`` parses its input and output specs on every
+    call (~15 us)."""
+
+    def __init__(self, package):
+        self.package = package
+        self.run = getattr(getattr(package, "loader", None), "boxed_run", None)
+
+    def __call__(self, *args: Tensor):
+        if self.run is None:
+            out = self.package(*args)
+            return list(out) if isinstance(out, (tuple, list)) else [out]
+        return self.run(list(args))
+
+
 def _load(path: Path, args: tuple[Tensor, ...], want):
     """The loaded package, or None when its checksum, load or check fails."""
     sidecar = path.with_suffix(".sha256")
     try:
         if sidecar.read_text().strip() != _sha256_file(path):
             return None
-        fn = torch._inductor.aoti_load_package(str(path))
+        fn = _Flat(torch._inductor.aoti_load_package(str(path)))
         with torch.no_grad():
             return fn if _same(fn(*args), want) else None
     except Exception:  # noqa: BLE001 - any failure: rebuild
@@ -157,7 +173,8 @@ def aot_compiled(module: torch.nn.Module, args: tuple[Tensor, ...], *, name: str
                  tag: str = "", timings: dict | None = None):
     """``module``'s forward compiled ahead of time, from the cache when a valid package
     of its key exists, else built (minutes on a small CPU) and stored there (module
-    docstring). Returns a callable of the same inputs and outputs. ``timings`` gets
+    docstring). Returns a callable of the same tensor inputs returning the outputs as a
+    flat list (one entry for a single tensor). ``timings`` gets
     ``aot_key_s``, ``aot_load_s`` or ``aot_compile_s`` and ``aot_hit`` (1/0)."""
     timings = {} if timings is None else timings
     start = time.perf_counter()
@@ -186,7 +203,7 @@ def aot_compiled(module: torch.nn.Module, args: tuple[Tensor, ...], *, name: str
     try:
         torch._inductor.aoti_compile_and_package(ep, package_path=tmp)
         digest = _sha256_file(Path(tmp))
-        fn = torch._inductor.aoti_load_package(tmp)  # checked before it is published
+        fn = _Flat(torch._inductor.aoti_load_package(tmp))  # checked before it is published
         with torch.no_grad():
             if not _same(fn(*args), want):
                 raise RuntimeError(f"aot_compiled({name}): the compiled package does not "
