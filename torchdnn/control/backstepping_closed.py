@@ -43,6 +43,20 @@ class ClosedFormDesign2(torch.nn.Module):
             self.register_buffer(name, getattr(ctrl, name).clone())
         self.register_buffer("c_u", ctrl.c_u * ctrl.compensate[:, None])
         self.register_buffer("use_nn", ctrl.use_nn.clone())
+        # the centres as (d, N) and 1 / eta^2 as (N,): every loop over the nodes then
+        # reads contiguous memory (a compiled loop vectorises over the nodes, not the batch)
+        for i, net in enumerate(ctrl.nets):
+            self.register_buffer(f"cT{i}", net.centres.T.contiguous())
+            self.register_buffer(f"iw{i}", 1.0 / net.widths ** 2)
+
+    def basis(self, i: int, Z: Tensor) -> Tensor:
+        """``S(Z)`` (B, N) of step ``i``'s network (:meth:`RBFNetwork.basis`, the squared
+        distance summed over the d inputs one by one)."""
+        cT = getattr(self, f"cT{i}").to(Z.dtype)
+        d2 = (Z.narrow(1, 0, 1) - cT.narrow(0, 0, 1)) ** 2
+        for j in range(1, cT.shape[0]):
+            d2 = d2 + (Z.narrow(1, j, 1) - cT.narrow(0, j, 1)) ** 2
+        return torch.exp(-d2 * getattr(self, f"iw{i}").to(Z.dtype))
 
     def forward(self, x: Tensor, xd: Tensor, dx: Tensor, W1: Tensor, W2: Tensor, I: Tensor,
                 dI: Tensor):
@@ -62,7 +76,7 @@ class ClosedFormDesign2(torch.nn.Module):
         p1 = (z1.abs() >= c_z.select(1, 0)).to(x.dtype)
         zs1 = z1 * p1 + (1 - p1)
         Z1 = torch.stack([x1, yd0.expand_as(x1), yd1.expand_as(x1)], -1)
-        S1 = ctrl.nets[0].basis(Z1)
+        S1 = self.basis(0, Z1)
         nodes = th * z1.unsqueeze(1) + yd0.unsqueeze(1)  # (B, q)
         pts = torch.cat([nodes, x1.unsqueeze(1)], 1).unsqueeze(-1)  # (B, q + 1, 1)
         g, dg = torch.func.jvp(ctrl.gbar[0], (pts,), (torch.ones_like(pts),))
@@ -99,7 +113,7 @@ class ClosedFormDesign2(torch.nn.Module):
         p2 = (z2.abs() >= c_z.select(1, 1)).to(x.dtype)
         zs2 = z2 * p2 + (1 - p2)
         Z2 = torch.stack([x1, x2, dx.select(1, 0), alpha1, da1, om1], -1)
-        S2 = ctrl.nets[1].basis(Z2)
+        S2 = self.basis(1, Z2)
         arg2 = torch.stack([x1.unsqueeze(1).expand(-1, q),
                             th * z2.unsqueeze(1) + alpha1.unsqueeze(1)], -1)  # (B, q, 2)
         k2 = (1 + (ctrl.gbar[1](arg2) * thw).sum(-1)) / eps0.select(1, 1) \
