@@ -179,7 +179,10 @@ def delay_backstepping(cfg: dict, ctx: RunContext) -> ExperimentResult:
     partials, this experiment's default ``partials="jvp"``, which keeps its recorded
     results; 34.14 s with the analytic ones, ``--set partials=analytic``; 34.1 s with the
     autograd ones and one thread), so metrics after ~3 s reproduce only to their chaotic
-    spread."""
+    spread. The default ``step="fused"`` (the analytic partials' maths in closed form,
+    compiled) equals the traced loop to ~1e-11 over the first 3 s and its full
+    controller stays bounded over 40 s too (rms |z1| 0.086 against 0.073: the spread);
+    ``--set step=loop`` gives the traced loop with ``partials``."""
     plant = GeExamplePlant()
     tr, metrics, figs, status, message = _variant_run(plant, cfg, ctx, 3, 1.0)
     return ExperimentResult(trajectory=_traj(tr, plant.n), metrics=metrics, figures=figs,
