@@ -101,7 +101,7 @@ def _variant_run(plant, cfg: dict, ctx: RunContext, per_dim, box) -> tuple:
 
 _COMMON = {"dt": 2e-3, "method": "rk4", "compile": "trace", "record_dt": 0.01, "transient": 10.0,
            "gamma": 2.0, "sigma": 0.2, "eps0": 1.0, "c_z": 0.02, "width": 2.0,
-           "integral_gain": None, "partials": "jvp", "step": "fused",
+           "integral_gain": None, "partials": "jvp", "step": "loop",
            "ref_amplitude": [0.5, 0.5], "ref_omega": [1.0, 0.5]}
 
 # --show-config: one line per key, with its unit (see ``experiment(key_help=...)``);
@@ -124,10 +124,11 @@ BACKSTEPPING_HELP = {
     "partials": "virtual-control partials: jvp (forward-mode AD, the recorded results of "
                 "the second-order runs) or analytic (step 1 by the chain rule, ~20 % faster; "
                 "the same maths in another rounding order) (-)",
-    "step": "fused: the order-2 loop's fused RK4 step, compiled ahead of time once and "
-            "cached on disk (torchdnn.sim.aot; the analytic partials' maths, equal to the "
-            "loop to round-off; `partials` and `compile` do not apply); loop: the loop "
-            "stepped as `compile` says, with `partials` (-)",
+    "step": "loop: the loop stepped as `compile` says, with `partials` (the recorded "
+            "results); fused: the order-2 loop's fused RK4 step, compiled ahead of time once "
+            "and cached on disk (torchdnn.sim.aot; the analytic partials' maths, equal to "
+            "the loop to round-off over the first 3 s; `partials` and `compile` do not "
+            "apply; the first run compiles for minutes) (-)",
     "ref_amplitude": "amplitudes a_k of y_d = sum_k a_k sin(w_k t), per tone (state units)",
     "ref_omega": "angular frequencies w_k of the reference tones, per tone (rad/s)",
 }
@@ -179,10 +180,12 @@ def delay_backstepping(cfg: dict, ctx: RunContext) -> ExperimentResult:
     partials, this experiment's default ``partials="jvp"``, which keeps its recorded
     results; 34.14 s with the analytic ones, ``--set partials=analytic``; 34.1 s with the
     autograd ones and one thread), so metrics after ~3 s reproduce only to their chaotic
-    spread. The default ``step="fused"`` (the analytic partials' maths in closed form,
-    compiled) equals the traced loop to ~1e-11 over the first 3 s and its full
-    controller stays bounded over 40 s too (rms |z1| 0.086 against 0.073: the spread);
-    ``--set step=loop`` gives the traced loop with ``partials``."""
+    spread. ``--set step=fused`` (the analytic partials' maths in closed form, compiled
+    ahead of time and cached) equals the traced loop to ~1e-11 over the first 3 s and its
+    full controller stays bounded over 40 s too (rms |z1| 0.086 against 0.073: the
+    spread). It is not the default: in the sweep the same round-off spread makes c_z =
+    0.005 diverge at 10.6 s (bounded on the traced loop), and a cold compile takes
+    minutes."""
     plant = GeExamplePlant()
     tr, metrics, figs, status, message = _variant_run(plant, cfg, ctx, 3, 1.0)
     return ExperimentResult(trajectory=_traj(tr, plant.n), metrics=metrics, figures=figs,
