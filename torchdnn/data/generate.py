@@ -431,7 +431,7 @@ def load_dataset(path: str | Path) -> LoadedDataset:
             a = arrays[k]
             if "lengths" in arrays and a.ndim >= 2 and k != "t":
                 # input-output records of unequal length: NaN pads each past its length
-                a = np.concatenate([r[:n] for r, n in zip(a, arrays["lengths"])])
+                a = np.concatenate([r[:n] for r, n in zip(a, arrays["lengths"], strict=True)])
             if a.dtype.kind in "fc" and a.size and not np.isfinite(a).all():
                 at = tuple(int(i) for i in np.argwhere(~np.isfinite(a))[0])
                 raise DatasetError(f"{fpath}: array {k!r} has a non-finite value "
