@@ -22,10 +22,10 @@ import time
 import torch
 from torch.profiler import profile
 
-from torchdnn.experiments.column_run import STIFF_OPTIONS, column_loop
 from torchdnn.plants.distillation import DistillationColumn
 from torchdnn.sim.signals import Constant
 from torchdnn.sim.stiff import loop_jacobian
+from torchdnn.studies.column.run import STIFF_OPTIONS, column_loop
 
 
 def openloop():

@@ -24,8 +24,8 @@ import statistics
 import time
 from pathlib import Path
 
-import torchdnn.experiments.base as base
 import torchdnn.plotting as plotting
+import torchdnn.runner.base as base
 import torchdnn.sim as sim
 import torchdnn.threads as threads
 from torchdnn.arguments import add_threads_argument
@@ -92,7 +92,7 @@ def main() -> None:
         p.error("--repeats: expected >= 1")
     threads.apply(args.threads)  # the command line's policy, so the times are the CLI's
     _instrument()
-    from torchdnn.experiments import load_all
+    from torchdnn.runner import load_all
 
     names = [n for n in sorted(load_all()) if not args.only or n in args.only]
     unknown = set(args.only or []) - set(names)

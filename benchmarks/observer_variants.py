@@ -1,7 +1,7 @@
 """Time and score each observer-estimation variant alone (the experiment runs all ten in
 one simulation, so its wall time is not per variant).
 
-For every variant of :data:`torchdnn.experiments.observers.VARIANTS` and noise in
+For every variant of :data:`torchdnn.studies.observers.estimation.VARIANTS` and noise in
 {0, d}: a loop with the plant, the input, (the noise) and that observer only, the
 experiment's defaults (20 s, dt = 0.02, Heun); prints the x2 error ratio (RMS error /
 RMS x2 over the second half, the same for every repeat) and the simulation's wall and
@@ -16,13 +16,13 @@ import argparse
 import statistics
 import time
 
-from torchdnn.experiments.observers import (
+from torchdnn.sim import ClosedLoop, simulate
+from torchdnn.studies.observers.estimation import (
     ESTIMATION_DEFAULTS,
     VARIANTS,
     estimation_loop,
     measured_bandwidth,
 )
-from torchdnn.sim import ClosedLoop, simulate
 
 
 def _sub_loop(full: ClosedLoop, name: str) -> ClosedLoop:

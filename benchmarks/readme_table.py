@@ -337,8 +337,8 @@ def run_metrics(name: str, variant: str | None, runs: Path, reuse: bool) -> dict
     """Metrics of experiment ``name`` at its defaults (or with ``VARIANTS[name][variant]``),
     run now or, with ``reuse``, read back from a finished earlier run whose recorded
     configuration equals the one these overrides resolve to today."""
-    from torchdnn.experiments import run_experiment
-    from torchdnn.experiments.base import get_experiment, parse_overrides
+    from torchdnn.runner import run_experiment
+    from torchdnn.runner.base import get_experiment, parse_overrides
 
     overrides = VARIANTS.get(name, {}).get(variant, []) if variant else []
     out = runs / (f"{name}@{variant}" if variant else name)

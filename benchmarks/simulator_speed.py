@@ -41,8 +41,8 @@ import time
 import torch
 import torchdiffeq
 
-from torchdnn.experiments.identification import lorenz_identification_loop
 from torchdnn.sim import ClosedLoop, Component, simulate
+from torchdnn.studies.chaos.identification import lorenz_identification_loop
 
 DT = 1e-3
 
@@ -129,7 +129,7 @@ def bench_batch(batch: int, steps: int, chunk: int, repeats: int, compiled: bool
 SLIDING_CODE = """
 import json, sys, time, torch
 torch.set_num_threads(1)
-from torchdnn.experiments.identification import _defaults, identification_loop
+from torchdnn.studies.chaos.identification import _defaults, identification_loop
 from torchdnn.plants import Lorenz
 from torchdnn.sim import simulate
 cfg = _defaults([1.0, -5.0, 0.0])

@@ -29,7 +29,7 @@ import torch
 
 import torchdnn.sim.tracing as tracing
 import torchdnn.threads as threads
-from torchdnn.experiments.base import run_experiment
+from torchdnn.runner.base import run_experiment
 
 
 class _Enough(Exception):

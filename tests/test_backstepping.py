@@ -271,7 +271,7 @@ def test_sweep_figure_names_the_points_and_marks_a_cut_run():
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from torchdnn.experiments.backstepping import sweep_z1_figure
+    from torchdnn.studies.backstepping.experiments import sweep_z1_figure
 
     t = torch.linspace(0.0, 2.0, 21)
     z1 = torch.stack([0.1 * torch.ones(21), torch.ones(21)], dim=1)

@@ -23,8 +23,8 @@ import pytest
 import torch
 from torch._dynamo.exc import TorchDynamoException
 
-from torchdnn.experiments import load_all
-from torchdnn.experiments.base import RunContext
+from torchdnn.runner import load_all
+from torchdnn.runner.base import RunContext
 from torchdnn.sim.clock import GridClock
 from torchdnn.sim.history import HistoryBuffer
 from torchdnn.sim.probe import probe_signals
@@ -153,8 +153,8 @@ def test_experiment_loop_traces(name, monkeypatch):
 def _qp_compensator_loop():
     """tracking-compensators' ``local-optimal-constrained`` variant (not its first run)."""
     from torchdnn.control.reference import circle_reference
-    from torchdnn.experiments.tracking import _controller_kwargs, neuro_tracking_loop
     from torchdnn.plants import Lorenz
+    from torchdnn.studies.tracking.experiments import _controller_kwargs, neuro_tracking_loop
 
     cfg = load_all()["tracking-compensators"].defaults
     loop = neuro_tracking_loop(Lorenz(x0=cfg["x0"]), circle_reference(3, held=(cfg["x3_ref"],)),

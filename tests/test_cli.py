@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from torchdnn.cli import main
-from torchdnn.experiments import load_all
 from torchdnn.io import atomic_write_json
+from torchdnn.runner import load_all
 
 
 def test_list_prints_every_experiment(capsys):

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from torchdnn.cli import build_parser, main
-from torchdnn.experiments import load_all
-from torchdnn.experiments.base import EXPERIMENTS, experiment
+from torchdnn.runner import load_all
+from torchdnn.runner.base import EXPERIMENTS, experiment
 
 # the experiments present when issue 17 was worked on: each key has a description
 DOCUMENTED = ("arm-openloop", "chua-identification", "chua-tracking", "delay-openloop",
@@ -116,7 +116,7 @@ def test_missing_key_help_does_not_crash():
         raise AssertionError("not run")
 
     try:
-        from torchdnn.experiments.base import format_config
+        from torchdnn.runner.base import format_config
 
         text = format_config(EXPERIMENTS["_toy-nohelp"])
         assert "zzz = 1.0" in text and "(no description)" in text
@@ -156,8 +156,8 @@ def test_robot_figures_use_human_labels_and_keep_every_curve_visible():
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from torchdnn.experiments.robot import NEURO_VARIANTS, PD_VARIANTS
     from torchdnn.plotting import plot_signals
+    from torchdnn.studies.robot import NEURO_VARIANTS, PD_VARIANTS
 
     t = np.linspace(0.0, 1.0, 5)
     for keys in (PD_VARIANTS, NEURO_VARIANTS):
@@ -227,7 +227,7 @@ def test_metric_bars_linear_from_zero_unless_spread_needs_log(values, log):
 
 def test_set_reads_exponent_floats_without_a_dot():
     """YAML 1.1 reads ``1e-5`` as a string; a float key takes it as the number."""
-    from torchdnn.experiments.base import get_experiment, parse_overrides
+    from torchdnn.runner.base import get_experiment, parse_overrides
 
     exp = get_experiment("lorenz-identification")
     assert parse_overrides(exp, ["dt=1e-3"])["dt"] == 1e-3

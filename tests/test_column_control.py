@@ -9,7 +9,7 @@ import re
 
 import pytest
 
-from torchdnn.experiments.base import run_experiment
+from torchdnn.runner.base import run_experiment
 
 
 @pytest.mark.slow

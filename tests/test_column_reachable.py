@@ -10,19 +10,6 @@ import math
 import pytest
 import torch
 
-from torchdnn.control.distillation import (
-    InputSum,
-    column_identifier,
-    equilibrium_identifier,
-    step_gain_W2,
-)
-from torchdnn.experiments.column import (
-    BOOK_SET_POINTS,
-    OPENLOOP_STEP_GAIN,
-    column_set_points,
-    step_recovery,
-    window_errors,
-)
 from torchdnn.plants.distillation import (
     DistillationColumn,
     nearest_sharp_split,
@@ -31,6 +18,19 @@ from torchdnn.plants.distillation import (
     sharp_split_residual,
 )
 from torchdnn.sim.component import Signals
+from torchdnn.studies.column.control import (
+    InputSum,
+    column_identifier,
+    equilibrium_identifier,
+    step_gain_W2,
+)
+from torchdnn.studies.column.experiments import (
+    BOOK_SET_POINTS,
+    OPENLOOP_STEP_GAIN,
+    column_set_points,
+    step_recovery,
+    window_errors,
+)
 
 Z = (0.15, 0.15, 0.13, 0.12, 0.45)
 F64 = torch.float64
@@ -176,9 +176,9 @@ def test_simulated_steady_state_lies_on_the_sharp_split(u):
     input limit 0.5 mol/s and inside: the steady outputs are the sharp-split outputs of
     the cut D/F (measured deviation < 1e-7; leakage x_15,1 <= 4e-9). Tolerance 1e-6:
     the ODE tolerances (rtol 1e-7) and the slowest mode's remaining decay."""
-    from torchdnn.experiments.column import column_loop
     from torchdnn.sim import simulate
     from torchdnn.sim.signals import Constant
+    from torchdnn.studies.column.experiments import column_loop
 
     feed = (4.0, 4.0)
     col = DistillationColumn(u_nominal=u, feed_nominal=feed, enthalpy="equimolar",
@@ -201,8 +201,8 @@ def test_reconstruction_block_is_complete_and_agrees_with_the_docs():
     # and recorded in the experiments' config notes; the feed z of the docstring and of
     # P8 puts exactly the book's second set point on the attainable curve
     import torchdnn.plants.distillation as dist
-    from torchdnn.control.distillation import BOOK_ETA, CONTROLLER_RECONSTRUCTION
-    from torchdnn.experiments.column import reconstruction
+    from torchdnn.studies.column.control import BOOK_ETA, CONTROLLER_RECONSTRUCTION
+    from torchdnn.studies.column.experiments import reconstruction
 
     rec = reconstruction()
     keys = [k.split()[0] for k in rec]

@@ -1,13 +1,13 @@
-"""The experiments' configuration schema (torchdnn.experiments.schema, issue 26): every
+"""The experiments' configuration schema (torchdnn.runner.schema, issue 26): every
 config is checked as a whole before any work, the messages name the key as typed."""
 
 from __future__ import annotations
 
 import pytest
 
-from torchdnn.experiments import load_all
-from torchdnn.experiments.base import EXPERIMENTS, experiment, format_config, run_experiment
-from torchdnn.experiments.schema import (
+from torchdnn.runner import load_all
+from torchdnn.runner.base import EXPERIMENTS, experiment, format_config, run_experiment
+from torchdnn.runner.schema import (
     COMMON_RULES,
     EXPERIMENT_CROSS,
     EXPERIMENT_RULES,
@@ -208,7 +208,7 @@ def test_a_non_finite_output_matrix_is_named_C():
 
 
 def test_sweep_checks_every_variant_before_the_first_runs(no_work, tmp_path):
-    from torchdnn.experiments.sweep import run_sweep
+    from torchdnn.runner.sweep import run_sweep
 
     out = tmp_path / "sweep"
     with pytest.raises(ConfigError) as err:

@@ -234,6 +234,6 @@ def test_generate_out_below_a_file_is_refused_before_simulating(tmp_path, capsys
 
 def test_data_does_not_import_experiments():
     code = ("import sys, torchdnn.data.generate, torchdnn.data.cli, torchdnn.data.recipe; "
-            "bad = [m for m in sys.modules if m.startswith('torchdnn.experiments')]; "
+            "bad = [m for m in sys.modules if m.startswith('torchdnn.runner')]; "
             "assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True, timeout=120)

@@ -12,7 +12,6 @@ import scipy.optimize
 import torch
 
 from torchdnn.plants import make_plant
-from torchdnn.plants.column_monitor import ColumnMonitor, ComponentBalance
 from torchdnn.plants.distillation import (
     T1,
     T2,
@@ -22,6 +21,7 @@ from torchdnn.plants.distillation import (
     InfeasibleOperation,
 )
 from torchdnn.sim import ClosedLoop, simulate
+from torchdnn.studies.column.monitor import ColumnMonitor, ComponentBalance
 
 
 def _inputs(col, b=1, u=None, feed=None):
@@ -216,7 +216,7 @@ def test_equimolar_energy_gives_constant_molar_overflow():
 
 @pytest.mark.slow
 def test_column_openloop_experiment(tmp_path):
-    from torchdnn.experiments.base import run_experiment
+    from torchdnn.runner.base import run_experiment
 
     res, _ = run_experiment("column-openloop", out=tmp_path, progress=False)
     m = res.metrics

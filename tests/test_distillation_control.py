@@ -8,14 +8,14 @@ import math
 import pytest
 import torch
 
-from torchdnn.control.distillation import (
+from torchdnn.linalg import solve_riccati
+from torchdnn.sim.component import Signals
+from torchdnn.studies.column.control import (
     ColumnLearningLaw,
     ColumnLocalOptimal,
     DecentralisedPI,
     column_identifier,
 )
-from torchdnn.linalg import solve_riccati
-from torchdnn.sim.component import Signals
 
 
 def test_identifier_A_reproduces_book_P():
@@ -76,7 +76,7 @@ def test_pi_pairing_and_signs():
 
 @pytest.mark.slow
 def test_column_identification_follows_outputs(tmp_path):
-    from torchdnn.experiments.base import run_experiment
+    from torchdnn.runner.base import run_experiment
 
     res, _ = run_experiment("column-identification", out=tmp_path, progress=False)
     assert res.status == "ok", res.message
@@ -96,7 +96,7 @@ def test_column_control_pi(tmp_path):
     than the column gives even at low internal flows, so both loops drive the flows down
     to the controller's limits (0.5 mol/s, back-calculation anti-windup) and the run
     completes the 40 000 s with those set points missed."""
-    from torchdnn.experiments.base import run_experiment
+    from torchdnn.runner.base import run_experiment
 
     res, _ = run_experiment("column-control", out=tmp_path, progress=False,
                             overrides={"methods": ["pi"]})

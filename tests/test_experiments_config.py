@@ -9,10 +9,10 @@ import warnings
 import pytest
 import torch
 
-from torchdnn.experiments import load_all
-from torchdnn.experiments.base import RunContext, run_experiment
-from torchdnn.experiments.config_reads import RecordedConfig, UnreadConfigWarning
 from torchdnn.plants import Duffing
+from torchdnn.runner import load_all
+from torchdnn.runner.base import RunContext, run_experiment
+from torchdnn.runner.config_reads import RecordedConfig, UnreadConfigWarning
 from torchdnn.sim import ClosedLoop
 
 #: short settings per experiment (the horizon and, where needed, what scales with it)

@@ -15,9 +15,9 @@ import pytest
 import torch
 
 from torchdnn.cli import main
-from torchdnn.experiments.base import EXPERIMENTS, ExperimentResult, experiment
 from torchdnn.observers.high_gain import HighGainObserver
 from torchdnn.plants import TwoLinkArm
+from torchdnn.runner.base import EXPERIMENTS, ExperimentResult, experiment
 from torchdnn.sim import ClosedLoop, Component, SimulationDiverged, guards, simulate
 from torchdnn.sim.guards import SimulationInterrupted, UnstableStepError
 
@@ -159,7 +159,7 @@ def test_sweep_stops_at_the_interrupted_variant(toy, tmp_path, capsys):
 
 
 def test_interrupted_batched_sweep_exits_130(toy, tmp_path, capsys):
-    from torchdnn.experiments.sweep import BATCHED, batched_sweep
+    from torchdnn.runner.sweep import BATCHED, batched_sweep
 
     @batched_sweep(toy, keys=("mode",))
     def _batch(cfg, variants, ctx):  # one simulation for all variants, interrupted
@@ -368,8 +368,8 @@ def test_resume_with_fewer_epochs_than_the_checkpoint(tmp_path, capsys):
 
 def test_robot_observer_check_refuses_an_adaptive_method():
     """Below the schema (library callers of the robot loops): adaptive methods refused."""
-    from torchdnn.experiments.robot_arm import check_observer_steps
     from torchdnn.observers import HighGainObserver
+    from torchdnn.studies.robot.arm_setup import check_observer_steps
 
     with pytest.raises(ValueError, match=r"method='dopri5': expected a fixed-step method"):
         check_observer_steps({"o": HighGainObserver(2, eps=0.003)}, 1e-3, "dopri5")

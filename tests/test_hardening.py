@@ -16,17 +16,17 @@ import pytest
 import torch
 
 from torchdnn.cli import main
-from torchdnn.experiments import base as exp_base
-from torchdnn.experiments.base import (
+from torchdnn.io import atomic_save_npz, atomic_write_json
+from torchdnn.linalg import check_riccati_conditions, solve_lyapunov, solve_riccati
+from torchdnn.linalg.matrices import as_matrix
+from torchdnn.runner import base as exp_base
+from torchdnn.runner.base import (
     EXPERIMENTS,
     ExperimentResult,
     default_out_dir,
     experiment,
     run_experiment,
 )
-from torchdnn.io import atomic_save_npz, atomic_write_json
-from torchdnn.linalg import check_riccati_conditions, solve_lyapunov, solve_riccati
-from torchdnn.linalg.matrices import as_matrix
 
 # ---------------------------------------------------------------- non-finite parameters
 
@@ -217,7 +217,7 @@ def test_write_failure_keeps_the_result_and_says_where(toy, tmp_path, monkeypatc
         return real(path, obj)
 
     monkeypatch.setattr(exp_base, "atomic_write_json", full_disk)
-    from torchdnn.experiments.base import RunWriteError
+    from torchdnn.runner.base import RunWriteError
 
     with pytest.raises(RunWriteError, match="No space left on device") as info:
         run_experiment(toy, out=out, progress=False)

@@ -7,13 +7,13 @@ import warnings
 import pytest
 import torch
 
-from torchdnn.control.robot import JointReference, PDController
-from torchdnn.experiments.robot import arm_reference
 from torchdnn.observers import HighGainObserver, StiffStepError
 from torchdnn.observers.high_gain import stability_factor
 from torchdnn.plants.arm import TwoLinkArm
 from torchdnn.sim import ClosedLoop, simulate
 from torchdnn.sim.guards import UnstableStepError
+from torchdnn.studies.robot import arm_reference
+from torchdnn.studies.robot.controllers import JointReference, PDController
 
 EPS = (0.012, 0.006, 0.003)
 

@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from torchdnn.experiments import run_experiment
-from torchdnn.experiments.identification import lorenz_identification_loop
+from torchdnn.runner import run_experiment
 from torchdnn.sim import simulate
+from torchdnn.studies.chaos.identification import lorenz_identification_loop
 
 
 @pytest.mark.parametrize("name", ["lorenz-identification", "duffing-identification",

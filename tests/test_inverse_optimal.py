@@ -18,11 +18,11 @@ from torchdnn.control.inverse_optimal import (
     lin_sontag_gain,
     ultimate_bound_beta,
 )
-from torchdnn.experiments import run_experiment
-from torchdnn.experiments.ricalde import ricalde_loop
 from torchdnn.identifiers.rhonn import RHONN
 from torchdnn.plants.chaotic import DuffingReference
+from torchdnn.runner import run_experiment
 from torchdnn.sim import simulate
+from torchdnn.studies.inverse_optimal.ricalde import ricalde_loop
 
 D64 = torch.float64
 

@@ -11,13 +11,6 @@ import pytest
 import scipy.linalg
 import torch
 
-from torchdnn.experiments.observers import (
-    ESTIMATION_DEFAULTS,
-    _design,
-    _input_signal,
-    chain_observer,
-    measured_bandwidth,
-)
 from torchdnn.observers import DNNObserver, HighGainObserver, ObserverLaw, observer_wiring
 from torchdnn.observers.chain import chain_gains, output_bandwidth
 from torchdnn.observers.ekf import ExtendedKalmanFilter, model_jacobian
@@ -25,6 +18,13 @@ from torchdnn.observers.law import quasi_static_inverse
 from torchdnn.plants.base import Plant
 from torchdnn.plants.chaotic import ModifiedVanDerPol
 from torchdnn.sim import ClosedLoop, simulate
+from torchdnn.studies.observers.estimation import (
+    ESTIMATION_DEFAULTS,
+    _design,
+    _input_signal,
+    chain_observer,
+    measured_bandwidth,
+)
 
 F64 = torch.float64
 CFG = dict(ESTIMATION_DEFAULTS)
@@ -139,7 +139,7 @@ def test_quasi_static_inverse_of_the_chain_form():
 def test_book_design_P21_is_negative():
     """Why the printed design cannot learn x2: C+ e sees only the x1 error, so the x2 row
     of W1 moves with P21 e, and P21 < 0 for A1 = A - L1 C of the printed gains."""
-    from torchdnn.experiments.observers import make_observer
+    from torchdnn.studies.observers.estimation import make_observer
 
     for delay in (False, True):
         obs = make_observer(CFG, delay=delay, noise=False)
@@ -249,7 +249,7 @@ def test_observer_estimation_defaults_every_variant(tmp_path):
     the x2 RMS error to x2's RMS over 10-20 s, noise-free / noisy d = 0.05: DNN observer
     (ours) 0.060 / 0.170, high-gain 0.224 / 0.231, EKF (true model) 2e-4 / 1.9e-3, book
     luenberger 0.524 / 0.524, delay_term 0.514 / 0.514."""
-    from torchdnn.experiments.base import run_experiment
+    from torchdnn.runner.base import run_experiment
 
     res, _ = run_experiment("observer-estimation", out=tmp_path, progress=False)
     m = res.metrics

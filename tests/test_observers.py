@@ -129,8 +129,8 @@ def test_delay_term_compared_on_van_der_pol():
     """Fixed weights (W1 = 0), Van der Pol from y = x1 (the estimation experiment's
     plant): the delay term (L2 = (0, 1), h = 0.2 s) lowers the RMS error of the unmeasured
     x2 after 5 s: measured 0.58 vs 0.69 (ratio 0.84)."""
-    from torchdnn.experiments.observers import ESTIMATION_DEFAULTS, _input_signal
     from torchdnn.plants.chaotic import ModifiedVanDerPol
+    from torchdnn.studies.observers.estimation import ESTIMATION_DEFAULTS, _input_signal
 
     rms = {}
     for name, L2 in (("luenberger", None), ("delay_term", [0.0, 1.0])):

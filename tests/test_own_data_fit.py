@@ -70,9 +70,9 @@ def test_load_model_tracks_a_reference_on_the_live_plant(fitted):
     (1.0, 2.6) m; tracking RMS after 5 s below 1 cm, and 3x below the same controller
     with the nonlinear part switched off (W1 = 0), measured 1.8e-3 vs 1.4e-2 m."""
     from torchdnn.control.reference import SetPointReference
-    from torchdnn.experiments.pipeline import tracking_loop
     from torchdnn.identifiers.multilayer import MultilayerDNN
     from torchdnn.sim import simulate
+    from torchdnn.studies.pipeline.experiments import tracking_loop
 
     dnn = torchdnn.load_model(fitted, series_parallel=True)
     assert isinstance(dnn, MultilayerDNN) and dnn.series_parallel

@@ -10,11 +10,13 @@ import numpy as np
 import pytest
 import torch
 
-from torchdnn.experiments.base import run_experiment
-from torchdnn.experiments.ozonation import estimation_loop
 from torchdnn.laws.least_squares import LeastSquaresLaw, least_squares_closed_form
 from torchdnn.linalg import RiccatiError, riccati_residual
-from torchdnn.observers.ozonation import (
+from torchdnn.runner.base import run_experiment
+from torchdnn.sim import ClosedLoop, simulate
+from torchdnn.sim.component import Component
+from torchdnn.studies.ozonation.estimation import estimation_loop
+from torchdnn.studies.ozonation.observer import (
     ObservabilityError,
     OzonationNeuroObserver,
     RateRegressor,
@@ -25,8 +27,6 @@ from torchdnn.observers.ozonation import (
     observability_matrix,
     settling_time,
 )
-from torchdnn.sim import ClosedLoop, simulate
-from torchdnn.sim.component import Component
 
 F64 = torch.float64
 

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from torchdnn.experiments import run_experiment
+from torchdnn.runner import run_experiment
 
 TINY = {"n_trajectories": 16, "horizon": 5.0, "max_epochs": 4, "mlp_epochs": 1, "batch_size": 8,
         "adapt_t_end": 30.0, "record_every": 10, "track_t_end": 12.0, "k": 16, "lr": 0.02}
@@ -214,7 +214,7 @@ def test_ctrl_c_hint_resumes_the_pipeline(tmp_path, monkeypatch, capsys, stage, 
     total of steps and finishes the run."""
     import shlex
 
-    import torchdnn.experiments.pipeline as pl
+    import torchdnn.studies.pipeline.experiments as pl
     import torchdnn.training.trainer as tt
     from torchdnn.cli import main
 

@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from torchdnn.experiments import run_experiment
+from torchdnn.runner import run_experiment
 
 SMALL = {"n_trajectories": 8, "horizon": 3.0, "max_epochs": 2, "mlp_epochs": 3, "k": 8,
          "batch_size": 4, "mlp_batch_size": 4, "baselines": ["linear", "mlp"],
@@ -13,7 +13,7 @@ SMALL = {"n_trajectories": 8, "horizon": 3.0, "max_epochs": 2, "mlp_epochs": 3, 
 
 
 def test_background_mlp_gives_the_sequential_metrics(tmp_path, monkeypatch, capsys, one_thread):
-    import torchdnn.experiments.pipeline as pl
+    import torchdnn.studies.pipeline.experiments as pl
 
     monkeypatch.setattr(pl, "background_pays", lambda cfg, ds: True)  # even at this budget
     seq, _ = run_experiment("pipeline", out=tmp_path / "seq", progress=False,
@@ -37,7 +37,7 @@ def test_background_pays_for_the_pipeline_not_for_a_few_epochs(monkeypatch):
     import numpy as np
 
     import torchdnn.training.background as bg
-    from torchdnn.experiments.pipeline import DEFAULTS, GRADIENT_DEFAULTS, background_pays
+    from torchdnn.studies.pipeline.experiments import DEFAULTS, GRADIENT_DEFAULTS, background_pays
 
     def split(n):  # the default recipe: 10 s sampled every 0.05 s, 75 % for training
         return {"train": {"y": np.zeros((n, 201, 2))}}
@@ -77,7 +77,7 @@ def test_stop_ends_a_running_child(tmp_path, one_thread):
 
 
 def test_cli_reports_a_failed_background_training_in_one_line(tmp_path, monkeypatch, capsys):
-    import torchdnn.experiments as experiments
+    import torchdnn.runner as experiments
     from torchdnn.cli import main
     from torchdnn.training.background import BaselineFailed
 

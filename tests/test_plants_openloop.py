@@ -4,7 +4,7 @@ import json
 
 import numpy as np
 
-from torchdnn.experiments import run_experiment
+from torchdnn.runner import run_experiment
 
 
 def _files(out):

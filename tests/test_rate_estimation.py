@@ -11,16 +11,16 @@ import numpy as np
 import pytest
 import torch
 
-from torchdnn.experiments.base import run_experiment
-from torchdnn.experiments.ozonation import rate_fit_loop
-from torchdnn.observers.rate_estimation import (
+from torchdnn.runner.base import run_experiment
+from torchdnn.sim import simulate
+from torchdnn.studies.ozonation.estimation import rate_fit_loop
+from torchdnn.studies.ozonation.rate_estimation import (
     OzoneBalanceIntegrals,
     _cumtrapz,
     _whiten,
     fit_rate_constants,
     rate_order,
 )
-from torchdnn.sim import simulate
 
 F64 = torch.float64
 

@@ -12,7 +12,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import readme_table as rt  # noqa: E402
 
-from torchdnn.experiments import load_all  # noqa: E402
+from torchdnn.runner import load_all  # noqa: E402
 
 TEXT = rt.README.read_text()
 #: quick at their defaults (a few seconds each on a quiet 2-core machine)

@@ -6,16 +6,13 @@ import math
 import pytest
 import torch
 
-from torchdnn.control.robot import (
-    CompositeVariable,
-    ComputedTorque,
-    InertiaMap,
-    PDController,
-    RBFCompensator,
-    observer_eps_bound,
-    observer_gain_polynomial,
-)
-from torchdnn.experiments.robot import (
+from torchdnn.linalg import solve_lyapunov
+from torchdnn.observers import StiffStepError
+from torchdnn.plants.arm import TwoLinkArm
+from torchdnn.sim import ClosedLoop, simulate
+from torchdnn.sim.blocks import SampleSelect
+from torchdnn.sim.component import Signals
+from torchdnn.studies.robot import (
     NEURO_DEFAULTS,
     NEURO_VARIANTS,
     PD_VARIANTS,
@@ -25,12 +22,15 @@ from torchdnn.experiments.robot import (
     neuro_control_loop,
     pd_observer_rbf_loop,
 )
-from torchdnn.linalg import solve_lyapunov
-from torchdnn.observers import StiffStepError
-from torchdnn.plants.arm import TwoLinkArm
-from torchdnn.sim import ClosedLoop, simulate
-from torchdnn.sim.blocks import SampleSelect
-from torchdnn.sim.component import Signals
+from torchdnn.studies.robot.controllers import (
+    CompositeVariable,
+    ComputedTorque,
+    InertiaMap,
+    PDController,
+    RBFCompensator,
+    observer_eps_bound,
+    observer_gain_polynomial,
+)
 
 DT = torch.float64
 T0 = torch.tensor(0.0, dtype=DT)
@@ -245,7 +245,7 @@ def test_pd_rbf_observer_short_run():
 # ---------------------------------------------------------------------------- experiments
 @pytest.mark.slow
 def test_robot_pd_observer_rbf_experiment(tmp_path):
-    from torchdnn.experiments import run_experiment
+    from torchdnn.runner import run_experiment
 
     res, _ = run_experiment("robot-pd-observer-rbf", out=tmp_path, progress=False,
                             overrides={"ablations": True})
@@ -284,7 +284,7 @@ def test_robot_pd_observer_rbf_experiment(tmp_path):
 
 @pytest.mark.slow
 def test_robot_identification_experiment(tmp_path):
-    from torchdnn.experiments import run_experiment
+    from torchdnn.runner import run_experiment
 
     res, _ = run_experiment("robot-identification", out=tmp_path, progress=False)
     m = res.metrics
@@ -296,7 +296,7 @@ def test_robot_identification_experiment(tmp_path):
 
 @pytest.mark.slow
 def test_highgain_observer_experiment(tmp_path):
-    from torchdnn.experiments import run_experiment
+    from torchdnn.runner import run_experiment
 
     res, _ = run_experiment("highgain-observer", out=tmp_path, progress=False)
     m = res.metrics
@@ -406,7 +406,7 @@ def test_neuro_loop_bad_input():
 
 @pytest.mark.slow
 def test_robot_neuro_control_experiment(tmp_path):
-    from torchdnn.experiments import run_experiment
+    from torchdnn.runner import run_experiment
 
     res, _ = run_experiment("robot-neuro-control", out=tmp_path, progress=False)
     m = res.metrics
@@ -439,7 +439,7 @@ def test_robot_neuro_control_experiment(tmp_path):
 def test_printed_P_and_Q_solve_the_observer_lyapunov_equation():
     # the row-by-row reading of 8.5.3's P, Q solves 8.49 exactly for K1 = K2 = 10 and has
     # |Q| (largest real part of an eigenvalue, the book's norm) = 45 = a2 of 8.65
-    from torchdnn.control.robot import BOOK_865, book_observer_matrices
+    from torchdnn.studies.robot.controllers import BOOK_865, book_observer_matrices
 
     P, Q, A = book_observer_matrices()
     torch.testing.assert_close(A.T @ P + P @ A, -Q, atol=0, rtol=0)
@@ -494,7 +494,7 @@ def test_printed_taylor_and_robustness_terms():
 
 
 def test_remark87_dead_zone_formula():
-    from torchdnn.control.robot import remark87_dead_zone
+    from torchdnn.studies.robot.controllers import remark87_dead_zone
 
     mu = remark87_dead_zone(b=24.0, Kd=KD, a=0.5, eps=0.003, C_H=100.0, R1=2.0)
     assert mu == pytest.approx(math.sqrt(0.5 + 24.0**2 / (4 * 60.0) + 4 * 0.003**2 * 2.0
@@ -527,8 +527,8 @@ def test_arm_viscous_reading_and_assumed_entry():
 
 def test_scalar_riccati_root_and_r_reading():
     # R = 1/30 with Q = 0.5 (double root P = 1/3) gives the printed -2 R^-1 P = -20
-    from torchdnn.experiments.robot import scalar_riccati_root
     from torchdnn.linalg import solve_riccati
+    from torchdnn.studies.robot import scalar_riccati_root
 
     I2 = torch.eye(2, dtype=DT)
     P = scalar_riccati_root(-1.5, 4.5, 0.49)

@@ -222,7 +222,7 @@ def test_compiled_chunks_capture_whole_and_match_eager(monkeypatch):
     real = torch.compile
     monkeypatch.setattr(sim_mod.torch, "compile", lambda fn, **kw: real(
         fn, backend="eager", fullgraph=True, dynamic=False))
-    from torchdnn.experiments.identification import _defaults, identification_loop
+    from torchdnn.studies.chaos.identification import _defaults, identification_loop
 
     cfg = {**_defaults([1.0, -5.0, 0.0]), "tau": 0.009}
     loop = identification_loop(Lorenz(), cfg)

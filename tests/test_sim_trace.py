@@ -8,16 +8,16 @@ from __future__ import annotations
 import pytest
 import torch
 
-from torchdnn.experiments.identification import (
-    _defaults,
-    identification_loop,
-    lorenz_identification_loop,
-)
 from torchdnn.identifiers.dnn import DNNIdentifier
 from torchdnn.plants import Duffing, Lorenz
 from torchdnn.sim import ClosedLoop, Component, simulate
 from torchdnn.sim.signals import Constant, Switch
 from torchdnn.sim.tracing import TraceFallbackWarning
+from torchdnn.studies.chaos.identification import (
+    _defaults,
+    identification_loop,
+    lorenz_identification_loop,
+)
 
 
 def _same(a, b, tol=0.0):

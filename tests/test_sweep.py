@@ -9,8 +9,8 @@ import math
 import pytest
 
 from torchdnn.cli import main
-from torchdnn.experiments.base import get_experiment
-from torchdnn.experiments.sweep import grid_variants, parse_grid, run_sweep
+from torchdnn.runner.base import get_experiment
+from torchdnn.runner.sweep import grid_variants, parse_grid, run_sweep
 
 # short horizons keep each variant well under a second
 RICALDE = ["t_end=1.5", "t_on=1.0", "window=0.5", "record_every=20"]
@@ -40,8 +40,8 @@ def _close(a: float, b: float, rel: float) -> bool:
 def test_batched_ricalde_equals_batches_of_one(tmp_path):
     import torch
 
-    from torchdnn.experiments.base import RunContext, parse_overrides
-    from torchdnn.experiments.sweep import BATCHED
+    from torchdnn.runner.base import RunContext, parse_overrides
+    from torchdnn.runner.sweep import BATCHED
 
     exp = get_experiment("ricalde-tracking")
     cfg = parse_overrides(exp, RICALDE)
@@ -109,7 +109,7 @@ def test_unbatchable_key_runs_sequentially_and_batched_flag_refuses(tmp_path):
 
 def test_sweep_figure_axes_carry_units(tmp_path):
     """sweep.png: each metric axis names its unit, the swept-key axis its description."""
-    from torchdnn.experiments.sweep import sweep_figure
+    from torchdnn.runner.sweep import sweep_figure
 
     res = run_sweep("lorenz-identification", ["A=-8,-6"], overrides=LORENZ,
                     out=tmp_path / "a")

@@ -6,15 +6,15 @@ import pytest
 import torch
 
 from torchdnn.control.reference import circle_reference
-from torchdnn.experiments.tracking import _controller_kwargs, _sample_run
-from torchdnn.experiments.tracking_loops import (
+from torchdnn.plants import Lorenz
+from torchdnn.sim import simulate
+from torchdnn.sim.trajectory import Trajectory
+from torchdnn.studies.tracking.experiments import _controller_kwargs, _sample_run
+from torchdnn.studies.tracking.loops import (
     baseline_loop,
     compensator_variants_loop,
     neuro_tracking_loop,
 )
-from torchdnn.plants import Lorenz
-from torchdnn.sim import simulate
-from torchdnn.sim.trajectory import Trajectory
 
 CFG = {"x0": [10.0, 10.0, 10.0], "x_hat0": [1.0, -5.0, 0.0], "A": -8.0, "law": "sliding",
        "law_P": 20.0, "tau": 0.01, "law_boundary": 0.05, "R": 0.3, "Q": 1.0, "gain": 1.0,

@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from torchdnn.experiments import run_experiment
+from torchdnn.runner import run_experiment
 
 
 def _metrics(name, tmp_path, overrides):

@@ -8,8 +8,8 @@ from pathlib import Path
 import yaml
 
 from torchdnn.data.recipe import load_recipe
-from torchdnn.experiments.base import get_experiment, parse_overrides
-from torchdnn.experiments.sweep import parse_grid
+from torchdnn.runner.base import get_experiment, parse_overrides
+from torchdnn.runner.sweep import parse_grid
 from torchdnn.training.config import load_config
 from torchdnn.yaml_loader import safe_load
 

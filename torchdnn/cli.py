@@ -17,7 +17,7 @@ from torchdnn.arguments import add_threads_argument
 
 
 def _cmd_list(args: argparse.Namespace) -> int:
-    from torchdnn.experiments import load_all
+    from torchdnn.runner import load_all
 
     registry = load_all()
     width = max(len(n) for n in registry)
@@ -27,9 +27,9 @@ def _cmd_list(args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from torchdnn.experiments import run_experiment
-    from torchdnn.experiments.base import format_config, get_experiment
     from torchdnn.io import OutputDirError, OutputExistsError
+    from torchdnn.runner import run_experiment
+    from torchdnn.runner.base import format_config, get_experiment
     from torchdnn.training.background import BaselineFailed
 
     def error(msg: object, code: int) -> int:
@@ -73,7 +73,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _experiments_epilog() -> str:
-    from torchdnn.experiments import load_all
+    from torchdnn.runner import load_all
 
     registry = load_all()
     width = max(len(n) for n in registry)
@@ -139,7 +139,7 @@ def _extra_commands():
     import importlib
 
     out = []
-    for mod in ("torchdnn.data.cli", "torchdnn.training.cli", "torchdnn.experiments.sweep_cli"):
+    for mod in ("torchdnn.data.cli", "torchdnn.training.cli", "torchdnn.runner.sweep_cli"):
         try:
             out.append(importlib.import_module(mod).register)
         except ModuleNotFoundError as exc:

@@ -18,12 +18,6 @@ from torchdnn.control.compensators import (
     SlidingModeCompensator,
 )
 from torchdnn.control.differential_riccati import DifferentialRiccati
-from torchdnn.control.distillation import (
-    ColumnLearningLaw,
-    ColumnLocalOptimal,
-    DecentralisedPI,
-    column_identifier,
-)
 from torchdnn.control.inverse_optimal import BoundedInverseOptimalControl
 from torchdnn.control.linearization import (
     CompensatedInput,
@@ -47,14 +41,6 @@ from torchdnn.control.reference import (
     SetPointReference,
     circle_reference,
 )
-from torchdnn.control.robot import (
-    CompositeVariable,
-    ComputedTorque,
-    InertiaMap,
-    PDController,
-    RBFCompensator,
-    observer_eps_bound,
-)
 from torchdnn.control.saturation import Saturation
 
 __all__ = ["AdaptiveBackstepping", "DelayBounds", "SineReference",
@@ -65,9 +51,7 @@ __all__ = ["AdaptiveBackstepping", "DelayBounds", "SineReference",
            "DirectLinearization", "IllConditionedError", "InputAverage", "regularized_pinv",
            "PerformanceIndex", "box_constraints", "project_polyhedron",
            "solve_local_optimal_qp", "FilteredErrorReference", "ReferenceModel",
-           "SetPointReference", "circle_reference", "Saturation", "ColumnLearningLaw",
-           "ColumnLocalOptimal", "DecentralisedPI", "column_identifier", "ComputedTorque",
-           "PDController", "RBFCompensator", "observer_eps_bound", "CompositeVariable",
-           "InertiaMap", "ObserverTracker", "DifferentialRiccati",
+           "SetPointReference", "circle_reference", "Saturation", "ObserverTracker",
+           "DifferentialRiccati",
            "StableDifferentialRiccati", "WeightedRiccatiTerms", "WeightRiccatiTerms",
            "weight_riccati"]

@@ -16,7 +16,7 @@ Book 9.31 (rate constants of N ozonation reactions) is N *separate* scalar probl
 ``k_i' = Gamma_i (z_i - k_i phi_i) phi_i``, ``Gamma_i' = -Gamma_i^2 phi_i^2``: the matrix
 regressor ``phi = diag(phi_1, ..., phi_N)`` (p = q = N) with a diagonal ``Gamma(0)`` keeps
 ``Gamma`` diagonal and gives exactly these equations (``RateRegressor`` in
-``torchdnn.observers.ozonation``). The minimised cost (9.30) is
+``torchdnn.studies.ozonation.observer``). The minimised cost (9.30) is
 ``int_0^t |z_s - phi_s^T theta|^2 ds + (theta - theta0)^T Gamma0^{-1} (theta - theta0)``.
 Scaling: ``eta`` has the units of ``phi^2 s``; scale ``phi`` to O(1) so that ``eta`` is a
 sane number (the convergence level at time t is ``eta / (eta + int phi^2)``).

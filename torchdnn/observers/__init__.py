@@ -1,6 +1,6 @@
 """State observers: the DNN (Luenberger + delay term) observer and its chain form, the
-high-gain observer, the extended Kalman filter (a model-based reference) and the
-ozonation neuro-observer, as loop components."""
+high-gain observer, the extended Kalman filter (a model-based reference) as loop
+components (the ozonation neuro-observer is in :mod:`torchdnn.studies.ozonation`)."""
 
 from torchdnn.observers.chain import chain_gains, output_bandwidth  # noqa: F401
 from torchdnn.observers.dnn_observer import (  # noqa: F401
@@ -16,11 +16,4 @@ from torchdnn.observers.law import (  # noqa: F401
     observer_riccati,
     pseudo_inverse,
     quasi_static_inverse,
-)
-from torchdnn.observers.ozonation import (  # noqa: F401
-    ObservabilityError,
-    OzonationNeuroObserver,
-    RateRegressor,
-    check_observability,
-    neuro_observer_riccati,
 )

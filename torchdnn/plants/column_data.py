@@ -18,7 +18,7 @@ RHO = (0.55, 0.62, 0.70, 0.75, 0.85)
 IN_TO_DM = 0.254  # 1 inch in dm (1 dm^3 = 1 l)
 
 #: Plant choices the book leaves open or contradicts (numbered; the controller's are in
-#: :data:`torchdnn.control.distillation.CONTROLLER_RECONSTRUCTION`).
+#: :data:`torchdnn.studies.column.control.CONTROLLER_RECONSTRUCTION`).
 RECONSTRUCTION = {
     "P1 temperature unit": "Table 1 prints T1, T2 in degrees F and the text (10.5) says K; "
                            "read as degrees R (T1 = normal boiling point: VP1 = 14.7 psia "

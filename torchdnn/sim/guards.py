@@ -9,7 +9,7 @@ or stops one that would never end.
   stops a solve whose projected cost over the horizon exceeds ``max_rhs_calls`` (e.g.
   dopri5 chattering on an exact Coulomb friction: steps of ~1e-10 s).
 * :func:`stop_on_interrupt` / :func:`run_finished`: inside the context (what
-  :func:`~torchdnn.experiments.base.run_experiment` and sweeps open) an interrupted
+  :func:`~torchdnn.runner.base.run_experiment` and sweeps open) an interrupted
   simulate raises :class:`SimulationInterrupted` carrying the partial trajectory, so the
   first Ctrl-C stops an experiment that runs several simulations. Outside it (direct
   library use) simulate keeps returning the partial trajectory with

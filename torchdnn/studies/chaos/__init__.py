@@ -1,0 +1,1 @@
+"""Identification of chaotic systems (Lorenz, Duffing, Chua) by a DNN with the Riccati law."""
