@@ -23,9 +23,9 @@ import time
 import torch
 
 from torchdnn.control.backstepping import AdaptiveBackstepping, SineReference, backstepping_loop
-from torchdnn.observers.high_gain import stability_factor
 from torchdnn.plants.delay import GeExamplePlant
 from torchdnn.sim import simulate
+from torchdnn.sim.integrators import stability_factor
 
 STEPS = (1e-3, 2e-3)
 

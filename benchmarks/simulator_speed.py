@@ -129,10 +129,10 @@ def bench_batch(batch: int, steps: int, chunk: int, repeats: int, compiled: bool
 SLIDING_CODE = """
 import json, sys, time, torch
 torch.set_num_threads(1)
-from torchdnn.studies.chaos.identification import _defaults, identification_loop
+from torchdnn.studies.chaos.identification import identification_defaults, identification_loop
 from torchdnn.plants import Lorenz
 from torchdnn.sim import simulate
-cfg = _defaults([1.0, -5.0, 0.0])
+cfg = identification_defaults([1.0, -5.0, 0.0])
 loop = identification_loop(Lorenz(), cfg)
 steps = int(sys.argv[1])
 mode = {"True": True, "False": False}.get(sys.argv[2], sys.argv[2])

@@ -154,11 +154,11 @@ def _qp_compensator_loop():
     """tracking-compensators' ``local-optimal-constrained`` variant (not its first run)."""
     from torchdnn.control.reference import circle_reference
     from torchdnn.plants import Lorenz
-    from torchdnn.studies.tracking.experiments import _controller_kwargs, neuro_tracking_loop
+    from torchdnn.studies.tracking.experiments import controller_kwargs, neuro_tracking_loop
 
     cfg = load_all()["tracking-compensators"].defaults
     loop = neuro_tracking_loop(Lorenz(x0=cfg["x0"]), circle_reference(3, held=(cfg["x3_ref"],)),
-                               x_hat0=cfg["x_hat0"], **_controller_kwargs(cfg),
+                               x_hat0=cfg["x_hat0"], **controller_kwargs(cfg),
                                compensator="local-optimal",
                                u_bounds=(-cfg["u_max"], cfg["u_max"]))
     return loop.to(torch.float64), cfg

@@ -10,8 +10,8 @@ import math
 import pytest
 import torch
 
-from torchdnn.plants.distillation import (
-    DistillationColumn,
+from torchdnn.plants.distillation import DistillationColumn
+from torchdnn.plants.sharp_split import (
     nearest_sharp_split,
     sharp_split_cut,
     sharp_split_outputs,
@@ -24,7 +24,7 @@ from torchdnn.studies.column.control import (
     equilibrium_identifier,
     step_gain_W2,
 )
-from torchdnn.studies.column.experiments import (
+from torchdnn.studies.column.control_experiment import (
     BOOK_SET_POINTS,
     OPENLOOP_STEP_GAIN,
     column_set_points,
@@ -178,7 +178,7 @@ def test_simulated_steady_state_lies_on_the_sharp_split(u):
     the ODE tolerances (rtol 1e-7) and the slowest mode's remaining decay."""
     from torchdnn.sim import simulate
     from torchdnn.sim.signals import Constant
-    from torchdnn.studies.column.experiments import column_loop
+    from torchdnn.studies.column.run import column_loop
 
     feed = (4.0, 4.0)
     col = DistillationColumn(u_nominal=u, feed_nominal=feed, enthalpy="equimolar",
@@ -202,7 +202,7 @@ def test_reconstruction_block_is_complete_and_agrees_with_the_docs():
     # P8 puts exactly the book's second set point on the attainable curve
     import torchdnn.plants.distillation as dist
     from torchdnn.studies.column.control import BOOK_ETA, CONTROLLER_RECONSTRUCTION
-    from torchdnn.studies.column.experiments import reconstruction
+    from torchdnn.studies.column.run import reconstruction
 
     rec = reconstruction()
     keys = [k.split()[0] for k in rec]

@@ -220,7 +220,7 @@ def test_sweep_checks_every_variant_before_the_first_runs(no_work, tmp_path):
 
 
 def test_training_baselines_and_model_kind_checked_before_training():
-    from torchdnn.training.config import merge_config, validate_config
+    from torchdnn.training.settings import merge_config, validate_config
 
     with pytest.raises(ValueError, match=r"^eval.baselines: unknown baseline 'foo'"):
         validate_config(merge_config({"eval": {"baselines": ["linear", "foo"]}}))

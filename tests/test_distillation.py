@@ -12,14 +12,8 @@ import scipy.optimize
 import torch
 
 from torchdnn.plants import make_plant
-from torchdnn.plants.distillation import (
-    T1,
-    T2,
-    VP2,
-    BubblePointError,
-    DistillationColumn,
-    InfeasibleOperation,
-)
+from torchdnn.plants.column_data import T1, T2, VP2, BubblePointError, InfeasibleOperation
+from torchdnn.plants.distillation import DistillationColumn
 from torchdnn.sim import ClosedLoop, simulate
 from torchdnn.studies.column.monitor import ColumnMonitor, ComponentBalance
 

@@ -8,10 +8,11 @@ from __future__ import annotations
 import pytest
 import torch
 
-from torchdnn.plants.distillation import DistillationColumn, InfeasibleOperation
+from torchdnn.plants.column_data import InfeasibleOperation
+from torchdnn.plants.distillation import DistillationColumn
 from torchdnn.sim import simulate
 from torchdnn.sim.signals import Constant
-from torchdnn.studies.column.experiments import column_loop
+from torchdnn.studies.column.run import column_loop
 
 U, FEED = (4.0, 3.5), (2.0, 2.0)
 

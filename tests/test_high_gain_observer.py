@@ -8,10 +8,10 @@ import pytest
 import torch
 
 from torchdnn.observers import HighGainObserver, StiffStepError
-from torchdnn.observers.high_gain import stability_factor
 from torchdnn.plants.arm import TwoLinkArm
 from torchdnn.sim import ClosedLoop, simulate
 from torchdnn.sim.guards import UnstableStepError
+from torchdnn.sim.integrators import stability_factor
 from torchdnn.studies.robot import arm_reference
 from torchdnn.studies.robot.controllers import JointReference, PDController
 

@@ -9,8 +9,8 @@ from torchdnn.plants.chaotic import Duffing
 from torchdnn.plants.matched import MatchedDNNPlant
 from torchdnn.sim import ClosedLoop, simulate
 from torchdnn.sim.blocks import StateTap
+from torchdnn.sim.integrators import loop_step_factor
 from torchdnn.sim.signals import SumOfSines
-from torchdnn.step_stability import loop_step_factor
 
 
 class _Decay(Plant):

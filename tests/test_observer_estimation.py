@@ -20,9 +20,9 @@ from torchdnn.plants.chaotic import ModifiedVanDerPol
 from torchdnn.sim import ClosedLoop, simulate
 from torchdnn.studies.observers.estimation import (
     ESTIMATION_DEFAULTS,
-    _design,
-    _input_signal,
     chain_observer,
+    design_riccati,
+    input_signal,
     measured_bandwidth,
 )
 
@@ -32,13 +32,13 @@ CFG = dict(ESTIMATION_DEFAULTS)
 
 def _chain_run(cfg, bandwidth, *, learn=True, t_end=20.0):
     obs = chain_observer(cfg, bandwidth, noise=False)
-    comps = {"plant": ModifiedVanDerPol(), "u": _input_signal(cfg), "obs": obs}
+    comps = {"plant": ModifiedVanDerPol(), "u": input_signal(cfg), "obs": obs}
     wiring = {"plant.u": "u.value"}
     kw = {}
     if learn:
-        comps["law"] = ObserverLaw(obs, _design(cfg, obs), K1=cfg["dnn_K1"], state_term=False,
-                                   robust=False, learn_hidden=False, error_map="quasi_static",
-                                   t_on=cfg["dnn_t_on"])
+        comps["law"] = ObserverLaw(obs, design_riccati(cfg, obs), K1=cfg["dnn_K1"],
+                                   state_term=False, robust=False, learn_hidden=False,
+                                   error_map="quasi_static", t_on=cfg["dnn_t_on"])
         kw = {"law": "law", "weights": obs.weight_names}
     wiring |= observer_wiring(u="u.value", **kw)
     hg = HighGainObserver(1, K1=2.0, K2=1.0, eps=1.0 / bandwidth, x1_hat0=cfg["x_hat0"][:1],
@@ -143,7 +143,7 @@ def test_book_design_P21_is_negative():
 
     for delay in (False, True):
         obs = make_observer(CFG, delay=delay, noise=False)
-        assert float(_design(CFG, obs).P[1, 0]) < 0
+        assert float(design_riccati(CFG, obs).P[1, 0]) < 0
 
 
 def test_chain_pieces_reject_bad_input():

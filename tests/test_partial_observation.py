@@ -15,8 +15,10 @@ import torch
 
 from torchdnn.data.generate import LoadedDataset, generate_dataset, load_dataset
 from torchdnn.identifiers.multilayer import MultilayerDNN
-from torchdnn.training.config import evaluate_from_config, load_trained, train_from_config
+from torchdnn.training.config import evaluate_from_config
+from torchdnn.training.models import load_trained
 from torchdnn.training.module import ObservedIdentifier
+from torchdnn.training.trainer import train_from_config
 
 RECIPE = {"name": "vdp_po", "plant": "van-der-pol", "params": {"a": 0.0},
           "x0": {"low": [-1.5, -1.5], "high": [1.5, 1.5]}, "horizon": 4.0, "dt": 0.02,

@@ -169,7 +169,7 @@ def test_free_run_figure_carries_the_fit():
 
 
 def test_ctrl_c_in_the_pipeline_exits_130_with_status_interrupted(tmp_path, monkeypatch, capsys):
-    import torchdnn.training.config as tc
+    import torchdnn.training.trainer as tc
     from torchdnn.cli import main
 
     def ctrl_c(*args, **kwargs):

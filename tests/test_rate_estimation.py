@@ -16,10 +16,10 @@ from torchdnn.sim import simulate
 from torchdnn.studies.ozonation.estimation import rate_fit_loop
 from torchdnn.studies.ozonation.rate_estimation import (
     OzoneBalanceIntegrals,
-    _cumtrapz,
-    _whiten,
+    cumtrapz,
     fit_rate_constants,
     rate_order,
+    whiten,
 )
 
 F64 = torch.float64
@@ -43,23 +43,23 @@ def test_balance_regressors_match_the_true_integrals():
     loop, r, bal = rate_fit_loop("9.7.2", t_end=5.0)
     tr = simulate(loop, (0.0, 5.0), 0.01, progress=False)
     p = r.physical(tr["plant.x"][:, 0])
-    tau_true = _cumtrapz(p["Q"] / r.Q_scale, tr.t)
-    Y_true = _cumtrapz(p["c"].sum(-1) / r.c_scale, tr.t)
+    tau_true = cumtrapz(p["Q"] / r.Q_scale, tr.t)
+    Y_true = cumtrapz(p["c"].sum(-1) / r.c_scale, tr.t)
     torch.testing.assert_close(tr["balance.tau"][:, 0, 0], tau_true, rtol=0, atol=2e-4)
     torch.testing.assert_close(tr["balance.Y"][:, 0, 0], Y_true, rtol=0, atol=2e-4)
     # and (*) holds: Y = sum_i c_i(0) int exp(-k_i tau) ds with the true k (to the
     # trapezoid's error in tau_true, ~1e-4 relative in exp(-k tau))
     theta = r.k * r.Q_scale / r.v_liq
     model = (torch.exp(-theta[:, None] * tau_true) * (r.c0 / r.c_scale)[:, None]).sum(0)
-    torch.testing.assert_close(_cumtrapz(model, tr.t), Y_true, rtol=1e-4, atol=0)
+    torch.testing.assert_close(cumtrapz(model, tr.t), Y_true, rtol=1e-4, atol=0)
 
 
 def test_whitening_inverts_the_noise_map_built_from_its_definition():
     """B (c_gas errors -> residuals of (*)) built column by column from the perturbation of
-    the balance; _whiten(B x) = x."""
+    the balance; whiten(B x) = x."""
     torch.manual_seed(0)
     t = torch.cumsum(torch.rand(12, dtype=F64) + 0.1, 0)
-    T = _cumtrapz(torch.eye(12, dtype=F64), t).T  # (T f) = T @ f
+    T = cumtrapz(torch.eye(12, dtype=F64), t).T  # (T f) = T @ f
     _, r, bal = rate_fit_loop("9.7.1")
     g = torch.randn(1, 12, dtype=F64)
     eye = torch.eye(12, dtype=F64)
@@ -69,7 +69,7 @@ def test_whitening_inverts_the_noise_map_built_from_its_definition():
     dm = T @ (g[0][:, None] * dintQ / r.Q_scale)  # model: d/dtau_s of sum a int exp(-th tau)
     B = dY - dm
     x = torch.randn(2, 3, 12, dtype=F64)
-    torch.testing.assert_close(_whiten(x @ B.T, g.expand(2, 12), t, bal), x, rtol=0,
+    torch.testing.assert_close(whiten(x @ B.T, g.expand(2, 12), t, bal), x, rtol=0,
                                atol=1e-9 * float(x.abs().max()))
 
 

@@ -27,10 +27,10 @@ from torchdnn.studies.robot.controllers import (
     ComputedTorque,
     InertiaMap,
     PDController,
-    RBFCompensator,
     observer_eps_bound,
     observer_gain_polynomial,
 )
+from torchdnn.studies.robot.rbf_compensator import RBFCompensator
 
 DT = torch.float64
 T0 = torch.tensor(0.0, dtype=DT)
@@ -439,7 +439,8 @@ def test_robot_neuro_control_experiment(tmp_path):
 def test_printed_P_and_Q_solve_the_observer_lyapunov_equation():
     # the row-by-row reading of 8.5.3's P, Q solves 8.49 exactly for K1 = K2 = 10 and has
     # |Q| (largest real part of an eigenvalue, the book's norm) = 45 = a2 of 8.65
-    from torchdnn.studies.robot.controllers import BOOK_865, book_observer_matrices
+    from torchdnn.studies.robot.controllers import BOOK_865
+    from torchdnn.studies.robot.rbf_compensator import book_observer_matrices
 
     P, Q, A = book_observer_matrices()
     torch.testing.assert_close(A.T @ P + P @ A, -Q, atol=0, rtol=0)
@@ -494,7 +495,7 @@ def test_printed_taylor_and_robustness_terms():
 
 
 def test_remark87_dead_zone_formula():
-    from torchdnn.studies.robot.controllers import remark87_dead_zone
+    from torchdnn.studies.robot.rbf_compensator import remark87_dead_zone
 
     mu = remark87_dead_zone(b=24.0, Kd=KD, a=0.5, eps=0.003, C_H=100.0, R1=2.0)
     assert mu == pytest.approx(math.sqrt(0.5 + 24.0**2 / (4 * 60.0) + 4 * 0.003**2 * 2.0

@@ -222,9 +222,9 @@ def test_compiled_chunks_capture_whole_and_match_eager(monkeypatch):
     real = torch.compile
     monkeypatch.setattr(sim_mod.torch, "compile", lambda fn, **kw: real(
         fn, backend="eager", fullgraph=True, dynamic=False))
-    from torchdnn.studies.chaos.identification import _defaults, identification_loop
+    from torchdnn.studies.chaos.identification import identification_defaults, identification_loop
 
-    cfg = {**_defaults([1.0, -5.0, 0.0]), "tau": 0.009}
+    cfg = {**identification_defaults([1.0, -5.0, 0.0]), "tau": 0.009}
     loop = identification_loop(Lorenz(), cfg)
     kw = dict(method="rk4", record_every=5, progress=False)
     eager = simulate(loop, (0.0, 0.05), cfg["dt"], compile=False, **kw)

@@ -14,7 +14,7 @@ from torchdnn.sim import ClosedLoop, Component, simulate
 from torchdnn.sim.signals import Constant, Switch
 from torchdnn.sim.tracing import TraceFallbackWarning
 from torchdnn.studies.chaos.identification import (
-    _defaults,
+    identification_defaults,
     identification_loop,
     lorenz_identification_loop,
 )
@@ -43,7 +43,7 @@ def test_traced_history_reads_match_the_eager_reads():
     (constant weights, the grid index as a traced input) gives the eager index-arithmetic
     read's values to rounding (1e-12: the cell offset is computed from ``frac - tau/dt``
     instead of ``(t - tau - t0)/dt``)."""
-    cfg = _defaults([1.0, -5.0, 0.0])
+    cfg = identification_defaults([1.0, -5.0, 0.0])
     loop = identification_loop(Lorenz(), cfg)
     kw = dict(method="heun", record_every=5, progress=False)
     eager = simulate(loop, (0.0, 0.5), cfg["dt"], compile=False, **kw)
@@ -116,7 +116,7 @@ def test_traced_reads_off_the_grid_and_near_t0_match_the_eager_reads():
     in the first two cells after t0 the eager read interpolates linearly (the cubic
     stencil would straddle the kink at t0): the traced run leaves those steps to eager
     stepping and matches to rounding (1e-12)."""
-    cfg = {**_defaults([1.0, -5.0, 0.0]), "tau": 0.009}
+    cfg = {**identification_defaults([1.0, -5.0, 0.0]), "tau": 0.009}
     loop = identification_loop(Lorenz(), cfg)
     kw = dict(method="rk4", record_every=5, progress=False)
     eager = simulate(loop, (0.0, 0.1), cfg["dt"], compile=False, **kw)
@@ -151,7 +151,7 @@ def test_tracing_leaves_the_modules_as_they_were():
     from torchdnn.sim.steppers import Stepper
     from torchdnn.sim.tracing import trace_stepper
 
-    cfg = {**_defaults([1.0, -5.0, 0.0]), "tau": 0.009}
+    cfg = {**identification_defaults([1.0, -5.0, 0.0]), "tau": 0.009}
     loop = identification_loop(Lorenz(), cfg)
     for name, flag in (("on", True), ("off", False)):  # unused by the dynamics
         loop.blocks["plant"].register_parameter(name, torch.nn.Parameter(
@@ -191,7 +191,7 @@ def test_inference_mode_replay_is_the_no_grad_replay(monkeypatch):
     the replay without it, and what the run returns is ordinary tensors."""
     import torchdnn.sim.fixed as fixed
 
-    cfg = _defaults([1.0, -5.0, 0.0])
+    cfg = identification_defaults([1.0, -5.0, 0.0])
     loop = identification_loop(Lorenz(), cfg)
     kw = dict(method="heun", record_every=1, progress=False, compile="trace")
     fast = simulate(loop, (0.0, 0.1), cfg["dt"], **kw)

@@ -9,7 +9,7 @@ from torchdnn.control.reference import circle_reference
 from torchdnn.plants import Lorenz
 from torchdnn.sim import simulate
 from torchdnn.sim.trajectory import Trajectory
-from torchdnn.studies.tracking.experiments import _controller_kwargs, _sample_run
+from torchdnn.studies.tracking.experiments import controller_kwargs, sample_run
 from torchdnn.studies.tracking.loops import (
     baseline_loop,
     compensator_variants_loop,
@@ -38,7 +38,7 @@ def _ref():
 
 def _neuro(fn, **kw):
     return fn(Lorenz(x0=CFG["x0"]), _ref(), x_hat0=CFG["x_hat0"],
-              **_controller_kwargs(CFG), **kw)
+              **controller_kwargs(CFG), **kw)
 
 
 def test_compensator_batch_equals_each_variants_own_loop():
@@ -84,7 +84,7 @@ def test_sample_run_cuts_a_frozen_sample_at_its_divergence():
     tr = Trajectory(t=t, signals={"plant.x": x, "ref.x": x[:, :1]}, final=x[-1], loop=None,
                     status="diverged",
                     diverged_at=torch.tensor([float("nan"), 0.45], dtype=torch.float64))
-    ok, bad = (_sample_run(tr, b, {"x": "plant.x"}) for b in (0, 1))
+    ok, bad = (sample_run(tr, b, {"x": "plant.x"}) for b in (0, 1))
     assert ok["status"] == "ok" and torch.equal(ok["x"], x[:, 0]) and torch.equal(ok["t"], t)
     assert bad["status"] == "diverged" and "0.45" in bad["message"]
     assert torch.equal(bad["t"], t[:5]) and torch.equal(bad["x"], x[:5, 1])

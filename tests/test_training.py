@@ -7,9 +7,11 @@ import pytest
 import torch
 
 from torchdnn.training.baselines import MLPODE, LinearStateSpace
-from torchdnn.training.config import evaluate_from_config, load_trained, train_from_config
+from torchdnn.training.config import evaluate_from_config
 from torchdnn.training.evaluate import fit_metrics
+from torchdnn.training.models import load_trained
 from torchdnn.training.module import IdentifierModule, integrate, interp_linear
+from torchdnn.training.trainer import train_from_config
 
 
 def _cfg(out, **train):

@@ -13,14 +13,10 @@ import torch
 import yaml
 
 from torchdnn.cli import main
-from torchdnn.training.config import (
-    count_parameters,
-    evaluate_from_config,
-    load_trained,
-    merge_config,
-    mlp_config,
-    train_from_config,
-)
+from torchdnn.training.config import evaluate_from_config
+from torchdnn.training.models import count_parameters, load_trained
+from torchdnn.training.settings import merge_config, mlp_config
+from torchdnn.training.trainer import train_from_config
 
 
 def _cfg(out, model=None, **train):

@@ -10,7 +10,7 @@ import yaml
 from torchdnn.data.recipe import load_recipe
 from torchdnn.runner.base import get_experiment, parse_overrides
 from torchdnn.runner.sweep import parse_grid
-from torchdnn.training.config import load_config
+from torchdnn.training.settings import load_config
 from torchdnn.yaml_loader import safe_load
 
 

@@ -14,7 +14,8 @@ import warnings
 import torch
 from torch import Tensor
 
-from torchdnn.identifiers.dnn import DNNIdentifier, _apply
+from torchdnn.identifiers.dnn import DNNIdentifier
+from torchdnn.linalg.matrices import matvec
 from torchdnn.sim.component import Component, Signals, StateDict
 
 
@@ -107,7 +108,7 @@ class DirectLinearization(Component):
         x_hat, x = inputs["x_hat"], inputs.get("x")
         x_ref, dx_ref = inputs["x_ref"], inputs["dx_ref"]
         A = ident.A.to(x_hat.dtype)
-        v1 = dx_ref - x_ref @ A.T - _apply(inputs["W1"], ident.features(x_hat, x))
+        v1 = dx_ref - x_ref @ A.T - matvec(inputs["W1"], ident.features(x_hat, x))
         if self.identifier.input_mode == "direct":  # constant B: pseudo-inverse once
             pinv, cond = self._constant_pinv(x_hat)
         else:

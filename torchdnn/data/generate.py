@@ -142,7 +142,7 @@ def _simulate_chunks(recipe: Recipe, *, progress: bool = False):
     ``KeyboardInterrupt`` when the simulation was interrupted: never a partial chunk."""
     from torchdnn.plants import make_plant
     from torchdnn.sim import ClosedLoop, simulate
-    from torchdnn.sim.simulate import SimulationDiverged
+    from torchdnn.sim.trajectory import SimulationDiverged
 
     N = recipe["n_trajectories"]
     gen = torch.Generator().manual_seed(recipe["seed"])
@@ -193,17 +193,6 @@ def _simulate_chunks(recipe: Recipe, *, progress: bool = False):
                       "x0": X0[sl].numpy()}
 
 
-def simulate_recipe(recipe: Recipe | Mapping | str | Path, *, progress: bool = False
-                    ) -> dict[str, np.ndarray]:
-    """Simulate all trajectories of a recipe in memory; arrays ``t, x, y, u, x0`` (N
-    first), the same values :func:`generate_dataset` writes. For large recipes prefer
-    :func:`generate_dataset`, which streams chunks to disk."""
-    recipe = as_recipe(recipe)
-    parts = [arrs for _, arrs in _simulate_chunks(recipe, progress=progress)]
-    return {"t": parts[0]["t"],
-            **{k: np.concatenate([a[k] for a in parts]) for k in ("x", "y", "u", "x0")}}
-
-
 def npz_bytes(arrays: Mapping[str, np.ndarray]) -> bytes:
     """A deterministic ``.npz`` (fixed zip dates, sorted entries, deflate) in memory."""
     buf = io.BytesIO()
@@ -244,7 +233,7 @@ def sha256_file(path: Path) -> str:
     return h.hexdigest()
 
 
-def _publish(staging: Path, out: Path, names: list[str]) -> None:
+def publish_staged(staging: Path, out: Path, names: list[str]) -> None:
     """Move the finished files from ``staging`` into ``out``: an old ``manifest.json`` is
     removed first and the new one moved last, so at no moment does ``out`` hold a
     manifest that does not describe its files."""
@@ -327,7 +316,7 @@ def generate_dataset(recipe: Recipe | Mapping | str | Path, out: str | Path | No
                     "splits": counts, "n": n, "m": m, "p": p, "n_samples": int(t.shape[0]),
                     "sample_period": recipe["sample_period"], "units": units}
         atomic_write_json(staging / "manifest.json", manifest)
-        _publish(staging, out, list(files))
+        publish_staged(staging, out, list(files))
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         if created and out.is_dir() and not any(out.iterdir()):

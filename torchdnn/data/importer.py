@@ -59,8 +59,8 @@ from torchdnn.data.generate import (
     FORMAT_VERSION,
     SPLITS,
     DatasetError,
-    _publish,
     npz_bytes,
+    publish_staged,
     sha256,
 )
 from torchdnn.io import atomic_write_bytes, atomic_write_json, prepare_output_dir, umask
@@ -475,7 +475,7 @@ def _write(out: Path, arrays: dict[str, dict[str, np.ndarray]], manifest: dict) 
                            for k, v in sorted(arrays[sp].items())}}
         manifest["files"] = files
         atomic_write_json(staging / "manifest.json", manifest)
-        _publish(staging, out, list(files))
+        publish_staged(staging, out, list(files))
     finally:
         shutil.rmtree(staging, ignore_errors=True)
     return manifest

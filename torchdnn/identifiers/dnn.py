@@ -95,12 +95,12 @@ class DNNIdentifier(Identifier):
         """``x_hat'`` for ``x_hat`` (B, n), ``u`` (B, m), weights (n, k) or (B, n, k)."""
         W1 = self.W1 if W1 is None else W1
         s = self.features(x_hat, x)
-        out = matvec(cast(self.A, x_hat), x_hat) + _apply(W1, s)
+        out = matvec(cast(self.A, x_hat), x_hat) + matvec(W1, s)
         if u is None:  # no input (or the zero default)
             return out
         if self.input_mode == "phi":
             W2 = self.W2 if W2 is None else W2
-            out = out + _apply(W2, self.input_features(x_hat, u, x))
+            out = out + matvec(W2, self.input_features(x_hat, u, x))
         elif self.input_mode == "direct":
             out = out + matvec(cast(self.B, u), u)
         return out
@@ -110,7 +110,3 @@ class DNNIdentifier(Identifier):
         u = None if inputs.is_default("u") else inputs.get("u")  # the default u is 0
         return {"x_hat": self.vector_field(state["x_hat"], u, inputs.get("x"),
                                            inputs["W1"], inputs.get("W2"))}
-
-def _apply(W: Tensor, s: Tensor) -> Tensor:
-    """``W s`` for shared (n, k) or per-sample (B, n, k) weights and s (B, k)."""
-    return matvec(W, s)

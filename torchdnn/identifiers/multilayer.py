@@ -10,12 +10,14 @@ from __future__ import annotations
 from torch import Tensor, nn
 
 from torchdnn.identifiers.activations import Sigmoid, make_activation
-from torchdnn.identifiers.base import Identifier, hurwitz_matrix, init_weight
-from torchdnn.identifiers.dnn import (
-    _apply,
+from torchdnn.identifiers.base import (
+    Identifier,
+    hurwitz_matrix,
+    init_weight,
     initial_vector,
     input_matrix_of,
 )
+from torchdnn.linalg.matrices import matvec
 from torchdnn.sim.component import Signals, StateDict
 
 WEIGHTS = ("W1", "V1", "W2", "V2")
@@ -84,7 +86,7 @@ class MultilayerDNN(Identifier):
     # -- pieces the learning laws reuse ------------------------------------------------
     def hidden(self, x_hat: Tensor, x: Tensor | None = None, V1: Tensor | None = None) -> Tensor:
         """``V1 z`` (B, k)."""
-        return _apply(self.V1 if V1 is None else V1, self._z(x_hat, x))
+        return matvec(self.V1 if V1 is None else V1, self._z(x_hat, x))
 
     def features(self, x_hat: Tensor, x: Tensor | None = None,
                  V1: Tensor | None = None) -> Tensor:
@@ -94,7 +96,7 @@ class MultilayerDNN(Identifier):
     def input_hidden(self, x_hat: Tensor, x: Tensor | None = None,
                      V2: Tensor | None = None) -> Tensor:
         """``V2 z`` (B, m)."""
-        return _apply(self.V2 if V2 is None else V2, self._z(x_hat, x))
+        return matvec(self.V2 if V2 is None else V2, self._z(x_hat, x))
 
     def input_features(self, x_hat: Tensor, u: Tensor, x: Tensor | None = None,
                        V2: Tensor | None = None) -> Tensor:
@@ -106,10 +108,10 @@ class MultilayerDNN(Identifier):
                      W2: Tensor | None = None, V2: Tensor | None = None) -> Tensor:
         """``x_hat'`` (B, n); weights shared (2-d) or per sample (B, ., .)."""
         W1 = self.W1 if W1 is None else W1
-        out = x_hat @ self.A.to(x_hat.dtype).T + _apply(W1, self.features(x_hat, x, V1))
+        out = x_hat @ self.A.to(x_hat.dtype).T + matvec(W1, self.features(x_hat, x, V1))
         if self.input_mode == "phi":
             W2 = self.W2 if W2 is None else W2
-            out = out + _apply(W2, self.input_features(x_hat, u, x, V2))
+            out = out + matvec(W2, self.input_features(x_hat, u, x, V2))
         elif self.input_mode == "direct":
             out = out + u @ self.B.to(u.dtype).T
         return out

@@ -16,7 +16,7 @@ from torch import Tensor, nn
 
 from torchdnn.identifiers.activations import make_activation
 from torchdnn.identifiers.base import Identifier, hurwitz_matrix, init_weight, initial_vector
-from torchdnn.identifiers.dnn import _apply
+from torchdnn.linalg.matrices import matvec
 from torchdnn.sim.component import Signals, StateDict
 from torchdnn.sim.shapes import static_shape
 
@@ -145,7 +145,7 @@ class RHONN(Identifier):
                      W: Tensor | None = None) -> Tensor:
         """``x_hat'`` (B, n) for ``x_hat`` (B, n), ``u`` (B, n), ``W`` (n, L) or (B, n, L)."""
         W = self.W if W is None else W
-        out = x_hat @ self.A.to(x_hat.dtype).T + _apply(W, self.features(x_hat, x))
+        out = x_hat @ self.A.to(x_hat.dtype).T + matvec(W, self.features(x_hat, x))
         return out if u is None else out + u
 
     # -- Component ---------------------------------------------------------------------

@@ -10,7 +10,7 @@ from torchdnn.sim.shapes import static_shape
 __all__ = ["solve_lyapunov"]
 
 
-def _check_square(name: str, M: Tensor) -> None:
+def check_square(name: str, M: Tensor) -> None:
     if not isinstance(M, Tensor):
         raise TypeError(f"{name} must be a torch.Tensor, got {type(M).__name__}")
     if M.ndim < 2 or static_shape(M)[-1] != static_shape(M)[-2]:
@@ -19,7 +19,7 @@ def _check_square(name: str, M: Tensor) -> None:
         raise ValueError(f"{name} must be a floating tensor, got dtype {M.dtype}")
 
 
-def _check_finite_nonempty(name: str, M: Tensor) -> None:
+def check_finite_nonempty(name: str, M: Tensor) -> None:
     """``ValueError`` naming ``name`` for a 0x0 matrix or a NaN/inf entry (checked before
     any eigenvalue routine: LAPACK's ``geev`` on non-finite input hangs or crashes)."""
     if M.shape[-1] == 0:
@@ -61,11 +61,11 @@ def solve_lyapunov(A: Tensor, Q: Tensor, *, check: bool = True) -> Tensor:
     ``torch.linalg.solve`` (cost ``O(n^6)``: meant for small ``n``, say ``n <= 20``).
     Differentiable with respect to ``A`` and ``Q``.
     """
-    _check_square("A", A)
-    _check_square("Q", Q)
+    check_square("A", A)
+    check_square("Q", Q)
     if check:
-        _check_finite_nonempty("A", A)
-        _check_finite_nonempty("Q", Q)
+        check_finite_nonempty("A", A)
+        check_finite_nonempty("Q", Q)
     if A.shape[-1] != Q.shape[-1]:
         raise ValueError(
             f"Q must have the same size n as A: A is {tuple(A.shape)}, Q is {tuple(Q.shape)}"

@@ -52,7 +52,7 @@ from torch import Tensor
 
 from torchdnn.sim.shapes import static_shape
 
-from .lyapunov import _check_finite_nonempty, _check_square, solve_lyapunov
+from .lyapunov import check_finite_nonempty, check_square, solve_lyapunov
 
 __all__ = [
     "RiccatiError",
@@ -85,7 +85,7 @@ class RiccatiError(ValueError):
 def _prepare(**mats: Tensor) -> tuple[list[Tensor], torch.Size]:
     names = list(mats)
     for name in names:
-        _check_square(name, mats[name])
+        check_square(name, mats[name])
         if mats[name].dtype.is_complex:
             raise ValueError(f"{name} must be real, got dtype {mats[name].dtype}")
     shapes = {name: static_shape(m) for name, m in mats.items()}
@@ -178,8 +178,8 @@ def check_riccati_conditions(A: Tensor, R: Tensor, Q: Tensor) -> dict[str, Tenso
       i.e. a positive definite stabilising solution exists. Lemma 12.3 is only sufficient.
     """
     for name, M in (("A", A), ("R", R), ("Q", Q)):
-        _check_square(name, M)
-        _check_finite_nonempty(name, M)
+        check_square(name, M)
+        check_finite_nonempty(name, M)
     (A, R, Q), _ = _prepare(A=A, R=R, Q=Q)
     A, R, Q = (m.detach().to(torch.float64) for m in (A, R, Q))
     n = A.shape[-1]
@@ -326,8 +326,8 @@ def solve_riccati(
     if method not in ("hamiltonian", "newton"):
         raise ValueError(f"method must be 'hamiltonian' or 'newton', got {method!r}")
     for name, M in (("A", A), ("R", R), ("Q", Q)):
-        _check_square(name, M)
-        _check_finite_nonempty(name, M)
+        check_square(name, M)
+        check_finite_nonempty(name, M)
     (A, R, Q), batch = _prepare(A=A, R=R, Q=Q)
     dtype = A.dtype
     if not dtype.is_floating_point:

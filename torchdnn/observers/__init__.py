@@ -9,7 +9,7 @@ from torchdnn.observers.dnn_observer import (  # noqa: F401
     observer_wiring,
 )
 from torchdnn.observers.ekf import ExtendedKalmanFilter  # noqa: F401
-from torchdnn.observers.high_gain import HighGainObserver, StiffStepError  # noqa: F401
+from torchdnn.observers.high_gain import HighGainObserver  # noqa: F401
 from torchdnn.observers.law import (  # noqa: F401
     ObserverDesign,
     ObserverLaw,
@@ -17,3 +17,4 @@ from torchdnn.observers.law import (  # noqa: F401
     pseudo_inverse,
     quasi_static_inverse,
 )
+from torchdnn.sim.integrators import StiffStepError  # noqa: F401

@@ -32,30 +32,8 @@ from torch import Tensor
 
 from torchdnn.linalg.matrices import as_matrix, cast
 from torchdnn.sim.component import Component, Signals, StateDict
+from torchdnn.sim.integrators import STABILITY_POLYNOMIALS, StiffStepError, stability_factor
 from torchdnn.sim.shapes import static_shape
-
-#: stability polynomials R(z) of the simulator's explicit methods (coefficients of z^k)
-STABILITY_POLYNOMIALS: dict[str, tuple[float, ...]] = {
-    "euler": (1.0, 1.0),
-    "heun": (1.0, 1.0, 0.5),
-    "rk4": (1.0, 1.0, 0.5, 1 / 6, 1 / 24),
-}
-
-
-class StiffStepError(ValueError):
-    """The integration step is outside the stability region of the observer's modes."""
-
-
-def stability_factor(z: Tensor, method: str) -> Tensor:
-    """``|R(z)|`` of an explicit method (``euler``, ``heun``, ``rk4``) at complex ``z``."""
-    if method not in STABILITY_POLYNOMIALS:
-        raise ValueError(f"method: expected one of {sorted(STABILITY_POLYNOMIALS)} for the "
-                         f"step check, got {method!r}")
-    z = torch.as_tensor(z, dtype=torch.complex128)
-    r = torch.zeros_like(z)
-    for k, c in enumerate(STABILITY_POLYNOMIALS[method]):
-        r = r + c * z**k
-    return r.abs()
 
 
 class HighGainObserver(Component):

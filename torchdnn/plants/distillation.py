@@ -91,12 +91,6 @@ from torchdnn.plants.column_data import (
     BubblePointError,
     InfeasibleOperation,
 )
-from torchdnn.plants.sharp_split import (
-    nearest_sharp_split,
-    sharp_split_cut,
-    sharp_split_outputs,
-    sharp_split_residual,
-)
 from torchdnn.sim.component import Signals, StateDict
 from torchdnn.validation import positive
 
@@ -577,9 +571,3 @@ def batch_input(v: Tensor, b: int, name: str, width: int) -> Tensor:
         raise ValueError(f"DistillationColumn: input {name} has {v.shape[-1]} columns, "
                          f"expected {width}")
     return v.expand(b, width)
-
-
-__all__ = ["DistillationColumn", "batch_input", "BubblePointError", "InfeasibleOperation",
-           "RECONSTRUCTION", "HCAPL", "HCAPV", "HVAP", "IN_TO_DM", "MW", "RHO", "T1", "T2",
-           "VP1", "VP2", "nearest_sharp_split", "sharp_split_cut", "sharp_split_outputs",
-           "sharp_split_residual"]

@@ -15,7 +15,7 @@ from typing import Any
 @functools.cache
 def fixed_step_methods() -> tuple[str, ...]:
     """The fixed-step methods of :func:`~torchdnn.sim.simulate` (its Butcher tableaux)."""
-    from torchdnn.sim.simulate import TABLEAUX
+    from torchdnn.sim.integrators import TABLEAUX
 
     return tuple(TABLEAUX)
 
@@ -25,10 +25,10 @@ def integration_methods() -> tuple[str, ...]:
     """Every non-stiff method ``simulate`` takes from an experiment: the fixed-step ones,
     then torchdiffeq's (but ``scipy_solver``, which needs solver options no experiment
     passes)."""
-    from torchdiffeq._impl.odeint import SOLVERS
+    from torchdnn.sim.integrators import TORCHDIFFEQ_METHODS
 
     return (*fixed_step_methods(),
-            *sorted(set(SOLVERS) - set(fixed_step_methods()) - {"scipy_solver"}))
+            *sorted(set(TORCHDIFFEQ_METHODS) - set(fixed_step_methods()) - {"scipy_solver"}))
 
 
 def choices_of(module: str, name: str) -> Callable[[], tuple]:

@@ -83,10 +83,10 @@ _PIPELINE = {
     "mlp_scheduler": Rule(choices=("none", "cosine", "plateau")), "mlp_hidden": INT_GE1,
     "mlp_batch_size": INT_GE1, "mlp_depth": INT_GE1, "window": INT_GE1, "stride": INT_GE1,
     "batch_size": INT_GE1, "sigma_b": GT0, "mode": Rule(choices=("free-run", "series-parallel")),
-    "precision": Rule(choices=choices_of("torchdnn.training.config", "PRECISIONS")),
-    "accelerator": Rule(choices=choices_of("torchdnn.training.config", "ACCELERATORS")),
+    "precision": Rule(choices=choices_of("torchdnn.training.settings", "PRECISIONS")),
+    "accelerator": Rule(choices=choices_of("torchdnn.training.settings", "ACCELERATORS")),
     # [] = no baselines: an explicit, visible choice (not a silent default)
-    "baselines": Rule(choices=choices_of("torchdnn.training.config", "BASELINES"), unique=True),
+    "baselines": Rule(choices=choices_of("torchdnn.training.settings", "BASELINES"), unique=True),
     "adapt_t_end": GT0, "adapt_dt": GT0, "track_t_end": GT0, "track_dt": GT0,
     "track_transient": GE0, "track_radius": GT0, "track_x0": Rule(free_shape=True),
     "track_K1": GT0, "track_R": GT0, "track_Lambda": GT0, "track_Q": GT0,

@@ -15,11 +15,11 @@ at the first variant that is interrupted (Ctrl-C; the CLI exits 130) or raises
 variant with its ``error``. Metrics whose names carry the swept value
 (``bdf_wall_s`` for ``method=bdf``) share one table column (``{method}_wall_s``).
 
-Built-in batched sweeps: ``ricalde-tracking`` over ``chi``, ``phi``, ``umax`` (the
-inverse-optimal controller's per-sample parameters, Ricalde & Sanchez 2003 eq. 22) and
-the ``*-identification`` experiments over ``x_hat0`` (per-sample identifier initial
-states). Samples that diverge are frozen (``on_divergence="freeze"``): their metrics are
-NaN and the other variants run to the end.
+The studies register their batched sweeps beside their experiments (``ricalde-tracking``
+over ``chi``, ``phi``, ``umax`` in :mod:`torchdnn.studies.inverse_optimal.ricalde`, the
+``*-identification`` experiments over ``x_hat0`` in
+:mod:`torchdnn.studies.chaos.identification`). Samples that diverge are frozen
+(``on_divergence="freeze"``): their metrics are NaN and the other variants run to the end.
 """
 
 from __future__ import annotations
@@ -378,23 +378,11 @@ def _write(res: SweepResult, base: Mapping[str, Any]) -> None:
         plt.close(fig)
 
 
-# ---------------------------------------------------------------------- built-in batches
-@batched_sweep("ricalde-tracking", keys=("chi", "phi", "umax"))
-def _ricalde_batch(cfg: dict, variants: list[dict], ctx: RunContext):
-    from torchdnn.studies.inverse_optimal.ricalde import ricalde_loop, tracking_metrics
-
-    par = {k: torch.tensor([float(v.get(k, cfg[k])) for v in variants], dtype=torch.float64)
-           for k in ("chi", "phi", "umax")}
-    loop = ricalde_loop(gamma=cfg["gamma"], w_max=cfg["w_max"], sigma=cfg["sigma"],
-                        law_mode=cfg["law_mode"], lam=cfg["lam"], chi=par["chi"],
-                        phi=par["phi"], w_b=cfg["w_b"], umax=par["umax"], eps=cfg["eps"],
-                        t_on=cfg["t_on"]).to(ctx.dtype)
-    tr = ctx.simulate(loop, cfg, batch=len(variants), on_divergence="freeze")
-    m = tracking_metrics(loop, tr, t_on=cfg["t_on"], window=cfg["window"], w_b=cfg["w_b"])
-    return _per_sample(m, tr, len(variants))
-
-
-def _per_sample(m: Mapping[str, torch.Tensor], tr, batch: int):
+# ---------------------------------------------------------------------- batched runs
+def per_sample(m: Mapping[str, torch.Tensor], tr, batch: int):
+    """One metrics dict per sample of a batched run (a metric of one element is shared by
+    all) and their statuses: ``"interrupted"``, ``"diverged"`` (the sample's
+    ``diverged_at`` is set) or ``"ok"``."""
     rows = [{k: float(v.reshape(-1)[i]) if v.numel() == batch else float(v.reshape(-1)[0])
              for k, v in m.items()} for i in range(batch)]
     if tr.status == "interrupted":
@@ -403,32 +391,3 @@ def _per_sample(m: Mapping[str, torch.Tensor], tr, batch: int):
     statuses = ["diverged" if dead is not None and not math.isnan(float(dead[i])) else "ok"
                 for i in range(batch)]
     return rows, statuses
-
-
-def _identification_batch(plant_cls: str):
-    def run(cfg: dict, variants: list[dict], ctx: RunContext):
-        import torchdnn.plants
-        from torchdnn.studies.chaos.identification import (
-            identification_loop,
-            identification_metrics,
-        )
-
-        loop = identification_loop(getattr(torchdnn.plants, plant_cls)(), cfg).to(ctx.dtype)
-        x_hat0 = torch.tensor([v.get("x_hat0", cfg["x_hat0"]) for v in variants],
-                              dtype=torch.float64)
-        tr = ctx.simulate(loop, cfg, batch=len(variants), overrides={"dnn.x_hat": x_hat0},
-                          on_divergence="freeze")
-        rows = []
-        for i in range(len(variants)):
-            rows.append(identification_metrics(tr.t, tr["plant.x"][:, i],
-                                               tr["dnn.x_hat"][:, i], tr["law.W1"][:, i],
-                                               cfg["transient"]))
-        _, statuses = _per_sample({}, tr, len(variants))
-        return rows, statuses
-
-    return run
-
-
-for _name, _plant in (("lorenz-identification", "Lorenz"),
-                      ("duffing-identification", "Duffing"), ("chua-identification", "Chua")):
-    batched_sweep(_name, keys=("x_hat0",))(_identification_batch(_plant))

@@ -2,8 +2,9 @@
 
 from torchdnn.sim.component import Component, Signals, StateDict
 from torchdnn.sim.loop import ClosedLoop, StateSlot
-from torchdnn.sim.simulate import SimulationDiverged, Trajectory, simulate
+from torchdnn.sim.simulate import simulate
 from torchdnn.sim.tracing import TraceFallbackWarning
+from torchdnn.sim.trajectory import SimulationDiverged, Trajectory
 
 __all__ = ["Component", "Signals", "StateDict", "ClosedLoop", "StateSlot", "simulate",
            "SimulationDiverged", "Trajectory", "TraceFallbackWarning"]

@@ -10,8 +10,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from torchdnn.sim.integrators import TABLEAUX, TORCHDIFFEQ_METHODS
 from torchdnn.sim.loop import ClosedLoop
-from torchdnn.sim.steppers import TABLEAUX
 from torchdnn.sim.stiff import STIFF_METHODS
 from torchdnn.validation import real
 
@@ -39,9 +39,7 @@ class RunSpec:
 
 
 def torchdiffeq_methods() -> set[str]:
-    from torchdiffeq._impl.odeint import SOLVERS
-
-    return set(SOLVERS)
+    return set(TORCHDIFFEQ_METHODS)
 
 
 def check_arguments(loop, t_span, dt, *, method, batch, x0, overrides, record_every,

@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Any
 
 import torch
 
-from torchdnn.sim.steppers import TABLEAUX
+from torchdnn.sim.integrators import TABLEAUX
 
 if TYPE_CHECKING:
     from torchdnn.sim.loop import ClosedLoop

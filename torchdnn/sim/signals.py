@@ -182,10 +182,3 @@ class Switch(Component):
     def outputs(self, t, state, inputs):
         before, after = inputs["before"], inputs["after"]
         return {"value": torch.where(t >= self.t_on, after, before + 0 * after)}
-
-
-def smooth_step(t: Tensor, t_on: float, width: float) -> Tensor:
-    """Logistic step from 0 to 1 centred at ``t_on`` with time constant ``width`` (s)."""
-    if width <= 0:
-        raise ValueError(f"width: expected > 0 s, got {width}")
-    return torch.sigmoid((t - t_on) / width)

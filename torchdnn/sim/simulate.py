@@ -29,11 +29,8 @@ from torchdnn.sim.fixed import simulate_fixed
 from torchdnn.sim.history import InitialHistory
 from torchdnn.sim.loop import ClosedLoop
 from torchdnn.sim.recording import Run
-from torchdnn.sim.steppers import TABLEAUX
 from torchdnn.sim.stiff import simulate_stiff
-from torchdnn.sim.trajectory import SimulationDiverged, Trajectory
-
-__all__ = ["TABLEAUX", "SimulationDiverged", "Trajectory", "simulate"]
+from torchdnn.sim.trajectory import Trajectory
 
 
 def simulate(

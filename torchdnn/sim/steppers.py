@@ -29,15 +29,8 @@ import torch
 from torch import Tensor
 
 from torchdnn.sim.clock import GridClock
+from torchdnn.sim.integrators import TABLEAUX
 from torchdnn.sim.loop import ClosedLoop
-
-#: Butcher tableaux (a, b, c) of the fixed-step methods.
-TABLEAUX: dict[str, tuple[list[list[float]], list[float], list[float]]] = {
-    "euler": ([[]], [1.0], [0.0]),
-    "heun": ([[], [1.0]], [0.5, 0.5], [0.0, 1.0]),
-    "rk4": ([[], [0.5], [0.0, 0.5], [0.0, 0.0, 1.0]], [1 / 6, 1 / 3, 1 / 3, 1 / 6],
-            [0.0, 0.5, 0.5, 1.0]),
-}
 
 #: ``compile="auto"`` compiles when the projected eager time of the rest of the run
 #: exceeds this (s): a cold compilation of a loop of the book's size takes 20-130 s on

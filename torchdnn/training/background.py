@@ -2,7 +2,7 @@
 
 The pipeline trains its MLP baseline this way while the DNN trains (two single-threaded
 trainings on two cores): :class:`BackgroundTraining` runs
-:func:`~torchdnn.training.config.train_from_config` in a ``spawn`` child (``fork`` after
+:func:`~torchdnn.training.trainer.train_from_config` in a ``spawn`` child (``fork`` after
 torch/Lightning have started threads is unsafe) under the parent's intra-op thread count,
 its progress muted; the child writes only its model folder (``OUT/<name>``, ``model.pt``
 atomically, last), and the parent reads it only after :meth:`~BackgroundTraining.wait`

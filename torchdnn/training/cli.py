@@ -38,15 +38,10 @@ def _overrides(cfg: dict, items: list[str]) -> dict:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    from torchdnn.training.config import (
-        TrainingInterrupted,
-        evaluate_from_config,
-        get_dataset,
-        load_config,
-        require_split,
-        train_from_config,
-        validate_config,
-    )
+    from torchdnn.training.config import evaluate_from_config
+    from torchdnn.training.models import get_dataset, require_split
+    from torchdnn.training.settings import load_config, validate_config
+    from torchdnn.training.trainer import TrainingInterrupted, train_from_config
 
     try:
         cfg = _overrides(load_config(args.config), args.set)
@@ -96,13 +91,9 @@ def _fresh(base: Path) -> Path:
 
 def _cmd_eval(args: argparse.Namespace) -> int:
     from torchdnn.io import prepare_output_dir
-    from torchdnn.training.config import (
-        describe_weights,
-        evaluate_from_config,
-        load_config,
-        load_trained,
-        merge_config,
-    )
+    from torchdnn.training.config import evaluate_from_config
+    from torchdnn.training.models import describe_weights, load_trained
+    from torchdnn.training.settings import load_config, merge_config
 
     try:
         path = Path(args.target)
@@ -177,8 +168,8 @@ def register(subparsers) -> None:
 def _cmd_fit(args: argparse.Namespace) -> int:
     from torchdnn.data.generate import DatasetError
     from torchdnn.io import OutputDirError, OutputExistsError
-    from torchdnn.training.config import TrainingInterrupted
     from torchdnn.training.fit import fit_dataset
+    from torchdnn.training.trainer import TrainingInterrupted
 
     try:
         met = fit_dataset(args.data, args.out, model=args.model, hidden=args.hidden,

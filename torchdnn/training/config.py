@@ -34,31 +34,20 @@ from torch import nn
 
 from torchdnn.data.generate import LoadedDataset
 from torchdnn.training.models import (
-    build_model,
-    build_model_for,
     count_parameters,
     describe_weights,
     get_dataset,
     load_trained,
     observation_matrix,
     observed_dataset,
-    read_checkpoint,
     require_split,
 )
 from torchdnn.training.settings import (
-    ACCELERATORS,
-    BASELINES,
-    DEFAULTS,
-    MLP_DEFAULTS,
-    MODEL_KINDS,
-    PRECISIONS,
-    load_config,
     merge_config,
     mlp_config,
     validate_config,
-    validate_optimiser,
 )
-from torchdnn.training.trainer import TrainingInterrupted, train_from_config
+from torchdnn.training.trainer import train_from_config
 
 
 def evaluate_from_config(cfg: Mapping[str, Any], *, out: str | Path | None = None,
@@ -128,11 +117,3 @@ def evaluate_from_config(cfg: Mapping[str, Any], *, out: str | Path | None = Non
         plt.close(f)
     return {"report": full, "predictions": preds, "models": todo, "dataset": ds,
             "figures": ["eval_test"], "report_dir": rdir}
-
-
-__all__ = ["ACCELERATORS", "BASELINES", "DEFAULTS", "MLP_DEFAULTS", "MODEL_KINDS", "PRECISIONS",
-           "TrainingInterrupted",
-           "build_model", "build_model_for", "count_parameters", "describe_weights",
-           "evaluate_from_config", "get_dataset", "load_config", "load_trained",
-           "merge_config", "mlp_config", "observation_matrix", "observed_dataset",
-           "read_checkpoint", "train_from_config", "validate_config", "validate_optimiser"]

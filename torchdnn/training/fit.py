@@ -2,7 +2,7 @@
 
 :func:`fit_dataset` builds a training config for the dataset (``torchdnn dataset
 import`` or ``torchdnn generate`` output) and runs the library's Lightning pipeline
-(:func:`~torchdnn.training.config.train_from_config`, then
+(:func:`~torchdnn.training.trainer.train_from_config`, then
 :func:`~torchdnn.training.config.evaluate_from_config` on the test runs). Writes::
 
     OUT/dnn/, OUT/mlp/     model.pt, model.json, checkpoints/ (per trained model)
@@ -104,7 +104,7 @@ def structured_init(ds, hidden: int, seed: int, sigma: dict, *, v_scale: float =
 
 def fit_config(ds, out: Path, *, hidden: int, epochs: int, seed: int = 0) -> dict[str, Any]:
     """The training config of the DNN (``name: dnn``) for dataset ``ds``; the MLP's
-    comes from it through :func:`~torchdnn.training.config.mlp_config`."""
+    comes from it through :func:`~torchdnn.training.settings.mlp_config`."""
     man = ds.manifest
     n, m, p = man["n"], man["m"], man["p"]
     C = man.get("C")
@@ -154,8 +154,10 @@ def _fit(data_dir, out, *, model, hidden, epochs, online, seed, force, progress
     from torchdnn.data.generate import load_dataset
     from torchdnn.io import atomic_save_figure, atomic_write_json, prepare_output_dir
     from torchdnn.training.baselines import LinearStateSpace
-    from torchdnn.training.config import evaluate_from_config, mlp_config, train_from_config
+    from torchdnn.training.config import evaluate_from_config
     from torchdnn.training.evaluate import prediction_figure
+    from torchdnn.training.settings import mlp_config
+    from torchdnn.training.trainer import train_from_config
     from torchdnn.validation import integer
 
     t_start = time.perf_counter()
@@ -281,7 +283,7 @@ def load_model(path: str | Path, *, model: str = "dnn", series_parallel: bool = 
     ``nn.Module`` (float64, eval mode): ``path`` is the fit folder (``model`` picks
     ``OUT/<model>``) or a model folder. ``series_parallel``: the twin whose features
     read the measured state (same weights), as direct linearisation (book 6.9) uses it."""
-    from torchdnn.training.config import build_model, load_trained
+    from torchdnn.training.models import build_model, load_trained
 
     path = Path(path)
     mdir = path / model if (path / model / "model.json").exists() else path

@@ -22,6 +22,7 @@ from torchdnn.plants import Chua, Duffing, Lorenz
 from torchdnn.plants.base import Plant
 from torchdnn.plotting import compare_states, phase_portrait, plot_signals
 from torchdnn.runner.base import ExperimentResult, RunContext, experiment
+from torchdnn.runner.sweep import batched_sweep, per_sample
 from torchdnn.sim import ClosedLoop
 
 LAWS = ("riccati", "dead_zone", "sliding_mode")
@@ -101,7 +102,7 @@ def identification_metrics(t: torch.Tensor, x: torch.Tensor, x_hat: torch.Tensor
     }
 
 
-def _defaults(x_hat0: list[float]) -> dict:
+def identification_defaults(x_hat0: list[float]) -> dict:
     return {"t_end": 10.0, "dt": 2e-3, "method": "heun", "record_every": 5,
             "law": "sliding_mode", "A": -8.0, "x_hat0": x_hat0, "series_parallel": False,
             "P": 20.0, "tau": 0.01, "boundary_layer": 0.0,
@@ -164,7 +165,7 @@ def _run(plant: Plant, name: str, cfg: dict, ctx: RunContext, figs: dict[str, st
 
 @experiment("lorenz-identification",
             help="book Exp. 1.1: on-line DNN identification of the free Lorenz chaos",
-            defaults=_defaults([1.0, -5.0, 0.0]), key_help=IDENT_HELP,
+            defaults=identification_defaults([1.0, -5.0, 0.0]), key_help=IDENT_HELP,
             metric_units=IDENT_UNITS)
 def lorenz_identification(cfg: dict, ctx: RunContext) -> ExperimentResult:
     return _run(Lorenz(), "Lorenz", cfg, ctx, {"states": "figs. 7.2-7.4", "weights": "fig. 7.5"})
@@ -172,7 +173,7 @@ def lorenz_identification(cfg: dict, ctx: RunContext) -> ExperimentResult:
 
 @experiment("duffing-identification",
             help="book Exp. 2.1: on-line DNN identification of the forced Duffing chaos",
-            defaults=_defaults([1.0, -5.0]), key_help=IDENT_HELP,
+            defaults=identification_defaults([1.0, -5.0]), key_help=IDENT_HELP,
             metric_units=IDENT_UNITS)
 def duffing_identification(cfg: dict, ctx: RunContext) -> ExperimentResult:
     return _run(Duffing(), "Duffing", cfg, ctx, {"states": "figs. 7.15", "weights": "fig. 7.16"})
@@ -180,7 +181,32 @@ def duffing_identification(cfg: dict, ctx: RunContext) -> ExperimentResult:
 
 @experiment("chua-identification",
             help="book Exp. 3.1: on-line DNN identification of Chua's double scroll",
-            defaults=_defaults([1.0, -5.0, 0.0]), key_help=IDENT_HELP,
+            defaults=identification_defaults([1.0, -5.0, 0.0]), key_help=IDENT_HELP,
             metric_units=IDENT_UNITS)
 def chua_identification(cfg: dict, ctx: RunContext) -> ExperimentResult:
     return _run(Chua(), "Chua", cfg, ctx, {"states": "fig. 7.20", "weights": "fig. 7.21"})
+
+
+def identification_batch(plant_cls: type[Plant]):
+    """The batched sweep of an identification experiment over ``x_hat0`` (per-sample
+    identifier initial states): one metrics dict and one status per variant."""
+    def run(cfg: dict, variants: list[dict], ctx: RunContext):
+        loop = identification_loop(plant_cls(), cfg).to(ctx.dtype)
+        x_hat0 = torch.tensor([v.get("x_hat0", cfg["x_hat0"]) for v in variants],
+                              dtype=torch.float64)
+        tr = ctx.simulate(loop, cfg, batch=len(variants), overrides={"dnn.x_hat": x_hat0},
+                          on_divergence="freeze")
+        rows = []
+        for i in range(len(variants)):
+            rows.append(identification_metrics(tr.t, tr["plant.x"][:, i],
+                                               tr["dnn.x_hat"][:, i], tr["law.W1"][:, i],
+                                               cfg["transient"]))
+        _, statuses = per_sample({}, tr, len(variants))
+        return rows, statuses
+
+    return run
+
+
+for _name, _plant in (("lorenz-identification", Lorenz),
+                      ("duffing-identification", Duffing), ("chua-identification", Chua)):
+    batched_sweep(_name, keys=("x_hat0",))(identification_batch(_plant))

@@ -12,11 +12,8 @@ import torch
 from torchdnn.control.linearization import DirectLinearization
 from torchdnn.control.reference import SetPointReference
 from torchdnn.laws.base import identifier_wiring
-from torchdnn.plants.distillation import (
-    DistillationColumn,
-    nearest_sharp_split,
-    sharp_split_outputs,
-)
+from torchdnn.plants.distillation import DistillationColumn
+from torchdnn.plants.sharp_split import nearest_sharp_split, sharp_split_outputs
 from torchdnn.plotting import compare_states, plot_signals
 from torchdnn.runner.base import ExperimentResult, RunContext, experiment
 from torchdnn.sim import ClosedLoop

@@ -25,14 +25,6 @@ from torchdnn.studies.column.control import (
     ColumnLearningLaw,
     equilibrium_identifier,
 )
-from torchdnn.studies.column.control_experiment import (
-    BOOK_SET_POINTS,
-    OPENLOOP_STEP_GAIN,
-    column_set_points,
-    control_loop,
-    step_recovery,
-    window_errors,
-)
 from torchdnn.studies.column.run import (
     COLUMN_KEY_HELP,
     COMMON,
@@ -185,7 +177,3 @@ def column_identification(cfg: dict, ctx: RunContext) -> ExperimentResult:
                                    "law": f"W1' = -B D sigma^T, W2' = -B D u^T (10.3), "
                                           f"B = {cfg['learning_gain']} I"})
 
-
-__all__ = ["column_loop", "column_arrays", "reconstruction", "column_set_points",
-           "window_errors", "step_recovery", "control_loop", "BOOK_SET_POINTS",
-           "OPENLOOP_STEP_GAIN"]

@@ -8,12 +8,8 @@ import math
 
 import torch
 
-from torchdnn.plants.distillation import (
-    RECONSTRUCTION,
-    BubblePointError,
-    DistillationColumn,
-    InfeasibleOperation,
-)
+from torchdnn.plants.column_data import RECONSTRUCTION, BubblePointError, InfeasibleOperation
+from torchdnn.plants.distillation import DistillationColumn
 from torchdnn.sim import ClosedLoop, simulate
 from torchdnn.sim.segments import simulate_segments
 from torchdnn.sim.signals import Constant, Piecewise

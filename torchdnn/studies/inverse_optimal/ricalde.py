@@ -23,6 +23,7 @@ from torchdnn.plotting import (
     plot_signals,
 )
 from torchdnn.runner.base import ExperimentResult, RunContext, experiment
+from torchdnn.runner.sweep import batched_sweep, per_sample
 from torchdnn.sim import ClosedLoop
 
 NOTES = {
@@ -288,3 +289,18 @@ def ricalde_sweep(cfg: dict, ctx: RunContext) -> ExperimentResult:
         notes=NOTES | {"scenarios": [s["name"] for s in scen],
                        "batched": "all scenarios in one batch: per-sample chi, phi, umax (B,)"},
         status=tr.status, message=tr.message)
+
+
+@batched_sweep("ricalde-tracking", keys=("chi", "phi", "umax"))
+def ricalde_batch(cfg: dict, variants: list[dict], ctx: RunContext):
+    """``ricalde-tracking``'s variants over ``chi``, ``phi``, ``umax`` (per-sample parameters
+    of eq. 22) as one batched run: one metrics dict and one status per variant."""
+    par = {k: torch.tensor([float(v.get(k, cfg[k])) for v in variants], dtype=torch.float64)
+           for k in ("chi", "phi", "umax")}
+    loop = ricalde_loop(gamma=cfg["gamma"], w_max=cfg["w_max"], sigma=cfg["sigma"],
+                        law_mode=cfg["law_mode"], lam=cfg["lam"], chi=par["chi"],
+                        phi=par["phi"], w_b=cfg["w_b"], umax=par["umax"], eps=cfg["eps"],
+                        t_on=cfg["t_on"]).to(ctx.dtype)
+    tr = ctx.simulate(loop, cfg, batch=len(variants), on_divergence="freeze")
+    m = tracking_metrics(loop, tr, t_on=cfg["t_on"], window=cfg["window"], w_b=cfg["w_b"])
+    return per_sample(m, tr, len(variants))

@@ -24,7 +24,7 @@ VARIANTS = {
 BOOK_VARIANTS = ("luenberger", "delay_term")
 
 
-def _input_signal(cfg) -> SumOfSines:
+def input_signal(cfg) -> SumOfSines:
     a = torch.tensor(cfg["u_amplitude"], dtype=torch.float64)
     f = torch.tensor(cfg["u_frequency"], dtype=torch.float64)
     return SumOfSines(torch.stack([a, a]), torch.stack([f, 1.3 * f]))
@@ -43,7 +43,7 @@ def measured_bandwidth(cfg) -> float:
     """RMS frequency (rad/s) of the noise-free ``y = x1`` recorded over the first
     ``calibration`` s of the plant under the experiment's input (a sensor record taken
     before the observer is designed; :func:`~torchdnn.observers.chain.output_bandwidth`)."""
-    loop = ClosedLoop({"plant": ModifiedVanDerPol(), "u": _input_signal(cfg)},
+    loop = ClosedLoop({"plant": ModifiedVanDerPol(), "u": input_signal(cfg)},
                       {"plant.u": "u.value"})
     tr = simulate(loop, (0.0, cfg["calibration"]), cfg["dt"], method=cfg["method"],
                   compile=cfg["compile"], progress=False)
@@ -62,7 +62,7 @@ def chain_observer(cfg, bandwidth: float, *, noise: bool) -> DNNObserver:
                        network_rows=[1])
 
 
-def _design(cfg, obs: DNNObserver):
+def design_riccati(cfg, obs: DNNObserver):
     return observer_riccati(obs, delta=cfg["delta"], Q0=cfg["Q0"], Lambda4=cfg["Lambda4"],
                             Lambda_d=cfg["Lambda_d"], Lambda_f=cfg["Lambda_f"],
                             Lambda_xi2=cfg["Lambda_xi2"], Lambda3=cfg["Lambda3"])

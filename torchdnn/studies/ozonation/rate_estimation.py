@@ -133,7 +133,7 @@ class RateFit:
     reason: str
 
 
-def _cumtrapz(f: Tensor, t: Tensor) -> Tensor:
+def cumtrapz(f: Tensor, t: Tensor) -> Tensor:
     """Cumulative trapezoidal integral of ``f`` (..., M) over ``t`` (M,), starting at 0."""
     out = torch.zeros_like(f)
     torch.cumsum(0.5 * (f[..., 1:] + f[..., :-1]) * torch.diff(t), -1, out=out[..., 1:])
@@ -144,8 +144,8 @@ def _model(theta: Tensor, a: Tensor, tau: Tensor, t: Tensor) -> tuple[Tensor, Te
     """Right side of (*) for ``theta`` (W, N): ``m`` (W, M) and ``dm / d log theta``
     (W, N, M)."""
     e = torch.exp(-theta.unsqueeze(-1) * tau)  # (W, N, M)
-    m = (a.unsqueeze(-1) * _cumtrapz(e, t)).sum(-2)
-    J = -(a * theta).unsqueeze(-1) * _cumtrapz(tau * e, t)
+    m = (a.unsqueeze(-1) * cumtrapz(e, t)).sum(-2)
+    J = -(a * theta).unsqueeze(-1) * cumtrapz(tau * e, t)
     return m, J
 
 
@@ -165,7 +165,7 @@ def _grid_start(Y: Tensor, a: Tensor, tau: Tensor, t: Tensor, ends: Tensor,
     hi = 1e2 / float(pos[0]) if pos.numel() else 1e2 * lo
     G = max(8, min(64, int((max_cells / M) ** (1.0 / N))))
     grid = torch.logspace(math.log10(lo), math.log10(max(hi, 10 * lo)), G, dtype=tau.dtype)
-    S = _cumtrapz(torch.exp(-grid.unsqueeze(-1) * tau), t)  # (G, M)
+    S = cumtrapz(torch.exp(-grid.unsqueeze(-1) * tau), t)  # (G, M)
     combos = torch.tensor(list(itertools.product(range(G), repeat=N)), dtype=torch.long)
     m = sum(a[i] * S[combos[:, i]] for i in range(N))  # (C, M)
     sse = torch.cumsum((Y - m) ** 2, -1)[:, ends]  # (C, W)
@@ -219,7 +219,7 @@ def _levenberg_marquardt(phi: Tensor, evaluate, iters: int = 60) -> Tensor:
     return phi
 
 
-def _whiten(x: Tensor, g: Tensor, t: Tensor, balance: OzoneBalanceIntegrals) -> Tensor:
+def whiten(x: Tensor, g: Tensor, t: Tensor, balance: OzoneBalanceIntegrals) -> Tensor:
     """``B^-1 x`` along the last axis of ``x`` (W, K, M): ``B`` (M, M) is the linear map
     from c_gas errors at the samples (mol/l) to the residuals of (*), linearised at a fit
     with ``g`` (W, M) = ``dm/dtau_s``. The c_gas error ``d`` gives ``dG = L d``,
@@ -254,7 +254,7 @@ def _gls_normal_equations(phi: Tensor, Y: Tensor, a: Tensor, tau: Tensor, t: Ten
     m, J = _model(theta, a, tau, t)
     g = -(a[:, None] * theta.unsqueeze(-1) * torch.exp(-theta.unsqueeze(-1) * tau)).sum(-2)
     X = torch.cat([(Y - m).unsqueeze(-2), J], -2) * mask.unsqueeze(-2)
-    E = _whiten(X, g, t, balance) * mask.unsqueeze(-2)
+    E = whiten(X, g, t, balance) * mask.unsqueeze(-2)
     return (*_normal_equations(E[:, 0], E[:, 1:], mask), E)
 
 
@@ -264,7 +264,7 @@ def fit_rate_constants(t: Tensor, tau: Tensor, Y: Tensor, balance: OzoneBalanceI
     """Fit (*) of the module docstring on the windows ``[0, t[ends[w]]]``.
 
     Two stages: least squares on (*) from a grid start (robust), then generalised least
-    squares from there: the residual is whitened, ``e = B^-1 r`` (:func:`_whiten`), which is
+    squares from there: the residual is whitened, ``e = B^-1 r`` (:func:`whiten`), which is
     the c_gas error sequence that explains the misfit, so the second stage is to first
     order the output-error (maximum likelihood) fit of c_gas itself; c_gas noise reaches
     (*) partly integrated (through ``F``), which the first stage alone weighs badly.
@@ -328,7 +328,7 @@ def fit_rate_constants(t: Tensor, tau: Tensor, Y: Tensor, balance: OzoneBalanceI
     reason = ""
     if not bool(ok[w]):
         ec = float(E[w, 1:].sum(0).pow(2).sum())  # whitened d m / d(common log theta)
-        e0 = _whiten(((Y - a.sum() * t) * mask[w]).reshape(1, 1, M), torch.zeros(1, M), t,
+        e0 = whiten(((Y - a.sum() * t) * mask[w]).reshape(1, 1, M), torch.zeros(1, M), t,
                      balance)[0, 0] * mask[w]  # the misfit of "nothing reacts"
         reason = _why_not(float(t[ends[w]]), float(e0.pow(2).sum() / (n[w] * var)),
                           int(n[w]), float(tau[ends[w]]),

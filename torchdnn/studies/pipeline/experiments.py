@@ -276,7 +276,7 @@ def run_pipeline(cfg: dict, ctx: RunContext, name: str = "pipeline",
         talk.end()
         partial = ""
     except KeyboardInterrupt as exc:
-        from torchdnn.training.config import TrainingInterrupted
+        from torchdnn.training.trainer import TrainingInterrupted
 
         why = (f"training interrupted at step {exc.step}" if isinstance(exc, TrainingInterrupted)
                else (str(exc) or "Ctrl-C"))
@@ -352,12 +352,10 @@ def _stages(cfg, ctx, out, recipe, talk, metrics, traj, figs, notes, cleanup):
                 f"{cfg['max_epochs']} epochs"
                 + (f" (early stop after {cfg['patience']} without progress)"
                    if cfg["patience"] else ""))
-    from torchdnn.training.config import (
-        count_parameters,
-        evaluate_from_config,
-        mlp_config,
-        train_from_config,
-    )
+    from torchdnn.training.config import evaluate_from_config
+    from torchdnn.training.models import count_parameters
+    from torchdnn.training.settings import mlp_config
+    from torchdnn.training.trainer import train_from_config
 
     mc = mlp_config(tcfg)
     mlp_job = mlp_in_background(cfg, out, mc, ds, cleanup)

@@ -25,7 +25,7 @@ def series_parallel_twin(mcfg: dict, n: int, m: int, weights: dict | None):
     """The identifier of model config ``mcfg`` in series-parallel form (features
     ``sigma(x)`` of the measured state), with ``weights`` (a state dict of the trained
     model) or its initial weights (``None``: the untrained identifier)."""
-    from torchdnn.training.config import build_model
+    from torchdnn.training.models import build_model
 
     dnn = build_model(mcfg, n, m, series_parallel=True)
     if weights is not None:
@@ -76,7 +76,7 @@ def tracking_stage(cfg: dict, ctx: RunContext, recipe, model_dir: Path):
     """Stage ``tracking``: returns (metrics, trajectory arrays, figures, status, message)."""
     from torchdnn.control.reference import circle_reference
     from torchdnn.plants import make_plant
-    from torchdnn.training.config import load_trained
+    from torchdnn.training.models import load_trained
 
     loaded, meta = load_trained(model_dir)
     n, m = meta["n"], meta["m"]

@@ -37,7 +37,6 @@ from torchdnn.studies.robot.controllers import (
     ComputedTorque,
     InertiaMap,
     PDController,
-    RBFCompensator,
     observer_eps_bound,
 )
 from torchdnn.studies.robot.identification import arm_identifier
@@ -54,6 +53,7 @@ from torchdnn.studies.robot.pd_observer import (
     pd_observer_rbf_loop,
     residual_bounds,
 )
+from torchdnn.studies.robot.rbf_compensator import RBFCompensator
 from torchdnn.studies.robot.references import NeuroRobotReference
 
 __all__ = ["pd_observer_rbf_loop", "arm_reference", "PD_VARIANTS", "arm_step_factor",

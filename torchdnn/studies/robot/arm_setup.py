@@ -6,11 +6,10 @@ from __future__ import annotations
 
 import math
 
-from torchdnn.observers.high_gain import STABILITY_POLYNOMIALS
 from torchdnn.plants.arm import KAPPA0, TwoLinkArm
 from torchdnn.runner.base import RunContext
 from torchdnn.sim import ClosedLoop
-from torchdnn.step_stability import loop_step_factor
+from torchdnn.sim.integrators import STABILITY_POLYNOMIALS, loop_step_factor
 from torchdnn.studies.robot.controllers import JointReference
 from torchdnn.threads import policy_threads
 
@@ -55,7 +54,7 @@ def arm_reference(amplitude, frequency) -> JointReference:
 
 def arm_step_factor(loop: ClosedLoop, dt: float, method: str, *, batch: int = 1,
                     velocity: float = 0.01, tol: float = 1e-4) -> tuple[float, float]:
-    """:func:`~torchdnn.step_stability.loop_step_factor` of an arm loop (its plant named
+    """:func:`~torchdnn.sim.integrators.loop_step_factor` of an arm loop (its plant named
     ``plant``) at the initial state with the joint velocities set to ``velocity`` rad/s,
     where the sign friction is differentiable. ``tol``: the default 1e-4 ignores
     rounding-level growth of near-neutral modes, e.g. 1 + 3e-6 seen for the 8.5.3 batch

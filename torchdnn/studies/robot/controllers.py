@@ -72,16 +72,6 @@ from torchdnn.linalg.matrices import batched_matvec, cast, spd_matrix
 from torchdnn.plants.arm import TwoLinkArm
 from torchdnn.sim.component import Component, Signals, StateDict
 from torchdnn.studies.robot.joint_tracking import JointTracking, split_joints
-from torchdnn.studies.robot.rbf_compensator import (
-    BOOK_P,
-    BOOK_PQ_K,
-    BOOK_Q,
-    W_TAYLOR,
-    RBFCompensator,
-    book_observer_matrices,
-    default_centres,
-    remark87_dead_zone,
-)
 
 #: book 8.5.3: PD gains
 KP_BOOK = (31.0, 45.0)
@@ -296,10 +286,3 @@ def observer_eps_bound(d: float = 0.5, **constants: float) -> float:
     real = sorted(float(r.real) for r in roots if abs(r.imag) < 1e-9 and r.real > 0)
     # f(0) < 0 and f -> +inf: the smallest positive real root ends the admissible interval
     return real[0]
-
-
-__all__ = ["KP_BOOK", "KD_BOOK", "BOOK_865", "BOOK_P", "BOOK_Q", "BOOK_PQ_K", "W_TAYLOR",
-           "JointTracking", "PDController", "ComputedTorque", "JointReference",
-           "CompositeVariable", "InertiaMap", "RBFCompensator", "book_observer_matrices",
-           "default_centres", "remark87_dead_zone", "observer_gain_polynomial",
-           "observer_eps_bound"]

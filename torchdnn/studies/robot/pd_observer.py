@@ -27,15 +27,13 @@ from torchdnn.studies.robot.arm_setup import (
     simulate_arm,
 )
 from torchdnn.studies.robot.controllers import (
-    BOOK_P,
     KD_BOOK,
     KP_BOOK,
     ComputedTorque,
     PDController,
-    RBFCompensator,
     observer_eps_bound,
-    remark87_dead_zone,
 )
+from torchdnn.studies.robot.rbf_compensator import BOOK_P, RBFCompensator, remark87_dead_zone
 
 PD_VARIANTS = ("pd", "pd_rbf", "pd_rbf_hgo", "computed_torque")
 

@@ -62,7 +62,7 @@ def _tv(u):
     return float(u.diff(dim=0).abs().sum())
 
 
-def _controller_kwargs(cfg):
+def controller_kwargs(cfg):
     """The controller keys of :func:`neuro_tracking_loop` that take effect with ``cfg``'s
     law and Riccati choice (``tau`` always: the derivative compensator's window too)."""
     keys = ["A", "law", "tau", "R", "Q", "gain", "riccati"]
@@ -117,7 +117,7 @@ def lorenz_regulation(cfg: dict, ctx: RunContext) -> ExperimentResult:
                                  smooth=cfg["smooth"])
 
     runs = {"neuro": neuro_tracking_loop(Lorenz(x0=cfg["x0"]), ref(), x_hat0=cfg["x_hat0"],
-                                         **_controller_kwargs(cfg))}
+                                         **controller_kwargs(cfg))}
     if cfg["baselines"]:
         runs["pid"] = baseline_loop(Lorenz(x0=cfg["x0"]), ref(), "pid")
         runs["lqr"] = baseline_loop(Lorenz(x0=cfg["x0"]), ref(), "lqr", x_op=cfg["set1"])
@@ -223,7 +223,7 @@ def _notes(cfg, extra=""):
 def _tracking_experiment(cfg, ctx, make_plant, ref_fn, title, names=None, neuro_kw=None,
                          pid_kw=None, extra_note=""):
     runs = {"neuro": neuro_tracking_loop(make_plant(), ref_fn(), x_hat0=cfg["x_hat0"],
-                                         **_controller_kwargs(cfg), **(neuro_kw or {}))}
+                                         **controller_kwargs(cfg), **(neuro_kw or {}))}
     if cfg["baselines"]:
         runs["pid"] = baseline_loop(make_plant(), ref_fn(), "pid", **(pid_kw or {}))
         x_op = ref_fn().x0.tolist()
@@ -387,15 +387,15 @@ def _compensator_runs(cfg, ctx, variants) -> dict[str, dict]:
     loop = compensator_variants_loop(
         Lorenz(x0=cfg["x0"]), circle_reference(3, held=(cfg["x3_ref"],)),
         {tags[k]: v for k, v in variants.items()}, x_hat0=cfg["x_hat0"],
-        **_controller_kwargs(cfg))
+        **controller_kwargs(cfg))
     # a diverging sample stops alone ("freeze"; the loop's delays need a fixed step anyway)
     tr = ctx.simulate(loop.to(ctx.dtype), cfg, batch=len(variants), on_divergence="freeze")
     applied = "u.value" if "u" in loop.blocks else "ctl.u"  # u.value: a saturated variant's
     runs = {}
     for b, (name, kw) in enumerate(variants.items()):
-        run = _sample_run(tr, b, {"x": "plant.x", "u": applied, "int_u": "perf.int_u"})
+        run = sample_run(tr, b, {"x": "plant.x", "u": applied, "int_u": "perf.int_u"})
         if "u_bounds" in kw:
-            run |= _sample_run(tr, b, {"u_req": "ctl.u",
+            run |= sample_run(tr, b, {"u_req": "ctl.u",
                                        "violation": f"comp_{tags[name]}.violation"})
         runs[name] = run
     return runs
@@ -407,11 +407,11 @@ def _baseline_runs(cfg, ctx) -> dict[str, dict]:
     ref = circle_reference(3, held=(cfg["x3_ref"],))
     loop = baseline_loop(Lorenz(x0=cfg["x0"]), ref, kinds, x_op=ref.x0.tolist())
     tr = ctx.simulate(loop.to(ctx.dtype), cfg, batch=len(kinds), on_divergence="freeze")
-    return {k: _sample_run(tr, b, {"x": "plant.x", "u": "u.value", "int_u": "perf.int_u"})
+    return {k: sample_run(tr, b, {"x": "plant.x", "u": "u.value", "int_u": "perf.int_u"})
             for b, k in enumerate(kinds)}
 
 
-def _sample_run(tr, b, keys) -> dict:
+def sample_run(tr, b, keys) -> dict:
     """Sample ``b`` of ``tr``: ``t``, ``x_ref``, ``status``, ``message`` and the signals
     ``keys`` (name -> loop signal); a sample frozen by ``on_divergence="freeze"`` keeps
     its records before its divergence time, as its own run would have stopped there."""
