@@ -22,7 +22,9 @@ import time
 
 import torch
 
-from torchdnn.control.backstepping import AdaptiveBackstepping, SineReference, backstepping_loop
+from torchdnn.control.backstepping import AdaptiveBackstepping
+from torchdnn.control.backstepping_blocks import SineReference
+from torchdnn.control.backstepping_loop import backstepping_loop
 from torchdnn.plants.delay import GeExamplePlant
 from torchdnn.sim import simulate
 from torchdnn.sim.integrators import stability_factor

@@ -11,7 +11,9 @@ import argparse
 import time
 
 import torchdnn.sim.tracing as tracing
-from torchdnn.control.backstepping import AdaptiveBackstepping, SineReference, backstepping_loop
+from torchdnn.control.backstepping import AdaptiveBackstepping
+from torchdnn.control.backstepping_blocks import SineReference
+from torchdnn.control.backstepping_loop import backstepping_loop
 from torchdnn.plants.delay import GeExamplePlant, GeThirdOrderPlant
 from torchdnn.sim import simulate
 

@@ -5,13 +5,9 @@ import math
 import pytest
 import torch
 
-from torchdnn.control.backstepping import (
-    AdaptiveBackstepping,
-    DelayBounds,
-    SineReference,
-    StateDerivativeSensor,
-    backstepping_loop,
-)
+from torchdnn.control.backstepping import AdaptiveBackstepping
+from torchdnn.control.backstepping_blocks import DelayBounds, SineReference, StateDerivativeSensor
+from torchdnn.control.backstepping_loop import backstepping_loop
 from torchdnn.identifiers.rbf import RBFNetwork
 from torchdnn.plants.delay import GeExamplePlant, GeThirdOrderPlant, delay_loop
 from torchdnn.sim import simulate

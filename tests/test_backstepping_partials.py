@@ -5,12 +5,9 @@ traced closed-loop step against the eager one."""
 import pytest
 import torch
 
-from torchdnn.control.backstepping import (
-    AdaptiveBackstepping,
-    DelayBounds,
-    SineReference,
-    backstepping_loop,
-)
+from torchdnn.control.backstepping import AdaptiveBackstepping
+from torchdnn.control.backstepping_blocks import DelayBounds, SineReference
+from torchdnn.control.backstepping_loop import backstepping_loop
 from torchdnn.plants.delay import GeExamplePlant, GeThirdOrderPlant
 from torchdnn.sim import simulate
 

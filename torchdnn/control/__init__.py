@@ -2,13 +2,9 @@
 local-optimal control with constraints, bounded inverse-optimal control (Ricalde &
 Sanchez), saturation, performance indices, references and model-free baselines."""
 
-from torchdnn.control.backstepping import (
-    AdaptiveBackstepping,
-    DelayBounds,
-    SineReference,
-    StateDerivativeSensor,
-    backstepping_loop,
-)
+from torchdnn.control.backstepping import AdaptiveBackstepping
+from torchdnn.control.backstepping_blocks import DelayBounds, SineReference, StateDerivativeSensor
+from torchdnn.control.backstepping_loop import backstepping_loop
 from torchdnn.control.baselines import LQRController, PIDController
 from torchdnn.control.compensators import (
     DerivativeEstimateCompensator,

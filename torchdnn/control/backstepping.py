@@ -95,14 +95,11 @@ from torch import Tensor
 from torchdnn.control.backstepping_blocks import (
     DelayBounds,
     Fn,
-    SineReference,
-    StateDerivativeSensor,
 )
 from torchdnn.control.backstepping_partials import first_step_partials
 from torchdnn.identifiers.rbf import RBFNetwork, grid_centres
 from torchdnn.plants.delay import StrictFeedbackDelayPlant
 from torchdnn.sim.component import Component, Signals, StateDict
-from torchdnn.sim.loop import ClosedLoop
 from torchdnn.sim.shapes import static_shape
 
 ParamLike = float | Sequence[float] | Tensor
@@ -490,30 +487,3 @@ class AdaptiveBackstepping(Component):
     def extra_repr(self) -> str:
         return (f"n={self.n}, tau_max={self.tau_max}, nodes={[net.N for net in self.nets]}, "
                 f"sign={self.sign}")
-
-
-def backstepping_loop(plant: StrictFeedbackDelayPlant, controller: AdaptiveBackstepping,
-                      reference: Component) -> ClosedLoop:
-    """Plant + reference (output ``value`` = y_d..y_d^(>=n)) + derivative sensor (n >= 2) +
-    controller, named ``plant``, ``ref``, ``sensor``, ``ctrl``. Simulate with
-    ``initial_history=plant.history_function("plant")``."""
-    n = plant.n
-    if controller.n != n:
-        raise ValueError(f"controller: built for order {controller.n}, the plant has n = {n}")
-    order = getattr(reference, "order", None)
-    if order is not None and order < n:
-        raise ValueError(f"reference: gives y_d derivatives up to order {order}, the "
-                         f"controller needs order n = {n} (A2.3)")
-    comps: dict[str, Component] = {"plant": plant, "ref": reference, "ctrl": controller}
-    wiring = {**plant.self_wiring("plant"), "plant.u": "ctrl.u", "ctrl.x": "plant.x",
-              "ctrl.xd": "ref.value", "ctrl.x_lag": "plant.x"}
-    if n >= 2:
-        sensor = StateDerivativeSensor(plant)
-        comps["sensor"] = sensor
-        wiring.update({"sensor.x": "plant.x", "ctrl.dx": "sensor.dx",
-                       **{f"sensor.{i}": "plant.x" for i in plant.delay_inputs}})
-    return ClosedLoop(comps, wiring)
-
-
-__all__ = ["AdaptiveBackstepping", "DelayBounds", "SineReference", "StateDerivativeSensor",
-           "backstepping_loop"]

@@ -75,7 +75,12 @@ import torch
 from torch import Tensor
 
 from torchdnn.plants.base import Plant, register_plant
-from torchdnn.plants.column_checks import check_flows, check_fractions
+from torchdnn.plants.column_checks import (
+    check_flow_solution,
+    check_flows,
+    check_fractions,
+    check_operating_inputs,
+)
 from torchdnn.plants.column_data import (
     HCAPL,
     HCAPV,
@@ -89,8 +94,8 @@ from torchdnn.plants.column_data import (
     VP1,
     VP2,
     BubblePointError,
-    InfeasibleOperation,
 )
+from torchdnn.plants.column_steady import steady_state
 from torchdnn.sim.component import Signals, StateDict
 from torchdnn.validation import positive
 
@@ -285,7 +290,7 @@ class DistillationColumn(Plant):
         RL, RV = u[:, 0], u[:, 1]
         FL, FV = feed[:, 0], feed[:, 1]
         if check and not (float(u.min()) > 0 and float(feed.min()) >= 0):  # NaN fails too
-            self._check_inputs(t, RL, RV, FL, FV)
+            check_operating_inputs(t, RL, RV, FL, FV)
         const = self._constants(x)
         Xall = torch.cat([X, z.unsqueeze(1)], 1)
         Pall = const["P_all"]
@@ -326,7 +331,7 @@ class DistillationColumn(Plant):
         Bf = Li[:, -1] - RV
         if check and not (float(phi.min()) > 0 and float(D.min()) > 0 and float(Bf.min()) > 0
                           and not bool(info.any())):
-            self._check_solution(t, info, Vi, Li, D, Bf)
+            check_flow_solution(t, info, Vi, Li, D, Bf)
         zero, M_D, M_B = self._end_columns(x)
         RL1, RV1 = RL[:, None], RV[:, None]
         L = torch.cat([RL1, Li, Bf[:, None]], 1)
@@ -442,101 +447,11 @@ class DistillationColumn(Plant):
         self._const_cache = {}
         return super()._apply(fn, *args, **kwargs)
 
-    def _check_inputs(self, t, RL, RV, FL, FV) -> None:
-        for name, v, strict in (("R_L (reflux, u[0])", RL, True), ("R_V (boil-up, u[1])", RV, True),
-                                ("L_f (liquid feed)", FL, False), ("V_f (vapour feed)", FV, False)):
-            bad = ~(v > 0) if strict else ~(v >= 0)
-            if bool(bad.any()):
-                sample = int(torch.nonzero(bad)[0])
-                raise InfeasibleOperation(
-                    f"{name} = {float(v[sample]):.6g} mol/s is not "
-                    f"{'positive' if strict else 'non-negative'} at t = {float(t):.6g} s in "
-                    f"sample {sample}", balance=name.split()[0], time=float(t), sample=sample,
-                    value=float(v[sample]))
-
-    def _check_solution(self, t, info, Vi, Li, D, Bf) -> None:
-        """The flow system 10.12 solved (``info`` 0) and every flow positive, else raise."""
-        if bool((info != 0).any()):
-            sample = int(torch.nonzero(info)[0])
-            raise InfeasibleOperation(
-                f"flow system A Phi = B (book 10.12) is singular at t = {float(t):.6g} s in "
-                f"sample {sample}", balance="10.12", time=float(t), sample=sample,
-                value=math.nan)
-        self.check_flows(t, Vi, Li, D, Bf)
-
-    def check_flows(self, t, Vi, Li, D, Bf) -> None:
-        checks = [(D, "distillate D = V_2 - R_L (total balance of the condenser)", "D"),
-                  (Bf, "bottoms B = L_{n-1} - R_V (total balance of the reboiler)", "B")]
-        for v, what, short in checks:
-            bad = ~(v > 0)
-            if bool(bad.any()):
-                s = int(torch.nonzero(bad)[0])
-                raise InfeasibleOperation(
-                    f"infeasible operation at t = {float(t):.6g} s, sample {s}: {what} = "
-                    f"{float(v[s]):.6g} mol/s <= 0 (in the ideal case D, B > 0 needs "
-                    "R_L + L_f > R_V > R_L - V_f)", balance=short, time=float(t), sample=s,
-                    value=float(v[s]))
-        for v, what in ((Vi, "V"), (Li, "L")):
-            bad = ~(v > 0)
-            if bool(bad.any()):
-                s, r = (int(i) for i in torch.nonzero(bad)[0])
-                eq = "energy balance 10.9" if what == "V" else "holdup balance 10.10"
-                raise InfeasibleOperation(
-                    f"infeasible operation at t = {float(t):.6g} s, sample {s}: {what}_{r + 2} "
-                    f"= {float(v[s, r]):.6g} mol/s <= 0 (flows from the {eq} of stage "
-                    f"{r + 2}, system 10.12)", balance=f"{what}_{r + 2}", time=float(t),
-                    sample=s, value=float(v[s, r]))
-
-    @torch.no_grad()
     def steady_state(self, u=None, feed=None, z=None, x_guess=None, *, tol: float = 1e-12,
                      max_iter: int = 300) -> Tensor:
-        """Steady state ``f(x) = 0`` (75,) at constant inputs, by Newton with pseudo-transient
-        continuation (a root finder, not a simulator: each iterate solves
-        ``(I / tau - J) dx = f`` on the 60 independent fractions ``x_ij, j < 5``, with
-        ``x_i5 = 1 - sum_{j<5} x_ij``; ``tau`` doubles after each accepted iterate, so the
-        iteration turns into Newton's method). ``J`` by forward differences evaluated as
-        one batched right-hand side (61 samples). Converged when ``max |f| < tol`` (1/s).
-        Raises ``RuntimeError`` if it does not converge or the fractions leave [0, 1]."""
-        dt = self.A_vp.dtype
-        u = self.u_nominal if u is None else torch.as_tensor(u, dtype=dt)
-        feed = self.feed_nominal if feed is None else torch.as_tensor(feed, dtype=dt)
-        z = self.z_nominal if z is None else torch.as_tensor(z, dtype=dt)
-        x = (self.x0 if x_guess is None else torch.as_tensor(x_guess, dtype=dt)).reshape(-1)
-        x = x.reshape(self.stages, 5)[:, :4].reshape(-1).clone()
-        nv = x.numel()
-        t0 = torch.tensor(0.0, dtype=dt)
-
-        def full(v: Tensor) -> Tensor:  # (K, 60) -> (K, 75)
-            v4 = v.reshape(v.shape[0], self.stages, 4)
-            return torch.cat([v4, 1 - v4.sum(-1, keepdim=True)], -1).reshape(v.shape[0], -1)
-
-        def rhs(v: Tensor, check: bool = False) -> Tensor:
-            k = v.shape[0]
-            f = self.solve(t0, full(v), u.expand(k, 2), feed.expand(k, 2), z.expand(k, 5),
-                           check=check)["dx"]
-            return f.reshape(k, self.stages, 5)[:, :, :4].reshape(k, -1)
-
-        tau, eps = 10.0, 1e-7
-        for _ in range(max_iter):
-            f = rhs(x[None])[0]
-            if float(f.abs().max()) < tol:
-                rhs(x[None], check=True)
-                return full(x[None])[0]
-            h = eps * torch.clamp(x.abs(), min=1e-6)
-            X = torch.cat([x[None], x[None] + torch.diag(h)])
-            F = rhs(X)
-            J = ((F[1:] - F[0]) / h[:, None]).T
-            step = torch.linalg.solve(torch.eye(nv, dtype=dt) / tau - J, f)
-            if not bool(torch.isfinite(step).all()):
-                tau = tau / 4
-                continue
-            # the iterate (not the model) is projected on the simplex: dilute fractions
-            # overshoot below 0 in the early, large pseudo-time steps
-            xf = full((x + step)[None])[0].reshape(self.stages, 5).clamp_min(0)
-            xf = xf / xf.sum(-1, keepdim=True)
-            x, tau = xf[:, :4].reshape(-1), min(tau * 2, 1e12)
-        raise RuntimeError(f"steady_state: no convergence in {max_iter} iterations "
-                           f"(max |f| = {float(f.abs().max()):.3g} 1/s, tau = {tau:.3g} s)")
+        """Steady state ``f(x) = 0`` (75,) at constant inputs:
+        :func:`~torchdnn.plants.column_steady.steady_state` of this column."""
+        return steady_state(self, u, feed, z, x_guess, tol=tol, max_iter=max_iter)
 
     def inventory(self, x: Tensor, M: Tensor) -> Tensor:
         """Component holdups ``sum_i M_i x_ij`` (B, 5) mol."""

@@ -15,7 +15,9 @@ import math
 import numpy as np
 import torch
 
-from torchdnn.control.backstepping import AdaptiveBackstepping, SineReference, backstepping_loop
+from torchdnn.control.backstepping import AdaptiveBackstepping
+from torchdnn.control.backstepping_blocks import SineReference
+from torchdnn.control.backstepping_loop import backstepping_loop
 from torchdnn.plants.delay import GeExamplePlant, GeThirdOrderPlant
 from torchdnn.plotting import plot_signals
 from torchdnn.runner.base import ExperimentResult, RunContext, experiment
