@@ -193,7 +193,7 @@ def test_dataset_recipe_validates():
 
     from torchdnn.data.recipe import load_recipe
 
-    path = Path(__file__).resolve().parents[1] / "datasets" / "two_link_arm.yaml"
+    path = Path(__file__).resolve().parents[2] / "datasets" / "two_link_arm.yaml"
     r = load_recipe(path)
     assert r["plant"] == "two-link-arm"
     assert r.split_counts() == {"train": 24, "val": 4, "test": 4}

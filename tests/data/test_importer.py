@@ -7,7 +7,8 @@ import json
 
 import numpy as np
 import pytest
-from own_data_fixture import (
+
+from tests.own_data_fixture import (
     COLUMNS,
     IMPORT_ARGS,
     run_rows,
@@ -15,7 +16,6 @@ from own_data_fixture import (
     write_csv,
     write_fixture,
 )
-
 from torchdnn.cli import main
 from torchdnn.data.generate import load_dataset
 from torchdnn.data.importer import RecordError, import_records, resample

@@ -9,9 +9,9 @@ import time
 
 import pytest
 import torch
-from own_data_fixture import IMPORT_ARGS, tank_plant, write_fixture
 
 import torchdnn
+from tests.own_data_fixture import IMPORT_ARGS, tank_plant, write_fixture
 from torchdnn.cli import main
 from torchdnn.data.importer import import_records
 from torchdnn.training.fit import fit_dataset

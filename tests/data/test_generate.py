@@ -78,7 +78,7 @@ def test_recipe_errors_name_the_key(tiny):
 def test_repo_recipes_validate(name):
     from pathlib import Path
 
-    r = load_recipe(Path(__file__).parents[1] / "datasets" / f"{name}.yaml")
+    r = load_recipe(Path(__file__).parents[2] / "datasets" / f"{name}.yaml")
     assert r.name == name and r.split_counts()["test"] >= 1
 
 
