@@ -172,7 +172,7 @@ EXPERIMENT_RULES: dict[str, dict[str, Rule]] = {
         **_ROBOT, "method": Rule(choices=fixed_step_methods), "Kw": GT0, "Kv": GT0,
         "dead_zone": GE0, "d": Rule(gt=0.0, lt=1.0), "rbf_input": Rule(choices=("state", "error")),
         "ref_frequency": GT0, "dead_zone_rule": Rule(choices=("fixed", "remark-8.7")),
-        "w_taylor": Rule(choices=choices_of("torchdnn.studies.robot.controllers", "W_TAYLOR")),
+        "w_taylor": Rule(choices=choices_of("torchdnn.studies.robot.rbf_compensator", "W_TAYLOR")),
         "l": GE0,
         "P21": Rule(choices=("lyapunov", "book"))},
     "highgain-observer": {
