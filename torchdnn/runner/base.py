@@ -30,7 +30,7 @@ from __future__ import annotations
 import json
 import os
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -47,6 +47,8 @@ from torchdnn.io import (
     umask,
 )
 from torchdnn.runner.config_reads import RecordedConfig, given_keys, report_unread
+from torchdnn.runner.schema_rules import Cross, Rule
+from torchdnn.runner.schema_tables import EXPERIMENT_CROSS, EXPERIMENT_RULES
 from torchdnn.runner.tensorboard_log import write_tensorboard
 
 EXPERIMENTS: dict[str, Experiment] = {}
@@ -170,22 +172,31 @@ COMMON_METRIC_UNITS: dict[str, str] = {
 
 def experiment(name: str, *, help: str, defaults: Mapping[str, Any],
                key_help: Mapping[str, str] | None = None,
-               metric_units: Mapping[str, str] | None = None):
+               metric_units: Mapping[str, str] | None = None,
+               rules: Mapping[str, Rule] | None = None, cross: Sequence[Cross] = ()):
     """Register ``fn(cfg, ctx) -> ExperimentResult`` as experiment ``name``.
 
     ``key_help`` (optional): ``{key: "one line (unit)"}`` shown by ``--show-config``;
     keys without one fall back to :data:`COMMON_KEY_HELP` (``tests/test_cli_polish.py``
     checks that every key has a description and no entry names a missing key).
     ``metric_units`` (optional): ``{pattern: unit}`` of the metrics (``fnmatch``
-    patterns, first match wins), shown on sweep plots. The keys' ranges, choices and
-    cross-key rules: the experiment's table in :mod:`torchdnn.runner.schema`
-    (``tests/test_config_schema.py`` checks that every experiment has one)."""
+    patterns, first match wins), shown on sweep plots. ``rules``: ``{key: Rule}``, the
+    keys' own ranges and choices (they take precedence over the rules shared by key name,
+    :data:`~torchdnn.runner.schema_tables.COMMON_RULES`); ``cross``: the experiment's own
+    cross-key rules (besides the shared
+    :data:`~torchdnn.runner.schema_tables.COMMON_CROSS`); :mod:`torchdnn.runner.schema`
+    checks them (``tests/runner/test_schema.py`` checks that every experiment has
+    rules)."""
 
     def deco(fn):
         if name in EXPERIMENTS:
             raise ValueError(f"experiment {name!r} registered twice")
         EXPERIMENTS[name] = Experiment(name, fn, help, dict(defaults), dict(key_help or {}),
                                        dict(metric_units or {}))
+        if rules is not None:
+            EXPERIMENT_RULES[name] = dict(rules)
+        if cross:
+            EXPERIMENT_CROSS[name] = tuple(cross)
         return fn
 
     return deco

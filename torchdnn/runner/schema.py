@@ -11,11 +11,12 @@ parsing). On top of the types, :func:`check_config` applies
 * the :class:`Rule` of the key: ranges (``gt``/``ge``/``lt``/``le``, applied to every
   number of a list), ``choices`` (of a value or of every entry of a list), ``integer``,
   shortest list lengths, ``unique`` entries, ``nullable`` (``null`` allowed: an explicit "use the
-  preset's" or "off"). A key's rule is the experiment's own (:data:`EXPERIMENT_RULES`)
-  else the one of its name shared by every experiment (:data:`COMMON_RULES`);
+  preset's" or "off"). A key's rule is the experiment's own (its ``rules``, declared
+  beside it: ``experiment(..., rules=...)``) else the one of its name shared by every
+  experiment (:data:`~torchdnn.runner.schema_tables.COMMON_RULES`);
 * cross-key rules (:class:`Cross`, e.g. ``transient < t_end``): the shared ones
-  (:data:`COMMON_CROSS`) for every experiment that has all their keys, and the
-  experiment's own (:data:`EXPERIMENT_CROSS`).
+  (:data:`~torchdnn.runner.schema_tables.COMMON_CROSS`) for every experiment that has all
+  their keys, and the experiment's own (``experiment(..., cross=...)``).
 
 No value silently means "off": where a key has an "off", it is one explicit value named
 in the key's description (``0`` for ``noise``, ``u_max``, ``eta``, ``mu``...; ``null`` for
@@ -27,7 +28,8 @@ Every violation is collected; one :class:`ConfigError` (a ``ValueError``) lists 
 one line each, ``KEY: expected RANGE, got VALUE``, with the key as the user types it.
 
 The rule types are in :mod:`~torchdnn.runner.schema_rules`, the tables in
-:mod:`~torchdnn.runner.schema_tables`; this module applies them.
+:mod:`~torchdnn.runner.schema_tables` (with the registries the ``experiment`` decorator
+fills); this module applies them.
 """
 
 from __future__ import annotations

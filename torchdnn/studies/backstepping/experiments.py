@@ -21,6 +21,8 @@ from torchdnn.control.backstepping_loop import backstepping_loop
 from torchdnn.plants.delay import GeExamplePlant, GeThirdOrderPlant
 from torchdnn.plotting import plot_signals
 from torchdnn.runner.base import ExperimentResult, RunContext, experiment
+from torchdnn.runner.schema_rules import Cross, Rule, fixed_step_methods
+from torchdnn.runner.schema_tables import GE0
 
 VARIANTS = ("backstepping", "nocomp", "nonn")
 #: display names of the swept design parameters (plot legends)
@@ -153,7 +155,26 @@ _NOTES = {
 }
 
 
+#: the config rules of the delay-backstepping experiments (beside the shared ones)
+BACKSTEPPING_RULES = {"eps0": Rule(gt=0.0, le=2.0), "c_z": GE0,  # c_z = 0: no dead zone
+                      "integral_gain": Rule(nullable=True, type=float, gt=0.0),
+                      "partials": Rule(choices=("analytic", "jvp")),
+                      "ref_amplitude": Rule(free_shape=True, min_length=1),
+                      "ref_omega": Rule(free_shape=True, min_length=1, gt=0.0),
+                      "method": Rule(choices=fixed_step_methods)}  # delayed signals: fixed step
+BACKSTEPPING_CROSS = (
+    Cross(("ref_amplitude", "ref_omega"),
+          lambda c: len(c["ref_amplitude"]) == len(c["ref_omega"]),
+          "ref_amplitude and ref_omega of the same length (one entry per tone)"),)
+SWEEP_RULES = {
+    **BACKSTEPPING_RULES, "sweep_gamma": Rule(free_shape=True, gt=0.0),
+    "sweep_sigma": Rule(free_shape=True, gt=0.0),
+    "sweep_eps0": Rule(free_shape=True, gt=0.0, le=2.0),
+    "sweep_c_z": Rule(free_shape=True, gt=0.0)}
+
+
 @experiment("delay-backstepping",
+            rules=BACKSTEPPING_RULES, cross=BACKSTEPPING_CROSS,
             help="Ge-Hong-Lee adaptive NN backstepping on the second-order delay example, "
                  "with the nocomp_ and nonn_ variants in one batch (backstepping.md)",
             defaults={**_COMMON, "t_end": 40.0, "dt": 1e-3}, key_help=BACKSTEPPING_HELP)
@@ -182,6 +203,7 @@ def delay_backstepping(cfg: dict, ctx: RunContext) -> ExperimentResult:
 
 
 @experiment("delay-backstepping-order3",
+            rules=BACKSTEPPING_RULES, cross=BACKSTEPPING_CROSS,
             help="the same controller on a third-order delay plant of ours (one negative "
                  "g_i), showing order-n generality",
             defaults={**_COMMON, "t_end": 10.0, "dt": 5e-3, "gamma": 0.2,
@@ -234,6 +256,7 @@ def sweep_z1_figure(t, z1, names: list[str], cut: list[float]):
 
 
 @experiment("delay-backstepping-sweep",
+            rules=SWEEP_RULES, cross=BACKSTEPPING_CROSS,
             help="batched sweep of Gamma, sigma, eps_i0 and c_z (Remark 3.2) in one "
                  "simulation of the second-order example",
             defaults={**_COMMON, "t_end": 20.0, "sweep_gamma": [0.5, 8.0],

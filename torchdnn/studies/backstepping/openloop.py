@@ -11,10 +11,18 @@ import torch
 from torchdnn.plants.delay import GeExamplePlant, delay_loop, method_of_steps
 from torchdnn.plotting import compare_states, phase_portrait
 from torchdnn.runner.base import ExperimentResult, RunContext, experiment
+from torchdnn.runner.schema_rules import Cross
+from torchdnn.runner.schema_tables import GT0
 from torchdnn.sim import SimulationDiverged
+
+OPENLOOP_RULES = {"tau1": GT0, "tau2": GT0, "tau_max": GT0}
+OPENLOOP_CROSS = (
+    Cross(("tau1", "tau_max"), lambda c: c["tau1"] <= c["tau_max"], "tau1 <= tau_max"),
+    Cross(("tau2", "tau_max"), lambda c: c["tau2"] <= c["tau_max"], "tau2 <= tau_max"))
 
 
 @experiment("delay-openloop",
+            rules=OPENLOOP_RULES, cross=OPENLOOP_CROSS,
             help="strict-feedback example with delays tau1=1, tau2=2 and u = 0 (Ge eq. 1)",
             defaults={"t_end": 3.0, "dt": 5e-3, "method": "rk4", "compile": "trace",
                       "record_every": 10, "history": 0.1,

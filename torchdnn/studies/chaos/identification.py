@@ -22,6 +22,7 @@ from torchdnn.plants import Chua, Duffing, Lorenz
 from torchdnn.plants.base import Plant
 from torchdnn.plotting import compare_states, phase_portrait, plot_signals
 from torchdnn.runner.base import ExperimentResult, RunContext, experiment
+from torchdnn.runner.schema_rules import Rule
 from torchdnn.runner.sweep import batched_sweep, per_sample
 from torchdnn.sim import ClosedLoop
 
@@ -163,7 +164,11 @@ def _run(plant: Plant, name: str, cfg: dict, ctx: RunContext, figs: dict[str, st
     )
 
 
+IDENTIFICATION_RULES = {"law": Rule(choices=("sliding_mode", "riccati", "dead_zone"))}
+
+
 @experiment("lorenz-identification",
+            rules=IDENTIFICATION_RULES,
             help="book Exp. 1.1: on-line DNN identification of the free Lorenz chaos",
             defaults=identification_defaults([1.0, -5.0, 0.0]), key_help=IDENT_HELP,
             metric_units=IDENT_UNITS)
@@ -172,6 +177,7 @@ def lorenz_identification(cfg: dict, ctx: RunContext) -> ExperimentResult:
 
 
 @experiment("duffing-identification",
+            rules=IDENTIFICATION_RULES,
             help="book Exp. 2.1: on-line DNN identification of the forced Duffing chaos",
             defaults=identification_defaults([1.0, -5.0]), key_help=IDENT_HELP,
             metric_units=IDENT_UNITS)
@@ -180,6 +186,7 @@ def duffing_identification(cfg: dict, ctx: RunContext) -> ExperimentResult:
 
 
 @experiment("chua-identification",
+            rules=IDENTIFICATION_RULES,
             help="book Exp. 3.1: on-line DNN identification of Chua's double scroll",
             defaults=identification_defaults([1.0, -5.0, 0.0]), key_help=IDENT_HELP,
             metric_units=IDENT_UNITS)

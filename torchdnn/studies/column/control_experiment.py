@@ -16,6 +16,8 @@ from torchdnn.plants.distillation import DistillationColumn
 from torchdnn.plants.sharp_split import nearest_sharp_split, sharp_split_outputs
 from torchdnn.plotting import compare_states, plot_signals
 from torchdnn.runner.base import ExperimentResult, RunContext, experiment
+from torchdnn.runner.schema_rules import Cross, Rule
+from torchdnn.runner.schema_tables import GE0, GT0, SOLVERS
 from torchdnn.sim import ClosedLoop
 from torchdnn.sim.signals import Constant
 from torchdnn.studies.column.control import (
@@ -28,6 +30,7 @@ from torchdnn.studies.column.control import (
 )
 from torchdnn.studies.column.run import (
     COLUMN_KEY_HELP,
+    COLUMN_RULES,
     COMMON,
     Y_NAMES,
     balance_metrics,
@@ -174,7 +177,30 @@ def control_loop(method: str, cfg: dict, col: DistillationColumn, y0: torch.Tens
     return loop, u_sig, yh
 
 
+CONTROL_RULES = {
+    **COLUMN_RULES, "solver": Rule(choices=SOLVERS), "pi_solver": Rule(choices=SOLVERS),
+    "neuro_solver": Rule(choices=SOLVERS), "neuro_max_step": GE0, "R_L0": GT0,
+    "R_V0": GT0, "eta": GE0, "P_c": GT0, "ref_smooth": GT0, "t_ref1": GT0, "t_pre": GT0,
+    "pi_Kp": GE0, "pi_Ki": GE0, "pi_u_min": GE0, "neuro_u_min": GE0,
+    "methods": Rule(choices=("pi", "neuro"), min_length=1, unique=True),
+    "W2_init": Rule(choices=("step_gains", "book", "matrix")),
+    "set_points": Rule(gt=0.0, lt=1.0),
+    "set_points_mode": Rule(choices=("given", "reachable")), "recovery_band": GT0}
+
+
+def _is_2x2(v) -> bool:
+    return isinstance(v, list) and len(v) == 2 and all(isinstance(r, list) and len(r) == 2
+                                                       for r in v)
+
+
+CONTROL_CROSS = (
+    Cross(("t_ref1", "t_end"), lambda c: c["t_ref1"] < c["t_end"], "t_ref1 < t_end"),
+    Cross(("W2_init", "W2_0"), lambda c: c["W2_init"] != "matrix" or _is_2x2(c["W2_0"]),
+          "W2_0 a 2 x 2 matrix when W2_init = matrix"))
+
+
 @experiment("column-control",
+            rules=CONTROL_RULES, cross=CONTROL_CROSS,
             help="neuro control (book 10.25) vs decentralised PI: set points and feed step",
             defaults={**COMMON, "solver": "BDF", "pi_solver": "LSODA", "neuro_solver": "BDF",
                       "neuro_max_step": 0.0, "t_end": 40000.0, "R_L0": 6.0, "R_V0": 6.0,

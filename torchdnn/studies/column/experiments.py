@@ -20,6 +20,8 @@ import torch
 from torchdnn.laws.base import identifier_wiring
 from torchdnn.plotting import compare_states, plot_signals
 from torchdnn.runner.base import ExperimentResult, RunContext, experiment
+from torchdnn.runner.schema_rules import Cross, Rule
+from torchdnn.runner.schema_tables import GT0
 from torchdnn.sim.signals import Constant
 from torchdnn.studies.column.control import (
     ColumnLearningLaw,
@@ -27,6 +29,7 @@ from torchdnn.studies.column.control import (
 )
 from torchdnn.studies.column.run import (
     COLUMN_KEY_HELP,
+    COLUMN_RULES,
     COMMON,
     Y_NAMES,
     balance_metrics,
@@ -39,9 +42,19 @@ from torchdnn.studies.column.run import (
     run_segments,
 )
 
-
 # ---------------------------------------------------------------------------- open loop
+OPENLOOP_RULES = {**COLUMN_RULES, "R_L": GT0, "R_V": GT0, "L_f": GT0, "V_f": GT0,
+                  "t_settle": GT0, "t_step": GT0}
+OPENLOOP_CROSS = (
+    Cross(("record_dt", "t_settle"), lambda c: c["record_dt"] <= c["t_settle"],
+          "record_dt <= t_settle"),
+    Cross(("record_dt", "t_step"), lambda c: c["record_dt"] <= c["t_step"],
+          "record_dt <= t_step"))
+IDENTIFICATION_RULES = {**COLUMN_RULES, "regressor": Rule(choices=("u", "phi_u"))}
+
+
 @experiment("column-openloop",
+            rules=OPENLOOP_RULES, cross=OPENLOOP_CROSS,
             help="distillation column (book ch. 10): steady state from a uniform start, then "
                  "steps in R_L and R_V",
             # constant inputs: no step to smooth, so no "ramp" key
@@ -132,6 +145,7 @@ def column_openloop(cfg: dict, ctx: RunContext) -> ExperimentResult:
 
 # ---------------------------------------------------------------------------- identification
 @experiment("column-identification",
+            rules=IDENTIFICATION_RULES,
             help="DNN identification of the column outputs (book 10.14, Figs. 10.5-10.7)",
             defaults={**COMMON, "t_end": 10000.0, "learning_gain": 0.05, "A": -2.8,
                       "regressor": "u"},

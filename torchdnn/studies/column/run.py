@@ -10,6 +10,7 @@ import torch
 
 from torchdnn.plants.column_data import RECONSTRUCTION, BubblePointError, InfeasibleOperation
 from torchdnn.plants.distillation import DistillationColumn
+from torchdnn.runner.schema_rules import Rule
 from torchdnn.sim import ClosedLoop, simulate
 from torchdnn.sim.segments import simulate_segments
 from torchdnn.sim.signals import Constant, Piecewise
@@ -17,6 +18,11 @@ from torchdnn.studies.column.control import (
     CONTROLLER_RECONSTRUCTION,
 )
 from torchdnn.studies.column.monitor import ColumnMonitor
+
+#: the config rules every column experiment shares (beside the runner's by key name)
+COLUMN_RULES = {"enthalpy": Rule(choices=("equimolar", "book", "exact")),
+                "vapour_feed": Rule(choices=("same", "equilibrium"))}
+
 
 Y_NAMES = ["x_15,5 (bottom, heavy)", "x_1,1 (top, light)"]
 #: options of every column simulation (:mod:`torchdnn.sim.stiff`): forward-difference

@@ -23,6 +23,8 @@ from torchdnn.plotting import (
     plot_signals,
 )
 from torchdnn.runner.base import ExperimentResult, RunContext, experiment
+from torchdnn.runner.schema_rules import Cross, Rule, choices_of
+from torchdnn.runner.schema_tables import GE0, GT0
 from torchdnn.runner.sweep import batched_sweep, per_sample
 from torchdnn.sim import ClosedLoop
 
@@ -162,7 +164,23 @@ RICALDE_HELP = {
 }
 
 
+RICALDE_RULES = {"eps": GE0, "chi": Rule(gt=1.0), "phi": GT0, "w_b": GE0}
+TRACKING_RULES = {**RICALDE_RULES, "w_max": GT0,
+                  "law_mode": Rule(choices=choices_of("torchdnn.laws.projection", "MODES")),
+                  "lam": GT0}
+WINDOW_CROSS = (
+    Cross(("window", "t_end"), lambda c: c["window"] <= c["t_end"], "window <= t_end"),)
+SWEEP_RULES = {**RICALDE_RULES, "phis": Rule(free_shape=True, gt=0.0),
+               "chis": Rule(free_shape=True, gt=1.0),
+               "umaxs": Rule(free_shape=True, gt=0.0)}
+SWEEP_CROSS = (
+    *WINDOW_CROSS,
+    Cross(("phis", "chis", "umaxs"), lambda c: bool(c["phis"] or c["chis"] or c["umaxs"]),
+          "at least one swept value in phis, chis or umaxs"))
+
+
 @experiment("ricalde-tracking",
+            rules=TRACKING_RULES, cross=WINDOW_CROSS,
             help="Ricalde & Sanchez 2003: RHONN + bounded inverse-optimal tracking (figs. 1-4)",
             defaults=DEFAULTS, key_help=RICALDE_HELP, metric_units=RICALDE_UNITS)
 def ricalde_tracking(cfg: dict, ctx: RunContext) -> ExperimentResult:
@@ -236,6 +254,7 @@ def sweep_scenarios(cfg: dict) -> list[dict[str, float]]:
 
 
 @experiment("ricalde-sweep",
+            rules=SWEEP_RULES, cross=SWEEP_CROSS,
             help="Ricalde & Sanchez 2003: batched sweep over phi, chi, umax (ultimate bound)",
             defaults=SWEEP_DEFAULTS, key_help=RICALDE_HELP)
 def ricalde_sweep(cfg: dict, ctx: RunContext) -> ExperimentResult:

@@ -10,8 +10,15 @@ from torchdnn.observers.chain import chain_gains, output_bandwidth
 from torchdnn.observers.dnn_observer import DNNObserver
 from torchdnn.observers.law import observer_riccati
 from torchdnn.plants.chaotic import ModifiedVanDerPol
+from torchdnn.runner.schema_rules import Rule
+from torchdnn.runner.schema_tables import GE0, GT0, INT_GE1
 from torchdnn.sim import ClosedLoop, simulate
 from torchdnn.sim.signals import SumOfSines
+
+#: the config rules both observer experiments share (beside the runner's by key name)
+OBSERVER_RULES = {"A": Rule(), "h": GT0, "bandwidth": GE0, "dnn_k": INT_GE1,
+                  "dnn_V1_scale": GT0, "dnn_K1": GT0, "dnn_t_on": GE0}
+
 
 #: observer-estimation variants: key -> (display name, colour), one colour per variant
 VARIANTS = {

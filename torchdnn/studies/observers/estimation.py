@@ -30,12 +30,15 @@ from torchdnn.observers.law import ObserverLaw
 from torchdnn.plants.chaotic import ModifiedVanDerPol
 from torchdnn.plotting import compare_states, plot_signals
 from torchdnn.runner.base import ExperimentResult, RunContext, experiment
+from torchdnn.runner.schema_rules import Cross, Rule
+from torchdnn.runner.schema_tables import GT0
 from torchdnn.sim import ClosedLoop
 from torchdnn.sim.signals import RandomSteps
 from torchdnn.studies.observers.design import (
     BOOK_VARIANTS,
     ESTIMATION_DEFAULTS,
     ESTIMATION_HELP,
+    OBSERVER_RULES,
     VARIANTS,
     chain_observer,
     design_riccati,
@@ -125,7 +128,20 @@ def _variant_figure(t, errs: dict[str, torch.Tensor], title: str):
     return fig
 
 
+ESTIMATION_RULES = {**OBSERVER_RULES, "calibration": GT0, "bandwidth_factor": GT0,
+                    "hg_K1": GT0, "hg_K2": GT0, "ekf_Q": GT0, "ekf_R": GT0,
+                    "ekf_P0": GT0, "u_amplitude": Rule(free_shape=True, min_length=1),
+                    "u_frequency": Rule(free_shape=True, min_length=1, gt=0.0)}
+ESTIMATION_CROSS = (
+    Cross(("calibration", "t_end"), lambda c: c["calibration"] <= c["t_end"],
+          "calibration <= t_end"),
+    Cross(("u_amplitude", "u_frequency"),
+          lambda c: len(c["u_amplitude"]) == len(c["u_frequency"]),
+          "u_amplitude and u_frequency of the same length (one entry per sine)"))
+
+
 @experiment("observer-estimation",
+            rules=ESTIMATION_RULES, cross=ESTIMATION_CROSS,
             help="book 6.2 and ours: Van der Pol seen through y = x1; chain-form DNN "
                  "observer (ours), high-gain 8.12, EKF with the true model (reference) and "
                  "the book's printed DNN observer, without and with bounded noise",

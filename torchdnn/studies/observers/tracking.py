@@ -16,10 +16,13 @@ from torchdnn.plants.chaotic import ModifiedVanDerPol
 from torchdnn.plants.matched import MatchedDNNPlant
 from torchdnn.plotting import compare_states, plot_signals
 from torchdnn.runner.base import ExperimentResult, RunContext, experiment
+from torchdnn.runner.schema_rules import Cross, Rule
+from torchdnn.runner.schema_tables import GE0, GT0, INT_GE1
 from torchdnn.sim import ClosedLoop
 from torchdnn.studies.observers.design import (
     ESTIMATION_DEFAULTS,
     ESTIMATION_HELP,
+    OBSERVER_RULES,
     chain_observer,
 )
 
@@ -127,7 +130,21 @@ TRACKING_HELP = {
 }
 
 
+TRACKING_RULES = {
+    **OBSERVER_RULES,
+    # L2 = [] is the explicit "no delay term"; otherwise one gain per state
+    "L2": Rule(free_shape=True, numeric=True),
+    "plant": Rule(choices=("matched", "van-der-pol")),
+    "W_nominal_scale": GE0, "u_max": GE0, "qp_iters": INT_GE1,
+    "riccati": Rule(choices=("algebraic", "differential", "differential_stable", "all")),
+    "observer": Rule(choices=("book", "both")), "bandwidth": GT0}
+TRACKING_CROSS = (
+    Cross(("L2", "L1"), lambda c: len(c["L2"]) in (0, len(c["L1"])),
+          "L2 = [] (no delay term) or as long as L1"),)
+
+
 @experiment("observer-tracking",
+            rules=TRACKING_RULES, cross=TRACKING_CROSS,
             help="book 6.2.5: Van der Pol tracks the circle with only y = x1 measured "
                  "(DNN observer + law 6.45, local optimal control with the weight-dependent "
                  "differential Riccati 6.75; algebraic vs differential; constrained by 6.77-6.79)",

@@ -34,6 +34,8 @@ from torchdnn.laws.least_squares import LeastSquaresLaw
 from torchdnn.plants.ozonation import OzonationMeasurement, OzonationReactor
 from torchdnn.plotting import compare_states, plot_signals
 from torchdnn.runner.base import ExperimentResult, RunContext, experiment
+from torchdnn.runner.schema_rules import Cross, Rule
+from torchdnn.runner.schema_tables import GE0, GT0
 from torchdnn.sim import ClosedLoop
 from torchdnn.sim.signals import RandomSteps
 from torchdnn.studies.ozonation.observer import (
@@ -127,7 +129,17 @@ def estimation_loop(preset: str = "9.7.1", *, observer: str = "book", eta: float
     return ClosedLoop(blocks, wiring), r, reg
 
 
+ESTIMATION_RULES = {
+    "preset": Rule(choices=("9.7.1", "9.7.2")),
+    "observer": Rule(choices=("fit", "book", "oracle")),
+    "q_source": Rule(choices=("qbar", "exact")), "c_plus": Rule(choices=("pinv", "transpose")),
+    "t_on": Rule(nullable=True, type=float, ge=0.0), "eta": GT0, "K0": GE0,
+    "fit_every": GT0, "resolution": GT0, "max_rel_std": GT0, "k": Rule(nullable=True)}
+ESTIMATION_CROSS = (Cross(("h", "t_end"), lambda c: c["h"] < c["t_end"], "h < t_end"),)
+
+
 @experiment("ozonation-estimation",
+            rules=ESTIMATION_RULES, cross=ESTIMATION_CROSS,
             help="rate constants of the ozonation compounds from the measured c_gas: our "
                  "exponential fit (default) or the book's neuro-observer + LS (9.5-9.7; "
                  "preset 9.7.1 or 9.7.2)",

@@ -13,10 +13,16 @@ from torchdnn.plants.ozonation import (
 )
 from torchdnn.plotting import plot_signals
 from torchdnn.runner.base import ExperimentResult, RunContext, experiment
+from torchdnn.runner.schema_rules import Cross, Rule, choices_of
 from torchdnn.sim import ClosedLoop
+
+OPENLOOP_RULES = {"preset": Rule(choices=choices_of("torchdnn.plants.ozonation", "PRESETS")),
+                  "w_gas": Rule(nullable=True, type=float, gt=0.0)}
+OPENLOOP_CROSS = (Cross(("h", "t_end"), lambda c: c["h"] < c["t_end"], "h < t_end"),)
 
 
 @experiment("ozonation-openloop",
+            rules=OPENLOOP_RULES, cross=OPENLOOP_CROSS,
             help="ozonation reactor of book 9.7.1 and the reconstruction of Q and y (9.5-9.11)",
             defaults={"t_end": 300.0, "dt": 0.05, "method": "rk4", "compile": "trace",
                       "record_every": 20, "preset": "9.7.1",

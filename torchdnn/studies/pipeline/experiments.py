@@ -36,6 +36,7 @@ import torch
 
 from torchdnn.plotting import compare_states, plot_signals
 from torchdnn.runner.base import ExperimentResult, RunContext, experiment
+from torchdnn.studies.pipeline.config import PIPELINE_CROSS, PIPELINE_RULES
 from torchdnn.studies.pipeline.progress import (
     STAGES,
     Talker,
@@ -470,7 +471,9 @@ def _stages(cfg, ctx, out, recipe, talk, metrics, traj, figs, notes, cleanup):
     return status, message
 
 
-@experiment("pipeline", help="main job: dataset -> Lightning/torchdiffeq training -> "
+@experiment("pipeline",
+            rules=PIPELINE_RULES, cross=PIPELINE_CROSS,
+            help="main job: dataset -> Lightning/torchdiffeq training -> "
             "evaluation vs baselines -> on-line adaptation -> neuro tracking vs PID",
             defaults=DEFAULTS, key_help=PIPELINE_HELP)
 def pipeline(cfg: dict, ctx: RunContext) -> ExperimentResult:
@@ -482,6 +485,7 @@ GRADIENT_DEFAULTS = DEFAULTS | {"n_trajectories": 24, "max_epochs": 6, "mlp_epoc
 
 
 @experiment("gradient-identification",
+            rules=PIPELINE_RULES, cross=PIPELINE_CROSS,
             help="design card: off-line torchdiffeq training of a DNN, then on-line adaptation "
                  "(the pipeline with a smaller budget)",
             defaults=GRADIENT_DEFAULTS, key_help=PIPELINE_HELP)

@@ -8,10 +8,15 @@ import math
 
 from torchdnn.plants.arm import KAPPA0, TwoLinkArm
 from torchdnn.runner.base import RunContext
+from torchdnn.runner.schema_tables import GE0
 from torchdnn.sim import ClosedLoop
 from torchdnn.sim.integrators import STABILITY_POLYNOMIALS, loop_step_factor
 from torchdnn.studies.robot.controllers import JointReference
 from torchdnn.threads import policy_threads
+
+#: the config rules of the arm's friction, shared by the arm experiments
+ARM_RULES = {"kappa0_last": GE0, "viscous": GE0}
+
 
 # --show-config: one line per key, with its unit (see ``experiment(key_help=...)``)
 # --show-config: one line per key, with its unit (see ``experiment(key_help=...)``)

@@ -15,6 +15,7 @@ from torchdnn.laws.sliding_mode import SlidingModeLaw
 from torchdnn.plants.arm import TwoLinkArm
 from torchdnn.plotting import compare_states, plot_signals
 from torchdnn.runner.base import ExperimentResult, RunContext, experiment
+from torchdnn.runner.schema_tables import GE0, GT0
 from torchdnn.sim import ClosedLoop
 from torchdnn.sim.blocks import StateTap
 from torchdnn.sim.signals import SumOfSines
@@ -31,7 +32,11 @@ def arm_identifier() -> DNNIdentifier:
                          x_hat0=torch.zeros(2))
 
 
+IDENTIFICATION_RULES = {"sliding_P": GT0, "sliding_tau": GT0, "sliding_boundary": GE0}
+
+
 @experiment("robot-identification",
+            rules=IDENTIFICATION_RULES,
             help="book 8.5.1: two DNNs identify the arm's positions and velocities under "
                  "tau = (7 sin t, 0); dead-zone Riccati law vs sliding-mode learning",
             defaults={"t_end": 10.0, "dt": 2e-3, "method": "rk4", "compile": "trace",

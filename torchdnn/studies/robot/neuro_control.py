@@ -12,9 +12,12 @@ from torchdnn.identifiers.dnn import DNNIdentifier
 from torchdnn.laws.base import identifier_wiring
 from torchdnn.plotting import plot_signals
 from torchdnn.runner.base import ExperimentResult, RunContext, experiment
+from torchdnn.runner.schema_rules import Cross, Rule
+from torchdnn.runner.schema_tables import GE0, GT0, INT_GE0, INT_GE1
 from torchdnn.sim import ClosedLoop
 from torchdnn.sim.blocks import SampleSelect
 from torchdnn.studies.robot.arm_setup import (
+    ARM_RULES,
     FRICTION_DEFAULTS,
     FRICTION_HELP,
     arm_from_config,
@@ -210,7 +213,28 @@ def neuro_torque_signal(cfg: dict) -> str:
     return "tau.out" if cfg.get("variable", "composite") == "composite" else "switch.value"
 
 
+NEURO_RULES = {
+    **ARM_RULES, "step_time": GT0, "warmup_steps": INT_GE0,
+    "switch_steps": Rule(free_shape=True, min_length=1, integer=True, gt=0),
+    "end_steps": INT_GE1,
+    "variable": Rule(choices=("composite", "position")), "Lambda_s": GT0, "K_law": GT0,
+    "Kp_warmup": GE0, "Kd_warmup": GE0, "k_sliding": GE0, "Q": Rule(gt=0.0, le=0.5),
+    "transient_steps": INT_GE0}
+NEURO_CROSS = (
+    Cross(("warmup_steps", "transient_steps", "end_steps"),
+          lambda c: c["warmup_steps"] + c["transient_steps"] < c["end_steps"],
+          "warmup_steps + transient_steps < end_steps"),
+    Cross(("switch_steps", "end_steps"),
+          lambda c: all(s < c["end_steps"] for s in c["switch_steps"])
+          and list(c["switch_steps"]) == sorted(set(c["switch_steps"])),
+          "switch_steps increasing and < end_steps"),
+    Cross(("dt", "step_time", "end_steps"),
+          lambda c: c["dt"] <= c["step_time"] * c["end_steps"],
+          "dt <= step_time * end_steps"))
+
+
 @experiment("robot-neuro-control",
+            rules=NEURO_RULES, cross=NEURO_CROSS,
             help="book 8.5.2: PD warm-up while the DNN learns, then direct linearisation "
                  "with the exact / sliding / local-optimal (differential Riccati) compensators",
             defaults=NEURO_DEFAULTS,

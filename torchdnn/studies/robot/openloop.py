@@ -7,12 +7,17 @@ import torch
 from torchdnn.plants.arm import TwoLinkArm
 from torchdnn.plotting import compare_states, plot_signals
 from torchdnn.runner.base import ExperimentResult, RunContext, experiment
+from torchdnn.runner.schema_rules import Rule
+from torchdnn.runner.schema_tables import GE0
 from torchdnn.sim import ClosedLoop
 from torchdnn.sim.signals import SumOfSines
 
-
 # ---------------------------------------------------------------------------- arm
+OPENLOOP_RULES = {"friction": Rule(choices=("exact", "tanh", "none")), "frequency": GE0}
+
+
 @experiment("arm-openloop",
+            rules=OPENLOOP_RULES,
             help="two-link arm with time-varying friction excited by sums of sines (book 8.5)",
             defaults={"t_end": 10.0, "dt": 2e-3, "method": "rk4", "compile": "trace",
                       "record_every": 10, "friction": "exact",

@@ -14,9 +14,12 @@ from torchdnn.observers.high_gain import HighGainObserver
 from torchdnn.plants.arm import KAPPA0, TwoLinkArm
 from torchdnn.plotting import plot_signals
 from torchdnn.runner.base import ExperimentResult, RunContext, experiment
+from torchdnn.runner.schema_rules import Rule, choices_of, fixed_step_methods
+from torchdnn.runner.schema_tables import GE0, GT0
 from torchdnn.sim import ClosedLoop
 from torchdnn.sim.blocks import SampleSelect
 from torchdnn.studies.robot.arm_setup import (
+    ARM_RULES,
     FRICTION_DEFAULTS,
     FRICTION_HELP,
     OBSERVER_REF_HELP,
@@ -180,7 +183,20 @@ def _ablation_errors(cfg: dict, ctx: RunContext, base: dict[str, float]) -> dict
     return out
 
 
+PD_OBSERVER_RULES = {
+    **ARM_RULES, "method": Rule(choices=fixed_step_methods), "Kw": GT0, "Kv": GT0,
+    "dead_zone": GE0, "d": Rule(gt=0.0, lt=1.0), "rbf_input": Rule(choices=("state", "error")),
+    "ref_frequency": GT0, "dead_zone_rule": Rule(choices=("fixed", "remark-8.7")),
+    "w_taylor": Rule(choices=choices_of("torchdnn.studies.robot.rbf_compensator", "W_TAYLOR")),
+    "l": GE0, "P21": Rule(choices=("lyapunov", "book"))}
+HIGHGAIN_RULES = {
+    "method": Rule(choices=fixed_step_methods),
+    "eps": Rule(free_shape=True, min_length=1, gt=0.0),
+    "feedback": Rule(choices=("measured", "observer")), "ref_frequency": GT0}
+
+
 @experiment("robot-pd-observer-rbf",
+            rules=PD_OBSERVER_RULES,
             help="book 8.5.3: PD vs PD + RBF compensation (measured velocity) vs PD + RBF + "
                  "high-gain observer (eps = 0.003) vs computed torque, two-link arm",
             defaults={"t_end": 3.0, "dt": 5e-4, "method": "rk4", "compile": "trace",
@@ -300,6 +316,7 @@ def robot_pd_observer_rbf(cfg: dict, ctx: RunContext) -> ExperimentResult:
 
 
 @experiment("highgain-observer",
+            rules=HIGHGAIN_RULES,
             help="book 8.12 / Theorem 8.1: high-gain observers with eps = 0.012, 0.006, 0.003 "
                  "on the two-link arm under PD control; steady estimation error per eps",
             defaults={"t_end": 4.0, "dt": 1e-3, "method": "rk4", "compile": "trace",

@@ -28,6 +28,8 @@ from torchdnn.plotting import (
     plot_signals,
 )
 from torchdnn.runner.base import ExperimentResult, RunContext, experiment
+from torchdnn.runner.schema_rules import Cross, Rule
+from torchdnn.runner.schema_tables import GE0, GT0
 from torchdnn.studies.tracking.loops import (
     LAMBDA_CH7,
     baseline_loop,
@@ -105,7 +107,19 @@ NEURO_HELP = {
 
 
 # ---------------------------------------------------------------------------- Exp. 1.2
+TRACKING_RULES = {"law": Rule(choices=("sliding", "riccati")), "law_P": GT0,
+                  "riccati": Rule(choices=("algebraic", "differential", "differential_stable")),
+                  "riccati_Lambda_w": GT0}
+REGULATION_CROSS = (
+    Cross(("t_switch", "t_end"), lambda c: c["t_switch"] < c["t_end"], "t_switch < t_end"),
+    Cross(("settle", "t_switch"), lambda c: c["settle"] < c["t_switch"],
+          "settle < t_switch"),
+    Cross(("settle", "t_switch", "t_end"),
+          lambda c: c["settle"] < c["t_end"] - c["t_switch"], "settle < t_end - t_switch"))
+
+
 @experiment("lorenz-regulation",
+            rules={**TRACKING_RULES, "settle": GE0, "t_switch": GT0}, cross=REGULATION_CROSS,
             help="book Exp. 1.2: neuro local-optimal regulation of Lorenz to two set points",
             defaults={"t_end": 10.0, "t_switch": 4.8, "set1": [11.0, 11.0, 45.0],
                       "set2": [8.5, 8.5, 28.0], "x0": [10.0, 10.0, 10.0],
@@ -259,6 +273,7 @@ TRACK_DEFAULTS = {"t_end": 10.0, "transient": 1.0, **NEURO_DEFAULTS}
 
 
 @experiment("lorenz-tracking",
+            rules=TRACKING_RULES,
             help="book Exp. 1.3: neuro tracking of the circular reference by Lorenz, x3* = 50",
             defaults={"x0": [10.0, 10.0, 10.0], "x_hat0": [1.0, -5.0, 0.0], "x3_ref": 50.0,
                       **TRACK_DEFAULTS}, key_help=NEURO_HELP)
@@ -270,6 +285,7 @@ def lorenz_tracking(cfg: dict, ctx: RunContext) -> ExperimentResult:
 
 
 @experiment("duffing-tracking",
+            rules={**TRACKING_RULES, "chain_c": GT0},
             help="book Exp. 2.2: neuro tracking of the circle by the Duffing oscillator",
             defaults={"x0": [1.0, 1.0], "x_hat0": [1.0, -5.0], "chain_c": 2.0,
                       **TRACK_DEFAULTS}, key_help=NEURO_HELP)
@@ -285,6 +301,7 @@ def duffing_tracking(cfg: dict, ctx: RunContext) -> ExperimentResult:
 
 
 @experiment("chua-tracking",
+            rules=TRACKING_RULES,
             help="book Exp. 3.2: neuro tracking of the circle by Chua's circuit, x3* = 0",
             defaults={"x0": [0.1, 0.1, 0.1], "x_hat0": [1.0, -5.0, 0.0], "x3_ref": 0.0,
                       **TRACK_DEFAULTS}, key_help=NEURO_HELP)
@@ -296,6 +313,7 @@ def chua_tracking(cfg: dict, ctx: RunContext) -> ExperimentResult:
 
 # ---------------------------------------------------------------------------- compensators
 @experiment("tracking-compensators",
+            rules={**TRACKING_RULES, "k_sliding": GT0, "u_max": GT0},
             help="book 6.1: the four compensators u2 (+ input-constrained local optimal) "
                  "on Lorenz tracking the circle, same identifier",
             defaults={"x0": [10.0, 10.0, 10.0], "x_hat0": [1.0, -5.0, 0.0], "x3_ref": 50.0,
