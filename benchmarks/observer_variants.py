@@ -17,12 +17,8 @@ import statistics
 import time
 
 from torchdnn.sim import ClosedLoop, simulate
-from torchdnn.studies.observers.estimation import (
-    ESTIMATION_DEFAULTS,
-    VARIANTS,
-    estimation_loop,
-    measured_bandwidth,
-)
+from torchdnn.studies.observers.design import ESTIMATION_DEFAULTS, VARIANTS, measured_bandwidth
+from torchdnn.studies.observers.estimation import estimation_loop
 
 
 def _sub_loop(full: ClosedLoop, name: str) -> ClosedLoop:

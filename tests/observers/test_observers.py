@@ -130,14 +130,15 @@ def test_delay_term_compared_on_van_der_pol():
     plant): the delay term (L2 = (0, 1), h = 0.2 s) lowers the RMS error of the unmeasured
     x2 after 5 s: measured 0.58 vs 0.69 (ratio 0.84)."""
     from torchdnn.plants.chaotic import ModifiedVanDerPol
-    from torchdnn.studies.observers.estimation import ESTIMATION_DEFAULTS, input_signal
+    from torchdnn.studies.observers.design import ESTIMATION_DEFAULTS, input_signal
 
     rms = {}
     for name, L2 in (("luenberger", None), ("delay_term", [0.0, 1.0])):
         obs = DNNObserver(2, C1, 2, A=[[-1.0, 1.0], [-1.0, -1.0]], L1=L1, L2=L2,
                           h=0.2 if L2 else None, input_mode="direct", x_hat0=[0.5, 0.0])
-        loop = ClosedLoop({"plant": ModifiedVanDerPol(), "u": input_signal(ESTIMATION_DEFAULTS),
-                           "obs": obs}, {"plant.u": "u.value", **observer_wiring(u="u.value")})
+        u = input_signal(ESTIMATION_DEFAULTS["u_amplitude"], ESTIMATION_DEFAULTS["u_frequency"])
+        loop = ClosedLoop({"plant": ModifiedVanDerPol(), "u": u, "obs": obs},
+                          {"plant.u": "u.value", **observer_wiring(u="u.value")})
         tr = simulate(loop, (0.0, 20.0), 0.02, method="heun", record_every=2, progress=False)
         e = tr["obs.x_hat"][:, 0, 1] - tr["plant.x"][:, 0, 1]
         rms[name] = float(e[tr.t >= 5.0].pow(2).mean().sqrt())

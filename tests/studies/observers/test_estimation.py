@@ -18,7 +18,8 @@ from torchdnn.observers.law import quasi_static_inverse
 from torchdnn.plants.base import Plant
 from torchdnn.plants.chaotic import ModifiedVanDerPol
 from torchdnn.sim import ClosedLoop, simulate
-from torchdnn.studies.observers.estimation import (
+from torchdnn.studies.observers.design import (
+    DESIGN_KEYS,
     ESTIMATION_DEFAULTS,
     chain_observer,
     design_riccati,
@@ -32,11 +33,13 @@ CFG = dict(ESTIMATION_DEFAULTS)
 
 def _chain_run(cfg, bandwidth, *, learn=True, t_end=20.0):
     obs = chain_observer(cfg, bandwidth, noise=False)
-    comps = {"plant": ModifiedVanDerPol(), "u": input_signal(cfg), "obs": obs}
+    comps = {"plant": ModifiedVanDerPol(),
+             "u": input_signal(cfg["u_amplitude"], cfg["u_frequency"]), "obs": obs}
     wiring = {"plant.u": "u.value"}
     kw = {}
     if learn:
-        comps["law"] = ObserverLaw(obs, design_riccati(cfg, obs), K1=cfg["dnn_K1"],
+        design = {k: cfg[k] for k in DESIGN_KEYS}
+        comps["law"] = ObserverLaw(obs, design_riccati(obs, **design), K1=cfg["dnn_K1"],
                                    state_term=False, robust=False, learn_hidden=False,
                                    error_map="quasi_static", t_on=cfg["dnn_t_on"])
         kw = {"law": "law", "weights": obs.weight_names}
@@ -139,11 +142,12 @@ def test_quasi_static_inverse_of_the_chain_form():
 def test_book_design_P21_is_negative():
     """Why the printed design cannot learn x2: C+ e sees only the x1 error, so the x2 row
     of W1 moves with P21 e, and P21 < 0 for A1 = A - L1 C of the printed gains."""
-    from torchdnn.studies.observers.estimation import make_observer
+    from torchdnn.studies.observers.design import make_observer
 
     for delay in (False, True):
         obs = make_observer(CFG, delay=delay, noise=False)
-        assert float(design_riccati(CFG, obs).P[1, 0]) < 0
+        design = {k: CFG[k] for k in DESIGN_KEYS}
+        assert float(design_riccati(obs, **design).P[1, 0]) < 0
 
 
 def test_chain_pieces_reject_bad_input():

@@ -17,7 +17,7 @@ from torchdnn.control.observer_tracking import (
 from torchdnn.linalg import riccati_residual, solve_riccati
 from torchdnn.observers import DNNObserver
 from torchdnn.sim import ClosedLoop, simulate
-from torchdnn.studies.observers.estimation import TRACKING_DEFAULTS, observer_tracking_loop
+from torchdnn.studies.observers.tracking import TRACKING_DEFAULTS, observer_tracking_loop
 
 F64 = torch.float64
 

@@ -31,9 +31,11 @@ VARIANTS = {
 BOOK_VARIANTS = ("luenberger", "delay_term")
 
 
-def input_signal(cfg) -> SumOfSines:
-    a = torch.tensor(cfg["u_amplitude"], dtype=torch.float64)
-    f = torch.tensor(cfg["u_frequency"], dtype=torch.float64)
+def input_signal(amplitude: list[float], frequency: list[float]) -> SumOfSines:
+    """The experiments' input: per channel the sines ``amplitude`` (input units) at
+    ``frequency`` (Hz) in the first channel and at ``1.3 frequency`` in the second."""
+    a = torch.tensor(amplitude, dtype=torch.float64)
+    f = torch.tensor(frequency, dtype=torch.float64)
     return SumOfSines(torch.stack([a, a]), torch.stack([f, 1.3 * f]))
 
 
@@ -50,7 +52,8 @@ def measured_bandwidth(cfg) -> float:
     """RMS frequency (rad/s) of the noise-free ``y = x1`` recorded over the first
     ``calibration`` s of the plant under the experiment's input (a sensor record taken
     before the observer is designed; :func:`~torchdnn.observers.chain.output_bandwidth`)."""
-    loop = ClosedLoop({"plant": ModifiedVanDerPol(), "u": input_signal(cfg)},
+    loop = ClosedLoop({"plant": ModifiedVanDerPol(),
+                       "u": input_signal(cfg["u_amplitude"], cfg["u_frequency"])},
                       {"plant.u": "u.value"})
     tr = simulate(loop, (0.0, cfg["calibration"]), cfg["dt"], method=cfg["method"],
                   compile=cfg["compile"], progress=False)
@@ -69,10 +72,14 @@ def chain_observer(cfg, bandwidth: float, *, noise: bool) -> DNNObserver:
                        network_rows=[1])
 
 
-def design_riccati(cfg, obs: DNNObserver):
-    return observer_riccati(obs, delta=cfg["delta"], Q0=cfg["Q0"], Lambda4=cfg["Lambda4"],
-                            Lambda_d=cfg["Lambda_d"], Lambda_f=cfg["Lambda_f"],
-                            Lambda_xi2=cfg["Lambda_xi2"], Lambda3=cfg["Lambda3"])
+#: the config keys of the observer's Riccati design (:func:`design_riccati`)
+DESIGN_KEYS = ("delta", "Q0", "Lambda4", "Lambda_d", "Lambda_f", "Lambda_xi2", "Lambda3")
+
+
+def design_riccati(obs: DNNObserver, **design: float):
+    """The observer's Riccati design (:func:`~torchdnn.observers.observer_riccati`) with
+    the experiment's :data:`DESIGN_KEYS` as keyword arguments."""
+    return observer_riccati(obs, **design)
 
 
 

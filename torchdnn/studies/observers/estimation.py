@@ -36,6 +36,7 @@ from torchdnn.sim import ClosedLoop
 from torchdnn.sim.signals import RandomSteps
 from torchdnn.studies.observers.design import (
     BOOK_VARIANTS,
+    DESIGN_KEYS,
     ESTIMATION_DEFAULTS,
     ESTIMATION_HELP,
     OBSERVER_RULES,
@@ -46,7 +47,6 @@ from torchdnn.studies.observers.design import (
     make_observer,
     measured_bandwidth,
 )
-from torchdnn.studies.observers.tracking import TRACKING_DEFAULTS, observer_tracking_loop
 
 
 def estimation_loop(cfg, bandwidth: float) -> tuple[ClosedLoop, dict[str, str]]:
@@ -54,7 +54,8 @@ def estimation_loop(cfg, bandwidth: float) -> tuple[ClosedLoop, dict[str, str]]:
     when ``noise > 0``, once on the noisy output (suffix ``_noisy``). Returns the loop and
     ``name -> signal of its x_hat``. Observer blocks ``obs_<name>`` (DNN observers with a
     law ``law_<name>``, :class:`HighGainObserver`, :class:`ExtendedKalmanFilter`)."""
-    comps = {"plant": ModifiedVanDerPol(), "u": input_signal(cfg)}
+    comps = {"plant": ModifiedVanDerPol(),
+             "u": input_signal(cfg["u_amplitude"], cfg["u_frequency"])}
     wiring = {"plant.u": "u.value"}
     noisy = [False] + ([True] if cfg["noise"] > 0 else [])
     if cfg["noise"] > 0:
@@ -68,14 +69,15 @@ def estimation_loop(cfg, bandwidth: float) -> tuple[ClosedLoop, dict[str, str]]:
         sfx = "_noisy" if nz else ""
         # the DNN observer (ours) also forms y = x1 + xi for the model-free observers
         obs = chain_observer(cfg, bandwidth, noise=nz)
-        law = ObserverLaw(obs, design_riccati(cfg, obs), K1=cfg["dnn_K1"],
+        design = {k: cfg[k] for k in DESIGN_KEYS}
+        law = ObserverLaw(obs, design_riccati(obs, **design), K1=cfg["dnn_K1"],
                           state_term=cfg["dnn_state_term"], robust=cfg["dnn_robust"],
                           learn_hidden=False, error_map="quasi_static", t_on=cfg["dnn_t_on"])
         blocks = {f"dnn_observer{sfx}": (obs, law)}
         for variant in BOOK_VARIANTS:
             b = make_observer(cfg, delay=variant == "delay_term", noise=nz)
             b.check_step(cfg["dt"])
-            blocks[variant + sfx] = (b, ObserverLaw(b, design_riccati(cfg, b), K1=cfg["K1"],
+            blocks[variant + sfx] = (b, ObserverLaw(b, design_riccati(b, **design), K1=cfg["K1"],
                                                     state_term=cfg["state_term"],
                                                     robust=cfg["robust"]))
         for name, (o, lw) in blocks.items():
@@ -228,7 +230,3 @@ def observer_estimation(cfg: dict, ctx: RunContext) -> ExperimentResult:
     return ExperimentResult(trajectory=traj, metrics=metrics, figures=figures, notes=notes,
                             status=tr.status, message=tr.message)
 
-
-__all__ = ["estimation_loop", "make_observer", "measured_bandwidth", "chain_observer",
-           "VARIANTS", "ESTIMATION_DEFAULTS", "TRACKING_DEFAULTS", "observer_tracking_loop",
-           "design_riccati", "input_signal"]
