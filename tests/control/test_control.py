@@ -195,7 +195,7 @@ def test_filtered_error_reference_chain():
 
 def test_plant_input_matrix():
     from torchdnn.plants import Chua, Duffing
-    from torchdnn.studies.tracking.experiments import plant_input_matrix
+    from torchdnn.studies.tracking.loops import plant_input_matrix
 
     torch.testing.assert_close(plant_input_matrix(Chua()), torch.diag(torch.tensor(
         [9.0, 1.0, 7.0], dtype=D64)))

@@ -154,7 +154,8 @@ def _qp_compensator_loop():
     """tracking-compensators' ``local-optimal-constrained`` variant (not its first run)."""
     from torchdnn.control.reference import circle_reference
     from torchdnn.plants import Lorenz
-    from torchdnn.studies.tracking.experiments import controller_kwargs, neuro_tracking_loop
+    from torchdnn.studies.tracking.experiments import controller_kwargs
+    from torchdnn.studies.tracking.loops import neuro_tracking_loop
 
     cfg = load_all()["tracking-compensators"].defaults
     loop = neuro_tracking_loop(Lorenz(x0=cfg["x0"]), circle_reference(3, held=(cfg["x3_ref"],)),

@@ -72,7 +72,7 @@ def test_load_model_tracks_a_reference_on_the_live_plant(fitted):
     from torchdnn.control.reference import SetPointReference
     from torchdnn.identifiers.multilayer import MultilayerDNN
     from torchdnn.sim import simulate
-    from torchdnn.studies.pipeline.experiments import tracking_loop
+    from torchdnn.studies.pipeline.tracking import tracking_loop
 
     dnn = torchdnn.load_model(fitted, series_parallel=True)
     assert isinstance(dnn, MultilayerDNN) and dnn.series_parallel

@@ -60,7 +60,7 @@ for a smaller step). ``partials="analytic"`` (default): step 1's ``d alpha_1/d x
 functions ``gbar_1`` and ``U``), and the later steps' partials (order >= 3) by the
 forward-mode AD below, one level less deep. ``partials="jvp"``: forward-mode AD for every
 step, the reference (both equal reverse-mode autograd to 1e-12,
-``tests/test_backstepping_partials.py``). ``alpha_i`` is a pure function
+``tests/control/test_backstepping_partials.py``). ``alpha_i`` is a pure function
 (:meth:`_chain`) of the leaves ``x`` (B, n), ``x_d = (y_d, ..., y_d^(n))`` (B, n+1),
 ``W_1..W_n`` and ``I`` (B, n);
 :func:`torch.func.jvp` along ``e_{x_1}..e_{x_i}`` gives ``d alpha_i / d xbar_i`` and along
@@ -69,7 +69,7 @@ W_j' + sum_j d alpha_i/d I_j I_j'``, all directions in one call on the leaves re
 the batch (samples are independent), nested for n >= 3 (step i+1 differentiates through
 step i's partials). Unlike reverse-mode autograd this needs no graph, so the closed-loop
 step is traced by the simulator (equal to the autograd partials to 1e-12,
-``tests/test_backstepping_partials.py``). Choices beyond the paper: the last sum
+``tests/control/test_backstepping_partials.py``). Choices beyond the paper: the last sum
 (``k_i(t)`` varies through ``I_i``, a known derivative the paper's omega
 leaves out); ``alpha_i`` also depends on the measured ``xbar_{i-1}'`` through ``Z_i``
 (i >= 2) and the term ``d alpha_i/d x' x''`` is left out, as in the paper (``x''`` is not

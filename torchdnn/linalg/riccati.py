@@ -23,7 +23,7 @@ Facts used here (``H = [[A, R], [-Q, -A^T]]`` is Hamiltonian):
 * The mapping to ``scipy.linalg.solve_continuous_are(a=A, b=I, q=Q, r=-inv(R))`` gives the
   same (stabilising) solution.
 
-Book values (checked numerically, see ``tests/test_linalg.py``):
+Book values (checked numerically, see ``tests/linalg/test_linalg.py``):
 
 * ch. 9 observer, ``A~ = A - K C^T = [[-4.5, -3], [-3, -4.5]]`` (eigenvalues -1.5, -7.5).
   No natural choice of ``R, Q`` built from the printed design matrices (``Lambda^{-1} = 2I``,

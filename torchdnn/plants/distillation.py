@@ -40,7 +40,7 @@ Choices the book leaves open (documented in :meth:`DistillationColumn.notes`):
   ``z1 / 0.3 + z5 / 0.9 = 1`` (:func:`sharp_split_outputs`). No feed makes more than
   one of the three set points attainable: (0.3, 0.8) and (0.3, 0.9) share x11, and the
   attainable curve ``z1 / x11 + z5 / x155 = 1`` meets the line x11 = 0.3 once (README,
-  "Column control"; tests/test_column_reachable.py);
+  "Column control"; tests/studies/column/test_reachable_set_points.py);
 * energy balance 10.9 with the book's ``dh_i/dx_ij = T_i C3_j`` (T frozen over the step,
   ``enthalpy="book"``) or the total derivative including ``dT_i/dx_ij`` of the bubble
   point (``enthalpy="exact"``), or constant molar overflow ``V_i = V_{i+1}`` (+ ``V_f``
@@ -52,7 +52,7 @@ Choices the book leaves open (documented in :meth:`DistillationColumn.notes`):
   ``enthalpy="exact"`` with ``vapour_feed="same"`` started from the equimolar steady
   state (20 000 s and on, x11 = 0.273, x155 = 0.9996 at the nominal inputs); every other
   combination of balance, vapour feed and start we tried fails within 0-110 s
-  (tests/test_distillation_energy.py, README table);
+  (tests/plants/test_distillation_energy.py, README table);
 * ``vapour_feed="same"``: the vapour feed has the liquid's composition ``z`` (used by the
   experiments: the overall feed composition is then ``z``).
 

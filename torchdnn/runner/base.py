@@ -177,7 +177,7 @@ def experiment(name: str, *, help: str, defaults: Mapping[str, Any],
     """Register ``fn(cfg, ctx) -> ExperimentResult`` as experiment ``name``.
 
     ``key_help`` (optional): ``{key: "one line (unit)"}`` shown by ``--show-config``;
-    keys without one fall back to :data:`COMMON_KEY_HELP` (``tests/test_cli_polish.py``
+    keys without one fall back to :data:`COMMON_KEY_HELP` (``tests/cli/test_help.py``
     checks that every key has a description and no entry names a missing key).
     ``metric_units`` (optional): ``{pattern: unit}`` of the metrics (``fnmatch``
     patterns, first match wins), shown on sweep plots. ``rules``: ``{key: Rule}``, the

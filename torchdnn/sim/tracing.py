@@ -19,7 +19,7 @@ per-step path available without a compilation; the warning is ignored around the
 call only, so that a user's ``-W error::DeprecationWarning`` does not turn the trace into
 an exception and silently change the stepping. When TorchScript goes, the trace fails
 and the run steps eagerly with the warning above; ``compile=True`` then carries on
-(``tests/test_capture.py`` checks that every experiment's loop captures with
+(``tests/sim/test_capture.py`` checks that every experiment's loop captures with
 ``torch.compile(fullgraph=True)``).
 
 Side effects: the loop's parameters enter the trace as constants, which must not

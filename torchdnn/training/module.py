@@ -112,7 +112,7 @@ def rk4_windows(model: nn.Module, y0: Tensor, u: Tensor, period: float, *,
     ``k1 = f(t, x)``, ``k2 = f(t + h/3, x + h k1/3)``, ``k3 = f(t + 2h/3, x + h (k2 -
     k1/3))``, ``k4 = f(t + h, x + h (k1 - k2 + k3))``, ``x+ = x + h (k1 + 3 (k2 + k3) +
     k4) / 8``, with ``u`` (and, series-parallel, ``y``) linearly interpolated within the
-    sample interval. Equal to the torchdiffeq path to round-off (tests/test_training.py);
+    sample interval. Equal to the torchdiffeq path to round-off (tests/training/test_training.py);
     ~15 % less time per training step. The interpolated inputs of every stage are formed
     before the loop, for all intervals at once (the same elementwise operations, so the
     same values). Returns (B, K, n)."""
@@ -177,7 +177,7 @@ class TracedWindows:
     dropped when pickled). The trace runs the same operations as :func:`rk4_windows`
     without the Python interpreter between them, unoptimised, so that autograd records
     the same graph: values and gradients bit for bit the eager ones
-    (tests/test_training.py), a training step ~20 % less CPU (README "Where the main
+    (tests/training/test_training.py), a training step ~20 % less CPU (README "Where the main
     job's time went")."""
 
     def __init__(self, model: nn.Module, period: float, series_parallel: bool, substeps: int):

@@ -125,7 +125,7 @@ def test_Pc_stays_spd_with_the_stable_variant_and_not_with_the_book_sign(trackin
 def test_ch7_tracking_riccati_option():
     from torchdnn.control.reference import circle_reference
     from torchdnn.plants import Lorenz
-    from torchdnn.studies.tracking.experiments import neuro_tracking_loop
+    from torchdnn.studies.tracking.loops import neuro_tracking_loop
 
     loop = neuro_tracking_loop(Lorenz(x0=[10.0, 10.0, 10.0]), circle_reference(3, held=(50.0,)),
                                x_hat0=[1.0, -5.0, 0.0], law_boundary=0.05,

@@ -238,7 +238,7 @@ class OzonationNeuroObserver(Component):
     law above, and with the Riccati equation (9.20) ``V' <= -d^T Qr d + eta_t`` (9.29).
     (With ``V = ... + tr(...)``, no 1/2, the same argument gives half this ``W'``; the
     garbled (9.24) is read with the 1/2 because the book's ``L_t`` and law have the factor
-    2 on ``e``.) Tests: ``tests/test_ozonation_estimation.py`` checks the identity
+    2 on ``e``.) Tests: ``tests/studies/ozonation/test_estimation.py`` checks the identity
     ``tr(Wt^T D^{-1} W') = -tr(L Wt)`` and ``V`` non-increasing on a plant that the network
     represents exactly.
 

@@ -47,7 +47,6 @@ from torchdnn.studies.pipeline.tracking import (
     TRACK_LABELS,
     stop_if_interrupted,
     styled,
-    tracking_loop,
     tracking_notes,
     tracking_stage,
 )
@@ -493,4 +492,4 @@ def gradient_identification(cfg: dict, ctx: RunContext) -> ExperimentResult:
     return run_pipeline(cfg, ctx, "gradient-identification", GRADIENT_DEFAULTS)
 
 
-__all__ = ["run_pipeline", "adaptation_loop", "tracking_loop", "DEFAULTS", "GRADIENT_DEFAULTS"]
+__all__ = ["run_pipeline", "adaptation_loop", "DEFAULTS", "GRADIENT_DEFAULTS"]

@@ -31,11 +31,9 @@ from torchdnn.runner.base import ExperimentResult, RunContext, experiment
 from torchdnn.runner.schema_rules import Cross, Rule
 from torchdnn.runner.schema_tables import GE0, GT0
 from torchdnn.studies.tracking.loops import (
-    LAMBDA_CH7,
     baseline_loop,
     compensator_variants_loop,
     neuro_tracking_loop,
-    plant_input_matrix,
 )
 
 
@@ -462,6 +460,3 @@ def _bar_table(metrics, names):
                     title=title, ax=ax)
     fig.tight_layout()
     return fig
-
-
-__all__ = ["neuro_tracking_loop", "baseline_loop", "plant_input_matrix", "LAMBDA_CH7"]
