@@ -24,8 +24,9 @@ def sharp_split_outputs(z, cut) -> Tensor:
     ``K_5 = p_5 / P ~ 3e-6`` at 600 R and ``3e-4`` at the reboiler (670 R), ``K_1 ~ 60``
     at 600 R and ``300`` at the reboiler, so the rectifying section washes comp. 5 down
     and the stripping section boils comp. 1 up (measured leakage at R_L, R_V >= 0.5:
-    ``x_{1,5} < 1e-20``, ``x_{15,1} < 1e-8``; tests/studies/column/test_reachable_set_points.py). Then
-    ``D x_{1,1} = z_1 F`` and ``B x_{15,5} = z_5 F``, i.e. with the cut ``d = D / F``::
+    ``x_{1,5} < 1e-20``, ``x_{15,1} < 1e-8``;
+    tests/studies/column/test_reachable_set_points.py). Then ``D x_{1,1} = z_1 F`` and
+    ``B x_{15,5} = z_5 F``, i.e. with the cut ``d = D / F``::
 
         x_{1,1} = min(1, z_1 / d),   x_{15,5} = min(1, z_5 / (1 - d))
 
