@@ -119,7 +119,7 @@ def test_adaptive_divergence_keeps_the_records_before_it():
 
 
 def sines_loop() -> ClosedLoop:
-    from tests.test_sim import Linear
+    from tests.sim.test_simulate import Linear
 
     return ClosedLoop({"p": Linear(-1.0, 3.0), "c": SumOfSines([[1.0]], [[0.5]])},
                       wiring={"p.u": "c.value"})
