@@ -105,7 +105,7 @@ def test_an_untraceable_loop_falls_back_to_eager_and_says_why():
     fallbacks = [w for w in caught if issubclass(w.category, TraceFallbackWarning)]
     assert len(fallbacks) == 1
     text = str(fallbacks[0].message)
-    assert "component 'c'" in text and "test_sim_trace.py" in text and "float" in text
+    assert "component 'c'" in text and "test_tracing.py" in text and "float" in text
     # x(1) = e^-1, then it grows back: x(2) = 1 (to O(dt) = 0.005: the step ending at t = 1
     # already uses the new branch in its last stage); a frozen branch would give e^-2
     assert float(tr["c.x"][-1, 0, 0]) == pytest.approx(1.0, abs=0.005)
