@@ -1,4 +1,4 @@
-"""The experiments' configuration schema (torchdnn.runner.schema, issue 26): every
+"""The experiments' configuration schema (torchdnn.runner.schema): every
 config is checked as a whole before any work, the messages name the key as typed."""
 
 from __future__ import annotations
