@@ -8,7 +8,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from torchdnn.control.backstepping import AdaptiveBackstepping, SineReference, backstepping_loop
+from torchdnn.control import AdaptiveBackstepping, SineReference, backstepping_loop
 from torchdnn.control.backstepping_fused import FusedStep, LagPlan, check_fusable
 from torchdnn.plants.delay import GeExamplePlant, GeThirdOrderPlant
 from torchdnn.sim import simulate

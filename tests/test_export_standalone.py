@@ -14,8 +14,8 @@ import torch
 from torchdnn.cli import main
 from torchdnn.exporting import export
 from torchdnn.identifiers import DNNIdentifier
-from torchdnn.training.config import train_from_config
 from torchdnn.training.fit import load_model
+from torchdnn.training.trainer import train_from_config
 
 F64 = torch.float64
 

@@ -11,7 +11,7 @@ import pytest
 
 from torchdnn import yaml_loader
 from torchdnn.cli import main
-from torchdnn.experiments.base import EXPERIMENTS, ExperimentResult, experiment
+from torchdnn.runner.base import EXPERIMENTS, ExperimentResult, experiment
 
 BOMB = ("[&a [1,1,1,1,1,1,1,1,1], &b [*a,*a,*a,*a,*a,*a,*a,*a,*a], "
         "&c [*b,*b,*b,*b,*b,*b,*b,*b,*b], &d [*c,*c,*c,*c,*c,*c,*c,*c,*c], "

@@ -2,13 +2,9 @@
 local-optimal control with constraints, bounded inverse-optimal control (Ricalde &
 Sanchez), saturation, performance indices, references and model-free baselines."""
 
-from torchdnn.control.backstepping import (
-    AdaptiveBackstepping,
-    DelayBounds,
-    SineReference,
-    StateDerivativeSensor,
-    backstepping_loop,
-)
+from torchdnn.control.backstepping import AdaptiveBackstepping
+from torchdnn.control.backstepping_blocks import DelayBounds, SineReference, StateDerivativeSensor
+from torchdnn.control.backstepping_loop import backstepping_loop
 from torchdnn.control.baselines import LQRController, PIDController
 from torchdnn.control.compensators import (
     DerivativeEstimateCompensator,
@@ -18,12 +14,6 @@ from torchdnn.control.compensators import (
     SlidingModeCompensator,
 )
 from torchdnn.control.differential_riccati import DifferentialRiccati
-from torchdnn.control.distillation import (
-    ColumnLearningLaw,
-    ColumnLocalOptimal,
-    DecentralisedPI,
-    column_identifier,
-)
 from torchdnn.control.inverse_optimal import BoundedInverseOptimalControl
 from torchdnn.control.linearization import (
     CompensatedInput,
@@ -47,14 +37,6 @@ from torchdnn.control.reference import (
     SetPointReference,
     circle_reference,
 )
-from torchdnn.control.robot import (
-    CompositeVariable,
-    ComputedTorque,
-    InertiaMap,
-    PDController,
-    RBFCompensator,
-    observer_eps_bound,
-)
 from torchdnn.control.saturation import Saturation
 
 __all__ = ["AdaptiveBackstepping", "DelayBounds", "SineReference",
@@ -65,9 +47,7 @@ __all__ = ["AdaptiveBackstepping", "DelayBounds", "SineReference",
            "DirectLinearization", "IllConditionedError", "InputAverage", "regularized_pinv",
            "PerformanceIndex", "box_constraints", "project_polyhedron",
            "solve_local_optimal_qp", "FilteredErrorReference", "ReferenceModel",
-           "SetPointReference", "circle_reference", "Saturation", "ColumnLearningLaw",
-           "ColumnLocalOptimal", "DecentralisedPI", "column_identifier", "ComputedTorque",
-           "PDController", "RBFCompensator", "observer_eps_bound", "CompositeVariable",
-           "InertiaMap", "ObserverTracker", "DifferentialRiccati",
+           "SetPointReference", "circle_reference", "Saturation", "ObserverTracker",
+           "DifferentialRiccati",
            "StableDifferentialRiccati", "WeightedRiccatiTerms", "WeightRiccatiTerms",
            "weight_riccati"]

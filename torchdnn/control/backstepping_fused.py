@@ -26,8 +26,9 @@ from torchdnn.control.backstepping import AdaptiveBackstepping
 from torchdnn.control.backstepping_closed import ClosedFormDesign2
 from torchdnn.sim.aot import aot_compiled
 from torchdnn.sim.history import HistoryBuffer, stencil
+from torchdnn.sim.integrators import TABLEAUX
 from torchdnn.sim.loop import ClosedLoop
-from torchdnn.sim.steppers import TABLEAUX, Stepper
+from torchdnn.sim.steppers import Stepper
 
 #: names of the loop's recorded outputs, in the order the fused step returns them
 OUTPUTS = ("ref.value", "ctrl.u", "ctrl.z", "ctrl.alpha", "ctrl.k", "ctrl.p", "plant.y",

@@ -22,7 +22,7 @@ from torchdnn.identifiers.base import (
     initial_vector,
     place,
 )
-from torchdnn.identifiers.dnn import _apply
+from torchdnn.linalg.matrices import matvec
 from torchdnn.sim.component import Signals, StateDict
 from torchdnn.sim.shapes import static_shape
 
@@ -159,7 +159,7 @@ class RHONN(Identifier):
                      W: Tensor | None = None) -> Tensor:
         """``x_hat'`` (B, n) for ``x_hat`` (B, n), ``u`` (B, n), ``W`` (n, L) or (B, n, L)."""
         W = self.W if W is None else W
-        out = x_hat @ self.A.to(x_hat.dtype).T + _apply(W, self.features(x_hat, x))
+        out = x_hat @ self.A.to(x_hat.dtype).T + matvec(W, self.features(x_hat, x))
         return out if u is None else out + u
 
     # -- Component ---------------------------------------------------------------------
