@@ -11,7 +11,7 @@ constants, one forward-mode derivative (of ``gbar_1`` at the quadrature nodes an
 Step 1 carries its two partial directions ``e_{x_1}`` and omega
 (``x: 0, y_d: y_d', y_d': y_d'', W_1: W_1', I_1: I_1'``) as pairs of (B,) tensors;
 ``d(th z + y_d) = th`` along ``e_{x_1}`` and ``(1 - th) y_d'`` along omega. Equal to
-the design to round-off (``tests/test_backstepping_fused.py``).
+the design to round-off (``tests/control/test_backstepping_fused.py``).
 """
 
 from __future__ import annotations

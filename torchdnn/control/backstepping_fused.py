@@ -10,7 +10,7 @@ reused by later runs and processes.
 The delayed reads ``x(t - tau)`` come in as inputs, made by :class:`FusedStepper` for a
 whole chunk at once with the history buffer's stencil (cubic Lagrange, linear in the two
 cells after t0, :func:`torchdnn.sim.history.stencil`), so the step holds no index
-arithmetic. Equal to the traced loop up to round-off (``tests/test_backstepping_fused.py``).
+arithmetic. Equal to the traced loop up to round-off (``tests/control/test_backstepping_fused.py``).
 """
 
 from __future__ import annotations

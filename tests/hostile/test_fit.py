@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 import torch
 import yaml
-from hostile_subprocess import ROOT, cli_env, signal_when
-from own_data_fixture import IMPORT_ARGS, write_fixture
 
+from tests.hostile.signals import ROOT, cli_env, signal_when
+from tests.own_data_fixture import IMPORT_ARGS, write_fixture
 from torchdnn.cli import main
 from torchdnn.data.generate import sha256_file
 from torchdnn.data.importer import import_records

@@ -3,15 +3,12 @@ splits by file, validation cut from the end of a training record, test never cut
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-import io_fixtures as fx  # noqa: E402
-
+from tests import io_fixtures as fx
 from torchdnn.cli import main  # noqa: E402
 from torchdnn.data.generate import load_dataset  # noqa: E402
 

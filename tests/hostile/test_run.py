@@ -12,8 +12,8 @@ import textwrap
 import time
 
 import pytest
-from hostile_subprocess import ROOT, cli_env, signal_when
 
+from tests.hostile.signals import ROOT, cli_env, signal_when
 from torchdnn.cli import main
 from torchdnn.io import lock_path
 

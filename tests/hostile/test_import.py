@@ -12,8 +12,8 @@ import textwrap
 
 import numpy as np
 import pytest
-from own_data_fixture import COLUMNS, IMPORT_ARGS, run_rows, simulate_runs, write_csv
 
+from tests.own_data_fixture import COLUMNS, IMPORT_ARGS, run_rows, simulate_runs, write_csv
 from torchdnn.cli import main
 from torchdnn.data.generate import load_dataset
 from torchdnn.data.importer import RecordError, UnequalRunsWarning, import_records
@@ -184,8 +184,7 @@ def test_nan_still_reported_as_missing_not_infinite(tmp_path, runs, clean):
 def test_sigterm_during_import_writes_nothing_and_exits_143(tmp_path):
     """SIGTERM while a large CSV is being read: exit 143, no folder left behind (it was
     created empty by the import), no lock or staging leftover; a rerun is possible."""
-    from hostile_subprocess import signal_when
-
+    from tests.hostile.signals import signal_when
     from torchdnn.io import lock_path
 
     t = np.arange(600_000) * 0.01

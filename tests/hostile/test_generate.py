@@ -10,8 +10,8 @@ import sys
 
 import pytest
 import yaml
-from hostile_subprocess import signal_when
 
+from tests.hostile.signals import signal_when
 from torchdnn.cli import main
 from torchdnn.data.generate import load_dataset
 

@@ -6,9 +6,9 @@ from __future__ import annotations
 import json
 
 import pytest
-from own_data_fixture import IMPORT_ARGS, write_fixture
 
 import torchdnn.training.fit as fit_mod
+from tests.own_data_fixture import IMPORT_ARGS, write_fixture
 from torchdnn.cli import main
 from torchdnn.data.importer import import_records
 from torchdnn.training import online_gains

@@ -7,14 +7,10 @@ linear 0.39 (tanks) and 0.32 (oscillator), the MLP's RMS 1.4x and 2.0x the DNN's
 from __future__ import annotations
 
 import json
-import sys
-from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-import io_fixtures as fx  # noqa: E402
-
+from tests import io_fixtures as fx
 from torchdnn.cli import main  # noqa: E402
 
 

@@ -1,13 +1,12 @@
 """``torchdnn fit`` on input-output records (latent state): the subspace start, the
 least-squares initial state, the short-budget mechanics of fit / score / load_model and
 every refusal message. The full-budget comparison on the fixtures is
-tests/test_latent_fit_fixtures.py (slow)."""
+tests/training/test_latent_fit_fixtures.py (slow)."""
 
 from __future__ import annotations
 
 import json
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -15,9 +14,7 @@ import pytest
 import torch
 from scipy.linalg import expm
 
-sys.path.insert(0, str(Path(__file__).parent))
-import io_fixtures as fx  # noqa: E402
-
+from tests import io_fixtures as fx
 from torchdnn.cli import main  # noqa: E402
 from torchdnn.data.generate import load_dataset  # noqa: E402
 from torchdnn.data.io_records import import_io_records  # noqa: E402
