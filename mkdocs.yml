@@ -61,6 +61,7 @@ nav:
   - Getting started: getting-started.md
   - User guide:
       - Concepts: guide/concepts.md
+      - torchdnn as a torch library: guide/torch.md
       - Identifiers and learning laws: guide/identification.md
       - Observers: guide/observers.md
       - Controllers: guide/control.md
