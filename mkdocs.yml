@@ -100,6 +100,7 @@ nav:
   - Benchmarks: benchmarks.md
   - API reference:
       - reference/index.md
+      - torchdnn: reference/torchdnn.md
       - torchdnn.sim: reference/sim.md
       - torchdnn.identifiers: reference/identifiers.md
       - torchdnn.laws: reference/laws.md
