@@ -61,6 +61,7 @@ nav:
   - Getting started: getting-started.md
   - User guide:
       - Concepts: guide/concepts.md
+      - torchdnn as a torch library: guide/torch.md
       - Identifiers and learning laws: guide/identification.md
       - Observers: guide/observers.md
       - Controllers: guide/control.md
@@ -99,6 +100,7 @@ nav:
   - Benchmarks: benchmarks.md
   - API reference:
       - reference/index.md
+      - torchdnn: reference/torchdnn.md
       - torchdnn.sim: reference/sim.md
       - torchdnn.identifiers: reference/identifiers.md
       - torchdnn.laws: reference/laws.md
