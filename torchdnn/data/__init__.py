@@ -13,9 +13,9 @@ _LAZY: dict[str, str] = {}
 for _module, _names in {
     "torchdnn.data.recipe": ("Recipe", "RecipeError", "load_recipe", "validate_recipe"),
     "torchdnn.data.generate": ("DatasetError", "GenerationFailed", "LoadedDataset",
-                               "generate_dataset", "load_dataset", "ensure_dataset",
-                               "simulate_recipe"),
+                               "generate_dataset", "load_dataset", "ensure_dataset"),
     "torchdnn.data.importer": ("RecordError", "import_records"),
+    "torchdnn.data.io_records": ("import_io_records",),
     "torchdnn.data.windows": ("Normalization", "TrajectoryWindows", "WindowDataModule"),
 }.items():
     _LAZY.update(dict.fromkeys(_names, _module))
@@ -30,9 +30,9 @@ if TYPE_CHECKING:
         ensure_dataset,
         generate_dataset,
         load_dataset,
-        simulate_recipe,
     )
     from torchdnn.data.importer import RecordError, import_records  # noqa: F401
+    from torchdnn.data.io_records import import_io_records  # noqa: F401
     from torchdnn.data.recipe import (  # noqa: F401
         Recipe,
         RecipeError,

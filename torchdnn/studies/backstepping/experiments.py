@@ -169,6 +169,7 @@ _NOTES = {
 BACKSTEPPING_RULES = {"eps0": Rule(gt=0.0, le=2.0), "c_z": GE0,  # c_z = 0: no dead zone
                       "integral_gain": Rule(nullable=True, type=float, gt=0.0),
                       "partials": Rule(choices=("analytic", "jvp")),
+                      "step": Rule(choices=("fused", "loop")),
                       "ref_amplitude": Rule(free_shape=True, min_length=1),
                       "ref_omega": Rule(free_shape=True, min_length=1, gt=0.0),
                       "method": Rule(choices=fixed_step_methods)}  # delayed signals: fixed step

@@ -124,12 +124,13 @@ PIPELINE_HELP = {
                           "DNN, in this process) (bool)",
 }
 
+
 def resolve_recipe(path: str) -> Path:
     """A recipe path relative to the working directory, else to the repository root."""
     p = Path(path)
     if p.exists():
         return p
-    root = Path(__file__).resolve().parents[2] / path
+    root = Path(__file__).resolve().parents[3] / path
     if root.exists():
         return root
     raise ValueError(f"recipe: no such file {path} (also looked in {root.parent})")
