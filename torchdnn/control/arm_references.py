@@ -16,6 +16,9 @@ class NeuroRobotReference(Component):
     Outputs ``x = (q*, q*')`` (4,), ``dx = (q*', q*'')`` (4,) and ``x_pd = (q*, 0)`` (4,)
     for the warm-up PD ``tau = -Kp (q - q*) - Kd q'`` (book 8.5.2)."""
 
+    switches: torch.Tensor
+    jumps: torch.Tensor
+
     output_names = ("x", "dx", "x_pd")
     feedthrough = ()
 

@@ -52,6 +52,10 @@ class SineReference(SignalGenerator):
     (``d^m/dt^m sin(w t + phi) = w^m sin(w t + phi + m pi/2)``). ``a``, ``w`` (rad/s),
     ``phase`` (rad): K values each."""
 
+    a: Tensor
+    w: Tensor
+    ph: Tensor
+
     def __init__(self, amplitude: Sequence[float], omega: Sequence[float],
                  phase: Sequence[float] | float = 0.0, *, order: int):
         super().__init__()

@@ -28,6 +28,8 @@ class PIDController(Component):
     ``overrides``). Inputs ``x``, ``x_ref``; output ``u`` (m,).
     """
 
+    B_pinv: Tensor
+
     input_names = ("x", "x_ref")
     output_names = ("u",)
 
@@ -68,6 +70,10 @@ class LQRController(Component):
     CARE ``J^T X + X J - X B R^{-1} B^T X + Q = 0`` (scipy). ``B = df/du`` at ``x_op``.
     Inputs ``x``, ``x_ref``, ``dx_ref``; output ``u`` (m,).
     """
+
+    K: Tensor
+    B_pinv: Tensor
+    J: Tensor
 
     input_names = ("x", "x_ref", "dx_ref")
     output_names = ("u",)

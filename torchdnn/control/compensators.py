@@ -100,6 +100,9 @@ class SlidingModeCompensator(Component):
     ``u2`` (n,).
     """
 
+    P: Tensor
+    P_inv: Tensor
+
     input_names = ("x", "x_ref")
     output_names = ("u2",)
 
@@ -132,6 +135,8 @@ class DerivativeEstimateCompensator(Component):
     ``x_hat`` must be wired to state signals (they are read through the history buffer;
     needs a fixed-step method). Output ``u2`` (n,), ``d_hat = -u2``.
     """
+
+    A: Tensor
 
     input_names = ("x", "x_hat")
     output_names = ("u2", "d_hat")
@@ -181,6 +186,12 @@ class LocalOptimalCompensator(Component):
     projected gradient converges linearly with it, while the book's diminishing steps
     (6.79, e.g. ``step_decay=0.5``) need thousands of iterations for a general ``R``.
     """
+
+    P: Tensor
+    R: Tensor
+    R_inv: Tensor
+    A0: Tensor
+    B0: Tensor
 
     output_names = ("u2", "violation", "qp_converged")
 

@@ -21,6 +21,8 @@ class DifferentialRiccati(Component):
     equation (see :func:`~torchdnn.linalg.riccati_rhs`): start at it unless A, R, Q vary.
     """
 
+    P0: Tensor
+
     input_names = ("A", "R", "Q")
     output_names = ("P",)
     feedthrough = ()

@@ -156,6 +156,12 @@ class BoundedInverseOptimalControl(Component):
     ``s`` (projection factor, 1 = formula within the bound), ``cost_rate``.
     """
 
+    chi: Tensor
+    phi: Tensor
+    w_b: Tensor
+    umax: Tensor
+    eps: Tensor
+
     input_names = ("x", "x_ref", "W")
     output_names = ("u", "V", "LfV", "k", "s", "cost_rate")
 

@@ -60,6 +60,11 @@ class WeightRiccatiTerms(Component):
     (B, n, n), symmetric; wire them to a :class:`~torchdnn.control.DifferentialRiccati`.
     """
 
+    Lambda_inv: Tensor
+    Lambda_w_inv: Tensor
+    Q_t: Tensor
+    GGt: Tensor
+
     output_names = ("R", "Q")
 
     def __init__(self, observer: DNNObserver, *, Lambda=10.0, Q=0.5, Lambda_sigma=None):
@@ -106,6 +111,9 @@ class WeightedRiccatiTerms(Component):
     on top of a given constant ``R0`` (n, n), ``Q0`` (n, n) (e.g. the ch. 7 compensator's
     ``Lambda`` and ``Q``, so that ``P_c(0)`` is its algebraic solution while ``W1(0) = 0``).
     Input ``W1`` (n, k) per sample; outputs ``R``, ``Q`` (B, n, n). ``Lambda_w > 0``."""
+
+    R0: Tensor
+    Q0: Tensor
 
     input_names = ("W1",)
     output_names = ("R", "Q")
@@ -176,6 +184,13 @@ class ObserverTracker(Component):
     Outputs ``u = u1 + u2`` (m,), ``u1``, ``u2``, ``D_m = x_hat - x_ref``. An observer with
     ``Ly != 0`` adds the input ``y`` (p,), the measured output (module docstring).
     """
+
+    Rc: Tensor
+    A_c: Tensor
+    Rc_inv: Tensor
+    P: Tensor
+    A0: Tensor
+    B0: Tensor
 
     output_names = ("u", "u1", "u2", "D_m")
 

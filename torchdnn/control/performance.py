@@ -17,6 +17,9 @@ class PerformanceIndex(Component):
     ``x_ref`` (n,), ``u`` (m,).
     """
 
+    Qc: Tensor
+    Rc: Tensor
+
     input_names = ("x", "x_ref", "u")
     output_names = ("J_D", "J_u")
     state_shapes = {"int_D": (), "int_u": ()}

@@ -119,6 +119,13 @@ class RBFCompensator(JointTracking):
     (B,)), ``Phi`` (N,).
     """
 
+    Lambda3: Tensor
+    centres: Tensor
+    R: Tensor
+    W0: Tensor
+    V0: Tensor
+    P21: Tensor
+
     output_names = ("tau_c", "d", "Phi")
 
     def __init__(self, n: int = 2, *, N: int = 10, centres=None, width: float = 1.5,

@@ -21,6 +21,8 @@ class ReferenceModel(Component):
     linearisation 6.9 needs).
     """
 
+    x0: Tensor
+
     output_names = ("dx",)
     feedthrough = ()
 
@@ -66,6 +68,9 @@ class SetPointReference(Component):
     ``times[1:]``; ``dx`` is its exact time derivative. ``smooth`` (s) > 0 keeps ``x*``
     differentiable. ``values``: (K, n).
     """
+
+    times: Tensor
+    vals: Tensor
 
     output_names = ("x", "dx")
     feedthrough = ()

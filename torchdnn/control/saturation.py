@@ -13,6 +13,9 @@ class Saturation(Component):
     unbounded on that side). Input ``u``; outputs ``u`` (saturated) and ``active``
     (number of saturated components per sample)."""
 
+    lower: Tensor
+    upper: Tensor
+
     input_names = ("u",)
     output_names = ("u", "active")
 

@@ -43,6 +43,8 @@ class DNNIdentifier(Identifier):
     ``V1`` (k, n)), which the Riccati and multilayer laws and gradient training accept.
     """
 
+    x_hat0: Tensor
+
     A: Tensor
     B: Tensor
     W1: nn.Parameter

@@ -47,6 +47,8 @@ class MultilayerDNN(Identifier):
     signals (B, ...) from a learning law; unwired weights fall back to the parameters.
     """
 
+    x_hat0: Tensor
+
     A: Tensor
     B: Tensor
     W1: nn.Parameter

@@ -56,6 +56,9 @@ class RBFNetwork(nn.Module):
     parameters and buffers.
     """
 
+    centres: Tensor
+    widths: Tensor
+
     def __init__(self, centres, widths=1.0, q: int = 1, *, W=None,
                  trainable_centres: bool = False, dtype: torch.dtype | None = None,
                  device: torch.device | str | None = None):

@@ -123,6 +123,8 @@ class RHONN(Identifier):
     parameter is used).
     """
 
+    x_hat0: Tensor
+
     A: Tensor
     W: nn.Parameter
 

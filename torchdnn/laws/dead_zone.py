@@ -60,6 +60,8 @@ class DeadZoneRiccatiLaw(RiccatiLaw):
     (non-increasing for an exactly matched plant), not the Riccati ``D^T P D + ...``.
     """
 
+    P_half: Tensor
+
     def __init__(self, identifier, *, mu: float | None = None, d0: float | None = None,
                  **kwargs):
         super().__init__(identifier, **kwargs)

@@ -52,6 +52,9 @@ class LeastSquaresLaw(Component):
       the clipping of the estimate). The two forms agree while no projection is active.
     """
 
+    gamma0: Tensor
+    theta0: Tensor
+
     input_names = ("phi", "y")
     feedthrough = ()
 

@@ -78,6 +78,9 @@ class MultilayerLaw(LearningLaw):
     ``W_star`` (dict of the true ``W1, V1, ...``), the Lyapunov function ``V``.
     """
 
+    P: Tensor
+    M: Tensor
+
     def __init__(self, identifier: MultilayerDNN, *, K1: float = 1.0, L1: float = 1.0,
                  K2: float = 1.0, L2: float = 1.0, P=None, R=None, Q=None,
                  W_star: dict[str, Tensor] | None = None, form: str = "gradient",

@@ -44,6 +44,8 @@ class SlidingModeLaw(LearningLaw):
     ``sigma^T sigma`` (sigma is never 0 for the default sigmoid away from one point).
     """
 
+    P: Tensor
+
     output_names = ("W1", "V")
 
     def __init__(self, identifier: DNNIdentifier, *, P=20.0, tau: float = 0.01,

@@ -124,6 +124,16 @@ class DNNObserver(Identifier):
     the rows whose output-layer weights learn (default all; the others stay at ``W1(0)``).
     """
 
+    C: Tensor
+    A: Tensor
+    L1: Tensor
+    L2: Tensor
+    Ly: Tensor
+    row_mask: Tensor
+    x_hat0: Tensor
+    B: Tensor
+    P: Tensor
+
     series_parallel = False  # the network reads x_hat (Identifier convention)
 
     def __init__(self, n: int, C, m: int = 0, *, A=-1.0, L1=None, L2=None,

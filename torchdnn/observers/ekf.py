@@ -51,6 +51,12 @@ class ExtendedKalmanFilter(Component):
     ``y_hat = C x_hat`` and ``e = y_hat - y``.
     """
 
+    C: Tensor
+    Q: Tensor
+    R_inv: Tensor
+    P0: Tensor
+    x_hat0: Tensor
+
     def __init__(self, model: Plant, C, *, Q=1e-3, R=1e-2, P0=1.0, x_hat0=None):
         super().__init__()
         if not isinstance(model, Plant):

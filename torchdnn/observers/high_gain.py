@@ -81,6 +81,13 @@ class HighGainObserver(Component):
     ``x1' = x2``) an input in the ``x1`` equation makes ``x2_hat`` estimate ``x1'``.
     """
 
+    K1: Tensor
+    K2: Tensor
+    A: Tensor
+    P: Tensor
+    y_index: Tensor
+    input_matrix: Tensor
+
     output_names = ("x_hat", "e", "V")
     input_names = ("y",)
 

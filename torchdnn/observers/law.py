@@ -327,6 +327,8 @@ class ObserverLaw(LearningLaw):
     overshoots the weights).
     """
 
+    Lambda2: Tensor
+
     model_attr = "observer"
 
     def __init__(self, observer: DNNObserver, design: ObserverDesign, *, K1=1.0, K2=1.0,

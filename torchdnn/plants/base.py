@@ -40,6 +40,8 @@ class Plant(Component):
     State ``x`` (B, n); input ``u`` (B, m), zero when unwired; output ``y`` = ``measure(x)``.
     """
 
+    x0: Tensor
+
     n: int = 0
     m: int = 0
     x0_default: tuple[float, ...] = ()

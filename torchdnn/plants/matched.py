@@ -14,6 +14,9 @@ class MatchedDNNPlant(Plant):
     (1/s) unknown to it. ``sigma`` is the identifiers' ``Sigmoid(2, 2, 1)`` written out
     (the same operations; plants do not import the identifiers' layer)."""
 
+    A: torch.Tensor
+    W: torch.Tensor
+
     n, m = 2, 2
     x0_default = (0.5, 0.5)
 

@@ -55,6 +55,9 @@ class OzonationReactor(Plant):
     chosen so that c_gas stays >= 0). ``c_gas0`` defaults to ``c_gas_in``.
     """
 
+    k: Tensor
+    c0: Tensor
+
     m = 0
 
     def __init__(self, c0: Sequence[float] = _BASE["c0"], k: Sequence[float] = _BASE["k"],

@@ -15,6 +15,8 @@ class SampleSelect(Component):
     uses variant ``mask[b]``), so they share every step of the simulator. ``mask`` (B,)
     booleans; the loop must be simulated with ``batch = len(mask)``."""
 
+    mask: Tensor
+
     input_names = ("a", "b")
     output_names = ("value",)
 
@@ -52,6 +54,8 @@ class StateTap(Component):
     ``equations(t, x, u)`` and ``x0``); ``index``: the tapped state entries. Inputs ``x``
     (plant state (B, n)), ``u`` (plant input (B, m)); state ``z`` (B, len(index)), in the
     plant's state units."""
+
+    index: Tensor
 
     input_names = ("x", "u")
 

@@ -39,6 +39,11 @@ class Playback(Component):
     The batch of the simulation must be B (or 1 recorded run, broadcast).
     """
 
+    t: Tensor
+    x: Tensor
+    slopes: Tensor
+    u: Tensor
+
     output_names = ("u",)
     input_names = ()
     feedthrough = ()

@@ -47,6 +47,8 @@ class SignalGenerator(Component):
 class Constant(SignalGenerator):
     """``value = c`` (m,) or (B, m)."""
 
+    c: Tensor
+
     def __init__(self, value: Sequence[float] | Tensor | float):
         super().__init__()
         self.register_buffer("c", _as_tensor("value", value, 1))
@@ -58,6 +60,11 @@ class Constant(SignalGenerator):
 
 class SumOfSines(SignalGenerator):
     """``value_i = offset_i + sum_k a_ik sin(2 pi f_ik t + phi_ik)``; a, f, phase: (m, K)."""
+
+    a: Tensor
+    f: Tensor
+    ph: Tensor
+    offset: Tensor
 
     def __init__(self, amplitude, frequency, phase=0.0, offset=0.0):
         super().__init__()
@@ -84,6 +91,8 @@ class Chirp(SignalGenerator):
     """Linear chirp ``a sin(2 pi (f0 t + (f1 - f0) t^2 / (2 T)))`` from f0 to f1 Hz over T s
     (the frequency stays at f1 after T)."""
 
+    a: Tensor
+
     def __init__(self, amplitude, f0: float, f1: float, duration: float):
         super().__init__()
         if duration <= 0:
@@ -106,6 +115,8 @@ class RandomSteps(SignalGenerator):
     channels and ``ceil(horizon / hold) + 1`` intervals: the same seed gives the same
     signal.
     """
+
+    levels: Tensor
 
     def __init__(self, m: int, hold: float, horizon: float, low: float = -1.0,
                  high: float = 1.0, *, batch: int = 1, binary: bool = False, seed: int = 0):
@@ -135,6 +146,9 @@ class Piecewise(SignalGenerator):
     ``smooth > 0`` replaces each jump by a logistic ramp of time constant ``smooth``
     (book 10.21: steps approximated by sigmoids, so references stay differentiable).
     """
+
+    times: Tensor
+    vals: Tensor
 
     def __init__(self, times: Sequence[float], values, smooth: float = 0.0):
         super().__init__()

@@ -15,6 +15,10 @@ class LinearStateSpace(nn.Module):
     iterates the map with the recorded input samples.
     """
 
+    A: Tensor
+    B: Tensor
+    c: Tensor
+
     def __init__(self, n: int, m: int):
         super().__init__()
         self.n, self.m = n, m
@@ -54,6 +58,11 @@ class MLPODE(nn.Module):
     ``mu_y, s_y, mu_u, s_u``: training-split statistics (:class:`Normalization`); the output
     is scaled by ``s_y`` per second. The last layer starts at zero (``x' = 0``).
     """
+
+    y_mean: Tensor
+    y_std: Tensor
+    u_mean: Tensor
+    u_std: Tensor
 
     def __init__(self, n: int, m: int, hidden: int = 32, depth: int = 2,
                  series_parallel: bool = False, norm=None):

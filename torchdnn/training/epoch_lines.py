@@ -43,7 +43,7 @@ class EpochLines(ProgressBar):
             if name == "v_num" or name.endswith("_step"):
                 continue
             try:
-                x = float(value)
+                x = float(value)  # type: ignore[arg-type]  # a dict raises TypeError: skipped
             except (TypeError, ValueError):
                 continue
             if math.isfinite(x) or math.isnan(x):

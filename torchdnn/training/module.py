@@ -219,6 +219,8 @@ class ObservedIdentifier(nn.Module):
     (for ``y = x1`` of a second-order plant it can learn ``x2 ~ (y_1 - y_0) / T``).
     """
 
+    C: Tensor
+
     def __init__(self, model: nn.Module, C, samples: int = 5, norm=None):
         super().__init__()
         C = torch.as_tensor(C, dtype=torch.float64)
@@ -351,6 +353,8 @@ class IdentifierModule(L.LightningModule):
     and fixed steps per sampling interval; ``adjoint``: ``odeint_adjoint`` backprop;
     ``scheduler``: ``"none"``, ``"cosine"`` (over ``max_epochs``) or ``"plateau"``.
     """
+
+    y_scale: Tensor
 
     def __init__(self, model: nn.Module, *, sample_period: float, y_scale: Tensor | None = None,
                  mode: str = "free-run", method: str = "rk4", substeps: int = 1,
