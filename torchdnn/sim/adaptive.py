@@ -72,6 +72,7 @@ def simulate_adaptive(run: Run, x, method, record_every, on_divergence, rtol, at
         else:
             sol = _guarded(solver.integrate)(g)
             advance = iter(sol[1:]).__next__ if sol is not None else None
+        assert func.budget is not None  # set above by guards.adaptive_budget
         for k in range(1, len(rec_steps)):
             x_new = advance(g[k]) if stepwise else (advance() if advance else None)
             message = ""

@@ -14,6 +14,7 @@ float64 tensors, so every stepper sees bit-identical times.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import overload
 
 from torch import Tensor
 
@@ -26,6 +27,10 @@ class GridClock:
     dt: float
     chunk: int = 1
 
+    @overload
+    def at(self, start: float, k: float) -> float: ...
+    @overload
+    def at(self, start: Tensor, k: float) -> Tensor: ...
     def at(self, start: float | Tensor, k: float) -> float | Tensor:
         """``start + k dt``: ``k`` steps (or a stage fraction) after time ``start``."""
         return start + k * self.dt

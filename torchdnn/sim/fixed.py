@@ -66,7 +66,8 @@ def replays_in_inference_mode(stepper: Stepper, hdata: Tensor | None, x: Tensor)
 
 def graphs_only(stepper: Stepper, step: int, n: int) -> bool:
     """Whether the chunk of ``n`` steps from grid point ``step`` runs no eager step."""
-    return not any(k in stepper.eager_steps for k in range(step, step + n + 1))
+    return not any(k in stepper.eager_steps  # type: ignore[attr-defined]  # a TracedStepper
+                   for k in range(step, step + n + 1))
 
 
 def chunk_size(loop: ClosedLoop, dt: float, record_every: int) -> int:

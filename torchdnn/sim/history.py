@@ -174,7 +174,7 @@ class HistoryBuffer:
                     v = data[rows, torch.arange(rows.shape[0], device=data.device), a:b]
                     wt_ = wt.reshape(-1, 1)
                 value = value + wt_ * v
-            return value.reshape(value.shape[0], *shape)
+            return value.reshape(value.shape[0], *shape)  # type: ignore[union-attr]  # rows >= 2
 
         return read
 

@@ -56,6 +56,9 @@ def delay_range(name: str, spec) -> tuple[float, float]:
 class ClosedLoop(nn.Module):
     """Composition of named :class:`Component` s with explicit signal wiring."""
 
+    # an nn.ModuleDict at run time, typed as the mapping of Components it holds
+    blocks: Mapping[str, Component]
+
     def __init__(self, components: Mapping[str, Component],
                  wiring: Mapping[str, str] | None = None):
         super().__init__()
@@ -66,7 +69,7 @@ class ClosedLoop(nn.Module):
                 raise TypeError(f"components[{name!r}]: expected a Component, got {type(comp)}")
             if "." in name:
                 raise ValueError(f"components: name {name!r} must not contain '.'")
-        self.blocks = nn.ModuleDict(dict(components))
+        self.blocks = nn.ModuleDict(dict(components))  # type: ignore[assignment]  # see blocks
         self.wiring = dict(wiring or {})
         self.slots = self._layout()
         self.state_dim = self.slots[-1].stop if self.slots else 0
@@ -326,6 +329,7 @@ class ClosedLoop(nn.Module):
     def rhs(self, t: Tensor, x: Tensor) -> Tensor:
         """``dx/dt`` of the flat state, for integrators (``torchdiffeq.odeint(loop.rhs, ...)``)."""
         dx, _ = self.evaluate(t, x)
+        assert dx is not None  # need_derivative (the default) computes it
         return dx
 
     def forward(self, t: Tensor, x: Tensor) -> Tensor:

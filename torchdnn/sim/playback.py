@@ -44,7 +44,7 @@ class Playback(Component):
     slopes: Tensor
     u: Tensor
 
-    output_names = ("u",)
+    output_names: tuple[str, ...] = ("u",)
     input_names = ()
     feedthrough = ()
 

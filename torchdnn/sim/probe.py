@@ -43,6 +43,7 @@ def probe_signals(loop: ClosedLoop, t: Tensor, x: Tensor,
                 _check(f"input '{c}.{i}' (wired to {src!r})", outs.get(src), batch,
                        declared[i])
     dx, _ = loop.evaluate(t, x, history)
+    assert dx is not None  # need_derivative (the default) computes it
     if dx.shape != x.shape:
         _locate_bad_derivative(loop, t, x, history)
     return outs

@@ -63,6 +63,10 @@ class Run:
     """What the fixed-step and the adaptive drivers share: the recorder, the progress
     bar, the timings, Ctrl-C handling and the divergence report."""
 
+    # set by the fixed-step driver with on_divergence="freeze": (B,) times and flags
+    diverged_at: Tensor
+    alive: Tensor
+
     def __init__(self, loop: ClosedLoop, t0: float, dt: float, n_steps: int,
                  progress: bool, max_abs: float):
         self.loop, self.t0, self.dt, self.n_steps = loop, t0, dt, n_steps

@@ -20,8 +20,8 @@ def static_shape(x: Tensor) -> torch.Size:
     if not torch.jit.is_tracing():
         return x.shape
     state = torch._C._get_tracing_state()
-    torch._C._set_tracing_state(None)  # reading sizes records nothing
+    torch._C._set_tracing_state(None)  # type: ignore[attr-defined]  # private; reading sizes records nothing
     try:
         return x.shape
     finally:
-        torch._C._set_tracing_state(state)
+        torch._C._set_tracing_state(state)  # type: ignore[attr-defined]  # private API

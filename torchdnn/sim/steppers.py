@@ -68,8 +68,8 @@ def rk_step(loop: ClosedLoop, method: str, clock: GridClock, t: float | Tensor,
         if ti is None:
             ti = times[c[i]] = _time_tensor(clock.at(t, c[i]), x)
         hist = None if read is None else \
-            (lambda name, tau, _f=c[i]: read(name, tau, step, _f))
-        ks.append(loop.evaluate(ti, xi, hist)[0])
+            (lambda name, tau, _f=c[i]: read(name, tau, step, _f))  # type: ignore[arg-type]  # step: None only without reads
+        ks.append(loop.evaluate(ti, xi, hist)[0])  # type: ignore[arg-type]  # dx: need_derivative
     out = x
     for bi, k in zip(b, ks, strict=True):
         out = torch.add(out, k, alpha=dt * bi)
@@ -79,7 +79,7 @@ def rk_step(loop: ClosedLoop, method: str, clock: GridClock, t: float | Tensor,
 def grid_outputs(loop: ClosedLoop, t: float | Tensor, step: int | Tensor | None, x: Tensor,
                  read: Read | None) -> dict[str, Tensor]:
     """Every output at grid point ``step``, time ``t`` (a record time)."""
-    hist = None if read is None else (lambda name, tau: read(name, tau, step, 0.0))
+    hist = None if read is None else (lambda name, tau: read(name, tau, step, 0.0))  # type: ignore[arg-type]  # as in rk_step
     return loop.evaluate(_time_tensor(t, x), x, hist, need_derivative=False)[1]
 
 
@@ -98,7 +98,7 @@ class Stepper:
     kind = "eager"
 
     def __init__(self, loop: ClosedLoop, method: str, clock: GridClock,
-                 reader: Callable[[Tensor], Read] | None, keep_all: bool):
+                 reader: Callable[..., Read] | None, keep_all: bool):
         self.loop, self.method, self.clock = loop, method, clock
         self.reader, self.keep_all = reader, keep_all
 
@@ -240,6 +240,8 @@ class AutoStepper(Stepper):
     """``compile="auto"``: steps with ``first`` (traced, or eager), measures its speed
     for at least :data:`AUTO_COMPILE_PROBE_S`, and switches to ``compiled`` for the rest
     when the projected time of the rest exceeds :data:`AUTO_COMPILE_BREAK_EVEN_S`."""
+
+    steps: int  # type: ignore[assignment]  # a step count here (Stepper.steps is not called)
 
     def __init__(self, first: Stepper, compiled: CompiledStepper, n_steps: int):
         super().__init__(first.loop, first.method, first.clock, first.reader, first.keep_all)

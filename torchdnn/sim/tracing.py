@@ -96,7 +96,7 @@ def _trace_stepper(eager: Stepper, hdata: Tensor | None, x: Tensor) -> TracedSte
 
     def step(t: Tensor, x: Tensor, *h: Tensor) -> Tensor:  # h: (grid index, history)
         return rk_step(loop, method, clock, t, h[0] if h else None, x,
-                       reader(h[1], near_t0) if h else None)
+                       reader(h[1], near_t0) if h else None)  # type: ignore[misc]  # h: a reader
 
     step_graph = _trace(loop, step, args,
                         lambda: rk_step(loop, method, clock, t0, 0, x, eager_read), "step")
@@ -104,7 +104,7 @@ def _trace_stepper(eager: Stepper, hdata: Tensor | None, x: Tensor) -> TracedSte
 
     def outputs(t: Tensor, x: Tensor, *h: Tensor) -> tuple[Tensor, ...]:
         outs = grid_outputs(loop, t, h[0] if h else None, x,
-                            reader(h[1], near_t0) if h else None)
+                            reader(h[1], near_t0) if h else None)  # type: ignore[misc]  # h: a reader
         names[:] = list(outs)
         return tuple(outs.values())
 

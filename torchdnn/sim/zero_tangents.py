@@ -20,7 +20,7 @@ def materialise_zero_tangents(graph: torch._C.Graph) -> int:
     replaced = 0
     for node in list(graph.nodes()):
         if node.kind() == "aten::_efficientzerotensor":
-            zeros = graph.create("aten::zeros", list(node.inputs()))
+            zeros = graph.create("aten::zeros", list(node.inputs()))  # type: ignore[call-arg]  # num_outputs=1
             zeros.insertBefore(node)
             zeros.output().setType(node.output().type())
             node.output().replaceAllUsesWith(zeros.output())
