@@ -90,7 +90,7 @@ def _lazy_epilog(parser: argparse.ArgumentParser, make) -> None:
         parser.epilog = make()
         return format_help()
 
-    parser.format_help = fmt
+    parser.format_help = fmt  # type: ignore[method-assign]  # the lazy epilog above
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -81,7 +81,7 @@ def atomic_write_json(path: str | Path, obj: Any) -> None:
 
 def atomic_save_npz(path: str | Path, arrays: Mapping[str, Any]) -> None:
     buf = io.BytesIO()
-    np.savez_compressed(buf, **{k: to_numpy(v) for k, v in arrays.items()})
+    np.savez_compressed(buf, **{k: to_numpy(v) for k, v in arrays.items()})  # type: ignore[arg-type]  # arrays, not allow_pickle
     atomic_write_bytes(path, buf.getvalue())
 
 

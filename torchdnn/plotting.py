@@ -130,7 +130,7 @@ def phase_portrait(curves: Mapping[str, object], *, title: str = "", labels=("x1
     fig, ax = plt.subplots(figsize=(4.5, 4.5))
     for label, v in curves.items():
         a = _np(v)
-        ax.plot(a[:, 0], a[:, 1], lw=0.8, **controller_style(label))
+        ax.plot(a[:, 0], a[:, 1], lw=0.8, **controller_style(label))  # type: ignore[arg-type]  # label, color
     ax.set_xlabel(labels[0])
     ax.set_ylabel(labels[1])
     ax.grid(alpha=0.3)

@@ -5,12 +5,15 @@ model's parameters."""
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 import torch
 from torch import Tensor, nn
 
 from torchdnn.sim.component import Component, StateDict
+
+if TYPE_CHECKING:
+    from torchdnn.identifiers.base import Identifier
 
 
 def identifier_wiring(weights: Sequence[str] = ("W1",), *, law: str = "law",
@@ -42,7 +45,7 @@ class LearningLaw(Component):
     weight_names: tuple[str, ...] = ()
 
     @property
-    def model(self) -> nn.Module:
+    def model(self) -> Identifier:
         """The identifier or observer whose weights this law learns."""
         return getattr(self, self.model_attr)
 

@@ -78,6 +78,8 @@ class MultilayerLaw(LearningLaw):
     ``W_star`` (dict of the true ``W1, V1, ...``), the Lyapunov function ``V``.
     """
 
+    identifier: MultilayerDNN
+
     P: Tensor
     M: Tensor
 
@@ -161,7 +163,7 @@ class MultilayerLaw(LearningLaw):
         PMP = P @ self.M.to(dt) @ P
         zz = z.unsqueeze(-1) * z.unsqueeze(-2)
         out: StateDict = {}
-        layers = [("W1", "V1", ident.hidden, ident.sigma, None, self.l1)]
+        layers: list[tuple] = [("W1", "V1", ident.hidden, ident.sigma, None, self.l1)]
         if "W2" in self.weight_names:
             layers.append(("W2", "V2", ident.input_hidden, ident.phi, inputs["u"], self.l2))
         for wn, vn, hidden, act, u, lip in layers:

@@ -25,12 +25,19 @@ through its weight input. Works for a :class:`torchdnn.identifiers.rhonn.RHONN` 
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import torch
 from torch import Tensor, nn
 
 from torchdnn.laws.base import LearningLaw
 from torchdnn.sim.component import Signals, StateDict
 from torchdnn.validation import nonnegative, positive
+
+if TYPE_CHECKING:
+    from torchdnn.identifiers.dnn import DNNIdentifier
+    from torchdnn.identifiers.multilayer import MultilayerDNN
+    from torchdnn.identifiers.rhonn import RHONN
 
 MODES = ("switching", "continuous", "projection")
 
@@ -68,6 +75,8 @@ class SigmaModificationLaw(LearningLaw):
     ``x_hat`` (identifier state), ``x`` (plant state). Outputs ``V_e = |e_i|^2 / 2`` and,
     when ``W_star`` is given, ``V = V_e + tr(W~^T W~) / (2 gamma)`` (eq. 10).
     """
+
+    identifier: DNNIdentifier | MultilayerDNN | RHONN  # one with features(x_hat, x)
 
     input_names = ("x_hat", "x")
     feedthrough = ("x_hat", "x")

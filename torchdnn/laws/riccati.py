@@ -29,6 +29,8 @@ class RiccatiLaw(LearningLaw):
     given, ``V = D^T P D + sum_i tr(W~_i^T W~_i) / K_i`` (book 2.17).
     """
 
+    identifier: DNNIdentifier
+
     P: Tensor
 
     def __init__(self, identifier: DNNIdentifier, *, K1: float = 1.0, K2: float = 1.0,

@@ -44,6 +44,8 @@ class SlidingModeLaw(LearningLaw):
     ``sigma^T sigma`` (sigma is never 0 for the default sigmoid away from one point).
     """
 
+    identifier: DNNIdentifier
+
     P: Tensor
 
     output_names = ("W1", "V")
@@ -88,12 +90,12 @@ class SlidingModeLaw(LearningLaw):
         D = x_hat - x
         target = self.derivative_estimate(inputs) - matvec(cast(ident.A, D), x_hat) \
             - matvec(cast(self.P, D), self.switching(D))
-        u = inputs.get("u")
+        u: Tensor = inputs.get("u")  # type: ignore[assignment]  # used only with an input mode
         if not inputs.is_default("u"):  # the default input is 0: no input term
             if ident.input_mode == "direct":
                 target = target - matvec(cast(ident.B, D), u)
             elif ident.input_mode == "phi":
-                target = target - matvec(cast(ident.W2, D),
+                target = target - matvec(cast(ident.W2, D),  # type: ignore[arg-type]  # phi: W2
                                          ident.input_features(x_hat, u, x))
         s = ident.features(x_hat, x)
         return target.unsqueeze(-1) * (s / ((s * s).sum(-1, keepdim=True) + self.eps)
