@@ -132,7 +132,7 @@ class DNNObserver(Identifier):
     row_mask: Tensor
     x_hat0: Tensor
     B: Tensor
-    P: Tensor
+    P: Tensor | None
 
     series_parallel = False  # the network reads x_hat (Identifier convention)
 
@@ -221,19 +221,20 @@ class DNNObserver(Identifier):
             self.P = None
         self.feedthrough = ("x", "xi") if self.noise else ("x",)
         if self.delay_term:
-            self.delays = {"x": self.h, "x_hat": self.h} | ({"xi": self.h} if self.noise else {})
+            assert self.h is not None  # checked above: the delay term needs h
+            self.delays = {"x": self.h, "x_hat": self.h} | ({"xi": self.h} if self.noise else {})  # type: ignore[dict-item]  # floats
         else:
             self.delays = {}
 
     # the observer reads the plant state and weights besides (x_hat, u): called as any
     # component, ``obs(t, {"x_hat": ...}, {"x": ..., "u": ...})`` -> (derivatives, outputs
     # ``y``, ``y_hat``, ``e``)
-    forward = Component.forward
+    forward = Component.forward  # type: ignore[assignment]  # the component call, above
 
     # -- checks -------------------------------------------------------------------------
     def check_step(self, dt: float) -> None:
         """Raise if the delay ``h`` is shorter than one integration step ``dt`` (s)."""
-        if self.delay_term and self.h < dt * (1 - 1e-9):
+        if self.delay_term and self.h < dt * (1 - 1e-9):  # type: ignore[operator]  # h: a float
             raise ValueError(f"h={self.h}: the delay of the L2 term is shorter than one step "
                              f"dt={dt} s; choose h >= dt")
 
@@ -250,13 +251,15 @@ class DNNObserver(Identifier):
         y = matvec(self.C.to(x.dtype), x)
         return y if xi is None else y + xi
 
-    def vector_field(self, x_hat: Tensor, u: Tensor | None, W: dict[str, Tensor]) -> Tensor:
+    def vector_field(self, x_hat: Tensor, u: Tensor | None, W: dict[str, Tensor]  # type: ignore[override]  # the weights W, not x
+                     ) -> Tensor:
         """The network part ``A x_hat + W1 sigma(V1 x_hat) + input term`` (B, n)."""
         out = matvec(self.A.to(x_hat.dtype), x_hat) + matvec(
             W["W1"], self.sigma(self.hidden(x_hat, W.get("V1"))))
         if self.input_mode == "phi":
             out = out + matvec(W["W2"], self.phi(self.input_hidden(x_hat, W.get("V2"))) * u)
         elif self.input_mode == "direct":
+            assert u is not None  # m >= 1: u is an input (zero when unwired)
             out = out + matvec(self.B.to(u.dtype), u)
         return out
 
@@ -284,6 +287,7 @@ class DNNObserver(Identifier):
         if self.output_feedforward:
             dx = dx + matvec(self.Ly.to(x_hat.dtype), y)
         if self.delay_term:
+            assert self.h is not None  # the delay term needs h (__init__)
             xi_h = inputs.delayed("xi", self.h) if self.noise else None
             y_h = self.output(inputs.delayed("x", self.h), xi_h)
             y_hat_h = matvec(C, inputs.delayed("x_hat", self.h))

@@ -29,7 +29,7 @@ from torchdnn.sim.component import Component, Signals, StateDict
 def model_jacobian(model: Plant, t: Tensor, x: Tensor, u: Tensor) -> Tensor:
     """``df/dx`` (B, n, n) of ``model.equations`` at ``(t, x, u)`` (see module docstring)."""
     if hasattr(model, "jacobian"):
-        return model.jacobian(t, x, u)
+        return model.jacobian(t, x, u)  # type: ignore[operator]  # hasattr above
     B, n = x.shape
     step = torch.finfo(x.dtype).eps ** (1 / 3) * (1.0 + x.abs())  # (B, n)
     E = torch.eye(n, dtype=x.dtype, device=x.device)

@@ -85,11 +85,11 @@ class HighGainObserver(Component):
     K2: Tensor
     A: Tensor
     P: Tensor
-    y_index: Tensor
-    input_matrix: Tensor
+    y_index: Tensor | None
+    input_matrix: Tensor | None
 
     output_names = ("x_hat", "e", "V")
-    input_names = ("y",)
+    input_names: tuple[str, ...] = ("y",)
 
     def __init__(self, n: int, *, K1=2.0, K2=1.0, eps: float = 0.003,
                  y_index: Sequence[int] | None = None, x1_hat0=None, x2_hat0=None,

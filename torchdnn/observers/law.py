@@ -201,7 +201,7 @@ def observer_riccati(observer: DNNObserver, *, delta: float = 0.01, Q0=0.1, Lamb
     C = observer.C
     L1, L2 = observer.L1, observer.L2
     h = observer.h
-    Lh = L1 + (L2 / h if observer.delay_term else 0.0)
+    Lh = L1 + (L2 / h if observer.delay_term else 0.0)  # type: ignore[operator]  # h: a float
     C_plus, N = pseudo_inverse(C, delta)
     c = 2.0 if observer.multilayer else 1.0
     Lam1 = _spd("Lambda1", as_matrix("Lambda1", Lambda1, k))
@@ -216,8 +216,8 @@ def observer_riccati(observer: DNNObserver, *, delta: float = 0.01, Q0=0.1, Lamb
     W1s = observer.W1.detach().to(torch.float64)
     Wbar = W1s @ inv(Lam1) @ W1s.T
     l_sigma = activation_slope(observer.sigma)
-    V1s = observer.V1.detach().to(torch.float64) if observer.multilayer else \
-        torch.eye(n, dtype=torch.float64)
+    V1s = (observer.V1.detach().to(torch.float64)  # type: ignore[union-attr]  # multilayer: V1
+           if observer.multilayer else torch.eye(n, dtype=torch.float64))
     if Lambda_sigma is None:
         # |sigma(V1* x_hat) - sigma(V1* x)|^2_{Lam1} <= l^2 lam_max(Lam1) |V1*|^2 |Delta|^2
         Lam_sigma = (l_sigma**2 * float(torch.linalg.eigvalsh(Lam1).max())
@@ -229,10 +229,10 @@ def observer_riccati(observer: DNNObserver, *, delta: float = 0.01, Q0=0.1, Lamb
     Lam_phi = torch.zeros(n, n, dtype=torch.float64)
     if observer.input_mode == "phi":
         Lam2 = _spd("Lambda2", as_matrix("Lambda2", Lambda2, observer.m))
-        W2s = observer.W2.detach().to(torch.float64)
+        W2s = observer.W2.detach().to(torch.float64)  # type: ignore[union-attr]  # phi: W2
         Wbar2 = W2s @ inv(Lam2) @ W2s.T
         if Lambda_phi is None:
-            V2s = observer.V2.detach().double() if observer.multilayer else torch.eye(n).double()
+            V2s = observer.V2.detach().double() if observer.multilayer else torch.eye(n).double()  # type: ignore[union-attr]  # V2
             Lam_phi = (activation_slope(observer.phi) ** 2
                        * float(torch.linalg.eigvalsh(Lam2).max())
                        * float(torch.linalg.matrix_norm(V2s, 2)) ** 2) * torch.eye(n).double()
@@ -242,7 +242,7 @@ def observer_riccati(observer: DNNObserver, *, delta: float = 0.01, Q0=0.1, Lamb
         raise ValueError(f"ubar: expected a bound >= 0 of |u|^2, got {ubar}")
     delay = h is not None and observer.delay_term
     L2term = (L2 @ (inv(Lam_xi2) + inv(Lam_d)) @ L2.T / h) if delay else torch.zeros(n, n).double()
-    P1 = (2.0 / h) * C.T @ Lam_d @ C if delay else torch.zeros(n, n, dtype=torch.float64)
+    P1 = (2.0 / h) * C.T @ Lam_d @ C if delay else torch.zeros(n, n, dtype=torch.float64)  # type: ignore[operator]  # h
     A1 = observer.A - Lh @ C
     Lxi = Lh + observer.Ly  # the output noise enters through every output gain
     R1 = c * Wbar + c * Wbar2 + inv(Lam_f) + inv(Lam_xi1) + Lxi @ inv(Lam_xi2) @ Lxi.T + L2term
@@ -328,6 +328,15 @@ class ObserverLaw(LearningLaw):
     """
 
     Lambda2: Tensor
+    observer: DNNObserver
+    P: Tensor
+    P2: Tensor
+    P1: Tensor
+    C_plus: Tensor
+    M: Tensor
+    Lambda1: Tensor
+    W1_star: Tensor
+    W2_star: Tensor
 
     model_attr = "observer"
 
@@ -373,7 +382,7 @@ class ObserverLaw(LearningLaw):
         self.input_names = ("x_hat", "e", "x", "Z") + (("u",) if observer.m else ())
         self.output_names = ("V", "V_D")
         self.feedthrough = ("x_hat", "x", "Z")
-        self.delays = {"Z": observer.h} if observer.delay_term else {}
+        self.delays = {"Z": observer.h} if observer.delay_term else {}  # type: ignore[dict-item]  # h
 
     def initial_weight(self, name: str) -> Tensor:
         """The nominal ``W*``: the observer's parameter when the law was built."""
@@ -460,7 +469,7 @@ class ObserverLaw(LearningLaw):
         if self.state_term:
             V = V + (matvec(self.P2.to(D.dtype), x_hat) * x_hat).sum(-1)
         if self.observer.delay_term:
-            V = V + inputs["Z"] - inputs.delayed("Z", self.observer.h)
+            V = V + inputs["Z"] - inputs.delayed("Z", self.observer.h)  # type: ignore[arg-type]  # h
         return {"V": V, "V_D": VD}
 
 
