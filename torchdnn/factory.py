@@ -21,6 +21,7 @@ from torchdnn.identifiers.dnn import DNNIdentifier
 from torchdnn.identifiers.multilayer import MultilayerDNN
 from torchdnn.identifiers.rbf import RBFNetwork
 from torchdnn.identifiers.rhonn import RHONN
+from torchdnn.laws.base import LearningLaw
 from torchdnn.laws.dead_zone import DeadZoneRiccatiLaw
 from torchdnn.laws.multilayer import MultilayerLaw
 from torchdnn.laws.projection import SigmaModificationLaw
@@ -79,7 +80,7 @@ def build_identifier(cfg: Mapping[str, Any]) -> nn.Module:
         raise ValueError(f"identifier ({kind}): {exc}") from None
 
 
-def build_law(cfg: Mapping[str, Any], identifier: nn.Module) -> nn.Module:
+def build_law(cfg: Mapping[str, Any], identifier: nn.Module) -> LearningLaw:
     """``{"type": "riccati"|"dead_zone"|"sliding_mode"|"multilayer"|"projection", ...}``
     -> the learning law of ``identifier``."""
     kind, cls, kwargs = _split(cfg, "law", LAWS)

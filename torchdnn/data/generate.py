@@ -31,7 +31,7 @@ import shutil
 import tempfile
 import warnings
 import zipfile
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -63,22 +63,25 @@ class GenerationFailed(DatasetError):
 class Excitation(SignalGenerator):
     """Sum of scaled signal generators: ``value = sum_k scale_k * term_k(t)`` (B, m)."""
 
+    terms: Sequence[SignalGenerator]  # an nn.ModuleList at run time
+
     def __init__(self, terms: list[SignalGenerator], scales: list[Tensor]):
         super().__init__()
-        self.terms = torch.nn.ModuleList(terms)
+        self.terms = torch.nn.ModuleList(terms)  # type: ignore[assignment]  # see terms
         for k, s in enumerate(scales):
             self.register_buffer(f"scale{k}", s)
 
     def value(self, t: Tensor) -> Tensor:
-        out = 0
+        out: Tensor | int = 0
         for k, term in enumerate(self.terms):
             v = term.value(t)
             out = out + getattr(self, f"scale{k}").to(t.dtype) * v
-        return out
+        return out  # type: ignore[return-value]  # a Tensor from the first term on
 
 
 def build_excitation(recipe: Recipe, batch: int, gen: torch.Generator, m: int) -> Excitation:
     """Per-trajectory random excitation of the recipe (bounds: see ``recipe`` docstring)."""
+    terms: list[SignalGenerator]
     terms, scales = [], []
     dt = torch.float64
     for term in recipe["excitation"]:
@@ -274,7 +277,7 @@ def generate_dataset(recipe: Recipe | Mapping | str | Path, out: str | Path | No
     prepare_output_dir(out, force=force, what=what)
     staging = Path(tempfile.mkdtemp(dir=out, prefix=".partial-"))
     os.chmod(staging, 0o777 & ~umask())
-    maps: dict[str, dict[str, np.ndarray]] = {}
+    maps: dict[str, dict[str, np.memmap]] = {}
     try:
         counts = recipe.split_counts()
         bounds, start = {}, 0
@@ -298,6 +301,7 @@ def generate_dataset(recipe: Recipe | Mapping | str | Path, out: str | Path | No
                 for k, mm in maps[split].items():
                     mm[a - lo:b - lo] = arrs[k][a - first:b - first]
         n, m, p = (int(rows[k][0][-1]) for k in ("x", "u", "y"))
+        assert t is not None  # rows above: at least one chunk
         files: dict[str, Any] = {}
         for split in SPLITS:
             if split not in maps:  # an empty split (0 trajectories)

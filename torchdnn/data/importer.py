@@ -358,7 +358,7 @@ def import_records(files: Sequence[str | Path], *, time: str, states: str | Sequ
         raise RecordError(f"--outputs: column {extra[0]!r} is not a --states column; the "
                           "partial-observation path needs y = C x with a known C, here a "
                           "selection of the state columns")
-    both = sorted(set(xs) & set(us) | ({time} & set(xs + us)) | ({run} & set(xs + us + [time])))
+    both = sorted(set(xs) & set(us) | ({time} & set(xs + us)) | ({run} & set(xs + us + [time])))  # type: ignore[type-var]  # None: in no list
     if both:
         raise RecordError(f"column {both[0]!r} given in two roles (time, run, states, inputs)")
     if not files:
@@ -423,6 +423,7 @@ def _import(files, time, xs, us, ys, run_col, out, fractions, fill, period, x_ho
     L = min(lengths)
     parts = split_runs(len(runs), fractions, seed)
     C = np.eye(len(xs))[[xs.index(c) for c in ys]]
+    members: dict[str, list]
     arrays, members, dropped = {}, {}, {}
     for sp in SPLITS:
         segs: dict[str, list] = {"x": [], "y": [], "u": []}

@@ -158,7 +158,7 @@ def validate_recipe(raw: Mapping[str, Any], *, name: str | None = None) -> Recip
         if any(h < lo_ for lo_, h in zip(lo, hi, strict=True)):
             raise RecipeError(f"x0: expected low <= high componentwise, got {x0!r}")
         r["x0"] = {"low": lo, "high": hi}
-    exc = r.get("excitation", [])
+    exc = r.get("excitation", [])  # type: ignore[misc]  # not the name of an except clause
     if not isinstance(exc, list):
         raise RecipeError(f"excitation: expected a list of terms, got {exc!r}")
     if exc and m == 0:

@@ -109,7 +109,7 @@ def _collated(batch: dict[str, Tensor]) -> dict[str, Tensor]:
 def _loader(windows: TrajectoryWindows, batch_size: int, **kw) -> DataLoader:
     """DataLoader of ``windows`` in batches of ``batch_size``, each fetched in one gather
     (the same batches as the default per-window fetch and collate)."""
-    return DataLoader(_BatchedWindows(windows), batch_size=batch_size, collate_fn=_collated,
+    return DataLoader(_BatchedWindows(windows), batch_size=batch_size, collate_fn=_collated,  # type: ignore[arg-type]  # a dict
                       **kw)
 
 

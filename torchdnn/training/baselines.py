@@ -95,7 +95,7 @@ class MLPODE(nn.Module):
         dt = x_hat.dtype
         parts = [(z - self.y_mean.to(dt)) / self.y_std.to(dt)]
         if self.m:
-            parts.append((u - self.u_mean.to(dt)) / self.u_std.to(dt))
+            parts.append((u - self.u_mean.to(dt)) / self.u_std.to(dt))  # type: ignore[operator]  # m: u
         return self.net(torch.cat(parts, -1)) * self.y_std.to(dt)
 
     def forward(self, x_hat: Tensor, u: Tensor) -> Tensor:

@@ -49,7 +49,7 @@ ONLINE_TYPES = {"riccati": "riccati", "sliding": "sliding_mode"}
 
 
 def continuous_linear_model(Ad: np.ndarray, Bd: np.ndarray, c: np.ndarray, period: float
-                            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                            ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """``(A, B, c)`` of ``x' = A x + B u + c`` whose zero-order-hold discretisation is
     ``x_{k+1} = Ad x_k + Bd u_k + c_d``: blocks of ``logm([[Ad, Bd, c_d], [0, I, 0],
     [0, 0, 1]]) / T``; ``None`` where that logarithm is not real (e.g. an eigenvalue of

@@ -24,6 +24,7 @@ linear encoder estimates each window's initial state from its first ``h`` sample
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import lightning as L
 import torch
@@ -50,7 +51,7 @@ def interp_linear(values: Tensor, period: float, s: Tensor) -> Tensor:
     return v0 + (pos - i) * (values[:, i + 1] - v0)
 
 
-def model_field(model: nn.Module, x_hat: Tensor, u: Tensor, x: Tensor | None) -> Tensor:
+def model_field(model: Any, x_hat: Tensor, u: Tensor | None, x: Tensor | None) -> Tensor:
     """``x_hat'`` of an identifier: ``vector_field(x_hat, u, x)`` or ``model(x_hat, u)``."""
     if hasattr(model, "vector_field"):
         return model.vector_field(x_hat, u, x) if x is not None else \
@@ -73,8 +74,9 @@ class WindowODE(nn.Module):
 
     def forward(self, s: Tensor, x_hat: Tensor) -> Tensor:
         self.nfe += 1
+        assert self.u is not None  # set_window first
         u = interp_linear(self.u, self.period, s)
-        x = interp_linear(self.y, self.period, s) if self.series_parallel else None
+        x = interp_linear(self.y, self.period, s) if self.series_parallel else None  # type: ignore[arg-type]  # y
         return model_field(self.model, x_hat, u, x)
 
 
@@ -126,11 +128,11 @@ def rk4_windows(model: nn.Module, y0: Tensor, u: Tensor, period: float, *,
         return {a: v0 + a * dv for a in fractions}
 
     u_at = between(u)
-    y_at = between(y) if series_parallel else None
+    y_at = between(y) if series_parallel else None  # type: ignore[arg-type]  # y given
     x, out = y0, [y0]
     for i in range(K - 1):
         def field(a: float, xs: Tensor, i: int = i) -> Tensor:  # inputs at t_i + a period
-            z = y_at[a][:, i] if series_parallel else None
+            z = y_at[a][:, i] if series_parallel else None  # type: ignore[index]  # y_at too
             return model_field(model, xs, u_at[a][:, i], z)
 
         for j in range(substeps):
@@ -203,7 +205,7 @@ class TracedWindows:
                 # records each op instead
                 traced = Unoptimised(torch.jit.trace(self.window, args, check_trace=False))
             self.cache = {key: traced}  # one live trace: the training windows' length
-        return traced(y0, u) if not self.window.series_parallel else traced(y0, u, y)
+        return traced(y0, u) if not self.window.series_parallel else traced(y0, u, y)  # type: ignore[arg-type]  # y
 
 
 class ObservedIdentifier(nn.Module):
@@ -220,6 +222,10 @@ class ObservedIdentifier(nn.Module):
     """
 
     C: Tensor
+    y_mean: Tensor
+    y_std: Tensor
+    u_mean: Tensor
+    u_std: Tensor
 
     def __init__(self, model: nn.Module, C, samples: int = 5, norm=None):
         super().__init__()
@@ -392,7 +398,7 @@ class IdentifierModule(L.LightningModule):
     def forward(self, batch: dict[str, Tensor]) -> Tensor:
         """Predicted states (B, L+1, n) over the windows of ``batch`` (library identifiers
         with fixed-step rk4 through :class:`TracedWindows`)."""
-        h = self.hparams
+        h: Any = self.hparams  # the saved hyper-parameters (an AttributeDict)
         y = batch["y"]
         return predict_outputs(self.model, y, batch["u"], h.sample_period,
                                series_parallel=h.mode == "series-parallel", method=h.method,
@@ -400,7 +406,7 @@ class IdentifierModule(L.LightningModule):
 
     def loss_of(self, y_hat: Tensor, y: Tensor) -> Tensor:
         e = (y_hat[:, 1:] - y[:, 1:].to(y_hat.dtype)) / self.y_scale.to(y_hat.dtype)
-        return LOSSES[self.hparams.loss](e)
+        return LOSSES[self.hparams.loss](e)  # type: ignore[attr-defined]  # a saved hparam
 
     def training_step(self, batch: dict[str, Tensor], batch_idx: int) -> Tensor:
         loss = self.loss_of(self(batch), batch["y"])
@@ -425,7 +431,7 @@ class IdentifierModule(L.LightningModule):
         return trainer is not None and trainer.world_size > 1
 
     def on_validation_epoch_end(self) -> None:
-        fe = self.hparams.figure_every
+        fe = self.hparams.figure_every  # type: ignore[attr-defined]  # a saved hparam
         if (self._fig_batch is None or fe <= 0 or self.current_epoch % fe
                 or self.global_rank != 0
                 or self.logger is None or not hasattr(self.logger, "experiment")

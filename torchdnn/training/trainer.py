@@ -49,7 +49,7 @@ def _quiet_lightning() -> None:
 def _loggers(tc: Mapping[str, Any], out: Path, name: str) -> list:
     from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
 
-    found = []
+    found: list = []
     for spec in tc["loggers"]:
         if spec == "tensorboard":
             found.append(TensorBoardLogger(save_dir=str(out), name="tb", version=name,
@@ -198,7 +198,7 @@ def train_from_config(cfg: Mapping[str, Any], *, out: str | Path | None = None,
             gradient_clip_val=tc["gradient_clip_val"] or None,
             logger=loggers or False, callbacks=callbacks, enable_progress_bar=progress,
             enable_model_summary=False, num_sanity_val_steps=0,
-            precision=f"{tc['precision']}-true",
+            precision=f"{tc['precision']}-true",  # type: ignore[arg-type]  # "64-true" or "32-true"
             log_every_n_steps=max(1, min(10, n_batches // _processes(tc))),
             limit_train_batches=tc["limit_train_batches"], default_root_dir=str(mdir))
     except (ValueError, TypeError, RuntimeError) as exc:  # Lightning's checks of the options
