@@ -41,7 +41,7 @@ class DelayBounds:
             raise ValueError(f"plant {type(plant).__name__}: no `bounds`/`gbar` to read; "
                              "give DelayBounds(gbar=, g0=, rho=, sign=) explicitly")
         n = plant.n
-        gbar = [(lambda xb, _i=i + 1: plant.gbar(_i, xb)) for i in range(n)]
+        gbar = [(lambda xb, _i=i + 1: plant.gbar(_i, xb)) for i in range(n)]  # type: ignore[operator]  # hasattr
         rho = [list(row)[:i + 1] for i, row in enumerate(b["rho"])]
         return cls(gbar=gbar, g0=list(b["g0"]), rho=rho, sign=b.get("sign"))
 

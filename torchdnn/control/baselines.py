@@ -28,6 +28,9 @@ class PIDController(Component):
     ``overrides``). Inputs ``x``, ``x_ref``; output ``u`` (m,).
     """
 
+    Kp: Tensor
+    Ki: Tensor
+    Kd: Tensor
     B_pinv: Tensor
 
     input_names = ("x", "x_ref")

@@ -84,7 +84,7 @@ class ExactCompensator(Component):
         ident = self.identifier
         x, x_hat = inputs["x"], inputs["x_hat"]
         u0 = torch.zeros(x.shape[0], max(ident.m, 1), dtype=x.dtype, device=x.device)
-        u0 = u0[:, : ident.m] if ident.m else None
+        u0 = u0[:, : ident.m] if ident.m else None  # type: ignore[assignment]  # m = 0: no input
         dx_hat = ident.vector_field(x_hat, u0, x, inputs["W1"], inputs.get("W2"))
         A = ident.A.to(x.dtype)
         u2 = (x - x_hat) @ A.T - (inputs["dx"] - dx_hat)

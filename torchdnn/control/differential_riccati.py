@@ -21,6 +21,9 @@ class DifferentialRiccati(Component):
     equation (see :func:`~torchdnn.linalg.riccati_rhs`): start at it unless A, R, Q vary.
     """
 
+    A_const: Tensor
+    R_const: Tensor
+    Q_const: Tensor
     P0: Tensor
 
     input_names = ("A", "R", "Q")

@@ -41,12 +41,19 @@ disturbance is the worst case.
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import torch
 from torch import Tensor, nn
 
 from torchdnn.sim.component import Component, Signals, StateDict
 from torchdnn.sim.shapes import static_shape
+
+if TYPE_CHECKING:
+    from torchdnn.identifiers.dnn import DNNIdentifier
+    from torchdnn.identifiers.multilayer import MultilayerDNN
+    from torchdnn.identifiers.rhonn import RHONN
+    from torchdnn.plants.base import Plant
 
 ParamLike = float | Tensor
 
@@ -161,6 +168,8 @@ class BoundedInverseOptimalControl(Component):
     w_b: Tensor
     umax: Tensor
     eps: Tensor
+    identifier: DNNIdentifier | MultilayerDNN | RHONN  # one with A and features(x_hat, x)
+    reference: Plant | None
 
     input_names = ("x", "x_ref", "W")
     output_names = ("u", "V", "LfV", "k", "s", "cost_rate")
@@ -170,9 +179,9 @@ class BoundedInverseOptimalControl(Component):
                  umax: ParamLike = 5.0, eps: ParamLike = 0.0, t_on: float = 0.0,
                  weight: str = "W"):
         super().__init__()
-        self.identifier = identifier
+        self.identifier = identifier  # type: ignore[assignment]  # one with A and features
         if isinstance(reference, nn.Module) and hasattr(reference, "equations"):
-            self.reference = reference
+            self.reference = reference  # type: ignore[assignment]  # a module with equations
             self._f_r = None
         elif callable(reference):
             self.reference = None
@@ -189,7 +198,7 @@ class BoundedInverseOptimalControl(Component):
         self.register_buffer("umax", check_parameter("umax", umax, lower=0.0))
         self.register_buffer("eps", check_parameter("eps", eps, lower=0.0, strict=False))
         self.t_on = float(t_on)
-        self.n = int(identifier.A.shape[0])
+        self.n = int(self.identifier.A.shape[0])
         self.state_shapes = {"J": ()}
         self._scalars = {k: float(getattr(self, k)) for k in ("chi", "phi", "w_b", "umax", "eps")
                          if getattr(self, k).dim() == 0}
@@ -201,6 +210,7 @@ class BoundedInverseOptimalControl(Component):
         if self._f_r is not None:
             return self._f_r(t, x_ref)
         u0 = torch.zeros(x_ref.shape[0], 0, dtype=x_ref.dtype, device=x_ref.device)
+        assert self.reference is not None  # no f_r: a reference plant
         return self.reference.equations(t, x_ref, u0)
 
     def model_drift(self, t: Tensor, x: Tensor, x_ref: Tensor, W: Tensor) -> Tensor:

@@ -89,7 +89,7 @@ class DirectLinearization(Component):
         batch = x_hat.shape[0]
         if ident.input_mode == "direct":
             return ident.B.to(x_hat.dtype).expand(batch, -1, -1)
-        W2 = W2 if W2 is not None else ident.W2.to(x_hat.dtype)
+        W2 = W2 if W2 is not None else ident.W2.to(x_hat.dtype)  # type: ignore[union-attr]  # phi
         phi = ident.phi(ident._z(x_hat, x))
         return W2 * phi.unsqueeze(-2)  # (B, n, n) W2[i, j] phi_j
 

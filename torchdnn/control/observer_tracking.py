@@ -98,7 +98,7 @@ class WeightRiccatiTerms(Component):
         """``(R_t, Q_t)`` for weights ``W1`` (.., n, k), ``W2`` (.., n, m)."""
         R = W1 @ self.Lambda_w_inv.to(W1.dtype) @ W1.transpose(-1, -2) \
             + self.Lambda_inv.to(W1.dtype)
-        R = R + (W2 @ W2.transpose(-1, -2) if self.phi_mode else self.GGt.to(W1.dtype))
+        R = R + (W2 @ W2.transpose(-1, -2) if self.phi_mode else self.GGt.to(W1.dtype))  # type: ignore[operator,union-attr]  # phi: W2
         return 0.5 * (R + R.transpose(-1, -2)), self.Q_t.to(W1.dtype).expand_as(R)
 
     def outputs(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
@@ -235,14 +235,14 @@ class ObserverTracker(Component):
         obs = self.observer
         if obs.input_mode == "direct":
             return obs.B.to(x_hat.dtype).expand(x_hat.shape[0], -1, -1)
-        return _batched(W2, x_hat.shape[0]) * obs.phi(obs.input_hidden(x_hat, None)).unsqueeze(-2)
+        return _batched(W2, x_hat.shape[0]) * obs.phi(obs.input_hidden(x_hat, None)).unsqueeze(-2)  # type: ignore[arg-type]  # phi: W2
 
     def outputs(self, t: Tensor, state: StateDict, inputs: Signals) -> StateDict:
         obs = self.observer
         x_hat, x_ref, dx_ref = inputs["x_hat"], inputs["x_ref"], inputs["dx_ref"]
         batch = x_hat.shape[0]
         A, A_c = obs.A.to(x_hat.dtype), self.A_c.to(x_hat.dtype)
-        V1 = obs.V1.detach().to(x_hat.dtype) if obs.multilayer else None
+        V1 = obs.V1.detach().to(x_hat.dtype) if obs.multilayer else None  # type: ignore[union-attr]  # V1
         v1 = dx_ref - matvec(A_c, x_ref) - matvec(A - A_c, x_hat) - matvec(
             inputs["W1"], obs.sigma(obs.hidden(x_hat, V1)))
         if obs.output_feedforward:

@@ -65,6 +65,20 @@ class TwoLinkArm(Plant):
        of kappa0's viscous entries (dkappa unchanged).
     """
 
+    kappa0: Tensor
+    kappa_sin: Tensor
+    kappa_cos: Tensor
+    _dg0: Tensor
+    _dgc: Tensor
+    _Cv: Tensor
+    _Ga: Tensor
+    _gv: Tensor
+    _Gs: Tensor
+    _e1: Tensor
+    _neg_e1: Tensor
+    _e2: Tensor
+    _m22: Tensor
+
     n, m = 4, 2
     x0_default = (0.0, 0.0, 0.0, 0.0)
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import ClassVar
 
 import torch
 from torch import Tensor
@@ -41,11 +42,12 @@ class Plant(Component):
     """
 
     x0: Tensor
+    registry_name: ClassVar[str]  # set by register_plant
 
     n: int = 0
     m: int = 0
     x0_default: tuple[float, ...] = ()
-    input_names = ("u",)
+    input_names: tuple[str, ...] = ("u",)
     output_names = ("y",)
     feedthrough = ()
 
@@ -60,7 +62,7 @@ class Plant(Component):
         self.state_shapes = {"x": (self.n,)}
 
     @property
-    def input_shapes(self) -> dict[str, tuple[int, ...]]:
+    def input_shapes(self) -> dict[str, tuple[int, ...]]:  # type: ignore[override]  # by m
         """``u`` is (m,) per sample: the loop refuses another wire shape at build time."""
         return {"u": (self.m,)}
 

@@ -22,6 +22,7 @@ c_gas(0) is not printed: we take c_gas(0) = c_gas_in (gas phase filled with inle
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import torch
 from torch import Tensor
@@ -31,6 +32,7 @@ from torchdnn.sim.component import Component, Signals, StateDict
 from torchdnn.sim.signals import SignalGenerator
 from torchdnn.validation import positive
 
+_BASE: dict[str, Any]
 _BASE = {"c0": (1e-5, 1e-5), "k": (1e5, 1e4), "Q0": 1e-8, "Qmax": 1.68e-8, "Ksat": 0.2,
          "c_gas_in": 1e-6, "v_liq": 8e-3, "v_gas": 6e-3}
 
@@ -60,7 +62,7 @@ class OzonationReactor(Plant):
 
     m = 0
 
-    def __init__(self, c0: Sequence[float] = _BASE["c0"], k: Sequence[float] = _BASE["k"],
+    def __init__(self, c0: Sequence[float] | Tensor = _BASE["c0"], k: Sequence[float] = _BASE["k"],
                  Q0: float = _BASE["Q0"], Qmax: float = _BASE["Qmax"],
                  Ksat: float = _BASE["Ksat"], c_gas_in: float = _BASE["c_gas_in"],
                  v_liq: float = _BASE["v_liq"], v_gas: float = _BASE["v_gas"],
