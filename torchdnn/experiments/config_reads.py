@@ -42,12 +42,12 @@ class RecordedConfig(dict):
     def copy(self) -> RecordedConfig:
         return RecordedConfig(self, reads=self.reads)
 
-    def __or__(self, other: Mapping[str, Any]) -> RecordedConfig:
+    def __or__(self, other: Mapping[str, Any]) -> RecordedConfig:  # type: ignore[override]  # any mapping
         out = self.copy()
         dict.update(out, other)
         return out
 
-    def __ror__(self, other: Mapping[str, Any]) -> RecordedConfig:
+    def __ror__(self, other: Mapping[str, Any]) -> RecordedConfig:  # type: ignore[override]  # any mapping
         out = RecordedConfig(other, reads=self.reads)
         dict.update(out, self)
         return out

@@ -12,6 +12,8 @@ the free plant), learning law chosen by ``law``:
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 
 from torchdnn.experiments.base import ExperimentResult, RunContext, experiment
@@ -150,9 +152,9 @@ def _run(plant: Plant, name: str, cfg: dict, ctx: RunContext, figs: dict[str, st
     }
     if plant.n == 2:
         figures["phase"] = phase_portrait({name: x, "DNN": x_hat}, title="phase portrait")
-    notes = dict(_NOTES)
+    notes: dict[str, Any] = dict(_NOTES)
     law = loop.blocks["law"]
-    notes["P"] = law.P.tolist()
+    notes["P"] = law.P.tolist()  # type: ignore[operator]  # the law's P buffer
     notes["P_from"] = ("gain P (sliding mode)" if cfg["law"] == "sliding_mode"
                        else "solve_riccati(A, R I, Q I), book 6.25")
     return ExperimentResult(

@@ -21,7 +21,7 @@ from torchdnn.observers.law import ObserverLaw, observer_riccati
 from torchdnn.plants.chaotic import ModifiedVanDerPol
 from torchdnn.plants.matched import MatchedDNNPlant
 from torchdnn.plotting import compare_states, plot_signals
-from torchdnn.sim import ClosedLoop
+from torchdnn.sim import ClosedLoop, Component
 
 RICCATI = ("algebraic", "differential", "differential_stable")
 
@@ -72,6 +72,7 @@ def observer_tracking_loop(cfg, *, riccati: str = "differential",
                           qp_iters=cfg["qp_iters"], A_c=A_c)
     plant = ModifiedVanDerPol(x0=cfg["x0"]) if cfg["plant"] == "van-der-pol" else \
         MatchedDNNPlant(cfg["A"], cfg["W_plant"], x0=cfg["x0"])
+    comps: dict[str, Component]
     comps = {"plant": plant, "ref": circle_reference(2, held=()), "obs": obs, "law": law,
              "ctl": ctl, "sat": Saturation(-plant.umax, plant.umax),
              "perf": PerformanceIndex(2, 2, Qc=1.0, Rc=cfg["Rc"])}
@@ -147,7 +148,7 @@ def observer_tracking(cfg: dict, ctx: RunContext) -> ExperimentResult:
     metrics: dict[str, float] = {}
     trs, status, msg = {}, "ok", ""
     for name, kw in runs.items():
-        loop = observer_tracking_loop(cfg, **kw).to(ctx.dtype)
+        loop = observer_tracking_loop(cfg, **kw).to(ctx.dtype)  # type: ignore[arg-type]  # str options
         t0 = time.perf_counter()
         tr = ctx.simulate(loop, cfg)
         metrics[f"{name}_wall_time_s"] = time.perf_counter() - t0
@@ -169,7 +170,7 @@ def observer_tracking(cfg: dict, ctx: RunContext) -> ExperimentResult:
         metrics[f"{name}_peak_input"] = float(u.abs().max())
         metrics[f"{name}_V_rise_fraction"] = rise_fraction(t, tr["law.V"][:, 0], t_min=cfg["h"])
         Pc = tr["dre.P"][:, 0] if kw["riccati"] != "algebraic" else \
-            loop.blocks["ctl"].P.expand(len(t), 2, 2)
+            loop.blocks["ctl"].P.expand(len(t), 2, 2)  # type: ignore[operator]  # the tracker's P
         for k, v in spd_report(Pc).items():
             metrics[f"{name}_Pc_{k}"] = v
         if not ok:

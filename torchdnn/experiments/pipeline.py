@@ -231,6 +231,7 @@ def resume_hint(cfg: dict, ctx: RunContext, out: Path, name: str, defaults: dict
     import shlex
 
     ck = out / "dnn" / "checkpoints"
+    ckpt: Path | None
     ckpt = ck / ("last.ckpt" if (out / "dnn" / "model.pt").is_file() else "interrupted.ckpt")
     ckpt = ckpt if ckpt.is_file() else None
     sets = [f"{k}={json.dumps(v)}" for k, v in cfg.items()

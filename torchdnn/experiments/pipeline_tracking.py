@@ -95,6 +95,7 @@ def tracking_stage(cfg: dict, ctx: RunContext, recipe, model_dir: Path):
                                     circle_reference(2, x0=(cfg["track_radius"], 0.0), held=()),
                                     umax=umax, Kp=cfg["track_pid_Kp"], Ki=cfg["track_pid_Ki"])
     rec = max(1, round(0.05 / cfg["track_dt"]))
+    traj: dict[str, torch.Tensor]
     metrics, traj, status, msg, res = {"track_umax": umax}, {}, "ok", "", {}
     for name, loop in runs.items():
         ov = {"plant.x": x0} | ({} if name == "pid" else {"dnn.x_hat": x0})

@@ -8,6 +8,7 @@ inverse-optimal law (22) switched on at t_on = 5 s (identification alone before)
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import torch
 from torch import Tensor
@@ -94,8 +95,8 @@ def tracking_metrics(loop: ClosedLoop, tr, *, t_on: float, window: float, w_b,
     # terms of the exact identity for J (module NOTES["cost"]), trapezoid on the record
     rhonn, plant = loop.blocks["rhonn"], loop.blocks["plant"]
     A = rhonn.A.to(xp.dtype)
-    Wz = (W * rhonn.terms(xp).unsqueeze(-2)).sum(-1)
-    fp = plant.equations(t.reshape(-1, *([1] * (xp.dim() - 2))), xp, u)
+    Wz = (W * rhonn.terms(xp).unsqueeze(-2)).sum(-1)  # type: ignore[operator]  # a RHONN
+    fp = plant.equations(t.reshape(-1, *([1] * (xp.dim() - 2))), xp, u)  # type: ignore[operator]  # a Plant
     w_per = fp - xp @ A.T - Wz - u
     w_b = torch.as_tensor(w_b, dtype=xp.dtype)
     term_A = _trapz((e @ A.T * e).sum(-1), t, on)
@@ -209,7 +210,7 @@ def ricalde_tracking(cfg: dict, ctx: RunContext) -> ExperimentResult:
                                                                  metrics["V_switch_on"])},
                              ylabel="J", title="cost functional (28) from switch-on"),
     }
-    notes = dict(NOTES)
+    notes: dict[str, Any] = dict(NOTES)
     notes["beta_phi"] = float(ultimate_bound_beta(cfg["phi"], cfg["chi"], cfg["w_b"]))
     return ExperimentResult(
         trajectory={"t": t, "x": xp, "u": u, "x_ref": xr, "x_hat": x_hat, "W": W,
@@ -225,7 +226,7 @@ SWEEP_DEFAULTS = {"t_end": 15.0, "dt": 1e-3, "method": "euler", "compile": "trac
                   "umaxs": [0.5, 1.0, 2.0, 5.0]}
 
 
-def sweep_scenarios(cfg: dict) -> list[dict[str, float]]:
+def sweep_scenarios(cfg: dict) -> list[dict[str, Any]]:
     """One scenario per swept value: phi (others at their defaults), chi, umax."""
     base = {"chi": cfg["chi"], "phi": cfg["phi"], "umax": cfg["umax"]}
     out = []

@@ -5,6 +5,7 @@ numerical choices in :mod:`torchdnn.experiments.robot`."""
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import torch
 
@@ -43,7 +44,7 @@ NEURO_BEYOND_BOOK = {name: "; ".join(NEURO_EXTRA_INFORMATION[k] for k in uses)
 NEURO_VARIABLES = ("composite", "position")
 
 #: defaults of ``robot-neuro-control`` (also used by :func:`neuro_control_loop`)
-NEURO_DEFAULTS = {
+NEURO_DEFAULTS: dict[str, Any] = {
     "step_time": 0.002, "warmup_steps": 480, "switch_steps": [800, 2000, 2800],
     "end_steps": 3000, "dt": 6e-3, "method": "rk4", "compile": "trace", "record_every": 1,
     "smooth": 0.1,

@@ -11,7 +11,7 @@ from torchdnn.experiments.base import ExperimentResult, RunContext, experiment
 from torchdnn.experiments.robot_arm import simulate_arm
 from torchdnn.identifiers.activations import Sigmoid
 from torchdnn.identifiers.dnn import DNNIdentifier
-from torchdnn.laws.base import identifier_wiring
+from torchdnn.laws.base import LearningLaw, identifier_wiring
 from torchdnn.laws.dead_zone import DeadZoneRiccatiLaw
 from torchdnn.laws.sliding_mode import SlidingModeLaw
 from torchdnn.plants.arm import TwoLinkArm
@@ -58,6 +58,7 @@ def robot_identification(cfg: dict, ctx: RunContext) -> ExperimentResult:
     for law in ("dead_zone", "sliding_mode"):
         for part in ("pos", "vel"):
             dnn, name = arm_identifier(), f"{law}_{part}"
+            lw: LearningLaw
             if law == "dead_zone":
                 lw = DeadZoneRiccatiLaw(dnn, d0=cfg["d0"], P=cfg["P"], K1=cfg["K"], K2=cfg["K"])
                 wiring |= {f"{name}_dnn.W2": f"{name}_law.W2"}

@@ -106,7 +106,7 @@ def residual_bounds(arm: TwoLinkArm, amplitude, frequency, t_end: float,
     follow, our stand-in for Theorem 8.1's bound)."""
     ref = arm_reference(amplitude, frequency)
     t = torch.linspace(0.0, t_end, samples, dtype=torch.float64)
-    x = torch.cat([ref.outputs(ti, {}, {})["x"] for ti in t], 0)
+    x = torch.cat([ref.outputs(ti, {}, {})["x"] for ti in t], 0)  # type: ignore[arg-type]  # no inputs
     q, qd = x[:, :2], x[:, 2:]
     p = torch.stack([arm.gravity(q[i:i + 1])[0] + arm.friction(t[i], qd[i:i + 1])[0]
                      for i in range(samples)])
@@ -169,7 +169,7 @@ def _ablation_errors(cfg: dict, ctx: RunContext, base: dict[str, float]) -> dict
             if tag in done:
                 errs, ok = done[tag]
             else:
-                tr = simulate_arm(pd_observer_rbf_loop(_ABLATION_VARIANTS, **kw), c["t_end"], c,
+                tr = simulate_arm(pd_observer_rbf_loop(_ABLATION_VARIANTS, **kw), c["t_end"], c,  # type: ignore[arg-type]  # a float
                                ctx, batch=len(_ABLATION_VARIANTS))
                 e = (tr["plant.x"] - tr["ref.x"])[..., :2][tr.t >= c["transient"]]
                 errs = {v: float(e[:, b].pow(2).sum(-1).mean().sqrt())

@@ -96,7 +96,7 @@ def _shape(v: Any) -> tuple | None:
     shapes = {_shape(item) for item in v}
     if len(shapes) > 1 or None in shapes:
         return None
-    return (len(v), *(shapes.pop() if shapes else ()))
+    return (len(v), *(shapes.pop() if shapes else ()))  # type: ignore[misc]  # None refused above
 
 
 def _is_numeric_list(v: Any) -> bool:
@@ -146,7 +146,7 @@ def _check_key(key: str, value: Any, default: Any, rule: Rule | None) -> str | N
         if len(value) < rule.min_length:
             return expected()
         if not rule.free_shape and _is_numeric_list(default) and _shape(value) != _shape(default):
-            shape = " x ".join(map(str, _shape(default)))
+            shape = " x ".join(map(str, _shape(default)))  # type: ignore[arg-type]  # numeric
             return expected(f"a list of shape {shape} like the default {typed_text(default)}")
         if rule.unique and len({typed_text(v) for v in value}) != len(value):
             return expected()

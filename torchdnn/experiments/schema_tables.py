@@ -55,7 +55,7 @@ COMMON_CROSS: tuple[Cross, ...] = (
     Cross(("dt", "record_dt"), lambda c: c["dt"] <= c["record_dt"], "dt <= record_dt"),
     Cross(("t_on", "t_end"), lambda c: c["t_on"] is None or c["t_on"] < c["t_end"],
           "t_on < t_end"),
-    *(Cross((lo, hi), lambda c, lo=lo, hi=hi: all(a < b for a, b in zip(c[lo], c[hi], strict=True)),
+    *(Cross((lo, hi), lambda c, lo=lo, hi=hi: all(a < b for a, b in zip(c[lo], c[hi], strict=True)),  # type: ignore[misc]  # a bool
             f"{lo} < {hi} entry by entry") for lo, hi in _LIMIT_PAIRS),
 )
 

@@ -207,7 +207,7 @@ def run_sweep(name: str, grid_items: Sequence[str], *, overrides: Sequence[str] 
     failure: BaseException | None = None
     if use_batch:
         assert spec is not None
-        base, run_seed = resolve_seed(base, seed, overrides)
+        base, run_seed = resolve_seed(base, seed, overrides)  # type: ignore[arg-type]  # a list
         ctx = RunContext(out_dir, getattr(torch, dtype), dev, run_seed, progress)
         torch.manual_seed(ctx.seed)
         try:

@@ -111,7 +111,7 @@ def compensator_variants_loop(plant, ref, variants: Mapping[str, Mapping], *,
                         input_matrix=B, dtype=torch.float64)
     comps = {"plant": plant, "ref": ref, "dnn": dnn}
     rx, rdx = "ref.x", "ref.dx"
-    w = {}
+    w: dict[str, str] = {}
     if chain is not None:
         comps["chain"] = FilteredErrorReference(chain[0], chain[1])
         w |= {"chain.x": "plant.x", "chain.x_ref": "ref.x", "chain.dx_ref": "ref.dx"}
@@ -257,11 +257,14 @@ def baseline_loop(plant, ref, kind: str | Sequence[str], *, x_op=None, Kp: float
         raise ValueError("kind: expected a baseline or a sequence of them, got none")
     n, m = plant.n, plant.m
     B = plant_input_matrix(plant)
+    Kp_m: float | torch.Tensor
+    Ki_m: float | torch.Tensor
     Kp_m, Ki_m = Kp, Ki
     if m < n:
         row = torch.zeros(n, n, dtype=torch.float64)
         row[-1, -2], row[-1, -1] = chain_c, 1.0
         Kp_m, Ki_m = Kp * row, Ki * row
+    w: dict[str, str]
     comps, w = {"plant": plant, "ref": ref}, {}
     for k in kinds:
         name = "ctl" if len(kinds) == 1 else f"ctl_{k}"
