@@ -97,6 +97,9 @@ class PDController(JointTracking):
     torque (an :class:`RBFCompensator`'s ``tau_c``; zero when unwired: PD alone).
     Output ``u`` (n,) N m."""
 
+    Kp: Tensor
+    Kd: Tensor
+
     input_names = ("x", "v", "x_ref", "tau_c")
     output_names = ("u",)
 
@@ -127,6 +130,9 @@ class ComputedTorque(JointTracking):
     10 rad/s). Inputs as :class:`PDController` plus ``ddx_ref`` (n,) = ``q''_d``.
     """
 
+    Kp: Tensor
+    Kd: Tensor
+
     input_names = ("x", "v", "x_ref", "ddx_ref")
     output_names = ("u",)
 
@@ -153,6 +159,11 @@ class JointReference(Component):
     """Smooth joint reference ``q_d = offset + amplitude sin(frequency t + phase)`` per
     joint, (n,) each (rad, rad/s). Outputs ``x = (q_d, q_d')`` (2n,) and ``ddx = q_d''``
     (n,) for the computed-torque baseline."""
+
+    amplitude: Tensor
+    frequency: Tensor
+    offset: Tensor
+    phase: Tensor
 
     output_names = ("x", "ddx")
 

@@ -256,6 +256,16 @@ class OzonationNeuroObserver(Component):
     (1e-5 mol/l).
     """
 
+    A: Tensor
+    K: Tensor
+    W_star: Tensor
+    W0: Tensor
+    x0: Tensor
+    P: Tensor
+    G_e: Tensor
+    G_w: Tensor
+    H_w: Tensor
+
     input_names = ("y",)
     output_names = ("x_dot", "e")
     feedthrough = ("y",)
