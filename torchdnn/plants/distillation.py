@@ -118,6 +118,18 @@ class DistillationColumn(Plant):
     ``x0``: (75,), (B, 75) or None (uniform start: every stage at ``z_nominal``).
     """
 
+    A_vp: Tensor
+    B_vp: Tensor
+    C1: Tensor
+    C2: Tensor
+    C3: Tensor
+    MW: Tensor
+    rho_molar: Tensor
+    P: Tensor
+    u_nominal: Tensor
+    feed_nominal: Tensor
+    z_nominal: Tensor
+
     m = 2
     input_names = ("u", "feed", "z_feed")
     output_names = ("y",)
@@ -441,8 +453,8 @@ class DistillationColumn(Plant):
         key = ("ends", x.shape[0], self.M_D, self.M_B)
         if key not in const:
             zero = x.new_zeros(x.shape[0], 1)
-            const[key] = (zero, zero + self.M_D, zero + self.M_B)
-        return const[key]
+            const[key] = (zero, zero + self.M_D, zero + self.M_B)  # type: ignore[index,assignment]  # cached beside
+        return const[key]  # type: ignore[index,return-value]  # the named constants
 
     def _apply(self, fn, *args, **kwargs):
         self._const_cache = {}
