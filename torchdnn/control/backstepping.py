@@ -87,6 +87,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -166,6 +167,20 @@ class AdaptiveBackstepping(Component):
     ``z`` (B, n), ``alpha`` (B, n) (alpha_1..alpha_{n-1}, u), ``k`` (B, n), ``p`` (B, n).
     """
 
+    rho2: Tensor | None
+    nets: Sequence[RBFNetwork]  # an nn.ModuleList at run time
+    gamma: Tensor
+    sigma: Tensor
+    eps0: Tensor
+    c_z: Tensor
+    W0: Tensor
+    c_u: Tensor
+    compensate: Tensor
+    use_nn: Tensor
+    theta: Tensor
+    theta_w: Tensor
+    plant_x0: Tensor
+
     output_names = ("u", "z", "alpha", "k", "p")
 
     def __init__(self, plant: StrictFeedbackDelayPlant, bounds: DelayBounds | None = None, *,
@@ -185,8 +200,8 @@ class AdaptiveBackstepping(Component):
         bounds = DelayBounds.from_plant(plant) if bounds is None else bounds
         self.sign, self.g0, self.gbar, self.rho = self._check_bounds(plant, bounds, check_box,
                                                                      check_points)
-        const = [[float(v) for v in row] for row in bounds.rho] \
-            if all(not callable(v) for row in bounds.rho for v in row) else None
+        const = ([[float(v) for v in row] for row in bounds.rho]  # type: ignore[arg-type]  # numbers
+                 if all(not callable(v) for row in bounds.rho for v in row) else None)
         self.register_buffer("rho2", None if const is None else torch.tensor(
             [row + [0.0] * (n - len(row)) for row in const], dtype=torch.float64) ** 2)
         tau_max = plant.tau_max if tau_max is None else float(tau_max)
@@ -212,7 +227,7 @@ class AdaptiveBackstepping(Component):
             raise ValueError(f"per_dim, box: expected an int/float or {n} values each")
         if not width > 0:
             raise ValueError(f"width: expected > 0, got {width}")
-        self.nets = torch.nn.ModuleList([
+        self.nets = torch.nn.ModuleList([  # type: ignore[assignment]  # see nets
             RBFNetwork(grid_centres(-boxes[i], boxes[i], per[i], dim=3 * (i + 1)), width,
                        dtype=torch.float64)
             for i in range(n)])
@@ -278,7 +293,7 @@ class AdaptiveBackstepping(Component):
                 raise ValueError(f"bounds.gbar[{i}]: |g_{i + 1}| = {float(sg[k]):.4g} > "
                                  f"gbar = {float(gb[k]):.4g} at x = {xb[k].tolist()} (A2.2)")
             h = plant.h_fns[i](xb).abs()
-            hb = sum(xb[:, j].abs() * rho[i][j](xb) for j in range(i + 1))
+            hb: Tensor = sum(xb[:, j].abs() * rho[i][j](xb) for j in range(i + 1))  # type: ignore[assignment]  # i + 1 >= 1 terms
             if bool((h > hb * (1 + 1e-9) + 1e-12).any()):
                 k = int(torch.argmax(h - hb))
                 raise ValueError(f"bounds.rho[{i}]: |h_{i + 1}| = {float(h[k]):.4g} > "
@@ -291,7 +306,7 @@ class AdaptiveBackstepping(Component):
         """``U_i(x) = 1/2 sum_{j<=i} x_j^2 rho_ij^2(xbar_i)`` (eq. 9), (..., n)."""
         if self.rho2 is not None:  # constant rho: one product with the (n, n) matrix
             return (0.5 * x ** 2) @ self.rho2.to(dtype=x.dtype, device=x.device).T
-        cols = []
+        cols: list = []
         for i in range(self.n):
             xb = x[..., :i + 1]
             cols.append(0.5 * sum(xb[..., j] ** 2 * self.rho[i][j](xb) ** 2
@@ -379,6 +394,7 @@ class AdaptiveBackstepping(Component):
         size is read here or there (a traced forward-mode tensor has none to give)."""
         x, xd, Ws, I = leaves[0], leaves[1], leaves[2:-1], leaves[-1]
         if i == 0:
+            c: dict[str, Any]
             c = {"z": [], "p": [], "k": [], "alpha": [], "dW": [], "dalpha_dx": [],
                  "omega": []}
             alpha_prev, omega_prev, partials = xd.select(1, 0), xd.select(1, 1), x.narrow(1, 0, 0)
@@ -459,7 +475,7 @@ class AdaptiveBackstepping(Component):
             cv = dict(zip(names, args[len(leaves):], strict=True))
             return self._chain(i, args[:len(leaves)], cv)["alpha"][-1]
 
-        _, dot = torch.func.jvp(alpha_of, primals, tangents)
+        _, dot = torch.func.jvp(alpha_of, primals, tangents)  # type: ignore[misc]  # no has_aux: 2
         dot = dot.reshape(m, -1)
         return dot[:m - 1].T, dot[m - 1]
 
