@@ -4,7 +4,9 @@ and control of nonlinear plants.
 Exit status of every command: 0 done (a run whose documented divergence happened is a
 result: status "diverged" is printed, exit 0 unless --fail-on-divergence); 1 a failure
 while computing or writing; 2 a bad argument or a refused output folder; 130 interrupted
-(Ctrl-C).
+by Ctrl-C (SIGINT), 143 by SIGTERM (kill, a batch scheduler): both stop the same way,
+with the same partial or resumable result marked interrupted. A second command writing
+into a folder a running one writes into is refused (exit 2) with the first one's pid.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from torchdnn.arguments import add_threads_argument
 
 
 def _cmd_list(args: argparse.Namespace) -> int:
-    from torchdnn.experiments import load_all
+    from torchdnn.runner import load_all
 
     registry = load_all()
     width = max(len(n) for n in registry)
@@ -27,9 +29,9 @@ def _cmd_list(args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from torchdnn.experiments import run_experiment
-    from torchdnn.experiments.base import format_config, get_experiment
     from torchdnn.io import OutputDirError, OutputExistsError
+    from torchdnn.runner import run_experiment
+    from torchdnn.runner.base import format_config, get_experiment
     from torchdnn.training.background import BaselineFailed
 
     def error(msg: object, code: int) -> int:
@@ -73,7 +75,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _experiments_epilog() -> str:
-    from torchdnn.experiments import load_all
+    from torchdnn.runner import load_all
 
     registry = load_all()
     width = max(len(n) for n in registry)
@@ -139,7 +141,7 @@ def _extra_commands():
     import importlib
 
     out = []
-    for mod in ("torchdnn.data.cli", "torchdnn.training.cli", "torchdnn.experiments.sweep_cli",
+    for mod in ("torchdnn.data.cli", "torchdnn.training.cli", "torchdnn.runner.sweep_cli",
                 "torchdnn.export_cli"):
         try:
             out.append(importlib.import_module(mod).register)
@@ -172,9 +174,20 @@ def _library_warnings(command: str):
 
 
 def main(argv: list[str] | None = None) -> int:
+    from torchdnn import interrupts
+
     args = build_parser().parse_args(argv)
-    with _library_warnings(args.command):
-        return _main(args)
+    installed = interrupts.install()
+    try:
+        with _library_warnings(args.command):
+            code = _main(args)
+    finally:
+        if installed:
+            interrupts.uninstall()
+        from torchdnn.io import release_locks
+
+        release_locks()  # the output folders this command claimed
+    return interrupts.exit_code() if code == interrupts.EXIT_SIGINT else code
 
 
 def _main(args: argparse.Namespace) -> int:
@@ -186,7 +199,14 @@ def _main(args: argparse.Namespace) -> int:
         print(f"torchdnn {args.command}: error: {exc}", file=sys.stderr)
         return 2
     try:
-        return args.func(args)
+        with threads.thread_write_errors() as failed:  # e.g. a logger's writer thread
+            code = args.func(args)
+        if failed:  # the command's own handling did not see it: one line, exit 1
+            print(f"torchdnn {args.command}: error: a background writer failed "
+                  f"({failed[0].strerror or failed[0]}); the outputs are incomplete",
+                  file=sys.stderr)
+            return code if code else 1
+        return code
     except KeyboardInterrupt:  # commands that do not handle Ctrl-C themselves
         print(f"torchdnn {args.command}: interrupted", file=sys.stderr)
         return 130

@@ -60,7 +60,7 @@ makes the step smaller). ``partials="analytic"`` (default): step 1's ``d alpha_1
 functions ``gbar_1`` and ``U``), and the later steps' partials (order >= 3) by the
 forward-mode AD below, one level less deep. ``partials="jvp"``: forward-mode AD for every
 step, the reference (both equal reverse-mode autograd to 1e-12,
-``tests/test_backstepping_partials.py``). ``alpha_i`` is a pure function
+``tests/control/test_backstepping_partials.py``). ``alpha_i`` is a pure function
 (:meth:`_chain`) of the leaves ``x`` (B, n), ``x_d = (y_d, ..., y_d^(n))`` (B, n+1),
 ``W_1..W_n`` and ``I`` (B, n);
 :func:`torch.func.jvp` along ``e_{x_1}..e_{x_i}`` gives ``d alpha_i / d xbar_i`` and along
@@ -69,7 +69,7 @@ W_j' + sum_j d alpha_i/d I_j I_j'``, all directions in one call on the leaves re
 the batch (samples are independent), nested for n >= 3 (step i+1 differentiates through
 step i's partials). Unlike reverse-mode autograd this needs no graph, so the closed-loop
 step is traced by the simulator (equal to the autograd partials to 1e-12,
-``tests/test_backstepping_partials.py``). Choices beyond the paper: the last sum
+``tests/control/test_backstepping_partials.py``). Choices beyond the paper: the last sum
 (``k_i(t)`` varies through ``I_i``, a known derivative the paper's omega
 leaves out); ``alpha_i`` also depends on the measured ``xbar_{i-1}'`` through ``Z_i``
 (i >= 2) and the term ``d alpha_i/d x' x''`` is left out, as in the paper (``x''`` is not
@@ -96,14 +96,11 @@ from torch import Tensor
 from torchdnn.control.backstepping_blocks import (
     DelayBounds,
     Fn,
-    SineReference,
-    StateDerivativeSensor,
 )
 from torchdnn.control.backstepping_partials import first_step_partials
 from torchdnn.identifiers.rbf import RBFNetwork, grid_centres
 from torchdnn.plants.delay import StrictFeedbackDelayPlant
 from torchdnn.sim.component import Component, Signals, StateDict
-from torchdnn.sim.loop import ClosedLoop
 from torchdnn.sim.shapes import static_shape
 
 ParamLike = float | Sequence[float] | Tensor
@@ -507,30 +504,3 @@ class AdaptiveBackstepping(Component):
     def extra_repr(self) -> str:
         return (f"n={self.n}, tau_max={self.tau_max}, nodes={[net.N for net in self.nets]}, "
                 f"sign={self.sign}")
-
-
-def backstepping_loop(plant: StrictFeedbackDelayPlant, controller: AdaptiveBackstepping,
-                      reference: Component) -> ClosedLoop:
-    """Plant + reference (output ``value`` = y_d..y_d^(>=n)) + derivative sensor (n >= 2) +
-    controller, named ``plant``, ``ref``, ``sensor``, ``ctrl``. Simulate with
-    ``initial_history=plant.history_function("plant")``."""
-    n = plant.n
-    if controller.n != n:
-        raise ValueError(f"controller: built for order {controller.n}, the plant has n = {n}")
-    order = getattr(reference, "order", None)
-    if order is not None and order < n:
-        raise ValueError(f"reference: gives y_d derivatives up to order {order}, the "
-                         f"controller needs order n = {n} (A2.3)")
-    comps: dict[str, Component] = {"plant": plant, "ref": reference, "ctrl": controller}
-    wiring = {**plant.self_wiring("plant"), "plant.u": "ctrl.u", "ctrl.x": "plant.x",
-              "ctrl.xd": "ref.value", "ctrl.x_lag": "plant.x"}
-    if n >= 2:
-        sensor = StateDerivativeSensor(plant)
-        comps["sensor"] = sensor
-        wiring.update({"sensor.x": "plant.x", "ctrl.dx": "sensor.dx",
-                       **{f"sensor.{i}": "plant.x" for i in plant.delay_inputs}})
-    return ClosedLoop(comps, wiring)
-
-
-__all__ = ["AdaptiveBackstepping", "DelayBounds", "SineReference", "StateDerivativeSensor",
-           "backstepping_loop"]

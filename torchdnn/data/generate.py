@@ -28,7 +28,6 @@ import json
 import math
 import os
 import shutil
-import tempfile
 import warnings
 import zipfile
 from collections.abc import Mapping, Sequence
@@ -41,7 +40,7 @@ import torch
 from torch import Tensor
 
 from torchdnn.data.recipe import Recipe, as_recipe
-from torchdnn.io import atomic_write_json, prepare_output_dir, umask
+from torchdnn.io import atomic_write_json, prepare_output_dir, staging_dir
 from torchdnn.sim.signals import Chirp, RandomSteps, SignalGenerator, SumOfSines
 
 SPLITS = ("train", "val", "test")
@@ -138,6 +137,40 @@ def chunk_trajectories(recipe: Recipe, n: int, m: int, p: int) -> int:
     return max(1, min(recipe["n_trajectories"], CHUNK_BYTES // per))
 
 
+def check_size(recipe: Recipe, out: Path | None = None) -> None:
+    """Refuse (:class:`~torchdnn.limits.TooLargeError`, before allocating) a recipe whose
+    per-trajectory draws (initial states, excitation parameters: held for all
+    ``n_trajectories`` at once, twice while drawn) exceed the memory available, or whose
+    dataset (float64 ``x, y, u``: staged ``.npy`` files plus their npz) cannot fit on the
+    disk of ``out``."""
+    from torchdnn.limits import TooLargeError, check_allocation, format_bytes
+    from torchdnn.plants import make_plant
+
+    plant = make_plant(recipe["plant"], **recipe["params"])
+    n, m = plant.n, plant.m
+    N = recipe["n_trajectories"]
+    per = n
+    for term in (recipe["excitation"] or []) if m else []:
+        if term["kind"] == "sines":
+            per += 3 * m * term["n_sines"]
+        elif term["kind"] == "prbs":
+            per += m * (math.ceil(recipe["horizon"] / term["hold"]) + 2)
+        else:
+            per += m
+    check_allocation("n_trajectories", 2 * 8 * per * N,
+                     hint=f"{N} trajectories drawn at once; lower n_trajectories")
+    if out is None:
+        return
+    need = 2 * 8 * N * recipe.n_samples * (2 * n + m)
+    probe = next((p for p in (out, *out.parents) if p.exists()), None)
+    if probe is not None:
+        free = shutil.disk_usage(probe).free
+        if need > free:
+            raise TooLargeError(f"n_trajectories: the dataset needs about {format_bytes(need)} "
+                                f"of disk for {N} trajectories, {probe} has "
+                                f"{format_bytes(free)} free; refused before simulating")
+
+
 def _simulate_chunks(recipe: Recipe, *, progress: bool = False):
     """Yield ``(start, {t, x, y, u, x0})`` chunk by chunk (trajectories ``start...``).
 
@@ -145,7 +178,7 @@ def _simulate_chunks(recipe: Recipe, *, progress: bool = False):
     ``KeyboardInterrupt`` when the simulation was interrupted: never a partial chunk."""
     from torchdnn.plants import make_plant
     from torchdnn.sim import ClosedLoop, simulate
-    from torchdnn.sim.simulate import SimulationDiverged
+    from torchdnn.sim.trajectory import SimulationDiverged
 
     N = recipe["n_trajectories"]
     gen = torch.Generator().manual_seed(recipe["seed"])
@@ -196,17 +229,6 @@ def _simulate_chunks(recipe: Recipe, *, progress: bool = False):
                       "x0": X0[sl].numpy()}
 
 
-def simulate_recipe(recipe: Recipe | Mapping | str | Path, *, progress: bool = False
-                    ) -> dict[str, np.ndarray]:
-    """Simulate all trajectories of a recipe in memory; arrays ``t, x, y, u, x0`` (N
-    first), the same values :func:`generate_dataset` writes. For large recipes prefer
-    :func:`generate_dataset`, which streams chunks to disk."""
-    recipe = as_recipe(recipe)
-    parts = [arrs for _, arrs in _simulate_chunks(recipe, progress=progress)]
-    return {"t": parts[0]["t"],
-            **{k: np.concatenate([a[k] for a in parts]) for k in ("x", "y", "u", "x0")}}
-
-
 def npz_bytes(arrays: Mapping[str, np.ndarray]) -> bytes:
     """A deterministic ``.npz`` (fixed zip dates, sorted entries, deflate) in memory."""
     buf = io.BytesIO()
@@ -247,7 +269,7 @@ def sha256_file(path: Path) -> str:
     return h.hexdigest()
 
 
-def _publish(staging: Path, out: Path, names: list[str]) -> None:
+def publish_staged(staging: Path, out: Path, names: list[str]) -> None:
     """Move the finished files from ``staging`` into ``out``: an old ``manifest.json`` is
     removed first and the new one moved last, so at no moment does ``out`` hold a
     manifest that does not describe its files."""
@@ -273,10 +295,10 @@ def generate_dataset(recipe: Recipe | Mapping | str | Path, out: str | Path | No
 
     recipe = as_recipe(recipe)
     out = Path(out) if out is not None else Path("datasets") / "generated" / recipe.name
+    check_size(recipe, out)
     created = not out.exists()
     prepare_output_dir(out, force=force, what=what)
-    staging = Path(tempfile.mkdtemp(dir=out, prefix=".partial-"))
-    os.chmod(staging, 0o777 & ~umask())
+    staging = staging_dir(out)
     maps: dict[str, dict[str, np.memmap]] = {}
     try:
         counts = recipe.split_counts()
@@ -331,7 +353,7 @@ def generate_dataset(recipe: Recipe | Mapping | str | Path, out: str | Path | No
                     "splits": counts, "n": n, "m": m, "p": p, "n_samples": int(t.shape[0]),
                     "sample_period": recipe["sample_period"], "units": units}
         atomic_write_json(staging / "manifest.json", manifest)
-        _publish(staging, out, list(files))
+        publish_staged(staging, out, list(files))
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         if created and out.is_dir() and not any(out.iterdir()):
@@ -360,7 +382,8 @@ class LoadedDataset:
 
 
 def load_dataset(path: str | Path) -> LoadedDataset:
-    """Load a dataset folder, verifying every file's sha256, array shapes and dtypes.
+    """Load a dataset folder, verifying every file's sha256, array shapes and dtypes,
+    and that every float array is finite.
 
     Raises :class:`DatasetError` naming the file and what does not match.
     """
@@ -398,6 +421,15 @@ def load_dataset(path: str | Path) -> LoadedDataset:
                 raise DatasetError(f"{fpath}: array {k!r} has shape {list(arrays[k].shape)} "
                                    f"{arrays[k].dtype}, manifest says {spec['shape']} "
                                    f"{spec['dtype']}")
+            a = arrays[k]
+            if "lengths" in arrays and a.ndim >= 2 and k != "t":
+                # input-output records of unequal length: NaN pads each past its length
+                a = np.concatenate([r[:n] for r, n in zip(a, arrays["lengths"], strict=True)])
+            if a.dtype.kind in "fc" and a.size and not np.isfinite(a).all():
+                at = tuple(int(i) for i in np.argwhere(~np.isfinite(a))[0])
+                raise DatasetError(f"{fpath}: array {k!r} has a non-finite value "
+                                   f"{a[at]} at index {list(at)}; the dataset must be finite "
+                                   "(re-import it: the import refuses such cells)")
         splits[fname.removesuffix(".npz")] = arrays
     return LoadedDataset(path, manifest, splits)
 

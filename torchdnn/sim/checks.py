@@ -10,9 +10,9 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from torchdnn.sim.integrators import TABLEAUX, TORCHDIFFEQ_METHODS
 from torchdnn.sim.loop import ClosedLoop
 from torchdnn.sim.placement import resolve_placement
-from torchdnn.sim.steppers import TABLEAUX
 from torchdnn.sim.stiff import STIFF_METHODS
 from torchdnn.validation import real
 
@@ -40,9 +40,7 @@ class RunSpec:
 
 
 def torchdiffeq_methods() -> set[str]:
-    from torchdiffeq._impl.odeint import SOLVERS
-
-    return set(SOLVERS)
+    return set(TORCHDIFFEQ_METHODS)
 
 
 def check_arguments(loop, t_span, dt, *, method, batch, x0, overrides, record_every,
@@ -64,7 +62,8 @@ def check_arguments(loop, t_span, dt, *, method, batch, x0, overrides, record_ev
     if on_divergence not in ("raise", "return", "freeze"):
         raise ValueError("on_divergence: expected 'raise', 'return' or 'freeze', got "
                          f"{on_divergence!r}")
-    if compile not in (True, False, "auto", "trace"):
+    if not callable(getattr(compile, "make_stepper", None)) and \
+            compile not in (True, False, "auto", "trace"):  # or a loop's own stepper
         raise ValueError(f"compile: expected True, False, 'trace' or 'auto', got {compile!r}")
     if interpolation not in ("cubic", "linear"):
         raise ValueError(f"interpolation: expected 'cubic' or 'linear', got {interpolation!r}")

@@ -9,7 +9,7 @@ or stops one that would never end.
   stops a solve whose projected cost over the horizon exceeds ``max_rhs_calls`` (e.g.
   dopri5 chattering on an exact Coulomb friction: steps of ~1e-10 s).
 * :func:`stop_on_interrupt` / :func:`run_finished`: inside the context (what
-  :func:`~torchdnn.experiments.base.run_experiment` and sweeps open) an interrupted
+  :func:`~torchdnn.runner.base.run_experiment` and sweeps open) an interrupted
   simulate raises :class:`SimulationInterrupted` carrying the partial trajectory, so the
   first Ctrl-C stops an experiment that runs several simulations. Outside it (direct
   library use) simulate keeps returning the partial trajectory with
@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Any
 
 import torch
 
-from torchdnn.sim.steppers import TABLEAUX
+from torchdnn.sim.integrators import TABLEAUX
 
 if TYPE_CHECKING:
     from torchdnn.sim.loop import ClosedLoop
@@ -231,3 +231,18 @@ def partial_arrays(traj: Trajectory) -> dict[str, torch.Tensor]:
     for name, v in traj.signals.items():
         out[name] = v[:, 0] if v.dim() >= 2 and v.shape[1] == 1 else v
     return out
+
+
+def keep_partial(exc: BaseException, trajectory: Any) -> None:
+    """Attach to ``exc`` (raised by a component inside a step, then re-raised unchanged)
+    the trajectory recorded up to that step: ``exc.partial_trajectory`` with status
+    ``"failed"``, as :class:`SimulationDiverged` carries its ``trajectory``; a note on
+    the exception says so. Exceptions that take no attributes are left as they are."""
+    try:
+        exc.partial_trajectory = trajectory  # type: ignore[attr-defined]
+    except AttributeError:
+        return
+    n = int(trajectory.t.shape[0])
+    upto = f"up to t = {float(trajectory.t[-1]):.6g} s" if n else "(none recorded)"
+    exc.add_note(f"simulate: the {n} recorded sample(s) {upto} are kept in this "
+                 "exception's partial_trajectory")

@@ -30,11 +30,8 @@ from torchdnn.sim.fixed import simulate_fixed
 from torchdnn.sim.history import InitialHistory
 from torchdnn.sim.loop import ClosedLoop
 from torchdnn.sim.recording import Run
-from torchdnn.sim.steppers import TABLEAUX
 from torchdnn.sim.stiff import simulate_stiff
-from torchdnn.sim.trajectory import SimulationDiverged, Trajectory
-
-__all__ = ["TABLEAUX", "SimulationDiverged", "Trajectory", "simulate"]
+from torchdnn.sim.trajectory import Trajectory
 
 #: runs of at least this many steps check the thread count against the free cores
 LONG_RUN_STEPS = 10_000
@@ -80,7 +77,10 @@ def simulate(
     keeps its kernels in its on-disk cache across processes) or ``"auto"`` (traced,
     compiled only when the measured speed projects more than
     ``AUTO_COMPILE_BREAK_EVEN_S`` for the rest of the run; a compilation failure then
-    falls back with a warning). ``Trajectory.timings`` has ``traced`` (1.0 / 0.0) and
+    falls back with a warning), or an object with ``make_stepper(eager, hdata, x, size,
+    timings)`` returning the fixed-step run's own :class:`~torchdnn.sim.steppers.Stepper`
+    (or ``None``: traced), e.g. :class:`torchdnn.control.backstepping_fused.FusedStep`.
+    ``Trajectory.timings`` has ``traced`` (1.0 / 0.0) and
     ``trace_s``.
     ``on_divergence``:
     ``"raise"`` a :class:`SimulationDiverged` carrying the partial trajectory, or

@@ -2,7 +2,7 @@
 
 The pipeline trains its MLP baseline this way while the DNN trains (two single-threaded
 trainings on two cores): :class:`BackgroundTraining` runs
-:func:`~torchdnn.training.config.train_from_config` in a ``spawn`` child (``fork`` after
+:func:`~torchdnn.training.trainer.train_from_config` in a ``spawn`` child (``fork`` after
 torch/Lightning have started threads is unsafe) under the parent's intra-op thread count,
 its progress muted; the child writes only its model folder (``OUT/<name>``, ``model.pt``
 atomically, last), and the parent reads it only after :meth:`~BackgroundTraining.wait`
@@ -60,8 +60,10 @@ def _train(cfg: Mapping[str, Any], out: str, threads: int, conn) -> None:
         import torch
 
         torch.set_num_threads(threads)
+        from torchdnn.io import claimed_by_parent
         from torchdnn.training.trainer import train_from_config
 
+        claimed_by_parent(out)  # the parent holds the run folder (no lock file of ours)
         train_from_config(cfg, out=out, progress=False, force=True)
         conn.send(("ok", time.perf_counter() - t0))
     except BaseException as exc:  # noqa: BLE001 - every failure goes back to the parent

@@ -1,7 +1,7 @@
 """``torchdnn train CONFIG`` and ``torchdnn eval CONFIG|MODEL_DIR|CKPT``.
 
-Exit codes: 0 done, 2 bad input (a one-line error naming the key or file), 130 Ctrl-C
-(``model.json`` then says ``"status": "interrupted"``).
+Exit codes: 0 done, 2 bad input (a one-line error naming the key or file), 130 Ctrl-C,
+143 SIGTERM (``model.json`` then says ``"status": "interrupted"``).
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ from pathlib import Path
 def _overrides(cfg: dict, items: list[str]) -> dict:
     """``section.key=value`` (YAML value) into the nested config (``eval.mlp.lr=...``)."""
     from torchdnn import yaml_loader
+    from torchdnn.validation import excerpt
 
     for item in items:
         key, sep, raw = item.partition("=")
@@ -32,21 +33,16 @@ def _overrides(cfg: dict, items: list[str]) -> dict:
             raise ValueError(f"--set {key}=: empty value; write null for none")
         try:
             node[k] = yaml_loader.safe_load(raw)
-        except yaml_loader.YAMLError:
-            raise ValueError(f"--set {key}: cannot parse value {raw!r}") from None
+        except yaml_loader.YAMLError as exc:
+            raise ValueError(f"--set {key}: cannot parse value {excerpt(raw)}: {exc}") from None
     return cfg
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    from torchdnn.training.config import (
-        TrainingInterrupted,
-        evaluate_from_config,
-        get_dataset,
-        load_config,
-        require_split,
-        train_from_config,
-        validate_config,
-    )
+    from torchdnn.training.config import evaluate_from_config
+    from torchdnn.training.models import get_dataset, require_split
+    from torchdnn.training.settings import load_config, validate_config
+    from torchdnn.training.trainer import TrainingInterrupted, train_from_config
 
     try:
         cfg = _overrides(load_config(args.config), args.set)
@@ -72,6 +68,11 @@ def _cmd_train(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"torchdnn train: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # writing failed (disk full, permission lost)
+        print(f"torchdnn train: error: writing failed ({exc.strerror or exc}: "
+              f"{getattr(exc, 'filename', None) or '?'}); the model folder is incomplete",
+              file=sys.stderr)
+        return 1
     return 0
 
 
@@ -96,18 +97,17 @@ def _fresh(base: Path) -> Path:
 
 def _cmd_eval(args: argparse.Namespace) -> int:
     from torchdnn.io import prepare_output_dir
-    from torchdnn.training.config import (
-        describe_weights,
-        evaluate_from_config,
-        load_config,
-        load_trained,
-        merge_config,
-    )
+    from torchdnn.training.config import evaluate_from_config
+    from torchdnn.training.models import describe_weights, load_trained
+    from torchdnn.training.settings import load_config, merge_config
 
     try:
         path = Path(args.target)
         if path.suffix in (".yaml", ".yml"):
             cfg = _overrides(load_config(path), args.set)
+            from torchdnn.training.settings import validate_names
+
+            validate_names(cfg)
             mdir = Path(cfg["out"]) / cfg["name"]
             target = mdir
         else:
@@ -177,20 +177,36 @@ def register(subparsers) -> None:
 def _cmd_fit(args: argparse.Namespace) -> int:
     from torchdnn.data.generate import DatasetError
     from torchdnn.io import OutputDirError, OutputExistsError
-    from torchdnn.training.config import TrainingInterrupted
     from torchdnn.training.fit import fit_dataset
+    from torchdnn.training.trainer import TrainingInterrupted
 
     try:
         met = fit_dataset(args.data, args.out, model=args.model, hidden=args.hidden,
                           epochs=args.epochs, online=args.online, seed=args.seed,
-                          force=args.force, progress=not args.quiet)
-    except TrainingInterrupted as exc:
-        print(f"torchdnn fit: interrupted: {exc.message}", file=sys.stderr)
+                          force=args.force, progress=not args.quiet, budget=args.budget,
+                          substeps=args.substeps, init_samples=args.init_samples,
+                          window=args.window)
+    except TrainingInterrupted as exc:  # fit has no --resume: say so, not train's hint
+        status = exc.model_dir / "model.json"
+        print(f"torchdnn fit: interrupted: training of {exc.model_dir.name!r} stopped at step "
+              f"{exc.step}; no trained model and no metrics.json written ({status} says "
+              f"status interrupted); fit does not resume: rerun it with --force into "
+              f"{args.out}", file=sys.stderr)
         return 130
     except (ValueError, DatasetError, OutputExistsError, OutputDirError,
             NotADirectoryError) as exc:
         print(f"torchdnn fit: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # writing failed (disk full, permission lost): no metrics.json
+        print(f"torchdnn fit: error: writing into {args.out} failed "
+              f"({exc.strerror or exc}); no metrics.json written, the run is incomplete",
+              file=sys.stderr)
+        return 1
+    if "scored_split" in met:  # input-output records: a latent state
+        from torchdnn.training.latent_fit import summary_lines
+
+        print("\n".join(summary_lines(args.out, met)))
+        return 0
     print(f"wrote {args.out} ({met['seconds']:.0f} s); held-out free-run fit on "
           f"{met['test_runs']} test trajectories (100 (1 - |y - y_hat| / |y - mean y|), mean "
           "over outputs):")
@@ -199,6 +215,11 @@ def _cmd_fit(args: argparse.Namespace) -> int:
             print(f"  {k.removeprefix('fit_percent_'):<7} {v:6.1f} %")
     if "online" in met:
         on = met["online"]
+        sel = on.get("gain_selection")
+        if sel is not None:
+            print(f"gain K1 = {sel['chosen_K1']:g} chosen on the training runs" if
+                  sel["learning"] else "learning off: every gain tried made the replay on "
+                  "the training runs worse than the initial model (online.json: tried)")
         print(f"on-line {on['law']} law on the recorded {on['split']} runs, RMS x_hat - x:")
         for r in on["rms_over_time"]:
             print(f"  t {r['t_from']:8.3g} .. {r['t_to']:8.3g} s   {r['rms']:.4g}")
@@ -220,8 +241,21 @@ def _register_fit(subparsers) -> None:
                    help="hidden width of the DNN (default 64)")
     f.add_argument("--epochs", type=int, default=None, metavar="N",
                    help="training epochs of the DNN and the MLP (default 20)")
-    f.add_argument("--online", default=None, choices=["riccati", "sliding"],
-                   help="also run this on-line learning law on the recorded test runs")
+    f.add_argument("--online", default=None, choices=["riccati", "sliding", "observer"],
+                   help="also run this on-line learning law on the recorded test runs "
+                        "(observer: input-output datasets, the trained model as a DNN "
+                        "observer from a wrong initial state)")
+    f.add_argument("--budget", type=float, default=None, metavar="S",
+                   help="input-output datasets: wall-time budget of the fit, all models "
+                        "(default 100)")
+    f.add_argument("--substeps", type=int, default=None, metavar="N",
+                   help="input-output datasets: RK4 steps per sample (default: chosen from "
+                        "the linear model's fastest mode; too few is refused)")
+    f.add_argument("--init-samples", type=int, default=None, metavar="K",
+                   help="input-output datasets: the initial state of every scored record is "
+                        "estimated from its first K samples (default 20)")
+    f.add_argument("--window", type=int, default=None, metavar="SAMPLES",
+                   help="input-output datasets: training window length (default 64)")
     f.add_argument("--seed", type=int, default=0)
     f.add_argument("--force", action="store_true", help="write into a non-empty --out")
     f.add_argument("--quiet", action="store_true", help="no progress bar")

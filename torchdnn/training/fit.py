@@ -2,7 +2,7 @@
 
 :func:`fit_dataset` builds a training config for the dataset (``torchdnn dataset
 import`` or ``torchdnn generate`` output) and runs the library's Lightning pipeline
-(:func:`~torchdnn.training.config.train_from_config`, then
+(:func:`~torchdnn.training.trainer.train_from_config`, then
 :func:`~torchdnn.training.config.evaluate_from_config` on the test runs). Writes::
 
     OUT/dnn/, OUT/mlp/     model.pt, model.json, checkpoints/ (per trained model)
@@ -104,7 +104,7 @@ def structured_init(ds, hidden: int, seed: int, sigma: dict, *, v_scale: float =
 
 def fit_config(ds, out: Path, *, hidden: int, epochs: int, seed: int = 0) -> dict[str, Any]:
     """The training config of the DNN (``name: dnn``) for dataset ``ds``; the MLP's
-    comes from it through :func:`~torchdnn.training.config.mlp_config`."""
+    comes from it through :func:`~torchdnn.training.settings.mlp_config`."""
     man = ds.manifest
     n, m, p = man["n"], man["m"], man["p"]
     C = man.get("C")
@@ -130,12 +130,29 @@ def fit_config(ds, out: Path, *, hidden: int, epochs: int, seed: int = 0) -> dic
         "name": "dnn", "out": str(out)}
 
 
+def _check_fit_size(ds, hidden: int, names: list[str]) -> None:
+    """Refuse (before allocating) a DNN width whose structured start (features ``phi``
+    (K, k) twice and four (k, k) matrices of the ridge solve, :func:`structured_init`,
+    K training samples) cannot fit in memory."""
+    from torchdnn.limits import check_allocation
+
+    if "dnn" not in names:
+        return
+    y = ds["train"]["y"]
+    K = int(np.prod(y.shape[:-1]))
+    check_allocation(f"--hidden {hidden}", 8 * (2 * K * hidden + 4 * hidden ** 2),
+                     hint=f"{K} training samples x {hidden} hidden units; lower --hidden")
+
+
 def fit_dataset(data_dir: str | Path, out: str | Path, *, model: str = "all",
                 hidden: int | None = None, epochs: int | None = None,
                 online: str | None = None, seed: int = 0, force: bool = False,
-                progress: bool = False) -> dict[str, Any]:
+                progress: bool = False, **io_options: Any) -> dict[str, Any]:
     """Train and score the ``model`` identifiers on ``data_dir``; returns the metrics
     (also in ``OUT/metrics.json``). The output folder is checked before any training.
+    A dataset of input-output records (``dataset import --order``) goes to
+    :func:`torchdnn.training.latent_fit.fit_latent`, which alone takes ``io_options``
+    (``budget``, ``substeps``, ``init_samples``, ``window``).
     Runs with one intra-op thread (batches of a few thousand numbers: torch's thread pool
     only adds overhead, and on a loaded machine it stalls: 8 min instead of 1 at load 8
     on 2 cores), restored afterwards."""
@@ -143,30 +160,47 @@ def fit_dataset(data_dir: str | Path, out: str | Path, *, model: str = "all",
 
     with policy_threads():
         return _fit(data_dir, out, model=model, hidden=hidden, epochs=epochs, online=online,
-                    seed=seed, force=force, progress=progress)
+                    seed=seed, force=force, progress=progress, **io_options)
 
 
-def _fit(data_dir, out, *, model, hidden, epochs, online, seed, force, progress
-         ) -> dict[str, Any]:
+def _fit(data_dir, out, *, model, hidden, epochs, online, seed, force, progress,
+         **io_options) -> dict[str, Any]:
     import matplotlib
 
     matplotlib.use("Agg")
     from torchdnn.data.generate import load_dataset
-    from torchdnn.io import atomic_save_figure, atomic_write_json, prepare_output_dir
+    from torchdnn.io import atomic_save_figure, atomic_write_json, inside, prepare_output_dir
     from torchdnn.training.baselines import LinearStateSpace
-    from torchdnn.training.config import evaluate_from_config, mlp_config, train_from_config
+    from torchdnn.training.config import evaluate_from_config
     from torchdnn.training.evaluate import prediction_figure
+    from torchdnn.training.settings import mlp_config
+    from torchdnn.training.trainer import train_from_config
     from torchdnn.validation import integer
 
     t_start = time.perf_counter()
+    hidden_given, epochs_given = hidden, epochs
     names = list(MODELS) if model == "all" else [model]
     if model != "all" and model not in MODELS:
         raise ValueError(f"--model: expected dnn, mlp, linear or all, got {model!r}")
     hidden = integer("--hidden", DEFAULTS["hidden"] if hidden is None else hidden, 1)
     epochs = integer("--epochs", DEFAULTS["epochs"] if epochs is None else epochs, 1)
-    if online not in (None, *ONLINE):
-        raise ValueError(f"--online: expected riccati or sliding, got {online!r}")
     ds = load_dataset(data_dir)
+    if ds.manifest.get("latent"):
+        from torchdnn.training.latent_fit import fit_latent
+
+        if epochs_given is not None:
+            raise ValueError("--epochs: input-output datasets train for a wall-time budget; "
+                             "give --budget SECONDS")
+        return fit_latent(ds, out, model=model, hidden=hidden_given, online=online,
+                          seed=seed, force=force, progress=progress, **io_options)
+    if online not in (None, *ONLINE):
+        raise ValueError(f"--online: expected riccati or sliding, got {online!r}"
+                         + ("; the observer runs on input-output datasets (`dataset import "
+                            "--order`)" if online == "observer" else ""))
+    given = sorted(k for k, v in io_options.items() if v is not None)
+    if given:
+        raise ValueError(f"--{given[0].replace('_', '-')}: only for input-output datasets "
+                         f"(`dataset import --order`); {data_dir} holds measured states")
     empty = [k for k in ("train", "val", "test") if not ds.manifest["splits"].get(k)]
     if empty:
         raise ValueError(f"{data_dir}: the {empty[0]} split is empty; fit needs train, val "
@@ -174,6 +208,10 @@ def _fit(data_dir, out, *, model, hidden, epochs, online, seed, force, progress
     if online and ds.manifest["p"] < ds.manifest["n"]:
         raise ValueError(f"--online: the on-line laws need the full state; {data_dir} "
                          f"measures p = {ds.manifest['p']} of n = {ds.manifest['n']}")
+    _check_fit_size(ds, hidden, names)
+    if inside(data_dir, out):
+        raise ValueError(f"--out {str(out)!r}: is or holds DATA_DIR {str(data_dir)!r}; fit "
+                         "would write over its dataset, choose another --out")
     out = prepare_output_dir(out, force=force, what="--out")
     cfg = fit_config(ds, out, hidden=hidden, epochs=epochs, seed=seed)
     models: dict[str, nn.Module] = {}
@@ -212,7 +250,11 @@ def _fit(data_dir, out, *, model, hidden, epochs, online, seed, force, progress
                            "input_matrix": cfg["model"].get("input_matrix"),
                            "observe_C": cfg["observe"]["C"]}
     metrics["training"] = summaries
-    if online:
+    if online == "riccati":  # the gain chosen from the training runs
+        from torchdnn.training.online_gains import online_riccati
+
+        metrics["online"] = online_riccati(ds, out, cfg)
+    elif online:
         metrics["online"] = online_identification(ds, online, out, cfg)
     metrics["seconds"] = time.perf_counter() - t_start
     atomic_write_json(out / "metrics.json", metrics)
@@ -220,7 +262,8 @@ def _fit(data_dir, out, *, model, hidden, epochs, online, seed, force, progress
 
 
 def online_identification(ds, law: str, out: Path, cfg: dict[str, Any], *,
-                          bins: int = 10, split: str = "test") -> dict[str, Any]:
+                          bins: int = 10, split: str = "test", gains: dict | None = None,
+                          write: bool = True) -> dict[str, Any]:
     """The on-line law ``law`` (``riccati``: book ch. 2 gradient law, ``sliding``: book
     ch. 3 sliding-mode learning) identifying the recorded runs of ``split`` (one batch,
     :class:`~torchdnn.sim.playback.Playback` as the plant), single-layer DNN
@@ -229,7 +272,9 @@ def online_identification(ds, law: str, out: Path, cfg: dict[str, Any], *,
     6.25 of the law without a solution at ``R = Q = I``), ``B`` as for training;
     rk4 at a tenth of the sampling period (and <= the sliding law's tau). Returns the
     RMS of ``x_hat - x`` (pooled over runs and states) in ``bins`` equal time bins;
-    writes ``OUT/online.json`` and ``OUT/online.png``."""
+    writes ``OUT/online.json`` and ``OUT/online.png`` (with ``write``). ``gains``
+    replaces :data:`ONLINE`'s (``--online riccati`` chooses ``K1`` from the data:
+    :mod:`torchdnn.training.online_gains`)."""
     from torchdnn.factory import build_law
     from torchdnn.identifiers.dnn import DNNIdentifier
     from torchdnn.io import atomic_save_figure, atomic_write_json
@@ -244,7 +289,7 @@ def online_identification(ds, law: str, out: Path, cfg: dict[str, Any], *,
     t = torch.as_tensor(sp["t"], dtype=torch.float64)
     dnn = DNNIdentifier(n, m, A=DEFAULTS["A"], input_mode="direct" if m else "none",
                         input_matrix=cfg["model"].get("input_matrix"), dtype=torch.float64)
-    gains = ONLINE[law]
+    gains = ONLINE[law] if gains is None else gains
     rule = build_law({"type": ONLINE_TYPES[law], **gains}, dnn)
     loop = ClosedLoop({"plant": Playback(t, x, u), "dnn": dnn, "law": rule},
                       rule.wiring(u="plant.u" if m else None))
@@ -265,6 +310,8 @@ def online_identification(ds, law: str, out: Path, cfg: dict[str, Any], *,
            "rms_over_time": rows, "rms_last_bin": rows[-1]["rms"],
            "rms_all": float(err.mean().sqrt()),
            "definition": "RMS of x_hat - x over the runs and states of each time bin"}
+    if not write:
+        return res
     atomic_write_json(out / "online.json", res)
     fig = plot_signals(tr.t, {f"{law} law": err.sqrt().clamp_min(1e-12)}, ylabel="RMS x_hat - x",
                        logy=True, title=f"on-line identification on the recorded {split} runs")
@@ -288,13 +335,17 @@ def load_model(path: str | Path, *, model: str = "dnn", series_parallel: bool = 
     interp_linear`); ``odeint(torchdnn.odefunc(model, u, t), x0, t, method="rk4",
     options={"step_size": period / substeps})`` reproduces it (``u`` (K, B, m) at the
     sample times ``t``; linear is odefunc's default)."""
-    from torchdnn.training.config import build_model, load_trained
+    from torchdnn.training.models import build_model, load_trained
 
     path = Path(path)
     mdir = path / model if (path / model / "model.json").exists() else path
     if not (mdir / "model.json").exists():
         raise ValueError(f"{path}: no trained model (expected {path / model}/model.json from "
                          "`torchdnn fit`, or a `torchdnn train` model folder)")
+    if '"latent": true' in (mdir / "model.json").read_text():
+        from torchdnn.training.latent import load_latent
+
+        return load_latent(mdir)  # model(u, y_init): the fit's free run and score
     loaded, meta = load_trained(mdir)
     if series_parallel:
         twin = build_model(meta["model"], meta["n"], meta["m"], series_parallel=True)
