@@ -79,7 +79,7 @@ class ClosedFormDesign2(torch.nn.Module):
         S1 = self.basis(0, Z1)
         nodes = th * z1.unsqueeze(1) + yd0.unsqueeze(1)  # (B, q)
         pts = torch.cat([nodes, x1.unsqueeze(1)], 1).unsqueeze(-1)  # (B, q + 1, 1)
-        g, dg = torch.func.jvp(ctrl.gbar[0], (pts,), (torch.ones_like(pts),))
+        g, dg = torch.func.jvp(ctrl.gbar[0], (pts,), (torch.ones_like(pts),))  # type: ignore[misc]  # 2
         gq, dgq = g.narrow(1, 0, q), dg.narrow(1, 0, q) * thw
         gb1, dgb1 = g.select(1, q), dg.select(1, q)
         e0, c1u = eps0.select(1, 0), c_u.select(1, 0)

@@ -166,6 +166,7 @@ def _import(files, val, test, time, us, ys, order, out, val_fraction, fill, peri
             r = rec["run"]
             raise RecordError(f"{r.table.path}: too short for training: {n} samples, a "
                               f"training window needs {window + 1} (--window {window})")
+    listing: dict[str, list]
     arrays, listing = {}, {}
     for sp in SPLITS:
         recs = records[sp]

@@ -4,14 +4,17 @@ continuation."""
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import torch
 from torch import Tensor
 
-from torchdnn.plants.base import Plant
+if TYPE_CHECKING:
+    from torchdnn.plants.distillation import DistillationColumn
 
 
 @torch.no_grad()
-def steady_state(column: Plant, u=None, feed=None, z=None, x_guess=None, *,
+def steady_state(column: DistillationColumn, u=None, feed=None, z=None, x_guess=None, *,
                  tol: float = 1e-12, max_iter: int = 300) -> Tensor:
     """Steady state ``f(x) = 0`` (75,) of ``column`` (a
     :class:`~torchdnn.plants.distillation.DistillationColumn`) at constant inputs (default: its

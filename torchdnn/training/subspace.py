@@ -59,7 +59,7 @@ def moesp(us: Sequence[np.ndarray], ys: Sequence[np.ndarray], n: int, i: int
     if H.shape[1] < H.shape[0]:
         raise SubspaceError(f"linear: {H.shape[1]} Hankel columns for {H.shape[0]} rows; "
                             "give longer training records")
-    L = np.linalg.qr(H.T, mode="r").T  # H = L Q
+    L = np.linalg.qr(H.T, mode="r").T  # type: ignore[attr-defined]  # mode r: R only; H = L Q
     a, b = i * m, i * m + i * (m + p)
     L32 = L[b:, a:b]
     U, s, _ = np.linalg.svd(L32, full_matrices=False)
