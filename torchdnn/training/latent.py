@@ -43,6 +43,11 @@ class LatentModel(nn.Module):
     """Latent-state model (module docstring); float64. ``norm``: ``u_mean, u_std``
     (m,), ``y_mean, y_std`` (p,)."""
 
+    u_mean: torch.Tensor
+    u_std: torch.Tensor
+    y_mean: torch.Tensor
+    y_std: torch.Tensor
+
     def __init__(self, kind: str, n: int, m: int, p: int, *, period: float, substeps: int,
                  init_samples: int, norm: dict[str, list[float]], hidden: int = 32,
                  seed: int = 0) -> None:
@@ -53,7 +58,7 @@ class LatentModel(nn.Module):
         self.period, self.substeps, self.init_samples = float(period), int(substeps), \
             int(init_samples)
         g = torch.Generator().manual_seed(int(seed))
-        dd = {"dtype": torch.float64}
+        dd: dict[str, Any] = {"dtype": torch.float64}
         for k in ("u_mean", "u_std", "y_mean", "y_std"):
             self.register_buffer(k, torch.as_tensor(norm[k], **dd))
         self.C = nn.Parameter(torch.zeros(p, n, **dd))
@@ -74,8 +79,8 @@ class LatentModel(nn.Module):
                                      nn.Linear(hidden, hidden), nn.Tanh(),
                                      nn.Linear(hidden, n)).double()
             with torch.no_grad():
-                self.net[-1].weight.mul_(0.1)
-                self.net[-1].bias.zero_()
+                self.net[-1].weight.mul_(0.1)  # type: ignore[operator]  # an nn.Linear
+                self.net[-1].bias.zero_()  # type: ignore[operator]  # an nn.Linear
 
     def settings(self) -> dict[str, Any]:
         """What :func:`load_latent` needs to rebuild the model (and how it integrates)."""
@@ -171,7 +176,7 @@ def least_squares_encoder(model: LatentModel) -> None:
     free-run output over the first K samples (module docstring; exact for the linear
     model, whose output is affine in ``x0`` and ``u``)."""
     n, m, p, K = model.n, model.m, model.p, model.init_samples
-    dd = {"dtype": torch.float64}
+    dd: dict[str, Any] = {"dtype": torch.float64}
     with torch.no_grad():
         zero_u = torch.zeros(1, K, m, **dd)
         g = model.simulate_normalised(zero_u, torch.zeros(1, n, **dd)).reshape(-1)

@@ -295,6 +295,7 @@ def fit_latent(ds, out: str | Path, *, model: str = "all", hidden: int | None = 
     total = sum(shares.values())
     setup = time.perf_counter() - t_start
     seconds = {k: max(0.5, (budget - setup - RESERVE) * v / total) for k, v in shares.items()}
+    cfg: dict[str, Any]
     cfg = {"period": T, "substeps": s, "init_samples": K, "norm": norm, "hidden": hidden,
            "seed": seed}
     common = {"window": W, "stride": d["stride"], "batch": d["batch"],
