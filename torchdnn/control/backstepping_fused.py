@@ -24,10 +24,12 @@ from torch import Tensor
 
 from torchdnn.control.backstepping import AdaptiveBackstepping
 from torchdnn.control.backstepping_closed import ClosedFormDesign2
+from torchdnn.plants.delay import StrictFeedbackDelayPlant
 from torchdnn.sim.aot import aot_compiled
 from torchdnn.sim.history import HistoryBuffer, stencil
 from torchdnn.sim.integrators import TABLEAUX
 from torchdnn.sim.loop import ClosedLoop
+from torchdnn.sim.signals import SignalGenerator
 from torchdnn.sim.steppers import Stepper
 
 #: names of the loop's recorded outputs, in the order the fused step returns them
@@ -42,10 +44,14 @@ class FusedOrder2Step(torch.nn.Module):
     the plant state at ``t_i - tau_1``, ``t_i - tau_2`` and ``t_i - tau_max`` per stage.
     The outputs are those of :data:`OUTPUTS` at ``(t4[0], x)``."""
 
+    plant: StrictFeedbackDelayPlant
+    ref: SignalGenerator
+    ctrl: AdaptiveBackstepping
+
     def __init__(self, loop: ClosedLoop, dt: float):
         super().__init__()
         check_fusable(loop)
-        self.plant, self.ref, self.ctrl = (loop.blocks[k] for k in ("plant", "ref", "ctrl"))
+        self.plant, self.ref, self.ctrl = (loop.blocks[k] for k in ("plant", "ref", "ctrl"))  # type: ignore[assignment]  # check_fusable
         self.design = ClosedFormDesign2(self.ctrl)
         self.dt = float(dt)
         self.sizes = [s.stop - s.start for s in loop.slots]
@@ -175,7 +181,7 @@ class FusedStepper(Stepper):
         loop's stepper steps it at (:meth:`GridClock.step_time`), which may differ from
         the recording time of the traced loop by a rounding of ``t0 + k dt``: the
         recorded outputs differ at round-off level only."""
-        lags = self.lags(step, n + 1, hdata)
+        lags = self.lags(step, n + 1, hdata)  # type: ignore[arg-type]  # a history (fuse_stepper)
         times = self.times(step, n + 1, x)
         xs = []
         start = time.perf_counter()
@@ -229,9 +235,9 @@ class FusedStep:
                 s.signal for s in history.slots] != ["plant.x"]:
             raise ValueError("the loop's history must hold plant.x only")
         plant, ctrl = loop.blocks["plant"], loop.blocks["ctrl"]
-        taus = (*plant.tau, ctrl.tau_max)
+        taus = (*plant.tau, ctrl.tau_max)  # type: ignore[misc]  # check_fusable: the delay plant
         module = FusedOrder2Step(loop, eager.clock.dt)
-        plan = LagPlan(taus, eager.clock.dt, history.size, history.cubic, x.dtype)
+        plan = LagPlan(taus, eager.clock.dt, history.size, history.cubic, x.dtype)  # type: ignore[arg-type]  # floats
         probe = FusedStepper(eager, module, plan)
         lag, t4 = probe.lags(0, 1, hdata)[0], probe.times(0, 1, x)[0]
         if self.mode == "eager":
