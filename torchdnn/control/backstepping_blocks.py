@@ -41,7 +41,7 @@ class DelayBounds:
             raise ValueError(f"plant {type(plant).__name__}: no `bounds`/`gbar` to read; "
                              "give DelayBounds(gbar=, g0=, rho=, sign=) explicitly")
         n = plant.n
-        gbar = [(lambda xb, _i=i + 1: plant.gbar(_i, xb)) for i in range(n)]
+        gbar = [(lambda xb, _i=i + 1: plant.gbar(_i, xb)) for i in range(n)]  # type: ignore[operator]  # hasattr
         rho = [list(row)[:i + 1] for i, row in enumerate(b["rho"])]
         return cls(gbar=gbar, g0=list(b["g0"]), rho=rho, sign=b.get("sign"))
 
@@ -51,6 +51,10 @@ class SineReference(SignalGenerator):
     ``value = (y_d, y_d', ..., y_d^(order))`` (1, order+1), exact
     (``d^m/dt^m sin(w t + phi) = w^m sin(w t + phi + m pi/2)``). ``a``, ``w`` (rad/s),
     ``phase`` (rad): K values each."""
+
+    a: Tensor
+    w: Tensor
+    ph: Tensor
 
     def __init__(self, amplitude: Sequence[float], omega: Sequence[float],
                  phase: Sequence[float] | float = 0.0, *, order: int):

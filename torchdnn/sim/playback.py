@@ -39,7 +39,12 @@ class Playback(Component):
     The batch of the simulation must be B (or 1 recorded run, broadcast).
     """
 
-    output_names = ("u",)
+    t: Tensor
+    x: Tensor
+    slopes: Tensor
+    u: Tensor
+
+    output_names: tuple[str, ...] = ("u",)
     input_names = ()
     feedthrough = ()
 

@@ -50,6 +50,7 @@ def probe_signals(loop: ClosedLoop, t: Tensor, x: Tensor,
                        declared[i])
     with _captured_derivatives(loop) as got:
         dx, _ = loop.evaluate(t, x, history)
+    assert dx is not None  # need_derivative (the default) computes it
     _check_derivatives(loop, got, x)
     if dx.shape != x.shape:
         _locate_bad_derivative(loop, t, x, history)

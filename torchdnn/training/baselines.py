@@ -15,6 +15,10 @@ class LinearStateSpace(nn.Module):
     iterates the map with the recorded input samples.
     """
 
+    A: Tensor
+    B: Tensor
+    c: Tensor
+
     def __init__(self, n: int, m: int):
         super().__init__()
         self.n, self.m = n, m
@@ -55,6 +59,11 @@ class MLPODE(nn.Module):
     is scaled by ``s_y`` per second. The last layer starts at zero (``x' = 0``).
     """
 
+    y_mean: Tensor
+    y_std: Tensor
+    u_mean: Tensor
+    u_std: Tensor
+
     def __init__(self, n: int, m: int, hidden: int = 32, depth: int = 2,
                  series_parallel: bool = False, norm=None):
         super().__init__()
@@ -86,7 +95,7 @@ class MLPODE(nn.Module):
         dt = x_hat.dtype
         parts = [(z - self.y_mean.to(dt)) / self.y_std.to(dt)]
         if self.m:
-            parts.append((u - self.u_mean.to(dt)) / self.u_std.to(dt))
+            parts.append((u - self.u_mean.to(dt)) / self.u_std.to(dt))  # type: ignore[operator]  # m: u
         return self.net(torch.cat(parts, -1)) * self.y_std.to(dt)
 
     def forward(self, x_hat: Tensor, u: Tensor) -> Tensor:

@@ -18,7 +18,7 @@ from torchdnn.plotting import compare_states, plot_signals
 from torchdnn.runner.base import ExperimentResult, RunContext, experiment
 from torchdnn.runner.schema_rules import Cross, Rule
 from torchdnn.runner.schema_tables import GE0, GT0, INT_GE1
-from torchdnn.sim import ClosedLoop
+from torchdnn.sim import ClosedLoop, Component
 from torchdnn.studies.observers.design import (
     ESTIMATION_DEFAULTS,
     ESTIMATION_HELP,
@@ -75,6 +75,7 @@ def observer_tracking_loop(cfg, *, riccati: str = "differential",
                           qp_iters=cfg["qp_iters"], A_c=A_c)
     plant = ModifiedVanDerPol(x0=cfg["x0"]) if cfg["plant"] == "van-der-pol" else \
         MatchedDNNPlant(cfg["A"], cfg["W_plant"], x0=cfg["x0"])
+    comps: dict[str, Component]
     comps = {"plant": plant, "ref": circle_reference(2, held=()), "obs": obs, "law": law,
              "ctl": ctl, "sat": Saturation(-plant.umax, plant.umax),
              "perf": PerformanceIndex(2, 2, Qc=1.0, Rc=cfg["Rc"])}
@@ -164,7 +165,7 @@ def observer_tracking(cfg: dict, ctx: RunContext) -> ExperimentResult:
     metrics: dict[str, float] = {}
     trs, status, msg = {}, "ok", ""
     for name, kw in runs.items():
-        loop = observer_tracking_loop(cfg, **kw).to(ctx.dtype)
+        loop = observer_tracking_loop(cfg, **kw).to(ctx.dtype)  # type: ignore[arg-type]  # str options
         t0 = time.perf_counter()
         tr = ctx.simulate(loop, cfg)
         metrics[f"{name}_wall_time_s"] = time.perf_counter() - t0
@@ -186,7 +187,7 @@ def observer_tracking(cfg: dict, ctx: RunContext) -> ExperimentResult:
         metrics[f"{name}_peak_input"] = float(u.abs().max())
         metrics[f"{name}_V_rise_fraction"] = rise_fraction(t, tr["law.V"][:, 0], t_min=cfg["h"])
         Pc = tr["dre.P"][:, 0] if kw["riccati"] != "algebraic" else \
-            loop.blocks["ctl"].P.expand(len(t), 2, 2)
+            loop.blocks["ctl"].P.expand(len(t), 2, 2)  # type: ignore[operator]  # the tracker's P
         for k, v in spd_report(Pc).items():
             metrics[f"{name}_Pc_{k}"] = v
         if not ok:
