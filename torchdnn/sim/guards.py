@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from contextvars import ContextVar
@@ -244,5 +245,6 @@ def keep_partial(exc: BaseException, trajectory: Any) -> None:
         return
     n = int(trajectory.t.shape[0])
     upto = f"up to t = {float(trajectory.t[-1]):.6g} s" if n else "(none recorded)"
-    exc.add_note(f"simulate: the {n} recorded sample(s) {upto} are kept in this "
-                 "exception's partial_trajectory")
+    if sys.version_info >= (3, 11):  # BaseException.add_note is new in Python 3.11
+        exc.add_note(f"simulate: the {n} recorded sample(s) {upto} are kept in this "
+                     "exception's partial_trajectory")
