@@ -118,7 +118,8 @@ def _build(field: VectorField, fmt: str, x: Tensor, u: Tensor, meta: str):
                          f"(pip install torchdnn[onnx]); {exc.name} is not installed"
                          ) from None
     buf = io.BytesIO()
-    torch.onnx.export(field, (x, u), buf,  # type: ignore[arg-type]  # a file object works input_names=["x", "u"], output_names=["dxdt"],
+    torch.onnx.export(field, (x, u), buf,  # type: ignore[arg-type]  # a file object works
+                      input_names=["x", "u"], output_names=["dxdt"],
                       dynamic_axes={"x": {0: "batch"}, "u": {0: "batch"},
                                     "dxdt": {0: "batch"}})
     data = buf.getvalue()
