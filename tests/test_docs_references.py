@@ -15,6 +15,7 @@ particular workplace or machine.
 
 from __future__ import annotations
 
+import importlib
 import re
 import unicodedata
 from pathlib import Path
@@ -189,3 +190,43 @@ def test_md_note_pattern_and_slugs():
         "the-distillation-columns-right-hand-side"
     assert slug("Direct linearisation and compensation (book ch. 6)") == \
         "direct-linearisation-and-compensation-book-ch-6"
+
+
+DOTTED = re.compile(r"\btorchdnn(?:\.[A-Za-z_]\w*)+")
+FILE_SUFFIXES = {"md", "json", "yaml", "yml", "py", "pt", "pt2", "onnx", "npz", "csv"}
+
+
+def _resolves(name: str) -> bool:
+    """``torchdnn.a.b.C`` imports as a module path followed by attributes."""
+    parts = name.split(".")
+    for i in range(len(parts), 0, -1):
+        try:
+            obj = importlib.import_module(".".join(parts[:i]))
+        except ModuleNotFoundError:
+            continue
+        try:
+            for attr in parts[i:]:
+                obj = getattr(obj, attr)
+        except AttributeError:
+            return False
+        return True
+    return False
+
+
+def test_dotted_names_in_the_docs_resolve():
+    """Every ``torchdnn.x.y`` the README or a docs page names (``::: torchdnn.x``
+    directives included) is an importable module or attribute."""
+    bad = []
+    for path in [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]:
+        for n, line in enumerate(path.read_text().splitlines(), 1):
+            for m in DOTTED.finditer(line):
+                name = m.group(0)
+                if name.rsplit(".", 1)[-1] in FILE_SUFFIXES or _resolves(name):
+                    continue
+                bad.append(f"{path.relative_to(ROOT)}:{n}: {name}")
+    assert not bad, "names that do not resolve:\n" + "\n".join(bad)
+
+
+def test_dotted_name_check_can_fail():
+    assert _resolves("torchdnn.sim.simulate") and _resolves("torchdnn.plants.Lorenz")
+    assert not _resolves("torchdnn.control.robot") and not _resolves("torchdnn.sim.nothing")
