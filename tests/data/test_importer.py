@@ -18,7 +18,9 @@ from tests.own_data_fixture import (
 )
 from torchdnn.cli import main
 from torchdnn.data.generate import load_dataset
-from torchdnn.data.importer import RecordError, import_records, resample
+from torchdnn.data.importer import import_records
+from torchdnn.data.record_checks import RecordError
+from torchdnn.data.resampling import resample
 
 
 @pytest.fixture(scope="module")

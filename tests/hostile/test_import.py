@@ -16,7 +16,8 @@ import pytest
 from tests.own_data_fixture import COLUMNS, IMPORT_ARGS, run_rows, simulate_runs, write_csv
 from torchdnn.cli import main
 from torchdnn.data.generate import load_dataset
-from torchdnn.data.importer import RecordError, UnequalRunsWarning, import_records
+from torchdnn.data.importer import import_records
+from torchdnn.data.record_checks import RecordError, UnequalRunsWarning
 
 ARGS = ["--time", "time [s]", "--states", "h1 [m],h2 [m]", "--inputs", "u1 [V],u2 [V]"]
 

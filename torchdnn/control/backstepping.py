@@ -95,52 +95,16 @@ from torch import Tensor
 
 from torchdnn.control.backstepping_blocks import (
     DelayBounds,
-    Fn,
+    ParamLike,
+    const_fn,
+    per_step_parameter,
+    sample_mask,
 )
 from torchdnn.control.backstepping_partials import first_step_partials
 from torchdnn.identifiers.rbf import RBFNetwork, grid_centres
 from torchdnn.plants.delay import StrictFeedbackDelayPlant
 from torchdnn.sim.component import Component, Signals, StateDict
 from torchdnn.sim.shapes import static_shape
-
-ParamLike = float | Sequence[float] | Tensor
-
-
-def _const_fn(value: float) -> Fn:
-    return lambda xb: torch.full_like(xb[..., 0], value)
-
-
-def _per_step(name: str, value: ParamLike, n: int, *, positive: bool = True,
-              upper: float | None = None) -> Tensor:
-    """A design parameter as a (Bp, n) float64 tensor (Bp = 1 or the batch)."""
-    v = torch.as_tensor(value, dtype=torch.float64)
-    if v.dim() == 0:
-        v = v.expand(1, n)
-    elif v.dim() == 1:
-        if v.shape[0] != n:
-            raise ValueError(f"{name}: expected a scalar, {n} values (one per step) or "
-                             f"(B, {n}), got shape {tuple(v.shape)}")
-        v = v[None]
-    elif v.dim() == 2 and v.shape[1] in (1, n):
-        v = v.expand(v.shape[0], n)
-    else:
-        raise ValueError(f"{name}: expected a scalar, ({n},) or (B, {n}), got shape "
-                         f"{tuple(v.shape)}")
-    if not bool(torch.isfinite(v).all()):
-        raise ValueError(f"{name}: expected finite values")
-    if positive and bool((v <= 0).any()):
-        raise ValueError(f"{name}: expected all > 0, got {v.flatten().tolist()[:8]}")
-    if upper is not None and bool((v > upper).any()):
-        raise ValueError(f"{name}: expected all <= {upper}, got {v.flatten().tolist()[:8]}")
-    return v.clone()
-
-
-def _mask(name: str, value: bool | Sequence[bool] | Tensor) -> Tensor:
-    v = torch.as_tensor(value)
-    if v.dim() > 1:
-        raise ValueError(f"{name}: expected a bool or one bool per sample (B,), got shape "
-                         f"{tuple(v.shape)}")
-    return v.reshape(-1).to(torch.float64)
 
 
 class AdaptiveBackstepping(Component):
@@ -208,16 +172,16 @@ class AdaptiveBackstepping(Component):
             raise ValueError(f"tau_max = {tau_max} s is below the plant delay "
                              f"max(tau) = {max(plant.tau)} s (A2.5 needs tau_i <= tau_max)")
         self.tau_max = tau_max
-        self.register_buffer("gamma", _per_step("gamma", gamma, n))
-        self.register_buffer("sigma", _per_step("sigma", sigma, n))
-        self.register_buffer("eps0", _per_step("eps0", eps0, n, upper=2.0))
-        self.register_buffer("c_z", _per_step("c_z", c_z, n))
-        self.register_buffer("W0", _per_step("W0", W0, n, positive=False))
+        self.register_buffer("gamma", per_step_parameter("gamma", gamma, n))
+        self.register_buffer("sigma", per_step_parameter("sigma", sigma, n))
+        self.register_buffer("eps0", per_step_parameter("eps0", eps0, n, upper=2.0))
+        self.register_buffer("c_z", per_step_parameter("c_z", c_z, n))
+        self.register_buffer("W0", per_step_parameter("W0", W0, n, positive=False))
         cu = 1.0 / self.eps0 if integral_gain is None else \
-            _per_step("integral_gain", integral_gain, n)
+            per_step_parameter("integral_gain", integral_gain, n)
         self.register_buffer("c_u", cu.clone())
-        self.register_buffer("compensate", _mask("compensate", compensate))
-        self.register_buffer("use_nn", _mask("use_nn", use_nn))
+        self.register_buffer("compensate", sample_mask("compensate", compensate))
+        self.register_buffer("use_nn", sample_mask("use_nn", use_nn))
         per = [int(per_dim)] * n if isinstance(per_dim, int) else [int(v) for v in per_dim]
         boxes = [float(box)] * n if isinstance(box, (int, float)) else [float(v) for v in box]
         if len(per) != n or len(boxes) != n:
@@ -260,7 +224,7 @@ class AdaptiveBackstepping(Component):
             raise ValueError(f"bounds.g0: expected {n} finite values > 0 (A2.2), got {b.g0}")
         if len(b.gbar) != n:
             raise ValueError(f"bounds.gbar: expected {n} functions, got {len(b.gbar)}")
-        gbar = [fn if callable(fn) else _const_fn(float(fn)) for fn in b.gbar]
+        gbar = [fn if callable(fn) else const_fn(float(fn)) for fn in b.gbar]
         if len(b.rho) != n:
             raise ValueError(f"bounds.rho: expected {n} rows, got {len(b.rho)}")
         rho = []
@@ -269,7 +233,7 @@ class AdaptiveBackstepping(Component):
             if len(row) != i + 1:
                 raise ValueError(f"bounds.rho[{i}]: expected {i + 1} entries rho_i1..rho_ii, "
                                  f"got {len(row)}")
-            rho.append([fn if callable(fn) else _const_fn(float(fn)) for fn in row])
+            rho.append([fn if callable(fn) else const_fn(float(fn)) for fn in row])
         gen = torch.Generator().manual_seed(0)
         xs = (2 * torch.rand(points, n, generator=gen, dtype=torch.float64) - 1) * box
         for i in range(n):

@@ -100,3 +100,45 @@ class StateDerivativeSensor(Component):
         x_tau = [inputs.delayed(i, tau) for i, tau in zip(p.delay_inputs, p.tau, strict=True)]
         u = torch.zeros(x.shape[0], 1, dtype=x.dtype, device=x.device)
         return {"dx": p.vector_field(t, x, u, x_tau)[:, :p.n - 1]}
+
+
+ParamLike = float | Sequence[float] | Tensor
+
+
+def const_fn(value: float) -> Fn:
+    """The constant function ``value`` of the delayed states ``xb`` (B, ..., d)."""
+    return lambda xb: torch.full_like(xb[..., 0], value)
+
+
+def per_step_parameter(name: str, value: ParamLike, n: int, *, positive: bool = True,
+              upper: float | None = None) -> Tensor:
+    """A design parameter as a (Bp, n) float64 tensor (Bp = 1 or the batch)."""
+    v = torch.as_tensor(value, dtype=torch.float64)
+    if v.dim() == 0:
+        v = v.expand(1, n)
+    elif v.dim() == 1:
+        if v.shape[0] != n:
+            raise ValueError(f"{name}: expected a scalar, {n} values (one per step) or "
+                             f"(B, {n}), got shape {tuple(v.shape)}")
+        v = v[None]
+    elif v.dim() == 2 and v.shape[1] in (1, n):
+        v = v.expand(v.shape[0], n)
+    else:
+        raise ValueError(f"{name}: expected a scalar, ({n},) or (B, {n}), got shape "
+                         f"{tuple(v.shape)}")
+    if not bool(torch.isfinite(v).all()):
+        raise ValueError(f"{name}: expected finite values")
+    if positive and bool((v <= 0).any()):
+        raise ValueError(f"{name}: expected all > 0, got {v.flatten().tolist()[:8]}")
+    if upper is not None and bool((v > upper).any()):
+        raise ValueError(f"{name}: expected all <= {upper}, got {v.flatten().tolist()[:8]}")
+    return v.clone()
+
+
+def sample_mask(name: str, value: bool | Sequence[bool] | Tensor) -> Tensor:
+    """A per-sample switch as a (B,) float64 0/1 tensor (B = 1 for one bool)."""
+    v = torch.as_tensor(value)
+    if v.dim() > 1:
+        raise ValueError(f"{name}: expected a bool or one bool per sample (B,), got shape "
+                         f"{tuple(v.shape)}")
+    return v.reshape(-1).to(torch.float64)

@@ -14,7 +14,8 @@ for _module, _names in {
     "torchdnn.data.recipe": ("Recipe", "RecipeError", "load_recipe", "validate_recipe"),
     "torchdnn.data.generate": ("DatasetError", "GenerationFailed", "LoadedDataset",
                                "generate_dataset", "load_dataset", "ensure_dataset"),
-    "torchdnn.data.importer": ("RecordError", "import_records"),
+    "torchdnn.data.importer": ("import_records",),
+    "torchdnn.data.record_checks": ("RecordError",),
     "torchdnn.data.io_records": ("import_io_records",),
     "torchdnn.data.windows": ("Normalization", "TrajectoryWindows", "WindowDataModule"),
 }.items():
@@ -31,7 +32,7 @@ if TYPE_CHECKING:
         generate_dataset,
         load_dataset,
     )
-    from torchdnn.data.importer import RecordError, import_records  # noqa: F401
+    from torchdnn.data.importer import import_records  # noqa: F401
     from torchdnn.data.io_records import import_io_records  # noqa: F401
     from torchdnn.data.recipe import (  # noqa: F401
         Recipe,
@@ -39,6 +40,7 @@ if TYPE_CHECKING:
         load_recipe,
         validate_recipe,
     )
+    from torchdnn.data.record_checks import RecordError  # noqa: F401
     from torchdnn.data.windows import (  # noqa: F401
         Normalization,
         TrajectoryWindows,

@@ -56,7 +56,8 @@ def register(subparsers) -> None:
 
 
 def _cmd_import(args: argparse.Namespace) -> int:
-    from torchdnn.data.importer import RecordError, import_records
+    from torchdnn.data.importer import import_records
+    from torchdnn.data.record_checks import RecordError
     from torchdnn.io import OutputDirError, OutputExistsError
 
     def error(msg: object, code: int) -> int:

@@ -56,10 +56,23 @@ import numpy as np
 from torchdnn.data.generate import (
     FORMAT_VERSION,
     SPLITS,
-    DatasetError,
     npz_bytes,
     publish_staged,
     sha256,
+)
+from torchdnn.data.record_checks import (
+    RecordError,
+    check_files,
+    check_finite,
+    estimate_grid,
+    warn_unequal_shares,
+)
+from torchdnn.data.resampling import (
+    RESAMPLING,
+    UNIFORM_RTOL,
+    fill_linear,
+    resample,
+    sampling_period,
 )
 from torchdnn.io import (
     atomic_write_bytes,
@@ -69,13 +82,7 @@ from torchdnn.io import (
 )
 
 MISSING = frozenset({"", "nan", "na", "n/a", "null", "none"})
-RESAMPLING = ("linear", "zoh")
 FILLS = (None, "linear")
-UNIFORM_RTOL = 1e-6
-
-
-class RecordError(DatasetError):
-    """A measured record cannot be imported (the message names file, row and column)."""
 
 
 @dataclass
@@ -302,32 +309,6 @@ def missing_cells(runs: Sequence[Run], columns: Sequence[str]) -> dict[str, Any]
     return found
 
 
-def fill_linear(t: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """NaNs of ``v`` (T,) linearly interpolated in ``t`` (held at the ends)."""
-    ok = ~np.isnan(v)
-    if ok.all():
-        return v
-    return np.interp(t, t[ok], v[ok])
-
-
-def resample(t: np.ndarray, v: np.ndarray, grid: np.ndarray, how: str) -> np.ndarray:
-    """``v`` (T,) sampled at ``t`` onto ``grid``: ``linear`` or zero-order hold (``zoh``:
-    the last value at or before each grid time)."""
-    if how == "linear":
-        return np.interp(grid, t, v)
-    k = np.searchsorted(t, grid + 1e-9 * (t[-1] - t[0] + 1.0), side="right") - 1
-    return v[np.clip(k, 0, len(t) - 1)]
-
-
-def sampling_period(runs: Sequence[Run]) -> tuple[float, bool]:
-    """Median step over all runs, and whether every step equals it (uniform)."""
-    steps = np.concatenate([np.diff(r.t) for r in runs])
-    if steps.size == 0:
-        raise RecordError(f"{runs[0].name}: a single sample; a run needs several")
-    T = float(np.median(steps))
-    return T, bool(np.all(np.abs(steps - T) <= UNIFORM_RTOL * T))
-
-
 def split_runs(n_runs: int, fractions: tuple[float, float, float], seed: int
                ) -> dict[str, list[int]]:
     """Run indices per split (module docstring)."""
@@ -406,87 +387,18 @@ def import_records(files: Sequence[str | Path], *, time: str, states: str | Sequ
     return manifest
 
 
-def _check_files(files: Sequence[str | Path]) -> None:
-    """Each FILE an existing file (not a folder), given once."""
-    seen: dict[Path, str] = {}
-    for f in files:
-        path = Path(f)
-        if path.is_dir():
-            raise RecordError(f"{path}: is a folder; FILE must be a CSV or .npz file (give "
-                              "the files inside it)")
-        if not path.is_file():
-            raise RecordError(f"{path}: no such file")
-        key = path.resolve()
-        if key in seen:
-            raise RecordError(f"{path}: given twice (also as {seen[key]}); each run would "
-                              "land in several splits")
-        seen[key] = str(f)
-
-
-def _check_finite(runs: Sequence[Run], columns: Sequence[str]) -> None:
-    """Refuse infinite cells (``inf``, ``Infinity``, ``1e400``) with file, row and column;
-    NaN is a missing cell (:func:`missing_cells`)."""
-    for run in runs:
-        tab = run.table
-        for c in columns:
-            v = tab.cells[c][run.rows]
-            k = np.flatnonzero(np.isinf(v))
-            if k.size:
-                raise RecordError(f"{tab.path}: {tab.where(run.rows[k[0]])}, column {c!r}: "
-                                  f"infinite value {float(v[k[0]])} ({k.size} such cell(s) in "
-                                  f"{run.name}); data must be finite")
-
-
-def _estimate_grid(runs: Sequence[Run], T: float, n_cols: int) -> None:
-    """Refuse (before allocating) a resampling grid that cannot fit in memory."""
-    from torchdnn.limits import TooLargeError, check_allocation
-
-    samples = sum(math.floor(r.t[-1] / T) + 1 for r in runs)
-    # per sample and column: the grid, the resampled values, the stacked segments,
-    # the split arrays (x, y) and their compressed copy: about 6 float64
-    try:
-        check_allocation(f"--period {T:g}", 6 * 8 * samples * (n_cols + 1),
-                         hint=f"{samples:.3g} samples on the grid; give a larger --period")
-    except TooLargeError as exc:
-        raise RecordError(str(exc)) from None
-
-
-class UnequalRunsWarning(UserWarning):
-    """Runs of very unequal length: the splits' shares of the data differ from --split."""
-
-
-def _warn_unequal_shares(arrays, n_runs: dict[str, int], lengths) -> None:
-    """Warn when runs cut into segments of the shortest run's length give splits whose
-    shares of the segments are far (> 0.2 absolute) from their shares of the runs."""
-    import warnings
-
-    counts = [int(arrays[sp]["x"].shape[0]) for sp in SPLITS]
-    total = sum(counts)
-    asked = {sp: n_runs[sp] / sum(n_runs.values()) for sp in SPLITS}
-    shares = {sp: c / total for sp, c in zip(SPLITS, counts, strict=True)} if total else {}
-    off = [sp for sp in shares if abs(shares[sp] - asked[sp]) > 0.2]
-    if off:
-        got = ", ".join(f"{sp} {100 * shares[sp]:.0f} %" for sp in SPLITS)
-        want = ", ".join(f"{sp} {100 * asked[sp]:.0f} %" for sp in SPLITS)
-        warnings.warn(UnequalRunsWarning(
-            f"runs of very unequal length ({min(lengths)} to {max(lengths)} samples, cut into "
-            f"segments of {min(lengths)}): the splits hold {got} of the data but {want} "
-            f"of the runs; drop or cut the long runs, or choose the split by --run labels"),
-            stacklevel=3)
-
-
 def _import(files, time, xs, us, ys, run_col, out, fractions, fill, period, x_how, u_how,
             window, seed, name, version) -> dict[str, Any]:
     cols = [time, *xs, *us]
     runs: list[Run] = []
-    _check_files(files)
+    check_files(files)
     for f in files:
         path = Path(f)
         reader = read_npz if path.suffix.lower() == ".npz" else read_csv
         for r in runs_of(reader(path, cols, run_col)):
             check_time(r, time)
             runs.append(r)
-    _check_finite(runs, [*xs, *us])
+    check_finite(runs, [*xs, *us])
     missing = missing_cells(runs, [*xs, *us])
     if missing and fill is None:
         total = sum(v["count"] for v in missing.values())
@@ -506,7 +418,7 @@ def _import(files, time, xs, us, ys, run_col, out, fractions, fill, period, x_ho
         uniform = uniform and abs(period - T) <= UNIFORM_RTOL * T
         T = float(period)
     if not uniform:
-        _estimate_grid(runs, T, len(xs) + len(us))
+        estimate_grid(runs, T, len(xs) + len(us))
     lengths = []
     for r in runs:
         if not uniform:
@@ -543,8 +455,8 @@ def _import(files, time, xs, us, ys, run_col, out, fractions, fill, period, x_ho
         x, y, u = (np.stack(segs[k]) if segs[k] else np.zeros((0, L, width[k]))
                    for k in ("x", "y", "u"))
         arrays[sp] = {"t": np.arange(L) * T, "x": x, "y": y, "u": u, "x0": x[:, 0].copy()}
-    _warn_unequal_shares(arrays, {sp: len(parts[sp]) for sp in SPLITS}, lengths)
-    manifest = _write(out, arrays, {
+    warn_unequal_shares(arrays, {sp: len(parts[sp]) for sp in SPLITS}, lengths)
+    manifest = write_dataset(out, arrays, {
         "format_version": FORMAT_VERSION, "name": name, "torchdnn_version": version,
         "recipe": None, "n": len(xs), "m": len(us), "p": len(ys), "n_samples": L,
         "sample_period": T, "splits": {sp: int(arrays[sp]["x"].shape[0]) for sp in SPLITS},
@@ -561,7 +473,7 @@ def _import(files, time, xs, us, ys, run_col, out, fractions, fill, period, x_ho
     return manifest
 
 
-def _write(out: Path, arrays: dict[str, dict[str, np.ndarray]], manifest: dict) -> dict:
+def write_dataset(out: Path, arrays: dict[str, dict[str, np.ndarray]], manifest: dict) -> dict:
     """Stage the split files and the manifest, then publish them (manifest last)."""
     staging = staging_dir(out)
     try:

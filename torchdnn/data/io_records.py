@@ -32,21 +32,23 @@ import numpy as np
 from torchdnn.data.generate import FORMAT_VERSION, SPLITS
 from torchdnn.data.importer import (
     FILLS,
-    RESAMPLING,
-    UNIFORM_RTOL,
-    RecordError,
     Run,
-    _write,
     check_time,
-    fill_linear,
     missing_cells,
     parse_columns,
     read_csv,
     read_npz,
-    resample,
     runs_of,
-    sampling_period,
     unit_of,
+    write_dataset,
+)
+from torchdnn.data.record_checks import RecordError
+from torchdnn.data.resampling import (
+    RESAMPLING,
+    UNIFORM_RTOL,
+    fill_linear,
+    resample,
+    sampling_period,
 )
 from torchdnn.io import prepare_output_dir
 
@@ -187,7 +189,7 @@ def _import(files, val, test, time, us, ys, order, out, val_fraction, fill, peri
         arrays[sp] = {"t": np.arange(Lmax) * T, "y": y, "u": u, "lengths": lengths,
                       "x": np.zeros((len(recs), Lmax, 0)), "x0": np.zeros((len(recs), 0))}
     t_unit = unit_of(time) if unit_of(time) != "-" else "s"
-    return _write(out, arrays, {
+    return write_dataset(out, arrays, {
         "format_version": FORMAT_VERSION, "name": name, "torchdnn_version": version,
         "recipe": None, "latent": True, "order": order, "n": order, "m": len(us),
         "p": len(ys), "n_samples": int(max(a["t"].shape[0] for a in arrays.values())),
