@@ -101,3 +101,19 @@ def test_outputs_required(records, tmp_path, capsys):
     rc, cap = _run([str(records[0]), "--time", "time [s]", "--inputs", "pump [V]",
                     "--order", "2", "--out", str(tmp_path / "d")], capsys)
     assert rc == 2 and "--outputs: input-output records need" in cap.err
+
+
+@pytest.mark.parametrize("cell", ["inf", "-Infinity", "1e400"])
+def test_infinite_cell_in_an_input_output_record_is_refused(records, tmp_path, capsys, cell):
+    est, val = records
+    lines = est.read_text().splitlines()
+    head = next(i for i, line in enumerate(lines) if "time [s]" in line)
+    row = lines[head + 5].split(",")
+    row[-1] = cell
+    lines[head + 5] = ",".join(row)
+    bad = tmp_path / "bad.csv"
+    bad.write_text("\n".join(lines) + "\n")
+    rc, cap = _run([str(bad), *ARGS, "--order", "2", "--test", str(val), "--out",
+                    str(tmp_path / "d")], capsys)
+    assert rc != 0 and "bad.csv" in cap.err and "infinite value" in cap.err, cap.err
+    assert not (tmp_path / "d" / "manifest.json").exists()

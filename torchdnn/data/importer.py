@@ -70,7 +70,7 @@ from torchdnn.data.record_checks import (
 from torchdnn.data.resampling import (
     RESAMPLING,
     UNIFORM_RTOL,
-    fill_linear,
+    fill_missing,
     resample,
     sampling_period,
 )
@@ -293,22 +293,6 @@ def check_time(run: Run, time: str) -> None:
     run.t = t - t[0]
 
 
-def missing_cells(runs: Sequence[Run], columns: Sequence[str]) -> dict[str, Any]:
-    """NaN count per ``file: column`` and the first one's place."""
-    found: dict[str, Any] = {}
-    for run in runs:
-        tab = run.table
-        for c in columns:
-            v = tab.cells[c][run.rows]
-            k = np.flatnonzero(np.isnan(v))
-            if k.size:
-                key = f"{tab.path.name}: {c}"
-                if key not in found:
-                    found[key] = {"count": 0, "first": f"{tab.path}: {tab.where(run.rows[k[0]])}"}
-                found[key]["count"] += int(k.size)
-    return found
-
-
 def split_runs(n_runs: int, fractions: tuple[float, float, float], seed: int
                ) -> dict[str, list[int]]:
     """Run indices per split (module docstring)."""
@@ -399,20 +383,7 @@ def _import(files, time, xs, us, ys, run_col, out, fractions, fill, period, x_ho
             check_time(r, time)
             runs.append(r)
     check_finite(runs, [*xs, *us])
-    missing = missing_cells(runs, [*xs, *us])
-    if missing and fill is None:
-        total = sum(v["count"] for v in missing.values())
-        parts = "; ".join(f"{k}: {v['count']} (first at {v['first']})"
-                          for k, v in missing.items())
-        raise RecordError(f"{total} missing (NaN) cells: {parts}; refused: clean them or "
-                          "pass --fill linear to interpolate them in time")
-    for r in runs:
-        for c in [*xs, *us]:
-            v = r.table.cells[c][r.rows]
-            if np.isnan(v).all():
-                raise RecordError(f"{r.table.path}: column {c!r} has no value in "
-                                  f"{r.name}; nothing to fill from")
-            r.values[c] = fill_linear(r.t, v)
+    missing = fill_missing(runs, [*xs, *us], fill)
     T, uniform = sampling_period(runs)
     if period is not None:
         uniform = uniform and abs(period - T) <= UNIFORM_RTOL * T

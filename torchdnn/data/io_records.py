@@ -34,7 +34,6 @@ from torchdnn.data.importer import (
     FILLS,
     Run,
     check_time,
-    missing_cells,
     parse_columns,
     read_csv,
     read_npz,
@@ -42,11 +41,11 @@ from torchdnn.data.importer import (
     unit_of,
     write_dataset,
 )
-from torchdnn.data.record_checks import RecordError
+from torchdnn.data.record_checks import RecordError, check_finite
 from torchdnn.data.resampling import (
     RESAMPLING,
     UNIFORM_RTOL,
-    fill_linear,
+    fill_missing,
     resample,
     sampling_period,
 )
@@ -122,20 +121,8 @@ def _import(files, val, test, time, us, ys, order, out, val_fraction, fill, peri
     groups = {"train": _read(files, cols, time, "FILE"), "val": _read(val, cols, time, "--val"),
               "test": _read(test, cols, time, "--test")}
     runs = [r for g in groups.values() for r in g]
-    missing = missing_cells(runs, [*ys, *us])
-    if missing and fill is None:
-        total = sum(v["count"] for v in missing.values())
-        parts = "; ".join(f"{k}: {v['count']} (first at {v['first']})"
-                          for k, v in missing.items())
-        raise RecordError(f"{total} missing (NaN) cells: {parts}; refused: clean them or "
-                          "pass --fill linear to interpolate them in time")
-    for r in runs:
-        for c in [*ys, *us]:
-            v = r.table.cells[c][r.rows]
-            if np.isnan(v).all():
-                raise RecordError(f"{r.table.path}: column {c!r} has no value in {r.name}; "
-                                  "nothing to fill from")
-            r.values[c] = fill_linear(r.t, v)
+    check_finite(runs, [*ys, *us])
+    missing = fill_missing(runs, [*ys, *us], fill)
     T, uniform = sampling_period(runs)
     if period is not None:
         uniform = uniform and abs(period - T) <= UNIFORM_RTOL * T

@@ -7,7 +7,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -88,3 +88,19 @@ def warn_unequal_shares(arrays, n_runs: dict[str, int], lengths) -> None:
             f"segments of {min(lengths)}): the splits hold {got} of the data but {want} "
             f"of the runs; drop or cut the long runs, or choose the split by --run labels"),
             stacklevel=3)
+
+
+def missing_cells(runs: Sequence[Run], columns: Sequence[str]) -> dict[str, Any]:
+    """NaN count per ``file: column`` and the first one's place."""
+    found: dict[str, Any] = {}
+    for run in runs:
+        tab = run.table
+        for c in columns:
+            v = tab.cells[c][run.rows]
+            k = np.flatnonzero(np.isnan(v))
+            if k.size:
+                key = f"{tab.path.name}: {c}"
+                if key not in found:
+                    found[key] = {"count": 0, "first": f"{tab.path}: {tab.where(run.rows[k[0]])}"}
+                found[key]["count"] += int(k.size)
+    return found

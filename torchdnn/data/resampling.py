@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from torchdnn.data.record_checks import RecordError
+from torchdnn.data.record_checks import RecordError, missing_cells
 
 if TYPE_CHECKING:
     from torchdnn.data.importer import Run
@@ -42,3 +42,24 @@ def sampling_period(runs: Sequence[Run]) -> tuple[float, bool]:
         raise RecordError(f"{runs[0].name}: a single sample; a run needs several")
     T = float(np.median(steps))
     return T, bool(np.all(np.abs(steps - T) <= UNIFORM_RTOL * T))
+
+
+def fill_missing(runs: Sequence[Run], columns: Sequence[str], fill: str | None
+                 ) -> dict[str, Any]:
+    """Refuse missing (NaN) cells of ``columns`` (``fill=None``) or interpolate them in time
+    (``fill="linear"``) into each run's ``values``; returns :func:`missing_cells`."""
+    missing = missing_cells(runs, columns)
+    if missing and fill is None:
+        total = sum(v["count"] for v in missing.values())
+        parts = "; ".join(f"{k}: {v['count']} (first at {v['first']})"
+                          for k, v in missing.items())
+        raise RecordError(f"{total} missing (NaN) cells: {parts}; refused: clean them or "
+                          "pass --fill linear to interpolate them in time")
+    for r in runs:
+        for c in columns:
+            v = r.table.cells[c][r.rows]
+            if np.isnan(v).all():
+                raise RecordError(f"{r.table.path}: column {c!r} has no value in "
+                                  f"{r.name}; nothing to fill from")
+            r.values[c] = fill_linear(r.t, v)
+    return missing
