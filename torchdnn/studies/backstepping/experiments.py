@@ -132,7 +132,7 @@ BACKSTEPPING_HELP = {
             "results); fused: the order-2 loop's fused RK4 step, compiled ahead of time once "
             "and cached on disk (torchdnn.sim.aot; the analytic partials' maths, equal to "
             "the loop to round-off over the first 3 s; `partials` and `compile` do not "
-            "apply; the first run compiles for minutes) (-)",
+            "apply; the first run compiles for about a minute) (-)",
     "ref_amplitude": "amplitudes a_k of y_d = sum_k a_k sin(w_k t), per tone (state units)",
     "ref_omega": "angular frequencies w_k of the reference tones, per tone (rad/s)",
 }
@@ -208,8 +208,8 @@ def delay_backstepping(cfg: dict, ctx: RunContext) -> ExperimentResult:
     ahead of time and cached) equals the traced loop to ~1e-11 over the first 3 s and its
     full controller stays bounded over 40 s too (rms |z1| 0.086 against 0.073: the
     spread). It is not the default: in the sweep the same round-off spread makes c_z =
-    0.005 diverge at 10.6 s (bounded on the traced loop), and a cold compile takes
-    minutes."""
+    0.005 diverge at 10.6 s (bounded on the traced loop), and a cold compile takes about a
+    minute (62 s at low load; docs/benchmarks.md)."""
     plant = GeExamplePlant()
     tr, metrics, figs, status, message = _variant_run(plant, cfg, ctx, 3, 1.0)
     return ExperimentResult(trajectory=_traj(tr, plant.n), metrics=metrics, figures=figs,
