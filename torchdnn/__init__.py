@@ -9,14 +9,18 @@ first use.
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from torchdnn.lazy import lazy_face
 
 __version__ = "0.1.0"
 
-#: public name -> the module it lives in
-_LAZY: dict[str, str] = {}
-for _module, _names in {
+#: generic subpackages, attributes of the package on first use
+SUBPACKAGES = ("sim", "linalg", "identifiers", "laws", "observers", "control", "plants",
+               "data", "training")
+
+# defining module -> its public names
+_public, __getattr__, __dir__ = lazy_face(__name__, {
     "torchdnn.sim": ("ClosedLoop", "Component", "SimulationDiverged", "Trajectory",
                      "simulate"),
     "torchdnn.sim.signals": ("Constant", "SumOfSines", "Chirp", "RandomSteps", "Piecewise"),
@@ -37,14 +41,8 @@ for _module, _names in {
     "torchdnn.training.module": ("interp_linear",),
     "torchdnn.exporting": ("export",),
     "torchdnn.threads": ("set_threads",),
-}.items():
-    _LAZY.update(dict.fromkeys(_names, _module))
-
-#: generic subpackages, attributes of the package on first use
-SUBPACKAGES = ("sim", "linalg", "identifiers", "laws", "observers", "control", "plants",
-               "data", "training")
-
-__all__ = [*_LAZY, *SUBPACKAGES, "__version__"]
+}, subpackages=SUBPACKAGES, cache=True)
+__all__ = [*_public, "__version__"]
 
 if TYPE_CHECKING:  # what the names are, for type checkers and editors
     from torchdnn import (  # noqa: F401
@@ -109,16 +107,3 @@ if TYPE_CHECKING:  # what the names are, for type checkers and editors
     from torchdnn.training.fit import load_model  # noqa: F401
     from torchdnn.training.module import interp_linear  # noqa: F401
 
-
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        value = getattr(importlib.import_module(_LAZY[name]), name)
-        globals()[name] = value
-        return value
-    if name in SUBPACKAGES:
-        return importlib.import_module(f"{__name__}.{name}")
-    raise AttributeError(f"module 'torchdnn' has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))

@@ -6,11 +6,11 @@ the command line's ``data`` commands do not import.
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
-_LAZY: dict[str, str] = {}
-for _module, _names in {
+from torchdnn.lazy import lazy_face
+
+__all__, __getattr__, __dir__ = lazy_face(__name__, {
     "torchdnn.data.recipe": ("Recipe", "RecipeError", "load_recipe", "validate_recipe"),
     "torchdnn.data.generate": ("DatasetError", "GenerationFailed", "LoadedDataset",
                                "generate_dataset", "load_dataset", "ensure_dataset"),
@@ -18,10 +18,7 @@ for _module, _names in {
     "torchdnn.data.record_checks": ("RecordError",),
     "torchdnn.data.io_records": ("import_io_records",),
     "torchdnn.data.windows": ("Normalization", "TrajectoryWindows", "WindowDataModule"),
-}.items():
-    _LAZY.update(dict.fromkeys(_names, _module))
-
-__all__ = list(_LAZY)
+})
 
 if TYPE_CHECKING:
     from torchdnn.data.generate import (  # noqa: F401
@@ -47,12 +44,3 @@ if TYPE_CHECKING:
         WindowDataModule,
     )
 
-
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        return getattr(importlib.import_module(_LAZY[name]), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))

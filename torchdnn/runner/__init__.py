@@ -13,20 +13,16 @@ from __future__ import annotations
 
 import importlib
 import pkgutil
-from typing import Any
 
-_BASE_NAMES = ("EXPERIMENTS", "ExperimentResult", "RunContext", "experiment",
-               "get_experiment", "run_experiment")
-__all__ = [*_BASE_NAMES, "EXPERIMENT_PACKAGES", "load_all"]
+from torchdnn.lazy import lazy_face
+
+_base_names, __getattr__, __dir__ = lazy_face(__name__, {f"{__name__}.base": (
+    "EXPERIMENTS", "ExperimentResult", "RunContext", "experiment", "get_experiment",
+    "run_experiment")})
+__all__ = [*_base_names, "EXPERIMENT_PACKAGES", "load_all"]
 
 #: packages whose modules (all of them, sub-packages included) register experiments
 EXPERIMENT_PACKAGES: list[str] = ["torchdnn.studies"]
-
-
-def __getattr__(name: str) -> Any:
-    if name in _BASE_NAMES:
-        return getattr(importlib.import_module(f"{__name__}.base"), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def load_all() -> dict:

@@ -22,15 +22,8 @@ What goes where:
   study code and finds the studies' experiments by importing this package's modules.
 """
 
-import importlib
-from typing import Any
+from torchdnn.lazy import lazy_face
 
-__all__ = ["backstepping", "chaos", "column", "inverse_optimal", "observers", "ozonation",
-           "pipeline", "robot", "tracking"]
-
-
-def __getattr__(name: str) -> Any:
-    """The study sub-packages, imported on first use (PEP 562)."""
-    if name in __all__:
-        return importlib.import_module(f"{__name__}.{name}")
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__all__, __getattr__, __dir__ = lazy_face(__name__, {}, subpackages=(
+    "backstepping", "chaos", "column", "inverse_optimal", "observers", "ozonation",
+    "pipeline", "robot", "tracking"))

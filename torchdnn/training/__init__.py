@@ -6,20 +6,17 @@ code that needs it.
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
-_LAZY: dict[str, str] = {}
-for _module, _names in {
+from torchdnn.lazy import lazy_face
+
+__all__, __getattr__, __dir__ = lazy_face(__name__, {
     "torchdnn.training.fit": ("fit_dataset", "load_model"),
     "torchdnn.training.module": ("IdentifierModule", "ObservedIdentifier", "interp_linear",
                                  "integrate", "predict_outputs"),
     "torchdnn.training.baselines": ("LinearStateSpace", "MLPODE"),
     "torchdnn.training.evaluate": ("fit_metrics", "free_run", "evaluate_models"),
-}.items():
-    _LAZY.update(dict.fromkeys(_names, _module))
-
-__all__ = list(_LAZY)
+})
 
 if TYPE_CHECKING:
     from torchdnn.training.baselines import MLPODE, LinearStateSpace  # noqa: F401
@@ -37,12 +34,3 @@ if TYPE_CHECKING:
         predict_outputs,
     )
 
-
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        return getattr(importlib.import_module(_LAZY[name]), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
