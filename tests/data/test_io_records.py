@@ -117,3 +117,16 @@ def test_infinite_cell_in_an_input_output_record_is_refused(records, tmp_path, c
                     str(tmp_path / "d")], capsys)
     assert rc != 0 and "bad.csv" in cap.err and "infinite value" in cap.err, cap.err
     assert not (tmp_path / "d" / "manifest.json").exists()
+
+
+def test_input_output_records_share_the_file_checks(records, tmp_path, capsys):
+    """A folder as a record, and an input inside --out, are refused as in the full-state
+    import."""
+    est, val = records
+    rc, cap = _run([str(est), *ARGS, "--order", "2", "--test", str(est.parent), "--out",
+                    str(tmp_path / "d")], capsys)
+    assert rc != 0 and "--test " in cap.err and "is a folder" in cap.err, cap.err
+    rc, cap = _run([str(est), *ARGS, "--order", "2", "--test", str(val), "--out",
+                    str(est.parent), "--force"], capsys)
+    assert rc != 0 and "input file inside --out" in cap.err, cap.err
+    assert est.exists() and val.exists()

@@ -64,11 +64,12 @@ from torchdnn.data.record_checks import (
     RecordError,
     check_files,
     check_finite,
+    check_inputs_outside,
+    check_options,
     estimate_grid,
     warn_unequal_shares,
 )
 from torchdnn.data.resampling import (
-    RESAMPLING,
     UNIFORM_RTOL,
     fill_missing,
     resample,
@@ -82,7 +83,6 @@ from torchdnn.io import (
 )
 
 MISSING = frozenset({"", "nan", "na", "n/a", "null", "none"})
-FILLS = (None, "linear")
 
 
 @dataclass
@@ -293,6 +293,20 @@ def check_time(run: Run, time: str) -> None:
     run.t = t - t[0]
 
 
+def read_runs(files: Sequence[str | Path], columns: Sequence[str], time: str,
+              run: str | None = None) -> list[Run]:
+    """The runs of ``files`` (CSV, or npz by its suffix in any case), each with its time
+    column checked (:func:`check_time`)."""
+    runs: list[Run] = []
+    for f in files:
+        path = Path(f)
+        reader = read_npz if path.suffix.lower() == ".npz" else read_csv
+        for r in runs_of(reader(path, columns, run)):
+            check_time(r, time)
+            runs.append(r)
+    return runs
+
+
 def split_runs(n_runs: int, fractions: tuple[float, float, float], seed: int
                ) -> dict[str, list[int]]:
     """Run indices per split (module docstring)."""
@@ -329,16 +343,8 @@ def import_records(files: Sequence[str | Path], *, time: str, states: str | Sequ
     xs, us = parse_columns(states, "--states"), parse_columns(inputs, "--inputs")
     ys = parse_columns(outputs, "--outputs") if outputs is not None else list(xs)
     fractions = parse_split(split)
-    if fill not in FILLS:
-        raise RecordError(f"--fill: expected linear (or none to refuse NaNs), got {fill!r}")
-    for what, how in (("--states-resampling", states_resampling),
-                      ("--inputs-resampling", inputs_resampling)):
-        if how not in RESAMPLING:
-            raise RecordError(f"{what}: expected linear or zoh, got {how!r}")
-    if period is not None and (not math.isfinite(period) or period <= 0):
-        raise RecordError(f"--period: expected a time step > 0 s, got {period!r}")
-    if isinstance(window, bool) or not isinstance(window, int) or window < 1:
-        raise RecordError(f"--window: expected an integer >= 1 samples, got {window!r}")
+    check_options(fill, {"--states-resampling": states_resampling,
+                         "--inputs-resampling": inputs_resampling}, period, window)
     if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2 ** 63:
         raise RecordError(f"--seed: expected an integer 0 <= seed < 2**63, got {seed!r}")
     extra = [c for c in ys if c not in xs]
@@ -352,12 +358,7 @@ def import_records(files: Sequence[str | Path], *, time: str, states: str | Sequ
     if not files:
         raise RecordError("FILE: give at least one CSV or npz file")
     out = Path(out)
-    from torchdnn.io import inside
-
-    for f in files:  # before --force could replace an input by the dataset read from it
-        if inside(f, out):
-            raise RecordError(f"{f}: input file inside --out {str(out)!r}; the import "
-                              "would replace its own input, choose another --out")
+    check_inputs_outside(files, out)
     created = not out.exists()
     prepare_output_dir(out, force=force, what="--out")
     try:
@@ -374,14 +375,8 @@ def import_records(files: Sequence[str | Path], *, time: str, states: str | Sequ
 def _import(files, time, xs, us, ys, run_col, out, fractions, fill, period, x_how, u_how,
             window, seed, name, version) -> dict[str, Any]:
     cols = [time, *xs, *us]
-    runs: list[Run] = []
     check_files(files)
-    for f in files:
-        path = Path(f)
-        reader = read_npz if path.suffix.lower() == ".npz" else read_csv
-        for r in runs_of(reader(path, cols, run_col)):
-            check_time(r, time)
-            runs.append(r)
+    runs = read_runs(files, cols, time, run_col)
     check_finite(runs, [*xs, *us])
     missing = fill_missing(runs, [*xs, *us], fill)
     T, uniform = sampling_period(runs)

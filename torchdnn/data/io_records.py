@@ -22,7 +22,6 @@ in the file).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -31,38 +30,25 @@ import numpy as np
 
 from torchdnn.data.generate import FORMAT_VERSION, SPLITS
 from torchdnn.data.importer import (
-    FILLS,
-    Run,
-    check_time,
     parse_columns,
-    read_csv,
-    read_npz,
-    runs_of,
+    read_runs,
     unit_of,
     write_dataset,
 )
-from torchdnn.data.record_checks import RecordError, check_finite
+from torchdnn.data.record_checks import (
+    RecordError,
+    check_files,
+    check_finite,
+    check_inputs_outside,
+    check_options,
+)
 from torchdnn.data.resampling import (
-    RESAMPLING,
     UNIFORM_RTOL,
     fill_missing,
     resample,
     sampling_period,
 )
 from torchdnn.io import prepare_output_dir
-
-
-def _read(files: Sequence[str | Path], cols: list[str], time: str, what: str) -> list[Run]:
-    runs = []
-    for f in files:
-        path = Path(f)
-        if not path.is_file():
-            raise RecordError(f"{what} {path}: no such file")
-        reader = read_npz if path.suffix == ".npz" else read_csv
-        for r in runs_of(reader(path, cols, None)):
-            check_time(r, time)
-            runs.append(r)
-    return runs
 
 
 def import_io_records(files: Sequence[str | Path], *, time: str,
@@ -85,16 +71,8 @@ def import_io_records(files: Sequence[str | Path], *, time: str,
     if isinstance(order, bool) or not isinstance(order, int) or order < len(ys):
         raise RecordError(f"--order: expected an integer >= the number of outputs "
                           f"({len(ys)}), got {order!r}")
-    if fill not in FILLS:
-        raise RecordError(f"--fill: expected linear (or none to refuse NaNs), got {fill!r}")
-    for what, how in (("--states-resampling", outputs_resampling),
-                      ("--inputs-resampling", inputs_resampling)):
-        if how not in RESAMPLING:
-            raise RecordError(f"{what}: expected linear or zoh, got {how!r}")
-    if period is not None and (not math.isfinite(period) or period <= 0):
-        raise RecordError(f"--period: expected a time step > 0 s, got {period!r}")
-    if isinstance(window, bool) or not isinstance(window, int) or window < 1:
-        raise RecordError(f"--window: expected an integer >= 1 samples, got {window!r}")
+    check_options(fill, {"--states-resampling": outputs_resampling,
+                         "--inputs-resampling": inputs_resampling}, period, window)
     if not (isinstance(val_fraction, float | int) and 0.0 < val_fraction < 1.0):
         raise RecordError(f"--val-fraction: expected a fraction in (0, 1), got {val_fraction!r}")
     both = sorted(set(ys) & set(us) | ({time} & set(ys + us)))
@@ -103,6 +81,7 @@ def import_io_records(files: Sequence[str | Path], *, time: str,
     if not files:
         raise RecordError("FILE: give at least one training record (CSV or npz)")
     out = Path(out)
+    check_inputs_outside([*files, *val, *test], out)
     created = not out.exists()
     prepare_output_dir(out, force=force, what="--out")
     try:
@@ -118,8 +97,10 @@ def import_io_records(files: Sequence[str | Path], *, time: str,
 def _import(files, val, test, time, us, ys, order, out, val_fraction, fill, period, y_how,
             u_how, window, name, version) -> dict[str, Any]:
     cols = [time, *ys, *us]
-    groups = {"train": _read(files, cols, time, "FILE"), "val": _read(val, cols, time, "--val"),
-              "test": _read(test, cols, time, "--test")}
+    for label, group in (("FILE", files), ("--val", val), ("--test", test)):
+        check_files(group, [label] * len(group))  # a record may serve in two splits
+    groups = {"train": read_runs(files, cols, time), "val": read_runs(val, cols, time),
+              "test": read_runs(test, cols, time)}
     runs = [r for g in groups.values() for r in g]
     check_finite(runs, [*ys, *us])
     missing = fill_missing(runs, [*ys, *us], fill)

@@ -5,7 +5,7 @@ Used by :mod:`torchdnn.data.importer`; each error names the file, row and column
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -17,25 +17,59 @@ if TYPE_CHECKING:
     from torchdnn.data.importer import Run
 
 
+#: ``--fill`` choices: refuse missing cells, or interpolate them in time
+FILLS = (None, "linear")
+
+
 class RecordError(DatasetError):
     """A measured record cannot be imported (the message names file, row and column)."""
 
 
-def check_files(files: Sequence[str | Path]) -> None:
-    """Each FILE an existing file (not a folder), given once."""
+def check_files(files: Sequence[str | Path], labels: Sequence[str] | None = None) -> None:
+    """Each FILE an existing file (not a folder), given once; ``labels`` (one per file,
+    e.g. ``--val``) start the messages."""
     seen: dict[Path, str] = {}
-    for f in files:
+    for k, f in enumerate(files):
         path = Path(f)
+        named = f"{labels[k]} {path}" if labels else str(path)
         if path.is_dir():
-            raise RecordError(f"{path}: is a folder; FILE must be a CSV or .npz file (give "
+            raise RecordError(f"{named}: is a folder; FILE must be a CSV or .npz file (give "
                               "the files inside it)")
         if not path.is_file():
-            raise RecordError(f"{path}: no such file")
+            raise RecordError(f"{named}: no such file")
         key = path.resolve()
         if key in seen:
-            raise RecordError(f"{path}: given twice (also as {seen[key]}); each run would "
+            raise RecordError(f"{named}: given twice (also as {seen[key]}); each run would "
                               "land in several splits")
         seen[key] = str(f)
+
+
+def check_inputs_outside(files: Sequence[str | Path], out: Path) -> None:
+    """No input file inside ``out`` (before ``--force`` could replace an input by the
+    dataset read from it)."""
+    from torchdnn.io import inside
+
+    for f in files:
+        if inside(f, out):
+            raise RecordError(f"{f}: input file inside --out {str(out)!r}; the import "
+                              "would replace its own input, choose another --out")
+
+
+def check_options(fill: str | None, resampling: Mapping[str, str], period: float | None,
+                  window: int) -> None:
+    """``--fill``, the ``--*-resampling`` choices (option -> value), ``--period`` and
+    ``--window`` of an import."""
+    from torchdnn.data.resampling import RESAMPLING
+
+    if fill not in FILLS:
+        raise RecordError(f"--fill: expected linear (or none to refuse NaNs), got {fill!r}")
+    for what, how in resampling.items():
+        if how not in RESAMPLING:
+            raise RecordError(f"{what}: expected linear or zoh, got {how!r}")
+    if period is not None and (not math.isfinite(period) or period <= 0):
+        raise RecordError(f"--period: expected a time step > 0 s, got {period!r}")
+    if isinstance(window, bool) or not isinstance(window, int) or window < 1:
+        raise RecordError(f"--window: expected an integer >= 1 samples, got {window!r}")
 
 
 def check_finite(runs: Sequence[Run], columns: Sequence[str]) -> None:
